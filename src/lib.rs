@@ -1,0 +1,39 @@
+//! faultmargin: forecasts how far a fluid-injected, gouge-filled fault is from failure, after
+//! Sarma, Parez, Toussaint & Aharonov, *Injection-rate effects on failure in a fluid-saturated
+//! granular fault gouge*.
+//!
+//! The data flow, one module per stage:
+//! - [`units`]: quantities typed by an operator, converted to SI at the edge;
+//! - [`scene`]: the scene file, overrides, validation;
+//! - [`model`]: the fidelity ladder of failure models, each with an error bound;
+//! - [`plot`]: the paper's figures as SVG.
+
+pub mod model;
+pub mod plot;
+pub mod scene;
+pub mod units;
+
+use thiserror::Error;
+
+/// Any error the library reports; `main` turns it into a message and an exit code.
+#[derive(Debug, Error)]
+pub enum Error {
+    #[error(transparent)]
+    Scene(#[from] scene::SceneError),
+    #[error(transparent)]
+    Units(#[from] units::UnitError),
+    #[error(transparent)]
+    Model(#[from] model::ModelError),
+    #[error("cannot write {path}: {message}")]
+    Output { path: String, message: String },
+}
+
+impl Error {
+    /// 2 for bad input (scene, units), 1 for a model that could not answer or an output error.
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            Error::Scene(_) | Error::Units(_) => 2,
+            Error::Model(_) | Error::Output { .. } => 1,
+        }
+    }
+}

@@ -1,0 +1,656 @@
+//! The scene: fault, fluid, packing, grains and injection protocol, read from TOML, overridden
+//! with `--set KEY=VALUE`, validated, and resolved into the SI quantities the models use.
+//!
+//! Everything downstream takes a [`Scene`], which is only built through [`Scene::from_toml_str`]
+//! (or [`Scene::builtin_default`]) and so is always valid: finite, in range, not already failed.
+//! Pressures in a scene are *excess* pore pressures above the hydrostatic reference
+//! `fluid.reference_pressure_pa`; sensors report absolute pressure and are converted with
+//! [`Scene::excess_from_absolute_pa`].
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// The built-in default scene: the paper's L = 384 d layer (`configs/paper_L384.toml`).
+pub const DEFAULT_SCENE_TOML: &str = include_str!("../configs/paper_L384.toml");
+
+/// A scene that could not be read or is not physical.
+#[derive(Debug, Error)]
+pub enum SceneError {
+    #[error("cannot read scene file {path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("scene {origin}: {message}")]
+    Parse { origin: String, message: String },
+    #[error("--set `{0}`: expected KEY=VALUE, e.g. --set fault.friction=0.28")]
+    BadOverride(String),
+    #[error("--set {key}: `{segment}` is a value, not a section, so `{key}` cannot be set")]
+    OverrideThroughValue { key: String, segment: String },
+    #[error("{field} = {value}: {allowed}")]
+    OutOfRange {
+        field: &'static str,
+        value: f64,
+        allowed: String,
+    },
+    #[error("{0}")]
+    Inconsistent(String),
+    #[error(
+        "the fault has already failed: τ = {shear_stress_pa} Pa ≥ μ σn = {strength_pa} Pa \
+         (fault.shear_stress_pa ≥ fault.friction × fault.normal_stress_pa); lower \
+         fault.shear_stress_pa or raise fault.friction"
+    )]
+    AlreadyFailed {
+        shear_stress_pa: f64,
+        strength_pa: f64,
+    },
+    #[error(
+        "the fault fails before injection starts: injection.initial_pressure_pa = {p0_pa} Pa ≥ \
+         the Mohr–Coulomb threshold P_c = σn − τ/μ = {p_c_pa} Pa; lower the initial pressure or \
+         the shear stress"
+    )]
+    FailsAtInitialPressure { p0_pa: f64, p_c_pa: f64 },
+}
+
+/// `[fault]`: geometry and stress state of the gouge layer.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct FaultSection {
+    /// Layer length L along the fault, between the two injection boundaries (m). Paper: 72–384 d.
+    pub length_m: f64,
+    /// Layer thickness h between the walls (m). Not given in the paper; used by the DEM only.
+    pub thickness_m: f64,
+    /// Applied normal stress σn (Pa). Paper Table 1: 0.1 MPa.
+    pub normal_stress_pa: f64,
+    /// Applied shear stress τ (Pa). Paper Table 1: 0.20–0.25 σn.
+    pub shear_stress_pa: f64,
+    /// Macroscopic friction coefficient μ (–) of the Mohr–Coulomb threshold (`eq:MC`).
+    pub friction: f64,
+}
+
+/// `[fluid]`: pore fluid and hydraulic diffusivity α.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct FluidSection {
+    /// Hydraulic diffusivity α (m²/s), given directly. Paper Table 1: α = 0.5 d²/t0.
+    pub diffusivity_m2_s: Option<f64>,
+    /// Mean permeability κ (m²). Paper Table 1: 1e-11 m².
+    pub permeability_m2: Option<f64>,
+    /// Dynamic viscosity η (Pa·s). Paper Table 1: 1e-3 Pa·s.
+    pub viscosity_pa_s: Option<f64>,
+    /// Fluid compressibility β_f (1/Pa). Paper Table 1: 1e-7 1/Pa.
+    pub compressibility_1_pa: Option<f64>,
+    /// Porosity φ (–) in the storage β = β_f φ. Not in the paper's table.
+    pub porosity: Option<f64>,
+    /// Fluid density ρ_f (kg/m³). Paper Table 1: 1000 kg/m³. Used by the DEM–fluid surrogate.
+    #[serde(default = "default_fluid_density")]
+    pub density_kg_m3: f64,
+    /// Hydrostatic reference pressure (Pa, absolute): sensors report absolute pressure and the
+    /// models use excess pressure above this reference.
+    pub reference_pressure_pa: f64,
+    /// Which α to use when both `diffusivity_m2_s` and κ, η, β_f, φ are given: `"given"` or
+    /// `"derived"` (α = κ/(η β_f φ)). Required in that case, so no choice is silent.
+    pub diffusivity_source: Option<DiffusivitySource>,
+}
+
+fn default_fluid_density() -> f64 {
+    1000.0
+}
+
+/// Where α comes from when a scene gives both forms.
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum DiffusivitySource {
+    Given,
+    Derived,
+}
+
+/// `[packing.table]`: μ and Kβ as functions of the dilation Δh/h (for `eq:pfail_phi`),
+/// piecewise linear in the dilation, constant beyond the ends.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PackingTable {
+    /// Dilation Δh/h0 (–), strictly increasing.
+    pub dilation: Vec<f64>,
+    /// Macroscopic friction μ at each dilation (–).
+    pub friction: Vec<f64>,
+    /// Kβ at each dilation (–).
+    pub k_beta: Vec<f64>,
+}
+
+/// `[packing.dilation_law]`: Δh/h0 = coefficient × (ΔP^b/σn)^exponent (paper `fig:dilation` B).
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct DilationLaw {
+    /// Prefactor (–); fitted from simulations (not given in the paper).
+    pub coefficient: f64,
+    /// Exponent (–); the paper reports ≈ 3/2.
+    #[serde(default = "default_dilation_exponent")]
+    pub exponent: f64,
+}
+
+fn default_dilation_exponent() -> f64 {
+    1.5
+}
+
+/// `[packing]`: the effective rigidity of the grain packing.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PackingSection {
+    /// Kβ (–): effective packing modulus K (`eq:Kdot`) times storage β. Paper: 0.05–1.
+    pub k_beta: f64,
+    pub table: Option<PackingTable>,
+    pub dilation_law: Option<DilationLaw>,
+}
+
+/// The injection protocol's shape.
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum ProtocolKind {
+    /// Steps of `step_pa` every `hold_s`, the first at t = 0 (the paper's protocol).
+    Staircase,
+    /// A constant-rate ramp, the paper's analytic proxy.
+    Ramp,
+}
+
+/// How the dilative sink `ḣ/(βh)` acts under a staircase (see `model::staircase`).
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum StaircaseSink {
+    /// The sink runs at the mean rate ΔP/(t_h Kβ) throughout: the layer thickness grows
+    /// linearly in time (paper `fig:dilation` A) and no transient pressure drop occurs.
+    Uniform,
+    /// `K ḣ/h = Ṗ^b` taken literally: each step dilates the layer at once, dropping the
+    /// interior pressure by ΔP/(Kβ) in an instant.
+    Impulsive,
+}
+
+/// `[injection]`: the boundary pressure protocol, as excess pressures.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct InjectionSection {
+    /// Equilibrated boundary (and layer) pressure before injection, P^b_0 (Pa). Paper: 0.2 σn.
+    pub initial_pressure_pa: f64,
+    /// Pressure step ΔP (Pa). Paper: 0.01 σn.
+    pub step_pa: f64,
+    /// Mean rate ΔP/t_h (Pa/s). Paper: 20–200 kPa/min. Give this or `hold_s`.
+    pub rate_pa_s: Option<f64>,
+    /// Hold time t_h of each step (s). Give this or `rate_pa_s`.
+    pub hold_s: Option<f64>,
+    #[serde(default = "default_protocol")]
+    pub protocol: ProtocolKind,
+    #[serde(default = "default_sink")]
+    pub staircase_sink: StaircaseSink,
+}
+
+fn default_protocol() -> ProtocolKind {
+    ProtocolKind::Staircase
+}
+fn default_sink() -> StaircaseSink {
+    StaircaseSink::Uniform
+}
+
+/// `[grains]`: the DEM solid phase (paper §2.1, Table 1, Appendix B).
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct GrainsSection {
+    /// Mean grain diameter d (m). Paper Table 1: 0.01 m.
+    pub diameter_m: f64,
+    /// Half-width of the diameter distribution as a fraction of d (–). Paper: ±20 %.
+    pub size_spread: f64,
+    /// Grain density ρ_s (kg/m³). Paper Table 1: 2640.
+    pub density_kg_m3: f64,
+    /// Grain Young's modulus E (Pa). Paper Table 1: 1e8 Pa.
+    pub youngs_modulus_pa: f64,
+    /// Grain friction coefficient μ_g (–). Paper Table 1: 0.5.
+    pub friction: f64,
+    /// Normal stiffness k_n (Pa·m = N/m per metre of disk thickness). Paper §2.1: 1e8.
+    pub normal_stiffness_pa_m: f64,
+    /// k_t / k_n (–). Paper §2.1: 0.5.
+    pub tangential_stiffness_ratio: f64,
+    /// Normal damping θ_n (1/s). Paper §2.1: 1.35e5.
+    pub normal_damping_1_s: f64,
+}
+
+/// The scene file as written.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SceneFile {
+    /// A short name, shown in reports.
+    pub name: String,
+    pub fault: FaultSection,
+    pub fluid: FluidSection,
+    pub packing: PackingSection,
+    pub injection: InjectionSection,
+    pub grains: Option<GrainsSection>,
+}
+
+/// A validated scene, with derived quantities resolved.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scene {
+    pub file: SceneFile,
+    /// α (m²/s) after resolving `fluid.diffusivity_source`.
+    pub diffusivity_m2_s: f64,
+    /// Where α came from, for reports.
+    pub diffusivity_origin: String,
+    /// Mean rate ΔP/t_h (Pa/s).
+    pub rate_pa_s: f64,
+    /// Hold per step t_h (s).
+    pub hold_s: f64,
+}
+
+/// One `--set KEY=VALUE` override, applied to the TOML tree before it is read.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Override {
+    pub key: String,
+    pub value: toml::Value,
+}
+
+impl std::str::FromStr for Override {
+    type Err = SceneError;
+    fn from_str(s: &str) -> Result<Self, SceneError> {
+        let (key, raw) = s
+            .split_once('=')
+            .ok_or_else(|| SceneError::BadOverride(s.to_string()))?;
+        let key = key.trim();
+        if key.is_empty() || key.split('.').any(str::is_empty) {
+            return Err(SceneError::BadOverride(s.to_string()));
+        }
+        // A TOML literal if it is one (numbers, nan, inf, booleans, arrays), else a string.
+        let value = toml::from_str::<toml::Table>(&format!("v = {}", raw.trim()))
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(raw.trim().to_string()));
+        Ok(Override {
+            key: key.to_string(),
+            value,
+        })
+    }
+}
+
+fn apply_override(root: &mut toml::Table, ov: &Override) -> Result<(), SceneError> {
+    let parts: Vec<&str> = ov.key.split('.').collect();
+    let (last, sections) = parts.split_last().expect("key has at least one part");
+    let mut table = root;
+    for seg in sections {
+        let entry = table
+            .entry(seg.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        table = entry
+            .as_table_mut()
+            .ok_or_else(|| SceneError::OverrideThroughValue {
+                key: ov.key.clone(),
+                segment: seg.to_string(),
+            })?;
+    }
+    // An integer typed where a float is stored (`--set fault.length_m=4`) stays a number.
+    let value = match (&ov.value, table.get(*last)) {
+        (toml::Value::Integer(i), Some(toml::Value::Float(_)) | None) => {
+            toml::Value::Float(*i as f64)
+        }
+        (v, _) => v.clone(),
+    };
+    table.insert(last.to_string(), value);
+    Ok(())
+}
+
+/// Integers in float fields are accepted (`length_m = 4`): TOML keeps them apart, serde for f64
+/// takes both, so nothing to do here beyond reading.
+fn parse_table(text: &str, origin: &str) -> Result<toml::Table, SceneError> {
+    text.parse::<toml::Table>().map_err(|e| SceneError::Parse {
+        origin: origin.to_string(),
+        message: e.to_string(),
+    })
+}
+
+fn check(
+    field: &'static str,
+    value: f64,
+    ok: impl Fn(f64) -> bool,
+    allowed: &str,
+) -> Result<(), SceneError> {
+    if value.is_finite() && ok(value) {
+        Ok(())
+    } else {
+        Err(SceneError::OutOfRange {
+            field,
+            value,
+            allowed: if value.is_finite() {
+                format!("allowed: {allowed}")
+            } else {
+                format!("must be a finite number; allowed: {allowed}")
+            },
+        })
+    }
+}
+
+fn positive(field: &'static str, value: f64, what: &str) -> Result<(), SceneError> {
+    check(field, value, |v| v > 0.0, &format!("> 0 ({what})"))
+}
+
+impl Scene {
+    /// The paper's L = 384 d scene, compiled in.
+    pub fn builtin_default() -> Scene {
+        Scene::from_toml_str(DEFAULT_SCENE_TOML, "built-in default (paper_L384)", &[])
+            .expect("the built-in scene is valid (checked by tests)")
+    }
+
+    /// Reads a scene file, applies overrides, validates.
+    pub fn from_path(path: &std::path::Path, overrides: &[Override]) -> Result<Scene, SceneError> {
+        let text = std::fs::read_to_string(path).map_err(|source| SceneError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Scene::from_toml_str(&text, &path.display().to_string(), overrides)
+    }
+
+    /// Reads a scene from TOML text; `origin` names it in errors.
+    pub fn from_toml_str(
+        text: &str,
+        origin: &str,
+        overrides: &[Override],
+    ) -> Result<Scene, SceneError> {
+        let mut table = parse_table(text, origin)?;
+        for ov in overrides {
+            apply_override(&mut table, ov)?;
+        }
+        let file: SceneFile =
+            toml::Value::Table(table)
+                .try_into()
+                .map_err(|e: toml::de::Error| SceneError::Parse {
+                    origin: origin.to_string(),
+                    message: e.to_string(),
+                })?;
+        Scene::validate(file)
+    }
+
+    /// Checks ranges and consistency and resolves α, the rate and the hold.
+    pub fn validate(file: SceneFile) -> Result<Scene, SceneError> {
+        let f = &file.fault;
+        positive("fault.length_m", f.length_m, "the layer length between injection boundaries")?;
+        positive("fault.thickness_m", f.thickness_m, "the layer thickness")?;
+        positive("fault.normal_stress_pa", f.normal_stress_pa, "compressive normal stress")?;
+        check(
+            "fault.shear_stress_pa",
+            f.shear_stress_pa,
+            |v| v >= 0.0,
+            "≥ 0 (a pre-stress; paper: 0.20–0.25 σn)",
+        )?;
+        check(
+            "fault.friction",
+            f.friction,
+            |v| v > 0.0 && v <= 10.0,
+            "0 < μ ≤ 10 (macroscopic friction; paper: 0.21–0.28)",
+        )?;
+
+        let fl = &file.fluid;
+        check(
+            "fluid.reference_pressure_pa",
+            fl.reference_pressure_pa,
+            |v| v >= 0.0,
+            "≥ 0 Pa absolute (hydrostatic pressure; 101325 at a lab bench)",
+        )?;
+        positive("fluid.density_kg_m3", fl.density_kg_m3, "fluid density")?;
+        let derived = match (
+            fl.permeability_m2,
+            fl.viscosity_pa_s,
+            fl.compressibility_1_pa,
+            fl.porosity,
+        ) {
+            (Some(k), Some(eta), Some(bf), Some(phi)) => {
+                positive("fluid.permeability_m2", k, "permeability")?;
+                positive("fluid.viscosity_pa_s", eta, "dynamic viscosity")?;
+                positive("fluid.compressibility_1_pa", bf, "fluid compressibility")?;
+                check("fluid.porosity", phi, |v| v > 0.0 && v < 1.0, "0 < φ < 1")?;
+                Some(k / (eta * bf * phi))
+            }
+            (None, None, None, None) => None,
+            _ => None,
+        };
+        let (alpha, origin) = match (fl.diffusivity_m2_s, derived, fl.diffusivity_source) {
+            (Some(a), None, None | Some(DiffusivitySource::Given)) => {
+                (a, "fluid.diffusivity_m2_s".to_string())
+            }
+            (None, Some(d), None | Some(DiffusivitySource::Derived)) => {
+                (d, "κ/(η β_f φ) from fluid.permeability_m2, viscosity_pa_s, compressibility_1_pa, porosity".to_string())
+            }
+            (Some(a), Some(d), Some(DiffusivitySource::Given)) => (
+                a,
+                format!("fluid.diffusivity_m2_s (κ/(η β_f φ) would give {d:.4} m²/s)"),
+            ),
+            (Some(a), Some(d), Some(DiffusivitySource::Derived)) => (
+                d,
+                format!("κ/(η β_f φ) (fluid.diffusivity_m2_s would give {a:.4} m²/s)"),
+            ),
+            (Some(a), Some(d), None) => {
+                return Err(SceneError::Inconsistent(format!(
+                    "fluid gives both diffusivity_m2_s = {a} m²/s and κ, η, β_f, φ (α = κ/(η β_f φ) \
+                     = {d} m²/s): set fluid.diffusivity_source = \"given\" or \"derived\""
+                )));
+            }
+            (None, None, _) => {
+                let partial = if fl.permeability_m2.is_some()
+                    || fl.viscosity_pa_s.is_some()
+                    || fl.compressibility_1_pa.is_some()
+                    || fl.porosity.is_some()
+                {
+                    " (α = κ/(η β_f φ) needs all four of permeability_m2, viscosity_pa_s, \
+                     compressibility_1_pa, porosity)"
+                } else {
+                    ""
+                };
+                return Err(SceneError::Inconsistent(format!(
+                    "fluid: no hydraulic diffusivity: give fluid.diffusivity_m2_s, or \
+                     permeability_m2, viscosity_pa_s, compressibility_1_pa and porosity{partial}"
+                )));
+            }
+            (None, Some(_), Some(DiffusivitySource::Given)) => {
+                return Err(SceneError::Inconsistent(
+                    "fluid.diffusivity_source = \"given\" but fluid.diffusivity_m2_s is missing"
+                        .to_string(),
+                ));
+            }
+            (Some(_), None, Some(DiffusivitySource::Derived)) => {
+                return Err(SceneError::Inconsistent(
+                    "fluid.diffusivity_source = \"derived\" needs permeability_m2, viscosity_pa_s, \
+                     compressibility_1_pa and porosity"
+                        .to_string(),
+                ));
+            }
+        };
+        check(
+            if origin.starts_with("fluid.diffusivity_m2_s") {
+                "fluid.diffusivity_m2_s"
+            } else {
+                "fluid.permeability_m2"
+            },
+            alpha,
+            |v| v > 0.0,
+            "α > 0 m²/s",
+        )?;
+
+        let p = &file.packing;
+        check(
+            "packing.k_beta",
+            p.k_beta,
+            |v| v > 0.0,
+            "> 0 (Kβ → 0 means an infinitely soft packing: no finite failure pressure)",
+        )?;
+        if let Some(t) = &p.table {
+            validate_table(t)?;
+        }
+        if let Some(law) = &p.dilation_law {
+            positive("packing.dilation_law.coefficient", law.coefficient, "dilation prefactor")?;
+            positive("packing.dilation_law.exponent", law.exponent, "dilation exponent, ≈ 1.5")?;
+        }
+
+        let inj = &file.injection;
+        check(
+            "injection.initial_pressure_pa",
+            inj.initial_pressure_pa,
+            |v| v >= 0.0,
+            "≥ 0 Pa (excess over hydrostatic; paper: 0.2 σn)",
+        )?;
+        positive("injection.step_pa", inj.step_pa, "the pressure step ΔP; paper: 0.01 σn")?;
+        let (rate, hold) = match (inj.rate_pa_s, inj.hold_s) {
+            (Some(r), None) => {
+                positive("injection.rate_pa_s", r, "mean rate ΔP/t_h; paper: 333–3333 Pa/s")?;
+                (r, inj.step_pa / r)
+            }
+            (None, Some(h)) => {
+                positive("injection.hold_s", h, "hold per step")?;
+                (inj.step_pa / h, h)
+            }
+            (Some(_), Some(_)) => {
+                return Err(SceneError::Inconsistent(
+                    "injection gives both rate_pa_s and hold_s; give one (rate = step_pa / hold_s)"
+                        .to_string(),
+                ));
+            }
+            (None, None) => {
+                return Err(SceneError::Inconsistent(
+                    "injection needs rate_pa_s or hold_s (or pass --rate)".to_string(),
+                ));
+            }
+        };
+        if !(rate.is_finite() && hold.is_finite() && rate > 0.0 && hold > 0.0) {
+            return Err(SceneError::Inconsistent(format!(
+                "injection: rate {rate} Pa/s with step {} Pa gives hold {hold} s: out of range",
+                inj.step_pa
+            )));
+        }
+
+        if let Some(g) = &file.grains {
+            positive("grains.diameter_m", g.diameter_m, "mean grain diameter")?;
+            check("grains.size_spread", g.size_spread, |v| (0.0..1.0).contains(&v), "0 ≤ spread < 1")?;
+            positive("grains.density_kg_m3", g.density_kg_m3, "grain density")?;
+            positive("grains.youngs_modulus_pa", g.youngs_modulus_pa, "Young's modulus")?;
+            check("grains.friction", g.friction, |v| v >= 0.0, "≥ 0")?;
+            positive("grains.normal_stiffness_pa_m", g.normal_stiffness_pa_m, "k_n")?;
+            check("grains.tangential_stiffness_ratio", g.tangential_stiffness_ratio, |v| v >= 0.0, "≥ 0")?;
+            check("grains.normal_damping_1_s", g.normal_damping_1_s, |v| v >= 0.0, "≥ 0")?;
+        }
+
+        // Mohr–Coulomb: the fault must stand at the applied stresses and at the initial pressure.
+        let strength = f.friction * f.normal_stress_pa;
+        if f.shear_stress_pa >= strength {
+            return Err(SceneError::AlreadyFailed {
+                shear_stress_pa: f.shear_stress_pa,
+                strength_pa: strength,
+            });
+        }
+        let p_c = f.normal_stress_pa - f.shear_stress_pa / f.friction;
+        if inj.initial_pressure_pa >= p_c {
+            return Err(SceneError::FailsAtInitialPressure {
+                p0_pa: inj.initial_pressure_pa,
+                p_c_pa: p_c,
+            });
+        }
+
+        Ok(Scene {
+            file,
+            diffusivity_m2_s: alpha,
+            diffusivity_origin: origin,
+            rate_pa_s: rate,
+            hold_s: hold,
+        })
+    }
+
+    /// The same scene at another mean rate (the step is kept, the hold changes).
+    pub fn with_rate(&self, rate_pa_s: f64) -> Result<Scene, SceneError> {
+        let mut file = self.file.clone();
+        file.injection.rate_pa_s = Some(rate_pa_s);
+        file.injection.hold_s = None;
+        Scene::validate(file)
+    }
+
+    /// The same scene with another Kβ.
+    pub fn with_k_beta(&self, k_beta: f64) -> Result<Scene, SceneError> {
+        let mut file = self.file.clone();
+        file.packing.k_beta = k_beta;
+        Scene::validate(file)
+    }
+
+    /// Mohr–Coulomb threshold on the excess pore pressure, P_c = σn − τ/μ (Pa, `eq:MC`).
+    pub fn threshold_pa(&self) -> f64 {
+        let f = &self.file.fault;
+        f.normal_stress_pa - f.shear_stress_pa / f.friction
+    }
+
+    /// Excess pressure (Pa) from an absolute sensor reading (Pa).
+    pub fn excess_from_absolute_pa(&self, absolute_pa: f64) -> f64 {
+        absolute_pa - self.file.fluid.reference_pressure_pa
+    }
+
+    pub fn length_m(&self) -> f64 {
+        self.file.fault.length_m
+    }
+    pub fn normal_stress_pa(&self) -> f64 {
+        self.file.fault.normal_stress_pa
+    }
+    pub fn initial_pressure_pa(&self) -> f64 {
+        self.file.injection.initial_pressure_pa
+    }
+    pub fn k_beta(&self) -> f64 {
+        self.file.packing.k_beta
+    }
+    pub fn step_pa(&self) -> f64 {
+        self.file.injection.step_pa
+    }
+}
+
+fn validate_table(t: &PackingTable) -> Result<(), SceneError> {
+    let n = t.dilation.len();
+    if n < 2 || t.friction.len() != n || t.k_beta.len() != n {
+        return Err(SceneError::Inconsistent(format!(
+            "packing.table: dilation, friction and k_beta must have the same length ≥ 2 \
+             (got {}, {}, {})",
+            n,
+            t.friction.len(),
+            t.k_beta.len()
+        )));
+    }
+    for (i, w) in t.dilation.windows(2).enumerate() {
+        if !(w[0].is_finite() && w[1].is_finite() && w[1] > w[0] && w[0] >= 0.0) {
+            return Err(SceneError::Inconsistent(format!(
+                "packing.table.dilation must be finite, ≥ 0 and strictly increasing (entries {i} \
+                 and {}: {} then {})",
+                i + 1,
+                w[0],
+                w[1]
+            )));
+        }
+    }
+    for &m in &t.friction {
+        check("packing.table.friction", m, |v| v > 0.0 && v <= 10.0, "0 < μ ≤ 10")?;
+    }
+    for &k in &t.k_beta {
+        check("packing.table.k_beta", k, |v| v > 0.0, "> 0")?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtin_default_is_valid() {
+        let s = Scene::builtin_default();
+        assert_eq!(s.length_m(), 3.84);
+        assert!(s.threshold_pa() > s.initial_pressure_pa());
+    }
+
+    #[test]
+    fn overrides_parse_values() {
+        let o: Override = "fault.friction=0.3".parse().unwrap();
+        assert_eq!(o.value, toml::Value::Float(0.3));
+        let o: Override = "injection.protocol=ramp".parse().unwrap();
+        assert_eq!(o.value, toml::Value::String("ramp".into()));
+        let o: Override = "fault.friction=nan".parse().unwrap();
+        assert!(matches!(o.value, toml::Value::Float(v) if v.is_nan()));
+        assert!("fault.friction".parse::<Override>().is_err());
+        assert!("=3".parse::<Override>().is_err());
+        assert!("a..b=3".parse::<Override>().is_err());
+    }
+}
