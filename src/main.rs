@@ -1,3 +1,488 @@
-fn main() {
-    println!("Hello, world!");
+//! The `faultmargin` command line: a thin clap front over the library. Each subcommand is one
+//! operator task; errors become one message on stderr and an exit code (2 = bad input,
+//! 1 = a model could not answer or an output could not be written).
+
+use clap::{Args, Parser, Subcommand};
+use faultmargin::model::profile::Profile;
+use faultmargin::model::series::{SeriesRamp, ramp_pressure};
+use faultmargin::model::{FailurePrediction, ModelError, Problem, RungKind, rung};
+use faultmargin::plot::{Chart, Curve, HLine, write_svg};
+use faultmargin::scene::{Override, ProtocolKind, Scene, SceneError};
+use faultmargin::units::{parse_pressure, parse_rate_list_pa_s, parse_rate_pa_s};
+use faultmargin::{Error, model};
+use rayon::prelude::*;
+use serde::Serialize;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+const PHYSICS: &str = "\
+Physics (Sarma, Parez, Toussaint & Aharonov): fluid enters a gouge layer of length L at both ends
+at the boundary pressure P^b(t). The depth-averaged excess pore pressure obeys
+    ∂P/∂t = α ∂²P/∂x² − Ṗ^b/(Kβ)            (diffusion with a dilative sink)
+so the centre x = L/2 lags the boundary. The fault fails as a whole when the centre reaches the
+Mohr–Coulomb threshold P_c = σn − τ/μ. For a ramp at rate Ṗ^b, to first order
+    P^b_fail = P_c + L² Ṗ^b (1 + 1/(Kβ)) / (8α)       (eq:pfail)
+faster injection fails at a higher boundary pressure, but sooner. The margin P_c − min_x P (Pa)
+says how far the fault is from failure now; positive is stable.
+Pressures are excess over the scene's hydrostatic reference, in Pa. With no --scene the built-in
+L = 384 d paper scene is used.";
+
+#[derive(Parser)]
+#[command(name = "faultmargin", version, about = "Forecasts the failure margin of a fluid-injected fault", long_about = PHYSICS)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Args, Clone)]
+struct SceneArgs {
+    /// Scene file (TOML, see configs/). Default: the built-in L = 384 d paper scene.
+    #[arg(long, value_name = "FILE")]
+    scene: Option<PathBuf>,
+    /// Override a scene key, repeatable: --set fault.friction=0.3 --set packing.k_beta=0.2
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Mean injection rate ΔP/t_h: Pa/s, or with units: 40kPa/min, 0.5kPa/s. Overrides the scene.
+    #[arg(long, value_name = "RATE")]
+    rate: Option<String>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Failure boundary pressure P^b_fail and failure time t_s, with each rung's error bound.
+    ///
+    /// Without --model every rung of the ladder answers and the rung that is exact for the
+    /// scene's protocol (staircase or ramp) gives the headline figure.
+    Pfail {
+        #[command(flatten)]
+        scene: SceneArgs,
+        /// One rung: closed-form (eq:pfail), porosity (eq:pfail_phi), full (eq:pfail_full),
+        /// series (eq:P_series, exact ramp), staircase (exact stepwise protocol).
+        #[arg(long, value_enum)]
+        model: Option<RungKind>,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+        /// Sweep these rates, e.g. 20,40,100,200kPa/min (the paper's fig:theory).
+        #[arg(long, value_name = "RATES")]
+        sweep_rates: Option<String>,
+        /// With --sweep-rates: write the fig:theory chart (eq:pfail for Kβ 0.05–1) as SVG.
+        #[arg(long, value_name = "FILE", requires = "sweep_rates")]
+        svg: Option<PathBuf>,
+    },
+    /// Pressure profile P(x) along the fault when the ramp reaches a boundary pressure.
+    ///
+    /// Uses the exact ramp series (eq:P_series) at t = (P^b − P0)/Ṗ and reports the margin
+    /// P_c − P(L/2) and the fraction of the layer above P_c.
+    Profile {
+        #[command(flatten)]
+        scene: SceneArgs,
+        /// Boundary pressure P^b (excess): Pa, 31kPa, or 0.31sn (fraction of σn).
+        #[arg(long, value_name = "P")]
+        boundary_pressure: String,
+        /// Number of points on 0 ≤ x ≤ L.
+        #[arg(long, default_value_t = 11)]
+        points: usize,
+        #[arg(long, conflicts_with = "svg")]
+        json: bool,
+        /// Write the fig:cartoon chart (profiles at --svg-rates, threshold, crossings) as SVG.
+        #[arg(long, value_name = "FILE")]
+        svg: Option<PathBuf>,
+        /// Rates drawn in the SVG.
+        #[arg(long, default_value = "20,40,100,200kPa/min")]
+        svg_rates: String,
+    },
+    /// Print the resolved scene: every value in SI units, α and where it came from, P_c.
+    Scene {
+        #[command(flatten)]
+        scene: SceneArgs,
+    },
+}
+
+fn load_scene(args: &SceneArgs) -> Result<Scene, Error> {
+    let overrides = args
+        .set
+        .iter()
+        .map(|s| s.parse::<Override>())
+        .collect::<Result<Vec<_>, SceneError>>()?;
+    let scene = match &args.scene {
+        Some(path) => Scene::from_path(path, &overrides)?,
+        None if overrides.is_empty() => Scene::builtin_default(),
+        None => Scene::from_toml_str(
+            faultmargin::scene::DEFAULT_SCENE_TOML,
+            "built-in default (paper_L384)",
+            &overrides,
+        )?,
+    };
+    match &args.rate {
+        Some(r) => Ok(scene.with_rate(parse_rate_pa_s(r)?)?),
+        None => Ok(scene),
+    }
+}
+
+fn kpa_min(rate_pa_s: f64) -> f64 {
+    rate_pa_s * 60.0 / 1e3
+}
+
+/// The rung that is exact for the scene's protocol.
+fn protocol_rung(scene: &Scene) -> RungKind {
+    match scene.file.injection.protocol {
+        ProtocolKind::Staircase => RungKind::Staircase,
+        ProtocolKind::Ramp => RungKind::Series,
+    }
+}
+
+#[derive(Serialize)]
+struct RungReport {
+    model: RungKind,
+    #[serde(flatten)]
+    prediction: Option<FailurePrediction>,
+    compute_time_s: f64,
+    error: Option<String>,
+}
+
+fn run_rung(kind: RungKind, problem: &Problem) -> (Result<FailurePrediction, ModelError>, f64) {
+    let start = std::time::Instant::now();
+    let r = rung(kind).predict(problem);
+    (r, start.elapsed().as_secs_f64())
+}
+
+#[derive(Serialize)]
+struct PfailJson<'a> {
+    scene: &'a str,
+    rate_pa_s: f64,
+    hold_s: f64,
+    threshold_pa: f64,
+    p_fail_pa: f64,
+    t_fail_s: f64,
+    model: RungKind,
+    error_bound_pa: f64,
+    t_error_bound_s: f64,
+    compute_time_s: f64,
+    rungs: Vec<RungReport>,
+}
+
+fn pfail(scene: &Scene, only: Option<RungKind>, json: bool) -> Result<(), Error> {
+    let problem = Problem::from_scene(scene);
+    let kinds: Vec<RungKind> = match only {
+        Some(k) => vec![k],
+        None => vec![
+            RungKind::ClosedForm,
+            RungKind::Porosity,
+            RungKind::Full,
+            RungKind::Series,
+            RungKind::Staircase,
+        ],
+    };
+    let headline = only.unwrap_or_else(|| protocol_rung(scene));
+    let reports: Vec<RungReport> = kinds
+        .par_iter()
+        .map(|&k| {
+            let (r, dt) = run_rung(k, &problem);
+            match r {
+                Ok(p) => RungReport { model: k, prediction: Some(p), compute_time_s: dt, error: None },
+                Err(e) => RungReport { model: k, prediction: None, compute_time_s: dt, error: Some(e.to_string()) },
+            }
+        })
+        .collect();
+    let head = reports.iter().find(|r| r.model == headline).expect("headline rung is in the list");
+    let (best, dt) = match (&head.prediction, &head.error) {
+        (Some(p), _) => (p.clone(), head.compute_time_s),
+        (None, _) => {
+            // Re-run to return the typed error.
+            return Err(run_rung(headline, &problem).0.unwrap_err().into());
+        }
+    };
+    let sn = scene.normal_stress_pa();
+    if json {
+        let out = PfailJson {
+            scene: &scene.file.name,
+            rate_pa_s: scene.rate_pa_s,
+            hold_s: scene.hold_s,
+            threshold_pa: scene.threshold_pa(),
+            p_fail_pa: best.p_fail_pa,
+            t_fail_s: best.t_fail_s,
+            model: best.model,
+            error_bound_pa: best.error_bound_pa,
+            t_error_bound_s: best.t_error_bound_s,
+            compute_time_s: dt,
+            rungs: reports,
+        };
+        println!("{}", serde_json::to_string_pretty(&out).expect("plain data serialises"));
+        return Ok(());
+    }
+    println!(
+        "scene {}: L = {} m, α = {} m²/s, Kβ = {}, P_c = σn − τ/μ = {:.1} Pa ({:.4} σn), P0 = {:.1} Pa",
+        scene.file.name,
+        scene.length_m(),
+        scene.diffusivity_m2_s,
+        scene.k_beta(),
+        scene.threshold_pa(),
+        scene.threshold_pa() / sn,
+        scene.initial_pressure_pa()
+    );
+    println!(
+        "rate {:.1} kPa/min ({:.3} Pa/s): steps of {:.1} Pa every {:.4} s",
+        kpa_min(scene.rate_pa_s),
+        scene.rate_pa_s,
+        scene.step_pa(),
+        scene.hold_s
+    );
+    println!(
+        "P^b_fail = {:.3} Pa ({:.5} σn) ± {:.2e} Pa   t_fail = {:.4} s ± {:.2e} s   rung: {}",
+        best.p_fail_pa,
+        best.p_fail_pa / sn,
+        best.error_bound_pa,
+        best.t_fail_s,
+        best.t_error_bound_s,
+        best.model.name()
+    );
+    if only.is_none() {
+        println!("\n{:<12} {:>14} {:>10} {:>12} {:>12} {:>10}", "rung", "P^b_fail (Pa)", "/σn", "bound (Pa)", "t_fail (s)", "time (ms)");
+        for r in &reports {
+            match &r.prediction {
+                Some(p) => println!(
+                    "{:<12} {:>14.3} {:>10.5} {:>12.2e} {:>12.4} {:>10.3}",
+                    r.model.name(),
+                    p.p_fail_pa,
+                    p.p_fail_pa / sn,
+                    p.error_bound_pa,
+                    p.t_fail_s,
+                    r.compute_time_s * 1e3
+                ),
+                None => println!("{:<12} n/a: {}", r.model.name(), r.error.as_deref().unwrap_or("")),
+            }
+        }
+        println!("\nbounds are against the exact solution of each rung's own equation; the staircase\n\
+                  and ramp rungs answer different protocols (the ramp is the paper's proxy).");
+    }
+    Ok(())
+}
+
+#[derive(Serialize)]
+struct SweepRow {
+    rate_pa_s: f64,
+    rate_kpa_min: f64,
+    p_fail_pa: f64,
+    t_fail_s: f64,
+    model: RungKind,
+    error_bound_pa: f64,
+    closed_form_p_fail_pa: f64,
+}
+
+fn sweep(scene: &Scene, list: &str, only: Option<RungKind>, json: bool, svg: Option<&PathBuf>) -> Result<(), Error> {
+    let rates = parse_rate_list_pa_s(list)?;
+    let kind = only.unwrap_or_else(|| protocol_rung(scene));
+    let rows: Vec<SweepRow> = rates
+        .par_iter()
+        .map(|&r| -> Result<SweepRow, Error> {
+            let s = scene.with_rate(r)?;
+            let problem = Problem::from_scene(&s);
+            let p = rung(kind).predict(&problem)?;
+            let cf = rung(RungKind::ClosedForm).predict(&problem)?;
+            Ok(SweepRow {
+                rate_pa_s: r,
+                rate_kpa_min: kpa_min(r),
+                p_fail_pa: p.p_fail_pa,
+                t_fail_s: p.t_fail_s,
+                model: p.model,
+                error_bound_pa: p.error_bound_pa,
+                closed_form_p_fail_pa: cf.p_fail_pa,
+            })
+        })
+        .collect::<Result<_, _>>()?;
+    let sn = scene.normal_stress_pa();
+    if json {
+        println!("{}", serde_json::to_string_pretty(&rows).expect("plain data serialises"));
+    } else {
+        println!(
+            "scene {}: P_c = {:.1} Pa ({:.4} σn), Kβ = {}, rung {}",
+            scene.file.name,
+            scene.threshold_pa(),
+            scene.threshold_pa() / sn,
+            scene.k_beta(),
+            kind.name()
+        );
+        println!("{:>14} {:>14} {:>10} {:>12} {:>12} {:>16}", "rate (kPa/min)", "P^b_fail (Pa)", "/σn", "bound (Pa)", "t_fail (s)", "eq:pfail (Pa)");
+        for r in &rows {
+            println!(
+                "{:>14.1} {:>14.3} {:>10.5} {:>12.2e} {:>12.3} {:>16.3}",
+                r.rate_kpa_min,
+                r.p_fail_pa,
+                r.p_fail_pa / sn,
+                r.error_bound_pa,
+                r.t_fail_s,
+                r.closed_form_p_fail_pa
+            );
+        }
+    }
+    if let Some(path) = svg {
+        let lo = rates.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = rates.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let grid: Vec<f64> = (0..=60).map(|i| lo + (hi - lo) * i as f64 / 60.0).collect();
+        let mut curves = Vec::new();
+        for kb in [0.05, 0.1, 0.2, 0.5, 1.0] {
+            let s = scene.with_k_beta(kb)?;
+            let points = grid
+                .iter()
+                .map(|&r| -> Result<(f64, f64), Error> {
+                    let p = Problem::from_scene(&s.with_rate(r)?);
+                    Ok((kpa_min(r), rung(RungKind::ClosedForm).predict(&p)?.p_fail_pa / sn))
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            curves.push(Curve { label: format!("eq:pfail, Kβ = {kb}"), points, markers: vec![], markers_only: false });
+        }
+        curves.push(Curve {
+            label: format!("{} (exact, Kβ = {})", kind.name(), scene.k_beta()),
+            points: vec![],
+            markers: rows.iter().map(|r| (r.rate_kpa_min, r.p_fail_pa / sn)).collect(),
+            markers_only: true,
+        });
+        write_svg(
+            path,
+            &Chart {
+                title: format!("fig:theory — P^b_fail vs rate, {} (τ/σn = {:.2}, L = {} m)", scene.file.name, scene.file.fault.shear_stress_pa / sn, scene.length_m()),
+                x_label: "injection rate (kPa/min)".into(),
+                y_label: "P^b_fail / σn".into(),
+                curves,
+                hlines: vec![HLine { label: "P_c = σn − τ/μ (uniform pressure)".into(), y: scene.threshold_pa() / sn }],
+            },
+        )?;
+        eprintln!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+fn ramp_profile(scene: &Scene, boundary_pa: f64, points: usize) -> Result<Profile, Error> {
+    let problem = Problem::from_scene(scene);
+    let p0 = scene.initial_pressure_pa();
+    if !(boundary_pa >= p0) {
+        return Err(Error::Model(ModelError::NotApplicable {
+            rung: "series",
+            reason: format!(
+                "--boundary-pressure {boundary_pa} Pa is below the initial pressure P0 = {p0} Pa: \
+                 the ramp has not started"
+            ),
+        }));
+    }
+    let t = (boundary_pa - p0) / scene.rate_pa_s;
+    let settings = SeriesRamp::default();
+    Ok(model::profile::profile(&problem, t, boundary_pa, points, |x| {
+        ramp_pressure(&problem, &settings, x, t)
+    })?)
+}
+
+fn profile_cmd(scene: &Scene, boundary: &str, points: usize, json: bool, svg: Option<&PathBuf>, svg_rates: &str) -> Result<(), Error> {
+    let sn = scene.normal_stress_pa();
+    let boundary_pa = parse_pressure(boundary)?.to_pa(sn);
+    let prof = ramp_profile(scene, boundary_pa, points)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&prof).expect("plain data serialises"));
+    } else {
+        println!(
+            "scene {}, ramp {:.1} kPa/min, P^b = {:.1} Pa ({:.4} σn) at t = {:.4} s; P_c = {:.1} Pa ({:.4} σn)",
+            scene.file.name,
+            kpa_min(scene.rate_pa_s),
+            boundary_pa,
+            boundary_pa / sn,
+            prof.t_s,
+            scene.threshold_pa(),
+            scene.threshold_pa() / sn
+        );
+        println!("{:>10} {:>8} {:>14} {:>10}", "x (m)", "x/L", "P (Pa)", "P/σn");
+        for (x, p) in prof.x_m.iter().zip(&prof.pressure_pa) {
+            println!("{:>10.4} {:>8.3} {:>14.3} {:>10.5}", x, x / scene.length_m(), p, p / sn);
+        }
+        let verdict = if prof.margin_pa > 0.0 { "stable" } else { "FAILED: the whole layer is above P_c" };
+        println!(
+            "margin P_c − P(L/2) = {:.3} Pa ({:.5} σn) ± {:.1e} Pa: {}",
+            prof.margin_pa,
+            prof.margin_pa / sn,
+            prof.margin_error_bound_pa,
+            verdict
+        );
+        println!(
+            "fraction of the layer above P_c = {:.4} ± {:.1e}",
+            prof.fraction_above_threshold, prof.fraction_error_bound
+        );
+    }
+    if let Some(path) = svg {
+        let rates = parse_rate_list_pa_s(svg_rates)?;
+        let mut curves = Vec::new();
+        for r in rates {
+            let s = scene.with_rate(r)?;
+            let pr = ramp_profile(&s, boundary_pa, 201)?;
+            let half: Vec<(f64, f64)> = pr
+                .x_m
+                .iter()
+                .zip(&pr.pressure_pa)
+                .filter(|(x, _)| **x <= 0.5 * s.length_m() + 1e-12)
+                .map(|(x, p)| (x / s.length_m(), p / sn))
+                .collect();
+            let crossing = pr.fraction_above_threshold;
+            let markers = if crossing > 0.0 && crossing < 1.0 {
+                vec![(0.5 * crossing, s.threshold_pa() / sn)]
+            } else {
+                vec![]
+            };
+            curves.push(Curve { label: format!("{:.0} kPa/min", kpa_min(r)), points: half, markers, markers_only: false });
+        }
+        write_svg(
+            path,
+            &Chart {
+                title: format!("fig:cartoon — P(x) at P^b = {:.3} σn, {} (Kβ = {})", boundary_pa / sn, scene.file.name, scene.k_beta()),
+                x_label: "x / L".into(),
+                y_label: "P / σn".into(),
+                curves,
+                hlines: vec![HLine { label: "P_c = σn − τ/μ".into(), y: scene.threshold_pa() / sn }],
+            },
+        )?;
+        eprintln!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+fn scene_cmd(scene: &Scene) {
+    let f = &scene.file;
+    let sn = f.fault.normal_stress_pa;
+    println!("scene {}", f.name);
+    println!("  L = {} m, h = {} m", f.fault.length_m, f.fault.thickness_m);
+    println!("  σn = {} Pa, τ = {} Pa (τ/σn = {:.3}), μ = {}", sn, f.fault.shear_stress_pa, f.fault.shear_stress_pa / sn, f.fault.friction);
+    println!("  P_c = σn − τ/μ = {:.3} Pa ({:.4} σn)", scene.threshold_pa(), scene.threshold_pa() / sn);
+    println!("  α = {} m²/s from {}", scene.diffusivity_m2_s, scene.diffusivity_origin);
+    println!("  Kβ = {}", f.packing.k_beta);
+    println!("  P0 = {} Pa, ΔP = {} Pa, rate = {:.4} Pa/s ({:.2} kPa/min), t_h = {:.5} s, {:?} protocol, {:?} sink",
+        f.injection.initial_pressure_pa, f.injection.step_pa, scene.rate_pa_s, kpa_min(scene.rate_pa_s), scene.hold_s,
+        f.injection.protocol, f.injection.staircase_sink);
+    println!("  reference (hydrostatic) pressure = {} Pa absolute", f.fluid.reference_pressure_pa);
+}
+
+fn run(cli: Cli) -> Result<(), Error> {
+    match cli.command {
+        Command::Pfail { scene, model, json, sweep_rates, svg } => {
+            let scene = load_scene(&scene)?;
+            match sweep_rates {
+                Some(list) => sweep(&scene, &list, model, json, svg.as_ref()),
+                None => pfail(&scene, model, json),
+            }
+        }
+        Command::Profile { scene, boundary_pressure, points, json, svg, svg_rates } => {
+            let scene = load_scene(&scene)?;
+            profile_cmd(&scene, &boundary_pressure, points, json, svg.as_ref(), &svg_rates)
+        }
+        Command::Scene { scene } => {
+            scene_cmd(&load_scene(&scene)?);
+            Ok(())
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(e.exit_code() as u8)
+        }
+    }
 }

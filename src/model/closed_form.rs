@@ -5,8 +5,8 @@
 //! E(t) = A Σ_k (−1)^k e^{−λ(2k+1)²t}/(2k+1)³. E is an alternating series of decreasing terms,
 //! so 0 ≤ E(t) ≤ A e^{−λt}; E(0) = C and E decreases, so also E ≤ C. The exact failure satisfies
 //! P^b_fail = P_cf − E(t_s): the closed form is an upper bound, never below the exact value, and
-//! off by at most min(C, A e^{−λ t_lo}) with t_lo = (P_c − P0)/Ṗ ≤ t_s (the centre never leads
-//! the boundary). The bound is small exactly when the paper's condition α(π/L)² t_s ≫ 1 holds.
+//! off by at most min(C, A e^{−λ t_lo}) for any t_lo ≤ t_s; t_lo = (P_c − P0)/Ṗ is one (the centre
+//! never leads the boundary), tightened by iteration in [`transient_bound_pa`]. The bound is small exactly when the paper's condition α(π/L)² t_s ≫ 1 holds.
 
 use super::{FailureModel, FailurePrediction, ModelError, Problem, RungKind, finite};
 
@@ -19,13 +19,26 @@ pub fn closed_form_pfail_pa(p: &Problem, threshold_pa: f64, k_beta: f64) -> f64 
     threshold_pa + p.length_m * p.length_m * p.rate_pa_s * (1.0 + 1.0 / k_beta) / (8.0 * p.diffusivity_m2_s)
 }
 
-/// The bound on the dropped transient, min(C, A e^{−λ t_lo}) (Pa), for threshold P_c and Kβ.
+/// The bound on the dropped transient (Pa), for threshold P_c and Kβ: min(C, A e^{−λ t_lo}),
+/// with the lower bound t_lo on t_s tightened by iteration — if E(t_s) ≤ b then
+/// t_s ≥ (P_cf − P0 − b)/Ṗ, which gives a smaller b, and so on (a monotone sequence of valid
+/// bounds that converges to ≈ A e^{−λ t_s}).
 pub fn transient_bound_pa(p: &Problem, threshold_pa: f64, k_beta: f64) -> f64 {
     let source = p.rate_pa_s * (1.0 + 1.0 / k_beta);
     let c = source * p.length_m * p.length_m / (8.0 * p.diffusivity_m2_s);
     let a = c * 32.0 / std::f64::consts::PI.powi(3);
-    let t_lo = ((threshold_pa - p.initial_pressure_pa) / p.rate_pa_s).max(0.0);
-    c.min(a * (-p.lambda_1_s() * t_lo).exp())
+    let p_cf = threshold_pa + c;
+    let mut t_lo = ((threshold_pa - p.initial_pressure_pa) / p.rate_pa_s).max(0.0);
+    let mut bound = c.min(a * (-p.lambda_1_s() * t_lo).exp());
+    for _ in 0..200 {
+        let t_next = ((p_cf - p.initial_pressure_pa - bound) / p.rate_pa_s).max(t_lo);
+        let next = c.min(a * (-p.lambda_1_s() * t_next).exp());
+        if next >= bound {
+            break;
+        }
+        (t_lo, bound) = (t_next, next);
+    }
+    bound
 }
 
 impl FailureModel for ClosedForm {
