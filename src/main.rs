@@ -180,12 +180,25 @@ fn pfail(scene: &Scene, only: Option<RungKind>, json: bool) -> Result<(), Error>
         .map(|&k| {
             let (r, dt) = run_rung(k, &problem);
             match r {
-                Ok(p) => RungReport { model: k, prediction: Some(p), compute_time_s: dt, error: None },
-                Err(e) => RungReport { model: k, prediction: None, compute_time_s: dt, error: Some(e.to_string()) },
+                Ok(p) => RungReport {
+                    model: k,
+                    prediction: Some(p),
+                    compute_time_s: dt,
+                    error: None,
+                },
+                Err(e) => RungReport {
+                    model: k,
+                    prediction: None,
+                    compute_time_s: dt,
+                    error: Some(e.to_string()),
+                },
             }
         })
         .collect();
-    let head = reports.iter().find(|r| r.model == headline).expect("headline rung is in the list");
+    let head = reports
+        .iter()
+        .find(|r| r.model == headline)
+        .expect("headline rung is in the list");
     let (best, dt) = match (&head.prediction, &head.error) {
         (Some(p), _) => (p.clone(), head.compute_time_s),
         (None, _) => {
@@ -208,7 +221,10 @@ fn pfail(scene: &Scene, only: Option<RungKind>, json: bool) -> Result<(), Error>
             compute_time_s: dt,
             rungs: reports,
         };
-        println!("{}", serde_json::to_string_pretty(&out).expect("plain data serialises"));
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&out).expect("plain data serialises")
+        );
         return Ok(());
     }
     println!(
@@ -238,7 +254,10 @@ fn pfail(scene: &Scene, only: Option<RungKind>, json: bool) -> Result<(), Error>
         best.model.name()
     );
     if only.is_none() {
-        println!("\n{:<12} {:>14} {:>10} {:>12} {:>12} {:>10}", "rung", "P^b_fail (Pa)", "/σn", "bound (Pa)", "t_fail (s)", "time (ms)");
+        println!(
+            "\n{:<12} {:>14} {:>10} {:>12} {:>12} {:>10}",
+            "rung", "P^b_fail (Pa)", "/σn", "bound (Pa)", "t_fail (s)", "time (ms)"
+        );
         for r in &reports {
             match &r.prediction {
                 Some(p) => println!(
@@ -250,11 +269,17 @@ fn pfail(scene: &Scene, only: Option<RungKind>, json: bool) -> Result<(), Error>
                     p.t_fail_s,
                     r.compute_time_s * 1e3
                 ),
-                None => println!("{:<12} n/a: {}", r.model.name(), r.error.as_deref().unwrap_or("")),
+                None => println!(
+                    "{:<12} n/a: {}",
+                    r.model.name(),
+                    r.error.as_deref().unwrap_or("")
+                ),
             }
         }
-        println!("\nbounds are against the exact solution of each rung's own equation; the staircase\n\
-                  and ramp rungs answer different protocols (the ramp is the paper's proxy).");
+        println!(
+            "\nbounds are against the exact solution of each rung's own equation; the staircase\n\
+                  and ramp rungs answer different protocols (the ramp is the paper's proxy)."
+        );
     }
     Ok(())
 }
@@ -270,7 +295,13 @@ struct SweepRow {
     closed_form_p_fail_pa: f64,
 }
 
-fn sweep(scene: &Scene, list: &str, only: Option<RungKind>, json: bool, svg: Option<&PathBuf>) -> Result<(), Error> {
+fn sweep(
+    scene: &Scene,
+    list: &str,
+    only: Option<RungKind>,
+    json: bool,
+    svg: Option<&PathBuf>,
+) -> Result<(), Error> {
     let rates = parse_rate_list_pa_s(list)?;
     let kind = only.unwrap_or_else(|| protocol_rung(scene));
     let rows: Vec<SweepRow> = rates
@@ -293,7 +324,10 @@ fn sweep(scene: &Scene, list: &str, only: Option<RungKind>, json: bool, svg: Opt
         .collect::<Result<_, _>>()?;
     let sn = scene.normal_stress_pa();
     if json {
-        println!("{}", serde_json::to_string_pretty(&rows).expect("plain data serialises"));
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&rows).expect("plain data serialises")
+        );
     } else {
         println!(
             "scene {}: P_c = {:.1} Pa ({:.4} σn), Kβ = {}, rung {}",
@@ -303,7 +337,10 @@ fn sweep(scene: &Scene, list: &str, only: Option<RungKind>, json: bool, svg: Opt
             scene.k_beta(),
             kind.name()
         );
-        println!("{:>14} {:>14} {:>10} {:>12} {:>12} {:>16}", "rate (kPa/min)", "P^b_fail (Pa)", "/σn", "bound (Pa)", "t_fail (s)", "eq:pfail (Pa)");
+        println!(
+            "{:>14} {:>14} {:>10} {:>12} {:>12} {:>16}",
+            "rate (kPa/min)", "P^b_fail (Pa)", "/σn", "bound (Pa)", "t_fail (s)", "eq:pfail (Pa)"
+        );
         for r in &rows {
             println!(
                 "{:>14.1} {:>14.3} {:>10.5} {:>12.2e} {:>12.3} {:>16.3}",
@@ -327,25 +364,44 @@ fn sweep(scene: &Scene, list: &str, only: Option<RungKind>, json: bool, svg: Opt
                 .iter()
                 .map(|&r| -> Result<(f64, f64), Error> {
                     let p = Problem::from_scene(&s.with_rate(r)?);
-                    Ok((kpa_min(r), rung(RungKind::ClosedForm).predict(&p)?.p_fail_pa / sn))
+                    Ok((
+                        kpa_min(r),
+                        rung(RungKind::ClosedForm).predict(&p)?.p_fail_pa / sn,
+                    ))
                 })
                 .collect::<Result<Vec<_>, _>>()?;
-            curves.push(Curve { label: format!("eq:pfail, Kβ = {kb}"), points, markers: vec![], markers_only: false });
+            curves.push(Curve {
+                label: format!("eq:pfail, Kβ = {kb}"),
+                points,
+                markers: vec![],
+                markers_only: false,
+            });
         }
         curves.push(Curve {
             label: format!("{} (exact, Kβ = {})", kind.name(), scene.k_beta()),
             points: vec![],
-            markers: rows.iter().map(|r| (r.rate_kpa_min, r.p_fail_pa / sn)).collect(),
+            markers: rows
+                .iter()
+                .map(|r| (r.rate_kpa_min, r.p_fail_pa / sn))
+                .collect(),
             markers_only: true,
         });
         write_svg(
             path,
             &Chart {
-                title: format!("fig:theory — P^b_fail vs rate, {} (τ/σn = {:.2}, L = {} m)", scene.file.name, scene.file.fault.shear_stress_pa / sn, scene.length_m()),
+                title: format!(
+                    "fig:theory — P^b_fail vs rate, {} (τ/σn = {:.2}, L = {} m)",
+                    scene.file.name,
+                    scene.file.fault.shear_stress_pa / sn,
+                    scene.length_m()
+                ),
                 x_label: "injection rate (kPa/min)".into(),
                 y_label: "P^b_fail / σn".into(),
                 curves,
-                hlines: vec![HLine { label: "P_c = σn − τ/μ (uniform pressure)".into(), y: scene.threshold_pa() / sn }],
+                hlines: vec![HLine {
+                    label: "P_c = σn − τ/μ (uniform pressure)".into(),
+                    y: scene.threshold_pa() / sn,
+                }],
             },
         )?;
         eprintln!("wrote {}", path.display());
@@ -356,7 +412,7 @@ fn sweep(scene: &Scene, list: &str, only: Option<RungKind>, json: bool, svg: Opt
 fn ramp_profile(scene: &Scene, boundary_pa: f64, points: usize) -> Result<Profile, Error> {
     let problem = Problem::from_scene(scene);
     let p0 = scene.initial_pressure_pa();
-    if !(boundary_pa >= p0) {
+    if boundary_pa.is_nan() || boundary_pa < p0 {
         return Err(Error::Model(ModelError::NotApplicable {
             rung: "series",
             reason: format!(
@@ -367,17 +423,31 @@ fn ramp_profile(scene: &Scene, boundary_pa: f64, points: usize) -> Result<Profil
     }
     let t = (boundary_pa - p0) / scene.rate_pa_s;
     let settings = SeriesRamp::default();
-    Ok(model::profile::profile(&problem, t, boundary_pa, points, |x| {
-        ramp_pressure(&problem, &settings, x, t)
-    })?)
+    Ok(model::profile::profile(
+        &problem,
+        t,
+        boundary_pa,
+        points,
+        |x| ramp_pressure(&problem, &settings, x, t),
+    )?)
 }
 
-fn profile_cmd(scene: &Scene, boundary: &str, points: usize, json: bool, svg: Option<&PathBuf>, svg_rates: &str) -> Result<(), Error> {
+fn profile_cmd(
+    scene: &Scene,
+    boundary: &str,
+    points: usize,
+    json: bool,
+    svg: Option<&PathBuf>,
+    svg_rates: &str,
+) -> Result<(), Error> {
     let sn = scene.normal_stress_pa();
     let boundary_pa = parse_pressure(boundary)?.to_pa(sn);
     let prof = ramp_profile(scene, boundary_pa, points)?;
     if json {
-        println!("{}", serde_json::to_string_pretty(&prof).expect("plain data serialises"));
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&prof).expect("plain data serialises")
+        );
     } else {
         println!(
             "scene {}, ramp {:.1} kPa/min, P^b = {:.1} Pa ({:.4} σn) at t = {:.4} s; P_c = {:.1} Pa ({:.4} σn)",
@@ -389,11 +459,24 @@ fn profile_cmd(scene: &Scene, boundary: &str, points: usize, json: bool, svg: Op
             scene.threshold_pa(),
             scene.threshold_pa() / sn
         );
-        println!("{:>10} {:>8} {:>14} {:>10}", "x (m)", "x/L", "P (Pa)", "P/σn");
+        println!(
+            "{:>10} {:>8} {:>14} {:>10}",
+            "x (m)", "x/L", "P (Pa)", "P/σn"
+        );
         for (x, p) in prof.x_m.iter().zip(&prof.pressure_pa) {
-            println!("{:>10.4} {:>8.3} {:>14.3} {:>10.5}", x, x / scene.length_m(), p, p / sn);
+            println!(
+                "{:>10.4} {:>8.3} {:>14.3} {:>10.5}",
+                x,
+                x / scene.length_m(),
+                p,
+                p / sn
+            );
         }
-        let verdict = if prof.margin_pa > 0.0 { "stable" } else { "FAILED: the whole layer is above P_c" };
+        let verdict = if prof.margin_pa > 0.0 {
+            "stable"
+        } else {
+            "FAILED: the whole layer is above P_c"
+        };
         println!(
             "margin P_c − P(L/2) = {:.3} Pa ({:.5} σn) ± {:.1e} Pa: {}",
             prof.margin_pa,
@@ -425,16 +508,29 @@ fn profile_cmd(scene: &Scene, boundary: &str, points: usize, json: bool, svg: Op
             } else {
                 vec![]
             };
-            curves.push(Curve { label: format!("{:.0} kPa/min", kpa_min(r)), points: half, markers, markers_only: false });
+            curves.push(Curve {
+                label: format!("{:.0} kPa/min", kpa_min(r)),
+                points: half,
+                markers,
+                markers_only: false,
+            });
         }
         write_svg(
             path,
             &Chart {
-                title: format!("fig:cartoon — P(x) at P^b = {:.3} σn, {} (Kβ = {})", boundary_pa / sn, scene.file.name, scene.k_beta()),
+                title: format!(
+                    "fig:cartoon — P(x) at P^b = {:.3} σn, {} (Kβ = {})",
+                    boundary_pa / sn,
+                    scene.file.name,
+                    scene.k_beta()
+                ),
                 x_label: "x / L".into(),
                 y_label: "P / σn".into(),
                 curves,
-                hlines: vec![HLine { label: "P_c = σn − τ/μ".into(), y: scene.threshold_pa() / sn }],
+                hlines: vec![HLine {
+                    label: "P_c = σn − τ/μ".into(),
+                    y: scene.threshold_pa() / sn,
+                }],
             },
         )?;
         eprintln!("wrote {}", path.display());
@@ -446,29 +542,75 @@ fn scene_cmd(scene: &Scene) {
     let f = &scene.file;
     let sn = f.fault.normal_stress_pa;
     println!("scene {}", f.name);
-    println!("  L = {} m, h = {} m", f.fault.length_m, f.fault.thickness_m);
-    println!("  σn = {} Pa, τ = {} Pa (τ/σn = {:.3}), μ = {}", sn, f.fault.shear_stress_pa, f.fault.shear_stress_pa / sn, f.fault.friction);
-    println!("  P_c = σn − τ/μ = {:.3} Pa ({:.4} σn)", scene.threshold_pa(), scene.threshold_pa() / sn);
-    println!("  α = {} m²/s from {}", scene.diffusivity_m2_s, scene.diffusivity_origin);
+    println!(
+        "  L = {} m, h = {} m",
+        f.fault.length_m, f.fault.thickness_m
+    );
+    println!(
+        "  σn = {} Pa, τ = {} Pa (τ/σn = {:.3}), μ = {}",
+        sn,
+        f.fault.shear_stress_pa,
+        f.fault.shear_stress_pa / sn,
+        f.fault.friction
+    );
+    println!(
+        "  P_c = σn − τ/μ = {:.3} Pa ({:.4} σn)",
+        scene.threshold_pa(),
+        scene.threshold_pa() / sn
+    );
+    println!(
+        "  α = {} m²/s from {}",
+        scene.diffusivity_m2_s, scene.diffusivity_origin
+    );
     println!("  Kβ = {}", f.packing.k_beta);
-    println!("  P0 = {} Pa, ΔP = {} Pa, rate = {:.4} Pa/s ({:.2} kPa/min), t_h = {:.5} s, {:?} protocol, {:?} sink",
-        f.injection.initial_pressure_pa, f.injection.step_pa, scene.rate_pa_s, kpa_min(scene.rate_pa_s), scene.hold_s,
-        f.injection.protocol, f.injection.staircase_sink);
-    println!("  reference (hydrostatic) pressure = {} Pa absolute", f.fluid.reference_pressure_pa);
+    println!(
+        "  P0 = {} Pa, ΔP = {} Pa, rate = {:.4} Pa/s ({:.2} kPa/min), t_h = {:.5} s, {:?} protocol, {:?} sink",
+        f.injection.initial_pressure_pa,
+        f.injection.step_pa,
+        scene.rate_pa_s,
+        kpa_min(scene.rate_pa_s),
+        scene.hold_s,
+        f.injection.protocol,
+        f.injection.staircase_sink
+    );
+    println!(
+        "  reference (hydrostatic) pressure = {} Pa absolute",
+        f.fluid.reference_pressure_pa
+    );
 }
 
 fn run(cli: Cli) -> Result<(), Error> {
     match cli.command {
-        Command::Pfail { scene, model, json, sweep_rates, svg } => {
+        Command::Pfail {
+            scene,
+            model,
+            json,
+            sweep_rates,
+            svg,
+        } => {
             let scene = load_scene(&scene)?;
             match sweep_rates {
                 Some(list) => sweep(&scene, &list, model, json, svg.as_ref()),
                 None => pfail(&scene, model, json),
             }
         }
-        Command::Profile { scene, boundary_pressure, points, json, svg, svg_rates } => {
+        Command::Profile {
+            scene,
+            boundary_pressure,
+            points,
+            json,
+            svg,
+            svg_rates,
+        } => {
             let scene = load_scene(&scene)?;
-            profile_cmd(&scene, &boundary_pressure, points, json, svg.as_ref(), &svg_rates)
+            profile_cmd(
+                &scene,
+                &boundary_pressure,
+                points,
+                json,
+                svg.as_ref(),
+                &svg_rates,
+            )
         }
         Command::Scene { scene } => {
             scene_cmd(&load_scene(&scene)?);

@@ -45,7 +45,12 @@ fn bounds(chart: &Chart) -> ((f64, f64), (f64, f64)) {
         .iter()
         .flat_map(|c| c.points.iter().chain(c.markers.iter()))
         .copied();
-    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    let (mut x0, mut x1, mut y0, mut y1) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
     for (x, y) in pts.filter(|(x, y)| x.is_finite() && y.is_finite()) {
         x0 = x0.min(x);
         x1 = x1.max(x);
@@ -63,7 +68,11 @@ fn bounds(chart: &Chart) -> ((f64, f64), (f64, f64)) {
         (y0, y1) = (0.0, 1.0);
     }
     let pad = |a: f64, b: f64| {
-        let d = if b > a { 0.05 * (b - a) } else { 0.05 * a.abs().max(1.0) };
+        let d = if b > a {
+            0.05 * (b - a)
+        } else {
+            0.05 * a.abs().max(1.0)
+        };
         (a - d, b + d)
     };
     (pad(x0, x1), pad(y0, y1))
@@ -107,18 +116,26 @@ pub fn write_svg(path: &std::path::Path, chart: &Chart) -> Result<(), crate::Err
         let colour = COLOURS[i % COLOURS.len()];
         let style = ShapeStyle::from(&colour).stroke_width(2);
         if c.markers_only {
-            ctx.draw_series(c.markers.iter().map(|&(x, y)| Circle::new((x, y), 5, style)))
-                .map_err(|e| out(e.to_string()))?
-                .label(c.label.as_str())
-                .legend(move |(x, y)| Circle::new((x + 10, y), 5, style));
+            ctx.draw_series(
+                c.markers
+                    .iter()
+                    .map(|&(x, y)| Circle::new((x, y), 5, style)),
+            )
+            .map_err(|e| out(e.to_string()))?
+            .label(c.label.as_str())
+            .legend(move |(x, y)| Circle::new((x + 10, y), 5, style));
             continue;
         }
         ctx.draw_series(LineSeries::new(c.points.iter().copied(), style))
             .map_err(|e| out(e.to_string()))?
             .label(c.label.as_str())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
-        ctx.draw_series(c.markers.iter().map(|&(x, y)| Circle::new((x, y), 5, style.filled())))
-            .map_err(|e| out(e.to_string()))?;
+        ctx.draw_series(
+            c.markers
+                .iter()
+                .map(|&(x, y)| Circle::new((x, y), 5, style.filled())),
+        )
+        .map_err(|e| out(e.to_string()))?;
     }
     ctx.configure_series_labels()
         .background_style(WHITE.mix(0.85))

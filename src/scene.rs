@@ -367,9 +367,17 @@ impl Scene {
     /// Checks ranges and consistency and resolves α, the rate and the hold.
     pub fn validate(file: SceneFile) -> Result<Scene, SceneError> {
         let f = &file.fault;
-        positive("fault.length_m", f.length_m, "the layer length between injection boundaries")?;
+        positive(
+            "fault.length_m",
+            f.length_m,
+            "the layer length between injection boundaries",
+        )?;
         positive("fault.thickness_m", f.thickness_m, "the layer thickness")?;
-        positive("fault.normal_stress_pa", f.normal_stress_pa, "compressive normal stress")?;
+        positive(
+            "fault.normal_stress_pa",
+            f.normal_stress_pa,
+            "compressive normal stress",
+        )?;
         check(
             "fault.shear_stress_pa",
             f.shear_stress_pa,
@@ -425,7 +433,7 @@ impl Scene {
             (Some(a), Some(d), None) => {
                 return Err(SceneError::Inconsistent(format!(
                     "fluid gives both diffusivity_m2_s = {a} m²/s and κ, η, β_f, φ (α = κ/(η β_f φ) \
-                     = {d} m²/s): set fluid.diffusivity_source = \"given\" or \"derived\""
+                     = {d:.6} m²/s): set fluid.diffusivity_source = \"given\" or \"derived\""
                 )));
             }
             (None, None, _) => {
@@ -480,8 +488,16 @@ impl Scene {
             validate_table(t)?;
         }
         if let Some(law) = &p.dilation_law {
-            positive("packing.dilation_law.coefficient", law.coefficient, "dilation prefactor")?;
-            positive("packing.dilation_law.exponent", law.exponent, "dilation exponent, ≈ 1.5")?;
+            positive(
+                "packing.dilation_law.coefficient",
+                law.coefficient,
+                "dilation prefactor",
+            )?;
+            positive(
+                "packing.dilation_law.exponent",
+                law.exponent,
+                "dilation exponent, ≈ 1.5",
+            )?;
         }
 
         let inj = &file.injection;
@@ -491,10 +507,18 @@ impl Scene {
             |v| v >= 0.0,
             "≥ 0 Pa (excess over hydrostatic; paper: 0.2 σn)",
         )?;
-        positive("injection.step_pa", inj.step_pa, "the pressure step ΔP; paper: 0.01 σn")?;
+        positive(
+            "injection.step_pa",
+            inj.step_pa,
+            "the pressure step ΔP; paper: 0.01 σn",
+        )?;
         let (rate, hold) = match (inj.rate_pa_s, inj.hold_s) {
             (Some(r), None) => {
-                positive("injection.rate_pa_s", r, "mean rate ΔP/t_h; paper: 333–3333 Pa/s")?;
+                positive(
+                    "injection.rate_pa_s",
+                    r,
+                    "mean rate ΔP/t_h; paper: 333–3333 Pa/s",
+                )?;
                 (r, inj.step_pa / r)
             }
             (None, Some(h)) => {
@@ -522,13 +546,36 @@ impl Scene {
 
         if let Some(g) = &file.grains {
             positive("grains.diameter_m", g.diameter_m, "mean grain diameter")?;
-            check("grains.size_spread", g.size_spread, |v| (0.0..1.0).contains(&v), "0 ≤ spread < 1")?;
+            check(
+                "grains.size_spread",
+                g.size_spread,
+                |v| (0.0..1.0).contains(&v),
+                "0 ≤ spread < 1",
+            )?;
             positive("grains.density_kg_m3", g.density_kg_m3, "grain density")?;
-            positive("grains.youngs_modulus_pa", g.youngs_modulus_pa, "Young's modulus")?;
+            positive(
+                "grains.youngs_modulus_pa",
+                g.youngs_modulus_pa,
+                "Young's modulus",
+            )?;
             check("grains.friction", g.friction, |v| v >= 0.0, "≥ 0")?;
-            positive("grains.normal_stiffness_pa_m", g.normal_stiffness_pa_m, "k_n")?;
-            check("grains.tangential_stiffness_ratio", g.tangential_stiffness_ratio, |v| v >= 0.0, "≥ 0")?;
-            check("grains.normal_damping_1_s", g.normal_damping_1_s, |v| v >= 0.0, "≥ 0")?;
+            positive(
+                "grains.normal_stiffness_pa_m",
+                g.normal_stiffness_pa_m,
+                "k_n",
+            )?;
+            check(
+                "grains.tangential_stiffness_ratio",
+                g.tangential_stiffness_ratio,
+                |v| v >= 0.0,
+                "≥ 0",
+            )?;
+            check(
+                "grains.normal_damping_1_s",
+                g.normal_damping_1_s,
+                |v| v >= 0.0,
+                "≥ 0",
+            )?;
         }
 
         // Mohr–Coulomb: the fault must stand at the applied stresses and at the initial pressure.
@@ -622,7 +669,12 @@ fn validate_table(t: &PackingTable) -> Result<(), SceneError> {
         }
     }
     for &m in &t.friction {
-        check("packing.table.friction", m, |v| v > 0.0 && v <= 10.0, "0 < μ ≤ 10")?;
+        check(
+            "packing.table.friction",
+            m,
+            |v| v > 0.0 && v <= 10.0,
+            "0 < μ ≤ 10",
+        )?;
     }
     for &k in &t.k_beta {
         check("packing.table.k_beta", k, |v| v > 0.0, "> 0")?;

@@ -45,7 +45,8 @@ fn split_number(input: &str) -> Option<(f64, &str)> {
                 || c == '+'
                 || c == '-'
                 || ((c == 'e' || c == 'E')
-                    && s[i + 1..].starts_with(|n: char| n.is_ascii_digit() || n == '-' || n == '+')))
+                    && s[i + 1..]
+                        .starts_with(|n: char| n.is_ascii_digit() || n == '-' || n == '+')))
         })
         .map_or(s.len(), |(i, _)| i);
     let value: f64 = s[..end].parse().ok()?;
@@ -83,10 +84,15 @@ pub fn parse_rate_pa_s(input: &str) -> Result<f64, UnitError> {
             .split_once('/')
             .ok_or_else(|| unreadable("rate", input, "a rate unit needs a `/`, as in kPa/min"))?;
         let p = pressure_factor(p.trim()).ok_or_else(|| {
-            unreadable("rate", input, format!("unknown pressure unit `{}`", p.trim()))
+            unreadable(
+                "rate",
+                input,
+                format!("unknown pressure unit `{}`", p.trim()),
+            )
         })?;
-        let t = time_factor_s(t.trim())
-            .ok_or_else(|| unreadable("rate", input, format!("unknown time unit `{}`", t.trim())))?;
+        let t = time_factor_s(t.trim()).ok_or_else(|| {
+            unreadable("rate", input, format!("unknown time unit `{}`", t.trim()))
+        })?;
         p / t
     };
     let rate = value * factor;
@@ -115,7 +121,9 @@ pub fn parse_rate_list_pa_s(input: &str) -> Result<Vec<f64>, UnitError> {
     parts
         .iter()
         .map(|p| match split_number(p) {
-            Some((_, "")) if !shared_unit.is_empty() => parse_rate_pa_s(&format!("{p}{shared_unit}")),
+            Some((_, "")) if !shared_unit.is_empty() => {
+                parse_rate_pa_s(&format!("{p}{shared_unit}"))
+            }
             _ => parse_rate_pa_s(p),
         })
         .collect()
@@ -168,7 +176,17 @@ mod tests {
 
     #[test]
     fn bad_rates_are_errors() {
-        for bad in ["", "fast", "-5", "0", "40 kPa", "40 psi/min", "40kPa/day", "nan", "inf"] {
+        for bad in [
+            "",
+            "fast",
+            "-5",
+            "0",
+            "40 kPa",
+            "40 psi/min",
+            "40kPa/day",
+            "nan",
+            "inf",
+        ] {
             assert!(parse_rate_pa_s(bad).is_err(), "{bad} should be rejected");
         }
     }
@@ -176,7 +194,10 @@ mod tests {
     #[test]
     fn rate_lists_share_the_last_unit() {
         let r = parse_rate_list_pa_s("20,40,100,200kPa/min").unwrap();
-        let want: Vec<f64> = [20.0, 40.0, 100.0, 200.0].iter().map(|k| k * 1e3 / 60.0).collect();
+        let want: Vec<f64> = [20.0, 40.0, 100.0, 200.0]
+            .iter()
+            .map(|k| k * 1e3 / 60.0)
+            .collect();
         for (a, b) in r.iter().zip(&want) {
             assert!((a - b).abs() < 1e-9);
         }

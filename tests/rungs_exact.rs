@@ -3,7 +3,9 @@
 
 mod common;
 
-use common::{SplitMix, fd_ramp_profile, fd_staircase_profile, random_scene, richardson, scene_with};
+use common::{
+    SplitMix, fd_ramp_profile, fd_staircase_profile, random_scene, richardson, scene_with,
+};
 use faultmargin::model::closed_form::ClosedForm;
 use faultmargin::model::full::FullCondition;
 use faultmargin::model::series::{SeriesRamp, ramp_pressure};
@@ -12,7 +14,11 @@ use faultmargin::model::{FailureModel, Problem, RungKind, rung};
 use faultmargin::scene::{Scene, StaircaseSink};
 
 fn default_problem(rate_kpa_min: f64) -> Problem {
-    Problem::from_scene(&Scene::builtin_default().with_rate(rate_kpa_min * 1e3 / 60.0).unwrap())
+    Problem::from_scene(
+        &Scene::builtin_default()
+            .with_rate(rate_kpa_min * 1e3 / 60.0)
+            .unwrap(),
+    )
 }
 
 #[test]
@@ -21,17 +27,37 @@ fn closed_form_matches_hand_values() {
     // P_c = 1e5 − 2e4/0.28 = 28571.428571428572 Pa.
     // At 40 kPa/min: L²Ṗ(1+1/Kβ)/(8α) = 14.7456 × 666.666… × 11 / 10.808 = 10005.0333… Pa.
     let hand: [(f64, f64); 4] = [
-        (20.0, 28571.428571428572 + 14.7456 * (20e3 / 60.0) * 11.0 / 10.808),
-        (40.0, 28571.428571428572 + 14.7456 * (40e3 / 60.0) * 11.0 / 10.808),
-        (100.0, 28571.428571428572 + 14.7456 * (100e3 / 60.0) * 11.0 / 10.808),
-        (200.0, 28571.428571428572 + 14.7456 * (200e3 / 60.0) * 11.0 / 10.808),
+        (
+            20.0,
+            28571.428571428572 + 14.7456 * (20e3 / 60.0) * 11.0 / 10.808,
+        ),
+        (
+            40.0,
+            28571.428571428572 + 14.7456 * (40e3 / 60.0) * 11.0 / 10.808,
+        ),
+        (
+            100.0,
+            28571.428571428572 + 14.7456 * (100e3 / 60.0) * 11.0 / 10.808,
+        ),
+        (
+            200.0,
+            28571.428571428572 + 14.7456 * (200e3 / 60.0) * 11.0 / 10.808,
+        ),
     ];
     // Digits worked out separately (python, exact rational arithmetic, rounded):
     let literal = [33573.945, 38576.462, 53584.012, 78596.595];
     for ((rate, want), lit) in hand.iter().zip(literal) {
         let got = ClosedForm.predict(&default_problem(*rate)).unwrap();
-        assert!((got.p_fail_pa - want).abs() <= 1e-9 * want, "{rate}: {} vs {want}", got.p_fail_pa);
-        assert!((got.p_fail_pa - lit).abs() < 1e-3, "{rate}: {} vs {lit}", got.p_fail_pa);
+        assert!(
+            (got.p_fail_pa - want).abs() <= 1e-9 * want,
+            "{rate}: {} vs {want}",
+            got.p_fail_pa
+        );
+        assert!(
+            (got.p_fail_pa - lit).abs() < 1e-3,
+            "{rate}: {} vs {lit}",
+            got.p_fail_pa
+        );
         let t = (got.p_fail_pa - 2e4) / (rate * 1e3 / 60.0);
         assert!((got.t_fail_s - t).abs() <= 1e-12 * t);
     }
@@ -50,11 +76,17 @@ fn full_condition_tends_to_closed_form_when_diffusion_is_fast() {
         let gap = (cf.p_fail_pa - full.p_fail_pa).abs();
         // The first mode at t_s is A e^{−λ t_s}; the gap must be of that size and shrinking.
         let first_mode = p.mode_amplitude_pa() * (-lambda_t).exp();
-        assert!(gap <= 1.0001 * first_mode + 1e-9 * cf.p_fail_pa, "L={l}: gap {gap} mode {first_mode}");
+        assert!(
+            gap <= 1.0001 * first_mode + 1e-9 * cf.p_fail_pa,
+            "L={l}: gap {gap} mode {first_mode}"
+        );
         assert!(gap < prev_gap);
         prev_gap = gap;
         if lambda_t > 30.0 {
-            assert!(gap <= 1e-9 * cf.p_fail_pa, "L={l}: λt={lambda_t}, gap {gap}");
+            assert!(
+                gap <= 1e-9 * cf.p_fail_pa,
+                "L={l}: λt={lambda_t}, gap {gap}"
+            );
         }
     }
     assert!(prev_gap <= 1e-9 * 3e4);
@@ -80,7 +112,11 @@ fn series_matches_independent_finite_differences() {
                 let fd = richardson(&coarse, &fine, node);
                 let series = ramp_pressure(&p, &SeriesRamp::default(), x, t).unwrap();
                 let rel = (series.value - fd).abs() / fd.abs();
-                assert!(rel < 1e-6, "rate {rate} Kβ {kb} λt {lambda_t} x {x}: series {} fd {fd} rel {rel:e}", series.value);
+                assert!(
+                    rel < 1e-6,
+                    "rate {rate} Kβ {kb} λt {lambda_t} x {x}: series {} fd {fd} rel {rel:e}",
+                    series.value
+                );
             }
         }
     }
@@ -101,7 +137,11 @@ fn staircase_matches_independent_finite_differences() {
             for t in [2.9 * p.hold_s, 11.5 * p.hold_s, 6.02 * p.hold_s] {
                 // Just after a step the front is only √(ατ) ≈ 0.1 m wide: the reference needs
                 // finer cells there to reach 1e-6 (its Richardson error shrinks 16× per halving).
-                let cells = if t < 7.0 * p.hold_s && t > 6.0 * p.hold_s { 256 } else { 128 };
+                let cells = if t < 7.0 * p.hold_s && t > 6.0 * p.hold_s {
+                    256
+                } else {
+                    128
+                };
                 let coarse = fd_staircase_profile(&p, cells, t);
                 let fine = fd_staircase_profile(&p, 2 * cells, t);
                 for eighth in [1, 4] {
@@ -110,7 +150,11 @@ fn staircase_matches_independent_finite_differences() {
                     let fd = richardson(&coarse, &fine, node);
                     let exact = st.pressure(&p, x, t).unwrap();
                     let rel = (exact.value - fd).abs() / fd.abs().max(p.step_pa);
-                    assert!(rel < 1e-6, "{sink} {rate} t {t} x {x}: {} vs {fd} rel {rel:e}", exact.value);
+                    assert!(
+                        rel < 1e-6,
+                        "{sink} {rate} t {t} x {x}: {} vs {fd} rel {rel:e}",
+                        exact.value
+                    );
                 }
             }
         }
@@ -119,18 +163,30 @@ fn staircase_matches_independent_finite_differences() {
 
 #[test]
 fn staircase_tends_to_the_ramp_as_the_step_shrinks() {
-    let ramp = SeriesRamp::default().predict(&default_problem(40.0)).unwrap();
+    let ramp = SeriesRamp::default()
+        .predict(&default_problem(40.0))
+        .unwrap();
     let mut gaps = Vec::new();
     for step in [1000.0, 100.0, 10.0] {
         let s = scene_with(&[("injection.step_pa", format!("{step:e}"))]).unwrap();
-        let st = Staircase::default().predict(&Problem::from_scene(&s)).unwrap();
+        let st = Staircase::default()
+            .predict(&Problem::from_scene(&s))
+            .unwrap();
         let gap = (st.p_fail_pa - ramp.p_fail_pa).abs();
         // The staircase leads the ramp by at most one step, so the gap is within ~ΔP.
-        assert!(gap <= 1.5 * step, "ΔP {step}: staircase {} ramp {}", st.p_fail_pa, ramp.p_fail_pa);
+        assert!(
+            gap <= 1.5 * step,
+            "ΔP {step}: staircase {} ramp {}",
+            st.p_fail_pa,
+            ramp.p_fail_pa
+        );
         gaps.push(gap);
     }
     // First order in ΔP: each tenfold smaller step shrinks the gap at least fivefold.
-    assert!(gaps[1] < gaps[0] / 5.0 && gaps[2] < gaps[1] / 5.0, "{gaps:?}");
+    assert!(
+        gaps[1] < gaps[0] / 5.0 && gaps[2] < gaps[1] / 5.0,
+        "{gaps:?}"
+    );
 }
 
 /// Error bounds never below the actual error. Reference: the series at its default tolerance
@@ -142,9 +198,17 @@ fn error_bounds_hold_on_1000_random_scenes() {
     for i in 0..1000 {
         let scene = random_scene(&mut rng);
         let p = Problem::from_scene(&scene);
-        let reference = SeriesRamp::default().predict(&p).unwrap_or_else(|e| panic!("scene {i}: {e}"));
-        let loose = SeriesRamp { tolerance_rel: 1e-6, ..SeriesRamp::default() };
-        let tight = SeriesRamp { tolerance_rel: 1e-15, ..SeriesRamp::default() };
+        let reference = SeriesRamp::default()
+            .predict(&p)
+            .unwrap_or_else(|e| panic!("scene {i}: {e}"));
+        let loose = SeriesRamp {
+            tolerance_rel: 1e-6,
+            ..SeriesRamp::default()
+        };
+        let tight = SeriesRamp {
+            tolerance_rel: 1e-15,
+            ..SeriesRamp::default()
+        };
         let checks: [(&str, Result<_, _>); 3] = [
             ("closed-form", ClosedForm.predict(&p)),
             ("full", FullCondition::default().predict(&p)),
@@ -167,13 +231,25 @@ fn error_bounds_hold_on_1000_random_scenes() {
         let x = p.length_m * rng.unit();
         let a = ramp_pressure(&p, &loose, x, t).unwrap();
         let b = ramp_pressure(&p, &tight, x, t).unwrap();
-        assert!((a.value - b.value).abs() <= a.error_bound + b.error_bound, "scene {i} P({x},{t})");
+        assert!(
+            (a.value - b.value).abs() <= a.error_bound + b.error_bound,
+            "scene {i} P({x},{t})"
+        );
         // Staircase pointwise: loose against tight.
-        let st_loose = Staircase { tolerance_rel: 1e-6, ..Staircase::default() };
-        let st_tight = Staircase { tolerance_rel: 1e-15, ..Staircase::default() };
+        let st_loose = Staircase {
+            tolerance_rel: 1e-6,
+            ..Staircase::default()
+        };
+        let st_tight = Staircase {
+            tolerance_rel: 1e-15,
+            ..Staircase::default()
+        };
         let a = st_loose.pressure(&p, x, t).unwrap();
         let b = st_tight.pressure(&p, x, t).unwrap();
-        assert!((a.value - b.value).abs() <= a.error_bound + b.error_bound, "scene {i} staircase P({x},{t})");
+        assert!(
+            (a.value - b.value).abs() <= a.error_bound + b.error_bound,
+            "scene {i} staircase P({x},{t})"
+        );
         checked[3] += 1;
     }
     // The closed form and the loose series answer every scene; the full condition nearly all.
@@ -185,7 +261,12 @@ fn error_bounds_hold_on_1000_random_scenes() {
 #[test]
 fn every_rung_reports_its_kind() {
     let p = default_problem(40.0);
-    for k in [RungKind::ClosedForm, RungKind::Full, RungKind::Series, RungKind::Staircase] {
+    for k in [
+        RungKind::ClosedForm,
+        RungKind::Full,
+        RungKind::Series,
+        RungKind::Staircase,
+    ] {
         assert_eq!(rung(k).predict(&p).unwrap().model, k);
     }
 }
@@ -194,9 +275,81 @@ fn every_rung_reports_its_kind() {
 fn impulsive_sink_fails_no_later_than_uniform() {
     // Both models remove the same ΔP/(Kβ) per hold, but the impulsive one removes it at the
     // start of the hold, on average t_h/2 earlier, so the centre has longer to recover.
-    let uni = Staircase::default().predict(&default_problem(40.0)).unwrap();
+    let uni = Staircase::default()
+        .predict(&default_problem(40.0))
+        .unwrap();
     let s = scene_with(&[("injection.staircase_sink", "\"impulsive\"".into())]).unwrap();
-    let imp = Staircase::default().predict(&Problem::from_scene(&s)).unwrap();
+    let imp = Staircase::default()
+        .predict(&Problem::from_scene(&s))
+        .unwrap();
     assert_eq!(Problem::from_scene(&s).sink, StaircaseSink::Impulsive);
-    assert!(imp.p_fail_pa <= uni.p_fail_pa, "impulsive {} uniform {}", imp.p_fail_pa, uni.p_fail_pa);
+    assert!(
+        imp.p_fail_pa <= uni.p_fail_pa,
+        "impulsive {} uniform {}",
+        imp.p_fail_pa,
+        uni.p_fail_pa
+    );
+}
+
+fn porosity_problem(friction: &str, k_beta: &str) -> Problem {
+    let s = scene_with(&[
+        ("packing.table.dilation", "[0.0, 0.01, 0.05]".into()),
+        ("packing.table.friction", friction.into()),
+        ("packing.table.k_beta", k_beta.into()),
+        ("packing.dilation_law.coefficient", "0.2".into()),
+    ])
+    .unwrap();
+    Problem::from_scene(&s)
+}
+
+#[test]
+fn porosity_rung_with_constant_tables_is_the_closed_form() {
+    let p = porosity_problem("[0.28, 0.28, 0.28]", "[0.1, 0.1, 0.1]");
+    let phi = rung(RungKind::Porosity).predict(&p).unwrap();
+    let cf = ClosedForm.predict(&p).unwrap();
+    assert!(
+        (phi.p_fail_pa - cf.p_fail_pa).abs() <= 1e-12 * cf.p_fail_pa,
+        "{} vs {}",
+        phi.p_fail_pa,
+        cf.p_fail_pa
+    );
+}
+
+#[test]
+fn porosity_rung_solves_its_implicit_condition() {
+    // μ falls and Kβ falls with dilation (paper fig:Kbeta B and §4).
+    let p = porosity_problem("[0.28, 0.27, 0.25]", "[0.5, 0.2, 0.05]");
+    let r = rung(RungKind::Porosity).predict(&p).unwrap();
+    // Re-evaluate eq:pfail_phi by hand at the returned pressure.
+    let dilation = 0.2 * ((r.p_fail_pa - 2e4) / 1e5f64).powf(1.5);
+    let lerp = |xs: [f64; 3], ys: [f64; 3], x: f64| {
+        if x >= xs[2] {
+            ys[2]
+        } else if x >= xs[1] {
+            ys[1] + (x - xs[1]) / (xs[2] - xs[1]) * (ys[2] - ys[1])
+        } else {
+            ys[0] + x / xs[1] * (ys[1] - ys[0])
+        }
+    };
+    let mu = lerp([0.0, 0.01, 0.05], [0.28, 0.27, 0.25], dilation);
+    let kb = lerp([0.0, 0.01, 0.05], [0.5, 0.2, 0.05], dilation);
+    let rhs = 1e5 - 2e4 / mu + 3.84f64.powi(2) * (40e3 / 60.0) * (1.0 + 1.0 / kb) / (8.0 * 1.351);
+    assert!(
+        (r.p_fail_pa - rhs).abs() <= 1e-9 * rhs,
+        "{} vs {rhs}",
+        r.p_fail_pa
+    );
+    // The failure sits inside the table, where both μ and Kβ have moved off their rest values.
+    assert!(
+        dilation > 0.0 && dilation < 0.05 && mu < 0.28 && kb < 0.5,
+        "D = {dilation}"
+    );
+}
+
+#[test]
+fn porosity_rung_without_tables_says_what_it_needs() {
+    let err = rung(RungKind::Porosity)
+        .predict(&default_problem(40.0))
+        .unwrap_err();
+    assert!(err.to_string().contains("packing.table"), "{err}");
 }

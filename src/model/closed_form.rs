@@ -16,7 +16,8 @@ pub struct ClosedForm;
 
 /// The closed form's value (Pa) for a given threshold and Kβ, as `eq:pfail_phi` reuses it.
 pub fn closed_form_pfail_pa(p: &Problem, threshold_pa: f64, k_beta: f64) -> f64 {
-    threshold_pa + p.length_m * p.length_m * p.rate_pa_s * (1.0 + 1.0 / k_beta) / (8.0 * p.diffusivity_m2_s)
+    threshold_pa
+        + p.length_m * p.length_m * p.rate_pa_s * (1.0 + 1.0 / k_beta) / (8.0 * p.diffusivity_m2_s)
 }
 
 /// The bound on the dropped transient (Pa), for threshold P_c and Kβ: min(C, A e^{−λ t_lo}),
@@ -48,7 +49,11 @@ impl FailureModel for ClosedForm {
 
     fn predict(&self, p: &Problem) -> Result<FailurePrediction, ModelError> {
         let rung = "closed-form";
-        let p_fail = finite(rung, "P^b_fail", closed_form_pfail_pa(p, p.threshold_pa, p.k_beta))?;
+        let p_fail = finite(
+            rung,
+            "P^b_fail",
+            closed_form_pfail_pa(p, p.threshold_pa, p.k_beta),
+        )?;
         let t = finite(rung, "t_s", (p_fail - p.initial_pressure_pa) / p.rate_pa_s)?;
         let rounding = 4.0 * f64::EPSILON * p_fail.abs();
         let bound = transient_bound_pa(p, p.threshold_pa, p.k_beta) + rounding;

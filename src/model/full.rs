@@ -4,8 +4,9 @@
 //!
 //! F₁ is convex; it first falls (the sink) then rises, so its upward root lies right of the
 //! minimum t_m = ln(Aλ/Ṗ)/λ and left of the closed form's t_cf. Near t = 0 the single mode
-//! overstates the centre pressure (F₁(0) = P0 − P_c + 0.032 C): when P0 is that close to P_c the
-//! condition can have no root, and the rung says so.
+//! overstates the centre pressure (F₁(0) = P0 − P_c + 0.032 C); with a stiff packing (large Kβ,
+//! little sag) and P0 within ~0.5 % of Ṗ/λ below P_c, F₁ never dips below zero and the condition
+//! has no root: the rung says so.
 //!
 //! **Error bound** against the exact (all-mode) solution: the omitted modes sum to r(t) with
 //! −(A/27) e^{−9λt} ≤ r(t) ≤ 0 (alternating, decreasing terms). So F_exact ≤ F₁, giving
@@ -60,7 +61,14 @@ impl FailureModel for FullCondition {
             });
         }
         let upper = t_cf.max(t_min) * (1.0 + 1e-12) + f64::MIN_POSITIVE;
-        let r1 = bisect(rung, |t| Ok((f1(t), eval_err(t))), t_min, upper, self.rel_tol, 0.0);
+        let r1 = bisect(
+            rung,
+            |t| Ok((f1(t), eval_err(t))),
+            t_min,
+            upper,
+            self.rel_tol,
+            0.0,
+        );
         // When e^{−λ t_cf} underflows, F₁(t_cf) = 0 exactly and the root is t_cf itself.
         let r1 = match r1 {
             Ok(b) => b,
@@ -73,7 +81,13 @@ impl FailureModel for FullCondition {
         };
         let t1 = r1.mid();
         let f_lo = |t: f64| f1(t) - a / 27.0 * (-9.0 * lambda * t).exp();
-        let rb = bisect_bracketed(|t| Ok((f_lo(t), eval_err(t))), r1.lo, upper, self.rel_tol, 0.0)?;
+        let rb = bisect_bracketed(
+            |t| Ok((f_lo(t), eval_err(t))),
+            r1.lo,
+            upper,
+            self.rel_tol,
+            0.0,
+        )?;
         let t_err = (t1 - r1.lo).max(rb.hi - t1) + 2.0 * f64::EPSILON * t1;
         let p_fail = finite(rung, "P^b_fail", p.initial_pressure_pa + rate * t1)?;
         Ok(FailurePrediction {

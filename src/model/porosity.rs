@@ -68,7 +68,9 @@ impl FailureModel for PorosityDependent {
             }
         };
         let dilation = |pressure: f64| {
-            law.coefficient * ((pressure - p.initial_pressure_pa).max(0.0) / p.normal_stress_pa).powf(law.exponent)
+            law.coefficient
+                * ((pressure - p.initial_pressure_pa).max(0.0) / p.normal_stress_pa)
+                    .powf(law.exponent)
         };
         let g = |pressure: f64| pressure - Self::rhs(p, table, dilation(pressure)).0;
         let err = |pressure: f64| 16.0 * f64::EPSILON * (pressure.abs() + p.pressure_scale_pa());

@@ -46,7 +46,11 @@ pub fn profile(
         let x = l * i as f64 / (points - 1) as f64;
         // The boundary value is imposed, not summed.
         let s = if i == 0 || i == points - 1 {
-            Summed { value: boundary_pressure_pa, error_bound: 0.0, terms: 0 }
+            Summed {
+                value: boundary_pressure_pa,
+                error_bound: 0.0,
+                terms: 0,
+            }
         } else {
             pressure(x)?
         };

@@ -67,7 +67,8 @@ pub(crate) fn cubic_mode_sum(
     let mut terms = 0;
     loop {
         let nf = n as f64;
-        let tail = amp.abs() * (-lambda * nf * nf * t).exp() * (1.0 / (nf * nf * nf) + 0.25 / (nf * nf));
+        let tail =
+            amp.abs() * (-lambda * nf * nf * t).exp() * (1.0 / (nf * nf * nf) + 0.25 / (nf * nf));
         if tail <= tol {
             let rounding = (terms as f64 + 2.0) * f64::EPSILON * abs_sum;
             return Ok(Summed {
@@ -114,7 +115,9 @@ pub fn ramp_pressure(
     let boundary = problem.initial_pressure_pa + problem.rate_pa_s * t_s;
     let steady = problem.ramp_source_pa_s() * x_m * (l - x_m) / (2.0 * problem.diffusivity_m2_s);
     let value = finite(rung, "P(x,t)", boundary - steady + modes.value)?;
-    let rounding = 4.0 * f64::EPSILON * (problem.initial_pressure_pa.abs() + boundary.abs() + steady.abs() + modes.value.abs());
+    let rounding = 4.0
+        * f64::EPSILON
+        * (problem.initial_pressure_pa.abs() + boundary.abs() + steady.abs() + modes.value.abs());
     Ok(Summed {
         value,
         error_bound: modes.error_bound + rounding,
@@ -126,7 +129,10 @@ impl SeriesRamp {
     /// F(t) = P(L/2, t) − P_c with its error bound.
     fn centre_excess(&self, p: &Problem, t: f64) -> Result<(f64, f64), ModelError> {
         let s = ramp_pressure(p, self, 0.5 * p.length_m, t)?;
-        Ok((s.value - p.threshold_pa, s.error_bound + f64::EPSILON * p.threshold_pa.abs()))
+        Ok((
+            s.value - p.threshold_pa,
+            s.error_bound + f64::EPSILON * p.threshold_pa.abs(),
+        ))
     }
 }
 
@@ -140,13 +146,7 @@ impl FailureModel for SeriesRamp {
         let t_lo = (p.threshold_pa - p.initial_pressure_pa) / p.rate_pa_s;
         let t_hi = (p.threshold_pa + p.steady_lag_pa() - p.initial_pressure_pa) / p.rate_pa_s;
         finite(rung, "t_hi", t_hi)?;
-        let bracket = bisect_bracketed(
-            |t| self.centre_excess(p, t),
-            t_lo,
-            t_hi,
-            1e-15,
-            0.0,
-        )?;
+        let bracket = bisect_bracketed(|t| self.centre_excess(p, t), t_lo, t_hi, 1e-15, 0.0)?;
         let t = bracket.mid();
         let p_fail = finite(rung, "P^b_fail", p.initial_pressure_pa + p.rate_pa_s * t)?;
         let t_err = bracket.half_width() + 2.0 * f64::EPSILON * t;

@@ -57,10 +57,20 @@ impl Default for Staircase {
 const RUNG: &str = "staircase";
 
 /// Σ_{n odd} (4/(πn)) sin(nπθ) e^{−λn²τ} — the deficit left by one unit boundary step after τ.
-fn newest_step_kernel(lambda: f64, tau: f64, theta: f64, tol: f64, max_terms: usize) -> Result<Summed, ModelError> {
+fn newest_step_kernel(
+    lambda: f64,
+    tau: f64,
+    theta: f64,
+    tol: f64,
+    max_terms: usize,
+) -> Result<Summed, ModelError> {
     if tau <= 0.0 {
         let interior = theta > 0.0 && theta < 1.0;
-        return Ok(Summed { value: if interior { 1.0 } else { 0.0 }, error_bound: 0.0, terms: 0 });
+        return Ok(Summed {
+            value: if interior { 1.0 } else { 0.0 },
+            error_bound: 0.0,
+            terms: 0,
+        });
     }
     if lambda * tau < 0.3 {
         // Images: the unit step response is Σ_m (−1)^m [erfc((m+θ)/s) + erfc((m+1−θ)/s)],
@@ -73,12 +83,21 @@ fn newest_step_kernel(lambda: f64, tau: f64, theta: f64, tol: f64, max_terms: us
             let pair = libm::erfc((mf + theta) / s) + libm::erfc((mf + 1.0 - theta) / s);
             if pair <= tol {
                 let rounding = (f64::from(m) + 4.0) * 2.0 * f64::EPSILON * (abs_sum + 1.0);
-                return Ok(Summed { value: 1.0 - u, error_bound: pair + rounding, terms: m as usize });
+                return Ok(Summed {
+                    value: 1.0 - u,
+                    error_bound: pair + rounding,
+                    terms: m as usize,
+                });
             }
             u += if m % 2 == 0 { pair } else { -pair };
             abs_sum += pair;
         }
-        return Err(ModelError::SeriesDidNotConverge { rung: RUNG, max_terms: 64, tolerance_pa: tol, t_s: tau });
+        return Err(ModelError::SeriesDidNotConverge {
+            rung: RUNG,
+            max_terms: 64,
+            tolerance_pa: tol,
+            t_s: tau,
+        });
     }
     geometric_step_kernel(lambda, tau, 0.0, 1, theta, tol, max_terms)
 }
@@ -103,15 +122,33 @@ fn geometric_step_kernel(
         let decay = lambda * nf * nf;
         // 1 + q + … + q^{k−1} = (1 − q^k)/(1 − q), q = e^{−λn² t_h}; k when t_h = 0.
         let one_minus_q = -(-decay * hold).exp_m1();
-        let geometric = if one_minus_q > 0.0 { -(-decay * hold * kf).exp_m1() / one_minus_q } else { kf };
-        let bound_geometric = if one_minus_q > 0.0 { 1.0 / one_minus_q } else { kf };
-        let tail = 4.0 / (PI * nf) * (-decay * tau).exp() * bound_geometric / (-(-4.0 * lambda * tau * nf).exp_m1());
+        let geometric = if one_minus_q > 0.0 {
+            -(-decay * hold * kf).exp_m1() / one_minus_q
+        } else {
+            kf
+        };
+        let bound_geometric = if one_minus_q > 0.0 {
+            1.0 / one_minus_q
+        } else {
+            kf
+        };
+        let tail = 4.0 / (PI * nf) * (-decay * tau).exp() * bound_geometric
+            / (-(-4.0 * lambda * tau * nf).exp_m1());
         if tail <= tol {
             let rounding = (terms as f64 + 4.0) * 2.0 * f64::EPSILON * abs_sum;
-            return Ok(Summed { value: sum, error_bound: tail + rounding, terms });
+            return Ok(Summed {
+                value: sum,
+                error_bound: tail + rounding,
+                terms,
+            });
         }
         if terms >= max_terms {
-            return Err(ModelError::SeriesDidNotConverge { rung: RUNG, max_terms, tolerance_pa: tol, t_s: tau });
+            return Err(ModelError::SeriesDidNotConverge {
+                rung: RUNG,
+                max_terms,
+                tolerance_pa: tol,
+                t_s: tau,
+            });
         }
         let term = 4.0 / (PI * nf) * sin_n_pi_theta(n, theta) * (-decay * tau).exp() * geometric;
         sum += term;
@@ -145,21 +182,39 @@ impl Staircase {
         let kernel_tol = tol_pa / (c * p.step_pa) / 3.0;
         let newest = newest_step_kernel(lambda, tau, theta, kernel_tol, self.max_terms)?;
         let older = if k > 0 {
-            geometric_step_kernel(lambda, tau + p.hold_s, p.hold_s, k, theta, kernel_tol, self.max_terms)?
+            geometric_step_kernel(
+                lambda,
+                tau + p.hold_s,
+                p.hold_s,
+                k,
+                theta,
+                kernel_tol,
+                self.max_terms,
+            )?
         } else {
-            Summed { value: 0.0, error_bound: 0.0, terms: 0 }
+            Summed {
+                value: 0.0,
+                error_bound: 0.0,
+                terms: 0,
+            }
         };
         let sink = match p.sink {
-            StaircaseSink::Impulsive => Summed { value: 0.0, error_bound: 0.0, terms: 0 },
+            StaircaseSink::Impulsive => Summed {
+                value: 0.0,
+                error_bound: 0.0,
+                terms: 0,
+            },
             StaircaseSink::Uniform => {
                 let s = p.rate_pa_s / p.k_beta;
                 let l = p.length_m;
                 let amp = 4.0 * l * l * s / (PI.powi(3) * p.diffusivity_m2_s);
-                let modes = cubic_mode_sum(RUNG, lambda, t_s, theta, amp, tol_pa / 3.0, self.max_terms)?;
+                let modes =
+                    cubic_mode_sum(RUNG, lambda, t_s, theta, amp, tol_pa / 3.0, self.max_terms)?;
                 let steady = s * x_m * (l - x_m) / (2.0 * p.diffusivity_m2_s);
                 Summed {
                     value: steady - modes.value,
-                    error_bound: modes.error_bound + 2.0 * f64::EPSILON * (steady.abs() + modes.value.abs()),
+                    error_bound: modes.error_bound
+                        + 2.0 * f64::EPSILON * (steady.abs() + modes.value.abs()),
                     terms: modes.terms,
                 }
             }
@@ -170,14 +225,19 @@ impl Staircase {
         let rounding = 4.0 * f64::EPSILON * (boundary.abs() + deficit.abs() + sink.value.abs());
         Ok(Summed {
             value,
-            error_bound: c * p.step_pa * (newest.error_bound + older.error_bound) + sink.error_bound + rounding,
+            error_bound: c * p.step_pa * (newest.error_bound + older.error_bound)
+                + sink.error_bound
+                + rounding,
             terms: newest.terms + older.terms + sink.terms,
         })
     }
 
     fn centre_excess(&self, p: &Problem, t: f64) -> Result<(f64, f64), ModelError> {
         let s = self.pressure(p, 0.5 * p.length_m, t)?;
-        Ok((s.value - p.threshold_pa, s.error_bound + f64::EPSILON * p.threshold_pa.abs()))
+        Ok((
+            s.value - p.threshold_pa,
+            s.error_bound + f64::EPSILON * p.threshold_pa.abs(),
+        ))
     }
 }
 
@@ -188,7 +248,9 @@ impl FailureModel for Staircase {
 
     fn predict(&self, p: &Problem) -> Result<FailurePrediction, ModelError> {
         // The first hold whose boundary pressure reaches P_c: no failure is possible before.
-        let first = ((p.threshold_pa - p.initial_pressure_pa) / p.step_pa - 1.0).ceil().max(0.0) as u64;
+        let first = ((p.threshold_pa - p.initial_pressure_pa) / p.step_pa - 1.0)
+            .ceil()
+            .max(0.0) as u64;
         let samples = self.samples_per_hold.max(1);
         for k in first..first.saturating_add(self.max_holds) {
             let t0 = k as f64 * p.hold_s;
@@ -203,15 +265,24 @@ impl FailureModel for Staircase {
                 let (f, e) = self.centre_excess(p, t)?;
                 if f > -e {
                     let (f_prev, e_prev) = self.centre_excess(p, prev)?;
-                    let (lo, hi) = if f_prev > -e_prev { (prev, prev) } else { (prev, t) };
+                    let (lo, hi) = if f_prev > -e_prev {
+                        (prev, prev)
+                    } else {
+                        (prev, t)
+                    };
                     let b = if hi > lo {
                         bisect_bracketed(|x| self.centre_excess(p, x), lo, hi, 1e-14, 0.0)?
                     } else {
-                        super::root::Bracket { lo, hi, iterations: 0 }
+                        super::root::Bracket {
+                            lo,
+                            hi,
+                            iterations: 0,
+                        }
                     };
                     let t_fail = b.mid();
                     let p_fail = Self::boundary_pressure_pa(p, t_fail);
-                    let straddles = Self::completed_holds(p, b.lo) != Self::completed_holds(p, b.hi);
+                    let straddles =
+                        Self::completed_holds(p, b.lo) != Self::completed_holds(p, b.hi);
                     let t_err = b.half_width() + 2.0 * f64::EPSILON * t_fail;
                     return Ok(FailurePrediction {
                         p_fail_pa: finite(RUNG, "P^b_fail", p_fail)?,

@@ -67,7 +67,11 @@ pub fn fd_staircase_profile(p: &Problem, cells: usize, t: f64) -> Vec<f64> {
                 z[i] -= p.step_pa / p.k_beta;
             }
         }
-        z = if k < completed { &full_hold * &z } else { (m.clone() * tau).exp() * &z };
+        z = if k < completed {
+            &full_hold * &z
+        } else {
+            (m.clone() * tau).exp() * &z
+        };
     }
     z.rows(0, n).iter().copied().collect()
 }
@@ -134,7 +138,10 @@ pub fn random_scene(rng: &mut SplitMix) -> Scene {
         ("fault.friction", format!("{mu:e}")),
         ("fluid.diffusivity_m2_s", format!("{alpha:e}")),
         ("packing.k_beta", format!("{kb:e}")),
-        ("injection.initial_pressure_pa", format!("{:e}", p0_frac * sn)),
+        (
+            "injection.initial_pressure_pa",
+            format!("{:e}", p0_frac * sn),
+        ),
         ("injection.step_pa", format!("{step:e}")),
         ("injection.rate_pa_s", format!("{rate:e}")),
     ])
