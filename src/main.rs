@@ -57,7 +57,8 @@ enum Command {
         #[command(flatten)]
         scene: SceneArgs,
         /// One rung: closed-form (eq:pfail), porosity (eq:pfail_phi), full (eq:pfail_full),
-        /// series (eq:P_series, exact ramp), staircase (exact stepwise protocol).
+        /// series (eq:P_series, exact ramp), staircase (exact stepwise protocol), fd (finite
+        /// differences under the scene's protocol, error estimated by grid refinement).
         #[arg(long, value_enum)]
         model: Option<RungKind>,
         /// Print one JSON object instead of text.
@@ -172,6 +173,7 @@ fn pfail(scene: &Scene, only: Option<RungKind>, json: bool) -> Result<(), Error>
             RungKind::Full,
             RungKind::Series,
             RungKind::Staircase,
+            RungKind::Fd,
         ],
     };
     let headline = only.unwrap_or_else(|| protocol_rung(scene));

@@ -11,10 +11,12 @@
 //! | full condition, n = 1 | `full.rs` | `eq:pfail_full` |
 //! | Fourier series (exact ramp) | `series.rs` | `eq:P_series` |
 //! | staircase by superposition | `staircase.rs` | step responses + dilative sink |
+//! | finite differences | `fd.rs` | `eq:diffusion_avg`, any boundary history |
 //!
 //! All pressures are excess pore pressures (Pa) above hydrostatic.
 
 pub mod closed_form;
+pub mod fd;
 pub mod full;
 pub mod porosity;
 pub mod profile;
@@ -65,6 +67,8 @@ pub enum RungKind {
     Series,
     /// The paper's staircase, exact by superposition of step responses.
     Staircase,
+    /// Finite differences (Crank–Nicolson) under the scene's protocol or any history.
+    Fd,
 }
 
 impl RungKind {
@@ -75,6 +79,7 @@ impl RungKind {
             RungKind::Full => "full",
             RungKind::Series => "series",
             RungKind::Staircase => "staircase",
+            RungKind::Fd => "fd",
         }
     }
 }
@@ -119,6 +124,8 @@ pub struct Problem {
     pub step_pa: f64,
     pub hold_s: f64,
     pub sink: StaircaseSink,
+    /// The scene's protocol is the staircase (else the ramp).
+    pub staircase: bool,
     pub table: Option<PackingTable>,
     pub dilation_law: Option<crate::scene::DilationLaw>,
 }
@@ -138,6 +145,7 @@ impl Problem {
             step_pa: f.injection.step_pa,
             hold_s: scene.hold_s,
             sink: f.injection.staircase_sink,
+            staircase: f.injection.protocol == crate::scene::ProtocolKind::Staircase,
             table: f.packing.table.clone(),
             dilation_law: f.packing.dilation_law.clone(),
         }
@@ -184,6 +192,7 @@ pub fn rung(kind: RungKind) -> Box<dyn FailureModel + Send + Sync> {
         RungKind::Full => Box::new(full::FullCondition::default()),
         RungKind::Series => Box::new(series::SeriesRamp::default()),
         RungKind::Staircase => Box::new(staircase::Staircase::default()),
+        RungKind::Fd => Box::new(fd::FiniteDifference::default()),
     }
 }
 

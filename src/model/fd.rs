@@ -1,0 +1,386 @@
+//! Rung 4: finite differences for `eq:diffusion_avg` under any boundary history.
+//!
+//! ∂P/∂t = ∂/∂x(α(x) ∂P/∂x) − σ(t) on 0 ≤ x ≤ L, P(0,t) = P(L,t) = P^b(t), with the dilative
+//! sink σ = Ṗ^b/(Kβ) (`eq:Kdot`). Conservative second-order differences on `cells` equal cells
+//! (face diffusivities, so a tabulated α(x) keeps mass balance), Crank–Nicolson in time with a
+//! Rannacher start — four backward-Euler half steps at t = 0 and after every boundary jump —
+//! which damps the stiff modes that plain Crank–Nicolson leaves ringing at large α Δt/Δx².
+//! Each step is one tridiagonal (Thomas) solve: O(cells) per step, unconditionally stable.
+//!
+//! The error estimate is a posteriori: the same run on a grid twice as fine in space and time;
+//! for a second-order method the coarse error is ≈ 4/3 of the difference, and the reported
+//! estimate is the difference itself times 4/3 for the coarse run (so it is an *estimate*, not a
+//! proof; the analytic rungs give proofs).
+
+use super::{FailureModel, FailurePrediction, ModelError, Problem, RungKind, finite};
+use crate::scene::StaircaseSink;
+
+/// Grid settings; they trade speed for accuracy.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FiniteDifference {
+    /// Cells across the layer (even, so x = L/2 is a node).
+    pub cells: usize,
+    /// Time steps per diffusion time L²/α (the step is also cut to fit each hold exactly).
+    pub steps_per_diffusion_time: usize,
+}
+
+impl Default for FiniteDifference {
+    fn default() -> Self {
+        FiniteDifference {
+            cells: 128,
+            steps_per_diffusion_time: 400,
+        }
+    }
+}
+
+/// A boundary history the solver can follow.
+pub trait BoundaryHistory {
+    /// P^b(t) (Pa), right-continuous.
+    fn pressure_pa(&self, t_s: f64) -> f64;
+    /// The left limit P^b(t⁻) (Pa): differs from `pressure_pa` only at a jump.
+    fn pressure_left_pa(&self, t_s: f64) -> f64 {
+        self.pressure_pa(t_s)
+    }
+    /// The dilative sink σ(t) = Ṗ^b/(Kβ) (Pa/s), averaged over [t0, t1].
+    fn sink_pa_s(&self, t0_s: f64, t1_s: f64) -> f64;
+    /// Times of jumps in P^b in (t0, t1], in order: the solver lands a step on each.
+    fn jumps_s(&self, t0_s: f64, t1_s: f64) -> Vec<f64>;
+    /// Instant interior drop at a jump (Pa): ΔP/(Kβ) for the impulsive sink, else 0.
+    fn interior_drop_at_jump_pa(&self) -> f64 {
+        0.0
+    }
+}
+
+/// The scene's own protocol (ramp or staircase) as a boundary history.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ProtocolHistory {
+    pub initial_pressure_pa: f64,
+    pub rate_pa_s: f64,
+    pub step_pa: f64,
+    pub hold_s: f64,
+    pub k_beta: f64,
+    /// None = ramp; Some(sink) = staircase with that sink model.
+    pub staircase: Option<StaircaseSink>,
+}
+
+impl ProtocolHistory {
+    pub fn from_problem(p: &Problem, staircase: bool) -> ProtocolHistory {
+        ProtocolHistory {
+            initial_pressure_pa: p.initial_pressure_pa,
+            rate_pa_s: p.rate_pa_s,
+            step_pa: p.step_pa,
+            hold_s: p.hold_s,
+            k_beta: p.k_beta,
+            staircase: staircase.then_some(p.sink),
+        }
+    }
+}
+
+impl BoundaryHistory for ProtocolHistory {
+    fn pressure_pa(&self, t_s: f64) -> f64 {
+        match self.staircase {
+            None => self.initial_pressure_pa + self.rate_pa_s * t_s,
+            Some(_) => {
+                self.initial_pressure_pa
+                    + ((t_s / self.hold_s).floor().max(0.0) + 1.0) * self.step_pa
+            }
+        }
+    }
+    fn pressure_left_pa(&self, t_s: f64) -> f64 {
+        match self.staircase {
+            None => self.pressure_pa(t_s),
+            Some(_) => {
+                self.initial_pressure_pa + (t_s / self.hold_s).ceil().max(1.0) * self.step_pa
+            }
+        }
+    }
+    fn sink_pa_s(&self, _t0: f64, _t1: f64) -> f64 {
+        match self.staircase {
+            Some(StaircaseSink::Impulsive) => 0.0,
+            _ => self.rate_pa_s / self.k_beta,
+        }
+    }
+    fn jumps_s(&self, t0: f64, t1: f64) -> Vec<f64> {
+        if self.staircase.is_none() {
+            return Vec::new();
+        }
+        let first = (t0 / self.hold_s).floor() as i64 + 1;
+        (first..)
+            .map(|k| k as f64 * self.hold_s)
+            .take_while(|&t| t <= t1)
+            .filter(|&t| t > t0)
+            .collect()
+    }
+    fn interior_drop_at_jump_pa(&self) -> f64 {
+        match self.staircase {
+            Some(StaircaseSink::Impulsive) => self.step_pa / self.k_beta,
+            _ => 0.0,
+        }
+    }
+}
+
+/// The solver's state: interior node pressures at time t.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FdState {
+    pub t_s: f64,
+    /// Pressures at x_i = i L/cells, i = 1..cells−1 (Pa).
+    pub interior_pa: Vec<f64>,
+}
+
+/// The grid: the layer length and the diffusivity α_{i+1/2} (m²/s) on each of the cells' faces
+/// between nodes i and i+1, i = 0..cells−1 — so a tabulated α(x) enters as fluxes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Grid {
+    pub length_m: f64,
+    pub faces: Vec<f64>,
+}
+
+impl Grid {
+    /// `cells` equal cells with α(x) sampled at the cell centres.
+    pub fn new(length_m: f64, cells: usize, alpha: impl Fn(f64) -> f64) -> Grid {
+        let dx = length_m / cells as f64;
+        Grid {
+            length_m,
+            faces: (0..cells).map(|i| alpha((i as f64 + 0.5) * dx)).collect(),
+        }
+    }
+}
+
+/// One θ-step: (I − θΔt A) u' = (I + (1−θ)Δt A) u + Δt σ + boundary terms. Thomas algorithm.
+/// One θ-step's parameters: step length, θ (1 = backward Euler, ½ = Crank–Nicolson), the
+/// boundary pressure at both ends of the step and the mean sink over it.
+#[derive(Debug, Clone, Copy)]
+struct ThetaStep {
+    dt: f64,
+    theta: f64,
+    b_old: f64,
+    b_new: f64,
+    sink: f64,
+}
+
+fn theta_step(u: &mut [f64], faces: &[f64], dx: f64, step: ThetaStep, scratch: &mut Vec<f64>) {
+    let ThetaStep {
+        dt,
+        theta,
+        b_old,
+        b_new,
+        sink,
+    } = step;
+    let n = u.len();
+    let k = 1.0 / (dx * dx);
+    // Right-hand side.
+    let mut rhs = std::mem::take(scratch);
+    rhs.clear();
+    rhs.extend((0..n).map(|i| {
+        let left = if i == 0 { b_old } else { u[i - 1] };
+        let right = if i + 1 == n { b_old } else { u[i + 1] };
+        let au = k * (faces[i + 1] * (right - u[i]) - faces[i] * (u[i] - left));
+        let mut r = u[i] + (1.0 - theta) * dt * au - dt * sink;
+        if i == 0 {
+            r += theta * dt * k * faces[0] * b_new;
+        }
+        if i + 1 == n {
+            r += theta * dt * k * faces[n] * b_new;
+        }
+        r
+    }));
+    // Forward sweep of the Thomas algorithm; the matrix is an M-matrix, diagonally dominant,
+    // so no pivoting is needed.
+    let mut c_prime = vec![0.0; n];
+    let mut prev_c = 0.0;
+    let mut prev_d = 0.0;
+    for i in 0..n {
+        let lower = if i == 0 {
+            0.0
+        } else {
+            -theta * dt * k * faces[i]
+        };
+        let upper = if i + 1 == n {
+            0.0
+        } else {
+            -theta * dt * k * faces[i + 1]
+        };
+        let diag = 1.0 + theta * dt * k * (faces[i] + faces[i + 1]);
+        let denom = diag - lower * prev_c;
+        prev_c = upper / denom;
+        prev_d = (rhs[i] - lower * prev_d) / denom;
+        c_prime[i] = prev_c;
+        rhs[i] = prev_d;
+    }
+    u[n - 1] = rhs[n - 1];
+    for i in (0..n - 1).rev() {
+        u[i] = rhs[i] - c_prime[i] * u[i + 1];
+    }
+    *scratch = rhs;
+}
+
+impl FiniteDifference {
+    /// Advances `state` to `t_end`, calling `observe` after every step. Stops early when
+    /// `observe` returns false.
+    pub fn run(
+        &self,
+        grid: &Grid,
+        history: &dyn BoundaryHistory,
+        dt_s: f64,
+        state: &mut FdState,
+        t_end_s: f64,
+        mut observe: impl FnMut(&FdState, f64) -> bool,
+    ) {
+        let faces = grid.faces.as_slice();
+        let dx = grid.length_m / faces.len() as f64;
+        let mut scratch = Vec::with_capacity(state.interior_pa.len());
+        let mut rannacher_left = 4;
+        let mut b = history.pressure_pa(state.t_s);
+        while state.t_s < t_end_s {
+            let jumps = history.jumps_s(state.t_s, (state.t_s + dt_s).min(t_end_s));
+            // Land exactly on the next jump, if any, or on t_end.
+            let t_next = jumps
+                .first()
+                .copied()
+                .unwrap_or((state.t_s + dt_s).min(t_end_s));
+            let h = t_next - state.t_s;
+            if h > 0.0 {
+                let sink = history.sink_pa_s(state.t_s, t_next);
+                // The boundary just before t_next: a jump there is applied after the step.
+                let b_new = history.pressure_left_pa(t_next);
+                if rannacher_left > 0 {
+                    let half = 0.5 * h;
+                    let b_mid = history.pressure_pa(state.t_s + half);
+                    let be = |b_old, b_new| ThetaStep {
+                        dt: half,
+                        theta: 1.0,
+                        b_old,
+                        b_new,
+                        sink,
+                    };
+                    theta_step(
+                        &mut state.interior_pa,
+                        faces,
+                        dx,
+                        be(b, b_mid),
+                        &mut scratch,
+                    );
+                    theta_step(
+                        &mut state.interior_pa,
+                        faces,
+                        dx,
+                        be(b_mid, b_new),
+                        &mut scratch,
+                    );
+                    rannacher_left -= 2;
+                } else {
+                    let cn = ThetaStep {
+                        dt: h,
+                        theta: 0.5,
+                        b_old: b,
+                        b_new,
+                        sink,
+                    };
+                    theta_step(&mut state.interior_pa, faces, dx, cn, &mut scratch);
+                }
+                state.t_s = t_next;
+                b = b_new;
+            }
+            if jumps.first() == Some(&t_next) {
+                b = history.pressure_pa(t_next);
+                let drop = history.interior_drop_at_jump_pa();
+                if drop != 0.0 {
+                    state.interior_pa.iter_mut().for_each(|u| *u -= drop);
+                }
+                rannacher_left = 4;
+            }
+            if !observe(state, b) {
+                return;
+            }
+        }
+    }
+
+    /// First time the least-pressurised node reaches `threshold_pa`, with the boundary pressure
+    /// then; None if not before `t_end_s`.
+    fn failure(
+        &self,
+        p: &Problem,
+        history: &dyn BoundaryHistory,
+        scale: usize,
+        t_end_s: f64,
+    ) -> Option<(f64, f64)> {
+        let cells = self.cells * scale;
+        let grid = Grid::new(p.length_m, cells, |_| p.diffusivity_m2_s);
+        let diffusion_time = p.length_m * p.length_m / p.diffusivity_m2_s;
+        let dt = diffusion_time / (self.steps_per_diffusion_time * scale) as f64;
+        let solver = FiniteDifference { cells, ..*self };
+        let mut state = FdState {
+            t_s: 0.0,
+            interior_pa: vec![p.initial_pressure_pa; cells - 1],
+        };
+        let mut prev = (0.0, p.initial_pressure_pa - p.threshold_pa);
+        let mut found = None;
+        solver.run(&grid, history, dt, &mut state, t_end_s, |s, _b| {
+            let min = s.interior_pa.iter().copied().fold(f64::INFINITY, f64::min) - p.threshold_pa;
+            if min >= 0.0 {
+                // Linear interpolation of the crossing inside the step.
+                let (t0, m0) = prev;
+                let t = if min > m0 {
+                    t0 + (s.t_s - t0) * (-m0) / (min - m0)
+                } else {
+                    s.t_s
+                };
+                found = Some((t, history.pressure_pa(t)));
+                return false;
+            }
+            prev = (s.t_s, min);
+            true
+        });
+        found
+    }
+}
+
+impl FailureModel for FiniteDifference {
+    fn kind(&self) -> RungKind {
+        RungKind::Fd
+    }
+
+    /// Failure under the scene's own protocol (`Problem::staircase`).
+    fn predict(&self, p: &Problem) -> Result<FailurePrediction, ModelError> {
+        let rung = "fd";
+        if self.cells < 4 || !self.cells.is_multiple_of(2) {
+            return Err(ModelError::NotApplicable {
+                rung,
+                reason: format!("cells = {} must be even and ≥ 4", self.cells),
+            });
+        }
+        let history = ProtocolHistory::from_problem(p, p.staircase);
+        // The ramp fails no later than the closed form's t_cf; the staircase within a step of it.
+        let t_cf = (p.threshold_pa + p.steady_lag_pa() - p.initial_pressure_pa) / p.rate_pa_s;
+        let horizon = 2.0 * t_cf + 2.0 * p.hold_s;
+        let coarse = self.failure(p, &history, 1, horizon);
+        let fine = self.failure(p, &history, 2, horizon);
+        match (coarse, fine) {
+            (Some((t_c, p_c)), Some((t_f, p_f))) => {
+                let t_est = (t_c - t_f).abs() * 4.0 / 3.0;
+                let p_est = if p.staircase {
+                    (p_c - p_f).abs()
+                } else {
+                    p.rate_pa_s * t_est
+                };
+                Ok(FailurePrediction {
+                    p_fail_pa: finite(rung, "P^b_fail", p_c)?,
+                    error_bound_pa: p_est,
+                    t_fail_s: finite(rung, "t_s", t_c)?,
+                    t_error_bound_s: t_est,
+                    model: RungKind::Fd,
+                    detail: format!(
+                        "{} cells, {} steps per L²/α, Crank–Nicolson with Rannacher start; error estimated \
+                         against a 2× finer run (t_s = {t_f:.9} s there)",
+                        self.cells, self.steps_per_diffusion_time
+                    ),
+                })
+            }
+            _ => Err(ModelError::NoFailure {
+                rung,
+                horizon_s: horizon,
+                reason: "the centre never reached P_c".into(),
+            }),
+        }
+    }
+}
