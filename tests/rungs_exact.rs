@@ -194,7 +194,7 @@ fn staircase_tends_to_the_ramp_as_the_step_shrinks() {
 #[test]
 fn error_bounds_hold_on_1000_random_scenes() {
     let mut rng = SplitMix(0x5eed_fa17);
-    let mut checked = [0usize; 4];
+    let mut checked = [0usize; 5];
     for i in 0..1000 {
         let scene = random_scene(&mut rng);
         let p = Problem::from_scene(&scene);
@@ -209,10 +209,23 @@ fn error_bounds_hold_on_1000_random_scenes() {
             tolerance_rel: 1e-15,
             ..SeriesRamp::default()
         };
-        let checks: [(&str, Result<_, _>); 3] = [
+        // eq:pfail_phi with flat tables must land on the same exact answer.
+        let mut flat = p.clone();
+        let mu = p.shear_stress_pa / (p.normal_stress_pa - p.threshold_pa);
+        flat.table = Some(faultmargin::scene::PackingTable {
+            dilation: vec![0.0, 1.0],
+            friction: vec![mu, mu],
+            k_beta: vec![p.k_beta, p.k_beta],
+        });
+        flat.dilation_law = Some(faultmargin::scene::DilationLaw {
+            coefficient: 1.0,
+            exponent: 1.5,
+        });
+        let checks: [(&str, Result<_, _>); 4] = [
             ("closed-form", ClosedForm.predict(&p)),
             ("full", FullCondition::default().predict(&p)),
             ("series(1e-6)", loose.predict(&p)),
+            ("porosity(flat)", rung(RungKind::Porosity).predict(&flat)),
         ];
         for (k, (name, got)) in checks.into_iter().enumerate() {
             if let Ok(got) = got {
@@ -250,11 +263,13 @@ fn error_bounds_hold_on_1000_random_scenes() {
             (a.value - b.value).abs() <= a.error_bound + b.error_bound,
             "scene {i} staircase P({x},{t})"
         );
-        checked[3] += 1;
+        checked[4] += 1;
     }
     // The closed form and the loose series answer every scene; the full condition nearly all.
     assert_eq!(checked[0], 1000);
     assert_eq!(checked[2], 1000);
+    assert_eq!(checked[3], 1000);
+    assert_eq!(checked[4], 1000);
     assert!(checked[1] > 900, "full answered {}", checked[1]);
 }
 
