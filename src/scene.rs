@@ -294,8 +294,7 @@ fn apply_override(root: &mut toml::Table, ov: &Override) -> Result<(), SceneErro
     Ok(())
 }
 
-/// Integers in float fields are accepted (`length_m = 4`): TOML keeps them apart, serde for f64
-/// takes both, so nothing to do here beyond reading.
+/// Parses TOML text into a table, naming `origin` in the error.
 fn parse_table(text: &str, origin: &str) -> Result<toml::Table, SceneError> {
     text.parse::<toml::Table>().map_err(|e| SceneError::Parse {
         origin: origin.to_string(),
