@@ -177,37 +177,35 @@ fn pfail(scene: &Scene, only: Option<RungKind>, json: bool) -> Result<(), Error>
         ],
     };
     let headline = only.unwrap_or_else(|| protocol_rung(scene));
-    let reports: Vec<RungReport> = kinds
+    let results: Vec<(RungKind, Result<FailurePrediction, ModelError>, f64)> = kinds
         .par_iter()
         .map(|&k| {
             let (r, dt) = run_rung(k, &problem);
-            match r {
-                Ok(p) => RungReport {
-                    model: k,
-                    prediction: Some(p),
-                    compute_time_s: dt,
-                    error: None,
-                },
-                Err(e) => RungReport {
-                    model: k,
-                    prediction: None,
-                    compute_time_s: dt,
-                    error: Some(e.to_string()),
-                },
-            }
+            (k, r, dt)
         })
         .collect();
-    let head = reports
-        .iter()
-        .find(|r| r.model == headline)
-        .expect("headline rung is in the list");
-    let (best, dt) = match (&head.prediction, &head.error) {
-        (Some(p), _) => (p.clone(), head.compute_time_s),
-        (None, _) => {
-            // Re-run to return the typed error.
-            return Err(run_rung(headline, &problem).0.unwrap_err().into());
-        }
+    let (best, dt) = match results.iter().find(|(k, _, _)| *k == headline) {
+        Some((_, Ok(p), dt)) => (p.clone(), *dt),
+        Some((_, Err(e), _)) => return Err(e.clone().into()),
+        None => unreachable!("the headline rung is always in the list"),
     };
+    let reports: Vec<RungReport> = results
+        .into_iter()
+        .map(|(model, r, compute_time_s)| match r {
+            Ok(p) => RungReport {
+                model,
+                prediction: Some(p),
+                compute_time_s,
+                error: None,
+            },
+            Err(e) => RungReport {
+                model,
+                prediction: None,
+                compute_time_s,
+                error: Some(e.to_string()),
+            },
+        })
+        .collect();
     let sn = scene.normal_stress_pa();
     if json {
         let out = PfailJson {

@@ -411,7 +411,7 @@ impl Scene {
                 check("fluid.porosity", phi, |v| v > 0.0 && v < 1.0, "0 < φ < 1")?;
                 Some(k / (eta * bf * phi))
             }
-            (None, None, None, None) => None,
+            // A partial set is reported below if no α is given either.
             _ => None,
         };
         let (alpha, origin) = match (fl.diffusivity_m2_s, derived, fl.diffusivity_source) {

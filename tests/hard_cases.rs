@@ -168,15 +168,7 @@ fn nan_and_infinite_inputs_are_rejected() {
         for bad in ["nan", "inf", "-inf"] {
             let err = scene_with(&[(key, bad.into())]).unwrap_err();
             let msg = err.to_string();
-            assert!(
-                msg.contains(key)
-                    || matches!(
-                        err,
-                        SceneError::AlreadyFailed { .. }
-                            | SceneError::FailsAtInitialPressure { .. }
-                    ),
-                "{key}={bad}: {msg}"
-            );
+            assert!(msg.contains(key), "{key}={bad}: {msg}");
         }
     }
 }

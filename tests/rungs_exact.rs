@@ -265,12 +265,16 @@ fn error_bounds_hold_on_1000_random_scenes() {
         );
         checked[4] += 1;
     }
+    println!(
+        "answered of 1000: closed-form {}, full {}, loose series {}, porosity {}, pointwise {}",
+        checked[0], checked[1], checked[2], checked[3], checked[4]
+    );
     // The closed form and the loose series answer every scene; the full condition nearly all.
     assert_eq!(checked[0], 1000);
     assert_eq!(checked[2], 1000);
     assert_eq!(checked[3], 1000);
     assert_eq!(checked[4], 1000);
-    assert!(checked[1] > 900, "full answered {}", checked[1]);
+    assert_eq!(checked[1], 1000, "full answered {}", checked[1]);
 }
 
 #[test]

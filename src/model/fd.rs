@@ -158,7 +158,14 @@ struct ThetaStep {
     sink: f64,
 }
 
-fn theta_step(u: &mut [f64], faces: &[f64], dx: f64, step: ThetaStep, scratch: &mut Vec<f64>) {
+/// Work vectors of the Thomas solve, kept across steps so the time loop does not allocate.
+#[derive(Debug, Default)]
+struct Scratch {
+    rhs: Vec<f64>,
+    c_prime: Vec<f64>,
+}
+
+fn theta_step(u: &mut [f64], faces: &[f64], dx: f64, step: ThetaStep, scratch: &mut Scratch) {
     let ThetaStep {
         dt,
         theta,
@@ -169,7 +176,7 @@ fn theta_step(u: &mut [f64], faces: &[f64], dx: f64, step: ThetaStep, scratch: &
     let n = u.len();
     let k = 1.0 / (dx * dx);
     // Right-hand side.
-    let mut rhs = std::mem::take(scratch);
+    let Scratch { rhs, c_prime } = scratch;
     rhs.clear();
     rhs.extend((0..n).map(|i| {
         let left = if i == 0 { b_old } else { u[i - 1] };
@@ -186,7 +193,8 @@ fn theta_step(u: &mut [f64], faces: &[f64], dx: f64, step: ThetaStep, scratch: &
     }));
     // Forward sweep of the Thomas algorithm; the matrix is an M-matrix, diagonally dominant,
     // so no pivoting is needed.
-    let mut c_prime = vec![0.0; n];
+    c_prime.clear();
+    c_prime.resize(n, 0.0);
     let mut prev_c = 0.0;
     let mut prev_d = 0.0;
     for i in 0..n {
@@ -211,7 +219,6 @@ fn theta_step(u: &mut [f64], faces: &[f64], dx: f64, step: ThetaStep, scratch: &
     for i in (0..n - 1).rev() {
         u[i] = rhs[i] - c_prime[i] * u[i + 1];
     }
-    *scratch = rhs;
 }
 
 impl FiniteDifference {
@@ -228,7 +235,7 @@ impl FiniteDifference {
     ) {
         let faces = grid.faces.as_slice();
         let dx = grid.length_m / faces.len() as f64;
-        let mut scratch = Vec::with_capacity(state.interior_pa.len());
+        let mut scratch = Scratch::default();
         let mut rannacher_left = 4;
         let mut b = history.pressure_pa(state.t_s);
         while state.t_s < t_end_s {

@@ -29,7 +29,7 @@ use serde::Serialize;
 use thiserror::Error;
 
 /// Why a rung could not answer.
-#[derive(Debug, Error, PartialEq)]
+#[derive(Debug, Clone, Error, PartialEq)]
 pub enum ModelError {
     #[error("{rung}: {reason}")]
     NotApplicable { rung: &'static str, reason: String },
