@@ -6,9 +6,15 @@
 //! - [`units`]: quantities typed by an operator, converted to SI at the edge;
 //! - [`scene`]: the scene file, overrides, validation;
 //! - [`model`]: the fidelity ladder of failure models, each with an error bound;
-//! - [`plot`]: the paper's figures as SVG.
+//! - [`plot`]: the paper's figures as SVG;
+//! - [`msgs`]: the ROS 2 wire types and their CDR encoding;
+//! - [`advisor`]: the decision loop shared by the live node and replay;
+//! - [`audit`]: the MCAP audit log.
 
+pub mod advisor;
+pub mod audit;
 pub mod model;
+pub mod msgs;
 pub mod plot;
 pub mod scene;
 pub mod units;
@@ -24,6 +30,10 @@ pub enum Error {
     Units(#[from] units::UnitError),
     #[error(transparent)]
     Model(#[from] model::ModelError),
+    #[error(transparent)]
+    Msg(#[from] msgs::MsgError),
+    #[error(transparent)]
+    Audit(#[from] audit::AuditError),
     #[error("cannot write {path}: {message}")]
     Output { path: String, message: String },
 }
@@ -33,7 +43,7 @@ impl Error {
     pub fn exit_code(&self) -> i32 {
         match self {
             Error::Scene(_) | Error::Units(_) => 2,
-            Error::Model(_) | Error::Output { .. } => 1,
+            Error::Model(_) | Error::Output { .. } | Error::Msg(_) | Error::Audit(_) => 1,
         }
     }
 }
