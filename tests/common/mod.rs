@@ -147,3 +147,22 @@ pub fn random_scene(rng: &mut SplitMix) -> Scene {
     ])
     .expect("random scene is valid")
 }
+
+/// The python of the independent interop peers' venv (created on first use by
+/// `scripts/interop-venv.sh`: mcap, mcap-ros2-support, rosbags, cyclonedds). Panics with the
+/// script's output if it cannot be created: the interop tests must not pass silently without
+/// their peers.
+#[allow(dead_code)]
+pub fn interop_python() -> std::path::PathBuf {
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/interop-venv.sh");
+    let out = std::process::Command::new("bash")
+        .arg(script)
+        .output()
+        .expect("run scripts/interop-venv.sh");
+    assert!(
+        out.status.success(),
+        "scripts/interop-venv.sh failed (needs python3 with venv and pip, and PyPI):\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    std::path::PathBuf::from(String::from_utf8_lossy(&out.stdout).trim().to_string())
+}
