@@ -5,7 +5,9 @@
 //! The data flow, one module per stage:
 //! - [`units`]: quantities typed by an operator, converted to SI at the edge;
 //! - [`scene`]: the scene file, overrides, validation;
+//! - [`protocol`]: measured boundary histories and proposed schedules;
 //! - [`model`]: the fidelity ladder of failure models, each with an error bound;
+//! - [`forecast`]: margin now, over a horizon and after shut-in, by the cheapest adequate rung;
 //! - [`plot`]: the paper's figures as SVG;
 //! - [`msgs`]: the ROS 2 wire types and their CDR encoding;
 //! - [`advisor`]: the decision loop shared by the live node and replay;
@@ -13,9 +15,11 @@
 
 pub mod advisor;
 pub mod audit;
+pub mod forecast;
 pub mod model;
 pub mod msgs;
 pub mod plot;
+pub mod protocol;
 pub mod scene;
 pub mod units;
 
@@ -31,9 +35,15 @@ pub enum Error {
     #[error(transparent)]
     Model(#[from] model::ModelError),
     #[error(transparent)]
+    Forecast(#[from] forecast::ForecastError),
+    #[error(transparent)]
+    Protocol(#[from] protocol::ProtocolError),
+    #[error(transparent)]
     Msg(#[from] msgs::MsgError),
     #[error(transparent)]
     Audit(#[from] audit::AuditError),
+    #[error("cannot read {path}: {message}")]
+    Input { path: String, message: String },
     #[error("cannot write {path}: {message}")]
     Output { path: String, message: String },
 }
@@ -42,8 +52,16 @@ impl Error {
     /// 2 for bad input (scene, units), 1 for a model that could not answer or an output error.
     pub fn exit_code(&self) -> i32 {
         match self {
-            Error::Scene(_) | Error::Units(_) => 2,
-            Error::Model(_) | Error::Output { .. } | Error::Msg(_) | Error::Audit(_) => 1,
+            Error::Scene(_)
+            | Error::Units(_)
+            | Error::Protocol(_)
+            | Error::Input { .. }
+            | Error::Forecast(forecast::ForecastError::Setting { .. }) => 2,
+            Error::Model(_)
+            | Error::Forecast(_)
+            | Error::Output { .. }
+            | Error::Msg(_)
+            | Error::Audit(_) => 1,
         }
     }
 }

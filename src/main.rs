@@ -2,6 +2,8 @@
 //! operator task; errors become one message on stderr and an exit code (2 = bad input,
 //! 1 = a model could not answer or an output could not be written).
 
+mod cli;
+
 use clap::{Args, Parser, Subcommand};
 use faultmargin::model::profile::Profile;
 use faultmargin::model::series::{SeriesRamp, ramp_pressure};
@@ -92,6 +94,38 @@ enum Command {
         /// Rates drawn in the SVG.
         #[arg(long, default_value = "20,40,100,200kPa/min")]
         svg_rates: String,
+    },
+    /// Forecast the failure margin from a measured history and a proposed schedule.
+    ///
+    /// "Now" is the last sample of --history (time_s,pressure_pa CSV; absolute or excess as
+    /// the scene's injection.measured_pressure says, or name the column absolute_pressure_pa /
+    /// excess_pressure_pa). After now P^b follows --schedule (CSV time_s,pressure_pa: seconds
+    /// after now, excess Pa held from then), or else the scene's protocol at the scene's rate
+    /// (or --rate). Without --history the scene's equilibrated start is now.
+    ///
+    /// Prints the margin P_c − min P now and over the horizon, when and at which P^b the fault
+    /// fails, whether holding P^b from now on (shut-in) fails it, the fraction of the layer above
+    /// P_c, the rung that answered (the cheapest whose error bound meets --tolerance-pa), its
+    /// error bound and the compute time.
+    Forecast {
+        #[command(flatten)]
+        scene: SceneArgs,
+        /// Measured boundary pressure so far, CSV with header time_s,pressure_pa.
+        #[arg(long, value_name = "FILE.csv")]
+        history: Option<PathBuf>,
+        /// Proposed schedule after now, CSV time_s,pressure_pa (s after now, excess Pa).
+        #[arg(long, value_name = "FILE.csv", conflicts_with = "rate")]
+        schedule: Option<PathBuf>,
+        /// How far ahead to look (s).
+        #[arg(long, default_value_t = 600.0, value_name = "S")]
+        horizon_s: f64,
+        /// Error the answer may carry (Pa): the ladder climbs until the bound meets it.
+        #[arg(long, default_value_t = 10.0, value_name = "PA")]
+        tolerance_pa: f64,
+        /// Print one JSON object (keys margin_pa, t_fail_s, p_fail_pa, shut_in_fails, model,
+        /// error_bound_pa, compute_time_s, …) instead of text.
+        #[arg(long)]
+        json: bool,
     },
     /// Print the resolved scene: every value in SI units, α and where it came from, P_c.
     Scene {
@@ -611,6 +645,24 @@ fn run(cli: Cli) -> Result<(), Error> {
                 svg.as_ref(),
                 &svg_rates,
             )
+        }
+        Command::Forecast {
+            scene,
+            history,
+            schedule,
+            horizon_s,
+            tolerance_pa,
+            json,
+        } => {
+            let scene = load_scene(&scene)?;
+            let request = cli::forecast::request(
+                &scene,
+                history.as_deref(),
+                schedule.as_deref(),
+                horizon_s,
+                tolerance_pa,
+            )?;
+            cli::forecast::run(&scene, &request, json)
         }
         Command::Scene { scene } => {
             scene_cmd(&load_scene(&scene)?);

@@ -91,6 +91,35 @@ pub struct FluidSection {
     /// Which α to use when both `diffusivity_m2_s` and κ, η, β_f, φ are given: `"given"` or
     /// `"derived"` (α = κ/(η β_f φ)). Required in that case, so no choice is silent.
     pub diffusivity_source: Option<DiffusivitySource>,
+    /// A heterogeneous α(x) along the fault, for the finite-difference rung (the analytic rungs
+    /// assume a uniform α and refuse a scene that has this table).
+    pub diffusivity_table: Option<DiffusivityTable>,
+}
+
+/// `[fluid.diffusivity_table]`: α(x), piecewise linear in x, constant beyond the ends.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct DiffusivityTable {
+    /// Positions along the fault (m), increasing, within [0, L].
+    pub x_m: Vec<f64>,
+    /// α at each position (m²/s), > 0.
+    pub diffusivity_m2_s: Vec<f64>,
+}
+
+impl DiffusivityTable {
+    /// α(x) (m²/s).
+    pub fn at(&self, x_m: f64) -> f64 {
+        let (xs, ys) = (&self.x_m, &self.diffusivity_m2_s);
+        let i = xs.partition_point(|&xi| xi <= x_m);
+        if i == 0 {
+            ys[0]
+        } else if i == xs.len() {
+            ys[xs.len() - 1]
+        } else {
+            let w = (x_m - xs[i - 1]) / (xs[i] - xs[i - 1]);
+            ys[i - 1] + w * (ys[i] - ys[i - 1])
+        }
+    }
 }
 
 fn default_fluid_density() -> f64 {
@@ -181,6 +210,28 @@ pub struct InjectionSection {
     pub protocol: ProtocolKind,
     #[serde(default = "default_sink")]
     pub staircase_sink: StaircaseSink,
+    /// Whether a measured history (CSV, ROS) is absolute pressure or excess over
+    /// `fluid.reference_pressure_pa`. Default absolute, as sensors report.
+    #[serde(default = "default_measured_pressure")]
+    pub measured_pressure: MeasuredPressure,
+    /// Width (s) of the trailing moving average of P^b that drives the dilative sink
+    /// Ṡ/(Kβ) under a measured history (measured Ṗ^b is noisy). Default: `hold_s` for the
+    /// uniform sink (a staircase then gives exactly its mean-rate sink), 0 for the impulsive one.
+    pub sink_smoothing_s: Option<f64>,
+}
+
+/// How a measured pressure series is referenced.
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum MeasuredPressure {
+    /// Absolute pressure (Pa), converted with `fluid.reference_pressure_pa`.
+    Absolute,
+    /// Excess pressure above the hydrostatic reference (Pa).
+    Excess,
+}
+
+fn default_measured_pressure() -> MeasuredPressure {
+    MeasuredPressure::Absolute
 }
 
 fn default_protocol() -> ProtocolKind {
@@ -237,6 +288,8 @@ pub struct Scene {
     pub rate_pa_s: f64,
     /// Hold per step t_h (s).
     pub hold_s: f64,
+    /// Width of the moving average driving the sink under measured histories (s).
+    pub sink_smoothing_s: f64,
 }
 
 /// One `--set KEY=VALUE` override, applied to the TOML tree before it is read.
@@ -543,6 +596,44 @@ impl Scene {
             )));
         }
 
+        let sink_smoothing_s = match (inj.sink_smoothing_s, inj.staircase_sink) {
+            (Some(w), _) => {
+                check(
+                    "injection.sink_smoothing_s",
+                    w,
+                    |v| v >= 0.0,
+                    "≥ 0 s (0 = no smoothing)",
+                )?;
+                w
+            }
+            (None, StaircaseSink::Uniform) => hold,
+            (None, StaircaseSink::Impulsive) => 0.0,
+        };
+        if let Some(table) = &file.fluid.diffusivity_table {
+            let (xs, ys) = (&table.x_m, &table.diffusivity_m2_s);
+            if xs.is_empty() || xs.len() != ys.len() {
+                return Err(SceneError::Inconsistent(format!(
+                    "fluid.diffusivity_table: x_m has {} entries and diffusivity_m2_s {}; give \
+                     the same number, at least one",
+                    xs.len(),
+                    ys.len()
+                )));
+            }
+            for (i, (&x, &a)) in xs.iter().zip(ys).enumerate() {
+                check(
+                    "fluid.diffusivity_table.x_m",
+                    x,
+                    |v| (0.0..=f.length_m).contains(&v) && (i == 0 || v > xs[i - 1]),
+                    "increasing positions within [0, fault.length_m] (m)",
+                )?;
+                positive(
+                    "fluid.diffusivity_table.diffusivity_m2_s",
+                    a,
+                    "α along the fault (m²/s)",
+                )?;
+            }
+        }
+
         if let Some(g) = &file.grains {
             positive("grains.diameter_m", g.diameter_m, "mean grain diameter")?;
             check(
@@ -599,6 +690,7 @@ impl Scene {
             diffusivity_origin: origin,
             rate_pa_s: rate,
             hold_s: hold,
+            sink_smoothing_s,
         })
     }
 

@@ -48,6 +48,7 @@ impl FailureModel for ClosedForm {
     }
 
     fn predict(&self, p: &Problem) -> Result<FailurePrediction, ModelError> {
+        p.require_uniform_diffusivity("closed-form")?;
         let rung = "closed-form";
         let p_fail = finite(
             rung,

@@ -45,8 +45,8 @@ pub trait BoundaryHistory {
     fn sink_pa_s(&self, t0_s: f64, t1_s: f64) -> f64;
     /// Times of jumps in P^b in (t0, t1], in order: the solver lands a step on each.
     fn jumps_s(&self, t0_s: f64, t1_s: f64) -> Vec<f64>;
-    /// Instant interior drop at a jump (Pa): ΔP/(Kβ) for the impulsive sink, else 0.
-    fn interior_drop_at_jump_pa(&self) -> f64 {
+    /// Instant interior drop at the jump at `t_s` (Pa): ΔP/(Kβ) for the impulsive sink, else 0.
+    fn interior_drop_at_jump_pa(&self, _t_s: f64) -> f64 {
         0.0
     }
 }
@@ -111,7 +111,7 @@ impl BoundaryHistory for ProtocolHistory {
             .filter(|&t| t > t0)
             .collect()
     }
-    fn interior_drop_at_jump_pa(&self) -> f64 {
+    fn interior_drop_at_jump_pa(&self, _t_s: f64) -> f64 {
         match self.staircase {
             Some(StaircaseSink::Impulsive) => self.step_pa / self.k_beta,
             _ => 0.0,
@@ -290,7 +290,7 @@ impl FiniteDifference {
             }
             if jumps.first() == Some(&t_next) {
                 b = history.pressure_pa(t_next);
-                let drop = history.interior_drop_at_jump_pa();
+                let drop = history.interior_drop_at_jump_pa(t_next);
                 if drop != 0.0 {
                     state.interior_pa.iter_mut().for_each(|u| *u -= drop);
                 }
@@ -312,7 +312,7 @@ impl FiniteDifference {
         t_end_s: f64,
     ) -> Option<(f64, f64)> {
         let cells = self.cells * scale;
-        let grid = Grid::new(p.length_m, cells, |_| p.diffusivity_m2_s);
+        let grid = Grid::new(p.length_m, cells, |x| p.diffusivity_at_m2_s(x));
         let diffusion_time = p.length_m * p.length_m / p.diffusivity_m2_s;
         let dt = diffusion_time / (self.steps_per_diffusion_time * scale) as f64;
         let solver = FiniteDifference { cells, ..*self };

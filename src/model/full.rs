@@ -35,6 +35,7 @@ impl FailureModel for FullCondition {
     }
 
     fn predict(&self, p: &Problem) -> Result<FailurePrediction, ModelError> {
+        p.require_uniform_diffusivity("full")?;
         let rung = "full";
         let lambda = p.lambda_1_s();
         let c = p.steady_lag_pa();

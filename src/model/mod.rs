@@ -128,6 +128,8 @@ pub struct Problem {
     pub staircase: bool,
     pub table: Option<PackingTable>,
     pub dilation_law: Option<crate::scene::DilationLaw>,
+    /// α(x) when it varies along the fault: only the finite-difference rung models that.
+    pub diffusivity_table: Option<crate::scene::DiffusivityTable>,
 }
 
 impl Problem {
@@ -148,6 +150,28 @@ impl Problem {
             staircase: f.injection.protocol == crate::scene::ProtocolKind::Staircase,
             table: f.packing.table.clone(),
             dilation_law: f.packing.dilation_law.clone(),
+            diffusivity_table: f.fluid.diffusivity_table.clone(),
+        }
+    }
+
+    /// The analytic rungs' guard: they solve a uniform-α layer and must not answer otherwise.
+    pub fn require_uniform_diffusivity(&self, rung: &'static str) -> Result<(), ModelError> {
+        match self.diffusivity_table {
+            None => Ok(()),
+            Some(_) => Err(ModelError::NotApplicable {
+                rung,
+                reason: "α varies along the fault (fluid.diffusivity_table): only the fd rung \
+                         models a heterogeneous layer"
+                    .into(),
+            }),
+        }
+    }
+
+    /// α(x) (m²/s): the table where given, else the uniform α.
+    pub fn diffusivity_at_m2_s(&self, x_m: f64) -> f64 {
+        match &self.diffusivity_table {
+            Some(table) => table.at(x_m),
+            None => self.diffusivity_m2_s,
         }
     }
 

@@ -55,6 +55,7 @@ impl FailureModel for PorosityDependent {
     }
 
     fn predict(&self, p: &Problem) -> Result<FailurePrediction, ModelError> {
+        p.require_uniform_diffusivity("porosity")?;
         let rung = "porosity";
         let (table, law) = match (&p.table, &p.dilation_law) {
             (Some(t), Some(l)) => (t, l),

@@ -101,6 +101,7 @@ pub fn ramp_pressure(
     t_s: f64,
 ) -> Result<Summed, ModelError> {
     let rung = "series";
+    problem.require_uniform_diffusivity(rung)?;
     let l = problem.length_m;
     let tol = settings.tolerance_rel * problem.pressure_scale_pa();
     let modes = cubic_mode_sum(
@@ -142,6 +143,7 @@ impl FailureModel for SeriesRamp {
     }
 
     fn predict(&self, p: &Problem) -> Result<FailurePrediction, ModelError> {
+        p.require_uniform_diffusivity("series")?;
         let rung = "series";
         let t_lo = (p.threshold_pa - p.initial_pressure_pa) / p.rate_pa_s;
         let t_hi = (p.threshold_pa + p.steady_lag_pa() - p.initial_pressure_pa) / p.rate_pa_s;

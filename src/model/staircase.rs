@@ -170,6 +170,7 @@ impl Staircase {
 
     /// Depth-averaged pressure at (x, t) under the staircase (Pa, excess), with its error bound.
     pub fn pressure(&self, p: &Problem, x_m: f64, t_s: f64) -> Result<Summed, ModelError> {
+        p.require_uniform_diffusivity("staircase")?;
         let theta = x_m / p.length_m;
         let lambda = p.lambda_1_s();
         let k = Self::completed_holds(p, t_s);
@@ -247,6 +248,7 @@ impl FailureModel for Staircase {
     }
 
     fn predict(&self, p: &Problem) -> Result<FailurePrediction, ModelError> {
+        p.require_uniform_diffusivity("staircase")?;
         // The first hold whose boundary pressure reaches P_c: no failure is possible before.
         let first = ((p.threshold_pa - p.initial_pressure_pa) / p.step_pa - 1.0)
             .ceil()

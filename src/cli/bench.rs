@@ -1,0 +1,1 @@
+//! `faultmargin bench …`: measured speed against error (see `faultmargin::bench`).

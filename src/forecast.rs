@@ -1,0 +1,704 @@
+//! The forecast: from what the boundary pressure has done (a measured history) and will do (a
+//! schedule), how far the fault is from failure now, over a horizon, and after a shut-in; which
+//! rung answered, why, how sure it is, and what it cost.
+//!
+//! **Fidelity selection** ("model only what a scene needs"). The analytic rungs assume the
+//! scene's own protocol at a constant rate from an equilibrated start and a uniform α; they
+//! answer only then, cheapest first (closed form, then the exact series or staircase rung), and
+//! only if their bound meets the tolerance *and* the smallest margin over the horizon is not
+//! within [`CLIMB_FACTOR`] × the bound of zero (where the bound could flip the verdict). A measured
+//! history, an explicit schedule or a tabulated α(x) go to the finite-difference rung.
+//!
+//! **The finite-difference forecast's error budget**, each term stated in the output:
+//! - discretisation: the run repeated on a grid twice as fine in space and time; the fine run is
+//!   reported and |coarse − fine| bounds its error (three times the asymptotic estimate of a
+//!   second-order method); the grid is refined until this meets the tolerance;
+//! - memory: only the last few diffusion times of a long history are integrated, from a uniform
+//!   state; the initial error R decays at least as R (4/π) e^{−λ₁Δt}/(1 − e^{−8λ₁Δt});
+//! - noise: 4σ of the sample noise σ (robustly estimated) reaching the layer through the boundary
+//!   and, amplified by 1/(Kβ), through the moving-average sink;
+//! - gaps: a gap over which P^b changed by ΔP hides when it changed; its effect is at most
+//!   ΔP (1 + 1/(Kβ)) and decays like the memory term after the gap.
+//!
+//! Shut-in: with P^b held at its present value the sink stops once the moving average has caught
+//! up, so the layer tends to P^b everywhere: the fault fails after shut-in exactly when P^b now
+//! exceeds P_c. When it does, the finite-difference run gives the time.
+
+use crate::model::fd::{BoundaryHistory, FdState, FiniteDifference, Grid};
+use crate::model::series::{SeriesRamp, Summed, ramp_pressure};
+use crate::model::staircase::Staircase;
+use crate::model::{ModelError, Problem, RungKind, rung};
+use crate::protocol::{BoundaryPath, MeasuredHistory, Schedule};
+use crate::scene::{ProtocolKind, Scene, StaircaseSink};
+use serde::Serialize;
+use std::f64::consts::PI;
+use std::time::Instant;
+use thiserror::Error;
+
+/// Climb when the smallest margin is within this multiple of the error bound of zero.
+pub const CLIMB_FACTOR: f64 = 3.0;
+
+/// Noise reaches the output as at most this many standard deviations (a 4σ band).
+pub const NOISE_SIGMAS: f64 = 4.0;
+
+/// A gap is an interval longer than this multiple of the median sampling interval.
+pub const GAP_FACTOR: f64 = 5.0;
+
+/// A forecast that cannot be made.
+#[derive(Debug, Error)]
+pub enum ForecastError {
+    #[error("{field} = {value}: {allowed}")]
+    Setting {
+        field: &'static str,
+        value: f64,
+        allowed: &'static str,
+    },
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    #[error(
+        "the finite-difference forecast did not reach the tolerance {tolerance_pa:.3e} Pa after \
+         {refinements} refinements (discretisation error {achieved_pa:.3e} Pa at {cells} cells); \
+         raise --tolerance-pa"
+    )]
+    NotConverged {
+        tolerance_pa: f64,
+        achieved_pa: f64,
+        refinements: usize,
+        cells: usize,
+    },
+}
+
+/// What to forecast.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ForecastRequest {
+    /// The measured boundary pressure so far (excess Pa); None = the scene's equilibrated start.
+    pub history: Option<MeasuredHistory>,
+    /// What P^b does after now; None = the scene's own protocol (from t = 0 without a history,
+    /// continued from the last sample at the scene's rate with one).
+    pub schedule: Option<Schedule>,
+    /// How far ahead to look (s).
+    pub horizon_s: f64,
+    /// The error the answer may carry (Pa).
+    pub tolerance_pa: f64,
+}
+
+/// Where the error bound of a finite-difference forecast comes from (Pa).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct ErrorBudget {
+    pub discretisation_pa: f64,
+    pub memory_pa: f64,
+    pub noise_pa: f64,
+    pub gaps_pa: f64,
+}
+
+impl ErrorBudget {
+    pub fn total_pa(&self) -> f64 {
+        self.discretisation_pa + self.memory_pa + self.noise_pa + self.gaps_pa
+    }
+}
+
+/// The answer. Times are seconds after `now_s`; pressures are excess Pa.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Forecast {
+    /// "Now": the last measured sample's time, or 0 at the scene's start (s).
+    pub now_s: f64,
+    pub boundary_pressure_pa: f64,
+    /// P_c = σn − τ/μ (Pa).
+    pub threshold_pa: f64,
+    /// P_c − min_x P now (Pa; positive = stable).
+    pub margin_pa: f64,
+    /// The smallest margin over the horizon under the schedule (Pa).
+    pub min_margin_pa: f64,
+    pub horizon_s: f64,
+    pub fails_within_horizon: bool,
+    /// When the margin reaches zero, s after now (None: not within the horizon).
+    pub t_fail_s: Option<f64>,
+    /// P^b then (Pa).
+    pub p_fail_pa: Option<f64>,
+    /// Whether holding P^b at its present value from now on fails the fault (ever).
+    pub shut_in_fails: bool,
+    /// When, s after now.
+    pub shut_in_t_fail_s: Option<f64>,
+    /// The smallest margin after shut-in (Pa): its limit P_c − P^b when the fault holds.
+    pub shut_in_min_margin_pa: f64,
+    /// Fraction of the layer with P ≥ P_c now (–).
+    pub fraction_above_threshold: f64,
+    /// The rung that answered.
+    pub model: RungKind,
+    /// Bound on the error of every pressure above (Pa).
+    pub error_bound_pa: f64,
+    /// Bound on the error of `t_fail_s` (s); 0 when there is no failure.
+    pub t_error_bound_s: f64,
+    pub error_budget: ErrorBudget,
+    /// Why this rung, and what the cheaper ones said.
+    pub reason: String,
+    /// Grid used by the finite-difference rung (cells, steps per diffusion time), if it answered.
+    pub grid: Option<(usize, usize)>,
+    pub compute_time_s: f64,
+}
+
+/// Forecasts with the cheapest rung that meets the tolerance.
+pub fn forecast(scene: &Scene, request: &ForecastRequest) -> Result<Forecast, ForecastError> {
+    let started = Instant::now();
+    if !(request.horizon_s.is_finite() && request.horizon_s > 0.0) {
+        return Err(ForecastError::Setting {
+            field: "horizon_s",
+            value: request.horizon_s,
+            allowed: "a positive number of seconds",
+        });
+    }
+    if !(request.tolerance_pa.is_finite() && request.tolerance_pa > 0.0) {
+        return Err(ForecastError::Setting {
+            field: "tolerance_pa",
+            value: request.tolerance_pa,
+            allowed: "a positive pressure in Pa",
+        });
+    }
+    let problem = Problem::from_scene(scene);
+    let mut reasons: Vec<String> = Vec::new();
+    let analytic = if request.history.is_some() {
+        reasons.push(
+            "a measured history: the analytic rungs assume a constant-rate start from equilibrium"
+                .into(),
+        );
+        false
+    } else if request.schedule.is_some() {
+        reasons
+            .push("an explicit schedule: the analytic rungs know only the scene's protocol".into());
+        false
+    } else if problem.diffusivity_table.is_some() {
+        reasons.push("α varies along the fault: the analytic rungs assume a uniform α".into());
+        false
+    } else {
+        true
+    };
+    if analytic {
+        for kind in analytic_ladder(&problem) {
+            match analytic_forecast(&problem, kind, request) {
+                Ok(f) => {
+                    let near = verdict_uncertain(
+                        f.margin_pa,
+                        f.min_margin_pa,
+                        f.t_fail_s,
+                        f.t_error_bound_s,
+                        f.error_bound_pa,
+                        f.horizon_s,
+                    );
+                    if f.error_bound_pa <= request.tolerance_pa && !near {
+                        reasons.push(format!(
+                            "{}: bound {:.3e} Pa meets the tolerance {:.3e} Pa",
+                            kind.name(),
+                            f.error_bound_pa,
+                            request.tolerance_pa
+                        ));
+                        return Ok(finish(f, reasons, started));
+                    }
+                    reasons.push(if near {
+                        format!(
+                            "{}: its verdict is within {CLIMB_FACTOR}× its bound ({:.3e} Pa, \
+                             {:.3e} s) of flipping",
+                            kind.name(),
+                            f.error_bound_pa,
+                            f.t_error_bound_s
+                        )
+                    } else {
+                        format!(
+                            "{}: bound {:.3e} Pa exceeds the tolerance {:.3e} Pa",
+                            kind.name(),
+                            f.error_bound_pa,
+                            request.tolerance_pa
+                        )
+                    });
+                }
+                Err(e) => reasons.push(format!("{}: {e}", kind.name())),
+            }
+        }
+    }
+    let f = fd_forecast(scene, &problem, request)?;
+    reasons.push(format!(
+        "fd: {} cells, discretisation {:.3e} Pa",
+        f.grid.map(|g| g.0).unwrap_or(0),
+        f.error_budget.discretisation_pa
+    ));
+    Ok(finish(f, reasons, started))
+}
+
+/// Whether the error bound could flip a verdict: the margin now near zero, a failure near the
+/// horizon's end, or no failure but a smallest margin near zero.
+fn verdict_uncertain(
+    margin_pa: f64,
+    min_margin_pa: f64,
+    t_fail_s: Option<f64>,
+    t_error_bound_s: f64,
+    error_bound_pa: f64,
+    horizon_s: f64,
+) -> bool {
+    let band = CLIMB_FACTOR * error_bound_pa;
+    margin_pa.abs() < band
+        || match t_fail_s {
+            Some(t) => t + CLIMB_FACTOR * t_error_bound_s > horizon_s,
+            None => min_margin_pa < band,
+        }
+}
+
+fn finish(mut f: Forecast, reasons: Vec<String>, started: Instant) -> Forecast {
+    f.reason = reasons.join("; ");
+    f.compute_time_s = started.elapsed().as_secs_f64();
+    f
+}
+
+/// The analytic rungs that can answer the scene's protocol, cheapest first.
+fn analytic_ladder(p: &Problem) -> Vec<RungKind> {
+    if !p.staircase {
+        vec![RungKind::ClosedForm, RungKind::Series]
+    } else if p.sink == StaircaseSink::Uniform {
+        // The closed form is a ramp proxy: with the uniform sink the staircase's centre lies
+        // between the ramp's and the ramp's + ΔP (comparison principle), so it can still answer
+        // a loose tolerance.
+        vec![RungKind::ClosedForm, RungKind::Staircase]
+    } else {
+        vec![RungKind::Staircase]
+    }
+}
+
+/// The centre pressure at `t_s` under the scene's protocol, with a bound, by the given rung.
+fn analytic_centre_pa(p: &Problem, kind: RungKind, t_s: f64) -> Result<Summed, ModelError> {
+    let centre = 0.5 * p.length_m;
+    match kind {
+        RungKind::ClosedForm => {
+            // eq:pfail's profile: the boundary minus the steady lag; the dropped modes sum to at
+            // most A Σ_odd n⁻³ e^{−n²λt} ≤ A (7ζ(3)/8) e^{−λt}.
+            let ramp = p.initial_pressure_pa + p.rate_pa_s * t_s - p.steady_lag_pa();
+            let mut bound = p.mode_amplitude_pa() * 1.051_800 * (-p.lambda_1_s() * t_s).exp();
+            if p.staircase {
+                bound += p.step_pa;
+            }
+            Ok(Summed {
+                value: if p.staircase {
+                    ramp + 0.5 * p.step_pa
+                } else {
+                    ramp
+                },
+                error_bound: if p.staircase {
+                    bound - 0.5 * p.step_pa
+                } else {
+                    bound
+                },
+                terms: 0,
+            })
+        }
+        RungKind::Series => ramp_pressure(p, &SeriesRamp::default(), centre, t_s),
+        RungKind::Staircase => Staircase::default().pressure(p, centre, t_s),
+        other => Err(ModelError::NotApplicable {
+            rung: other.name(),
+            reason: "not an analytic forecast rung".into(),
+        }),
+    }
+}
+
+fn analytic_forecast(
+    p: &Problem,
+    kind: RungKind,
+    request: &ForecastRequest,
+) -> Result<Forecast, ModelError> {
+    let prediction = rung(kind).predict(p)?;
+    let (mut p_bound, mut t_bound) = (prediction.error_bound_pa, prediction.t_error_bound_s);
+    let (mut p_fail, t_fail) = (prediction.p_fail_pa, prediction.t_fail_s);
+    if kind == RungKind::ClosedForm && p.staircase {
+        // The staircase fails between the ramp's crossings of P_c − ΔP and P_c (see
+        // analytic_ladder), at a boundary pressure within ΔP of the ramp's.
+        p_bound += p.step_pa;
+        t_bound += p.hold_s;
+        p_fail = p_fail.max(p.initial_pressure_pa + p.step_pa);
+    }
+    let horizon = request.horizon_s;
+    let centre = analytic_centre_pa(p, kind, horizon)?;
+    let fails = t_fail <= horizon;
+    let min_margin = if fails {
+        0.0
+    } else {
+        (p.threshold_pa - centre.value).min(p.threshold_pa - p.initial_pressure_pa)
+    };
+    let boundary_now = if p.staircase {
+        // At t = 0 the first step is applied.
+        p.initial_pressure_pa + p.step_pa
+    } else {
+        p.initial_pressure_pa
+    };
+    let shut_in_fails = boundary_now > p.threshold_pa;
+    Ok(Forecast {
+        now_s: 0.0,
+        boundary_pressure_pa: boundary_now,
+        threshold_pa: p.threshold_pa,
+        margin_pa: p.threshold_pa - p.initial_pressure_pa,
+        min_margin_pa: min_margin,
+        horizon_s: horizon,
+        fails_within_horizon: fails,
+        t_fail_s: fails.then_some(t_fail),
+        p_fail_pa: fails.then_some(p_fail),
+        shut_in_fails,
+        shut_in_t_fail_s: None,
+        shut_in_min_margin_pa: p.threshold_pa - boundary_now,
+        fraction_above_threshold: 0.0,
+        model: kind,
+        error_bound_pa: p_bound.max(centre.error_bound),
+        t_error_bound_s: if fails { t_bound } else { 0.0 },
+        error_budget: ErrorBudget {
+            discretisation_pa: p_bound.max(centre.error_bound),
+            ..Default::default()
+        },
+        reason: String::new(),
+        grid: None,
+        compute_time_s: 0.0,
+    })
+}
+
+/// The scene's protocol as a schedule from an equilibrated start at `now`.
+fn protocol_schedule(scene: &Scene, first_step_s: f64) -> Schedule {
+    match scene.file.injection.protocol {
+        ProtocolKind::Ramp => Schedule::Ramp {
+            rate_pa_s: scene.rate_pa_s,
+        },
+        ProtocolKind::Staircase => Schedule::Staircase {
+            step_pa: scene.file.injection.step_pa,
+            hold_s: scene.hold_s,
+            first_step_s,
+        },
+    }
+}
+
+/// What one grid's run found.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct RunResult {
+    margin_pa: f64,
+    fraction_above: f64,
+    min_margin_pa: f64,
+    fail: Option<(f64, f64)>,
+    shut_in_min_margin_pa: f64,
+    shut_in_fail_s: Option<f64>,
+}
+
+/// Minimum over the interior nodes (the boundary is never below its neighbours' minimum for a
+/// boundary-driven layer, but include it for safety).
+fn min_pressure(state: &FdState, boundary_pa: f64) -> f64 {
+    state
+        .interior_pa
+        .iter()
+        .copied()
+        .fold(boundary_pa, f64::min)
+}
+
+/// Fraction of [0, L] where the piecewise-linear profile is ≥ `threshold`.
+fn fraction_above(state: &FdState, boundary_pa: f64, threshold: f64) -> f64 {
+    let n = state.interior_pa.len() + 1;
+    let node = |i: usize| {
+        if i == 0 || i == n {
+            boundary_pa
+        } else {
+            state.interior_pa[i - 1]
+        }
+    };
+    let mut above = 0.0;
+    for i in 0..n {
+        let (a, b) = (node(i) - threshold, node(i + 1) - threshold);
+        above += if a >= 0.0 && b >= 0.0 {
+            1.0
+        } else if a < 0.0 && b < 0.0 {
+            0.0
+        } else {
+            a.max(b) / (a - b).abs()
+        };
+    }
+    above / n as f64
+}
+
+/// Runs `path` from `state` to `t_end_s`, returning the smallest margin and the first crossing
+/// (time, boundary pressure), stopping at the crossing when `stop_at_failure`.
+#[allow(clippy::too_many_arguments)]
+fn scan(
+    solver: &FiniteDifference,
+    grid: &Grid,
+    path: &BoundaryPath,
+    dt_s: f64,
+    state: &mut FdState,
+    t_end_s: f64,
+    threshold: f64,
+    stop_at_failure: bool,
+) -> (f64, Option<(f64, f64)>) {
+    let b0 = path.pressure_pa(state.t_s);
+    let m0 = threshold - min_pressure(state, b0);
+    let mut min_margin = m0;
+    let mut prev = (state.t_s, m0);
+    // A step exactly at the start (the scene's first step at t = 0) is not a jump the solver
+    // sees; apply its impulsive drop here.
+    let drop = path.interior_drop_at_jump_pa(state.t_s);
+    if drop != 0.0 {
+        state.interior_pa.iter_mut().for_each(|u| *u -= drop);
+    }
+    let mut fail = (m0 <= 0.0).then_some((state.t_s, b0));
+    if fail.is_some() && stop_at_failure {
+        return (min_margin, fail);
+    }
+    solver.run(grid, path, dt_s, state, t_end_s, |s, b| {
+        let m = threshold - min_pressure(s, b);
+        min_margin = min_margin.min(m);
+        if fail.is_none() && m <= 0.0 {
+            let (t0, m_prev) = prev;
+            let t = if m_prev > m {
+                t0 + (s.t_s - t0) * m_prev / (m_prev - m)
+            } else {
+                s.t_s
+            };
+            fail = Some((t, path.pressure_left_pa(t.max(t0))));
+            if stop_at_failure {
+                return false;
+            }
+        }
+        prev = (s.t_s, m);
+        true
+    });
+    (min_margin, fail)
+}
+
+fn fd_forecast(
+    scene: &Scene,
+    p: &Problem,
+    request: &ForecastRequest,
+) -> Result<Forecast, ForecastError> {
+    let k_beta = p.k_beta;
+    let window = scene.sink_smoothing_s;
+    // Without a history: the scene's equilibrated start, its protocol from now.
+    let (history, schedule) = match &request.history {
+        Some(h) => (
+            h.clone(),
+            request
+                .schedule
+                .clone()
+                .unwrap_or_else(|| protocol_schedule(scene, scene.hold_s)),
+        ),
+        None => (
+            MeasuredHistory::new(vec![0.0], vec![p.initial_pressure_pa], "scene start").map_err(
+                |e| ModelError::NotApplicable {
+                    rung: "fd",
+                    reason: e.to_string(),
+                },
+            )?,
+            request
+                .schedule
+                .clone()
+                .unwrap_or_else(|| protocol_schedule(scene, 0.0)),
+        ),
+    };
+    let path = BoundaryPath::new(&history, schedule, k_beta, window);
+    let shut_in = path.with_schedule(Schedule::Hold);
+    let now = path.now_s();
+    let b_now = path.now_pa();
+    let threshold = p.threshold_pa;
+
+    let alpha_min = (0..=64)
+        .map(|i| p.diffusivity_at_m2_s(p.length_m * i as f64 / 64.0))
+        .fold(f64::INFINITY, f64::min);
+    let alpha_max = (0..=64)
+        .map(|i| p.diffusivity_at_m2_s(p.length_m * i as f64 / 64.0))
+        .fold(0.0, f64::max);
+    let lambda_min = alpha_min * (PI / p.length_m).powi(2);
+    let diffusion_time = p.length_m * p.length_m / alpha_max;
+
+    // Memory: integrate only the last stretch of a long history, from a uniform state whose
+    // error is at most the range of pressures the layer can have seen.
+    let range = {
+        let ps = history.pressures_pa();
+        let (lo, hi) = ps
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+                (a.min(x), b.max(x))
+            });
+        let tv: f64 = ps.windows(2).map(|w| (w[1] - w[0]).abs()).sum();
+        (hi - lo) + tv / k_beta
+    };
+    let decay = |age_s: f64| -> f64 {
+        if age_s <= 0.0 {
+            return 1.0;
+        }
+        let x = lambda_min * age_s;
+        (4.0 / PI * (-x).exp() / (1.0 - (-8.0 * x).exp())).min(1.0)
+    };
+    let memory_target = 1e-3 * request.tolerance_pa;
+    let mut t_start = history.times_s()[0];
+    let mut memory_pa = 0.0;
+    if range > 0.0 {
+        // Smallest age whose decay brings the range under the target, rounded up.
+        let age = ((4.0 / PI) * range / memory_target).ln().max(1.0) / lambda_min;
+        let age = age.max(2.0 * diffusion_time) + window;
+        if now - age > t_start {
+            t_start = now - age;
+            memory_pa = range * decay(age - window);
+        }
+    }
+
+    // Noise and gaps: what discretisation cannot remove.
+    let sigma = history.noise_pa();
+    let dt_sample = history.median_interval_s();
+    let noise_pa = if sigma > 0.0 {
+        let through_sink = (dt_sample / window.max(dt_sample)).sqrt();
+        NOISE_SIGMAS * sigma * (1.0 + (1.0 + through_sink) / k_beta)
+    } else {
+        0.0
+    };
+    let gaps_pa: f64 = history
+        .gaps(GAP_FACTOR)
+        .iter()
+        .map(|&(_, end, dp)| dp * (1.0 + 1.0 / k_beta) * decay(now - end))
+        .fold(0.0, |a, b| a + b);
+
+    let run_grid = |cells: usize, steps: usize| -> RunResult {
+        let grid = Grid::new(p.length_m, cells, |x| p.diffusivity_at_m2_s(x));
+        let solver = FiniteDifference {
+            cells,
+            steps_per_diffusion_time: steps,
+        };
+        let dt = diffusion_time / steps as f64;
+        let mut state = FdState {
+            t_s: t_start,
+            interior_pa: vec![path.pressure_pa(t_start); cells - 1],
+        };
+        if t_start < now {
+            solver.run(&grid, &path, dt, &mut state, now, |_, _| true);
+        }
+        let margin = threshold - min_pressure(&state, b_now);
+        let fraction = fraction_above(&state, b_now, threshold);
+        let mut future = state.clone();
+        let (min_margin, fail) = scan(
+            &solver,
+            &grid,
+            &path,
+            dt,
+            &mut future,
+            now + request.horizon_s,
+            threshold,
+            true,
+        );
+        // After shut-in the layer tends to P^b now. The least-pressurised point can pass P_c
+        // only if P^b does, or if a falling moving average (compaction) still acts as a source:
+        // otherwise the verdict is "holds" with the limit P_c − P^b, and no run is needed.
+        let source_pa = (shut_in.smoothed_pa(now, false) - b_now).max(0.0) / k_beta;
+        let (shut_min, shut_fail) = if b_now + source_pa < threshold - request.tolerance_pa {
+            (threshold - b_now, None)
+        } else {
+            let mut held = state;
+            // Run until it fails, or long enough that the remaining transient is below the
+            // memory target.
+            let settle = (((4.0 / PI) * (range + (b_now - threshold).abs() + source_pa)
+                / memory_target)
+                .ln()
+                .max(1.0)
+                / lambda_min)
+                .max(request.horizon_s)
+                + window;
+            scan(
+                &solver,
+                &grid,
+                &shut_in,
+                dt,
+                &mut held,
+                now + settle,
+                threshold,
+                true,
+            )
+        };
+        RunResult {
+            margin_pa: margin,
+            fraction_above: fraction,
+            min_margin_pa: min_margin,
+            fail,
+            shut_in_min_margin_pa: shut_min.min(threshold - b_now),
+            shut_in_fail_s: shut_fail.map(|(t, _)| t),
+        }
+    };
+
+    let (mut cells, mut steps) = (64usize, 100usize);
+    let max_refinements = 4;
+    let mut refinements = 0;
+    let mut coarse = run_grid(cells, steps);
+    loop {
+        let fine = run_grid(2 * cells, 2 * steps);
+        let d = |a: f64, b: f64| (a - b).abs();
+        let mut disc = d(coarse.margin_pa, fine.margin_pa)
+            .max(d(coarse.shut_in_min_margin_pa, fine.shut_in_min_margin_pa));
+        if coarse.fail.is_none() && fine.fail.is_none() {
+            // With a failure the smallest margin is 0 by definition; the failure pressure and
+            // time carry the error instead.
+            disc = disc.max(d(coarse.min_margin_pa, fine.min_margin_pa));
+        }
+        let mut t_err = 0.0;
+        match (coarse.fail, fine.fail) {
+            (Some((tc, pc)), Some((tf, pf))) => {
+                disc = disc.max(d(pc, pf));
+                t_err = d(tc, tf);
+            }
+            (None, None) => {}
+            // The grids disagree on whether the fault fails within the horizon.
+            _ => disc = disc.max(coarse.min_margin_pa.abs().max(fine.min_margin_pa.abs())),
+        }
+        if let (Some(a), Some(b)) = (coarse.shut_in_fail_s, fine.shut_in_fail_s) {
+            t_err = t_err.max(d(a, b));
+        }
+        let budget = ErrorBudget {
+            discretisation_pa: disc,
+            memory_pa,
+            noise_pa,
+            gaps_pa,
+        };
+        let near = verdict_uncertain(
+            fine.margin_pa,
+            fine.min_margin_pa,
+            fine.fail.map(|(t, _)| t - now),
+            t_err,
+            budget.total_pa(),
+            request.horizon_s,
+        );
+        // Refining helps only while discretisation is a sizeable part of the budget.
+        let done = disc <= request.tolerance_pa && (!near || disc <= 0.1 * budget.total_pa());
+        if done || refinements == max_refinements {
+            if disc > request.tolerance_pa {
+                return Err(ForecastError::NotConverged {
+                    tolerance_pa: request.tolerance_pa,
+                    achieved_pa: disc,
+                    refinements,
+                    cells: 2 * cells,
+                });
+            }
+            let fail = fine.fail;
+            return Ok(Forecast {
+                now_s: now,
+                boundary_pressure_pa: b_now,
+                threshold_pa: threshold,
+                margin_pa: fine.margin_pa,
+                min_margin_pa: if fail.is_some() {
+                    0.0
+                } else {
+                    fine.min_margin_pa
+                },
+                horizon_s: request.horizon_s,
+                fails_within_horizon: fail.is_some(),
+                t_fail_s: fail.map(|(t, _)| t - now),
+                p_fail_pa: fail.map(|(_, p)| p),
+                shut_in_fails: b_now > threshold || fine.shut_in_fail_s.is_some(),
+                shut_in_t_fail_s: fine.shut_in_fail_s.map(|t| t - now),
+                shut_in_min_margin_pa: fine.shut_in_min_margin_pa,
+                fraction_above_threshold: fine.fraction_above,
+                model: RungKind::Fd,
+                error_bound_pa: budget.total_pa(),
+                t_error_bound_s: t_err,
+                error_budget: budget,
+                reason: String::new(),
+                grid: Some((2 * cells, 2 * steps)),
+                compute_time_s: 0.0,
+            });
+        }
+        coarse = fine;
+        cells *= 2;
+        steps *= 2;
+        refinements += 1;
+    }
+}

@@ -1,0 +1,665 @@
+//! Boundary-pressure histories and schedules: what P^b has done (a measured series) and what it
+//! will do (a proposed schedule), joined into one [`BoundaryPath`] that the finite-difference
+//! rung follows.
+//!
+//! Conventions, stated once:
+//! - pressures are excess over the scene's hydrostatic reference (Pa); a measured series is
+//!   converted at the edge ([`MeasuredHistory::from_csv_str`]);
+//! - between samples P^b is linear; before the first sample the layer is taken as equilibrated
+//!   at the first sample's pressure;
+//! - the dilative sink is Ṡ/(Kβ), where S is the trailing moving average of P^b over the
+//!   scene's `injection.sink_smoothing_s` (w). Measured Ṗ^b is noisy, and Kβ ≈ 0.1 would
+//!   amplify that noise tenfold into the layer; the average keeps the sink's total (S reaches
+//!   P^b) and, with w = t_h, turns a staircase into exactly the mean-rate (`uniform`) sink.
+//!   With w = 0 the sink is Ṗ^b itself and a jump drops the interior by ΔP/(Kβ) at once
+//!   (the `impulsive` model).
+
+use crate::model::fd::BoundaryHistory;
+use crate::scene::MeasuredPressure;
+use thiserror::Error;
+
+/// A history or schedule that cannot be used.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum ProtocolError {
+    #[error("{origin} line {line}: {message}")]
+    Csv {
+        origin: String,
+        line: usize,
+        message: String,
+    },
+    #[error("{origin}: no samples; a history needs at least one `time_s,pressure_pa` row")]
+    Empty { origin: String },
+    #[error(
+        "{origin} line {line}: time_s = {t_s} is not after the previous sample's {prev_s} s; \
+         sort the samples by time and drop repeated stamps"
+    )]
+    NotIncreasing {
+        origin: String,
+        line: usize,
+        t_s: f64,
+        prev_s: f64,
+    },
+    #[error("schedule: {0}")]
+    Schedule(String),
+}
+
+/// A measured boundary-pressure series: strictly increasing times (s), excess pressures (Pa).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct MeasuredHistory {
+    times_s: Vec<f64>,
+    pressures_pa: Vec<f64>,
+}
+
+impl MeasuredHistory {
+    /// From parallel arrays of excess pressures; `origin` names the source in errors.
+    pub fn new(
+        times_s: Vec<f64>,
+        pressures_pa: Vec<f64>,
+        origin: &str,
+    ) -> Result<MeasuredHistory, ProtocolError> {
+        let mut h = MeasuredHistory::default();
+        for (i, (&t, &p)) in times_s.iter().zip(&pressures_pa).enumerate() {
+            h.push(t, p).map_err(|e| relabel(e, origin, i + 1))?;
+        }
+        if h.is_empty() {
+            return Err(ProtocolError::Empty {
+                origin: origin.to_string(),
+            });
+        }
+        Ok(h)
+    }
+
+    /// Reads CSV with a header `time_s,pressure_pa` (absolute or excess as the scene's
+    /// `injection.measured_pressure` says), or an explicit `time_s,absolute_pressure_pa` or
+    /// `time_s,excess_pressure_pa`. Blank lines and `#` comments are skipped.
+    pub fn from_csv_str(
+        text: &str,
+        origin: &str,
+        measured: MeasuredPressure,
+        reference_pressure_pa: f64,
+    ) -> Result<MeasuredHistory, ProtocolError> {
+        let csv_err = |line: usize, message: String| ProtocolError::Csv {
+            origin: origin.to_string(),
+            line,
+            message,
+        };
+        let mut rows = text
+            .lines()
+            .enumerate()
+            .map(|(i, l)| (i + 1, l.trim()))
+            .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'));
+        let (header_line, header) = rows.next().ok_or_else(|| ProtocolError::Empty {
+            origin: origin.to_string(),
+        })?;
+        let columns: Vec<&str> = header.split(',').map(str::trim).collect();
+        let kind = match columns.as_slice() {
+            ["time_s", "pressure_pa"] => measured,
+            ["time_s", "absolute_pressure_pa"] => MeasuredPressure::Absolute,
+            ["time_s", "excess_pressure_pa"] => MeasuredPressure::Excess,
+            _ => {
+                return Err(csv_err(
+                    header_line,
+                    format!(
+                        "header `{header}`: expected `time_s,pressure_pa` (or \
+                         `time_s,absolute_pressure_pa` / `time_s,excess_pressure_pa`)"
+                    ),
+                ));
+            }
+        };
+        let mut h = MeasuredHistory::default();
+        for (line, row) in rows {
+            let fields: Vec<&str> = row.split(',').map(str::trim).collect();
+            if fields.len() != 2 {
+                return Err(csv_err(
+                    line,
+                    format!("`{row}`: expected 2 fields, time_s and pressure"),
+                ));
+            }
+            let number = |name: &str, s: &str| -> Result<f64, ProtocolError> {
+                let v: f64 = s
+                    .parse()
+                    .map_err(|_| csv_err(line, format!("{name} `{s}` is not a number")))?;
+                if v.is_finite() {
+                    Ok(v)
+                } else {
+                    Err(csv_err(line, format!("{name} = {v} is not finite")))
+                }
+            };
+            let t = number("time_s", fields[0])?;
+            let p = number("pressure", fields[1])?;
+            let excess = match kind {
+                MeasuredPressure::Absolute => {
+                    if p < 0.0 {
+                        return Err(csv_err(
+                            line,
+                            format!("absolute pressure {p} Pa is negative"),
+                        ));
+                    }
+                    p - reference_pressure_pa
+                }
+                MeasuredPressure::Excess => p,
+            };
+            h.push(t, excess).map_err(|e| relabel(e, origin, line))?;
+        }
+        if h.is_empty() {
+            return Err(ProtocolError::Empty {
+                origin: origin.to_string(),
+            });
+        }
+        Ok(h)
+    }
+
+    /// Appends a sample; times must increase strictly.
+    pub fn push(&mut self, t_s: f64, pressure_pa: f64) -> Result<(), ProtocolError> {
+        if !t_s.is_finite() || !pressure_pa.is_finite() {
+            return Err(ProtocolError::Csv {
+                origin: String::new(),
+                line: 0,
+                message: format!("sample ({t_s} s, {pressure_pa} Pa) is not finite"),
+            });
+        }
+        if let Some(&prev_s) = self.times_s.last()
+            && t_s <= prev_s
+        {
+            return Err(ProtocolError::NotIncreasing {
+                origin: String::new(),
+                line: 0,
+                t_s,
+                prev_s,
+            });
+        }
+        self.times_s.push(t_s);
+        self.pressures_pa.push(pressure_pa);
+        Ok(())
+    }
+
+    pub fn len(&self) -> usize {
+        self.times_s.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.times_s.is_empty()
+    }
+    pub fn times_s(&self) -> &[f64] {
+        &self.times_s
+    }
+    pub fn pressures_pa(&self) -> &[f64] {
+        &self.pressures_pa
+    }
+    /// The last sample (s, Pa).
+    pub fn last(&self) -> Option<(f64, f64)> {
+        Some((*self.times_s.last()?, *self.pressures_pa.last()?))
+    }
+
+    /// Robust estimate of the sample noise σ (Pa): the median absolute deviation of successive
+    /// differences, scaled to σ of independent Gaussian noise (1.4826/√2). Steps and trends, being
+    /// rare or smooth, barely move a median.
+    pub fn noise_pa(&self) -> f64 {
+        if self.len() < 3 {
+            return 0.0;
+        }
+        let mut d: Vec<f64> = self.pressures_pa.windows(2).map(|w| w[1] - w[0]).collect();
+        let median_d = median(&mut d.clone());
+        d.iter_mut().for_each(|x| *x = (*x - median_d).abs());
+        1.4826 * median(&mut d) / std::f64::consts::SQRT_2
+    }
+
+    /// Median sampling interval (s); 0 for fewer than two samples.
+    pub fn median_interval_s(&self) -> f64 {
+        if self.len() < 2 {
+            return 0.0;
+        }
+        let mut d: Vec<f64> = self.times_s.windows(2).map(|w| w[1] - w[0]).collect();
+        median(&mut d)
+    }
+
+    /// Gaps: intervals longer than `factor` × the median interval, as (start s, end s, |ΔP| Pa).
+    pub fn gaps(&self, factor: f64) -> Vec<(f64, f64, f64)> {
+        let limit = factor * self.median_interval_s();
+        (1..self.len())
+            .filter(|&i| self.times_s[i] - self.times_s[i - 1] > limit)
+            .map(|i| {
+                (
+                    self.times_s[i - 1],
+                    self.times_s[i],
+                    (self.pressures_pa[i] - self.pressures_pa[i - 1]).abs(),
+                )
+            })
+            .collect()
+    }
+}
+
+fn relabel(e: ProtocolError, origin: &str, line: usize) -> ProtocolError {
+    match e {
+        ProtocolError::Csv { message, .. } => ProtocolError::Csv {
+            origin: origin.to_string(),
+            line,
+            message,
+        },
+        ProtocolError::NotIncreasing { t_s, prev_s, .. } => ProtocolError::NotIncreasing {
+            origin: origin.to_string(),
+            line,
+            t_s,
+            prev_s,
+        },
+        other => other,
+    }
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// What the boundary pressure does after "now" (the last measured sample).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Schedule {
+    /// Hold P^b at its present value (shut-in: injection stops, the boundary stays pressurised).
+    Hold,
+    /// A constant-rate ramp from the present pressure (Pa/s).
+    Ramp { rate_pa_s: f64 },
+    /// Steps of `step_pa` every `hold_s`, the first one `first_step_s` after now.
+    Staircase {
+        step_pa: f64,
+        hold_s: f64,
+        first_step_s: f64,
+    },
+    /// Explicit steps: P^b = `pressures_pa[k]` from `times_s[k]` (s after now) on.
+    Steps {
+        times_s: Vec<f64>,
+        pressures_pa: Vec<f64>,
+    },
+}
+
+impl Schedule {
+    /// Reads a schedule CSV: header `time_s,pressure_pa`, time in s after now (non-decreasing,
+    /// ≥ 0), excess pressure in Pa held from that time on.
+    pub fn from_csv_str(text: &str, origin: &str) -> Result<Schedule, ProtocolError> {
+        let h = MeasuredHistory::from_csv_str(text, origin, MeasuredPressure::Excess, 0.0)?;
+        if h.times_s()[0] < 0.0 {
+            return Err(ProtocolError::Schedule(format!(
+                "{origin}: the first step is at {} s; schedule times are seconds after now, ≥ 0",
+                h.times_s()[0]
+            )));
+        }
+        Ok(Schedule::Steps {
+            times_s: h.times_s,
+            pressures_pa: h.pressures_pa,
+        })
+    }
+
+    /// The mean rate of the schedule (Pa/s), for reports.
+    pub fn equivalent_rate_pa_s(&self, now_pa: f64) -> f64 {
+        match self {
+            Schedule::Hold => 0.0,
+            Schedule::Ramp { rate_pa_s } => *rate_pa_s,
+            Schedule::Staircase {
+                step_pa, hold_s, ..
+            } => step_pa / hold_s,
+            Schedule::Steps {
+                times_s,
+                pressures_pa,
+            } => match (times_s.last(), pressures_pa.last()) {
+                (Some(&t), Some(&p)) if t > 0.0 => (p - now_pa) / t,
+                _ => 0.0,
+            },
+        }
+    }
+}
+
+/// Steps of a staircase (first at `first_s`, then every `hold_s`) taken by τ: those at or
+/// before τ, or strictly before it for the left limit.
+fn steps_taken(tau_s: f64, hold_s: f64, first_s: f64, left: bool) -> f64 {
+    let x = (tau_s - first_s) / hold_s;
+    if left {
+        if x <= 0.0 { 0.0 } else { x.ceil() }
+    } else if x < 0.0 {
+        0.0
+    } else {
+        x.floor() + 1.0
+    }
+}
+
+/// P^b(t) over all time: the measured part up to now, then the schedule, with the moving-average
+/// sink of the module doc. Times are absolute (the history's clock).
+#[derive(Debug, Clone, PartialEq)]
+pub struct BoundaryPath {
+    times_s: Vec<f64>,
+    pressures_pa: Vec<f64>,
+    /// ∫_{t0}^{t_i} P^b ds at each sample (Pa·s), trapezoidal (exact for linear segments).
+    integral_pa_s: Vec<f64>,
+    schedule: Schedule,
+    k_beta: f64,
+    window_s: f64,
+}
+
+impl BoundaryPath {
+    /// A path from a non-empty history, a schedule after its last sample, the scene's Kβ and
+    /// sink smoothing window.
+    pub fn new(
+        history: &MeasuredHistory,
+        schedule: Schedule,
+        k_beta: f64,
+        window_s: f64,
+    ) -> BoundaryPath {
+        let (times_s, pressures_pa) = (history.times_s.clone(), history.pressures_pa.clone());
+        let mut integral_pa_s = Vec::with_capacity(times_s.len());
+        let mut acc = 0.0;
+        for i in 0..times_s.len() {
+            if i > 0 {
+                acc +=
+                    0.5 * (times_s[i] - times_s[i - 1]) * (pressures_pa[i] + pressures_pa[i - 1]);
+            }
+            integral_pa_s.push(acc);
+        }
+        BoundaryPath {
+            times_s,
+            pressures_pa,
+            integral_pa_s,
+            schedule,
+            k_beta,
+            window_s,
+        }
+    }
+
+    /// The same measured part with another schedule.
+    pub fn with_schedule(&self, schedule: Schedule) -> BoundaryPath {
+        BoundaryPath {
+            schedule,
+            ..self.clone()
+        }
+    }
+
+    pub fn start_s(&self) -> f64 {
+        self.times_s[0]
+    }
+    pub fn now_s(&self) -> f64 {
+        self.times_s[self.times_s.len() - 1]
+    }
+    pub fn now_pa(&self) -> f64 {
+        self.pressures_pa[self.pressures_pa.len() - 1]
+    }
+    pub fn schedule(&self) -> &Schedule {
+        &self.schedule
+    }
+
+    /// The measured part at t ≤ now: linear between samples, constant before the first.
+    fn measured_pa(&self, t_s: f64) -> f64 {
+        let (ts, ps) = (&self.times_s, &self.pressures_pa);
+        let i = ts.partition_point(|&x| x <= t_s);
+        if i == 0 {
+            ps[0]
+        } else if i == ts.len() {
+            ps[ts.len() - 1]
+        } else {
+            let w = (t_s - ts[i - 1]) / (ts[i] - ts[i - 1]);
+            ps[i - 1] + w * (ps[i] - ps[i - 1])
+        }
+    }
+
+    fn measured_integral_pa_s(&self, t_s: f64) -> f64 {
+        let (ts, ps) = (&self.times_s, &self.pressures_pa);
+        let i = ts.partition_point(|&x| x <= t_s);
+        if i == 0 {
+            (t_s - ts[0]) * ps[0]
+        } else {
+            let p = self.measured_pa(t_s);
+            self.integral_pa_s[i - 1] + 0.5 * (t_s - ts[i - 1]) * (ps[i - 1] + p)
+        }
+    }
+
+    /// The schedule's pressure τ = t − now after now; `left` takes the limit from below.
+    fn future_pa(&self, tau_s: f64, left: bool) -> f64 {
+        let p0 = self.now_pa();
+        match &self.schedule {
+            Schedule::Hold => p0,
+            Schedule::Ramp { rate_pa_s } => p0 + rate_pa_s * tau_s,
+            Schedule::Staircase {
+                step_pa,
+                hold_s,
+                first_step_s,
+            } => p0 + step_pa * steps_taken(tau_s, *hold_s, *first_step_s, left),
+            Schedule::Steps {
+                times_s,
+                pressures_pa,
+            } => {
+                let n = if left {
+                    times_s.partition_point(|&t| t < tau_s)
+                } else {
+                    times_s.partition_point(|&t| t <= tau_s)
+                };
+                if n == 0 { p0 } else { pressures_pa[n - 1] }
+            }
+        }
+    }
+
+    /// ∫_{now}^{now+τ} P^b ds under the schedule (Pa·s).
+    fn future_integral_pa_s(&self, tau_s: f64) -> f64 {
+        let p0 = self.now_pa();
+        match &self.schedule {
+            Schedule::Hold => p0 * tau_s,
+            Schedule::Ramp { rate_pa_s } => p0 * tau_s + 0.5 * rate_pa_s * tau_s * tau_s,
+            Schedule::Staircase {
+                step_pa,
+                hold_s,
+                first_step_s,
+            } => {
+                let n = steps_taken(tau_s, *hold_s, *first_step_s, false);
+                p0 * tau_s + step_pa * (n * (tau_s - first_step_s) - hold_s * n * (n - 1.0) / 2.0)
+            }
+            Schedule::Steps {
+                times_s,
+                pressures_pa,
+            } => {
+                let mut acc = p0 * tau_s;
+                let mut prev = p0;
+                for (&t, &p) in times_s.iter().zip(pressures_pa) {
+                    if t > tau_s {
+                        break;
+                    }
+                    acc += (p - prev) * (tau_s - t);
+                    prev = p;
+                }
+                acc
+            }
+        }
+    }
+
+    fn integral_pa_s(&self, t_s: f64) -> f64 {
+        let now = self.now_s();
+        if t_s <= now {
+            self.measured_integral_pa_s(t_s)
+        } else {
+            self.measured_integral_pa_s(now) + self.future_integral_pa_s(t_s - now)
+        }
+    }
+
+    /// The moving average S(t) that drives the sink (Pa); `left` for the left limit (only
+    /// differs from S(t) at a jump when the window is 0).
+    pub fn smoothed_pa(&self, t_s: f64, left: bool) -> f64 {
+        if self.window_s > 0.0 {
+            (self.integral_pa_s(t_s) - self.integral_pa_s(t_s - self.window_s)) / self.window_s
+        } else if left {
+            self.pressure_left_pa(t_s)
+        } else {
+            self.pressure_pa(t_s)
+        }
+    }
+}
+
+impl BoundaryHistory for BoundaryPath {
+    fn pressure_pa(&self, t_s: f64) -> f64 {
+        let now = self.now_s();
+        if t_s < now {
+            self.measured_pa(t_s)
+        } else {
+            self.future_pa(t_s - now, false)
+        }
+    }
+    fn pressure_left_pa(&self, t_s: f64) -> f64 {
+        let now = self.now_s();
+        if t_s <= now {
+            self.measured_pa(t_s)
+        } else {
+            self.future_pa(t_s - now, true)
+        }
+    }
+    fn sink_pa_s(&self, t0_s: f64, t1_s: f64) -> f64 {
+        let dt = t1_s - t0_s;
+        if dt <= 0.0 {
+            return 0.0;
+        }
+        (self.smoothed_pa(t1_s, true) - self.smoothed_pa(t0_s, false)) / (dt * self.k_beta)
+    }
+    fn jumps_s(&self, t0_s: f64, t1_s: f64) -> Vec<f64> {
+        let now = self.now_s();
+        let (a, b) = (t0_s.max(now) - now, t1_s - now);
+        if b <= 0.0 {
+            return Vec::new();
+        }
+        match &self.schedule {
+            Schedule::Hold | Schedule::Ramp { .. } => Vec::new(),
+            Schedule::Staircase {
+                hold_s,
+                first_step_s,
+                ..
+            } => {
+                let k0 = steps_taken(a, *hold_s, *first_step_s, false) as u64;
+                (k0..)
+                    .map(|k| first_step_s + k as f64 * hold_s)
+                    .take_while(|&t| t <= b)
+                    .filter(|&t| t > a)
+                    .map(|t| t + now)
+                    .collect()
+            }
+            Schedule::Steps { times_s, .. } => times_s
+                .iter()
+                .copied()
+                .filter(|&t| t > a && t <= b)
+                .map(|t| t + now)
+                .collect(),
+        }
+    }
+    fn interior_drop_at_jump_pa(&self, t_s: f64) -> f64 {
+        if self.window_s > 0.0 {
+            0.0
+        } else {
+            (self.pressure_pa(t_s) - self.pressure_left_pa(t_s)) / self.k_beta
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ramp_history(n: usize, dt: f64, rate: f64) -> MeasuredHistory {
+        let t: Vec<f64> = (0..n).map(|i| i as f64 * dt).collect();
+        let p: Vec<f64> = t.iter().map(|t| 1000.0 + rate * t).collect();
+        MeasuredHistory::new(t, p, "test").unwrap()
+    }
+
+    #[test]
+    fn integrals_are_exact_for_piecewise_linear_and_steps() {
+        let h = ramp_history(11, 0.5, 10.0);
+        let path = BoundaryPath::new(
+            &h,
+            Schedule::Staircase {
+                step_pa: 7.0,
+                hold_s: 2.0,
+                first_step_s: 2.0,
+            },
+            0.1,
+            1.0,
+        );
+        // Measured part: ∫0^t (1000 + 10 s) ds.
+        let exact = |t: f64| 1000.0 * t + 5.0 * t * t;
+        for t in [0.0, 0.3, 2.7, 5.0] {
+            assert!((path.integral_pa_s(t) - exact(t)).abs() < 1e-9);
+        }
+        // Future: P = 1050 + 7 k for now + 2k ≤ t.
+        let tau = 5.0;
+        let brute: f64 = (0..500000)
+            .map(|i| {
+                let s = (i as f64 + 0.5) * tau / 500000.0;
+                path.pressure_pa(5.0 + s) * tau / 500000.0
+            })
+            .sum();
+        assert!((path.integral_pa_s(10.0) - exact(5.0) - brute).abs() < 1e-3);
+    }
+
+    #[test]
+    fn staircase_with_window_hold_gives_the_uniform_sink() {
+        let h = MeasuredHistory::new(vec![0.0], vec![100.0], "t").unwrap();
+        let path = BoundaryPath::new(
+            &h,
+            Schedule::Staircase {
+                step_pa: 10.0,
+                hold_s: 2.0,
+                first_step_s: 2.0,
+            },
+            0.5,
+            2.0,
+        );
+        // After the first full hold the smoothed rate is exactly ΔP/t_h everywhere.
+        for (t0, t1) in [(2.0, 2.3), (3.1, 3.9), (10.0, 17.0)] {
+            let s = path.sink_pa_s(t0, t1);
+            assert!((s - 10.0 / 2.0 / 0.5).abs() < 1e-9, "{s}");
+        }
+    }
+
+    #[test]
+    fn csv_errors_name_the_line() {
+        let bad = "time_s,pressure_pa\n0,1e5\n1,abc\n";
+        let e = MeasuredHistory::from_csv_str(bad, "h.csv", MeasuredPressure::Absolute, 1e5)
+            .unwrap_err();
+        assert!(e.to_string().contains("line 3"), "{e}");
+        let unsorted = "time_s,excess_pressure_pa\n0,1\n2,1\n1,1\n";
+        let e = MeasuredHistory::from_csv_str(unsorted, "h.csv", MeasuredPressure::Absolute, 1e5)
+            .unwrap_err();
+        assert!(e.to_string().contains("line 4"), "{e}");
+        let header = "t,p\n0,1\n";
+        assert!(
+            MeasuredHistory::from_csv_str(header, "h.csv", MeasuredPressure::Absolute, 0.0)
+                .is_err()
+        );
+        let nan = "time_s,pressure_pa\n0,NaN\n";
+        assert!(
+            MeasuredHistory::from_csv_str(nan, "h.csv", MeasuredPressure::Excess, 0.0).is_err()
+        );
+        let ok = "# lab run 7\ntime_s,pressure_pa\n0,101325\n\n1,101425\n";
+        let h = MeasuredHistory::from_csv_str(ok, "h.csv", MeasuredPressure::Absolute, 101325.0)
+            .unwrap();
+        assert_eq!(h.pressures_pa(), &[0.0, 100.0]);
+    }
+
+    #[test]
+    fn noise_estimate_sees_noise_not_trend() {
+        let h = ramp_history(1000, 0.1, 500.0);
+        assert!(h.noise_pa() < 1e-6);
+        let mut rng = 12345u64;
+        let mut gauss = || {
+            // Box–Muller on a tiny LCG: enough for a test of the estimator.
+            let mut u = || {
+                rng = rng
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                ((rng >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+            };
+            let (a, b) = (u(), u());
+            (-2.0 * a.ln()).sqrt() * (2.0 * std::f64::consts::PI * b).cos()
+        };
+        let t: Vec<f64> = (0..4000).map(|i| i as f64 * 0.1).collect();
+        let p: Vec<f64> = t.iter().map(|t| 500.0 * t + 50.0 * gauss()).collect();
+        let noisy = MeasuredHistory::new(t, p, "n").unwrap();
+        let sigma = noisy.noise_pa();
+        assert!((sigma - 50.0).abs() < 5.0, "σ = {sigma}");
+    }
+}
