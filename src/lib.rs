@@ -11,10 +11,12 @@
 //! - [`plot`]: the paper's figures as SVG;
 //! - [`msgs`]: the ROS 2 wire types and their CDR encoding;
 //! - [`advisor`]: the decision loop shared by the live node and replay;
-//! - [`audit`]: the MCAP audit log.
+//! - [`audit`]: the MCAP audit log;
+//! - [`bench`]: speed-against-error and other benchmarks.
 
 pub mod advisor;
 pub mod audit;
+pub mod bench;
 pub mod forecast;
 pub mod model;
 pub mod msgs;

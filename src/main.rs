@@ -127,10 +127,29 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Benchmarks: measured speed (and error) of the models.
+    Bench {
+        #[command(subcommand)]
+        which: BenchCommand,
+    },
     /// Print the resolved scene: every value in SI units, α and where it came from, P_c.
     Scene {
         #[command(flatten)]
         scene: SceneArgs,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Every rung and setting on the paper scenes (3 lengths × 4 rates) and hard cases against a
+    /// converged reference: median time per forecast, max and median relative error of P^b_fail,
+    /// whether the bound held; and a forecast on a 10⁵-sample measured history.
+    SpeedVsError {
+        #[arg(long)]
+        json: bool,
+        /// Write the Pareto chart (log time against log error) as SVG.
+        #[arg(long, value_name = "FILE")]
+        svg: Option<PathBuf>,
     },
 }
 
@@ -664,6 +683,11 @@ fn run(cli: Cli) -> Result<(), Error> {
             )?;
             cli::forecast::run(&scene, &request, json)
         }
+        Command::Bench { which } => match which {
+            BenchCommand::SpeedVsError { json, svg } => {
+                cli::bench::speed_vs_error(json, svg.as_deref())
+            }
+        },
         Command::Scene { scene } => {
             scene_cmd(&load_scene(&scene)?);
             Ok(())

@@ -190,17 +190,23 @@ impl MeasuredHistory {
         Some((*self.times_s.last()?, *self.pressures_pa.last()?))
     }
 
-    /// Robust estimate of the sample noise σ (Pa): the median absolute deviation of successive
-    /// differences, scaled to σ of independent Gaussian noise (1.4826/√2). Steps and trends, being
-    /// rare or smooth, barely move a median.
+    /// Robust estimate of the sample noise σ (Pa): the median absolute residual of each sample
+    /// against the line through its two neighbours (zero for any piecewise-linear trend, however
+    /// unevenly sampled), scaled to σ of independent Gaussian noise (the residual's variance is
+    /// 1.5–2 σ²; 1.5 is used, so σ is if anything overestimated). Steps, being rare, barely move
+    /// a median.
     pub fn noise_pa(&self) -> f64 {
         if self.len() < 3 {
             return 0.0;
         }
-        let mut d: Vec<f64> = self.pressures_pa.windows(2).map(|w| w[1] - w[0]).collect();
-        let median_d = median(&mut d.clone());
-        d.iter_mut().for_each(|x| *x = (*x - median_d).abs());
-        1.4826 * median(&mut d) / std::f64::consts::SQRT_2
+        let (t, p) = (&self.times_s, &self.pressures_pa);
+        let mut r: Vec<f64> = (1..self.len() - 1)
+            .map(|i| {
+                let w = (t[i] - t[i - 1]) / (t[i + 1] - t[i - 1]);
+                (p[i] - (p[i - 1] + w * (p[i + 1] - p[i - 1]))).abs()
+            })
+            .collect();
+        1.4826 * median(&mut r) / 1.5f64.sqrt()
     }
 
     /// Median sampling interval (s); 0 for fewer than two samples.
@@ -245,16 +251,18 @@ fn relabel(e: ProtocolError, origin: &str, line: usize) -> ProtocolError {
     }
 }
 
+/// Median by selection, O(n): a forecast on a long history must not sort it.
 fn median(v: &mut [f64]) -> f64 {
     if v.is_empty() {
         return 0.0;
     }
-    v.sort_by(f64::total_cmp);
     let n = v.len();
+    let (_, &mut upper, _) = v.select_nth_unstable_by(n / 2, f64::total_cmp);
     if n % 2 == 1 {
-        v[n / 2]
+        upper
     } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
+        let lower = v[..n / 2].iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        0.5 * (lower + upper)
     }
 }
 
@@ -644,6 +652,10 @@ mod tests {
     fn noise_estimate_sees_noise_not_trend() {
         let h = ramp_history(1000, 0.1, 500.0);
         assert!(h.noise_pa() < 1e-6);
+        // Uneven sampling of a trend is not noise.
+        let t: Vec<f64> = (0..500).map(|i| (i as f64).powf(1.3) * 0.1).collect();
+        let p: Vec<f64> = t.iter().map(|t| 20.0 + 300.0 * t).collect();
+        assert!(MeasuredHistory::new(t, p, "uneven").unwrap().noise_pa() < 1e-6);
         let mut rng = 12345u64;
         let mut gauss = || {
             // Box–Muller on a tiny LCG: enough for a test of the estimator.

@@ -702,6 +702,19 @@ impl Scene {
         Scene::validate(file)
     }
 
+    /// The same scene with `KEY=VALUE` overrides applied (as `--set` would).
+    pub fn with_overrides(&self, overrides: &[&str]) -> Result<Scene, SceneError> {
+        let overrides = overrides
+            .iter()
+            .map(|s| s.parse::<Override>())
+            .collect::<Result<Vec<_>, _>>()?;
+        let text = toml::to_string(&self.file).map_err(|e| SceneError::Parse {
+            origin: self.file.name.clone(),
+            message: e.to_string(),
+        })?;
+        Scene::from_toml_str(&text, &self.file.name, &overrides)
+    }
+
     /// The same scene with another Kβ.
     pub fn with_k_beta(&self, k_beta: f64) -> Result<Scene, SceneError> {
         let mut file = self.file.clone();

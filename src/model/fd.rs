@@ -8,9 +8,9 @@
 //! Each step is one tridiagonal (Thomas) solve: O(cells) per step, unconditionally stable.
 //!
 //! The error estimate is a posteriori: the same run on a grid twice as fine in space and time;
-//! for a second-order method the coarse error is ≈ 4/3 of the difference, and the reported
-//! estimate is the difference itself times 4/3 for the coarse run (so it is an *estimate*, not a
-//! proof; the analytic rungs give proofs).
+//! the fine run is reported with |coarse − fine| as its bound, which is 3× the asymptotic error
+//! of a second-order method and still covers first order (an *estimate*, not a proof; the
+//! analytic rungs give proofs; `bench speed-vs-error` counts how often it held).
 
 use super::{FailureModel, FailurePrediction, ModelError, Problem, RungKind, finite};
 use crate::scene::StaircaseSink;
@@ -364,21 +364,26 @@ impl FailureModel for FiniteDifference {
         let fine = self.failure(p, &history, 2, horizon);
         match (coarse, fine) {
             (Some((t_c, p_c)), Some((t_f, p_f))) => {
-                let t_est = (t_c - t_f).abs() * 4.0 / 3.0;
+                // The fine run is reported and |coarse − fine| bounds its error: that is three
+                // times the asymptotic estimate at second order and still holds at first order,
+                // which is what the failure time under a staircase shows (each jump restarts
+                // the damped start).
+                let t_est = (t_c - t_f).abs();
                 let p_est = if p.staircase {
                     (p_c - p_f).abs()
                 } else {
                     p.rate_pa_s * t_est
                 };
                 Ok(FailurePrediction {
-                    p_fail_pa: finite(rung, "P^b_fail", p_c)?,
+                    p_fail_pa: finite(rung, "P^b_fail", p_f)?,
                     error_bound_pa: p_est,
-                    t_fail_s: finite(rung, "t_s", t_c)?,
+                    t_fail_s: finite(rung, "t_s", t_f)?,
                     t_error_bound_s: t_est,
                     model: RungKind::Fd,
                     detail: format!(
-                        "{} cells, {} steps per L²/α, Crank–Nicolson with Rannacher start; error estimated \
-                         against a 2× finer run (t_s = {t_f:.9} s there)",
+                        "{} cells, {} steps per L²/α and a 2× finer run (reported), Crank–Nicolson \
+                         with Rannacher start; error bound |coarse − fine| (t_s = {t_c:.9} s on the \
+                         coarse grid)",
                         self.cells, self.steps_per_diffusion_time
                     ),
                 })

@@ -267,10 +267,22 @@ impl FailureModel for Staircase {
                 let (f, e) = self.centre_excess(p, t)?;
                 if f > -e {
                     let (f_prev, e_prev) = self.centre_excess(p, prev)?;
+                    // The root lies between a certainly negative and a certainly positive
+                    // value; `t` may only be "not certainly negative", so walk on to a certain
+                    // positive (the centre keeps rising) before bisecting.
                     let (lo, hi) = if f_prev > -e_prev {
                         (prev, prev)
                     } else {
-                        (prev, t)
+                        let stride = (t - prev).max(f64::EPSILON * t.abs());
+                        let mut hi = t;
+                        let (mut f_hi, mut e_hi) = (f, e);
+                        let mut walked = 0;
+                        while f_hi <= e_hi && walked < 256 {
+                            hi += stride / 4.0;
+                            (f_hi, e_hi) = self.centre_excess(p, hi)?;
+                            walked += 1;
+                        }
+                        (prev, hi)
                     };
                     let b = if hi > lo {
                         bisect_bracketed(|x| self.centre_excess(p, x), lo, hi, 1e-14, 0.0)?
