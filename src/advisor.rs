@@ -6,13 +6,26 @@
 //! decisions. It never reads a clock: every time it knows comes from a sample's stamp, which is
 //! what makes a replay reproduce the live run.
 
+use crate::forecast::{Forecast, ForecastRequest, forecast};
 use crate::msgs::{
     Decision, FailureForecast, FluidPressure, Header, MsgError, PressureSchedule, Time,
     decision_digest, to_cdr,
 };
-use crate::scene::Scene;
+use crate::protocol::{MeasuredHistory, Schedule};
+use crate::scene::{ProtocolKind, Scene};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
+
+/// A decision that could not be made (never a bad sample: those are rejected, not errors).
+#[derive(Debug, thiserror::Error)]
+pub enum AdvisorError {
+    #[error(transparent)]
+    Msg(#[from] MsgError),
+    #[error(transparent)]
+    Forecast(#[from] crate::forecast::ForecastError),
+    #[error(transparent)]
+    Protocol(#[from] crate::protocol::ProtocolError),
+}
 
 /// How the advisor screens samples and how often it decides. `configs/node.toml` holds these.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -76,8 +89,12 @@ pub struct AdvisorStep {
 pub struct Advisor {
     scene: Scene,
     settings: AdvisorSettings,
-    /// Accepted samples: (stamp seconds, excess boundary pressure Pa).
+    /// Accepted samples: (seconds since the first accepted stamp, excess boundary pressure Pa),
+    /// trimmed to the last `keep_s` so memory and work per sample stay bounded.
     history: Vec<(f64, f64)>,
+    /// The first accepted stamp: times are kept relative to it so f64 keeps sub-µs resolution.
+    origin: Option<Time>,
+    keep_s: f64,
     last_stamp: Option<Time>,
     last_decision_s: Option<f64>,
     next_sequence: u64,
@@ -87,10 +104,28 @@ pub struct Advisor {
 
 impl Advisor {
     pub fn new(scene: Scene, settings: AdvisorSettings) -> Advisor {
+        // The forecast integrates a few diffusion times of the past (its memory term decays
+        // like e^{−π² t α/L²}); ten, plus the sink's averaging window, is ample.
+        let alpha_min = scene
+            .file
+            .fluid
+            .diffusivity_table
+            .as_ref()
+            .map(|t| {
+                t.diffusivity_m2_s
+                    .iter()
+                    .copied()
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .unwrap_or(scene.diffusivity_m2_s)
+            .min(scene.diffusivity_m2_s);
+        let keep_s = 10.0 * scene.length_m().powi(2) / alpha_min + scene.sink_smoothing_s;
         Advisor {
             scene,
             settings,
             history: Vec::new(),
+            origin: None,
+            keep_s,
             last_stamp: None,
             last_decision_s: None,
             next_sequence: 0,
@@ -108,7 +143,7 @@ impl Advisor {
     }
 
     /// Screens one measured sample, adds it to the history and decides when a decision is due.
-    pub fn on_sample(&mut self, sample: &FluidPressure) -> Result<AdvisorStep, MsgError> {
+    pub fn on_sample(&mut self, sample: &FluidPressure) -> Result<AdvisorStep, AdvisorError> {
         // Every input, accepted or not, is part of what the next decision saw.
         self.inputs_hasher.update(to_cdr(sample)?);
         let outcome = self.screen(sample);
@@ -119,10 +154,17 @@ impl Advisor {
                 forecast_compute_time_s: 0.0,
             });
         }
-        let t_s = sample.header.stamp.as_secs_f64();
+        let origin = *self.origin.get_or_insert(sample.header.stamp);
+        let t_s = seconds_between(origin, sample.header.stamp);
         let excess_pa = self.scene.excess_from_absolute_pa(sample.fluid_pressure);
         self.history.push((t_s, excess_pa));
         self.last_stamp = Some(sample.header.stamp);
+        if t_s - self.history[0].0 > 2.0 * self.keep_s {
+            let cut = self
+                .history
+                .partition_point(|&(t, _)| t < t_s - self.keep_s);
+            self.history.drain(..cut);
+        }
         let due = self
             .last_decision_s
             .is_none_or(|last| t_s - last >= self.settings.decision_period_s);
@@ -176,8 +218,8 @@ impl Advisor {
                     ),
                 );
             }
-            if let Some(&(t_last, p_last)) = self.history.last() {
-                let dt = stamp.as_secs_f64() - t_last;
+            if let (Some(&(t_last, p_last)), Some(origin)) = (self.history.last(), self.origin) {
+                let dt = seconds_between(origin, stamp) - t_last;
                 let dp = self.scene.excess_from_absolute_pa(p) - p_last;
                 if dp.abs() > self.settings.max_jump_rate_pa_s * dt + self.scene.step_pa() {
                     return reject(
@@ -195,48 +237,171 @@ impl Advisor {
         SampleOutcome::Accepted
     }
 
-    fn decide(&mut self, header: &Header) -> Result<(Decision, f64), MsgError> {
-        let started = std::time::Instant::now();
-        let forecast = self.placeholder_forecast(header);
-        let compute_time_s = started.elapsed().as_secs_f64();
+    fn decide(&mut self, header: &Header) -> Result<(Decision, f64), AdvisorError> {
+        let (times, pressures): (Vec<f64>, Vec<f64>) = self.history.iter().copied().unzip();
+        let history = MeasuredHistory::new(times, pressures, "measured boundary pressure")?;
+        let now_pa = history.last().map(|(_, p)| p).unwrap_or(0.0);
+        let schedule = match self.scene.file.injection.protocol {
+            ProtocolKind::Ramp => Schedule::Ramp {
+                rate_pa_s: self.scene.rate_pa_s,
+            },
+            ProtocolKind::Staircase => Schedule::Staircase {
+                step_pa: self.scene.step_pa(),
+                hold_s: self.scene.hold_s,
+                first_step_s: self.scene.hold_s,
+            },
+        };
+        let request = ForecastRequest {
+            history: Some(history),
+            schedule: Some(schedule.clone()),
+            horizon_s: self.settings.horizon_s,
+            tolerance_pa: self.settings.tolerance_pa,
+        };
+        let f = forecast(&self.scene, &request)?;
+        let compute_time_s = f.compute_time_s;
+        let (action, steps, reason) = advise(&self.scene, &f, &schedule, now_pa);
         let inputs_sha256: [u8; 32] = std::mem::replace(&mut self.inputs_hasher, Sha256::new())
             .finalize()
             .into();
+        let (step_times_s, step_pressures_pa): (Vec<f64>, Vec<f64>) = steps.into_iter().unzip();
         let decision = Decision {
             header: header.clone(),
             sequence: self.next_sequence,
-            action: "hold".into(),
+            action: action.into(),
             schedule: PressureSchedule {
                 header: header.clone(),
                 start_time: header.stamp,
-                action: "hold".into(),
-                ..Default::default()
+                action: action.into(),
+                equivalent_rate_pa_s: if action == "raise" {
+                    schedule.equivalent_rate_pa_s(now_pa)
+                } else {
+                    0.0
+                },
+                step_times_s,
+                step_pressures_pa,
+                max_pressure_pa: f.threshold_pa,
+                max_rate_pa_s: self.scene.rate_pa_s,
+                min_margin_pa: 0.0,
             },
-            forecast,
+            forecast: to_message(header, &f, 0.0),
             inputs_sha256,
             previous_sha256: self.previous_digest,
-            reason: "placeholder: the forecast engine is not wired in yet".into(),
+            reason,
         };
         self.previous_digest = decision_digest(&decision)?;
         self.next_sequence += 1;
-        self.last_decision_s = Some(header.stamp.as_secs_f64());
+        self.last_decision_s = self
+            .origin
+            .map(|origin| seconds_between(origin, header.stamp));
         Ok((decision, compute_time_s))
     }
+}
 
-    // PLACEHOLDER (replaced by the forecast engine of issue 3 before anything ships): only the
-    // threshold and the boundary pressure, no lag of the centre.
-    fn placeholder_forecast(&self, header: &Header) -> FailureForecast {
-        let p_b = self.history.last().map(|&(_, p)| p).unwrap_or(0.0);
-        FailureForecast {
-            header: header.clone(),
-            margin_pa: self.scene.threshold_pa() - p_b,
-            threshold_pa: self.scene.threshold_pa(),
-            horizon_s: self.settings.horizon_s,
-            t_fail_s: f64::NAN,
-            p_fail_pa: f64::NAN,
-            shut_in_t_fail_s: f64::NAN,
-            model: "placeholder".into(),
-            ..Default::default()
-        }
+/// Seconds from `origin` to `stamp`, exact in integer nanoseconds before the conversion.
+fn seconds_between(origin: Time, stamp: Time) -> f64 {
+    let ns = |t: Time| t.sec as i64 * 1_000_000_000 + t.nanosec as i64;
+    (ns(stamp) - ns(origin)) as f64 * 1e-9
+}
+
+/// The forecast as a message; `compute_time_s` is 0 inside a decision (replay determinism).
+pub fn to_message(header: &Header, f: &Forecast, compute_time_s: f64) -> FailureForecast {
+    FailureForecast {
+        header: header.clone(),
+        margin_pa: f.margin_pa,
+        min_margin_pa: f.min_margin_pa,
+        horizon_s: f.horizon_s,
+        fails_within_horizon: f.fails_within_horizon,
+        t_fail_s: f.t_fail_s.unwrap_or(f64::NAN),
+        p_fail_pa: f.p_fail_pa.unwrap_or(f64::NAN),
+        shut_in_fails: f.shut_in_fails,
+        shut_in_t_fail_s: f.shut_in_t_fail_s.unwrap_or(f64::NAN),
+        shut_in_min_margin_pa: f.shut_in_min_margin_pa,
+        fraction_above_threshold: f.fraction_above_threshold,
+        threshold_pa: f.threshold_pa,
+        model: f.model.name().into(),
+        error_bound_pa: f.error_bound_pa,
+        compute_time_s,
     }
+}
+
+/// The advice from one forecast, until the planner proposes schedules of its own: continue the
+/// scene's protocol while it stays safe over the horizon and after a shut-in; hold when it would
+/// fail within the horizon; reduce when even holding would fail; stop when failing now.
+fn advise(
+    scene: &Scene,
+    f: &Forecast,
+    schedule: &Schedule,
+    now_pa: f64,
+) -> (&'static str, Vec<(f64, f64)>, String) {
+    let bound = f.error_bound_pa;
+    if f.margin_pa <= bound {
+        let target = (f.threshold_pa - bound - scene.step_pa()).min(now_pa);
+        return (
+            "stop",
+            vec![(0.0, target)],
+            format!(
+                "stop: the margin now is {:.0} Pa, within its error bound {:.0} Pa of failure; \
+                 lower P^b to {:.0} Pa",
+                f.margin_pa, bound, target
+            ),
+        );
+    }
+    if f.shut_in_fails {
+        let target = f.threshold_pa - bound - scene.step_pa();
+        return (
+            "reduce",
+            vec![(0.0, target.min(now_pa))],
+            format!(
+                "reduce: holding P^b = {:.0} Pa fails the fault{} (P_c = {:.0} Pa); lower it to \
+                 {:.0} Pa",
+                now_pa,
+                f.shut_in_t_fail_s
+                    .map(|t| format!(" {t:.1} s after shut-in"))
+                    .unwrap_or_default(),
+                f.threshold_pa,
+                target.min(now_pa)
+            ),
+        );
+    }
+    if f.fails_within_horizon {
+        return (
+            "hold",
+            vec![(0.0, now_pa)],
+            format!(
+                "hold: continuing the protocol fails the fault in {:.1} s at P^b = {:.0} Pa; \
+                 holding keeps a margin of {:.0} Pa",
+                f.t_fail_s.unwrap_or(f64::NAN),
+                f.p_fail_pa.unwrap_or(f64::NAN),
+                f.shut_in_min_margin_pa
+            ),
+        );
+    }
+    let steps = match schedule {
+        Schedule::Staircase {
+            step_pa,
+            hold_s,
+            first_step_s,
+        } => (0..64)
+            .map(|k| first_step_s + k as f64 * hold_s)
+            .take_while(|&t| t <= f.horizon_s)
+            .enumerate()
+            .map(|(k, t)| (t, now_pa + (k + 1) as f64 * step_pa))
+            .collect(),
+        _ => vec![(
+            f.horizon_s,
+            now_pa + schedule.equivalent_rate_pa_s(now_pa) * f.horizon_s,
+        )],
+    };
+    (
+        "raise",
+        steps,
+        format!(
+            "raise: the protocol keeps a margin of at least {:.0} Pa over {:.0} s ({} rung, \
+             bound {:.0} Pa), and a shut-in would hold",
+            f.min_margin_pa,
+            f.horizon_s,
+            f.model.name(),
+            bound
+        ),
+    )
 }

@@ -37,6 +37,8 @@ pub enum Error {
     #[error(transparent)]
     Model(#[from] model::ModelError),
     #[error(transparent)]
+    Advisor(#[from] advisor::AdvisorError),
+    #[error(transparent)]
     Forecast(#[from] forecast::ForecastError),
     #[error(transparent)]
     Protocol(#[from] protocol::ProtocolError),
@@ -63,6 +65,7 @@ impl Error {
             | Error::Forecast(_)
             | Error::Output { .. }
             | Error::Msg(_)
+            | Error::Advisor(_)
             | Error::Audit(_) => 1,
         }
     }

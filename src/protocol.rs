@@ -532,28 +532,28 @@ impl BoundaryHistory for BoundaryPath {
         if b <= 0.0 {
             return Vec::new();
         }
-        match &self.schedule {
+        // Candidates are generated in schedule time and filtered in absolute time: a jump the
+        // solver has just landed on (t0 = now + τ_k, rounded) must not come back.
+        let candidates: Vec<f64> = match &self.schedule {
             Schedule::Hold | Schedule::Ramp { .. } => Vec::new(),
             Schedule::Staircase {
                 hold_s,
                 first_step_s,
                 ..
             } => {
-                let k0 = steps_taken(a, *hold_s, *first_step_s, false) as u64;
+                let k0 = (steps_taken(a, *hold_s, *first_step_s, false) - 1.0).max(0.0) as u64;
                 (k0..)
                     .map(|k| first_step_s + k as f64 * hold_s)
-                    .take_while(|&t| t <= b)
-                    .filter(|&t| t > a)
+                    .take_while(|&t| t <= b + hold_s)
                     .map(|t| t + now)
                     .collect()
             }
-            Schedule::Steps { times_s, .. } => times_s
-                .iter()
-                .copied()
-                .filter(|&t| t > a && t <= b)
-                .map(|t| t + now)
-                .collect(),
-        }
+            Schedule::Steps { times_s, .. } => times_s.iter().map(|&t| t + now).collect(),
+        };
+        candidates
+            .into_iter()
+            .filter(|&t| t > t0_s && t <= t1_s)
+            .collect()
     }
     fn interior_drop_at_jump_pa(&self, t_s: f64) -> f64 {
         if self.window_s > 0.0 {

@@ -204,7 +204,8 @@ fn every_reported_bound_holds_on_1000_random_scenes_and_histories() {
                 let centre = ramp_pressure(&p, &exact, 0.5 * p.length_m, horizon).unwrap();
                 // The centre first dips (the sink acts at once) and then rises, so the smallest
                 // margin is at the start or at the horizon.
-                let exact_min = (p.threshold_pa - centre.value).min(p.threshold_pa - p.initial_pressure_pa);
+                let exact_min =
+                    (p.threshold_pa - centre.value).min(p.threshold_pa - p.initial_pressure_pa);
                 let err = (f.min_margin_pa - exact_min).abs();
                 assert!(
                     err <= f.error_bound_pa + 1e-9 * p.pressure_scale_pa(),

@@ -239,7 +239,9 @@ impl FiniteDifference {
         let mut rannacher_left = 4;
         let mut b = history.pressure_pa(state.t_s);
         while state.t_s < t_end_s {
-            let jumps = history.jumps_s(state.t_s, (state.t_s + dt_s).min(t_end_s));
+            let mut jumps = history.jumps_s(state.t_s, (state.t_s + dt_s).min(t_end_s));
+            // Defensive: a jump at or before now (rounding in a history) would never advance.
+            jumps.retain(|&t| t > state.t_s);
             // Land exactly on the next jump, if any, or on t_end.
             let t_next = jumps
                 .first()
