@@ -15,6 +15,8 @@ use serde::Serialize;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+mod audit_cli;
+
 const PHYSICS: &str = "\
 Physics (Sarma, Parez, Toussaint & Aharonov): fluid enters a gouge layer of length L at both ends
 at the boundary pressure P^b(t). The depth-averaged excess pore pressure obeys
@@ -97,6 +99,19 @@ enum Command {
     Scene {
         #[command(flatten)]
         scene: SceneArgs,
+    },
+    /// The MCAP audit log: verify, recover, show.
+    Audit {
+        #[command(subcommand)]
+        command: audit_cli::AuditCommand,
+    },
+    /// Replay a rosbag2 MCAP recording of sensor_msgs/msg/FluidPressure through the advisor into
+    /// an audit log.
+    Replay(audit_cli::ReplayArgs),
+    /// Benchmarks.
+    Bench {
+        #[command(subcommand)]
+        command: audit_cli::BenchCommand,
     },
 }
 
@@ -616,6 +631,9 @@ fn run(cli: Cli) -> Result<(), Error> {
             scene_cmd(&load_scene(&scene)?);
             Ok(())
         }
+        Command::Audit { command } => audit_cli::audit(command),
+        Command::Replay(args) => audit_cli::replay(args),
+        Command::Bench { command } => audit_cli::bench(command),
     }
 }
 

@@ -1,9 +1,45 @@
 //! The audit log: every input, forecast and decision in an MCAP file (profile `ros2`, every
-//! channel `ros2msg`/`cdr`) with a hash chain over decisions; verification, crash recovery and
-//! display. (Interface only so far; the writer lands with the audit issue.)
+//! channel `ros2msg`/`cdr`) with a hash chain over decisions; verification, crash recovery,
+//! display, replay of rosbag2 recordings, and the throughput benchmark.
+//!
+//! This module owns the log's format (topics, metadata keys, the scene attachment) and its
+//! errors. The pieces:
+//! - [`writer`]: [`AuditWriter`], flushed and fsynced per decision;
+//! - [`reader`]: an MCAP record walker that knows the byte offset of every record, so errors name
+//!   the record they are about;
+//! - [`verify`]: CRCs, per-channel sequence gaps, the decision hash chain, the inputs digests,
+//!   the scene digest;
+//! - [`recover`]: a killed writer's file → a valid, indexed file with every complete record;
+//! - [`show`]: a readable (or JSON) summary of a log;
+//! - [`replay`]: a rosbag2 MCAP recording of `sensor_msgs/msg/FluidPressure` → the advisor → a log;
+//! - [`bench`]: decisions logged per second (per-decision flush) and replay samples per second.
+//!
+//! ## Format (log format version 1)
+//! - Topics [`TOPIC_INPUT`], [`TOPIC_FORECAST`], [`TOPIC_DECISION`], [`TOPIC_DIAGNOSTICS`], each
+//!   with the rosbag2 schema text of its type; payloads are CDR with the 4-byte encapsulation
+//!   header. The MCAP `sequence` of a message counts from 0 per channel, with no gaps.
+//! - Log and publish times are the message's header stamp in ns (a negative stamp logs at 0), never
+//!   the wall clock, so a replay reproduces the file.
+//! - A metadata record [`METADATA_RUN`] (run id, program version, scene name and SHA-256, ...)
+//!   and the scene file as attachment [`SCENE_ATTACHMENT`], both before the first message.
+//! - [`crate::msgs::Decision::previous_sha256`] is the SHA-256 of the previous decision's payload
+//!   bytes (all zero for the first); `inputs_sha256` is the SHA-256 of the input payloads logged
+//!   since the previous decision, in log order: log each sample with `log_input` before its
+//!   decision (or use [`AuditWriter::log_step`]).
+//! - [`AuditWriter::finish`] writes a metadata record [`METADATA_END`] with the decision count
+//!   and the last decision's digest; a log without it ended in a crash (and was recovered).
 
-use crate::msgs::{Decision, DiagnosticArray, FailureForecast, FluidPressure};
-use std::path::Path;
+pub mod bench;
+pub mod reader;
+pub mod recover;
+pub mod replay;
+pub mod show;
+pub mod verify;
+pub mod writer;
+
+pub use writer::{AuditOptions, AuditWriter, Compression, FsyncPolicy};
+
+use crate::msgs::Time;
 use thiserror::Error;
 
 /// Topics of an audit log (and of the live node, under its namespace).
@@ -12,13 +48,50 @@ pub const TOPIC_FORECAST: &str = "/faultmargin/forecast";
 pub const TOPIC_DECISION: &str = "/faultmargin/decision";
 pub const TOPIC_DIAGNOSTICS: &str = "/diagnostics";
 
-/// An audit log that could not be written, read or verified.
+/// Name of the metadata record describing the run (written by `create`).
+pub const METADATA_RUN: &str = "faultmargin.run";
+/// Name of the metadata record closing the run (written by `finish`).
+pub const METADATA_END: &str = "faultmargin.end";
+/// Name of the attached scene file.
+pub const SCENE_ATTACHMENT: &str = "scene.toml";
+/// Version of the layout described in this module's documentation.
+pub const LOG_FORMAT_VERSION: &str = "1";
+
+/// An audit log or recording that could not be written, read or verified. Every variant names
+/// the file, and where it is about one record, the record (kind, byte offset, what it holds).
 #[derive(Debug, Error)]
 pub enum AuditError {
     #[error("audit log {path}: {message}")]
     Io { path: String, message: String },
-    #[error("audit log: not implemented yet")]
-    NotImplemented,
+    #[error(
+        "{path}: not an MCAP file (it does not start with the MCAP magic bytes 89 4D 43 41 50 30 0D 0A)"
+    )]
+    NotMcap { path: String },
+    #[error(
+        "{path}: truncated at byte {offset}: {message} (a writer that was killed leaves this; \
+         `faultmargin audit recover` salvages every complete record)"
+    )]
+    Truncated {
+        path: String,
+        offset: u64,
+        message: String,
+    },
+    #[error("{path}: {record}: {message}")]
+    Corrupt {
+        path: String,
+        record: String,
+        message: String,
+    },
+    #[error("{path}: {message}")]
+    Recording { path: String, message: String },
+    #[error("{path}: no topic {topic}; topics present: {present}")]
+    TopicAbsent {
+        path: String,
+        topic: String,
+        present: String,
+    },
+    #[error("{path}: cannot write: {message}")]
+    Write { path: String, message: String },
 }
 
 /// What identifies a run in its log's metadata.
@@ -30,28 +103,20 @@ pub struct RunInfo {
     pub scene_toml: String,
 }
 
-/// Writes one audit log. A decision is on disk (flushed) before `log_decision` returns.
-pub struct AuditWriter {
-    _private: (),
+/// A stamp as MCAP log/publish time (ns since the stamp's epoch); negative stamps log at 0.
+pub fn stamp_ns(stamp: Time) -> u64 {
+    if stamp.sec < 0 {
+        return 0;
+    }
+    stamp.sec as u64 * 1_000_000_000 + stamp.nanosec as u64
 }
 
-impl AuditWriter {
-    pub fn create(_path: &Path, _run: &RunInfo) -> Result<AuditWriter, AuditError> {
-        Err(AuditError::NotImplemented)
-    }
-    pub fn log_input(&mut self, _sample: &FluidPressure) -> Result<(), AuditError> {
-        Err(AuditError::NotImplemented)
-    }
-    pub fn log_diagnostics(&mut self, _diagnostics: &DiagnosticArray) -> Result<(), AuditError> {
-        Err(AuditError::NotImplemented)
-    }
-    pub fn log_forecast(&mut self, _forecast: &FailureForecast) -> Result<(), AuditError> {
-        Err(AuditError::NotImplemented)
-    }
-    pub fn log_decision(&mut self, _decision: &Decision) -> Result<(), AuditError> {
-        Err(AuditError::NotImplemented)
-    }
-    pub fn finish(self) -> Result<(), AuditError> {
-        Err(AuditError::NotImplemented)
-    }
+/// Lower-case hex of bytes (digests in metadata and reports).
+pub fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// A log time in ns as seconds with 9 decimals, for messages.
+pub fn ns_as_secs(ns: u64) -> String {
+    format!("{}.{:09}", ns / 1_000_000_000, ns % 1_000_000_000)
 }

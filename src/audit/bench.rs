@@ -1,0 +1,233 @@
+//! `faultmargin bench audit`: throughput of the audit log. Decisions logged per second with the
+//! per-decision flush (with and without fdatasync, per compression), and replay samples per
+//! second (advisor + log, end to end from a recording file). Writes into a temporary directory.
+
+use super::replay::{ReplayConfig, replay};
+use super::{AuditOptions, AuditWriter, Compression, FsyncPolicy, RunInfo, verify};
+use crate::advisor::{Advisor, AdvisorSettings};
+use crate::msgs::{FluidPressure, Header, Time};
+use crate::scene::{DEFAULT_SCENE_TOML, Scene};
+use serde::Serialize;
+use std::path::Path;
+use std::time::Instant;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct WriteFigure {
+    pub compression: String,
+    pub fsync: String,
+    pub decisions: u64,
+    pub seconds: f64,
+    pub decisions_per_s: f64,
+    pub bytes_per_decision: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct AuditBench {
+    pub write: Vec<WriteFigure>,
+    pub replay_samples: u64,
+    pub replay_decisions: u64,
+    pub replay_seconds: f64,
+    pub replay_samples_per_s: f64,
+    pub verify_seconds: f64,
+    pub verify_messages_per_s: f64,
+}
+
+/// A synthetic 10 Hz ramp of absolute pressure (Pa) starting at the scene's reference.
+pub fn synthetic_samples(n: usize, reference_pa: f64) -> Vec<FluidPressure> {
+    (0..n)
+        .map(|i| FluidPressure {
+            header: Header {
+                stamp: Time::from_secs_f64(1000.0 + i as f64 * 0.1).unwrap_or_default(),
+                frame_id: "wellhead".into(),
+            },
+            fluid_pressure: reference_pa + 10.0 * i as f64,
+            variance: 1.0,
+        })
+        .collect()
+}
+
+fn run_info() -> RunInfo {
+    RunInfo {
+        run_id: "bench".into(),
+        scene_name: "paper_L384".into(),
+        scene_toml: DEFAULT_SCENE_TOML.into(),
+    }
+}
+
+/// Logs `decisions` decisions (10 inputs, one forecast each) and times it.
+pub fn bench_write(
+    dir: &Path,
+    decisions: u64,
+    compression: Compression,
+    fsync: FsyncPolicy,
+) -> Result<WriteFigure, crate::Error> {
+    let path = dir.join(format!("write-{}-{fsync:?}.mcap", compression.name()));
+    let options = AuditOptions {
+        fsync,
+        compression,
+        ..AuditOptions::default()
+    };
+    let scene = Scene::builtin_default();
+    let reference = scene.file.fluid.reference_pressure_pa;
+    let samples = synthetic_samples(10 * decisions as usize, reference);
+    // Realistic decisions from the advisor (placeholder forecast until the engine lands).
+    let mut advisor = Advisor::new(
+        scene,
+        AdvisorSettings {
+            decision_period_s: 1.0,
+            ..AdvisorSettings::default()
+        },
+    );
+    let mut steps = Vec::with_capacity(samples.len());
+    for s in &samples {
+        steps.push(advisor.on_sample(s)?);
+    }
+    let started = Instant::now();
+    let mut w = AuditWriter::create_with(&path, &run_info(), &options, &Default::default())?;
+    let mut logged = 0;
+    for (s, step) in samples.iter().zip(&steps) {
+        w.log_step(s, step)?;
+        if step.decision.is_some() {
+            logged += 1;
+        }
+    }
+    w.finish()?;
+    let seconds = started.elapsed().as_secs_f64();
+    let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+    Ok(WriteFigure {
+        compression: compression.name().into(),
+        fsync: format!("{fsync:?}"),
+        decisions: logged,
+        seconds,
+        decisions_per_s: logged as f64 / seconds,
+        bytes_per_decision: bytes as f64 / logged.max(1) as f64,
+    })
+}
+
+/// Every figure; `scale` = 1 for the README numbers, smaller for a quick run.
+pub fn run(dir: &Path, scale: f64) -> Result<AuditBench, crate::Error> {
+    std::fs::create_dir_all(dir).map_err(|e| crate::Error::Output {
+        path: dir.display().to_string(),
+        message: e.to_string(),
+    })?;
+    let n = |base: f64| ((base * scale).round() as u64).max(10);
+    let mut write = Vec::new();
+    for compression in [Compression::Zstd, Compression::Lz4, Compression::None] {
+        write.push(bench_write(
+            dir,
+            n(2000.0),
+            compression,
+            FsyncPolicy::EveryDecision,
+        )?);
+        write.push(bench_write(
+            dir,
+            n(20000.0),
+            compression,
+            FsyncPolicy::Never,
+        )?);
+    }
+
+    // Replay: a recording (itself an MCAP file of FluidPressure) → advisor → log.
+    let recording = dir.join("recording.mcap");
+    let scene = Scene::builtin_default();
+    let reference = scene.file.fluid.reference_pressure_pa;
+    let samples = synthetic_samples(n(100000.0) as usize, reference);
+    write_fluid_pressure_recording(&recording, "/pressure", &samples)?;
+    let out = dir.join("replay.mcap");
+    let started = Instant::now();
+    let report = replay(
+        &recording,
+        None,
+        &out,
+        ReplayConfig {
+            scene,
+            scene_toml: DEFAULT_SCENE_TOML.into(),
+            settings: AdvisorSettings::default(),
+            options: AuditOptions::default(),
+            run_id: Some("bench"),
+        },
+    )?;
+    let replay_seconds = started.elapsed().as_secs_f64();
+    let started = Instant::now();
+    let verified = verify::verify_file(&out)?;
+    let verify_seconds = started.elapsed().as_secs_f64();
+    let messages: u64 = verified.messages.values().sum();
+    Ok(AuditBench {
+        write,
+        replay_samples: report.samples,
+        replay_decisions: report.decisions,
+        replay_seconds,
+        replay_samples_per_s: report.samples as f64 / replay_seconds,
+        verify_seconds,
+        verify_messages_per_s: messages as f64 / verify_seconds,
+    })
+}
+
+/// Writes a bare rosbag2-style MCAP (profile `ros2`, one `sensor_msgs/msg/FluidPressure` topic).
+pub fn write_fluid_pressure_recording(
+    path: &Path,
+    topic: &str,
+    samples: &[FluidPressure],
+) -> Result<(), crate::Error> {
+    use crate::msgs::{RosMessage, to_cdr};
+    let p = path.display().to_string();
+    let err = |e: mcap::McapError| super::AuditError::Write {
+        path: p.clone(),
+        message: e.to_string(),
+    };
+    let file = std::fs::File::create(path).map_err(|e| super::AuditError::Io {
+        path: p.clone(),
+        message: e.to_string(),
+    })?;
+    let mut w = mcap::WriteOptions::new()
+        .profile("ros2")
+        .create(std::io::BufWriter::new(file))
+        .map_err(err)?;
+    let schema = w
+        .add_schema(
+            FluidPressure::TYPE_NAME,
+            "ros2msg",
+            FluidPressure::schema_text().as_bytes(),
+        )
+        .map_err(err)?;
+    let channel = w
+        .add_channel(schema, topic, "cdr", &Default::default())
+        .map_err(err)?;
+    for (i, s) in samples.iter().enumerate() {
+        let t = super::stamp_ns(s.header.stamp);
+        w.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id: channel,
+                sequence: i as u32,
+                log_time: t,
+                publish_time: t,
+            },
+            &to_cdr(s)?,
+        )
+        .map_err(err)?;
+    }
+    w.finish().map_err(err)?;
+    Ok(())
+}
+
+/// Text form of the figures.
+pub fn render(b: &AuditBench) -> String {
+    let mut out = String::from(
+        "audit log write, per-decision flush (10 inputs + 1 forecast + 1 decision per decision):\n",
+    );
+    for w in &b.write {
+        out.push_str(&format!(
+            "  {:>5} fsync={:<13} {:>7} decisions in {:>7.3} s: {:>10.0} decisions/s, {:>6.0} bytes/decision\n",
+            w.compression, w.fsync, w.decisions, w.seconds, w.decisions_per_s, w.bytes_per_decision
+        ));
+    }
+    out.push_str(&format!(
+        "replay (read recording + advisor + log, fsync per decision): {} samples, {} decisions in {:.3} s: {:.0} samples/s\n",
+        b.replay_samples, b.replay_decisions, b.replay_seconds, b.replay_samples_per_s
+    ));
+    out.push_str(&format!(
+        "verify of that log: {:.3} s, {:.0} messages/s\n",
+        b.verify_seconds, b.verify_messages_per_s
+    ));
+    out
+}

@@ -1,0 +1,275 @@
+//! `faultmargin replay`: reads a rosbag2 MCAP recording of `sensor_msgs/msg/FluidPressure` (a bag
+//! directory with `metadata.yaml` and `.mcap` files, or a bare `.mcap`), feeds the samples in the
+//! recording's order (file order, i.e. the order they were received) to the same [`Advisor`] the
+//! live node drives, and writes the audit log with [`AuditWriter::log_step`], as the node does.
+//! Given the same samples, the decisions are byte-identical to the live run's.
+
+use super::reader::{Mode, read_file};
+use super::{AuditError, AuditOptions, AuditWriter, RunInfo};
+use crate::advisor::{Advisor, AdvisorSettings, SampleOutcome};
+use crate::msgs::{FluidPressure, RosMessage, from_cdr};
+use crate::scene::Scene;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// The samples of one topic of a recording, in recording order.
+#[derive(Debug, Clone)]
+pub struct Recording {
+    pub topic: String,
+    pub files: Vec<PathBuf>,
+    pub samples: Vec<FluidPressure>,
+}
+
+/// The `.mcap` files of a bag directory in recording order (from `metadata.yaml`'s
+/// `relative_file_paths` when present, else by name), or the file itself.
+pub fn recording_files(path: &Path) -> Result<Vec<PathBuf>, AuditError> {
+    let p = path.display().to_string();
+    if !path.exists() {
+        return Err(AuditError::Io {
+            path: p,
+            message: "no such file or directory".into(),
+        });
+    }
+    if !path.is_dir() {
+        return Ok(vec![path.to_path_buf()]);
+    }
+    let meta = path.join("metadata.yaml");
+    let mut files = Vec::new();
+    if let Ok(text) = std::fs::read_to_string(&meta) {
+        if let Some(line) = text
+            .lines()
+            .find(|l| l.trim_start().starts_with("storage_identifier:"))
+        {
+            let id = line
+                .split(':')
+                .nth(1)
+                .unwrap_or("")
+                .trim()
+                .trim_matches('\'');
+            if id != "mcap" {
+                return Err(AuditError::Recording {
+                    path: meta.display().to_string(),
+                    message: format!(
+                        "storage_identifier is `{id}`; only MCAP recordings can be replayed \
+                         (record with `ros2 bag record -s mcap`, or convert the bag)"
+                    ),
+                });
+            }
+        }
+        let mut in_list = false;
+        for line in text.lines() {
+            let t = line.trim();
+            if t.starts_with("relative_file_paths:") {
+                in_list = true;
+                continue;
+            }
+            if in_list {
+                if let Some(item) = t.strip_prefix("- ") {
+                    files.push(path.join(item.trim().trim_matches('\'').trim_matches('"')));
+                } else if !t.is_empty() {
+                    in_list = false;
+                }
+            }
+        }
+    }
+    if files.is_empty() {
+        let entries = std::fs::read_dir(path).map_err(|e| AuditError::Io {
+            path: p.clone(),
+            message: e.to_string(),
+        })?;
+        files = entries
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|f| f.extension().is_some_and(|x| x == "mcap"))
+            .collect();
+        files.sort();
+    }
+    if files.is_empty() {
+        return Err(AuditError::Recording {
+            path: p,
+            message: "a directory without .mcap files: not an MCAP rosbag2 recording".into(),
+        });
+    }
+    Ok(files)
+}
+
+/// Reads the `FluidPressure` samples on `topic` (default: the recording's only topic of that
+/// type) with clear errors for a file that is not MCAP, truncated, a topic that is absent (the
+/// topics present are listed) or of the wrong type.
+pub fn read_recording(path: &Path, topic: Option<&str>) -> Result<Recording, AuditError> {
+    let files = recording_files(path)?;
+    let mut chosen: Option<String> = topic.map(str::to_string);
+    let mut samples = Vec::new();
+    let mut found = false;
+    let mut present = Vec::new();
+    for file in &files {
+        let fp = file.display().to_string();
+        let c = read_file(file, Mode::Strict)?;
+        present.push(c.topic_list());
+        let topic = match &chosen {
+            Some(t) => t.clone(),
+            None => {
+                let candidates: Vec<_> = c
+                    .channels
+                    .values()
+                    .filter(|ch| {
+                        c.schema_of(ch)
+                            .is_some_and(|s| s.name == FluidPressure::TYPE_NAME)
+                    })
+                    .map(|ch| ch.topic.clone())
+                    .collect();
+                match candidates.as_slice() {
+                    [one] => one.clone(),
+                    [] => {
+                        return Err(AuditError::Recording {
+                            path: fp,
+                            message: format!(
+                                "no topic of type {}; topics present: {}",
+                                FluidPressure::TYPE_NAME,
+                                c.topic_list()
+                            ),
+                        });
+                    }
+                    many => {
+                        return Err(AuditError::Recording {
+                            path: fp,
+                            message: format!(
+                                "several {} topics ({}): choose one with --topic",
+                                FluidPressure::TYPE_NAME,
+                                many.join(", ")
+                            ),
+                        });
+                    }
+                }
+            }
+        };
+        chosen = Some(topic.clone());
+        let Some(ch) = c.channel_by_topic(&topic) else {
+            continue;
+        };
+        found = true;
+        let schema = c.schema_of(ch);
+        let type_name = schema.map(|s| s.name.as_str()).unwrap_or("no schema");
+        if type_name != FluidPressure::TYPE_NAME || ch.message_encoding != "cdr" {
+            return Err(AuditError::Recording {
+                path: fp,
+                message: format!(
+                    "topic {topic} carries {type_name} ({} encoding), expected {} (cdr)",
+                    ch.message_encoding,
+                    FluidPressure::TYPE_NAME
+                ),
+            });
+        }
+        let id = ch.id;
+        for m in c.messages.iter().filter(|m| m.channel_id == id) {
+            let sample = from_cdr::<FluidPressure>(&m.data).map_err(|e| AuditError::Corrupt {
+                path: fp.clone(),
+                record: format!(
+                    "message on {topic} (sequence {}, log time {} s, {})",
+                    m.sequence,
+                    super::ns_as_secs(m.log_time),
+                    m.location
+                ),
+                message: e.to_string(),
+            })?;
+            samples.push(sample);
+        }
+    }
+    let topic = chosen.unwrap_or_default();
+    if !found {
+        return Err(AuditError::TopicAbsent {
+            path: path.display().to_string(),
+            topic,
+            present: present.join("; "),
+        });
+    }
+    Ok(Recording {
+        topic,
+        files,
+        samples,
+    })
+}
+
+/// What a replay did.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ReplayReport {
+    pub topic: String,
+    pub samples: u64,
+    pub accepted: u64,
+    /// Rejected samples per kind (`OutOfOrder`, `Jump`, ...).
+    pub rejected: BTreeMap<String, u64>,
+    pub decisions: u64,
+}
+
+/// Feeds samples to a fresh advisor and logs every step to `writer`.
+pub fn replay_samples(
+    samples: &[FluidPressure],
+    advisor: &mut Advisor,
+    writer: &mut AuditWriter,
+) -> Result<ReplayReport, crate::Error> {
+    let mut report = ReplayReport::default();
+    for sample in samples {
+        let step = advisor.on_sample(sample)?;
+        writer.log_step(sample, &step)?;
+        report.samples += 1;
+        match &step.outcome {
+            SampleOutcome::Accepted => report.accepted += 1,
+            SampleOutcome::Rejected { kind, .. } => {
+                *report.rejected.entry(format!("{kind:?}")).or_insert(0) += 1
+            }
+        }
+        if step.decision.is_some() {
+            report.decisions += 1;
+        }
+    }
+    Ok(report)
+}
+
+/// What a replay needs besides the recording.
+pub struct ReplayConfig<'a> {
+    pub scene: Scene,
+    /// The scene file's text (attached to the log).
+    pub scene_toml: String,
+    pub settings: AdvisorSettings,
+    pub options: AuditOptions,
+    pub run_id: Option<&'a str>,
+}
+
+/// Replays `recording` (topic `topic` or its only FluidPressure topic) into the log at `out`.
+pub fn replay(
+    recording: &Path,
+    topic: Option<&str>,
+    out: &Path,
+    config: ReplayConfig<'_>,
+) -> Result<ReplayReport, crate::Error> {
+    let rec = read_recording(recording, topic)?;
+    let name = recording
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_else(|| recording.display().to_string());
+    let run = RunInfo {
+        run_id: config
+            .run_id
+            .map(str::to_string)
+            .unwrap_or_else(|| format!("replay of {name}")),
+        scene_name: config.scene.file.name.clone(),
+        scene_toml: config.scene_toml,
+    };
+    let extra = BTreeMap::from([
+        (
+            "replay_recording".to_string(),
+            recording.display().to_string(),
+        ),
+        ("replay_topic".to_string(), rec.topic.clone()),
+        (
+            "advisor_settings".to_string(),
+            serde_json::to_string(&config.settings).unwrap_or_default(),
+        ),
+    ]);
+    let mut writer = AuditWriter::create_with(out, &run, &config.options, &extra)?;
+    let mut advisor = Advisor::new(config.scene, config.settings);
+    let mut report = replay_samples(&rec.samples, &mut advisor, &mut writer)?;
+    writer.finish()?;
+    report.topic = rec.topic;
+    Ok(report)
+}
