@@ -162,8 +162,13 @@ pub fn audit(command: AuditCommand) -> Result<(), Error> {
                 r.attachments,
                 out.display()
             );
-            if let Some(why) = r.stopped {
-                println!("dropped the last {} bytes: {why}", r.dropped_bytes);
+            match (r.stopped, r.dropped_bytes) {
+                (None, _) => println!("the input was complete (it had its summary and footer)"),
+                (Some(_), 0) => println!(
+                    "the input ended after a complete record without summary or footer (its writer \
+                     did not finish); nothing dropped"
+                ),
+                (Some(why), n) => println!("dropped the last {n} bytes: {why}"),
             }
             Ok(())
         }
