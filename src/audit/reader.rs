@@ -21,6 +21,10 @@ pub enum Mode {
     Strict,
     /// Stop at the first damage and keep what came before.
     Salvage,
+    /// Like `Strict`, but a data-section CRC mismatch is left in
+    /// [`McapContents::data_section_crc_error`] for the caller (verify checks the records' own
+    /// content first, so that it can name the record that was changed).
+    StrictDeferDataCrc,
 }
 
 /// Where a record is.
@@ -107,6 +111,8 @@ pub struct McapContents {
     pub chunks: usize,
     pub ending: Ending,
     pub file_len: u64,
+    /// A data-section CRC mismatch (only set in [`Mode::StrictDeferDataCrc`]).
+    pub data_section_crc_error: Option<String>,
 }
 
 impl McapContents {
@@ -174,9 +180,17 @@ pub fn read_bytes(buf: &[u8], path: &str, mode: Mode) -> Result<McapContents, Au
         chunks: 0,
         ending: Ending::Complete,
         file_len: buf.len() as u64,
+        data_section_crc_error: None,
     };
     match walk(buf, &mut out) {
-        Ok(()) => Ok(out),
+        Ok(()) => match (&out.data_section_crc_error, mode) {
+            (Some(message), Mode::Strict | Mode::Salvage) => Err(AuditError::Corrupt {
+                path: path.into(),
+                record: "data end record".into(),
+                message: message.clone(),
+            }),
+            _ => Ok(out),
+        },
         Err(d) => match mode {
             Mode::Salvage if out.profile.is_empty() && out.library.is_empty() => {
                 Err(damage_error(path, d))
@@ -188,7 +202,7 @@ pub fn read_bytes(buf: &[u8], path: &str, mode: Mode) -> Result<McapContents, Au
                 };
                 Ok(out)
             }
-            Mode::Strict => Err(damage_error(path, d)),
+            Mode::Strict | Mode::StrictDeferDataCrc => Err(damage_error(path, d)),
         },
     }
 }
@@ -361,11 +375,11 @@ fn walk(buf: &[u8], out: &mut McapContents) -> Result<(), Damage> {
                 {
                     let calculated = crc32fast::hash(&buf[..pos]);
                     if calculated != end.data_section_crc {
-                        return Err(bad(format!(
-                            "data section CRC mismatch (stored {:08x}, computed {calculated:08x}): \
-                             bytes before it were changed, added or removed",
+                        out.data_section_crc_error = Some(format!(
+                            "data section CRC mismatch at byte {pos} (stored {:08x}, computed \
+                             {calculated:08x}): bytes before it were changed, added or removed",
                             end.data_section_crc
-                        )));
+                        ));
                     }
                 }
                 data_end_at = Some(pos);

@@ -40,8 +40,16 @@ pub struct VerifyReport {
 
 /// Verifies the log at `path`; the error names the first bad record.
 pub fn verify_file(path: &Path) -> Result<VerifyReport, AuditError> {
-    let contents = read_file(path, Mode::Strict)?;
-    verify_contents(&contents, &path.display().to_string())
+    let contents = read_file(path, Mode::StrictDeferDataCrc)?;
+    let report = verify_contents(&contents, &path.display().to_string())?;
+    if let Some(message) = &contents.data_section_crc_error {
+        return Err(AuditError::Corrupt {
+            path: report.path,
+            record: "data end record".into(),
+            message: message.clone(),
+        });
+    }
+    Ok(report)
 }
 
 fn expected_type(topic: &str) -> Option<&'static str> {
@@ -172,7 +180,11 @@ pub fn verify_contents(c: &McapContents, path: &str) -> Result<VerifyReport, Aud
             )
         };
         let expected = next_seq.entry(m.channel_id).or_insert(0);
-        if m.sequence != *expected {
+        // On the decision topic the decision's own sequence is checked first (a clearer name).
+        let decision_gap_first = ch.topic == TOPIC_DECISION
+            && from_cdr::<Decision>(&m.data)
+                .is_ok_and(|d| d.sequence != previous.map_or(0, |(s, _)| s + 1));
+        if m.sequence != *expected && !decision_gap_first {
             return Err(corrupt(
                 name("message"),
                 format!(

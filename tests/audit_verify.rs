@@ -1,0 +1,398 @@
+//! `audit verify` against tampering and bad files: one flipped byte in one decision, the same
+//! with the chunk CRC recomputed (so only the hash chain can tell), one decision deleted (with
+//! and without renumbering), the last decision altered; not MCAP, truncated header, truncated
+//! body, wrong schema on a topic, replay of a wrong or absent topic. Each error names the record.
+
+mod common;
+
+use faultmargin::advisor::{Advisor, AdvisorSettings};
+use faultmargin::audit::reader::{Mode, read_file};
+use faultmargin::audit::replay::read_recording;
+use faultmargin::audit::{
+    AuditError, AuditOptions, AuditWriter, Compression, FsyncPolicy, RunInfo, TOPIC_DECISION,
+    bench::synthetic_samples, verify::verify_file,
+};
+use faultmargin::msgs::{Decision, from_cdr, to_cdr};
+use faultmargin::scene::Scene;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+const BIN: &str = env!("CARGO_BIN_EXE_faultmargin");
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("fm-audit-verify-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+/// A log of 10 decisions (100 samples, one out of order) and its decisions.
+fn write_log(path: &Path, compression: Compression) -> Vec<Decision> {
+    let scene = Scene::builtin_default();
+    let mut samples = synthetic_samples(100, scene.file.fluid.reference_pressure_pa);
+    samples.swap(42, 43);
+    let run = RunInfo {
+        run_id: "tamper".into(),
+        scene_name: scene.file.name.clone(),
+        scene_toml: faultmargin::scene::DEFAULT_SCENE_TOML.into(),
+    };
+    let options = AuditOptions {
+        fsync: FsyncPolicy::Never,
+        compression,
+        ..AuditOptions::default()
+    };
+    let mut w = AuditWriter::create_with(path, &run, &options, &BTreeMap::new()).unwrap();
+    let mut advisor = Advisor::new(scene, AdvisorSettings::default());
+    let mut decisions = Vec::new();
+    for s in &samples {
+        let step = advisor.on_sample(s).unwrap();
+        w.log_step(s, &step).unwrap();
+        decisions.extend(step.decision);
+    }
+    w.finish().unwrap();
+    decisions
+}
+
+fn find(haystack: &[u8], needle: &[u8]) -> usize {
+    let hits: Vec<usize> = haystack
+        .windows(needle.len())
+        .enumerate()
+        .filter(|(_, w)| *w == needle)
+        .map(|(i, _)| i)
+        .collect();
+    assert_eq!(hits.len(), 1, "payload found {} times", hits.len());
+    hits[0]
+}
+
+fn err_text(path: &Path) -> String {
+    match verify_file(path) {
+        Ok(r) => panic!("{} verified: {r:?}", path.display()),
+        Err(e) => e.to_string(),
+    }
+}
+
+/// Top-level records (offset, opcode, body range) of an MCAP file.
+fn records(bytes: &[u8]) -> Vec<(usize, u8, std::ops::Range<usize>)> {
+    let mut out = Vec::new();
+    let mut pos = 8;
+    while pos + 9 <= bytes.len() {
+        let len = u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().unwrap()) as usize;
+        out.push((pos, bytes[pos], pos + 9..pos + 9 + len));
+        if bytes[pos] == 0x02 {
+            break;
+        }
+        pos += 9 + len;
+    }
+    out
+}
+
+#[test]
+fn intact_log_verifies_by_library_and_cli() {
+    let path = tmp("intact.mcap");
+    let decisions = write_log(&path, Compression::Zstd);
+    let r = verify_file(&path).unwrap();
+    assert_eq!(r.decisions, decisions.len() as u64);
+    assert!(r.has_end_record);
+    assert_eq!(
+        r.messages["/diagnostics"], 1,
+        "the swapped sample is rejected and logged"
+    );
+    let out = Command::new(BIN)
+        .args(["audit", "verify"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).starts_with("OK"));
+    let show = Command::new(BIN)
+        .args(["audit", "show", "--json"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(show.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&show.stdout).unwrap();
+    assert_eq!(v["decisions"].as_array().unwrap().len(), decisions.len());
+    assert_eq!(v["run"]["run_id"], "tamper");
+}
+
+#[test]
+fn one_flipped_byte_in_a_decision_fails_naming_it() {
+    let path = tmp("flip.mcap");
+    let decisions = write_log(&path, Compression::None);
+    let mut bytes = std::fs::read(&path).unwrap();
+    let payload = to_cdr(&decisions[4]).unwrap();
+    let at = find(&bytes, &payload);
+    bytes[at + payload.len() - 10] ^= 0x01; // inside the reason text
+    let bad = tmp("flip-bad.mcap");
+    std::fs::write(&bad, &bytes).unwrap();
+    let e = err_text(&bad);
+    assert!(
+        e.contains("CRC mismatch") && e.contains("decision sequence 4"),
+        "{e}"
+    );
+
+    // The CLI exits non-zero with the same message.
+    let out = Command::new(BIN)
+        .args(["audit", "verify"])
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("decision sequence 4"));
+}
+
+#[test]
+fn a_flipped_byte_in_a_compressed_log_fails_naming_the_chunk() {
+    let path = tmp("flipz.mcap");
+    write_log(&path, Compression::Zstd);
+    let mut bytes = std::fs::read(&path).unwrap();
+    // The 6th chunk holds decision 4 (the first chunk holds decision 0).
+    let chunks: Vec<_> = records(&bytes)
+        .into_iter()
+        .filter(|(_, op, _)| *op == 0x06)
+        .collect();
+    let (offset, _, body) = chunks[5].clone();
+    let mid = (body.start + body.end) / 2;
+    bytes[mid] ^= 0x40;
+    let bad = tmp("flipz-bad.mcap");
+    std::fs::write(&bad, &bytes).unwrap();
+    let e = err_text(&bad);
+    assert!(e.contains(&format!("chunk 5 at byte {offset}")), "{e}");
+}
+
+#[test]
+fn an_altered_decision_with_recomputed_crc_breaks_the_hash_chain() {
+    let path = tmp("chain.mcap");
+    let decisions = write_log(&path, Compression::None);
+    let mut bytes = std::fs::read(&path).unwrap();
+    let payload = to_cdr(&decisions[4]).unwrap();
+    let at = find(&bytes, &payload);
+    bytes[at + payload.len() - 10] ^= 0x01;
+    // Recompute the CRC of the chunk that holds it: chunk body = start u64, end u64, size u64,
+    // crc u32, compression (u32 len + text), records length u64, records.
+    let (_, _, body) = records(&bytes)
+        .into_iter()
+        .find(|(_, op, r)| *op == 0x06 && r.contains(&at))
+        .unwrap();
+    let comp_len =
+        u32::from_le_bytes(bytes[body.start + 28..body.start + 32].try_into().unwrap()) as usize;
+    let recs = body.start + 32 + comp_len + 8..body.end;
+    let crc = crc32fast::hash(&bytes[recs]);
+    bytes[body.start + 24..body.start + 28].copy_from_slice(&crc.to_le_bytes());
+    let bad = tmp("chain-bad.mcap");
+    std::fs::write(&bad, &bytes).unwrap();
+    let e = err_text(&bad);
+    assert!(
+        e.contains("decision sequence 5")
+            && e.contains("hash chain broken")
+            && e.contains("decision 4"),
+        "{e}"
+    );
+}
+
+/// Rewrites a log without decision `drop_seq`; `renumber` also renumbers the MCAP sequences
+/// so the per-channel sequence check cannot see it.
+fn rewrite_without(path: &Path, out: &Path, drop_seq: u64, renumber: bool) {
+    let c = read_file(path, Mode::Strict).unwrap();
+    let file = std::fs::File::create(out).unwrap();
+    let mut w = mcap::WriteOptions::new()
+        .profile("ros2")
+        .create(std::io::BufWriter::new(file))
+        .unwrap();
+    let mut ids = BTreeMap::new();
+    for ch in c.channels.values() {
+        let s = c.schema_of(ch).unwrap();
+        let sid = w.add_schema(&s.name, &s.encoding, &s.data).unwrap();
+        ids.insert(
+            ch.id,
+            w.add_channel(sid, &ch.topic, "cdr", &BTreeMap::new())
+                .unwrap(),
+        );
+    }
+    for m in &c.metadata {
+        if m.name != "faultmargin.end" {
+            w.write_metadata(&mcap::records::Metadata {
+                name: m.name.clone(),
+                metadata: m.metadata.clone(),
+            })
+            .unwrap();
+        }
+    }
+    for a in &c.attachments {
+        w.attach(&mcap::Attachment {
+            log_time: a.log_time,
+            create_time: a.create_time,
+            name: a.name.clone(),
+            media_type: a.media_type.clone(),
+            data: std::borrow::Cow::Borrowed(&a.data),
+        })
+        .unwrap();
+    }
+    let mut shift = 0;
+    for m in &c.messages {
+        let is_decision = c.channels[&m.channel_id].topic == TOPIC_DECISION;
+        if is_decision && from_cdr::<Decision>(&m.data).unwrap().sequence == drop_seq {
+            shift = 1;
+            continue;
+        }
+        let sequence = if is_decision && renumber {
+            m.sequence - shift
+        } else {
+            m.sequence
+        };
+        w.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id: ids[&m.channel_id],
+                sequence,
+                log_time: m.log_time,
+                publish_time: m.publish_time,
+            },
+            &m.data,
+        )
+        .unwrap();
+    }
+    w.finish().unwrap();
+}
+
+#[test]
+fn a_deleted_decision_fails_naming_it() {
+    let path = tmp("delete.mcap");
+    write_log(&path, Compression::Zstd);
+    for renumber in [false, true] {
+        let bad = tmp(&format!("delete-bad-{renumber}.mcap"));
+        rewrite_without(&path, &bad, 4, renumber);
+        let e = err_text(&bad);
+        assert!(
+            e.contains("decision sequence gap: expected 4, found 5") && e.contains("4..4 missing"),
+            "{e}"
+        );
+    }
+}
+
+#[test]
+fn an_altered_last_decision_is_caught_by_the_end_record() {
+    let path = tmp("last.mcap");
+    let decisions = write_log(&path, Compression::None);
+    let mut bytes = std::fs::read(&path).unwrap();
+    let last = decisions.last().unwrap();
+    let payload = to_cdr(last).unwrap();
+    let at = find(&bytes, &payload);
+    bytes[at + payload.len() - 10] ^= 0x01;
+    let (_, _, body) = records(&bytes)
+        .into_iter()
+        .find(|(_, op, r)| *op == 0x06 && r.contains(&at))
+        .unwrap();
+    let comp_len =
+        u32::from_le_bytes(bytes[body.start + 28..body.start + 32].try_into().unwrap()) as usize;
+    let crc = crc32fast::hash(&bytes[body.start + 32 + comp_len + 8..body.end]);
+    bytes[body.start + 24..body.start + 28].copy_from_slice(&crc.to_le_bytes());
+    let bad = tmp("last-bad.mcap");
+    std::fs::write(&bad, &bytes).unwrap();
+    let e = err_text(&bad);
+    assert!(e.contains("the last decision was altered"), "{e}");
+}
+
+#[test]
+fn bad_files_give_clear_errors() {
+    let text = tmp("not.mcap");
+    std::fs::write(&text, "[fault]\nlength_m = 1\n").unwrap();
+    assert!(matches!(
+        verify_file(&text),
+        Err(AuditError::NotMcap { .. })
+    ));
+    assert!(err_text(&text).contains("not an MCAP file"));
+
+    let good = tmp("good.mcap");
+    write_log(&good, Compression::Zstd);
+    let bytes = std::fs::read(&good).unwrap();
+    let header_cut = tmp("cut-header.mcap");
+    std::fs::write(&header_cut, &bytes[..12]).unwrap();
+    let e = err_text(&header_cut);
+    assert!(e.contains("truncated at byte 8"), "{e}");
+    let magic_cut = tmp("cut-magic.mcap");
+    std::fs::write(&magic_cut, &bytes[..5]).unwrap();
+    assert!(err_text(&magic_cut).contains("truncated"));
+    let body_cut = tmp("cut-body.mcap");
+    std::fs::write(&body_cut, &bytes[..bytes.len() / 2]).unwrap();
+    let e = err_text(&body_cut);
+    assert!(
+        e.contains("truncated") && e.contains("audit recover"),
+        "{e}"
+    );
+
+    // Replay of those, and of a recording with the topic of the wrong type, or absent.
+    assert!(matches!(
+        read_recording(&text, None),
+        Err(AuditError::NotMcap { .. })
+    ));
+    assert!(matches!(
+        read_recording(&body_cut, None),
+        Err(AuditError::Truncated { .. })
+    ));
+    let e = read_recording(&good, Some(TOPIC_DECISION))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("carries faultmargin_msgs/msg/Decision")
+            && e.contains("expected sensor_msgs/msg/FluidPressure"),
+        "{e}"
+    );
+    let e = read_recording(&good, Some("/nope"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("no topic /nope")
+            && e.contains("/faultmargin/boundary_pressure (sensor_msgs/msg/FluidPressure)"),
+        "{e}"
+    );
+    let out = Command::new(BIN)
+        .args(["replay"])
+        .arg(&good)
+        .args(["--topic", "/nope", "--scene"])
+        .arg(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/configs/paper_L384.toml"
+        ))
+        .arg("--out")
+        .arg(tmp("never.mcap"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("topics present"));
+}
+
+#[test]
+fn a_topic_with_the_wrong_schema_fails_verify() {
+    let path = tmp("schema.mcap");
+    write_log(&path, Compression::Zstd);
+    let c = read_file(&path, Mode::Strict).unwrap();
+    let out = tmp("schema-bad.mcap");
+    let file = std::fs::File::create(&out).unwrap();
+    let mut w = mcap::WriteOptions::new()
+        .profile("ros2")
+        .create(std::io::BufWriter::new(file))
+        .unwrap();
+    let sid = w
+        .add_schema("std_msgs/msg/String", "ros2msg", b"string data\n")
+        .unwrap();
+    w.add_channel(sid, TOPIC_DECISION, "cdr", &BTreeMap::new())
+        .unwrap();
+    for m in &c.metadata {
+        w.write_metadata(&mcap::records::Metadata {
+            name: m.name.clone(),
+            metadata: m.metadata.clone(),
+        })
+        .unwrap();
+    }
+    w.finish().unwrap();
+    let e = err_text(&out);
+    assert!(
+        e.contains("/faultmargin/decision")
+            && e.contains("schema `std_msgs/msg/String`, expected `faultmargin_msgs/msg/Decision`"),
+        "{e}"
+    );
+}
