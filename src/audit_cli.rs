@@ -87,6 +87,10 @@ pub struct ReplayArgs {
     /// Run id in the log's metadata (default: "replay of RECORDING").
     #[arg(long)]
     run_id: Option<String>,
+    /// fdatasync after every decision, as the live node does. By default a replay flushes per
+    /// decision (same file layout) and fsyncs once at the end: it can simply be rerun.
+    #[arg(long)]
+    fsync_every_decision: bool,
     #[arg(long)]
     json: bool,
 }
@@ -267,7 +271,14 @@ pub fn replay(args: ReplayArgs) -> Result<(), Error> {
             scene,
             scene_toml,
             settings,
-            options: AuditOptions::default(),
+            options: AuditOptions {
+                fsync: if args.fsync_every_decision {
+                    FsyncPolicy::EveryDecision
+                } else {
+                    FsyncPolicy::Never
+                },
+                ..AuditOptions::default()
+            },
             run_id: args.run_id.as_deref(),
         },
     )?;

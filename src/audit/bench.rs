@@ -22,13 +22,20 @@ pub struct WriteFigure {
 }
 
 #[derive(Debug, Clone, Serialize)]
+pub struct ReplayFigure {
+    pub fsync: String,
+    pub samples: u64,
+    pub decisions: u64,
+    pub seconds: f64,
+    pub samples_per_s: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
 pub struct AuditBench {
     pub write: Vec<WriteFigure>,
-    pub replay_samples: u64,
-    pub replay_decisions: u64,
-    pub replay_seconds: f64,
-    pub replay_samples_per_s: f64,
+    pub replay: Vec<ReplayFigure>,
     pub verify_seconds: f64,
+    pub verify_messages: u64,
     pub verify_messages_per_s: f64,
 }
 
@@ -127,39 +134,61 @@ pub fn run(dir: &Path, scale: f64) -> Result<AuditBench, crate::Error> {
         )?);
     }
 
-    // Replay: a recording (itself an MCAP file of FluidPressure) → advisor → log.
-    let recording = dir.join("recording.mcap");
+    // Replay: a recording (itself an MCAP file of FluidPressure) → advisor → log; as the CLI
+    // runs it (flush per decision, one fsync at the end), and with fsync per decision.
     let scene = Scene::builtin_default();
     let reference = scene.file.fluid.reference_pressure_pa;
-    let samples = synthetic_samples(n(100000.0) as usize, reference);
-    write_fluid_pressure_recording(&recording, "/pressure", &samples)?;
-    let out = dir.join("replay.mcap");
-    let started = Instant::now();
-    let report = replay(
-        &recording,
-        None,
-        &out,
-        ReplayConfig {
-            scene,
-            scene_toml: DEFAULT_SCENE_TOML.into(),
-            settings: AdvisorSettings::default(),
-            options: AuditOptions::default(),
-            run_id: Some("bench"),
-        },
-    )?;
-    let replay_seconds = started.elapsed().as_secs_f64();
-    let started = Instant::now();
-    let verified = verify::verify_file(&out)?;
-    let verify_seconds = started.elapsed().as_secs_f64();
-    let messages: u64 = verified.messages.values().sum();
+    let mut replay_figures = Vec::new();
+    let mut verify_seconds = 0.0;
+    let mut verify_messages = 0;
+    for (fsync, samples) in [
+        (FsyncPolicy::Never, n(100000.0)),
+        (FsyncPolicy::EveryDecision, n(10000.0)),
+    ] {
+        let recording = dir.join(format!("recording-{fsync:?}.mcap"));
+        write_fluid_pressure_recording(
+            &recording,
+            "/pressure",
+            &synthetic_samples(samples as usize, reference),
+        )?;
+        let out = dir.join(format!("replay-{fsync:?}.mcap"));
+        let started = Instant::now();
+        let report = replay(
+            &recording,
+            None,
+            &out,
+            ReplayConfig {
+                scene: scene.clone(),
+                scene_toml: DEFAULT_SCENE_TOML.into(),
+                settings: AdvisorSettings::default(),
+                options: AuditOptions {
+                    fsync,
+                    ..AuditOptions::default()
+                },
+                run_id: Some("bench"),
+            },
+        )?;
+        let seconds = started.elapsed().as_secs_f64();
+        replay_figures.push(ReplayFigure {
+            fsync: format!("{fsync:?}"),
+            samples: report.samples,
+            decisions: report.decisions,
+            seconds,
+            samples_per_s: report.samples as f64 / seconds,
+        });
+        if fsync == FsyncPolicy::Never {
+            let started = Instant::now();
+            let verified = verify::verify_file(&out)?;
+            verify_seconds = started.elapsed().as_secs_f64();
+            verify_messages = verified.messages.values().sum();
+        }
+    }
     Ok(AuditBench {
         write,
-        replay_samples: report.samples,
-        replay_decisions: report.decisions,
-        replay_seconds,
-        replay_samples_per_s: report.samples as f64 / replay_seconds,
+        replay: replay_figures,
         verify_seconds,
-        verify_messages_per_s: messages as f64 / verify_seconds,
+        verify_messages,
+        verify_messages_per_s: verify_messages as f64 / verify_seconds,
     })
 }
 
@@ -221,13 +250,15 @@ pub fn render(b: &AuditBench) -> String {
             w.compression, w.fsync, w.decisions, w.seconds, w.decisions_per_s, w.bytes_per_decision
         ));
     }
+    for r in &b.replay {
+        out.push_str(&format!(
+            "replay (read recording + advisor + log), fsync={:<13} {:>7} samples, {:>6} decisions in {:>7.3} s: {:>8.0} samples/s\n",
+            r.fsync, r.samples, r.decisions, r.seconds, r.samples_per_s
+        ));
+    }
     out.push_str(&format!(
-        "replay (read recording + advisor + log, fsync per decision): {} samples, {} decisions in {:.3} s: {:.0} samples/s\n",
-        b.replay_samples, b.replay_decisions, b.replay_seconds, b.replay_samples_per_s
-    ));
-    out.push_str(&format!(
-        "verify of that log: {:.3} s, {:.0} messages/s\n",
-        b.verify_seconds, b.verify_messages_per_s
+        "verify of the first replay log: {} messages in {:.3} s, {:.0} messages/s\n",
+        b.verify_messages, b.verify_seconds, b.verify_messages_per_s
     ));
     out
 }

@@ -28,8 +28,8 @@ pub enum FsyncPolicy {
     /// `fdatasync` after every decision (and after `create` and `finish`): a published decision
     /// survives a power cut. The default.
     EveryDecision,
-    /// Write to the OS per decision but never fsync: survives a killed process, not a power cut.
-    /// For benchmarks and tests.
+    /// Write to the OS per decision (same file layout) without fsync: survives a killed process,
+    /// not a power cut. `finish` still fsyncs once. For replays, benchmarks and tests.
     Never,
 }
 
