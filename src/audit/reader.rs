@@ -305,28 +305,28 @@ fn walk(buf: &[u8], out: &mut McapContents) -> Result<(), Damage> {
         if opcode == 0x02 {
             // Footer: check the summary CRC and the end magic.
             let record = mcap::parse_record(opcode, body).map_err(|e| bad(e.to_string()))?;
-            if let Record::Footer(footer) = record {
-                if footer.summary_crc != 0 {
-                    let start = if footer.summary_start != 0 {
-                        footer.summary_start as usize
-                    } else {
-                        pos
-                    };
-                    // Through the footer's opcode, length, summary_start, summary_offset_start.
-                    let through = pos + OPCODE_LEN_SIZE + 16;
-                    if start > through || through > buf.len() {
-                        return Err(bad(format!(
-                            "summary_start {} is outside the file",
-                            footer.summary_start
-                        )));
-                    }
-                    let calculated = crc32fast::hash(&buf[start..through]);
-                    if calculated != footer.summary_crc {
-                        return Err(bad(format!(
-                            "summary section CRC mismatch (stored {:08x}, computed {calculated:08x})",
-                            footer.summary_crc
-                        )));
-                    }
+            if let Record::Footer(footer) = record
+                && footer.summary_crc != 0
+            {
+                let start = if footer.summary_start != 0 {
+                    footer.summary_start as usize
+                } else {
+                    pos
+                };
+                // Through the footer's opcode, length, summary_start, summary_offset_start.
+                let through = pos + OPCODE_LEN_SIZE + 16;
+                if start > through || through > buf.len() {
+                    return Err(bad(format!(
+                        "summary_start {} is outside the file",
+                        footer.summary_start
+                    )));
+                }
+                let calculated = crc32fast::hash(&buf[start..through]);
+                if calculated != footer.summary_crc {
+                    return Err(bad(format!(
+                        "summary section CRC mismatch (stored {:08x}, computed {calculated:08x})",
+                        footer.summary_crc
+                    )));
                 }
             }
             let tail = &buf[next..];
@@ -424,7 +424,7 @@ fn walk(buf: &[u8], out: &mut McapContents) -> Result<(), Damage> {
                     chunk: Some(chunk_index),
                 };
                 for (op, b) in &records {
-                    absorb(*op, b, loc, out).map_err(|m| chunk_bad(m))?;
+                    absorb(*op, b, loc, out).map_err(&chunk_bad)?;
                 }
                 out.chunks += 1;
             }
