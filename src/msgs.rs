@@ -401,6 +401,61 @@ mod tests {
         }
     }
 
+    /// The JSON kind a `.msg` field type must serialise to, and for a fixed array its length.
+    fn kind_of(field_type: &str) -> (&'static str, Option<usize>) {
+        if let Some((_, rest)) = field_type.split_once('[') {
+            return ("array", rest.trim_end_matches(']').parse().ok());
+        }
+        match field_type {
+            "bool" => ("bool", None),
+            "string" | "wstring" => ("string", None),
+            "float32" | "float64" | "byte" | "char" | "int8" | "uint8" | "int16" | "uint16"
+            | "int32" | "uint32" | "int64" | "uint64" => ("number", None),
+            _ => ("object", None),
+        }
+    }
+
+    /// The fields' types, checked cheaply: every field serialises to the JSON kind its `.msg`
+    /// type implies (number, bool, string, array of the fixed length, nested message). Integer
+    /// widths and signedness are checked end to end by the interop test, where an independent
+    /// decoder reads our CDR with the `.msg` schema.
+    fn kinds_match<T: Serialize + Default>(type_name: &str) {
+        let value = serde_json::to_value(T::default()).unwrap();
+        let fields = msg_fields(msg_definition(type_name).unwrap_or_default());
+        for (field_type, name) in fields {
+            let v = &value[name.as_str()];
+            let got = match v {
+                serde_json::Value::Bool(_) => "bool",
+                serde_json::Value::Number(_) => "number",
+                serde_json::Value::String(_) => "string",
+                serde_json::Value::Array(_) => "array",
+                serde_json::Value::Object(_) => "object",
+                serde_json::Value::Null => "null",
+            };
+            let (want, len) = kind_of(&field_type);
+            assert_eq!(
+                got, want,
+                "{type_name}.{name}: `{field_type}` but Rust gives {v}"
+            );
+            if let (Some(n), serde_json::Value::Array(items)) = (len, v) {
+                assert_eq!(items.len(), n, "{type_name}.{name}: `{field_type}`");
+            }
+        }
+    }
+
+    #[test]
+    fn rust_types_match_msg_files_in_kind() {
+        kinds_match::<PressureSchedule>("faultmargin_msgs/msg/PressureSchedule");
+        kinds_match::<FailureForecast>("faultmargin_msgs/msg/FailureForecast");
+        kinds_match::<Decision>("faultmargin_msgs/msg/Decision");
+        kinds_match::<FluidPressure>("sensor_msgs/msg/FluidPressure");
+        kinds_match::<Header>("std_msgs/msg/Header");
+        kinds_match::<Time>("builtin_interfaces/msg/Time");
+        kinds_match::<DiagnosticStatus>("diagnostic_msgs/msg/DiagnosticStatus");
+        kinds_match::<DiagnosticArray>("diagnostic_msgs/msg/DiagnosticArray");
+        kinds_match::<KeyValue>("diagnostic_msgs/msg/KeyValue");
+    }
+
     #[test]
     fn schema_text_lists_every_dependency_once() {
         let text = Decision::schema_text();
