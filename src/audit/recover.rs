@@ -64,6 +64,7 @@ pub fn recover_file(
         .profile(c.profile.clone())
         .library(c.library.clone())
         .compression(compression)
+        .compression_threads(0)
         .create(BufWriter::new(file))
         .map_err(werr)?;
     let mut channel_ids: BTreeMap<u16, u16> = BTreeMap::new();

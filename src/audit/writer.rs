@@ -132,6 +132,8 @@ impl AuditWriter {
                 mcap::LIBRARY_IDENTIFIER
             ))
             .compression(options.compression.to_mcap())
+            // Chunks close per decision and are small: zstd's worker threads only cost time.
+            .compression_threads(0)
             .chunk_size(Some(options.chunk_size_bytes))
             .create(BufWriter::new(file))
             .map_err(mcap_err)?;
