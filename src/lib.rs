@@ -9,13 +9,15 @@
 //! - [`plot`]: the paper's figures as SVG;
 //! - [`msgs`]: the ROS 2 wire types and their CDR encoding;
 //! - [`advisor`]: the decision loop shared by the live node and replay;
-//! - [`audit`]: the MCAP audit log.
+//! - [`audit`]: the MCAP audit log;
+//! - [`ros`]: the live ROS 2 node (`faultmargin node`), its settings and benchmarks.
 
 pub mod advisor;
 pub mod audit;
 pub mod model;
 pub mod msgs;
 pub mod plot;
+pub mod ros;
 pub mod scene;
 pub mod units;
 
@@ -34,6 +36,10 @@ pub enum Error {
     Msg(#[from] msgs::MsgError),
     #[error(transparent)]
     Audit(#[from] audit::AuditError),
+    #[error(transparent)]
+    NodeSettings(#[from] ros::settings::SettingsError),
+    #[error(transparent)]
+    Node(#[from] ros::node::NodeError),
     #[error("cannot write {path}: {message}")]
     Output { path: String, message: String },
 }
@@ -42,8 +48,12 @@ impl Error {
     /// 2 for bad input (scene, units), 1 for a model that could not answer or an output error.
     pub fn exit_code(&self) -> i32 {
         match self {
-            Error::Scene(_) | Error::Units(_) => 2,
-            Error::Model(_) | Error::Output { .. } | Error::Msg(_) | Error::Audit(_) => 1,
+            Error::Scene(_) | Error::Units(_) | Error::NodeSettings(_) => 2,
+            Error::Model(_)
+            | Error::Output { .. }
+            | Error::Msg(_)
+            | Error::Audit(_)
+            | Error::Node(_) => 1,
         }
     }
 }

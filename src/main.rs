@@ -9,6 +9,10 @@ use faultmargin::model::{FailurePrediction, ModelError, Problem, RungKind, rung}
 use faultmargin::plot::{Chart, Curve, HLine, write_svg};
 use faultmargin::scene::{Override, ProtocolKind, Scene, SceneError};
 use faultmargin::units::{parse_pressure, parse_rate_list_pa_s, parse_rate_pa_s};
+use faultmargin::ros::bench::{self, Percentiles};
+use faultmargin::ros::node::{NodeConfig, NodeError, run_node};
+use faultmargin::ros::settings::{DEFAULT_NODE_TOML, NodeSettings};
+use faultmargin::ros::source::run_demo_source;
 use faultmargin::{Error, model};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -98,6 +102,305 @@ enum Command {
         #[command(flatten)]
         scene: SceneArgs,
     },
+    /// The live ROS 2 node: subscribes to the measured boundary pressure, publishes the proposed
+    /// schedule, the forecast and /diagnostics (see README, "Lab integration").
+    ///
+    /// `--set` keys starting with `node.` override the node settings (configs/node.toml), e.g.
+    /// --set node.timing.staleness_s=1.0; other keys override the scene. Stops cleanly on
+    /// SIGINT/SIGTERM.
+    Node {
+        #[command(flatten)]
+        scene: SceneArgs,
+        #[command(flatten)]
+        node: NodeArgs,
+        /// Write the MCAP audit log here (overrides audit.file).
+        #[arg(long, value_name = "FILE")]
+        audit: Option<PathBuf>,
+        /// Log every decision on stderr.
+        #[arg(long)]
+        log_decisions: bool,
+    },
+    /// A simulated boundary-pressure sensor (the scene's staircase) for demos.
+    #[command(hide = true)]
+    DemoSource {
+        #[command(flatten)]
+        scene: SceneArgs,
+        #[command(flatten)]
+        node: NodeArgs,
+        /// Samples per second.
+        #[arg(long, default_value_t = 100.0)]
+        rate_hz: f64,
+        /// Stop after this long (s); default: until SIGINT/SIGTERM.
+        #[arg(long)]
+        duration_s: Option<f64>,
+    },
+    /// Benchmarks of the live node.
+    Bench {
+        #[command(subcommand)]
+        which: BenchCommand,
+    },
+}
+
+#[derive(Args, Clone)]
+struct NodeArgs {
+    /// Node settings (TOML). Default: the built-in configs/node.toml.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// ROS 2 domain id (0–232). Default: $ROS_DOMAIN_ID, else 0.
+    #[arg(long, value_name = "N")]
+    domain: Option<u16>,
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Latency measurement-arrival → decision published (median, p99) and the sustained input
+    /// rate: the node in-process, fed by a simulated source over DDS on loopback.
+    Node {
+        #[command(flatten)]
+        scene: SceneArgs,
+        #[command(flatten)]
+        node: NodeArgs,
+        /// Input rates to try, in order (Hz).
+        #[arg(long, value_delimiter = ',', default_value = "1000,2000,5000,10000,20000")]
+        rates_hz: Vec<f64>,
+        /// Seconds of input per rate.
+        #[arg(long, default_value_t = 3.0)]
+        seconds: f64,
+        /// Decision period during the benchmark (s); 0 = every sample is a decision.
+        #[arg(long, default_value_t = 0.0)]
+        decision_period_s: f64,
+        #[arg(long)]
+        json: bool,
+    },
+    /// 10⁶ samples at 1 kHz stamps through the node core (advisor included): per-sample time at
+    /// the start and the end, resident memory.
+    LongRun {
+        #[command(flatten)]
+        scene: SceneArgs,
+        #[command(flatten)]
+        node: NodeArgs,
+        #[arg(long, default_value_t = 1_000_000)]
+        samples: u64,
+        #[arg(long, default_value_t = 1000.0)]
+        rate_hz: f64,
+        /// Samples averaged for the start and end figures.
+        #[arg(long, default_value_t = 10_000)]
+        window: u64,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// Splits `--set` into scene overrides and node-settings overrides (`node.` prefix removed).
+fn split_sets(args: &SceneArgs) -> Result<(SceneArgs, Vec<Override>), Error> {
+    let mut scene = args.clone();
+    scene.set.clear();
+    let mut node = Vec::new();
+    for s in &args.set {
+        match s.strip_prefix("node.") {
+            Some(rest) => node.push(rest.parse::<Override>()?),
+            None => scene.set.push(s.clone()),
+        }
+    }
+    Ok((scene, node))
+}
+
+fn load_node_settings(args: &NodeArgs, overrides: &[Override]) -> Result<NodeSettings, Error> {
+    Ok(match &args.config {
+        Some(path) => NodeSettings::from_path(path, overrides)?,
+        None => NodeSettings::from_toml_str(DEFAULT_NODE_TOML, "built-in configs/node.toml", overrides)?,
+    })
+}
+
+/// The scene's text for the audit log: the file (or the built-in one) and the overrides.
+fn scene_text(args: &SceneArgs) -> Result<String, Error> {
+    let mut text = match &args.scene {
+        Some(path) => std::fs::read_to_string(path).map_err(|e| Error::Output {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?,
+        None => faultmargin::scene::DEFAULT_SCENE_TOML.to_string(),
+    };
+    for s in &args.set {
+        text.push_str(&format!("\n# --set {s}"));
+    }
+    if let Some(r) = &args.rate {
+        text.push_str(&format!("\n# --rate {r}"));
+    }
+    Ok(text)
+}
+
+/// A stop channel fed by SIGINT/SIGTERM.
+fn stop_on_signals() -> Result<async_channel::Receiver<()>, Error> {
+    let (tx, rx) = async_channel::bounded::<()>(1);
+    ctrlc::set_handler(move || {
+        let _ = tx.try_send(());
+    })
+    .map_err(|e| NodeError::Create {
+        what: "the SIGINT/SIGTERM handler".into(),
+        message: e.to_string(),
+    })?;
+    Ok(rx)
+}
+
+fn node_cmd(
+    scene_args: &SceneArgs,
+    node_args: &NodeArgs,
+    audit: Option<PathBuf>,
+    log_decisions: bool,
+) -> Result<(), Error> {
+    let (scene_args, node_sets) = split_sets(scene_args)?;
+    let scene = load_scene(&scene_args)?;
+    let mut settings = load_node_settings(node_args, &node_sets)?;
+    if let Some(path) = audit {
+        settings.audit.file = path.display().to_string();
+    }
+    let config = NodeConfig {
+        scene,
+        scene_text: scene_text(&scene_args)?,
+        settings,
+        domain_id: faultmargin::ros::node::domain_id(node_args.domain)?,
+        log_decisions,
+    };
+    let stop = stop_on_signals()?;
+    let summary = run_node(config, stop, None)?;
+    let c = &summary.counters;
+    eprintln!(
+        "[faultmargin node] stopped after {:.1} s: {} samples received, {} accepted, {} rejected, \
+         {} decisions, {} stale episodes, {} errors",
+        summary.run_s,
+        c.received,
+        c.accepted,
+        c.rejected(),
+        c.decisions,
+        c.stale_episodes,
+        c.errors
+    );
+    if let Some(p) = Percentiles::of(&summary.decision_latency_s) {
+        eprintln!(
+            "[faultmargin node] arrival → forecast published: median {:.0} µs, p99 {:.0} µs over {} decisions",
+            p.median_s * 1e6,
+            p.p99_s * 1e6,
+            p.count
+        );
+    }
+    match summary.audit_finished {
+        Some(Err(e)) => Err(Error::Output {
+            path: "audit log".into(),
+            message: e,
+        }),
+        _ => Ok(()),
+    }
+}
+
+fn demo_source_cmd(
+    scene_args: &SceneArgs,
+    node_args: &NodeArgs,
+    rate_hz: f64,
+    duration_s: Option<f64>,
+) -> Result<(), Error> {
+    let (scene_args, node_sets) = split_sets(scene_args)?;
+    let scene = load_scene(&scene_args)?;
+    let settings = load_node_settings(node_args, &node_sets)?;
+    let domain = faultmargin::ros::node::domain_id(node_args.domain)?;
+    let stop = stop_on_signals()?;
+    let sent = run_demo_source(domain, &settings, &scene, rate_hz, duration_s, stop)?;
+    eprintln!("[faultmargin demo-source] stopped after {sent} samples");
+    Ok(())
+}
+
+fn bench_cmd(which: BenchCommand) -> Result<(), Error> {
+    match which {
+        BenchCommand::Node {
+            scene,
+            node,
+            rates_hz,
+            seconds,
+            decision_period_s,
+            json,
+        } => {
+            let (scene_args, node_sets) = split_sets(&scene)?;
+            let scene = load_scene(&scene_args)?;
+            let settings = load_node_settings(&node, &node_sets)?;
+            let domain = faultmargin::ros::node::domain_id(node.domain)?;
+            let report = bench::node_bench(
+                &scene,
+                &settings,
+                domain,
+                &rates_hz,
+                seconds,
+                decision_period_s,
+            )?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report).unwrap_or_default());
+            } else {
+                println!(
+                    "node benchmark ({} build, decision_period_s = {}):",
+                    report.build, report.decision_period_s
+                );
+                println!("  rate_hz   sent_hz   sent  taken  decisions  node_median_us  node_p99_us  e2e_median_us  e2e_p99_us  kept_up");
+                for r in &report.rates {
+                    let us = |p: &Option<bench::Percentiles>, f: fn(&bench::Percentiles) -> f64| {
+                        p.as_ref().map(|p| format!("{:.0}", f(p) * 1e6)).unwrap_or_else(|| "-".into())
+                    };
+                    println!(
+                        "  {:>7.0}  {:>8.0}  {:>5}  {:>5}  {:>9}  {:>14}  {:>11}  {:>13}  {:>10}  {}",
+                        r.target_rate_hz,
+                        r.sent_rate_hz,
+                        r.sent,
+                        r.received,
+                        r.decisions,
+                        us(&r.node_latency, |p| p.median_s),
+                        us(&r.node_latency, |p| p.p99_s),
+                        us(&r.end_to_end_latency, |p| p.median_s),
+                        us(&r.end_to_end_latency, |p| p.p99_s),
+                        r.kept_up
+                    );
+                }
+                match report.sustained_rate_hz {
+                    Some(r) => println!("  sustained input rate: {r:.0} Hz (every sample taken)"),
+                    None => println!("  sustained input rate: below the lowest rate tried"),
+                }
+            }
+            Ok(())
+        }
+        BenchCommand::LongRun {
+            scene,
+            node,
+            samples,
+            rate_hz,
+            window,
+            json,
+        } => {
+            let (scene_args, node_sets) = split_sets(&scene)?;
+            let scene = load_scene(&scene_args)?;
+            let settings = load_node_settings(&node, &node_sets)?;
+            let r = bench::long_run(&scene, &settings, samples, rate_hz, window);
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r).unwrap_or_default());
+            } else {
+                let kib = |v: Option<u64>| v.map(|k| format!("{:.1} MiB", k as f64 / 1024.0)).unwrap_or_else(|| "?".into());
+                println!(
+                    "long run ({} build): {} samples at {} Hz stamps, decision_period_s = {}, {} decisions, {:.2} s",
+                    r.build, r.samples, r.sample_rate_hz, r.decision_period_s, r.decisions, r.total_s
+                );
+                println!(
+                    "  per sample: first {} samples {:.3} µs, last {} samples {:.3} µs",
+                    r.window,
+                    r.per_sample_start_s * 1e6,
+                    r.window,
+                    r.per_sample_end_s * 1e6
+                );
+                println!(
+                    "  resident memory: start {}, end {}, peak {}",
+                    kib(r.rss_start_kib),
+                    kib(r.rss_end_kib),
+                    kib(r.rss_peak_kib)
+                );
+            }
+            Ok(())
+        }
+    }
 }
 
 fn load_scene(args: &SceneArgs) -> Result<Scene, Error> {
@@ -616,6 +919,19 @@ fn run(cli: Cli) -> Result<(), Error> {
             scene_cmd(&load_scene(&scene)?);
             Ok(())
         }
+        Command::Node {
+            scene,
+            node,
+            audit,
+            log_decisions,
+        } => node_cmd(&scene, &node, audit, log_decisions),
+        Command::DemoSource {
+            scene,
+            node,
+            rate_hz,
+            duration_s,
+        } => demo_source_cmd(&scene, &node, rate_hz, duration_s),
+        Command::Bench { which } => bench_cmd(which),
     }
 }
 

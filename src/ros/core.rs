@@ -1,0 +1,451 @@
+//! The node's logic without the middleware: it drives the [`Advisor`] with each sample, owns the
+//! clock-driven part the advisor must not have (staleness, the "hold" advice on silence, the
+//! periodic `/diagnostics` status, throttled WARNs for rejected samples) and says what to
+//! publish and log, in order, as [`Output`]s. The DDS glue in [`super::node`] only moves bytes,
+//! so everything here is testable without a network.
+//!
+//! Times: `now_s` is a monotonic clock in seconds (the caller's `Instant` epoch); `wall` is the
+//! ROS time stamped on the node's own messages (diagnostics, the hold schedule). Decisions and
+//! forecasts carry the stamp of the sample that triggered them, never the wall clock.
+
+use crate::advisor::{Advisor, Rejection, SampleOutcome};
+use crate::msgs::{
+    Decision, DiagnosticArray, DiagnosticStatus, FailureForecast, FluidPressure, Header, KeyValue,
+    PressureSchedule, Time,
+};
+
+/// Name of the node's status in `/diagnostics`.
+pub const DIAGNOSTIC_NAME: &str = "faultmargin: advisor";
+/// `hardware_id` of the node's status.
+pub const HARDWARE_ID: &str = "faultmargin";
+
+/// One thing to do, in the order given: log a decision before publishing its schedule.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Output {
+    /// A decision for the audit log (not published on its own topic).
+    Decision(Box<Decision>),
+    Schedule(PressureSchedule),
+    Forecast(FailureForecast),
+    Diagnostics(DiagnosticArray),
+}
+
+/// The health the node reports.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Health {
+    /// No sample yet and not stale yet.
+    Waiting,
+    Ok,
+    Stale,
+}
+
+/// Counts kept over the node's life.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Counters {
+    pub received: u64,
+    pub accepted: u64,
+    pub not_finite: u64,
+    pub negative_absolute: u64,
+    pub out_of_order: u64,
+    pub duplicate: u64,
+    pub jump: u64,
+    pub decisions: u64,
+    pub stale_episodes: u64,
+    /// Advisor errors (a message that could not be encoded): reported as ERROR, never fatal.
+    pub errors: u64,
+}
+
+impl Counters {
+    pub fn rejected(&self) -> u64 {
+        self.not_finite + self.negative_absolute + self.out_of_order + self.duplicate + self.jump
+    }
+}
+
+/// Clock-driven settings of the core (from `NodeSettings::timing`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CoreTiming {
+    pub staleness_s: f64,
+    pub diagnostics_period_s: f64,
+    pub warn_min_interval_s: f64,
+}
+
+/// The node's state between events.
+pub struct NodeCore {
+    advisor: Advisor,
+    timing: CoreTiming,
+    started_s: f64,
+    last_accepted_s: Option<f64>,
+    /// Excess boundary pressure of the last accepted sample (Pa).
+    last_excess_pa: Option<f64>,
+    last_decision: Option<Decision>,
+    health: Health,
+    last_status_s: Option<f64>,
+    last_warn_s: Option<f64>,
+    /// Rejections not yet reported in a WARN: count and the latest reason.
+    pending_rejections: u64,
+    pending_reason: Option<String>,
+    last_reason: Option<String>,
+    /// An error not yet reported as ERROR.
+    pending_error: Option<String>,
+    counters: Counters,
+}
+
+impl NodeCore {
+    pub fn new(advisor: Advisor, timing: CoreTiming, now_s: f64) -> NodeCore {
+        NodeCore {
+            advisor,
+            timing,
+            started_s: now_s,
+            last_accepted_s: None,
+            last_excess_pa: None,
+            last_decision: None,
+            health: Health::Waiting,
+            last_status_s: None,
+            last_warn_s: None,
+            pending_rejections: 0,
+            pending_reason: None,
+            last_reason: None,
+            pending_error: None,
+            counters: Counters::default(),
+        }
+    }
+
+    pub fn advisor(&self) -> &Advisor {
+        &self.advisor
+    }
+
+    pub fn counters(&self) -> &Counters {
+        &self.counters
+    }
+
+    pub fn health(&self) -> Health {
+        self.health
+    }
+
+    /// Reports a failure outside the advisor (e.g. the audit log) as ERROR on the next status.
+    pub fn report_error(&mut self, message: String) {
+        self.counters.errors += 1;
+        self.pending_error = Some(message);
+    }
+
+    /// Feeds one received sample; `forecast_compute_time_s` goes into the published forecast.
+    pub fn on_sample(&mut self, sample: &FluidPressure, now_s: f64, wall: Time) -> Vec<Output> {
+        self.counters.received += 1;
+        let mut out = Vec::new();
+        let step = match self.advisor.on_sample(sample) {
+            Ok(step) => step,
+            Err(e) => {
+                self.report_error(format!("advisor could not process a sample: {e}"));
+                out.push(self.status(now_s, wall));
+                return out;
+            }
+        };
+        match step.outcome {
+            SampleOutcome::Accepted => {
+                self.counters.accepted += 1;
+                self.last_accepted_s = Some(now_s);
+                self.last_excess_pa = Some(
+                    self.advisor
+                        .scene()
+                        .excess_from_absolute_pa(sample.fluid_pressure),
+                );
+                if self.health != Health::Ok {
+                    self.health = Health::Ok;
+                    out.push(self.status(now_s, wall));
+                }
+            }
+            SampleOutcome::Rejected { kind, reason } => {
+                match kind {
+                    Rejection::NotFinite => self.counters.not_finite += 1,
+                    Rejection::NegativeAbsolute => self.counters.negative_absolute += 1,
+                    Rejection::OutOfOrder => self.counters.out_of_order += 1,
+                    Rejection::Duplicate => self.counters.duplicate += 1,
+                    Rejection::Jump => self.counters.jump += 1,
+                }
+                self.pending_rejections += 1;
+                self.pending_reason = Some(format!("rejected sample ({kind:?}): {reason}"));
+                let due = self
+                    .last_warn_s
+                    .is_none_or(|t| now_s - t >= self.timing.warn_min_interval_s);
+                if due {
+                    out.push(self.status(now_s, wall));
+                }
+            }
+        }
+        if let Some(decision) = step.decision {
+            self.counters.decisions += 1;
+            let mut forecast = decision.forecast.clone();
+            forecast.compute_time_s = step.forecast_compute_time_s;
+            let schedule = decision.schedule.clone();
+            self.last_decision = Some(decision.clone());
+            out.push(Output::Decision(Box::new(decision)));
+            out.push(Output::Schedule(schedule));
+            out.push(Output::Forecast(forecast));
+        }
+        out
+    }
+
+    /// Called periodically (a few times per staleness limit): staleness, pending WARNs and the
+    /// periodic status.
+    pub fn on_tick(&mut self, now_s: f64, wall: Time) -> Vec<Output> {
+        let mut out = Vec::new();
+        let silent_since = self.last_accepted_s.unwrap_or(self.started_s);
+        if self.health != Health::Stale && now_s - silent_since >= self.timing.staleness_s {
+            self.health = Health::Stale;
+            self.counters.stale_episodes += 1;
+            out.push(Output::Schedule(self.hold_schedule(wall)));
+            out.push(self.status(now_s, wall));
+            return out;
+        }
+        let pending_warn = self.pending_rejections > 0
+            && self
+                .last_warn_s
+                .is_none_or(|t| now_s - t >= self.timing.warn_min_interval_s);
+        let periodic = self
+            .last_status_s
+            .is_none_or(|t| now_s - t >= self.timing.diagnostics_period_s);
+        if pending_warn || periodic || self.pending_error.is_some() {
+            out.push(self.status(now_s, wall));
+        }
+        out
+    }
+
+    /// The advice on silence: hold the boundary pressure where it was last measured.
+    fn hold_schedule(&self, wall: Time) -> PressureSchedule {
+        let header = Header {
+            stamp: wall,
+            frame_id: String::new(),
+        };
+        let p = self.last_excess_pa;
+        PressureSchedule {
+            header,
+            start_time: wall,
+            action: "hold".into(),
+            step_times_s: p.map(|_| vec![0.0]).unwrap_or_default(),
+            step_pressures_pa: p.map(|p| vec![p]).unwrap_or_default(),
+            equivalent_rate_pa_s: 0.0,
+            max_pressure_pa: p.unwrap_or(f64::NAN),
+            max_rate_pa_s: 0.0,
+            min_margin_pa: self
+                .last_decision
+                .as_ref()
+                .map(|d| d.forecast.min_margin_pa)
+                .unwrap_or(f64::NAN),
+        }
+    }
+
+    /// The status now, consuming pending rejections and errors.
+    fn status(&mut self, now_s: f64, wall: Time) -> Output {
+        let silent_s = now_s - self.last_accepted_s.unwrap_or(self.started_s);
+        let (level, message) = if let Some(err) = self.pending_error.take() {
+            (DiagnosticStatus::LEVEL_ERROR, err)
+        } else if self.health == Health::Stale {
+            let message = match self.last_accepted_s {
+                Some(_) => format!(
+                    "no accepted boundary-pressure sample for {silent_s:.1} s \
+                     (staleness_s = {} s); advice: hold",
+                    self.timing.staleness_s
+                ),
+                None => format!(
+                    "no boundary-pressure sample received in {silent_s:.1} s since start \
+                     (staleness_s = {} s); advice: hold",
+                    self.timing.staleness_s
+                ),
+            };
+            (DiagnosticStatus::LEVEL_STALE, message)
+        } else if self.pending_rejections > 0 {
+            let reason = self.pending_reason.take().unwrap_or_default();
+            let message = if self.pending_rejections == 1 {
+                reason
+            } else {
+                format!(
+                    "{} samples rejected since the last report; latest: {reason}",
+                    self.pending_rejections
+                )
+            };
+            self.last_warn_s = Some(now_s);
+            self.pending_rejections = 0;
+            self.last_reason = Some(message.clone());
+            (DiagnosticStatus::LEVEL_WARN, message)
+        } else if self.health == Health::Waiting {
+            (
+                DiagnosticStatus::LEVEL_OK,
+                "waiting for the first boundary-pressure sample".to_string(),
+            )
+        } else {
+            (DiagnosticStatus::LEVEL_OK, "advising".to_string())
+        };
+        self.last_status_s = Some(now_s);
+        let c = &self.counters;
+        let kv = |key: &str, value: String| KeyValue {
+            key: key.to_string(),
+            value,
+        };
+        let mut values = vec![
+            kv("received", c.received.to_string()),
+            kv("accepted", c.accepted.to_string()),
+            kv("rejected", c.rejected().to_string()),
+            kv("rejected_not_finite", c.not_finite.to_string()),
+            kv("rejected_negative_absolute", c.negative_absolute.to_string()),
+            kv("rejected_out_of_order", c.out_of_order.to_string()),
+            kv("rejected_duplicate", c.duplicate.to_string()),
+            kv("rejected_jump", c.jump.to_string()),
+            kv("decisions", c.decisions.to_string()),
+            kv("errors", c.errors.to_string()),
+            kv("seconds_since_accepted_sample", format!("{silent_s:.3}")),
+            kv("staleness_s", self.timing.staleness_s.to_string()),
+        ];
+        if let Some(d) = &self.last_decision {
+            values.push(kv("last_decision_sequence", d.sequence.to_string()));
+            values.push(kv("last_action", d.action.clone()));
+            values.push(kv("margin_pa", d.forecast.margin_pa.to_string()));
+        }
+        if let Some(reason) = &self.last_reason {
+            values.push(kv("last_rejection", reason.clone()));
+        }
+        Output::Diagnostics(DiagnosticArray {
+            header: Header {
+                stamp: wall,
+                frame_id: String::new(),
+            },
+            status: vec![DiagnosticStatus {
+                level,
+                name: DIAGNOSTIC_NAME.to_string(),
+                message,
+                hardware_id: HARDWARE_ID.to_string(),
+                values,
+            }],
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::advisor::AdvisorSettings;
+    use crate::scene::Scene;
+
+    fn core() -> NodeCore {
+        let advisor = Advisor::new(Scene::builtin_default(), AdvisorSettings::default());
+        NodeCore::new(
+            advisor,
+            CoreTiming {
+                staleness_s: 1.0,
+                diagnostics_period_s: 0.5,
+                warn_min_interval_s: 0.1,
+            },
+            0.0,
+        )
+    }
+
+    fn sample(t_s: f64, p: f64) -> FluidPressure {
+        FluidPressure {
+            header: Header {
+                stamp: Time::from_secs_f64(t_s).unwrap(),
+                frame_id: "sensor".into(),
+            },
+            fluid_pressure: p,
+            variance: 0.0,
+        }
+    }
+
+    fn diag(out: &[Output]) -> Vec<(u8, String)> {
+        out.iter()
+            .filter_map(|o| match o {
+                Output::Diagnostics(d) => Some((d.status[0].level, d.status[0].message.clone())),
+                _ => None,
+            })
+            .collect()
+    }
+
+    const P_REF: f64 = 101325.0;
+
+    #[test]
+    fn decision_is_logged_before_its_schedule_and_forecast_carry_compute_time() {
+        let mut c = core();
+        let out = c.on_sample(&sample(10.0, P_REF + 2.0e4), 0.0, Time::default());
+        let kinds: Vec<&str> = out
+            .iter()
+            .map(|o| match o {
+                Output::Decision(_) => "decision",
+                Output::Schedule(_) => "schedule",
+                Output::Forecast(_) => "forecast",
+                Output::Diagnostics(_) => "diagnostics",
+            })
+            .collect();
+        assert_eq!(kinds, ["diagnostics", "decision", "schedule", "forecast"]);
+        assert_eq!(diag(&out)[0].0, DiagnosticStatus::LEVEL_OK);
+    }
+
+    #[test]
+    fn rejections_warn_with_the_reason_and_bursts_are_summed() {
+        let mut c = core();
+        c.on_sample(&sample(10.0, P_REF + 2.0e4), 0.0, Time::default());
+        let out = c.on_sample(&sample(10.01, f64::NAN), 0.01, Time::default());
+        let d = diag(&out);
+        assert_eq!(d.len(), 1);
+        assert_eq!(d[0].0, DiagnosticStatus::LEVEL_WARN);
+        assert!(d[0].1.contains("NotFinite"), "{}", d[0].1);
+        // A burst within warn_min_interval_s: no WARN each, one summary on the next tick.
+        for i in 0..50 {
+            let out = c.on_sample(&sample(9.0, P_REF + 2.0e4), 0.02 + i as f64 * 1e-3, Time::default());
+            assert!(diag(&out).is_empty());
+        }
+        let d = diag(&c.on_tick(0.2, Time::default()));
+        assert_eq!(d.len(), 1);
+        assert_eq!(d[0].0, DiagnosticStatus::LEVEL_WARN);
+        assert!(d[0].1.starts_with("50 samples rejected"), "{}", d[0].1);
+        assert!(d[0].1.contains("OutOfOrder"), "{}", d[0].1);
+        assert_eq!(c.counters().out_of_order, 50);
+        assert_eq!(c.counters().rejected(), 51);
+    }
+
+    #[test]
+    fn silence_goes_stale_once_with_a_hold_and_recovers() {
+        let mut c = core();
+        c.on_sample(&sample(10.0, P_REF + 2.0e4), 0.0, Time::default());
+        assert!(diag(&c.on_tick(0.5, Time::default()))[0].0 == DiagnosticStatus::LEVEL_OK);
+        let out = c.on_tick(1.0, Time { sec: 5, nanosec: 0 });
+        let hold = out.iter().find_map(|o| match o {
+            Output::Schedule(s) => Some(s.clone()),
+            _ => None,
+        });
+        let hold = hold.expect("a hold schedule on going stale");
+        assert_eq!(hold.action, "hold");
+        assert_eq!(hold.step_pressures_pa, vec![2.0e4]);
+        assert_eq!(hold.header.stamp, Time { sec: 5, nanosec: 0 });
+        assert_eq!(diag(&out)[0].0, DiagnosticStatus::LEVEL_STALE);
+        assert_eq!(c.health(), Health::Stale);
+        // Still stale: periodic STALE status, no second hold.
+        let out = c.on_tick(1.6, Time::default());
+        assert_eq!(diag(&out)[0].0, DiagnosticStatus::LEVEL_STALE);
+        assert!(!out.iter().any(|o| matches!(o, Output::Schedule(_))));
+        // A sample brings it back to OK.
+        let out = c.on_sample(&sample(11.0, P_REF + 2.0e4), 1.7, Time::default());
+        assert_eq!(diag(&out)[0].0, DiagnosticStatus::LEVEL_OK);
+        assert_eq!(c.counters().stale_episodes, 1);
+    }
+
+    #[test]
+    fn no_sample_at_all_goes_stale_after_the_limit() {
+        let mut c = core();
+        let d = diag(&c.on_tick(0.1, Time::default()));
+        assert_eq!(d[0].0, DiagnosticStatus::LEVEL_OK);
+        assert!(d[0].1.contains("waiting"));
+        let out = c.on_tick(1.05, Time::default());
+        assert_eq!(diag(&out)[0].0, DiagnosticStatus::LEVEL_STALE);
+        let hold = out.iter().find_map(|o| match o {
+            Output::Schedule(s) => Some(s.clone()),
+            _ => None,
+        });
+        assert!(hold.expect("hold").step_pressures_pa.is_empty());
+    }
+
+    #[test]
+    fn errors_are_reported_as_error_level() {
+        let mut c = core();
+        c.report_error("audit log: disk full".into());
+        let d = diag(&c.on_tick(0.1, Time::default()));
+        assert_eq!(d[0].0, DiagnosticStatus::LEVEL_ERROR);
+        assert!(d[0].1.contains("disk full"));
+    }
+}

@@ -1,0 +1,13 @@
+//! The ROS 2 side of faultmargin: `faultmargin node`, the live advisor a lab integrates.
+//!
+//! - [`settings`]: `configs/node.toml`, typed and validated;
+//! - [`core`]: the node's logic without the middleware (advisor, staleness, diagnostics);
+//! - [`node`]: the `ros2-client` glue (topics, QoS, the executor, signals, shutdown order);
+//! - [`bench`]: latency, sustained rate and long-run benchmarks;
+//! - [`source`]: a simulated pressure source for demos and benchmarks.
+
+pub mod bench;
+pub mod core;
+pub mod node;
+pub mod settings;
+pub mod source;

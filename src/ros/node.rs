@@ -1,0 +1,494 @@
+//! The live ROS 2 node on `ros2-client`: one participant, one node, one subscription (measured
+//! boundary pressure) and three publishers (schedule, forecast, `/diagnostics`), all run by one
+//! smol `LocalExecutor` with the node's spinner. Each wake-up drains the subscription, so a
+//! burst never leaves the node behind. It owns the order of effects (audit log first, then
+//! publish) and the shutdown order (stop the main future, finish the audit log, drop the DDS
+//! entities, the node, the executor, then the context), so peers see the node leave.
+
+use super::core::{CoreTiming, NodeCore, Output};
+use super::settings::{DurabilityKind, NodeSettings, ReliabilityKind, TopicQos};
+use crate::advisor::Advisor;
+use crate::audit::{AuditError, AuditWriter, RunInfo};
+use crate::msgs::{DiagnosticArray, FailureForecast, FluidPressure, PressureSchedule, Time};
+use crate::scene::Scene;
+use futures::StreamExt;
+use ros2_client::{
+    Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher,
+    QosProfile, Subscription,
+    qos::{Durability, History, Reliability, WhenFull},
+};
+use std::path::PathBuf;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use thiserror::Error;
+
+/// The node could not start (a DDS entity or the audit log could not be created).
+#[derive(Debug, Error)]
+pub enum NodeError {
+    #[error("ROS 2: cannot create {what}: {message}")]
+    Create { what: String, message: String },
+    #[error("ROS 2: bad name {name:?}: {message}")]
+    Name { name: String, message: String },
+    #[error("ROS_DOMAIN_ID / --domain {0:?} is not a domain id (0–232)")]
+    Domain(String),
+    #[error(
+        "cannot open the audit log {path}: {source} (run without --audit / with audit.file = \"\" \
+         to advise without one)"
+    )]
+    Audit { path: String, source: AuditError },
+}
+
+/// What the node is run with.
+#[derive(Debug, Clone)]
+pub struct NodeConfig {
+    pub scene: Scene,
+    /// The scene file's text (with any `--set` overrides appended as comments), for the audit
+    /// log's metadata.
+    pub scene_text: String,
+    pub settings: NodeSettings,
+    pub domain_id: u16,
+    /// Log every decision on stderr (demos; off for benchmarks).
+    pub log_decisions: bool,
+}
+
+/// Most decisions whose latency is kept for the run summary (the first ones; bounded memory).
+pub const LATENCY_SAMPLES_KEPT: usize = 1_000_000;
+
+/// What a finished run reports.
+#[derive(Debug, Clone, Default)]
+pub struct RunSummary {
+    pub counters: super::core::Counters,
+    /// Arrival of the triggering sample (taken from the reader) → decision's forecast published
+    /// (s), for the first [`LATENCY_SAMPLES_KEPT`] decisions.
+    pub decision_latency_s: Vec<f64>,
+    /// Most samples taken in one wake-up.
+    pub max_batch: usize,
+    pub publish_errors: u64,
+    pub audit_errors: u64,
+    /// Whether the audit log was finished cleanly (None: no audit log).
+    pub audit_finished: Option<Result<(), String>>,
+    pub run_s: f64,
+}
+
+/// The domain id from `--domain`, else `ROS_DOMAIN_ID`, else 0.
+pub fn domain_id(flag: Option<u16>) -> Result<u16, NodeError> {
+    if let Some(d) = flag {
+        return check_domain(d);
+    }
+    match std::env::var("ROS_DOMAIN_ID") {
+        Ok(v) if !v.trim().is_empty() => v
+            .trim()
+            .parse::<u16>()
+            .map_err(|_| NodeError::Domain(v.clone()))
+            .and_then(check_domain),
+        _ => Ok(0),
+    }
+}
+
+fn check_domain(d: u16) -> Result<u16, NodeError> {
+    if d <= 232 {
+        Ok(d)
+    } else {
+        Err(NodeError::Domain(d.to_string()))
+    }
+}
+
+/// The ROS time now (system clock), as stamped on the node's own messages.
+pub fn wall_now() -> Time {
+    let d = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .unwrap_or_default();
+    Time {
+        sec: i32::try_from(d.as_secs()).unwrap_or(i32::MAX),
+        nanosec: d.subsec_nanos(),
+    }
+}
+
+fn qos_profile(q: &TopicQos) -> QosProfile {
+    let reliability = match q.reliability {
+        ReliabilityKind::BestEffort => Reliability::BestEffort,
+        ReliabilityKind::Reliable => Reliability::Reliable {
+            when_full: WhenFull::Wait(Duration::from_millis(20)),
+        },
+    };
+    let durability = match q.durability {
+        DurabilityKind::Volatile => Durability::Volatile,
+        DurabilityKind::TransientLocal => Durability::TransientLocal,
+    };
+    QosProfile::subscription_default()
+        .reliability(reliability)
+        .durability(durability)
+        .history(History::KeepLast { depth: q.depth })
+}
+
+fn parse_name(full: &str) -> Result<Name, NodeError> {
+    Name::parse(full).map_err(|e| NodeError::Name {
+        name: full.to_string(),
+        message: e.to_string(),
+    })
+}
+
+fn create_err(what: &str) -> impl Fn(ros2_client::CreateError) -> NodeError + '_ {
+    move |e| NodeError::Create {
+        what: what.to_string(),
+        message: format!("{e:?}"),
+    }
+}
+
+/// The node's log line on stderr.
+fn log(message: &str) {
+    eprintln!("[faultmargin node] {message}");
+}
+
+/// The publishers and the state the main loop mutates.
+struct Live {
+    core: NodeCore,
+    audit: Option<AuditWriter>,
+    audit_path: String,
+    audit_failed: bool,
+    schedule: Publisher<PressureSchedule>,
+    forecast: Publisher<FailureForecast>,
+    diagnostics: Publisher<DiagnosticArray>,
+    epoch: Instant,
+    summary: RunSummary,
+    publish_failed: bool,
+    log_decisions: bool,
+    last_logged_level: Option<u8>,
+}
+
+impl Live {
+    fn now_s(&self) -> f64 {
+        self.epoch.elapsed().as_secs_f64()
+    }
+
+    fn audit_result(&mut self, what: &str, r: Result<(), AuditError>) {
+        if let Err(e) = r {
+            self.summary.audit_errors += 1;
+            if !self.audit_failed {
+                self.audit_failed = true;
+                let message = format!(
+                    "audit log {} failing ({what}): {e}; advising without a complete audit",
+                    self.audit_path
+                );
+                log(&message);
+                self.core.report_error(message);
+            }
+        }
+    }
+
+    fn published<D>(&mut self, what: &str, r: Result<(), ros2_client::WriteError<D>>) {
+        if let Err(e) = r {
+            self.summary.publish_errors += 1;
+            if !self.publish_failed {
+                self.publish_failed = true;
+                let message = format!("cannot publish {what}: {e}");
+                log(&message);
+                self.core.report_error(message);
+            }
+        }
+    }
+
+    fn on_sample(&mut self, sample: FluidPressure, arrived: Instant) {
+        if let Some(a) = self.audit.as_mut() {
+            let r = a.log_input(&sample);
+            self.audit_result("input", r);
+        }
+        let outputs = self.core.on_sample(&sample, self.now_s(), wall_now());
+        let decided = outputs.iter().any(|o| matches!(o, Output::Decision(_)));
+        self.emit(outputs);
+        if decided && self.summary.decision_latency_s.len() < LATENCY_SAMPLES_KEPT {
+            self.summary
+                .decision_latency_s
+                .push(arrived.elapsed().as_secs_f64());
+        }
+    }
+
+    fn on_tick(&mut self) {
+        let outputs = self.core.on_tick(self.now_s(), wall_now());
+        self.emit(outputs);
+    }
+
+    fn emit(&mut self, outputs: Vec<Output>) {
+        for o in outputs {
+            match o {
+                Output::Decision(d) => {
+                    if self.log_decisions {
+                        log(&format!(
+                            "decision {}: {} (margin {:.1} Pa, model {}; {})",
+                            d.sequence, d.action, d.forecast.margin_pa, d.forecast.model, d.reason
+                        ));
+                    }
+                    // On disk before anything is published.
+                    if let Some(a) = self.audit.as_mut() {
+                        let r = a.log_decision(&d);
+                        self.audit_result("decision", r);
+                    }
+                }
+                Output::Schedule(s) => {
+                    let r = self.schedule.publish(s);
+                    self.published("schedule", r);
+                }
+                Output::Forecast(f) => {
+                    if let Some(a) = self.audit.as_mut() {
+                        let r = a.log_forecast(&f);
+                        self.audit_result("forecast", r);
+                    }
+                    let r = self.forecast.publish(f);
+                    self.published("forecast", r);
+                }
+                Output::Diagnostics(d) => {
+                    if let Some(a) = self.audit.as_mut() {
+                        let r = a.log_diagnostics(&d);
+                        self.audit_result("diagnostics", r);
+                    }
+                    // WARNs (each rejection report) always; other levels when they change.
+                    let level_now = d.status.first().map(|s| s.level);
+                    let changed = level_now != self.last_logged_level;
+                    self.last_logged_level = level_now;
+                    if let Some(s) = d.status.first()
+                        && s.level != crate::msgs::DiagnosticStatus::LEVEL_OK
+                        && (changed || s.level == crate::msgs::DiagnosticStatus::LEVEL_WARN)
+                    {
+                        let level = match s.level {
+                            1 => "WARN",
+                            2 => "ERROR",
+                            3 => "STALE",
+                            _ => "?",
+                        };
+                        log(&format!("{level}: {}", s.message));
+                    }
+                    let r = self.diagnostics.publish(d);
+                    self.published("diagnostics", r);
+                }
+            }
+        }
+    }
+}
+
+/// Runs the node until `stop` yields (or all its senders are gone), then shuts down in order.
+/// `ready` is told once the DDS entities exist.
+pub fn run_node(
+    config: NodeConfig,
+    stop: async_channel::Receiver<()>,
+    ready: Option<std::sync::mpsc::Sender<()>>,
+) -> Result<RunSummary, NodeError> {
+    let settings = &config.settings;
+    let audit_path: Option<PathBuf> = settings.audit_path();
+    let audit = match &audit_path {
+        Some(path) => {
+            let run = RunInfo {
+                run_id: format!(
+                    "{}-{}",
+                    SystemTime::now()
+                        .duration_since(UNIX_EPOCH)
+                        .unwrap_or_default()
+                        .as_secs(),
+                    std::process::id()
+                ),
+                scene_name: config.scene.file.name.clone(),
+                scene_toml: config.scene_text.clone(),
+            };
+            Some(
+                AuditWriter::create(path, &run).map_err(|source| NodeError::Audit {
+                    path: path.display().to_string(),
+                    source,
+                })?,
+            )
+        }
+        None => None,
+    };
+
+    let context = Context::with_options(ContextOptions::new().domain_id(config.domain_id))
+        .map_err(create_err("the DDS participant"))?;
+    let node_name = NodeName::new(&settings.node.namespace, &settings.node.name).map_err(|e| {
+        NodeError::Name {
+            name: format!("{}/{}", settings.node.namespace, settings.node.name),
+            message: e.to_string(),
+        }
+    })?;
+    let mut node: Node = context
+        .new_node(node_name, NodeOptions::new().enable_rosout(true))
+        .map_err(|e| NodeError::Create {
+            what: "the node".into(),
+            message: format!("{e:?}"),
+        })?;
+    let executor = smol::LocalExecutor::new();
+    let spinner = node.spinner().map_err(create_err("the node's spinner"))?;
+    executor.spawn(spinner.spin()).detach();
+
+    let topic = |node: &Node, name: &str, pkg: &str, ty: &str, q: &TopicQos| {
+        node.create_topic(
+            &parse_name(&settings.resolve_topic(name))?,
+            MessageTypeName::new(pkg, ty),
+            &qos_profile(q),
+        )
+        .map_err(create_err(name))
+    };
+    let t_in = topic(
+        &node,
+        &settings.topics.boundary_pressure,
+        "sensor_msgs",
+        "FluidPressure",
+        &settings.qos.boundary_pressure,
+    )?;
+    let t_schedule = topic(
+        &node,
+        &settings.topics.schedule,
+        "faultmargin_msgs",
+        "PressureSchedule",
+        &settings.qos.schedule,
+    )?;
+    let t_forecast = topic(
+        &node,
+        &settings.topics.forecast,
+        "faultmargin_msgs",
+        "FailureForecast",
+        &settings.qos.forecast,
+    )?;
+    let t_diag = topic(
+        &node,
+        &settings.topics.diagnostics,
+        "diagnostic_msgs",
+        "DiagnosticArray",
+        &settings.qos.diagnostics,
+    )?;
+    let sub: Subscription<FluidPressure> = node
+        .create_subscription(&t_in, Some(qos_profile(&settings.qos.boundary_pressure)))
+        .map_err(create_err("the boundary-pressure subscription"))?;
+    let schedule = node
+        .create_publisher(&t_schedule, Some(qos_profile(&settings.qos.schedule)))
+        .map_err(create_err("the schedule publisher"))?;
+    let forecast = node
+        .create_publisher(&t_forecast, Some(qos_profile(&settings.qos.forecast)))
+        .map_err(create_err("the forecast publisher"))?;
+    let diagnostics = node
+        .create_publisher(&t_diag, Some(qos_profile(&settings.qos.diagnostics)))
+        .map_err(create_err("the diagnostics publisher"))?;
+
+    let t = &settings.timing;
+    let timing = CoreTiming {
+        staleness_s: t.staleness_s,
+        diagnostics_period_s: t.diagnostics_period_s,
+        warn_min_interval_s: t.warn_min_interval_s,
+    };
+    let tick_s = (t.staleness_s / 4.0)
+        .min(t.diagnostics_period_s / 2.0)
+        .min(if t.warn_min_interval_s > 0.0 {
+            t.warn_min_interval_s
+        } else {
+            f64::INFINITY
+        })
+        .clamp(0.01, 0.25);
+    let epoch = Instant::now();
+    let mut live = Live {
+        core: NodeCore::new(
+            Advisor::new(config.scene.clone(), settings.advisor.clone()),
+            timing,
+            0.0,
+        ),
+        audit,
+        audit_path: audit_path
+            .as_ref()
+            .map(|p| p.display().to_string())
+            .unwrap_or_default(),
+        audit_failed: false,
+        schedule,
+        forecast,
+        diagnostics,
+        epoch,
+        summary: RunSummary::default(),
+        publish_failed: false,
+        log_decisions: config.log_decisions,
+        last_logged_level: None,
+    };
+    log(&format!(
+        "up on domain {}: {} <- {} ; -> {}, {}, {} (scene {})",
+        config.domain_id,
+        node.fully_qualified_name(),
+        settings.resolve_topic(&settings.topics.boundary_pressure),
+        settings.resolve_topic(&settings.topics.schedule),
+        settings.resolve_topic(&settings.topics.forecast),
+        settings.resolve_topic(&settings.topics.diagnostics),
+        config.scene.file.name,
+    ));
+    if let Some(r) = ready {
+        let _ = r.send(());
+    }
+
+    let main = async {
+        let samples = sub.async_stream();
+        futures::pin_mut!(samples);
+        let mut ticks = StreamExt::fuse(smol::Timer::interval(Duration::from_secs_f64(tick_s)));
+        let stop = stop;
+        futures::pin_mut!(stop);
+        let mut read_error_logged = false;
+        loop {
+            futures::select! {
+                _ = stop.next() => break,
+                first = samples.next() => {
+                    let arrived = Instant::now();
+                    let mut batch = 0usize;
+                    match first {
+                        Some(Ok((m, _))) => { batch += 1; live.on_sample(m, arrived); }
+                        Some(Err(e)) => {
+                            if !read_error_logged {
+                                read_error_logged = true;
+                                log(&format!("dropped an undecodable sample: {e:?}"));
+                            }
+                        }
+                        None => break,
+                    }
+                    // Drain what else is queued before sleeping again.
+                    loop {
+                        match sub.take() {
+                            Ok(Some((m, _))) => {
+                                batch += 1;
+                                live.on_sample(m, Instant::now());
+                            }
+                            Ok(None) => break,
+                            Err(e) => {
+                                if !read_error_logged {
+                                    read_error_logged = true;
+                                    log(&format!("dropped an undecodable sample: {e:?}"));
+                                }
+                            }
+                        }
+                    }
+                    live.summary.max_batch = live.summary.max_batch.max(batch);
+                }
+                _ = ticks.next() => live.on_tick(),
+            }
+        }
+    };
+    smol::block_on(executor.run(main));
+
+    // Shutdown, in order: the main future is done; finish the audit log; drop the DDS entities,
+    // the node, the executor and last the context.
+    let Live {
+        core,
+        audit,
+        schedule,
+        forecast,
+        diagnostics,
+        mut summary,
+        ..
+    } = live;
+    summary.counters = core.counters().clone();
+    summary.run_s = epoch.elapsed().as_secs_f64();
+    if let Some(a) = audit {
+        let r = a.finish().map_err(|e| e.to_string());
+        match &r {
+            Ok(()) => log("audit log finished"),
+            Err(e) => log(&format!("audit log could not be finished: {e}")),
+        }
+        summary.audit_finished = Some(r);
+    }
+    drop(sub);
+    drop(schedule);
+    drop(forecast);
+    drop(diagnostics);
+    drop(core);
+    drop(node);
+    drop(executor);
+    drop(context);
+    Ok(summary)
+}

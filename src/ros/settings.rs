@@ -1,0 +1,391 @@
+//! The node's settings (`configs/node.toml`): topic names, QoS, timing, the advisor's screening
+//! and safety limits, and the audit file. A typed struct that refuses unknown keys; every
+//! setting can be overridden on the command line with `--set node.SECTION.KEY=VALUE`, and
+//! validation names the offending field.
+
+use crate::advisor::AdvisorSettings;
+use crate::scene::Override;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// The built-in node settings (the text of `configs/node.toml`).
+pub const DEFAULT_NODE_TOML: &str = include_str!("../../configs/node.toml");
+
+/// Node settings that could not be read or are out of range.
+#[derive(Debug, Error)]
+pub enum SettingsError {
+    #[error("cannot read node settings {path}: {message}")]
+    Io { path: String, message: String },
+    #[error("node settings {origin}: {message}")]
+    Parse { origin: String, message: String },
+    #[error("node settings: `{field}` = {value} is invalid: must be {rule}")]
+    Invalid {
+        field: &'static str,
+        value: String,
+        rule: &'static str,
+    },
+    #[error("--set {key}: `{segment}` is a value, not a section")]
+    OverrideThroughValue { key: String, segment: String },
+}
+
+/// Where the node lives on the ROS graph and what it calls its topics.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NodeSection {
+    /// ROS node name (no slashes).
+    pub name: String,
+    /// Namespace of the node and of its relative topic names, e.g. `/faultmargin`.
+    pub namespace: String,
+}
+
+/// Topic names; a name without a leading `/` is relative to `node.namespace`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TopicsSection {
+    /// Measured boundary pressure in (`sensor_msgs/msg/FluidPressure`, absolute Pa).
+    pub boundary_pressure: String,
+    /// Proposed schedule out (`faultmargin_msgs/msg/PressureSchedule`).
+    pub schedule: String,
+    /// Forecast out (`faultmargin_msgs/msg/FailureForecast`).
+    pub forecast: String,
+    /// Health out (`diagnostic_msgs/msg/DiagnosticArray`).
+    pub diagnostics: String,
+}
+
+/// Reliability of one topic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReliabilityKind {
+    BestEffort,
+    Reliable,
+}
+
+/// Durability of one topic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DurabilityKind {
+    Volatile,
+    TransientLocal,
+}
+
+/// QoS of one topic (keep-last history of `depth` samples).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TopicQos {
+    pub reliability: ReliabilityKind,
+    pub durability: DurabilityKind,
+    pub depth: usize,
+}
+
+/// QoS of each topic.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct QosSection {
+    pub boundary_pressure: TopicQos,
+    pub schedule: TopicQos,
+    pub forecast: TopicQos,
+    pub diagnostics: TopicQos,
+}
+
+/// The node's own clock-driven behaviour (the advisor itself never reads a clock).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TimingSection {
+    /// No accepted sample for this long (s, monotonic clock) → `/diagnostics` STALE and a
+    /// "hold" schedule.
+    pub staleness_s: f64,
+    /// Period of the status on `/diagnostics` (s).
+    pub diagnostics_period_s: f64,
+    /// Rejections closer together than this (s) are summed into one WARN, so a burst of bad
+    /// samples at 1 kHz does not flood `/diagnostics`.
+    pub warn_min_interval_s: f64,
+}
+
+/// The audit log.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AuditSection {
+    /// MCAP file to write; empty = no audit log.
+    pub file: String,
+}
+
+/// Everything `faultmargin node` is configured with.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NodeSettings {
+    pub node: NodeSection,
+    pub topics: TopicsSection,
+    pub qos: QosSection,
+    pub timing: TimingSection,
+    /// Decision period, jump limit, horizon and tolerance: the advisor's settings.
+    pub advisor: AdvisorSettings,
+    #[serde(default)]
+    pub audit: AuditSection,
+}
+
+impl Default for NodeSettings {
+    fn default() -> Self {
+        NodeSettings::from_toml_str(DEFAULT_NODE_TOML, "built-in configs/node.toml", &[])
+            .expect("the built-in node settings are valid (checked by tests)")
+    }
+}
+
+impl NodeSettings {
+    /// Reads a settings file, applies overrides (keys relative to the file's root, e.g.
+    /// `timing.staleness_s`), validates.
+    pub fn from_path(path: &Path, overrides: &[Override]) -> Result<NodeSettings, SettingsError> {
+        let text = std::fs::read_to_string(path).map_err(|e| SettingsError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        NodeSettings::from_toml_str(&text, &path.display().to_string(), overrides)
+    }
+
+    /// Reads settings from TOML text; `origin` names it in errors.
+    pub fn from_toml_str(
+        text: &str,
+        origin: &str,
+        overrides: &[Override],
+    ) -> Result<NodeSettings, SettingsError> {
+        let mut table = text
+            .parse::<toml::Table>()
+            .map_err(|e| SettingsError::Parse {
+                origin: origin.to_string(),
+                message: e.to_string(),
+            })?;
+        for ov in overrides {
+            apply_override(&mut table, ov)?;
+        }
+        let settings: NodeSettings = toml::Value::Table(table).try_into().map_err(
+            |e: toml::de::Error| SettingsError::Parse {
+                origin: origin.to_string(),
+                message: e.to_string(),
+            },
+        )?;
+        settings.validate()?;
+        Ok(settings)
+    }
+
+    /// The audit file, if one is configured.
+    pub fn audit_path(&self) -> Option<PathBuf> {
+        (!self.audit.file.trim().is_empty()).then(|| PathBuf::from(self.audit.file.trim()))
+    }
+
+    /// Checks every range; the error names the field.
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        fn positive(field: &'static str, v: f64) -> Result<(), SettingsError> {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(SettingsError::Invalid {
+                    field,
+                    value: v.to_string(),
+                    rule: "a finite number > 0",
+                })
+            }
+        }
+        fn non_negative(field: &'static str, v: f64) -> Result<(), SettingsError> {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(SettingsError::Invalid {
+                    field,
+                    value: v.to_string(),
+                    rule: "a finite number >= 0",
+                })
+            }
+        }
+        fn name(field: &'static str, v: &str) -> Result<(), SettingsError> {
+            let body = v.strip_prefix('/').unwrap_or(v);
+            let ok = !body.is_empty()
+                && body
+                    .split('/')
+                    .all(|seg| !seg.is_empty() && valid_segment(seg));
+            if ok {
+                Ok(())
+            } else {
+                Err(SettingsError::Invalid {
+                    field,
+                    value: format!("{v:?}"),
+                    rule: "a ROS name: segments of letters, digits and _ separated by /, \
+                           each starting with a letter or _",
+                })
+            }
+        }
+        if !valid_segment(&self.node.name) {
+            return Err(SettingsError::Invalid {
+                field: "node.name",
+                value: format!("{:?}", self.node.name),
+                rule: "a ROS node name: letters, digits and _, starting with a letter or _",
+            });
+        }
+        if self.node.namespace != "/" {
+            name("node.namespace", &self.node.namespace)?;
+            if !self.node.namespace.starts_with('/') {
+                return Err(SettingsError::Invalid {
+                    field: "node.namespace",
+                    value: format!("{:?}", self.node.namespace),
+                    rule: "absolute (start with /)",
+                });
+            }
+        }
+        name("topics.boundary_pressure", &self.topics.boundary_pressure)?;
+        name("topics.schedule", &self.topics.schedule)?;
+        name("topics.forecast", &self.topics.forecast)?;
+        name("topics.diagnostics", &self.topics.diagnostics)?;
+        for (field, qos) in [
+            ("qos.boundary_pressure.depth", &self.qos.boundary_pressure),
+            ("qos.schedule.depth", &self.qos.schedule),
+            ("qos.forecast.depth", &self.qos.forecast),
+            ("qos.diagnostics.depth", &self.qos.diagnostics),
+        ] {
+            if qos.depth == 0 || qos.depth > 1_000_000 {
+                return Err(SettingsError::Invalid {
+                    field,
+                    value: qos.depth.to_string(),
+                    rule: "between 1 and 1000000",
+                });
+            }
+        }
+        positive("timing.staleness_s", self.timing.staleness_s)?;
+        positive(
+            "timing.diagnostics_period_s",
+            self.timing.diagnostics_period_s,
+        )?;
+        non_negative("timing.warn_min_interval_s", self.timing.warn_min_interval_s)?;
+        non_negative(
+            "advisor.decision_period_s",
+            self.advisor.decision_period_s,
+        )?;
+        positive("advisor.max_jump_rate_pa_s", self.advisor.max_jump_rate_pa_s)?;
+        positive("advisor.horizon_s", self.advisor.horizon_s)?;
+        positive("advisor.tolerance_pa", self.advisor.tolerance_pa)?;
+        Ok(())
+    }
+
+    /// The fully qualified name of a topic: absolute as given, else under the namespace.
+    pub fn resolve_topic(&self, topic: &str) -> String {
+        if topic.starts_with('/') {
+            topic.to_string()
+        } else if self.node.namespace == "/" {
+            format!("/{topic}")
+        } else {
+            format!("{}/{topic}", self.node.namespace)
+        }
+    }
+}
+
+fn valid_segment(seg: &str) -> bool {
+    let mut chars = seg.chars();
+    matches!(chars.next(), Some(c) if c.is_ascii_alphabetic() || c == '_')
+        && chars.all(|c| c.is_ascii_alphanumeric() || c == '_')
+}
+
+fn apply_override(root: &mut toml::Table, ov: &Override) -> Result<(), SettingsError> {
+    let parts: Vec<&str> = ov.key.split('.').collect();
+    let Some((last, sections)) = parts.split_last() else {
+        return Ok(());
+    };
+    let mut table = root;
+    for seg in sections {
+        let entry = table
+            .entry(seg.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        table = entry
+            .as_table_mut()
+            .ok_or_else(|| SettingsError::OverrideThroughValue {
+                key: ov.key.clone(),
+                segment: seg.to_string(),
+            })?;
+    }
+    // `--set node.timing.staleness_s=2` stays a float where a float is stored.
+    let value = match (&ov.value, table.get(*last)) {
+        (toml::Value::Integer(i), Some(toml::Value::Float(_))) => toml::Value::Float(*i as f64),
+        (v, _) => v.clone(),
+    };
+    table.insert(last.to_string(), value);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn set(s: &str) -> Override {
+        s.parse().expect("override syntax")
+    }
+
+    #[test]
+    fn built_in_settings_are_valid_and_documented_defaults() {
+        let s = NodeSettings::default();
+        assert_eq!(
+            s.resolve_topic(&s.topics.boundary_pressure),
+            "/faultmargin/boundary_pressure"
+        );
+        assert_eq!(s.resolve_topic(&s.topics.schedule), "/faultmargin/schedule");
+        assert_eq!(s.resolve_topic(&s.topics.forecast), "/faultmargin/forecast");
+        assert_eq!(s.resolve_topic(&s.topics.diagnostics), "/diagnostics");
+        assert_eq!(s.qos.boundary_pressure.reliability, ReliabilityKind::BestEffort);
+        assert_eq!(s.qos.schedule.durability, DurabilityKind::TransientLocal);
+        assert_eq!(s.qos.forecast.reliability, ReliabilityKind::Reliable);
+        assert_eq!(s.audit_path(), None);
+    }
+
+    #[test]
+    fn overrides_apply_and_integers_become_floats() {
+        let s = NodeSettings::from_toml_str(
+            DEFAULT_NODE_TOML,
+            "test",
+            &[
+                set("timing.staleness_s=3"),
+                set("advisor.decision_period_s=0.25"),
+                set("audit.file=/tmp/x.mcap"),
+            ],
+        )
+        .unwrap();
+        assert_eq!(s.timing.staleness_s, 3.0);
+        assert_eq!(s.advisor.decision_period_s, 0.25);
+        assert_eq!(s.audit_path(), Some(PathBuf::from("/tmp/x.mcap")));
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_values_name_the_field() {
+        let e = NodeSettings::from_toml_str(DEFAULT_NODE_TOML, "test", &[set("timing.stale=1.0")])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("stale"), "{e}");
+        let e = NodeSettings::from_toml_str(
+            DEFAULT_NODE_TOML,
+            "test",
+            &[set("timing.staleness_s=-1.0")],
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("timing.staleness_s"), "{e}");
+        let e = NodeSettings::from_toml_str(
+            DEFAULT_NODE_TOML,
+            "test",
+            &[set("qos.boundary_pressure.depth=0")],
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("qos.boundary_pressure.depth"), "{e}");
+        let e = NodeSettings::from_toml_str(
+            DEFAULT_NODE_TOML,
+            "test",
+            &[set("topics.schedule=bad name")],
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("topics.schedule"), "{e}");
+        let e = NodeSettings::from_toml_str(
+            DEFAULT_NODE_TOML,
+            "test",
+            &[set("advisor.horizon_s=nan")],
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("advisor.horizon_s"), "{e}");
+    }
+}

@@ -1,0 +1,330 @@
+//! Interop: `faultmargin node` driven by an independent DDS implementation (Python Cyclone DDS,
+//! tests/peers/ros_peer.py). The peer publishes a measured series as
+//! `sensor_msgs/msg/FluidPressure`, receives `PressureSchedule` and `FailureForecast`, and the
+//! test compares them byte for byte with the same scene and series run through the advisor
+//! offline; then NaN / out-of-order / duplicate / negative samples must each be named in a WARN on
+//! `/diagnostics`; then silence must give STALE and a "hold" schedule. The node must stop cleanly
+//! on SIGTERM. Isolated in a network namespace when `ip netns` works (root), on loopback
+//! otherwise. Fails loudly, never skips, without the Python peer.
+
+mod common;
+
+use faultmargin::advisor::Advisor;
+use faultmargin::msgs::{
+    FailureForecast, FluidPressure, Header, PressureSchedule, Time, from_cdr, to_cdr,
+};
+use faultmargin::ros::settings::{DEFAULT_NODE_TOML, NodeSettings};
+use faultmargin::scene::Scene;
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// A network namespace with only loopback (multicast on), deleted on drop.
+struct Netns(String);
+
+impl Netns {
+    fn try_new() -> Option<Netns> {
+        let name = format!("fm-ros-{}", std::process::id());
+        let ok = |args: &[&str]| {
+            Command::new("ip")
+                .args(args)
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .status()
+                .map(|s| s.success())
+                .unwrap_or(false)
+        };
+        if !ok(&["netns", "add", &name]) {
+            return None;
+        }
+        let ns = Netns(name.clone());
+        let set_up = ok(&["netns", "exec", &name, "ip", "link", "set", "lo", "up", "multicast", "on"])
+            && ok(&["netns", "exec", &name, "ip", "route", "add", "224.0.0.0/4", "dev", "lo"]);
+        set_up.then_some(ns)
+    }
+
+    fn command(&self, program: &std::path::Path) -> Command {
+        let mut c = Command::new("ip");
+        c.args(["netns", "exec", &self.0]).arg(program);
+        c
+    }
+}
+
+impl Drop for Netns {
+    fn drop(&mut self) {
+        let _ = Command::new("ip").args(["netns", "del", &self.0]).status();
+    }
+}
+
+fn command(netns: &Option<Netns>, program: &std::path::Path) -> Command {
+    match netns {
+        Some(ns) => ns.command(program),
+        None => Command::new(program),
+    }
+}
+
+/// Kills the child on drop (a failed assertion must not leave the node running).
+struct Reaper(Option<Child>);
+
+impl Drop for Reaper {
+    fn drop(&mut self) {
+        if let Some(c) = self.0.as_mut() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn stamp(i: u32) -> Time {
+    Time {
+        sec: 1000 + (i / 100) as i32,
+        nanosec: (i % 100) * 10_000_000,
+    }
+}
+
+fn sample(t: Time, p: f64) -> FluidPressure {
+    FluidPressure {
+        header: Header {
+            stamp: t,
+            frame_id: "peer_sensor".into(),
+        },
+        fluid_pressure: p,
+        variance: 0.0,
+    }
+}
+
+fn unhex(s: &str) -> Vec<u8> {
+    (0..s.len())
+        .step_by(2)
+        .map(|i| u8::from_str_radix(&s[i..i + 2], 16).expect("hex"))
+        .collect()
+}
+
+#[test]
+fn node_interoperates_with_cyclone_dds() {
+    let python = common::interop_python();
+    let exe = std::path::PathBuf::from(env!("CARGO_BIN_EXE_faultmargin"));
+    let peer_script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/peers/ros_peer.py");
+    let domain = 20 + std::process::id() % 200;
+    let netns = Netns::try_new();
+    eprintln!(
+        "ros_interop: domain {domain}, {}",
+        match &netns {
+            Some(ns) => format!("network namespace {}", ns.0),
+            None => "loopback (no network namespace)".into(),
+        }
+    );
+
+    // The node's settings for this test, and the same settings offline.
+    let sets = [
+        "timing.staleness_s=1.5",
+        "advisor.decision_period_s=0.5",
+        "timing.warn_min_interval_s=0.1",
+    ];
+    let overrides: Vec<_> = sets.iter().map(|s| s.parse().unwrap()).collect();
+    let settings = NodeSettings::from_toml_str(DEFAULT_NODE_TOML, "test", &overrides).unwrap();
+    let scene = Scene::builtin_default();
+    let reference_pa = scene.file.fluid.reference_pressure_pa;
+
+    // The measured series: 3 s at 100 Hz, a slow ramp from 20 kPa excess.
+    let good: Vec<FluidPressure> = (0..300u32)
+        .map(|i| sample(stamp(i), reference_pa + 2.0e4 + 10.0 * i as f64))
+        .collect();
+    let last = stamp(299);
+    let bad = [
+        sample(stamp(300), f64::NAN),
+        sample(stamp(250), reference_pa + 2.3e4),
+        sample(last, reference_pa + 2.3e4),
+        sample(stamp(301), -5.0),
+    ];
+    let bad_kinds = ["NotFinite", "OutOfOrder", "Duplicate", "NegativeAbsolute"];
+
+    // Offline: the same series through the same advisor.
+    let mut advisor = Advisor::new(scene.clone(), settings.advisor.clone());
+    let expected: Vec<_> = good
+        .iter()
+        .filter_map(|s| advisor.on_sample(s).unwrap().decision)
+        .collect();
+    assert!(expected.len() >= 5, "the series must give several decisions");
+
+    let dir = std::env::temp_dir().join(format!("faultmargin-ros-interop-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let plan_path = dir.join("plan.json");
+    let out_path = dir.join("peer-out.json");
+    let triple = |s: &FluidPressure| {
+        serde_json::json!([
+            s.header.stamp.sec,
+            s.header.stamp.nanosec,
+            s.fluid_pressure.to_bits()
+        ])
+    };
+    let plan = serde_json::json!({
+        "namespace": settings.node.namespace,
+        "rate_hz": 100.0,
+        "good": good.iter().map(triple).collect::<Vec<_>>(),
+        "bad": bad.iter().map(triple).collect::<Vec<_>>(),
+        "bad_kinds": bad_kinds,
+        "expected_decisions": expected.len(),
+        "threshold_pa": scene.threshold_pa(),
+        "staleness_s": settings.timing.staleness_s,
+    });
+    std::fs::write(&plan_path, serde_json::to_string(&plan).unwrap()).unwrap();
+
+    // Start the node and wait until it is up.
+    let mut node_cmd = command(&netns, &exe);
+    node_cmd.args(["node", "--domain", &domain.to_string()]);
+    for s in sets {
+        node_cmd.args(["--set", &format!("node.{s}")]);
+    }
+    let mut node = Reaper(Some(
+        node_cmd
+            .env("RUST_LOG", "rustdds=error")
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn faultmargin node"),
+    ));
+    let node_log = Arc::new(Mutex::new(String::new()));
+    let stderr = node.0.as_mut().unwrap().stderr.take().unwrap();
+    let log_writer = Arc::clone(&node_log);
+    let log_thread = std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            let mut log = log_writer.lock().unwrap();
+            log.push_str(&line);
+            log.push('\n');
+        }
+    });
+    let started = Instant::now();
+    while !node_log.lock().unwrap().contains("up on domain") {
+        if let Some(status) = node.0.as_mut().unwrap().try_wait().unwrap() {
+            panic!("node exited early ({status}):\n{}", node_log.lock().unwrap());
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(15),
+            "node did not come up:\n{}",
+            node_log.lock().unwrap()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+
+    // Run the peer (bounded).
+    let mut peer_cmd = command(&netns, &python);
+    let mut peer = Reaper(Some(
+        peer_cmd
+            .arg(peer_script)
+            .args(["--domain", &domain.to_string()])
+            .arg("--plan")
+            .arg(&plan_path)
+            .arg("--out")
+            .arg(&out_path)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn the Cyclone DDS peer"),
+    ));
+    let peer_started = Instant::now();
+    let peer_status = loop {
+        if let Some(s) = peer.0.as_mut().unwrap().try_wait().unwrap() {
+            break s;
+        }
+        if peer_started.elapsed() > Duration::from_secs(45) {
+            panic!(
+                "the peer ran past 45 s; node log:\n{}",
+                node_log.lock().unwrap()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let peer_out = peer.0.take().unwrap().wait_with_output().unwrap();
+    let peer_stderr = String::from_utf8_lossy(&peer_out.stderr).to_string();
+
+    // Stop the node with SIGTERM: it must finish cleanly.
+    let pid = node.0.as_ref().unwrap().id();
+    let _ = Command::new("kill").args(["-TERM", &pid.to_string()]).status();
+    let stop_started = Instant::now();
+    let node_status = loop {
+        if let Some(s) = node.0.as_mut().unwrap().try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            stop_started.elapsed() < Duration::from_secs(10),
+            "node did not stop within 10 s of SIGTERM"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    node.0 = None;
+    let _ = log_thread.join();
+    let node_log = node_log.lock().unwrap().clone();
+    eprintln!("--- node log ---\n{node_log}--- peer ---\n{peer_stderr}");
+
+    assert!(
+        peer_status.success(),
+        "the Cyclone DDS peer failed ({peer_status}):\n{peer_stderr}\nnode log:\n{node_log}"
+    );
+    assert!(node_status.success(), "node exit after SIGTERM: {node_status}\n{node_log}");
+    assert!(node_log.contains("stopped after"), "{node_log}");
+    for kind in bad_kinds {
+        assert!(
+            node_log.contains(&format!("WARN: rejected sample ({kind})")),
+            "node log names no {kind} rejection:\n{node_log}"
+        );
+    }
+
+    // Byte-for-byte: what Cyclone received, re-encoded, against the offline decisions.
+    let out: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out_path).unwrap()).unwrap();
+    let forecasts: Vec<FailureForecast> = out["forecasts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|h| from_cdr(&unhex(h.as_str().unwrap())).expect("decode forecast"))
+        .collect();
+    assert_eq!(forecasts.len(), expected.len(), "one forecast per decision");
+    for (got, want) in forecasts.iter().zip(&expected) {
+        assert!(got.compute_time_s >= 0.0 && got.compute_time_s < 1.0);
+        let mut got = got.clone();
+        got.compute_time_s = 0.0;
+        assert_eq!(
+            to_cdr(&got).unwrap(),
+            to_cdr(&want.forecast).unwrap(),
+            "forecast at {:?} differs from the offline advisor: {got:?} vs {:?}",
+            want.header.stamp,
+            want.forecast
+        );
+    }
+    let schedules: Vec<PressureSchedule> = out["schedules"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|h| from_cdr(&unhex(h.as_str().unwrap())).expect("decode schedule"))
+        .collect();
+    let decision_schedules: Vec<&PressureSchedule> = schedules
+        .iter()
+        .filter(|s| s.header.frame_id == "peer_sensor")
+        .collect();
+    assert_eq!(decision_schedules.len(), expected.len(), "{schedules:?}");
+    for (got, want) in decision_schedules.iter().zip(&expected) {
+        assert_eq!(to_cdr(*got).unwrap(), to_cdr(&want.schedule).unwrap());
+    }
+    let last_schedule = schedules.last().unwrap();
+    assert_eq!(last_schedule.action, "hold");
+    assert_ne!(last_schedule.header.frame_id, "peer_sensor", "the last is the stale hold");
+    assert_eq!(
+        last_schedule.step_pressures_pa,
+        vec![scene.excess_from_absolute_pa(good[299].fluid_pressure)],
+        "hold at the last accepted pressure"
+    );
+
+    // Diagnostics: each WARN names its reason, STALE at the end, counters add up.
+    let diags = out["diagnostics"].as_array().unwrap();
+    let stale = diags
+        .iter()
+        .rev()
+        .find(|d| d["level"] == 3)
+        .expect("a STALE status");
+    assert!(stale["message"].as_str().unwrap().contains("no accepted"));
+    assert_eq!(stale["values"]["rejected"], "4");
+    assert_eq!(stale["values"]["accepted"], "300");
+    let _ = std::fs::remove_dir_all(&dir);
+}
