@@ -267,14 +267,15 @@ fn node_cmd(
     let c = &summary.counters;
     eprintln!(
         "[faultmargin node] stopped after {:.1} s: {} samples received, {} accepted, {} rejected, \
-         {} decisions, {} stale episodes, {} errors",
+         {} decisions, {} stale episodes, {} errors; at most {} samples drained in one wake-up",
         summary.run_s,
         c.received,
         c.accepted,
         c.rejected(),
         c.decisions,
         c.stale_episodes,
-        c.errors
+        c.errors,
+        summary.max_batch
     );
     if let Some(p) = Percentiles::of(&summary.decision_latency_s) {
         eprintln!(

@@ -2,7 +2,8 @@
 //! tests/peers/ros_peer.py). The peer publishes a measured series as
 //! `sensor_msgs/msg/FluidPressure`, receives `PressureSchedule` and `FailureForecast`, and the
 //! test compares them byte for byte with the same scene and series run through the advisor
-//! offline; then NaN / out-of-order / duplicate / negative samples must each be named in a WARN on
+//! offline (a paced series, then an unpaced burst the node must drain); then NaN / out-of-order /
+//! duplicate / negative / jump samples must each be named in a WARN on
 //! `/diagnostics`; then silence must give STALE and a "hold" schedule. The node must stop cleanly
 //! on SIGTERM. Isolated in a network namespace when `ip netns` works (root), on loopback
 //! otherwise. Fails loudly, never skips, without the Python peer.
@@ -107,7 +108,12 @@ fn node_interoperates_with_cyclone_dds() {
     let exe = std::path::PathBuf::from(env!("CARGO_BIN_EXE_faultmargin"));
     let peer_script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/peers/ros_peer.py");
     let domain = 20 + std::process::id() % 200;
-    let netns = Netns::try_new();
+    // FAULTMARGIN_INTEROP_LOOPBACK=1 forces the loopback path (to test it where netns works).
+    let netns = if std::env::var_os("FAULTMARGIN_INTEROP_LOOPBACK").is_some() {
+        None
+    } else {
+        Netns::try_new()
+    };
     eprintln!(
         "ros_interop: domain {domain}, {}",
         match &netns {
@@ -127,23 +133,39 @@ fn node_interoperates_with_cyclone_dds() {
     let scene = Scene::builtin_default();
     let reference_pa = scene.file.fluid.reference_pressure_pa;
 
-    // The measured series: 3 s at 100 Hz, a slow ramp from 20 kPa excess.
+    // The measured series: 3 s at 100 Hz, a slow ramp from 20 kPa excess (paced), then a burst
+    // of 500 samples with 1 ms stamps sent as fast as the peer can (the node must drain it).
     let good: Vec<FluidPressure> = (0..300u32)
         .map(|i| sample(stamp(i), reference_pa + 2.0e4 + 10.0 * i as f64))
         .collect();
-    let last = stamp(299);
+    let burst: Vec<FluidPressure> = (1..=500u32)
+        .map(|k| {
+            let t = Time {
+                sec: 1003 + (k / 1000) as i32,
+                nanosec: (k % 1000) * 1_000_000,
+            };
+            sample(t, reference_pa + 2.3e4 + 1.0 * k as f64)
+        })
+        .collect();
+    let last = burst[burst.len() - 1].header.stamp;
+    let after = |ms: u32| Time {
+        sec: last.sec,
+        nanosec: last.nanosec + ms * 1_000_000,
+    };
     let bad = [
-        sample(stamp(300), f64::NAN),
+        sample(after(1), f64::NAN),
         sample(stamp(250), reference_pa + 2.3e4),
         sample(last, reference_pa + 2.3e4),
-        sample(stamp(301), -5.0),
+        sample(after(2), -5.0),
+        sample(after(3), reference_pa + 9.0e4),
     ];
-    let bad_kinds = ["NotFinite", "OutOfOrder", "Duplicate", "NegativeAbsolute"];
+    let bad_kinds = ["NotFinite", "OutOfOrder", "Duplicate", "NegativeAbsolute", "Jump"];
 
     // Offline: the same series through the same advisor.
     let mut advisor = Advisor::new(scene.clone(), settings.advisor.clone());
     let expected: Vec<_> = good
         .iter()
+        .chain(&burst)
         .filter_map(|s| advisor.on_sample(s).unwrap().decision)
         .collect();
     assert!(expected.len() >= 5, "the series must give several decisions");
@@ -163,6 +185,7 @@ fn node_interoperates_with_cyclone_dds() {
         "namespace": settings.node.namespace,
         "rate_hz": 100.0,
         "good": good.iter().map(triple).collect::<Vec<_>>(),
+        "burst": burst.iter().map(triple).collect::<Vec<_>>(),
         "bad": bad.iter().map(triple).collect::<Vec<_>>(),
         "bad_kinds": bad_kinds,
         "expected_decisions": expected.len(),
@@ -312,7 +335,7 @@ fn node_interoperates_with_cyclone_dds() {
     assert_ne!(last_schedule.header.frame_id, "peer_sensor", "the last is the stale hold");
     assert_eq!(
         last_schedule.step_pressures_pa,
-        vec![scene.excess_from_absolute_pa(good[299].fluid_pressure)],
+        vec![scene.excess_from_absolute_pa(burst[499].fluid_pressure)],
         "hold at the last accepted pressure"
     );
 
@@ -324,7 +347,7 @@ fn node_interoperates_with_cyclone_dds() {
         .find(|d| d["level"] == 3)
         .expect("a STALE status");
     assert!(stale["message"].as_str().unwrap().contains("no accepted"));
-    assert_eq!(stale["values"]["rejected"], "4");
-    assert_eq!(stale["values"]["accepted"], "300");
+    assert_eq!(stale["values"]["rejected"], "5", "{stale}");
+    assert_eq!(stale["values"]["accepted"], "800", "{stale}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -4,10 +4,10 @@ ros2-client) that drives `faultmargin node`.
 
 Phases:
   1. wait until the node's subscription and publishers match ours;
-  2. publish the good measured series (sensor_msgs/msg/FluidPressure) at its rate, receiving
-     PressureSchedule / FailureForecast / DiagnosticArray all along;
+  2. publish the good measured series (sensor_msgs/msg/FluidPressure) at its rate, then a burst
+     unpaced, receiving PressureSchedule / FailureForecast / DiagnosticArray all along;
   3. wait for the decisions of phase 2 (as many forecasts as the test expects);
-  4. publish the bad samples (NaN, out of order, duplicate, negative) and wait until
+  4. publish the bad samples (NaN, out of order, duplicate, negative, jump) and wait until
      /diagnostics names each rejection kind in a WARN;
   5. go silent and wait for a STALE status and a "hold" schedule.
 
@@ -201,6 +201,9 @@ def main():
         while time.monotonic() < due:
             peer.poll()
             time.sleep(min(0.002, max(0.0, due - time.monotonic())))
+        peer.publish(sec, nanosec, bits)
+    # The burst: unpaced.
+    for sec, nanosec, bits in plan["burst"]:
         peer.publish(sec, nanosec, bits)
     phases["good_sent_s"] = time.monotonic() - t0
 
