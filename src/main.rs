@@ -7,12 +7,12 @@ use faultmargin::model::profile::Profile;
 use faultmargin::model::series::{SeriesRamp, ramp_pressure};
 use faultmargin::model::{FailurePrediction, ModelError, Problem, RungKind, rung};
 use faultmargin::plot::{Chart, Curve, HLine, write_svg};
-use faultmargin::scene::{Override, ProtocolKind, Scene, SceneError};
-use faultmargin::units::{parse_pressure, parse_rate_list_pa_s, parse_rate_pa_s};
 use faultmargin::ros::bench::{self, Percentiles};
 use faultmargin::ros::node::{NodeConfig, NodeError, run_node};
 use faultmargin::ros::settings::{DEFAULT_NODE_TOML, NodeSettings};
 use faultmargin::ros::source::run_demo_source;
+use faultmargin::scene::{Override, ProtocolKind, Scene, SceneError};
+use faultmargin::units::{parse_pressure, parse_rate_list_pa_s, parse_rate_pa_s};
 use faultmargin::{Error, model};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -161,7 +161,11 @@ enum BenchCommand {
         #[command(flatten)]
         node: NodeArgs,
         /// Input rates to try, in order (Hz).
-        #[arg(long, value_delimiter = ',', default_value = "1000,2000,5000,10000,20000")]
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "1000,2000,5000,10000,20000"
+        )]
         rates_hz: Vec<f64>,
         /// Seconds of input per rate.
         #[arg(long, default_value_t = 3.0)]
@@ -208,7 +212,9 @@ fn split_sets(args: &SceneArgs) -> Result<(SceneArgs, Vec<Override>), Error> {
 fn load_node_settings(args: &NodeArgs, overrides: &[Override]) -> Result<NodeSettings, Error> {
     Ok(match &args.config {
         Some(path) => NodeSettings::from_path(path, overrides)?,
-        None => NodeSettings::from_toml_str(DEFAULT_NODE_TOML, "built-in configs/node.toml", overrides)?,
+        None => {
+            NodeSettings::from_toml_str(DEFAULT_NODE_TOML, "built-in configs/node.toml", overrides)?
+        }
     })
 }
 
@@ -333,16 +339,23 @@ fn bench_cmd(which: BenchCommand) -> Result<(), Error> {
                 decision_period_s,
             )?;
             if json {
-                println!("{}", serde_json::to_string_pretty(&report).unwrap_or_default());
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&report).unwrap_or_default()
+                );
             } else {
                 println!(
                     "node benchmark ({} build, decision_period_s = {}):",
                     report.build, report.decision_period_s
                 );
-                println!("  rate_hz   sent_hz   sent  taken  decisions  node_median_us  node_p99_us  e2e_median_us  e2e_p99_us  kept_up");
+                println!(
+                    "  rate_hz   sent_hz   sent  taken  decisions  node_median_us  node_p99_us  e2e_median_us  e2e_p99_us  kept_up"
+                );
                 for r in &report.rates {
                     let us = |p: &Option<bench::Percentiles>, f: fn(&bench::Percentiles) -> f64| {
-                        p.as_ref().map(|p| format!("{:.0}", f(p) * 1e6)).unwrap_or_else(|| "-".into())
+                        p.as_ref()
+                            .map(|p| format!("{:.0}", f(p) * 1e6))
+                            .unwrap_or_else(|| "-".into())
                     };
                     println!(
                         "  {:>7.0}  {:>8.0}  {:>5}  {:>5}  {:>9}  {:>14}  {:>11}  {:>13}  {:>10}  {}",
@@ -380,10 +393,18 @@ fn bench_cmd(which: BenchCommand) -> Result<(), Error> {
             if json {
                 println!("{}", serde_json::to_string_pretty(&r).unwrap_or_default());
             } else {
-                let kib = |v: Option<u64>| v.map(|k| format!("{:.1} MiB", k as f64 / 1024.0)).unwrap_or_else(|| "?".into());
+                let kib = |v: Option<u64>| {
+                    v.map(|k| format!("{:.1} MiB", k as f64 / 1024.0))
+                        .unwrap_or_else(|| "?".into())
+                };
                 println!(
                     "long run ({} build): {} samples at {} Hz stamps, decision_period_s = {}, {} decisions, {:.2} s",
-                    r.build, r.samples, r.sample_rate_hz, r.decision_period_s, r.decisions, r.total_s
+                    r.build,
+                    r.samples,
+                    r.sample_rate_hz,
+                    r.decision_period_s,
+                    r.decisions,
+                    r.total_s
                 );
                 println!(
                     "  per sample: first {} samples {:.3} µs, last {} samples {:.3} µs",

@@ -40,8 +40,28 @@ impl Netns {
             return None;
         }
         let ns = Netns(name.clone());
-        let set_up = ok(&["netns", "exec", &name, "ip", "link", "set", "lo", "up", "multicast", "on"])
-            && ok(&["netns", "exec", &name, "ip", "route", "add", "224.0.0.0/4", "dev", "lo"]);
+        let set_up = ok(&[
+            "netns",
+            "exec",
+            &name,
+            "ip",
+            "link",
+            "set",
+            "lo",
+            "up",
+            "multicast",
+            "on",
+        ]) && ok(&[
+            "netns",
+            "exec",
+            &name,
+            "ip",
+            "route",
+            "add",
+            "224.0.0.0/4",
+            "dev",
+            "lo",
+        ]);
         set_up.then_some(ns)
     }
 
@@ -159,7 +179,13 @@ fn node_interoperates_with_cyclone_dds() {
         sample(after(2), -5.0),
         sample(after(3), reference_pa + 9.0e4),
     ];
-    let bad_kinds = ["NotFinite", "OutOfOrder", "Duplicate", "NegativeAbsolute", "Jump"];
+    let bad_kinds = [
+        "NotFinite",
+        "OutOfOrder",
+        "Duplicate",
+        "NegativeAbsolute",
+        "Jump",
+    ];
 
     // Offline: the same series through the same advisor.
     let mut advisor = Advisor::new(scene.clone(), settings.advisor.clone());
@@ -168,7 +194,10 @@ fn node_interoperates_with_cyclone_dds() {
         .chain(&burst)
         .filter_map(|s| advisor.on_sample(s).unwrap().decision)
         .collect();
-    assert!(expected.len() >= 5, "the series must give several decisions");
+    assert!(
+        expected.len() >= 5,
+        "the series must give several decisions"
+    );
 
     let dir = std::env::temp_dir().join(format!("faultmargin-ros-interop-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -221,7 +250,10 @@ fn node_interoperates_with_cyclone_dds() {
     let started = Instant::now();
     while !node_log.lock().unwrap().contains("up on domain") {
         if let Some(status) = node.0.as_mut().unwrap().try_wait().unwrap() {
-            panic!("node exited early ({status}):\n{}", node_log.lock().unwrap());
+            panic!(
+                "node exited early ({status}):\n{}",
+                node_log.lock().unwrap()
+            );
         }
         assert!(
             started.elapsed() < Duration::from_secs(15),
@@ -264,7 +296,9 @@ fn node_interoperates_with_cyclone_dds() {
 
     // Stop the node with SIGTERM: it must finish cleanly.
     let pid = node.0.as_ref().unwrap().id();
-    let _ = Command::new("kill").args(["-TERM", &pid.to_string()]).status();
+    let _ = Command::new("kill")
+        .args(["-TERM", &pid.to_string()])
+        .status();
     let stop_started = Instant::now();
     let node_status = loop {
         if let Some(s) = node.0.as_mut().unwrap().try_wait().unwrap() {
@@ -285,7 +319,10 @@ fn node_interoperates_with_cyclone_dds() {
         peer_status.success(),
         "the Cyclone DDS peer failed ({peer_status}):\n{peer_stderr}\nnode log:\n{node_log}"
     );
-    assert!(node_status.success(), "node exit after SIGTERM: {node_status}\n{node_log}");
+    assert!(
+        node_status.success(),
+        "node exit after SIGTERM: {node_status}\n{node_log}"
+    );
     assert!(node_log.contains("stopped after"), "{node_log}");
     for kind in bad_kinds {
         assert!(
@@ -332,7 +369,10 @@ fn node_interoperates_with_cyclone_dds() {
     }
     let last_schedule = schedules.last().unwrap();
     assert_eq!(last_schedule.action, "hold");
-    assert_ne!(last_schedule.header.frame_id, "peer_sensor", "the last is the stale hold");
+    assert_ne!(
+        last_schedule.header.frame_id, "peer_sensor",
+        "the last is the stale hold"
+    );
     assert_eq!(
         last_schedule.step_pressures_pa,
         vec![scene.excess_from_absolute_pa(burst[499].fluid_pressure)],

@@ -2,7 +2,8 @@
 //!
 //! - latency from a measurement arriving at the node (taken from its reader) to the decision's
 //!   forecast being published, median and p99, with every sample triggering a decision; and the
-//!   end-to-end latency source publish → forecast received, seen from the source;
+//!   end-to-end latency source publish → forecast received, seen from the source (which polls
+//!   for forecasts only between its own sends, every ~20 µs: an upper bound at high rates);
 //! - the sustained input rate: the source publishes at increasing rates and the node must take
 //!   every sample (none lost, none left queued);
 //! - a long run: 10⁶ samples at 1 kHz stamps through the node core (advisor included), with the
@@ -226,10 +227,11 @@ fn one_rate(
             if now >= due {
                 break;
             }
+            // Poll for forecasts every ~20 µs while waiting: the end-to-end figure has that
+            // resolution (plus the sleep's overshoot), and the polling leaves the CPU to the node.
             take_forecasts(&mut e2e, &sent_at);
-            let left = due - now;
-            if left > Duration::from_micros(200) {
-                std::thread::sleep(left - Duration::from_micros(100));
+            if due - now > Duration::from_micros(30) {
+                std::thread::sleep(Duration::from_micros(20));
             } else {
                 std::hint::spin_loop();
             }

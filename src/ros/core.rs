@@ -251,6 +251,20 @@ impl NodeCore {
                     self.timing.staleness_s
                 ),
             };
+            // Rejections while stale (e.g. a sensor sending only NaN) are named too.
+            let message = match self.pending_reason.take() {
+                Some(reason) => {
+                    let m = format!(
+                        "{message}; {} samples rejected since the last report, latest: {reason}",
+                        self.pending_rejections
+                    );
+                    self.pending_rejections = 0;
+                    self.last_warn_s = Some(now_s);
+                    self.last_reason = Some(reason);
+                    m
+                }
+                None => message,
+            };
             (DiagnosticStatus::LEVEL_STALE, message)
         } else if self.pending_rejections > 0 {
             let reason = self.pending_reason.take().unwrap_or_default();
@@ -285,7 +299,10 @@ impl NodeCore {
             kv("accepted", c.accepted.to_string()),
             kv("rejected", c.rejected().to_string()),
             kv("rejected_not_finite", c.not_finite.to_string()),
-            kv("rejected_negative_absolute", c.negative_absolute.to_string()),
+            kv(
+                "rejected_negative_absolute",
+                c.negative_absolute.to_string(),
+            ),
             kv("rejected_out_of_order", c.out_of_order.to_string()),
             kv("rejected_duplicate", c.duplicate.to_string()),
             kv("rejected_jump", c.jump.to_string()),
@@ -387,7 +404,11 @@ mod tests {
         assert!(d[0].1.contains("NotFinite"), "{}", d[0].1);
         // A burst within warn_min_interval_s: no WARN each, one summary on the next tick.
         for i in 0..50 {
-            let out = c.on_sample(&sample(9.0, P_REF + 2.0e4), 0.02 + i as f64 * 1e-3, Time::default());
+            let out = c.on_sample(
+                &sample(9.0, P_REF + 2.0e4),
+                0.02 + i as f64 * 1e-3,
+                Time::default(),
+            );
             assert!(diag(&out).is_empty());
         }
         let d = diag(&c.on_tick(0.2, Time::default()));
@@ -438,6 +459,22 @@ mod tests {
             _ => None,
         });
         assert!(hold.expect("hold").step_pressures_pa.is_empty());
+    }
+
+    #[test]
+    fn a_sensor_sending_only_nan_goes_stale_and_names_the_rejections() {
+        let mut c = core();
+        for i in 0..20 {
+            c.on_sample(
+                &sample(10.0 + i as f64 * 0.1, f64::NAN),
+                i as f64 * 0.1,
+                Time::default(),
+            );
+        }
+        let d = diag(&c.on_tick(2.0, Time::default()));
+        assert_eq!(d[0].0, DiagnosticStatus::LEVEL_STALE);
+        assert!(d[0].1.contains("NotFinite"), "{}", d[0].1);
+        assert_eq!(c.counters().accepted, 0);
     }
 
     #[test]

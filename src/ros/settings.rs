@@ -157,12 +157,13 @@ impl NodeSettings {
         for ov in overrides {
             apply_override(&mut table, ov)?;
         }
-        let settings: NodeSettings = toml::Value::Table(table).try_into().map_err(
-            |e: toml::de::Error| SettingsError::Parse {
-                origin: origin.to_string(),
-                message: e.to_string(),
-            },
-        )?;
+        let settings: NodeSettings =
+            toml::Value::Table(table)
+                .try_into()
+                .map_err(|e: toml::de::Error| SettingsError::Parse {
+                    origin: origin.to_string(),
+                    message: e.to_string(),
+                })?;
         settings.validate()?;
         Ok(settings)
     }
@@ -253,12 +254,15 @@ impl NodeSettings {
             "timing.diagnostics_period_s",
             self.timing.diagnostics_period_s,
         )?;
-        non_negative("timing.warn_min_interval_s", self.timing.warn_min_interval_s)?;
         non_negative(
-            "advisor.decision_period_s",
-            self.advisor.decision_period_s,
+            "timing.warn_min_interval_s",
+            self.timing.warn_min_interval_s,
         )?;
-        positive("advisor.max_jump_rate_pa_s", self.advisor.max_jump_rate_pa_s)?;
+        non_negative("advisor.decision_period_s", self.advisor.decision_period_s)?;
+        positive(
+            "advisor.max_jump_rate_pa_s",
+            self.advisor.max_jump_rate_pa_s,
+        )?;
         positive("advisor.horizon_s", self.advisor.horizon_s)?;
         positive("advisor.tolerance_pa", self.advisor.tolerance_pa)?;
         Ok(())
@@ -326,7 +330,10 @@ mod tests {
         assert_eq!(s.resolve_topic(&s.topics.schedule), "/faultmargin/schedule");
         assert_eq!(s.resolve_topic(&s.topics.forecast), "/faultmargin/forecast");
         assert_eq!(s.resolve_topic(&s.topics.diagnostics), "/diagnostics");
-        assert_eq!(s.qos.boundary_pressure.reliability, ReliabilityKind::BestEffort);
+        assert_eq!(
+            s.qos.boundary_pressure.reliability,
+            ReliabilityKind::BestEffort
+        );
         assert_eq!(s.qos.schedule.durability, DurabilityKind::TransientLocal);
         assert_eq!(s.qos.forecast.reliability, ReliabilityKind::Reliable);
         assert_eq!(s.audit_path(), None);
@@ -379,13 +386,10 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(e.contains("topics.schedule"), "{e}");
-        let e = NodeSettings::from_toml_str(
-            DEFAULT_NODE_TOML,
-            "test",
-            &[set("advisor.horizon_s=nan")],
-        )
-        .unwrap_err()
-        .to_string();
+        let e =
+            NodeSettings::from_toml_str(DEFAULT_NODE_TOML, "test", &[set("advisor.horizon_s=nan")])
+                .unwrap_err()
+                .to_string();
         assert!(e.contains("advisor.horizon_s"), "{e}");
     }
 }

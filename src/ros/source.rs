@@ -144,7 +144,11 @@ pub fn run_demo_source(
             if duration_s.is_some_and(|d| t_s > d) {
                 break;
             }
-            if source.publisher.publish(signal.sample(t_s, wall_now())).is_ok() {
+            if source
+                .publisher
+                .publish(signal.sample(t_s, wall_now()))
+                .is_ok()
+            {
                 sent += 1;
             }
             if sent % (rate_hz.max(1.0) as u64 * 10).max(1) == 0 {
