@@ -86,6 +86,8 @@ pub struct NodeCore {
     last_reason: Option<String>,
     /// An error not yet reported as ERROR.
     pending_error: Option<String>,
+    /// Rejections since the last accepted sample (named in STALE).
+    rejected_since_accepted: u64,
     counters: Counters,
 }
 
@@ -105,6 +107,7 @@ impl NodeCore {
             pending_reason: None,
             last_reason: None,
             pending_error: None,
+            rejected_since_accepted: 0,
             counters: Counters::default(),
         }
     }
@@ -142,6 +145,7 @@ impl NodeCore {
         match step.outcome {
             SampleOutcome::Accepted => {
                 self.counters.accepted += 1;
+                self.rejected_since_accepted = 0;
                 self.last_accepted_s = Some(now_s);
                 self.last_excess_pa = Some(
                     self.advisor
@@ -162,6 +166,7 @@ impl NodeCore {
                     Rejection::Jump => self.counters.jump += 1,
                 }
                 self.pending_rejections += 1;
+                self.rejected_since_accepted += 1;
                 self.pending_reason = Some(format!("rejected sample ({kind:?}): {reason}"));
                 let due = self
                     .last_warn_s
@@ -246,7 +251,7 @@ impl NodeCore {
                     self.timing.staleness_s
                 ),
                 None => format!(
-                    "no boundary-pressure sample received in {silent_s:.1} s since start \
+                    "no accepted boundary-pressure sample in {silent_s:.1} s since start \
                      (staleness_s = {} s); advice: hold",
                     self.timing.staleness_s
                 ),
@@ -263,7 +268,13 @@ impl NodeCore {
                     self.last_reason = Some(reason);
                     m
                 }
-                None => message,
+                None => match (&self.last_reason, self.rejected_since_accepted) {
+                    (Some(reason), n) if n > 0 => format!(
+                        "{message}; {n} samples rejected since the last accepted one, latest: \
+                         {reason}"
+                    ),
+                    _ => message,
+                },
             };
             (DiagnosticStatus::LEVEL_STALE, message)
         } else if self.pending_rejections > 0 {

@@ -151,7 +151,7 @@ pub fn run_demo_source(
             {
                 sent += 1;
             }
-            if sent % (rate_hz.max(1.0) as u64 * 10).max(1) == 0 {
+            if sent.is_multiple_of((rate_hz.max(1.0) as u64 * 10).max(1)) {
                 eprintln!(
                     "[faultmargin demo-source] {sent} samples sent; excess pressure now {:.0} Pa",
                     signal.excess_pa(t_s)
