@@ -1,0 +1,50 @@
+//! `faultmargin node` front: bad settings exit 2 naming the field before any DDS entity exists;
+//! an audit log that cannot be opened exits 1 saying so (never advises silently without it).
+
+use std::process::Command;
+
+fn node(args: &[&str]) -> (i32, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_faultmargin"))
+        .arg("node")
+        .args(args)
+        .env("ROS_DOMAIN_ID", "231")
+        .output()
+        .expect("run faultmargin node");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stderr).to_string(),
+    )
+}
+
+#[test]
+fn unknown_and_invalid_node_settings_name_the_field() {
+    let (code, err) = node(&["--set", "node.timing.stale=1.0"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("stale"), "{err}");
+    let (code, err) = node(&["--set", "node.advisor.decision_period_s=-1"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("advisor.decision_period_s"), "{err}");
+    let (code, err) = node(&["--config", "/nonexistent/node.toml"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("/nonexistent/node.toml"), "{err}");
+}
+
+#[test]
+fn a_bad_domain_is_refused() {
+    let (code, err) = node(&["--domain", "500"]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("500"), "{err}");
+}
+
+#[test]
+fn an_audit_log_that_cannot_be_opened_stops_the_node_with_a_clear_message() {
+    // A directory that does not exist: no writer, stub or real, can create this file.
+    let path = std::path::PathBuf::from(format!(
+        "/nonexistent-faultmargin-dir-{}/audit.mcap",
+        std::process::id()
+    ));
+    let (code, err) = node(&["--audit", path.to_str().unwrap()]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("cannot open the audit log"), "{err}");
+    assert!(err.contains(path.to_str().unwrap()), "{err}");
+}
