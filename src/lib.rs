@@ -5,18 +5,24 @@
 //! The data flow, one module per stage:
 //! - [`units`]: quantities typed by an operator, converted to SI at the edge;
 //! - [`scene`]: the scene file, overrides, validation;
+//! - [`protocol`]: measured boundary histories and proposed schedules;
 //! - [`model`]: the fidelity ladder of failure models, each with an error bound;
+//! - [`forecast`]: margin now, over a horizon and after shut-in, by the cheapest adequate rung;
 //! - [`plot`]: the paper's figures as SVG;
 //! - [`msgs`]: the ROS 2 wire types and their CDR encoding;
 //! - [`advisor`]: the decision loop shared by the live node and replay;
 //! - [`audit`]: the MCAP audit log;
+//! - [`bench`]: speed-against-error and other benchmarks;
 //! - [`ros`]: the live ROS 2 node (`faultmargin node`), its settings and benchmarks.
 
 pub mod advisor;
 pub mod audit;
+pub mod bench;
+pub mod forecast;
 pub mod model;
 pub mod msgs;
 pub mod plot;
+pub mod protocol;
 pub mod ros;
 pub mod scene;
 pub mod units;
@@ -33,6 +39,10 @@ pub enum Error {
     #[error(transparent)]
     Model(#[from] model::ModelError),
     #[error(transparent)]
+    Forecast(#[from] forecast::ForecastError),
+    #[error(transparent)]
+    Protocol(#[from] protocol::ProtocolError),
+    #[error(transparent)]
     Msg(#[from] msgs::MsgError),
     #[error(transparent)]
     Audit(#[from] audit::AuditError),
@@ -40,6 +50,8 @@ pub enum Error {
     NodeSettings(#[from] ros::settings::SettingsError),
     #[error(transparent)]
     Node(#[from] ros::node::NodeError),
+    #[error("cannot read {path}: {message}")]
+    Input { path: String, message: String },
     #[error("cannot write {path}: {message}")]
     Output { path: String, message: String },
 }
@@ -48,8 +60,14 @@ impl Error {
     /// 2 for bad input (scene, units), 1 for a model that could not answer or an output error.
     pub fn exit_code(&self) -> i32 {
         match self {
-            Error::Scene(_) | Error::Units(_) | Error::NodeSettings(_) => 2,
+            Error::Scene(_)
+            | Error::Units(_)
+            | Error::Protocol(_)
+            | Error::Input { .. }
+            | Error::NodeSettings(_)
+            | Error::Forecast(forecast::ForecastError::Setting { .. }) => 2,
             Error::Model(_)
+            | Error::Forecast(_)
             | Error::Output { .. }
             | Error::Msg(_)
             | Error::Audit(_)

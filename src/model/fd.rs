@@ -8,9 +8,9 @@
 //! Each step is one tridiagonal (Thomas) solve: O(cells) per step, unconditionally stable.
 //!
 //! The error estimate is a posteriori: the same run on a grid twice as fine in space and time;
-//! for a second-order method the coarse error is ≈ 4/3 of the difference, and the reported
-//! estimate is the difference itself times 4/3 for the coarse run (so it is an *estimate*, not a
-//! proof; the analytic rungs give proofs).
+//! the fine run is reported with |coarse − fine| as its bound, which is 3× the asymptotic error
+//! of a second-order method and still covers first order (an *estimate*, not a proof; the
+//! analytic rungs give proofs; `bench speed-vs-error` counts how often it held).
 
 use super::{FailureModel, FailurePrediction, ModelError, Problem, RungKind, finite};
 use crate::scene::StaircaseSink;
@@ -45,8 +45,8 @@ pub trait BoundaryHistory {
     fn sink_pa_s(&self, t0_s: f64, t1_s: f64) -> f64;
     /// Times of jumps in P^b in (t0, t1], in order: the solver lands a step on each.
     fn jumps_s(&self, t0_s: f64, t1_s: f64) -> Vec<f64>;
-    /// Instant interior drop at a jump (Pa): ΔP/(Kβ) for the impulsive sink, else 0.
-    fn interior_drop_at_jump_pa(&self) -> f64 {
+    /// Instant interior drop at the jump at `t_s` (Pa): ΔP/(Kβ) for the impulsive sink, else 0.
+    fn interior_drop_at_jump_pa(&self, _t_s: f64) -> f64 {
         0.0
     }
 }
@@ -111,7 +111,7 @@ impl BoundaryHistory for ProtocolHistory {
             .filter(|&t| t > t0)
             .collect()
     }
-    fn interior_drop_at_jump_pa(&self) -> f64 {
+    fn interior_drop_at_jump_pa(&self, _t_s: f64) -> f64 {
         match self.staircase {
             Some(StaircaseSink::Impulsive) => self.step_pa / self.k_beta,
             _ => 0.0,
@@ -290,7 +290,7 @@ impl FiniteDifference {
             }
             if jumps.first() == Some(&t_next) {
                 b = history.pressure_pa(t_next);
-                let drop = history.interior_drop_at_jump_pa();
+                let drop = history.interior_drop_at_jump_pa(t_next);
                 if drop != 0.0 {
                     state.interior_pa.iter_mut().for_each(|u| *u -= drop);
                 }
@@ -312,7 +312,7 @@ impl FiniteDifference {
         t_end_s: f64,
     ) -> Option<(f64, f64)> {
         let cells = self.cells * scale;
-        let grid = Grid::new(p.length_m, cells, |_| p.diffusivity_m2_s);
+        let grid = Grid::new(p.length_m, cells, |x| p.diffusivity_at_m2_s(x));
         let diffusion_time = p.length_m * p.length_m / p.diffusivity_m2_s;
         let dt = diffusion_time / (self.steps_per_diffusion_time * scale) as f64;
         let solver = FiniteDifference { cells, ..*self };
@@ -364,21 +364,26 @@ impl FailureModel for FiniteDifference {
         let fine = self.failure(p, &history, 2, horizon);
         match (coarse, fine) {
             (Some((t_c, p_c)), Some((t_f, p_f))) => {
-                let t_est = (t_c - t_f).abs() * 4.0 / 3.0;
+                // The fine run is reported and |coarse − fine| bounds its error: that is three
+                // times the asymptotic estimate at second order and still holds at first order,
+                // which is what the failure time under a staircase shows (each jump restarts
+                // the damped start).
+                let t_est = (t_c - t_f).abs();
                 let p_est = if p.staircase {
                     (p_c - p_f).abs()
                 } else {
                     p.rate_pa_s * t_est
                 };
                 Ok(FailurePrediction {
-                    p_fail_pa: finite(rung, "P^b_fail", p_c)?,
+                    p_fail_pa: finite(rung, "P^b_fail", p_f)?,
                     error_bound_pa: p_est,
-                    t_fail_s: finite(rung, "t_s", t_c)?,
+                    t_fail_s: finite(rung, "t_s", t_f)?,
                     t_error_bound_s: t_est,
                     model: RungKind::Fd,
                     detail: format!(
-                        "{} cells, {} steps per L²/α, Crank–Nicolson with Rannacher start; error estimated \
-                         against a 2× finer run (t_s = {t_f:.9} s there)",
+                        "{} cells, {} steps per L²/α and a 2× finer run (reported), Crank–Nicolson \
+                         with Rannacher start; error bound |coarse − fine| (t_s = {t_c:.9} s on the \
+                         coarse grid)",
                         self.cells, self.steps_per_diffusion_time
                     ),
                 })

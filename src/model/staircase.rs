@@ -170,6 +170,7 @@ impl Staircase {
 
     /// Depth-averaged pressure at (x, t) under the staircase (Pa, excess), with its error bound.
     pub fn pressure(&self, p: &Problem, x_m: f64, t_s: f64) -> Result<Summed, ModelError> {
+        p.require_uniform_diffusivity("staircase")?;
         let theta = x_m / p.length_m;
         let lambda = p.lambda_1_s();
         let k = Self::completed_holds(p, t_s);
@@ -247,6 +248,7 @@ impl FailureModel for Staircase {
     }
 
     fn predict(&self, p: &Problem) -> Result<FailurePrediction, ModelError> {
+        p.require_uniform_diffusivity("staircase")?;
         // The first hold whose boundary pressure reaches P_c: no failure is possible before.
         let first = ((p.threshold_pa - p.initial_pressure_pa) / p.step_pa - 1.0)
             .ceil()
@@ -265,10 +267,22 @@ impl FailureModel for Staircase {
                 let (f, e) = self.centre_excess(p, t)?;
                 if f > -e {
                     let (f_prev, e_prev) = self.centre_excess(p, prev)?;
+                    // The root lies between a certainly negative and a certainly positive
+                    // value; `t` may only be "not certainly negative", so walk on to a certain
+                    // positive (the centre keeps rising) before bisecting.
                     let (lo, hi) = if f_prev > -e_prev {
                         (prev, prev)
                     } else {
-                        (prev, t)
+                        let stride = (t - prev).max(f64::EPSILON * t.abs());
+                        let mut hi = t;
+                        let (mut f_hi, mut e_hi) = (f, e);
+                        let mut walked = 0;
+                        while f_hi <= e_hi && walked < 256 {
+                            hi += stride / 4.0;
+                            (f_hi, e_hi) = self.centre_excess(p, hi)?;
+                            walked += 1;
+                        }
+                        (prev, hi)
                     };
                     let b = if hi > lo {
                         bisect_bracketed(|x| self.centre_excess(p, x), lo, hi, 1e-14, 0.0)?
