@@ -12,7 +12,8 @@
 //! - [`msgs`]: the ROS 2 wire types and their CDR encoding;
 //! - [`advisor`]: the decision loop shared by the live node and replay;
 //! - [`audit`]: the MCAP audit log;
-//! - [`bench`]: speed-against-error and other benchmarks.
+//! - [`bench`]: speed-against-error and other benchmarks;
+//! - [`ros`]: the live ROS 2 node (`faultmargin node`), its settings and benchmarks.
 
 pub mod advisor;
 pub mod audit;
@@ -22,6 +23,7 @@ pub mod model;
 pub mod msgs;
 pub mod plot;
 pub mod protocol;
+pub mod ros;
 pub mod scene;
 pub mod units;
 
@@ -46,6 +48,10 @@ pub enum Error {
     Msg(#[from] msgs::MsgError),
     #[error(transparent)]
     Audit(#[from] audit::AuditError),
+    #[error(transparent)]
+    NodeSettings(#[from] ros::settings::SettingsError),
+    #[error(transparent)]
+    Node(#[from] ros::node::NodeError),
     #[error("cannot read {path}: {message}")]
     Input { path: String, message: String },
     #[error("cannot write {path}: {message}")]
@@ -60,13 +66,15 @@ impl Error {
             | Error::Units(_)
             | Error::Protocol(_)
             | Error::Input { .. }
+            | Error::NodeSettings(_)
             | Error::Forecast(forecast::ForecastError::Setting { .. }) => 2,
             Error::Model(_)
             | Error::Forecast(_)
             | Error::Output { .. }
             | Error::Msg(_)
             | Error::Advisor(_)
-            | Error::Audit(_) => 1,
+            | Error::Audit(_)
+            | Error::Node(_) => 1,
         }
     }
 }
