@@ -204,12 +204,62 @@ pub struct GrainsSection {
     pub youngs_modulus_pa: f64,
     /// Grain friction coefficient μ_g (–). Paper Table 1: 0.5.
     pub friction: f64,
-    /// Normal stiffness k_n (Pa·m = N/m per metre of disk thickness). Paper §2.1: 1e8.
+    /// Normal stiffness k_n (Pa·m = N/m). Paper §2.1: 1e8. Read as the force per unit overlap
+    /// of one contact between two grains that carry the mass of spheres (a point-contact
+    /// stiffness, N/m), *not* per metre of disk thickness: this is the reading under which the
+    /// paper's θ_n = 1.35e5 1/s gives an under-damped collision (ζ ≈ 0.18, e ≈ 0.57) and
+    /// k_n = 100 m/t0², θ_n = 5/t0 in the lineage code's reduced units.
     pub normal_stiffness_pa_m: f64,
     /// k_t / k_n (–). Paper §2.1: 0.5.
     pub tangential_stiffness_ratio: f64,
     /// Normal damping θ_n (1/s). Paper §2.1: 1.35e5.
     pub normal_damping_1_s: f64,
+    /// The collision time scale t0 (s). Absent: t0 = d sqrt(π ρ_s / (6 E)) (Appendix B; 3.7e-5 s
+    /// for Table 1), i.e. sqrt(m/(E d)) for the sphere mass m of a mean grain. t0 is the unit of
+    /// time the time step is chosen in; the actual contact duration is set by k_n.
+    #[serde(default)]
+    pub collision_time_s: Option<f64>,
+    /// The DEM time step dt (s). Absent: dt = time_step_fraction × t0 × (d_min/d)^1.5.
+    /// Either way it is checked against the stability limit (see `dem::stability_limit_s`).
+    #[serde(default)]
+    pub time_step_s: Option<f64>,
+    /// dt / (t0 (d_min/d)^1.5) when `time_step_s` is absent (–). Default 0.1 (≈ the paper's).
+    #[serde(default = "default_time_step_fraction")]
+    pub time_step_fraction: f64,
+    /// Out-of-plane depth (m) that turns the applied stresses into wall forces,
+    /// F = σ × L × depth. Absent: one mean diameter d (a monolayer of spheres).
+    #[serde(default)]
+    pub out_of_plane_depth_m: Option<f64>,
+    /// Quarantine: a contact overlap above this fraction of the smaller radius stops the run
+    /// (–). Default 0.2; the static overlap under σn is ~1e-5 d, so this only trips on a
+    /// blow-up (time step, stiffness) or a placement error.
+    #[serde(default = "default_max_overlap_fraction")]
+    pub max_overlap_fraction: f64,
+    /// Verlet-list skin as a fraction of d (–). Default 0.25. The list is rebuilt when a grain
+    /// has moved more than half the skin since the last build.
+    #[serde(default = "default_skin_fraction")]
+    pub neighbour_skin_fraction: f64,
+    /// Grain friction used while compacting a new packing (–). Default 0 (frictionless
+    /// compaction gives the dense, over-consolidated layer the paper starts from); the packing
+    /// is then relaxed with `friction`.
+    #[serde(default)]
+    pub compaction_friction: f64,
+    /// Seed of the packing generator (diameters and placement). Default 1.
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+}
+
+fn default_time_step_fraction() -> f64 {
+    0.1
+}
+fn default_max_overlap_fraction() -> f64 {
+    0.2
+}
+fn default_skin_fraction() -> f64 {
+    0.25
+}
+fn default_seed() -> u64 {
+    1
 }
 
 /// The scene file as written.
@@ -572,6 +622,39 @@ impl Scene {
             check(
                 "grains.normal_damping_1_s",
                 g.normal_damping_1_s,
+                |v| v >= 0.0,
+                "≥ 0",
+            )?;
+            if let Some(t0) = g.collision_time_s {
+                positive("grains.collision_time_s", t0, "the collision time scale t0")?;
+            }
+            if let Some(dt) = g.time_step_s {
+                positive("grains.time_step_s", dt, "the DEM time step")?;
+            }
+            check(
+                "grains.time_step_fraction",
+                g.time_step_fraction,
+                |v| v > 0.0 && v <= 1.0,
+                "0 < fraction ≤ 1 (dt in units of t0 (d_min/d)^1.5; paper ≈ 0.1)",
+            )?;
+            if let Some(depth) = g.out_of_plane_depth_m {
+                positive("grains.out_of_plane_depth_m", depth, "out-of-plane depth")?;
+            }
+            check(
+                "grains.max_overlap_fraction",
+                g.max_overlap_fraction,
+                |v| v > 0.0 && v <= 1.0,
+                "0 < fraction ≤ 1 of the smaller radius",
+            )?;
+            check(
+                "grains.neighbour_skin_fraction",
+                g.neighbour_skin_fraction,
+                |v| v > 0.0 && v <= 2.0,
+                "0 < skin ≤ 2 diameters",
+            )?;
+            check(
+                "grains.compaction_friction",
+                g.compaction_friction,
                 |v| v >= 0.0,
                 "≥ 0",
             )?;

@@ -1,0 +1,676 @@
+//! The simulation: velocity Verlet for translation and rotation of the free grains and for the
+//! rigid top wall, the force evaluation (per contact, then a fixed-order gather per grain), and
+//! the quarantine that stops a step producing non-finite numbers or runaway overlaps.
+//!
+//! One step: half kick and drift (positions at n+1, velocities at n+½) → neighbour list rebuilt
+//! if a grain moved more than half the skin (grains reordered by cell every few builds) →
+//! contact forces from positions at n+1 and velocities at n+½ → gather → second half kick.
+
+use super::contact::{self, ContactLaw, Side};
+use super::grains::{GrainKind, Grains};
+use super::neighbours::{NeighbourList, min_image};
+use super::walls::{TopWall, WallSample};
+use super::{DemError, PLACEMENT_OVERLAP_FRACTION, stability_limit_s};
+use rayon::prelude::*;
+
+/// Grains per parallel task in the per-grain passes.
+const CHUNK: usize = 1024;
+/// Pairs per parallel task in the contact pass.
+const PAIR_CHUNK: usize = 2048;
+
+/// Numerical settings of a run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimulationOptions {
+    /// Time step (s).
+    pub dt_s: f64,
+    /// Periodic length in x (m), or None for an open domain.
+    pub period_m: Option<f64>,
+    /// Uniform body acceleration on free grains and the top wall (m/s²). None in the paper.
+    pub gravity_m_s2: [f64; 2],
+    /// Quarantine: overlap limit as a fraction of the smaller radius.
+    pub max_overlap_fraction: f64,
+    /// Verlet skin (m).
+    pub skin_m: f64,
+    /// A viscous drag −γ m v on free grains, for packing preparation only (1/s). 0 in runs.
+    pub background_damping_1_s: f64,
+    /// Reorder grains by cell every this many list builds (0: never).
+    pub reorder_every_builds: u64,
+}
+
+impl SimulationOptions {
+    /// Options with the given time step, no periodicity, no gravity, skin `skin_m` and the
+    /// default quarantine limit 0.2.
+    pub fn new(dt_s: f64, skin_m: f64) -> SimulationOptions {
+        SimulationOptions {
+            dt_s,
+            period_m: None,
+            gravity_m_s2: [0.0; 2],
+            max_overlap_fraction: 0.2,
+            skin_m,
+            background_damping_1_s: 0.0,
+            reorder_every_builds: 16,
+        }
+    }
+}
+
+/// A DEM run: grains, walls, contact law, neighbour list, clock.
+#[derive(Debug, Clone)]
+pub struct Simulation {
+    pub grains: Grains,
+    pub law: ContactLaw,
+    pub opts: SimulationOptions,
+    pub top: Option<TopWall>,
+    pub list: NeighbourList,
+    /// Steps taken.
+    pub step: u64,
+    /// Force of the layer on the bottom wall in the last evaluation (N).
+    pub bottom_force_n: [f64; 2],
+    top_members: Vec<u32>,
+    bottom_members: Vec<u32>,
+    stability_limit_s: f64,
+}
+
+fn check_finite(field: &'static str, value: f64, allowed: &str) -> Result<(), DemError> {
+    if value.is_finite() {
+        Ok(())
+    } else {
+        Err(DemError::BadParameter {
+            field,
+            value,
+            allowed: format!("must be a finite number; {allowed}"),
+        })
+    }
+}
+
+fn check_positive(field: &'static str, value: f64) -> Result<(), DemError> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(DemError::BadParameter {
+            field,
+            value,
+            allowed: "must be a finite number > 0".to_string(),
+        })
+    }
+}
+
+fn check_non_negative(field: &'static str, value: f64) -> Result<(), DemError> {
+    if value.is_finite() && value >= 0.0 {
+        Ok(())
+    } else {
+        Err(DemError::BadParameter {
+            field,
+            value,
+            allowed: "must be a finite number ≥ 0".to_string(),
+        })
+    }
+}
+
+impl Simulation {
+    /// Checks the input, builds the neighbour list and evaluates the initial forces.
+    ///
+    /// Errors: a non-finite number anywhere, a time step above [`stability_limit_s`], grains
+    /// placed overlapping, top-wall grains without a [`TopWall`] (or the reverse), a periodic
+    /// length shorter than two cut-offs.
+    pub fn new(
+        grains: Grains,
+        law: ContactLaw,
+        top: Option<TopWall>,
+        opts: SimulationOptions,
+    ) -> Result<Simulation, DemError> {
+        Simulation::new_with_history(grains, law, top, opts, &[])
+    }
+
+    /// As [`Simulation::new`], starting from the tangential contact history `history`
+    /// (id a, id b, t from a to b), e.g. of a saved packing.
+    pub fn new_with_history(
+        mut grains: Grains,
+        law: ContactLaw,
+        top: Option<TopWall>,
+        opts: SimulationOptions,
+        history: &[(u32, u32, f64, f64)],
+    ) -> Result<Simulation, DemError> {
+        for &(a, b, tx, tz) in history {
+            if !(tx.is_finite() && tz.is_finite()) {
+                return Err(DemError::NonFiniteInput {
+                    grain: a.min(b),
+                    field: "contact history",
+                    value: if tx.is_finite() { tz } else { tx },
+                });
+            }
+        }
+        grains.validate()?;
+        check_positive("dt_s", opts.dt_s)?;
+        check_positive("skin_m", opts.skin_m)?;
+        check_positive("max_overlap_fraction", opts.max_overlap_fraction)?;
+        check_non_negative("normal_stiffness_n_m", law.normal_stiffness_n_m)?;
+        check_non_negative("tangential_stiffness_n_m", law.tangential_stiffness_n_m)?;
+        check_non_negative("normal_damping_1_s", law.normal_damping_1_s)?;
+        check_non_negative("friction", law.friction)?;
+        check_non_negative("background_damping_1_s", opts.background_damping_1_s)?;
+        check_finite("gravity_m_s2[0]", opts.gravity_m_s2[0], "any value")?;
+        check_finite("gravity_m_s2[1]", opts.gravity_m_s2[1], "any value")?;
+        if let Some(l) = opts.period_m {
+            check_positive("period_m", l)?;
+        }
+        if grains.is_empty() {
+            return Err(DemError::Setup("no grains".to_string()));
+        }
+        let (free, _, n_top) = grains.counts();
+        match (&top, n_top) {
+            (Some(_), 0) => {
+                return Err(DemError::Setup(
+                    "a top wall is loaded but no grain is glued into it".to_string(),
+                ));
+            }
+            (None, n) if n > 0 => {
+                return Err(DemError::Setup(format!(
+                    "{n} grains are glued into the top wall but no top-wall load is given"
+                )));
+            }
+            _ => {}
+        }
+        if let Some(w) = &top {
+            check_finite("top wall normal_force_n", w.normal_force_n, "N")?;
+            match w.x_drive {
+                super::XDrive::Force { force_n } => {
+                    check_finite("top wall shear force_n", force_n, "N")?
+                }
+                super::XDrive::Velocity { v_m_s } => {
+                    check_finite("top wall velocity v_m_s", v_m_s, "m/s")?
+                }
+                super::XDrive::Fixed => {}
+            }
+        }
+        // Stability: two of the lightest free grains (or of any grains if none is free).
+        let mass_min = (0..grains.len())
+            .filter(|&i| free == 0 || grains.kind[i] == GrainKind::Free)
+            .map(|i| grains.mass_kg[i])
+            .fold(f64::INFINITY, f64::min);
+        let limit = stability_limit_s(&law, mass_min);
+        if opts.dt_s > limit {
+            return Err(DemError::UnstableTimeStep {
+                dt_s: opts.dt_s,
+                limit_s: limit,
+                ratio: opts.dt_s / limit,
+                mass_min_kg: mass_min,
+                normal_stiffness_n_m: law.normal_stiffness_n_m,
+                tangential_stiffness_n_m: law.tangential_stiffness_n_m,
+                damping_1_s: law.normal_damping_1_s,
+            });
+        }
+        if let Some(l) = opts.period_m {
+            for x in &mut grains.x_m {
+                *x = x.rem_euclid(l);
+            }
+        }
+        let mut sim = Simulation {
+            list: NeighbourList::new(opts.skin_m),
+            grains,
+            law,
+            opts,
+            top,
+            step: 0,
+            bottom_force_n: [0.0; 2],
+            top_members: Vec::new(),
+            bottom_members: Vec::new(),
+            stability_limit_s: limit,
+        };
+        if let Some(l) = sim.opts.period_m {
+            let cutoff = sim.list.cutoff_m(&sim.grains);
+            if l < 2.0 * cutoff {
+                return Err(DemError::Setup(format!(
+                    "the periodic length {l} m is shorter than two neighbour cut-offs \
+                     (2 × {cutoff:.4e} m): make the layer longer"
+                )));
+            }
+        }
+        sim.rebuild(sim.opts.reorder_every_builds > 0);
+        sim.list.set_history(&sim.grains, history);
+        if let Some(w) = &mut sim.top {
+            w.mass_kg = sim
+                .top_members
+                .iter()
+                .map(|&i| sim.grains.mass_kg[i as usize])
+                .sum();
+            // The wall grains move with the wall.
+            for &i in &sim.top_members {
+                sim.grains.vx_m_s[i as usize] = w.v_m_s[0];
+                sim.grains.vz_m_s[i as usize] = w.v_m_s[1];
+            }
+        }
+        sim.check_placement()?;
+        // Initial forces: no tangential increment (dt 0) so a restart does not slip.
+        sim.compute_forces(0.0)?;
+        Ok(sim)
+    }
+
+    /// The two-grain stability limit of this run (s).
+    pub fn stability_limit_s(&self) -> f64 {
+        self.stability_limit_s
+    }
+
+    /// Time since the start (s).
+    pub fn time_s(&self) -> f64 {
+        self.step as f64 * self.opts.dt_s
+    }
+
+    fn check_placement(&self) -> Result<(), DemError> {
+        let g = &self.grains;
+        for p in &self.list.pairs {
+            let (i, j) = (p.i as usize, p.j as usize);
+            let dx = min_image(g.x_m[j] - g.x_m[i], self.opts.period_m);
+            let dz = g.z_m[j] - g.z_m[i];
+            let overlap = g.radius_m[i] + g.radius_m[j] - (dx * dx + dz * dz).sqrt();
+            let rmin = g.radius_m[i].min(g.radius_m[j]);
+            if overlap > PLACEMENT_OVERLAP_FRACTION * rmin {
+                let (a, b) = (g.id[i].min(g.id[j]), g.id[i].max(g.id[j]));
+                return Err(DemError::OverlappingPlacement {
+                    a,
+                    b,
+                    overlap_m: overlap,
+                    fraction: overlap / rmin,
+                    limit: PLACEMENT_OVERLAP_FRACTION,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    fn rebuild(&mut self, reorder: bool) {
+        if reorder {
+            let order = self.list.cell_order(&self.grains, self.opts.period_m);
+            self.grains.permute(&order);
+        }
+        if reorder || self.top_members.len() + self.bottom_members.len() == 0 {
+            self.top_members.clear();
+            self.bottom_members.clear();
+            for (i, k) in self.grains.kind.iter().enumerate() {
+                match k {
+                    GrainKind::TopWall => self.top_members.push(i as u32),
+                    GrainKind::BottomWall => self.bottom_members.push(i as u32),
+                    GrainKind::Free => {}
+                }
+            }
+        }
+        self.list.build(&self.grains, self.opts.period_m);
+    }
+
+    fn likely_cause(&self) -> String {
+        let ratio = self.opts.dt_s / self.stability_limit_s;
+        let base = format!(
+            "the time step dt = {:.3e} s is {:.2} of the two-grain stability limit {:.3e} s \
+             (k_n = {:.3e} N/m, k_t = {:.3e} N/m)",
+            self.opts.dt_s,
+            ratio,
+            self.stability_limit_s,
+            self.law.normal_stiffness_n_m,
+            self.law.tangential_stiffness_n_m
+        );
+        if ratio > 0.5 {
+            format!(
+                "{base}; a grain with several contacts needs dt well below that limit: lower \
+                 grains.time_step_fraction or grains.time_step_s, or the stiffness"
+            )
+        } else {
+            format!(
+                "{base}, so more likely loads too large for the stiffness (overlaps grow), \
+                 grains placed overlapping, or a non-finite external input"
+            )
+        }
+    }
+
+    /// Contact forces from the current positions and velocities, gathered per grain, then the
+    /// wall forces. `dt_hist_s` is the time over which the tangential history is incremented.
+    fn compute_forces(&mut self, dt_hist_s: f64) -> Result<(), DemError> {
+        let law = self.law;
+        let period = self.opts.period_m;
+        let max_frac = self.opts.max_overlap_fraction;
+        let g = &self.grains;
+        let side = |i: usize| Side {
+            x_m: g.x_m[i],
+            z_m: g.z_m[i],
+            vx_m_s: g.vx_m_s[i],
+            vz_m_s: g.vz_m_s[i],
+            omega_rad_s: g.omega_rad_s[i],
+            radius_m: g.radius_m[i],
+            mass_kg: g.mass_kg[i],
+        };
+        let bad_pair = self
+            .list
+            .pairs
+            .par_chunks_mut(PAIR_CHUNK)
+            .enumerate()
+            .map(|(c, chunk)| {
+                let mut bad = usize::MAX;
+                for (k, p) in chunk.iter_mut().enumerate() {
+                    let (i, j) = (p.i as usize, p.j as usize);
+                    let dx = min_image(g.x_m[j] - g.x_m[i], period);
+                    contact::evaluate(&law, p, &side(i), &side(j), dx, dt_hist_s);
+                    if p.overlap_m > max_frac * g.radius_m[i].min(g.radius_m[j])
+                        && bad == usize::MAX
+                    {
+                        bad = c * PAIR_CHUNK + k;
+                    }
+                }
+                bad
+            })
+            .min()
+            .unwrap_or(usize::MAX);
+        if bad_pair != usize::MAX {
+            let p = self.list.pairs[bad_pair];
+            let (i, j) = (p.i as usize, p.j as usize);
+            let rmin = g.radius_m[i].min(g.radius_m[j]);
+            return Err(DemError::RunawayOverlap {
+                step: self.step,
+                time_s: self.time_s(),
+                a: g.id[i].min(g.id[j]),
+                b: g.id[i].max(g.id[j]),
+                overlap_m: p.overlap_m,
+                fraction: p.overlap_m / rmin,
+                limit: max_frac,
+                cause: self.likely_cause(),
+            });
+        }
+
+        // Gather, in a fixed order per grain.
+        let list = &self.list;
+        let (pairs, start, rev_start, rev) = (&list.pairs, &list.start, &list.rev_start, &list.rev);
+        let g = &mut self.grains;
+        let radius = &g.radius_m;
+        let bad_grain = (
+            g.fx_n.par_chunks_mut(CHUNK),
+            g.fz_n.par_chunks_mut(CHUNK),
+            g.torque_n_m.par_chunks_mut(CHUNK),
+        )
+            .into_par_iter()
+            .enumerate()
+            .map(|(c, (fx, fz, tq))| {
+                let mut bad = usize::MAX;
+                for k in 0..fx.len() {
+                    let i = c * CHUNK + k;
+                    let (mut sx, mut sz, mut sc) = (0.0, 0.0, 0.0);
+                    for p in &pairs[start[i] as usize..start[i + 1] as usize] {
+                        sx += p.fx_n;
+                        sz += p.fz_n;
+                        sc += p.cross_n;
+                    }
+                    for &q in &rev[rev_start[i] as usize..rev_start[i + 1] as usize] {
+                        let p = &pairs[q as usize];
+                        sx -= p.fx_n;
+                        sz -= p.fz_n;
+                        sc += p.cross_n;
+                    }
+                    let t = radius[i] * sc;
+                    fx[k] = sx;
+                    fz[k] = sz;
+                    tq[k] = t;
+                    if !(sx.is_finite() && sz.is_finite() && t.is_finite()) && bad == usize::MAX {
+                        bad = i;
+                    }
+                }
+                bad
+            })
+            .min()
+            .unwrap_or(usize::MAX);
+        if bad_grain != usize::MAX {
+            return Err(DemError::NonFinite {
+                step: self.step,
+                time_s: self.time_s(),
+                grain: self.grains.id[bad_grain],
+                field: "contact force or torque",
+                cause: self.likely_cause(),
+            });
+        }
+
+        let g = &self.grains;
+        let sum = |members: &[u32]| {
+            let mut s = [0.0; 2];
+            for &i in members {
+                s[0] += g.fx_n[i as usize];
+                s[1] += g.fz_n[i as usize];
+            }
+            s
+        };
+        self.bottom_force_n = sum(&self.bottom_members);
+        let top_force = sum(&self.top_members);
+        if let Some(w) = &mut self.top {
+            w.set_forces(top_force, self.opts.gravity_m_s2);
+            if !(w.accel_m_s2[0].is_finite() && w.accel_m_s2[1].is_finite()) {
+                let grain = self.top_members.first().map_or(0, |&i| g.id[i as usize]);
+                return Err(DemError::NonFinite {
+                    step: self.step,
+                    time_s: self.time_s(),
+                    grain,
+                    field: "top-wall acceleration (this grain is in the top wall)",
+                    cause: self.likely_cause(),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Half kick of the free grains; with `drift_dt_s > 0` also the drift. Returns the index of
+    /// the first grain whose state became non-finite.
+    fn kick(&mut self, half_dt_s: f64, drift_dt_s: f64) -> usize {
+        let gx = self.opts.gravity_m_s2[0];
+        let gz = self.opts.gravity_m_s2[1];
+        let gamma = self.opts.background_damping_1_s;
+        let period = self.opts.period_m;
+        let g = &mut self.grains;
+        (
+            g.x_m.par_chunks_mut(CHUNK),
+            g.z_m.par_chunks_mut(CHUNK),
+            g.vx_m_s.par_chunks_mut(CHUNK),
+            g.vz_m_s.par_chunks_mut(CHUNK),
+            g.rotation_rad.par_chunks_mut(CHUNK),
+            g.omega_rad_s.par_chunks_mut(CHUNK),
+            g.fx_n.par_chunks(CHUNK),
+            g.fz_n.par_chunks(CHUNK),
+            g.torque_n_m.par_chunks(CHUNK),
+            g.inv_mass_1_kg.par_chunks(CHUNK),
+            g.inv_inertia_1_kg_m2.par_chunks(CHUNK),
+            g.kind.par_chunks(CHUNK),
+        )
+            .into_par_iter()
+            .enumerate()
+            .map(|(c, (x, z, vx, vz, rot, om, fx, fz, tq, im, ii, kind))| {
+                let mut bad = usize::MAX;
+                for k in 0..x.len() {
+                    if kind[k] != GrainKind::Free {
+                        continue;
+                    }
+                    vx[k] += half_dt_s * (fx[k] * im[k] + gx - gamma * vx[k]);
+                    vz[k] += half_dt_s * (fz[k] * im[k] + gz - gamma * vz[k]);
+                    om[k] += half_dt_s * (tq[k] * ii[k] - gamma * om[k]);
+                    if drift_dt_s > 0.0 {
+                        x[k] += drift_dt_s * vx[k];
+                        z[k] += drift_dt_s * vz[k];
+                        rot[k] += drift_dt_s * om[k];
+                        if let Some(l) = period {
+                            if x[k] >= l {
+                                x[k] -= l;
+                            } else if x[k] < 0.0 {
+                                x[k] += l;
+                            }
+                        }
+                    }
+                    let ok = x[k].is_finite()
+                        && z[k].is_finite()
+                        && vx[k].is_finite()
+                        && vz[k].is_finite()
+                        && om[k].is_finite();
+                    if !ok && bad == usize::MAX {
+                        bad = c * CHUNK + k;
+                    }
+                }
+                bad
+            })
+            .min()
+            .unwrap_or(usize::MAX)
+    }
+
+    fn wall_kick(&mut self, half_dt_s: f64, drift_dt_s: f64) {
+        let period = self.opts.period_m;
+        if let Some(w) = &mut self.top {
+            w.kick(half_dt_s);
+            let g = &mut self.grains;
+            if drift_dt_s > 0.0 {
+                let dx = drift_dt_s * w.v_m_s[0];
+                let dz = drift_dt_s * w.v_m_s[1];
+                w.displacement_m[0] += dx;
+                w.displacement_m[1] += dz;
+                for &i in &self.top_members {
+                    let i = i as usize;
+                    let mut x = g.x_m[i] + dx;
+                    if let Some(l) = period {
+                        x = x.rem_euclid(l);
+                    }
+                    g.x_m[i] = x;
+                    g.z_m[i] += dz;
+                }
+            }
+            for &i in &self.top_members {
+                g.vx_m_s[i as usize] = w.v_m_s[0];
+                g.vz_m_s[i as usize] = w.v_m_s[1];
+            }
+        }
+    }
+
+    fn non_finite_state(&self, index: usize) -> DemError {
+        DemError::NonFinite {
+            step: self.step,
+            time_s: self.time_s(),
+            grain: self.grains.id[index],
+            field: "position or velocity",
+            cause: self.likely_cause(),
+        }
+    }
+
+    /// One velocity-Verlet step.
+    pub fn step(&mut self) -> Result<(), DemError> {
+        let dt = self.opts.dt_s;
+        let h = 0.5 * dt;
+        let bad = self.kick(h, dt);
+        self.wall_kick(h, dt);
+        self.step += 1;
+        if bad != usize::MAX {
+            return Err(self.non_finite_state(bad));
+        }
+        if self.list.needs_rebuild(&self.grains, self.opts.period_m) {
+            let every = self.opts.reorder_every_builds;
+            let reorder = every > 0 && self.list.builds.is_multiple_of(every);
+            self.rebuild(reorder);
+        }
+        self.compute_forces(dt)?;
+        let bad = self.kick(h, 0.0);
+        self.wall_kick(h, 0.0);
+        if bad != usize::MAX {
+            return Err(self.non_finite_state(bad));
+        }
+        Ok(())
+    }
+
+    /// `steps` steps.
+    pub fn run(&mut self, steps: u64) -> Result<(), DemError> {
+        for _ in 0..steps {
+            self.step()?;
+        }
+        Ok(())
+    }
+
+    /// `steps` steps, recording the top wall every `every` steps (and after the last).
+    pub fn run_recording(
+        &mut self,
+        steps: u64,
+        every: u64,
+        out: &mut Vec<WallSample>,
+    ) -> Result<(), DemError> {
+        let every = every.max(1);
+        for k in 1..=steps {
+            self.step()?;
+            if (k.is_multiple_of(every) || k == steps)
+                && let Some(s) = self.wall_sample()
+            {
+                out.push(s);
+            }
+        }
+        Ok(())
+    }
+
+    /// The top wall's current state, if there is a top wall.
+    pub fn wall_sample(&self) -> Option<WallSample> {
+        self.top.as_ref().map(|w| WallSample {
+            step: self.step,
+            time_s: self.time_s(),
+            displacement_m: w.displacement_m,
+            velocity_m_s: w.v_m_s,
+            contact_force_n: w.contact_force_n,
+        })
+    }
+
+    /// Elastic energy stored in the contacts, ½ k_n δ² + ½ k_t |t|² (J).
+    pub fn elastic_energy_j(&self) -> f64 {
+        let kn = self.law.normal_stiffness_n_m;
+        let kt = self.law.tangential_stiffness_n_m;
+        self.list
+            .pairs
+            .iter()
+            .filter(|p| p.overlap_m > 0.0)
+            .map(|p| {
+                0.5 * kn * p.overlap_m * p.overlap_m
+                    + 0.5 * kt * (p.tx_m * p.tx_m + p.tz_m * p.tz_m)
+            })
+            .sum()
+    }
+
+    /// Kinetic energy of the free grains and the top wall (J).
+    pub fn kinetic_energy_j(&self) -> f64 {
+        let wall = self.top.as_ref().map_or(0.0, |w| {
+            0.5 * w.mass_kg * (w.v_m_s[0] * w.v_m_s[0] + w.v_m_s[1] * w.v_m_s[1])
+        });
+        self.grains.kinetic_energy_j() + wall
+    }
+
+    /// Mean number of touching contacts per free grain (walls included as partners).
+    pub fn mean_coordination(&self) -> f64 {
+        let g = &self.grains;
+        let mut total = 0usize;
+        for p in &self.list.pairs {
+            if p.overlap_m > 0.0 {
+                total += (g.kind[p.i as usize] == GrainKind::Free) as usize;
+                total += (g.kind[p.j as usize] == GrainKind::Free) as usize;
+            }
+        }
+        let (free, _, _) = g.counts();
+        if free == 0 {
+            0.0
+        } else {
+            total as f64 / free as f64
+        }
+    }
+
+    /// Number of touching contacts.
+    pub fn contacts(&self) -> usize {
+        self.list.pairs.iter().filter(|p| p.overlap_m > 0.0).count()
+    }
+
+    /// Largest overlap of any contact as a fraction of the mean radius of its pair.
+    pub fn max_overlap_fraction(&self) -> f64 {
+        let g = &self.grains;
+        self.list
+            .pairs
+            .iter()
+            .map(|p| p.overlap_m * 2.0 / (g.radius_m[p.i as usize] + g.radius_m[p.j as usize]))
+            .fold(0.0, f64::max)
+    }
+
+    /// Largest speed of a free grain (m/s).
+    pub fn max_free_speed_m_s(&self) -> f64 {
+        let g = &self.grains;
+        (0..g.len())
+            .filter(|&i| g.kind[i] == GrainKind::Free)
+            .map(|i| g.vx_m_s[i].hypot(g.vz_m_s[i]))
+            .fold(0.0, f64::max)
+    }
+}

@@ -1,0 +1,272 @@
+//! The DEM engine: the solid phase of the coupled DEM–fluid surrogate (paper §2.1, Appendix B).
+//!
+//! This module owns the grains and their dynamics, and nothing else (the fluid and the coupled
+//! step live elsewhere). One file per stage, each stage's state passed explicitly:
+//!
+//! | stage | file | what |
+//! |---|---|---|
+//! | state | `grains.rs` | structure-of-arrays grain state, kinds (free, bottom wall, top wall) |
+//! | contact law | `contact.rs` | spring–dashpot normal force, tangential spring with history, Coulomb cap |
+//! | neighbours | `neighbours.rs` | cell list sorted by cell, half Verlet list with skin, contact history transfer |
+//! | walls | `walls.rs` | fixed bottom wall, rigid force- or velocity-driven top wall |
+//! | integrator | `integrate.rs` | velocity Verlet for translation and rotation, quarantine |
+//! | packing | `packing.rs` | generate, compact under σn, relax, save/load (JSON), LAMMPS export |
+//! | benchmark | `bench.rs` | particle-steps per second per core, the LAMMPS peer |
+//!
+//! # Model and the readings it takes (each a scene key in `[grains]`)
+//! - Grains are 2D disks that carry the **mass and moment of inertia of spheres** of the same
+//!   diameter (m = ρ_s π d³/6, I = 2/5 m r²), as the lineage code does.
+//! - Diameters: Gaussian with mean d and standard deviation `size_spread`·d/2, **truncated**
+//!   (redrawn) outside d (1 ± `size_spread`): ±20 % is two standard deviations.
+//! - `k_n = 1e8 Pa·m` is read as **N/m per contact**: the force per unit overlap between two
+//!   sphere-mass grains (Pa·m = N/m), not a stiffness per metre of disk thickness. With it the
+//!   paper's θ_n = 1.35e5 1/s gives ζ = θ_n / (2 sqrt(k_n/m_eff)) ≈ 0.18 for two mean grains,
+//!   i.e. restitution e ≈ 0.57, and in the units of t0 and the grain mass k_n ≈ 100 m/t0² and
+//!   θ_n ≈ 5/t0. (Per metre of thickness the same θ_n would over-damp every collision.)
+//! - `t0 = d sqrt(π ρ_s / (6E))` = sqrt(m/(E d)) (3.7e-5 s for Table 1) is the time unit the time
+//!   step is chosen in: dt = `time_step_fraction`·t0·(d_min/d)^1.5 (default fraction 0.1), or
+//!   `time_step_s`; `collision_time_s` overrides t0. The contact duration itself is set by k_n:
+//!   π/sqrt(k_n/m_eff − θ_n²/4) ≈ 0.23 t0 for two mean grains, so the paper's dt resolves a
+//!   collision with ≈ 3 steps. Either dt is checked against [`stability_limit_s`].
+//! - Stresses become wall forces through an out-of-plane depth: F = σ L·depth, depth = d unless
+//!   `out_of_plane_depth_m` says otherwise (a monolayer of spheres).
+//! - Normal force on i from j: (−k_n δ + θ_n m_eff u_n) n̂ with n̂ from i to j, δ the overlap,
+//!   u_n the normal relative velocity, m_eff = m_i m_j/(m_i+m_j) (wall grains count with their
+//!   own mass). It is not clipped at zero (as in the paper's law and LAMMPS' default), so the
+//!   restitution is exactly e = exp(−πζ/sqrt(1−ζ²)).
+//! - Tangential force k_t t with t the tangential displacement accumulated since the contact
+//!   formed, rotated into the current tangent plane every step (its length kept), capped at
+//!   μ_g |F_n| with t reset to the cap when sliding; θ_t = 0. A contact that opens forgets t.
+//! - Velocity Verlet (kick–drift–force–kick); forces use the positions at the new step and the
+//!   half-step velocities (as LAMMPS' `nve/sphere` with `gran/hooke/history`).
+//! - Periodic in x; a bottom wall of glued grains that does not move and a top wall of glued
+//!   grains that moves as one rigid body (no rotation): force-controlled in z (σn), and in x
+//!   force-controlled (τ), velocity-controlled (shear tests) or fixed (compaction).
+//!
+//! # Quarantine
+//! A step that produces a non-finite force, torque or wall state, or an overlap above
+//! `max_overlap_fraction` (default 0.2) of the smaller radius, stops the run with a
+//! [`DemError`] that names the step, the grain (by its stable id) and the likely cause. Input is
+//! checked before the first step: non-finite numbers, a time step above the stability limit and
+//! grains placed overlapping by more than [`PLACEMENT_OVERLAP_FRACTION`] of the smaller radius.
+//!
+//! # Determinism
+//! Results are bitwise identical for any rayon thread count: forces are computed per contact
+//! (each contact owns its history) and gathered per grain in a fixed order; the only parallel
+//! reduction is a maximum. Run a simulation inside `ThreadPool::install` to pick the count.
+
+pub mod bench;
+pub mod contact;
+pub mod grains;
+pub mod integrate;
+pub mod neighbours;
+pub mod packing;
+pub mod walls;
+
+pub use contact::ContactLaw;
+pub use grains::{GrainKind, Grains};
+pub use integrate::{Simulation, SimulationOptions};
+pub use walls::{TopWall, XDrive};
+
+use crate::scene::Scene;
+use thiserror::Error;
+
+/// Overlaps above this fraction of the smaller radius at placement (before the first step) are
+/// reported as [`DemError::OverlappingPlacement`]. An equilibrated packing under σn = 0.1 MPa
+/// overlaps by ~1e-5 d, far below.
+pub const PLACEMENT_OVERLAP_FRACTION: f64 = 0.01;
+
+/// What went wrong in the DEM: bad input (exit code 2) or a run that failed (exit code 1).
+#[derive(Debug, Clone, Error, PartialEq)]
+pub enum DemError {
+    #[error(
+        "DEM input: grain {grain} has a non-finite {field} = {value}; every position, velocity, \
+         radius and density must be a finite number"
+    )]
+    NonFiniteInput {
+        grain: u32,
+        field: &'static str,
+        value: f64,
+    },
+    #[error("DEM input: {field} = {value}: {allowed}")]
+    BadParameter {
+        field: &'static str,
+        value: f64,
+        allowed: String,
+    },
+    #[error(
+        "DEM input: grains {a} and {b} are placed overlapping by {overlap_m:.3e} m \
+         ({fraction:.3} of the smaller radius; at most {limit} is allowed at placement): move \
+         them apart or regenerate the packing"
+    )]
+    OverlappingPlacement {
+        a: u32,
+        b: u32,
+        overlap_m: f64,
+        fraction: f64,
+        limit: f64,
+    },
+    #[error(
+        "DEM input: time step dt = {dt_s:.4e} s is above the stability limit {limit_s:.4e} s \
+         ({ratio:.3} of it; two of the smallest grains, m = {mass_min_kg:.4e} kg, with \
+         k_n = {normal_stiffness_n_m:.3e} N/m, k_t = {tangential_stiffness_n_m:.3e} N/m, \
+         θ_n = {damping_1_s:.3e} 1/s): lower grains.time_step_s or grains.time_step_fraction, \
+         or the stiffness"
+    )]
+    UnstableTimeStep {
+        dt_s: f64,
+        limit_s: f64,
+        ratio: f64,
+        mass_min_kg: f64,
+        normal_stiffness_n_m: f64,
+        tangential_stiffness_n_m: f64,
+        damping_1_s: f64,
+    },
+    #[error(
+        "DEM run stopped at step {step} (t = {time_s:.6e} s): grain {grain} has a non-finite \
+         {field}; likely cause: {cause}"
+    )]
+    NonFinite {
+        step: u64,
+        time_s: f64,
+        grain: u32,
+        field: &'static str,
+        cause: String,
+    },
+    #[error(
+        "DEM run stopped at step {step} (t = {time_s:.6e} s): grains {a} and {b} overlap by \
+         {overlap_m:.3e} m = {fraction:.3} of the smaller radius (limit {limit}); likely cause: \
+         {cause}"
+    )]
+    RunawayOverlap {
+        step: u64,
+        time_s: f64,
+        a: u32,
+        b: u32,
+        overlap_m: f64,
+        fraction: f64,
+        limit: f64,
+        cause: String,
+    },
+    #[error("DEM packing {path}: {message}")]
+    Packing { path: String, message: String },
+    #[error("DEM setup: {0}")]
+    Setup(String),
+}
+
+impl DemError {
+    /// True for errors in what the user gave (scene, packing, placement): exit code 2.
+    pub fn is_input_error(&self) -> bool {
+        !matches!(
+            self,
+            DemError::NonFinite { .. } | DemError::RunawayOverlap { .. }
+        )
+    }
+}
+
+/// Sphere mass of a grain of radius `r` (kg).
+pub fn sphere_mass_kg(density_kg_m3: f64, radius_m: f64) -> f64 {
+    density_kg_m3 * 4.0 / 3.0 * std::f64::consts::PI * radius_m * radius_m * radius_m
+}
+
+/// The collision time scale of Appendix B, t0 = d sqrt(π ρ_s / (6 E)) (s).
+pub fn collision_time_s(diameter_m: f64, density_kg_m3: f64, youngs_modulus_pa: f64) -> f64 {
+    diameter_m * (std::f64::consts::PI * density_kg_m3 / (6.0 * youngs_modulus_pa)).sqrt()
+}
+
+/// The largest stable velocity-Verlet time step (s) for two grains of the smallest mass
+/// `mass_min_kg` in contact: the smaller of the normal limit (2/ω)(sqrt(1+ζ²) − ζ) with
+/// ω = sqrt(k_n/m_eff), m_eff = m/2, ζ = θ_n/(2ω), and the tangential limit 2/ω_t with
+/// ω_t² = k_t · 2 (1/m + r²/I) = 7 k_t/m (sphere inertia: the contact points of two rolling and
+/// sliding grains). A grain with several contacts has higher frequencies still, so a dt close
+/// to this limit is not safe in a dense packing; the paper's dt is ≈ 0.94 of it.
+pub fn stability_limit_s(law: &ContactLaw, mass_min_kg: f64) -> f64 {
+    let m_eff = 0.5 * mass_min_kg;
+    let omega = (law.normal_stiffness_n_m / m_eff).sqrt();
+    let zeta = law.normal_damping_1_s / (2.0 * omega);
+    let normal = 2.0 / omega * ((1.0 + zeta * zeta).sqrt() - zeta);
+    let tangential = if law.tangential_stiffness_n_m > 0.0 {
+        2.0 / (7.0 * law.tangential_stiffness_n_m / mass_min_kg).sqrt()
+    } else {
+        f64::INFINITY
+    };
+    normal.min(tangential)
+}
+
+/// Everything the DEM takes from a scene, resolved to SI.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DemParams {
+    pub law: ContactLaw,
+    pub density_kg_m3: f64,
+    pub mean_diameter_m: f64,
+    pub size_spread: f64,
+    /// t0 (s), given or from d, ρ_s, E.
+    pub collision_time_s: f64,
+    /// The time step (s), given or 0.1 t0 (d_min/d)^1.5.
+    pub dt_s: f64,
+    /// Out-of-plane depth (m) for stress ↔ force.
+    pub depth_m: f64,
+    pub max_overlap_fraction: f64,
+    pub skin_m: f64,
+    pub compaction_friction: f64,
+    pub seed: u64,
+    pub length_m: f64,
+    pub thickness_m: f64,
+    pub normal_stress_pa: f64,
+    pub shear_stress_pa: f64,
+}
+
+impl DemParams {
+    /// The DEM parameters of a scene; needs its `[grains]` section.
+    pub fn from_scene(scene: &Scene) -> Result<DemParams, DemError> {
+        let g = scene.file.grains.as_ref().ok_or_else(|| {
+            DemError::Setup(format!(
+                "scene {} has no [grains] section; the DEM needs one (see configs/paper_L72.toml)",
+                scene.file.name
+            ))
+        })?;
+        let t0 = g.collision_time_s.unwrap_or_else(|| {
+            collision_time_s(g.diameter_m, g.density_kg_m3, g.youngs_modulus_pa)
+        });
+        let d_min = g.diameter_m * (1.0 - g.size_spread);
+        let dt = g
+            .time_step_s
+            .unwrap_or(g.time_step_fraction * t0 * (d_min / g.diameter_m).powf(1.5));
+        let f = &scene.file.fault;
+        Ok(DemParams {
+            law: ContactLaw {
+                normal_stiffness_n_m: g.normal_stiffness_pa_m,
+                tangential_stiffness_n_m: g.tangential_stiffness_ratio * g.normal_stiffness_pa_m,
+                normal_damping_1_s: g.normal_damping_1_s,
+                friction: g.friction,
+            },
+            density_kg_m3: g.density_kg_m3,
+            mean_diameter_m: g.diameter_m,
+            size_spread: g.size_spread,
+            collision_time_s: t0,
+            dt_s: dt,
+            depth_m: g.out_of_plane_depth_m.unwrap_or(g.diameter_m),
+            max_overlap_fraction: g.max_overlap_fraction,
+            skin_m: g.neighbour_skin_fraction * g.diameter_m,
+            compaction_friction: g.compaction_friction,
+            seed: g.seed,
+            length_m: f.length_m,
+            thickness_m: f.thickness_m,
+            normal_stress_pa: f.normal_stress_pa,
+            shear_stress_pa: f.shear_stress_pa,
+        })
+    }
+
+    /// Sphere mass of the smallest grain the distribution allows (kg).
+    pub fn mass_min_kg(&self) -> f64 {
+        sphere_mass_kg(
+            self.density_kg_m3,
+            0.5 * self.mean_diameter_m * (1.0 - self.size_spread),
+        )
+    }
+
+    /// The stability limit for these grains (s), see [`stability_limit_s`].
+    pub fn stability_limit_s(&self) -> f64 {
+        stability_limit_s(&self.law, self.mass_min_kg())
+    }
+}
