@@ -223,7 +223,10 @@ pub struct GrainsSection {
     /// Either way it is checked against the stability limit (see `dem::stability_limit_s`).
     #[serde(default)]
     pub time_step_s: Option<f64>,
-    /// dt / (t0 (d_min/d)^1.5) when `time_step_s` is absent (–). Default 0.1 (≈ the paper's).
+    /// dt / (t0 (d_min/d)^1.5) when `time_step_s` is absent (–). Default 0.05: the 0.1 often
+    /// quoted for the lineage code is below the two-grain stability limit but measured unstable
+    /// in a dense packing at k_n = 1e8 N/m (contacts chatter and the layer never settles; see
+    /// `dem::packing_stability_limit_s`).
     #[serde(default = "default_time_step_fraction")]
     pub time_step_fraction: f64,
     /// Out-of-plane depth (m) that turns the applied stresses into wall forces,
@@ -250,7 +253,7 @@ pub struct GrainsSection {
 }
 
 fn default_time_step_fraction() -> f64 {
-    0.1
+    0.05
 }
 fn default_max_overlap_fraction() -> f64 {
     0.2

@@ -24,10 +24,13 @@
 //!   i.e. restitution e ≈ 0.57, and in the units of t0 and the grain mass k_n ≈ 100 m/t0² and
 //!   θ_n ≈ 5/t0. (Per metre of thickness the same θ_n would over-damp every collision.)
 //! - `t0 = d sqrt(π ρ_s / (6E))` = sqrt(m/(E d)) (3.7e-5 s for Table 1) is the time unit the time
-//!   step is chosen in: dt = `time_step_fraction`·t0·(d_min/d)^1.5 (default fraction 0.1), or
-//!   `time_step_s`; `collision_time_s` overrides t0. The contact duration itself is set by k_n:
-//!   π/sqrt(k_n/m_eff − θ_n²/4) ≈ 0.23 t0 for two mean grains, so the paper's dt resolves a
-//!   collision with ≈ 3 steps. Either dt is checked against [`stability_limit_s`].
+//!   step is chosen in: dt = `time_step_fraction`·t0·(d_min/d)^1.5, or `time_step_s`;
+//!   `collision_time_s` overrides t0. The contact duration itself is set by k_n:
+//!   π/sqrt(k_n/m_eff − θ_n²/4) ≈ 0.23 t0 for two mean grains. The default fraction is **0.05**
+//!   (dt = 1.33e-6 s, ≈ 6 steps per collision), not the 0.1 often quoted: 0.1 passes the
+//!   two-grain limit (0.94 of it) but is above [`packing_stability_limit_s`] and was measured
+//!   unstable in a dense layer (contacts chatter, the layer never settles). Every dt is checked
+//!   against [`stability_limit_s`] (an error above it).
 //! - Stresses become wall forces through an out-of-plane depth: F = σ L·depth, depth = d unless
 //!   `out_of_plane_depth_m` says otherwise (a monolayer of spheres).
 //! - Normal force on i from j: (−k_n δ + θ_n m_eff u_n) n̂ with n̂ from i to j, δ the overlap,
@@ -179,7 +182,7 @@ pub fn collision_time_s(diameter_m: f64, density_kg_m3: f64, youngs_modulus_pa: 
 /// ω = sqrt(k_n/m_eff), m_eff = m/2, ζ = θ_n/(2ω), and the tangential limit 2/ω_t with
 /// ω_t² = k_t · 2 (1/m + r²/I) = 7 k_t/m (sphere inertia: the contact points of two rolling and
 /// sliding grains). A grain with several contacts has higher frequencies still, so a dt close
-/// to this limit is not safe in a dense packing; the paper's dt is ≈ 0.94 of it.
+/// to this limit is not safe in a dense packing: see [`packing_stability_limit_s`].
 pub fn stability_limit_s(law: &ContactLaw, mass_min_kg: f64) -> f64 {
     let m_eff = 0.5 * mass_min_kg;
     let omega = (law.normal_stiffness_n_m / m_eff).sqrt();
@@ -191,6 +194,18 @@ pub fn stability_limit_s(law: &ContactLaw, mass_min_kg: f64) -> f64 {
         f64::INFINITY
     };
     normal.min(tangential)
+}
+
+/// A bound on the stable time step (s) of a dense packing in which a grain of the smallest mass
+/// has `coordination` contacts: Gershgorin's bound on the highest frequency,
+/// ω² ≤ z max(2 k_n, 7 k_t)/m (normal springs, and tangential springs acting on translation and
+/// sphere-inertia rotation of both grains), gives dt = (2/ω)(sqrt(1+ζ²) − ζ). Above it a packing
+/// may be unstable although every two-grain collision is not.
+pub fn packing_stability_limit_s(law: &ContactLaw, mass_min_kg: f64, coordination: f64) -> f64 {
+    let k = (2.0 * law.normal_stiffness_n_m).max(7.0 * law.tangential_stiffness_n_m);
+    let omega = (coordination * k / mass_min_kg).sqrt();
+    let zeta = law.normal_damping_1_s / (2.0 * omega);
+    2.0 / omega * ((1.0 + zeta * zeta).sqrt() - zeta)
 }
 
 /// Everything the DEM takes from a scene, resolved to SI.

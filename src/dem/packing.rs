@@ -10,7 +10,8 @@
 //!
 //! **Compaction.** The top wall pushes with σn L·depth (x fixed) while the grains have friction
 //! `compaction_friction` (default 0: a dense, over-consolidated layer) and a light background
-//! drag; then the grains get their friction μ_g and the layer relaxes without drag. Each phase
+//! drag (time scale 20 t0); then the grains get their friction μ_g and the layer relaxes, still
+//! with the drag, and must then stay at rest for 2000 steps without it. Each phase
 //! ends when the fastest free grain and the wall move slower than [`SETTLE_SPEED_FRACTION`] of
 //! sqrt(σn/ρ_s), or after a step budget; the report says which.
 //!
@@ -114,7 +115,9 @@ const FORMAT: &str = "faultmargin-dem-packing";
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct CompactionReport {
     pub steps: u64,
-    /// Both phases ended by the speed criterion, not the step budget.
+    /// The frictionless (compaction) phase ended by the speed criterion, not its budget.
+    pub compaction_settled: bool,
+    /// The final relaxation with μ_g ended by the speed criterion: the layer is at rest.
     pub settled: bool,
     /// Mean z of the top-wall grains minus mean z of the bottom-wall grains (m).
     pub thickness_m: f64,
@@ -230,20 +233,26 @@ impl Packing {
         Simulation::new_with_history(self.grains.clone(), law, Some(top), opts, &self.history)
     }
 
-    /// The packing of a simulation's current state.
+    /// The packing of a simulation's current state (forces are not state: they are zeroed and
+    /// recomputed when a simulation starts from the packing).
     pub fn from_simulation(sim: &Simulation, depth_m: f64, density_kg_m3: f64) -> Packing {
+        let mut grains = sim.grains.clone();
+        for f in [&mut grains.fx_n, &mut grains.fz_n, &mut grains.torque_n_m] {
+            f.iter_mut().for_each(|v| *v = 0.0);
+        }
         Packing {
             length_m: sim.opts.period_m.unwrap_or(0.0),
             depth_m,
             density_kg_m3,
-            grains: sim.grains.clone(),
+            grains,
             top_wall_velocity_m_s: sim.top.as_ref().map_or([0.0; 2], |w| w.v_m_s),
             history: sim.list.history(),
         }
     }
 
     /// Compacts under σn and relaxes with μ_g (see the module doc), at most `max_steps` steps
-    /// per phase.
+    /// per phase (a frictionless layer under load may creep for long; the relaxation with
+    /// friction then brings it to rest).
     pub fn compact(
         &self,
         p: &DemParams,
@@ -259,12 +268,15 @@ impl Packing {
         let mut steps = 0;
         let settled1 = settle(&mut sim, max_steps, v_tol, &mut steps)?;
         sim.law.friction = p.law.friction;
+        let relaxed = settle(&mut sim, max_steps, v_tol, &mut steps)?;
+        // At rest the drag does nothing; check that the layer stays at rest without it.
         sim.opts.background_damping_1_s = 0.0;
-        let settled2 = settle(&mut sim, max_steps, v_tol, &mut steps)?;
+        let settled2 = relaxed && settle(&mut sim, 2000, v_tol, &mut steps)?;
         let packing = Packing::from_simulation(&sim, p.depth_m, p.density_kg_m3);
         let report = CompactionReport {
             steps,
-            settled: settled1 && settled2,
+            compaction_settled: settled1,
+            settled: settled2,
             thickness_m: packing.thickness_m(),
             porosity: packing.porosity(),
             mean_coordination: sim.mean_coordination(),

@@ -1,0 +1,148 @@
+//! Packing preparation, save/load, determinism across thread counts, and the dry shear test.
+
+use faultmargin::dem::packing::Packing;
+use faultmargin::dem::{DemParams, Simulation, TopWall, XDrive};
+use faultmargin::scene::{Override, Scene};
+
+fn params(length_d: f64, thickness_d: f64) -> DemParams {
+    let ov: Vec<Override> = vec![
+        format!("fault.length_m={}", length_d * 0.01)
+            .parse()
+            .unwrap(),
+        format!("fault.thickness_m={}", thickness_d * 0.01)
+            .parse()
+            .unwrap(),
+    ];
+    let scene =
+        Scene::from_toml_str(include_str!("../configs/paper_L72.toml"), "paper_L72", &ov).unwrap();
+    DemParams::from_scene(&scene).unwrap()
+}
+
+fn small_packing() -> (DemParams, Packing) {
+    let p = params(24.0, 10.0);
+    let loose = Packing::generate(&p, p.length_m, p.thickness_m).unwrap();
+    let (packed, report) = loose.compact(&p, 80_000).unwrap();
+    println!("compaction: {report:?}");
+    assert!(report.settled, "{report:?}");
+    (p, packed)
+}
+
+fn pool(n: usize) -> rayon::ThreadPool {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .build()
+        .unwrap()
+}
+
+fn loaded(p: &DemParams, packing: &Packing) -> Simulation {
+    let top = TopWall::from_stresses(
+        p.normal_stress_pa,
+        p.shear_stress_pa,
+        packing.length_m,
+        packing.depth_m,
+    );
+    packing.simulation(p, p.law, top, 0.0).unwrap()
+}
+
+#[test]
+fn compacted_layer_is_dense_and_survives_save_and_load_bitwise() {
+    let (p, packed) = small_packing();
+    let thickness_d = packed.thickness_m() / p.mean_diameter_m;
+    println!(
+        "thickness {thickness_d:.3} d, porosity {:.4}",
+        packed.porosity()
+    );
+    assert!(packed.porosity() < 0.2, "porosity {}", packed.porosity());
+    let dir = std::env::temp_dir().join(format!("faultmargin-dem-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("packing.json");
+    packed.save(&path).unwrap();
+    let back = Packing::load(&path).unwrap();
+    assert_eq!(back, packed, "save/load must round-trip exactly");
+    // Two runs from the same file agree bit for bit.
+    let mut a = loaded(&p, &back);
+    let mut b = loaded(&p, &Packing::load(&path).unwrap());
+    a.run(300).unwrap();
+    b.run(300).unwrap();
+    assert_eq!(a.grains, b.grains);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn results_are_bitwise_identical_for_1_2_and_3_threads() {
+    let p = params(24.0, 10.0);
+    // The loose layer compacting: many collisions, list rebuilds and reorderings.
+    let loose = Packing::generate(&p, p.length_m, p.thickness_m).unwrap();
+    let run = |threads: usize| {
+        pool(threads).install(|| {
+            let top = TopWall::new(
+                p.normal_stress_pa * loose.length_m * loose.depth_m,
+                XDrive::Force {
+                    force_n: 0.3 * p.normal_stress_pa * loose.length_m * loose.depth_m,
+                },
+            );
+            let mut sim = loose.simulation(&p, p.law, top, 0.0).unwrap();
+            sim.run(3000).unwrap();
+            sim
+        })
+    };
+    let one = run(1);
+    assert!(one.list.builds > 3, "the run must rebuild the list");
+    for threads in [2, 3] {
+        let other = run(threads);
+        assert_eq!(one.grains, other.grains, "{threads} threads differ from 1");
+        assert_eq!(one.top, other.top);
+        assert_eq!(one.list.pairs, other.list.pairs);
+    }
+}
+
+/// Shears a prepared layer at constant top-wall velocity under σn; returns the macroscopic
+/// friction τ/σn over the steady half of the run (mean, sd of 10 block means, sd of samples).
+fn shear_friction(
+    p: &DemParams,
+    packing: &Packing,
+    inertial_number: f64,
+    strain: f64,
+) -> (f64, f64, f64) {
+    let h = packing.thickness_m();
+    let v = inertial_number * (p.normal_stress_pa / p.density_kg_m3).sqrt() * h / p.mean_diameter_m;
+    let normal_force = p.normal_stress_pa * packing.length_m * packing.depth_m;
+    let top = TopWall::new(normal_force, XDrive::Velocity { v_m_s: v });
+    let mut sim = packing.simulation(p, p.law, top, 0.0).unwrap();
+    let steps = (strain * h / v / p.dt_s) as u64;
+    let mut samples = Vec::new();
+    sim.run_recording(steps, 50, &mut samples).unwrap();
+    let steady: Vec<f64> = samples[samples.len() / 2..]
+        .iter()
+        .map(|s| -s.contact_force_n[0] / normal_force)
+        .collect();
+    let mean = steady.iter().sum::<f64>() / steady.len() as f64;
+    let sd = (steady.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / steady.len() as f64).sqrt();
+    let blocks: Vec<f64> = steady
+        .chunks(steady.len() / 10)
+        .take(10)
+        .map(|c| c.iter().sum::<f64>() / c.len() as f64)
+        .collect();
+    let bm = blocks.iter().sum::<f64>() / blocks.len() as f64;
+    let block_sd =
+        (blocks.iter().map(|x| (x - bm).powi(2)).sum::<f64>() / blocks.len() as f64).sqrt();
+    let w = sim.top.as_ref().unwrap();
+    println!(
+        "shear at I = {inertial_number}: v = {v:.4} m/s, {steps} steps, wall slip {:.4} m, \
+         dilation {:.3e} m; τ/σn = {mean:.4} (sd of 10 block means {block_sd:.4}, sd of samples \
+         {sd:.4}), coordination {:.3}",
+        w.displacement_m[0],
+        w.displacement_m[1],
+        sim.mean_coordination()
+    );
+    (mean, block_sd, sd)
+}
+
+#[test]
+fn dry_shear_of_a_prepared_layer_gives_a_steady_macroscopic_friction() {
+    let (p, packed) = small_packing();
+    let (mu, block_sd, _) = shear_friction(&p, &packed, 1e-2, 1.5);
+    // 2D disks with μ_g = 0.5 slide at a macroscopic friction well below μ_g (paper: 0.21–0.27).
+    assert!((0.15..0.45).contains(&mu), "macroscopic friction {mu}");
+    assert!(block_sd < 0.05, "block spread {block_sd}");
+}
