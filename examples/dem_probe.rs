@@ -1,45 +1,41 @@
-use faultmargin::dem::DemParams;
+//! Stage timings of the bench workload: `cargo run --release --example dem_probe -- PACKING.json [STEPS]`.
 use faultmargin::dem::packing::Packing;
-use faultmargin::scene::{Override, Scene};
-fn main() {
+use faultmargin::dem::{DemParams, TopWall};
+use faultmargin::scene::Scene;
+fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let ov: Vec<Override> = args.iter().map(|a| a.parse().unwrap()).collect();
-    let scene = Scene::from_toml_str(include_str!("../configs/paper_L72.toml"), "x", &ov).unwrap();
-    let p = DemParams::from_scene(&scene).unwrap();
-    println!("dt {:.3e} limit {:.3e}", p.dt_s, p.stability_limit_s());
-    let loose = Packing::generate(&p, p.length_m, p.thickness_m).unwrap();
+    let packing = Packing::load(std::path::Path::new(&args[0]))?;
+    let steps: u64 = args.get(1).map_or(Ok(3000), |s| s.parse())?;
+    let p = DemParams::from_scene(&Scene::builtin_default())?;
+    let top = TopWall::from_stresses(
+        p.normal_stress_pa,
+        p.shear_stress_pa,
+        packing.length_m,
+        packing.depth_m,
+    );
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
+    let mut sim = packing.simulation(&p, p.law, top, 0.0)?;
     let t = std::time::Instant::now();
-    let mut law = p.law;
-    law.friction = p.compaction_friction;
-    let top = faultmargin::dem::TopWall::new(
-        p.normal_stress_pa * loose.length_m * loose.depth_m,
-        faultmargin::dem::XDrive::Fixed,
-    );
-    let mut sim = loose
-        .simulation(&p, law, top, 1.0 / (20.0 * p.collision_time_s))
-        .unwrap();
-    for k in 0..40 {
-        sim.run(5000).unwrap();
-        if k == 20 {
-            sim.law.friction = p.law.friction;
-            sim.opts.background_damping_1_s = 0.0;
-            println!("friction on");
-        }
-        let w = sim.top.as_ref().unwrap();
-        println!(
-            "{} vmax {:.3e} wall v {:.3e} z {:.4e} Z {:.3} KE {:.3e} builds {}",
-            sim.step,
-            sim.max_free_speed_m_s(),
-            w.v_m_s[1],
-            w.displacement_m[1],
-            sim.mean_coordination(),
-            sim.kinetic_energy_j(),
-            sim.list.builds
-        );
-    }
+    pool.install(|| sim.run(steps))?;
+    let s = t.elapsed().as_secs_f64();
+    let n = sim.grains.len() as f64;
     println!(
-        "{} grains, {:.2} s",
-        sim.grains.len(),
-        t.elapsed().as_secs_f64()
+        "{} grains, {} pairs ({:.2}/grain), {} builds: {:.3e} p-steps/s",
+        n,
+        sim.list.pairs.len(),
+        sim.list.pairs.len() as f64 / n,
+        sim.list.builds,
+        n * steps as f64 / s
     );
+    let per = |x: f64| 1e9 * x / (n * steps as f64);
+    let tm = sim.timers;
+    println!(
+        "ns per grain-step: integrate {:.1}, neighbours {:.1}, contacts {:.1}, gather {:.1}, total {:.1}",
+        per(tm.integrate_s),
+        per(tm.neighbours_s),
+        per(tm.contacts_s),
+        per(tm.gather_s),
+        per(s)
+    );
+    Ok(())
 }

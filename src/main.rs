@@ -3,6 +3,7 @@
 //! 1 = a model could not answer or an output could not be written).
 
 use clap::{Args, Parser, Subcommand};
+use faultmargin::dem::bench::{BenchOptions, bench_dem};
 use faultmargin::model::profile::Profile;
 use faultmargin::model::series::{SeriesRamp, ramp_pressure};
 use faultmargin::model::{FailurePrediction, ModelError, Problem, RungKind, rung};
@@ -97,6 +98,44 @@ enum Command {
     Scene {
         #[command(flatten)]
         scene: SceneArgs,
+    },
+    /// Benchmarks, measured (never asserted by tests).
+    Bench {
+        #[command(subcommand)]
+        what: BenchCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// DEM speed: particle-steps per second per core on the prepared L = 72 d and L = 384 d
+    /// layers (thickness from the scene) on 1 and 2 threads, with the mean coordination number,
+    /// and the same packing through LAMMPS (benches/peers/lammps.sh) when `lmp` is installed.
+    /// Prepared packings are cached under --cache-dir.
+    Dem {
+        #[command(flatten)]
+        scene: SceneArgs,
+        /// One JSON row per case, engine and thread count.
+        #[arg(long)]
+        json: bool,
+        /// Timed steps per run.
+        #[arg(long, default_value_t = 2000)]
+        steps: u64,
+        /// Timed runs per figure (the median is reported).
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+        /// Layer lengths in mean grain diameters.
+        #[arg(long, value_delimiter = ',', default_value = "72,384")]
+        lengths_d: Vec<f64>,
+        /// Thread counts.
+        #[arg(long, value_delimiter = ',', default_value = "1,2")]
+        threads: Vec<usize>,
+        /// Do not run the LAMMPS peer.
+        #[arg(long)]
+        no_lammps: bool,
+        /// Where prepared packings and LAMMPS data files are kept.
+        #[arg(long, default_value = "target/faultmargin-bench")]
+        cache_dir: PathBuf,
     },
 }
 
@@ -616,7 +655,94 @@ fn run(cli: Cli) -> Result<(), Error> {
             scene_cmd(&load_scene(&scene)?);
             Ok(())
         }
+        Command::Bench {
+            what:
+                BenchCommand::Dem {
+                    scene,
+                    json,
+                    steps,
+                    repeats,
+                    lengths_d,
+                    threads,
+                    no_lammps,
+                    cache_dir,
+                },
+        } => {
+            let scene = load_scene(&scene)?;
+            let opts = BenchOptions {
+                lengths_d,
+                threads,
+                steps,
+                repeats,
+                cache_dir,
+                lammps_script: (!no_lammps).then(|| PathBuf::from("benches/peers/lammps.sh")),
+                ..BenchOptions::default()
+            };
+            bench_dem_cmd(&scene, &opts, json)
+        }
     }
+}
+
+fn bench_dem_cmd(scene: &Scene, opts: &BenchOptions, json: bool) -> Result<(), Error> {
+    let report = bench_dem(scene, opts)?;
+    if json {
+        for row in &report.rows {
+            println!(
+                "{}",
+                serde_json::to_string(row).expect("plain data serialises")
+            );
+        }
+        return Ok(());
+    }
+    println!(
+        "DEM bench: dt = {:.4e} s, {} timed steps, median of {} runs",
+        report.dt_s, opts.steps, opts.repeats
+    );
+    for (case, r) in &report.packings {
+        println!(
+            "  packing {case}: thickness {:.4} m, porosity {:.4}, coordination {:.3}, settled {} ({} compaction steps; 0 = from cache)",
+            r.thickness_m, r.porosity, r.mean_coordination, r.settled, r.steps
+        );
+    }
+    println!(
+        "\n{:<12} {:<6} {:>7} {:>7} {:>12} {:>14} {:>6} {:>9} {:>8} {:>14} {:>9}",
+        "engine",
+        "case",
+        "threads",
+        "grains",
+        "p-steps/s",
+        "p-steps/s/core",
+        "Z",
+        "par.eff.",
+        "×LAMMPS",
+        "p-steps/CPU-s",
+        "×LAMMPS"
+    );
+    for r in &report.rows {
+        let opt = |v: Option<f64>, f: &dyn Fn(f64) -> String| v.map_or("–".to_string(), f);
+        println!(
+            "{:<12} {:<6} {:>7} {:>7} {:>12.4e} {:>14.4e} {:>6.3} {:>9} {:>8} {:>14} {:>9}",
+            r.engine,
+            r.case,
+            r.threads,
+            r.grains,
+            r.particle_steps_per_s,
+            r.particle_steps_per_s_per_core,
+            r.mean_coordination,
+            opt(r.parallel_efficiency, &|e| format!("{:.0} %", 100.0 * e)),
+            opt(r.ratio_to_lammps_per_core, &|x| format!("{x:.2}")),
+            opt(r.particle_steps_per_cpu_s, &|x| format!("{x:.4e}")),
+            opt(r.ratio_to_lammps_per_cpu_s, &|x| format!("{x:.2}")),
+        );
+    }
+    println!(
+        "(per core = rate / threads, wall clock; per CPU-s = rate / CPU seconds used per wall \
+         second, i.e. with the time other processes took on a shared machine removed)"
+    );
+    if let Some(note) = &report.lammps_note {
+        println!("\nLAMMPS: {note}");
+    }
+    Ok(())
 }
 
 fn main() -> ExitCode {

@@ -1,1 +1,365 @@
-//! Benchmark (filled in below).
+//! `faultmargin bench dem`: DEM speed in particle-steps per second per core, on the prepared
+//! L = 72 d and L = 384 d layers (thickness from the scene), on 1 and 2 threads, with the
+//! LAMMPS peer (`benches/peers/lammps.sh`, Debian's `lmp`, `pair_style gran/hooke/history`,
+//! 2D) run on the same packing in the same run when `lmp` is installed.
+//!
+//! Workload: the prepared layer under σn and τ (force-controlled top wall), i.e. the
+//! pre-stressed state the injection runs spend their time in. Every grain counts as a particle
+//! (walls included, as LAMMPS counts its atoms). Each figure is the median of `repeats` timed
+//! runs of `steps` steps, each from the same state after a short warm-up.
+//!
+//! Prepared packings are cached as JSON under the cache folder, keyed by a hash of every DEM
+//! parameter and the length, so repeated benches do not compact again.
+
+use super::packing::{CompactionReport, Packing};
+use super::{DemError, DemParams, Simulation, TopWall};
+use crate::scene::Scene;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// What to run.
+#[derive(Debug, Clone)]
+pub struct BenchOptions {
+    /// Layer lengths in mean diameters.
+    pub lengths_d: Vec<f64>,
+    pub threads: Vec<usize>,
+    pub steps: u64,
+    pub repeats: usize,
+    /// Where prepared packings and LAMMPS inputs are kept.
+    pub cache_dir: PathBuf,
+    /// The LAMMPS peer script, run when `lmp` is on the PATH (None: skip LAMMPS).
+    pub lammps_script: Option<PathBuf>,
+    /// Step budget per compaction phase.
+    pub compaction_steps: u64,
+}
+
+impl Default for BenchOptions {
+    fn default() -> BenchOptions {
+        BenchOptions {
+            lengths_d: vec![72.0, 384.0],
+            threads: vec![1, 2],
+            steps: 2000,
+            repeats: 3,
+            cache_dir: PathBuf::from("target/faultmargin-bench"),
+            lammps_script: Some(PathBuf::from("benches/peers/lammps.sh")),
+            compaction_steps: 150_000,
+        }
+    }
+}
+
+/// One case × engine × thread count.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchRow {
+    /// "faultmargin" or "lammps".
+    pub engine: String,
+    /// e.g. "L72d".
+    pub case: String,
+    pub threads: usize,
+    pub grains: usize,
+    pub steps: u64,
+    /// Median over the repeats.
+    pub particle_steps_per_s: f64,
+    pub particle_steps_per_s_per_core: f64,
+    /// Slowest and fastest repeat.
+    pub particle_steps_per_s_min: f64,
+    pub particle_steps_per_s_max: f64,
+    pub mean_coordination: f64,
+    /// CPU seconds per wall second during the timed runs (median): below the thread count
+    /// when the machine is shared. LAMMPS: its own "% CPU use" / 100.
+    pub cpu_utilisation: Option<f64>,
+    /// Particle-steps per CPU second (median rate / CPU utilisation): the per-core speed with
+    /// the time other processes took out.
+    pub particle_steps_per_cpu_s: Option<f64>,
+    /// Rate on n threads / (n × rate on 1 thread), for faultmargin rows.
+    pub parallel_efficiency: Option<f64>,
+    /// faultmargin per core / LAMMPS per core (1 process), wall clock, on faultmargin rows.
+    pub ratio_to_lammps_per_core: Option<f64>,
+    /// The same ratio per CPU second.
+    pub ratio_to_lammps_per_cpu_s: Option<f64>,
+}
+
+/// The whole bench.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchReport {
+    pub dt_s: f64,
+    pub rows: Vec<BenchRow>,
+    pub packings: Vec<(String, CompactionReport)>,
+    /// Why LAMMPS did not run, if it did not.
+    pub lammps_note: Option<String>,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    let n = v.len();
+    if n == 0 {
+        f64::NAN
+    } else if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// FNV-1a: a stable hash for cache keys.
+fn fnv1a(text: &str) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in text.bytes() {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
+/// The prepared packing of one case, from the cache or freshly compacted.
+fn prepared(
+    p: &DemParams,
+    cache_dir: &Path,
+    max_steps: u64,
+) -> Result<(Packing, CompactionReport, PathBuf), DemError> {
+    let key = fnv1a(&format!("{p:?} {max_steps} v1"));
+    let path = cache_dir.join(format!(
+        "packing_L{:.0}d_{key:016x}.json",
+        p.length_m / p.mean_diameter_m
+    ));
+    if path.exists() {
+        let packing = Packing::load(&path)?;
+        let sim = loaded(p, &packing)?;
+        let report = CompactionReport {
+            steps: 0,
+            compaction_settled: true,
+            settled: true,
+            thickness_m: packing.thickness_m(),
+            porosity: packing.porosity(),
+            mean_coordination: sim.mean_coordination(),
+            max_speed_m_s: sim.max_free_speed_m_s(),
+        };
+        return Ok((packing, report, path));
+    }
+    let loose = Packing::generate(p, p.length_m, p.thickness_m)?;
+    let (packing, report) = loose.compact(p, max_steps)?;
+    std::fs::create_dir_all(cache_dir).map_err(|e| DemError::Packing {
+        path: cache_dir.display().to_string(),
+        message: format!("cannot create the cache folder: {e}"),
+    })?;
+    packing.save(&path)?;
+    Ok((packing, report, path))
+}
+
+/// The bench workload: the layer under σn and τ.
+fn loaded(p: &DemParams, packing: &Packing) -> Result<Simulation, DemError> {
+    let top = TopWall::from_stresses(
+        p.normal_stress_pa,
+        p.shear_stress_pa,
+        packing.length_m,
+        packing.depth_m,
+    );
+    packing.simulation(p, p.law, top, 0.0)
+}
+
+/// CPU time of this process so far (s), summed over its threads from
+/// `/proc/self/task/*/schedstat` (ns resolution); None where that is not available.
+pub fn process_cpu_s() -> Option<f64> {
+    let mut total = 0.0;
+    for entry in std::fs::read_dir("/proc/self/task").ok()? {
+        let path = entry.ok()?.path().join("schedstat");
+        let text = std::fs::read_to_string(path).ok()?;
+        total += text.split_whitespace().next()?.parse::<f64>().ok()? * 1e-9;
+    }
+    Some(total)
+}
+
+/// (particle-steps per wall-clock second, CPU seconds used / wall seconds).
+fn time_run(base: &Simulation, steps: u64, threads: usize) -> Result<(f64, Option<f64>), DemError> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| DemError::Setup(format!("cannot start {threads} threads: {e}")))?;
+    pool.install(|| {
+        let mut sim = base.clone();
+        sim.run(20)?;
+        let cpu0 = process_cpu_s();
+        let t = Instant::now();
+        sim.run(steps)?;
+        let s = t.elapsed().as_secs_f64();
+        let cpu = match (cpu0, process_cpu_s()) {
+            (Some(a), Some(b)) => Some((b - a) / s),
+            _ => None,
+        };
+        Ok((sim.grains.len() as f64 * steps as f64 / s, cpu))
+    })
+}
+
+/// LAMMPS on the same packing; the median rate of `repeats` runs, or why it could not run.
+fn lammps_rate(
+    script: &Path,
+    p: &DemParams,
+    packing: &Packing,
+    data_path: &Path,
+    steps: u64,
+    repeats: usize,
+) -> Result<(f64, f64, f64, Option<f64>), String> {
+    let (_, _, n_top) = packing.grains.counts();
+    // fix aveforce adds this to every top-wall atom: the applied load over the wall.
+    let fx = p.shear_stress_pa * packing.length_m * packing.depth_m / n_top as f64;
+    let fz = -p.normal_stress_pa * packing.length_m * packing.depth_m / n_top as f64;
+    packing
+        .write_lammps_data(data_path, 1.0)
+        .map_err(|e| e.to_string())?;
+    let mut rates = Vec::new();
+    let mut cpus = Vec::new();
+    for _ in 0..repeats.max(1) {
+        let out = std::process::Command::new("bash")
+            .arg(script)
+            .arg("run")
+            .arg(data_path)
+            .arg(steps.to_string())
+            .arg(format!("{:e}", p.law.normal_stiffness_n_m))
+            .arg(format!("{:e}", p.law.tangential_stiffness_n_m))
+            .arg(format!("{:e}", p.law.normal_damping_1_s))
+            .arg(format!("{}", p.law.friction))
+            .arg(format!("{:e}", p.dt_s))
+            .arg(format!("{:e}", p.skin_m))
+            .arg(format!("{fx:e}"))
+            .arg(format!("{fz:e}"))
+            .output()
+            .map_err(|e| format!("cannot run {}: {e}", script.display()))?;
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        if !out.status.success() {
+            return Err(format!(
+                "{} failed: {}{}",
+                script.display(),
+                stdout.lines().last().unwrap_or(""),
+                String::from_utf8_lossy(&out.stderr)
+                    .lines()
+                    .last()
+                    .unwrap_or("")
+            ));
+        }
+        let line = stdout
+            .lines()
+            .rev()
+            .find(|l| l.trim_start().starts_with('{'))
+            .ok_or_else(|| format!("{} printed no JSON line", script.display()))?;
+        let v: serde_json::Value = serde_json::from_str(line).map_err(|e| e.to_string())?;
+        let rate = v["particle_steps_per_s"]
+            .as_f64()
+            .ok_or_else(|| format!("no particle_steps_per_s in {line}"))?;
+        rates.push(rate);
+        if let Some(c) = v["cpu_use_percent"].as_f64() {
+            cpus.push(c / 100.0);
+        }
+    }
+    let lo = rates.iter().cloned().fold(f64::INFINITY, f64::min);
+    let hi = rates.iter().cloned().fold(0.0, f64::max);
+    let cpu = (!cpus.is_empty()).then(|| median(cpus));
+    Ok((median(rates), lo, hi, cpu))
+}
+
+/// Whether `lmp` is on the PATH.
+pub fn lammps_available() -> bool {
+    std::process::Command::new("sh")
+        .arg("-c")
+        .arg("command -v lmp")
+        .output()
+        .map(|o| o.status.success())
+        .unwrap_or(false)
+}
+
+/// Runs the bench for the scene's grains and thickness at each length in `opts.lengths_d`.
+pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crate::Error> {
+    let base = DemParams::from_scene(scene)?;
+    let mut rows = Vec::new();
+    let mut packings = Vec::new();
+    let lammps = match &opts.lammps_script {
+        None => Err("LAMMPS skipped (--no-lammps)".to_string()),
+        Some(s) if !s.exists() => Err(format!("LAMMPS script {} not found", s.display())),
+        Some(_) if !lammps_available() => Err(
+            "LAMMPS not installed (no `lmp` on the PATH): run benches/peers/lammps.sh install"
+                .to_string(),
+        ),
+        Some(s) => Ok(s.clone()),
+    };
+    let mut lammps_note = lammps.as_ref().err().cloned();
+    for &ld in &opts.lengths_d {
+        let mut p = base.clone();
+        p.length_m = ld * p.mean_diameter_m;
+        let case = format!("L{ld:.0}d");
+        let (packing, report, path) = prepared(&p, &opts.cache_dir, opts.compaction_steps)?;
+        packings.push((case.clone(), report));
+        let sim = loaded(&p, &packing)?;
+        let z = sim.mean_coordination();
+        let n = sim.grains.len();
+        let mut lammps_per_core = None;
+        if let Ok(script) = &lammps {
+            let data = path.with_extension("lammps.data");
+            match lammps_rate(script, &p, &packing, &data, opts.steps, opts.repeats) {
+                Ok((rate, lo, hi, cpu)) => {
+                    lammps_per_core = Some((rate, cpu.map(|c| rate / c)));
+                    rows.push(BenchRow {
+                        engine: "lammps".to_string(),
+                        case: case.clone(),
+                        threads: 1,
+                        grains: n,
+                        steps: opts.steps,
+                        particle_steps_per_s: rate,
+                        particle_steps_per_s_per_core: rate,
+                        particle_steps_per_s_min: lo,
+                        particle_steps_per_s_max: hi,
+                        mean_coordination: z,
+                        cpu_utilisation: cpu,
+                        particle_steps_per_cpu_s: cpu.map(|c| rate / c),
+                        parallel_efficiency: None,
+                        ratio_to_lammps_per_core: None,
+                        ratio_to_lammps_per_cpu_s: None,
+                    });
+                }
+                Err(e) => lammps_note = Some(e),
+            }
+        }
+        let mut one_thread = None;
+        for &t in &opts.threads {
+            let mut rates = Vec::new();
+            let mut cpus = Vec::new();
+            for _ in 0..opts.repeats.max(1) {
+                let (rate, cpu) = time_run(&sim, opts.steps, t)?;
+                rates.push(rate);
+                cpus.extend(cpu);
+            }
+            let cpu = (!cpus.is_empty()).then(|| median(cpus));
+            let lo = rates.iter().cloned().fold(f64::INFINITY, f64::min);
+            let hi = rates.iter().cloned().fold(0.0, f64::max);
+            let rate = median(rates);
+            if t == 1 {
+                one_thread = Some(rate);
+            }
+            let per_core = rate / t as f64;
+            rows.push(BenchRow {
+                engine: "faultmargin".to_string(),
+                case: case.clone(),
+                threads: t,
+                grains: n,
+                steps: opts.steps,
+                particle_steps_per_s: rate,
+                particle_steps_per_s_per_core: per_core,
+                particle_steps_per_s_min: lo,
+                particle_steps_per_s_max: hi,
+                mean_coordination: z,
+                cpu_utilisation: cpu,
+                particle_steps_per_cpu_s: cpu.map(|c| rate / c),
+                parallel_efficiency: one_thread.map(|r1| per_core / r1),
+                ratio_to_lammps_per_core: lammps_per_core.map(|l| per_core / l.0),
+                ratio_to_lammps_per_cpu_s: match (lammps_per_core.and_then(|l| l.1), cpu) {
+                    (Some(l), Some(c)) => Some(rate / c / l),
+                    _ => None,
+                },
+            });
+        }
+    }
+    Ok(BenchReport {
+        dt_s: base.dt_s,
+        rows,
+        packings,
+        lammps_note,
+    })
+}

@@ -53,6 +53,19 @@ impl SimulationOptions {
     }
 }
 
+/// Wall-clock time spent in each stage since the simulation was built (s).
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct StageTimers {
+    /// Kicks and drifts of grains and wall.
+    pub integrate_s: f64,
+    /// Displacement check and list rebuilds (with reordering).
+    pub neighbours_s: f64,
+    /// Contact law, per pair.
+    pub contacts_s: f64,
+    /// Per-grain gather of the pair forces and the wall sums.
+    pub gather_s: f64,
+}
+
 /// A DEM run: grains, walls, contact law, neighbour list, clock.
 #[derive(Debug, Clone)]
 pub struct Simulation {
@@ -65,6 +78,10 @@ pub struct Simulation {
     pub step: u64,
     /// Force of the layer on the bottom wall in the last evaluation (N).
     pub bottom_force_n: [f64; 2],
+    /// Time per stage.
+    pub timers: StageTimers,
+    /// The top wall's displacement at the last list build (m).
+    wall_at_build_m: [f64; 2],
     top_members: Vec<u32>,
     bottom_members: Vec<u32>,
     stability_limit_s: f64,
@@ -122,20 +139,20 @@ impl Simulation {
     }
 
     /// As [`Simulation::new`], starting from the tangential contact history `history`
-    /// (id a, id b, t from a to b), e.g. of a saved packing.
+    /// (id a, id b, t), e.g. of a saved packing.
     pub fn new_with_history(
         mut grains: Grains,
         law: ContactLaw,
         top: Option<TopWall>,
         opts: SimulationOptions,
-        history: &[(u32, u32, f64, f64)],
+        history: &[(u32, u32, f64)],
     ) -> Result<Simulation, DemError> {
-        for &(a, b, tx, tz) in history {
-            if !(tx.is_finite() && tz.is_finite()) {
+        for &(a, b, t) in history {
+            if !t.is_finite() {
                 return Err(DemError::NonFiniteInput {
                     grain: a.min(b),
                     field: "contact history",
-                    value: if tx.is_finite() { tz } else { tx },
+                    value: t,
                 });
             }
         }
@@ -212,6 +229,8 @@ impl Simulation {
             top,
             step: 0,
             bottom_force_n: [0.0; 2],
+            timers: StageTimers::default(),
+            wall_at_build_m: [0.0; 2],
             top_members: Vec::new(),
             bottom_members: Vec::new(),
             stability_limit_s: limit,
@@ -294,6 +313,9 @@ impl Simulation {
             }
         }
         self.list.build(&self.grains, self.opts.period_m);
+        if let Some(w) = &self.top {
+            self.wall_at_build_m = w.displacement_m;
+        }
     }
 
     fn likely_cause(&self) -> String {
@@ -334,8 +356,13 @@ impl Simulation {
             vz_m_s: g.vz_m_s[i],
             omega_rad_s: g.omega_rad_s[i],
             radius_m: g.radius_m[i],
-            mass_kg: g.mass_kg[i],
         };
+        let inv_kt = if law.tangential_stiffness_n_m > 0.0 {
+            1.0 / law.tangential_stiffness_n_m
+        } else {
+            0.0
+        };
+        let clock = std::time::Instant::now();
         let bad_pair = self
             .list
             .pairs
@@ -346,7 +373,7 @@ impl Simulation {
                 for (k, p) in chunk.iter_mut().enumerate() {
                     let (i, j) = (p.i as usize, p.j as usize);
                     let dx = min_image(g.x_m[j] - g.x_m[i], period);
-                    contact::evaluate(&law, p, &side(i), &side(j), dx, dt_hist_s);
+                    contact::evaluate(&law, inv_kt, p, &side(i), &side(j), dx, dt_hist_s);
                     if p.overlap_m > max_frac * g.radius_m[i].min(g.radius_m[j])
                         && bad == usize::MAX
                     {
@@ -357,6 +384,8 @@ impl Simulation {
             })
             .min()
             .unwrap_or(usize::MAX);
+        self.timers.contacts_s += clock.elapsed().as_secs_f64();
+        let clock = std::time::Instant::now();
         if bad_pair != usize::MAX {
             let p = self.list.pairs[bad_pair];
             let (i, j) = (p.i as usize, p.j as usize);
@@ -393,13 +422,13 @@ impl Simulation {
                     for p in &pairs[start[i] as usize..start[i + 1] as usize] {
                         sx += p.fx_n;
                         sz += p.fz_n;
-                        sc += p.cross_n;
+                        sc += p.ft_n;
                     }
                     for &q in &rev[rev_start[i] as usize..rev_start[i + 1] as usize] {
                         let p = &pairs[q as usize];
                         sx -= p.fx_n;
                         sz -= p.fz_n;
-                        sc += p.cross_n;
+                        sc += p.ft_n;
                     }
                     let t = radius[i] * sc;
                     fx[k] = sx;
@@ -434,6 +463,7 @@ impl Simulation {
         };
         self.bottom_force_n = sum(&self.bottom_members);
         let top_force = sum(&self.top_members);
+        self.timers.gather_s += clock.elapsed().as_secs_f64();
         if let Some(w) = &mut self.top {
             w.set_forces(top_force, self.opts.gravity_m_s2);
             if !(w.accel_m_s2[0].is_finite() && w.accel_m_s2[1].is_finite()) {
@@ -451,13 +481,18 @@ impl Simulation {
     }
 
     /// Half kick of the free grains; with `drift_dt_s > 0` also the drift. Returns the index of
-    /// the first grain whose state became non-finite.
-    fn kick(&mut self, half_dt_s: f64, drift_dt_s: f64) -> usize {
+    /// the first grain whose state became non-finite and the largest squared displacement of a
+    /// free grain since the last list build (m²; infinite if there is no list yet).
+    fn kick(&mut self, half_dt_s: f64, drift_dt_s: f64) -> (usize, f64) {
         let gx = self.opts.gravity_m_s2[0];
         let gz = self.opts.gravity_m_s2[1];
         let gamma = self.opts.background_damping_1_s;
         let period = self.opts.period_m;
         let g = &mut self.grains;
+        let (ref_x, ref_z) = self.list.reference_positions();
+        if ref_x.len() != g.len() {
+            return (usize::MAX, f64::INFINITY);
+        }
         (
             g.x_m.par_chunks_mut(CHUNK),
             g.z_m.par_chunks_mut(CHUNK),
@@ -476,6 +511,9 @@ impl Simulation {
             .enumerate()
             .map(|(c, (x, z, vx, vz, rot, om, fx, fz, tq, im, ii, kind))| {
                 let mut bad = usize::MAX;
+                let mut d2max: f64 = 0.0;
+                let rx = &ref_x[c * CHUNK..c * CHUNK + x.len()];
+                let rz = &ref_z[c * CHUNK..c * CHUNK + x.len()];
                 for k in 0..x.len() {
                     if kind[k] != GrainKind::Free {
                         continue;
@@ -494,6 +532,13 @@ impl Simulation {
                                 x[k] += l;
                             }
                         }
+                        let dx = min_image(x[k] - rx[k], period);
+                        let dz = z[k] - rz[k];
+                        let d2 = dx * dx + dz * dz;
+                        // NaN propagates as "rebuild"; the finite check below reports it.
+                        if d2 > d2max || d2.is_nan() {
+                            d2max = d2;
+                        }
                     }
                     let ok = x[k].is_finite()
                         && z[k].is_finite()
@@ -504,10 +549,17 @@ impl Simulation {
                         bad = c * CHUNK + k;
                     }
                 }
-                bad
+                (bad, d2max)
             })
-            .min()
-            .unwrap_or(usize::MAX)
+            .reduce(
+                || (usize::MAX, 0.0),
+                |a, b| {
+                    (
+                        a.0.min(b.0),
+                        if b.1 > a.1 || b.1.is_nan() { b.1 } else { a.1 },
+                    )
+                },
+            )
     }
 
     fn wall_kick(&mut self, half_dt_s: f64, drift_dt_s: f64) {
@@ -551,20 +603,33 @@ impl Simulation {
     pub fn step(&mut self) -> Result<(), DemError> {
         let dt = self.opts.dt_s;
         let h = 0.5 * dt;
-        let bad = self.kick(h, dt);
+        let clock = std::time::Instant::now();
+        let (bad, d2_free) = self.kick(h, dt);
         self.wall_kick(h, dt);
         self.step += 1;
         if bad != usize::MAX {
             return Err(self.non_finite_state(bad));
         }
-        if self.list.needs_rebuild(&self.grains, self.opts.period_m) {
+        let clock2 = std::time::Instant::now();
+        self.timers.integrate_s += (clock2 - clock).as_secs_f64();
+        // The top wall moves rigidly: its displacement since the last build.
+        let d2_wall = self.top.as_ref().map_or(0.0, |w| {
+            let dx = w.displacement_m[0] - self.wall_at_build_m[0];
+            let dz = w.displacement_m[1] - self.wall_at_build_m[1];
+            dx * dx + dz * dz
+        });
+        let d2 = d2_free.max(d2_wall);
+        if d2.is_nan() || d2 > 0.25 * self.opts.skin_m * self.opts.skin_m {
             let every = self.opts.reorder_every_builds;
             let reorder = every > 0 && self.list.builds.is_multiple_of(every);
             self.rebuild(reorder);
         }
+        self.timers.neighbours_s += clock2.elapsed().as_secs_f64();
         self.compute_forces(dt)?;
-        let bad = self.kick(h, 0.0);
+        let clock = std::time::Instant::now();
+        let (bad, _) = self.kick(h, 0.0);
         self.wall_kick(h, 0.0);
+        self.timers.integrate_s += clock.elapsed().as_secs_f64();
         if bad != usize::MAX {
             return Err(self.non_finite_state(bad));
         }
@@ -617,10 +682,7 @@ impl Simulation {
             .pairs
             .iter()
             .filter(|p| p.overlap_m > 0.0)
-            .map(|p| {
-                0.5 * kn * p.overlap_m * p.overlap_m
-                    + 0.5 * kt * (p.tx_m * p.tx_m + p.tz_m * p.tz_m)
-            })
+            .map(|p| 0.5 * kn * p.overlap_m * p.overlap_m + 0.5 * kt * p.t_m * p.t_m)
             .sum()
     }
 

@@ -186,19 +186,12 @@ impl NeighbourList {
     /// Rebuilds the list for the grains' current positions, carrying contact history over by
     /// grain id.
     pub fn build(&mut self, g: &Grains, period_m: Option<f64>) {
-        // Old history, keyed by (lower id, higher id), oriented from the lower id to the higher.
-        let mut old: Vec<(u64, f64, f64)> = self
+        // Old history, keyed by (lower id, higher id) (the same number seen from either grain).
+        let mut old: Vec<(u64, f64)> = self
             .pairs
             .iter()
-            .filter(|p| p.tx_m != 0.0 || p.tz_m != 0.0)
-            .map(|p| {
-                let (a, b) = (self.old_id(p.i), self.old_id(p.j));
-                if a < b {
-                    (key(a, b), p.tx_m, p.tz_m)
-                } else {
-                    (key(b, a), -p.tx_m, -p.tz_m)
-                }
-            })
+            .filter(|p| p.t_m != 0.0)
+            .map(|p| (key(self.old_id(p.i), self.old_id(p.j)), p.t_m))
             .collect();
         old.sort_by_key(|e| e.0);
 
@@ -238,9 +231,11 @@ impl NeighbourList {
                             let dz = g.z_m[j] - zi;
                             let reach = ri + g.radius_m[j] + skin;
                             if dx * dx + dz * dz < reach * reach {
+                                let (mi, mj) = (g.mass_kg[i], g.mass_kg[j]);
                                 pairs.push(Pair {
                                     i: i as u32,
                                     j: j as u32,
+                                    m_eff_kg: mi * mj / (mi + mj),
                                     ..Default::default()
                                 });
                             }
@@ -288,35 +283,22 @@ impl NeighbourList {
         self.builds += 1;
     }
 
-    /// The tangential history of every pair that has one, as (id a < id b, t from a to b).
-    pub fn history(&self) -> Vec<(u32, u32, f64, f64)> {
+    /// The tangential history of every pair that has one, as (id a < id b, t).
+    pub fn history(&self) -> Vec<(u32, u32, f64)> {
         self.pairs
             .iter()
-            .filter(|p| p.tx_m != 0.0 || p.tz_m != 0.0)
+            .filter(|p| p.t_m != 0.0)
             .map(|p| {
                 let (a, b) = (self.old_id(p.i), self.old_id(p.j));
-                if a < b {
-                    (a, b, p.tx_m, p.tz_m)
-                } else {
-                    (b, a, -p.tx_m, -p.tz_m)
-                }
+                (a.min(b), a.max(b), p.t_m)
             })
             .collect()
     }
 
-    /// Sets the history of the current pairs from (id a, id b, t from a to b) entries; entries
-    /// of pairs not in the list are ignored (they are not in contact).
-    pub fn set_history(&mut self, g: &Grains, entries: &[(u32, u32, f64, f64)]) {
-        let mut old: Vec<(u64, f64, f64)> = entries
-            .iter()
-            .map(|&(a, b, tx, tz)| {
-                if a < b {
-                    (key(a, b), tx, tz)
-                } else {
-                    (key(b, a), -tx, -tz)
-                }
-            })
-            .collect();
+    /// Sets the history of the current pairs from (id a, id b, t) entries; entries of pairs
+    /// not in the list are ignored (they are not in contact).
+    pub fn set_history(&mut self, g: &Grains, entries: &[(u32, u32, f64)]) {
+        let mut old: Vec<(u64, f64)> = entries.iter().map(|&(a, b, t)| (key(a, b), t)).collect();
         old.sort_by_key(|e| e.0);
         apply_history(&mut self.pairs, &g.id, &old);
     }
@@ -341,6 +323,11 @@ impl NeighbourList {
             )
     }
 
+    /// The positions at the last build (empty before the first).
+    pub fn reference_positions(&self) -> (&[f64], &[f64]) {
+        (&self.ref_x, &self.ref_z)
+    }
+
     /// Whether the list must be rebuilt: some grain moved more than half the skin.
     pub fn needs_rebuild(&self, g: &Grains, period_m: Option<f64>) -> bool {
         if self.ref_x.len() != g.len() {
@@ -351,26 +338,21 @@ impl NeighbourList {
     }
 }
 
-/// Sets the history of `pairs` from entries sorted by key (lower id, higher id), oriented from
-/// the lower id to the higher.
-fn apply_history(pairs: &mut [Pair], ids: &[u32], old: &[(u64, f64, f64)]) {
+/// Sets the history of `pairs` from entries sorted by key (lower id, higher id).
+fn apply_history(pairs: &mut [Pair], ids: &[u32], old: &[(u64, f64)]) {
     if old.is_empty() {
         return;
     }
     for p in pairs {
-        let (a, b) = (ids[p.i as usize], ids[p.j as usize]);
-        let (k, sign) = if a < b {
-            (key(a, b), 1.0)
-        } else {
-            (key(b, a), -1.0)
-        };
+        let k = key(ids[p.i as usize], ids[p.j as usize]);
         if let Ok(pos) = old.binary_search_by_key(&k, |e| e.0) {
-            p.tx_m = sign * old[pos].1;
-            p.tz_m = sign * old[pos].2;
+            p.t_m = old[pos].1;
         }
     }
 }
 
+/// The key of the pair of ids {a, b}, whatever their order.
 fn key(a: u32, b: u32) -> u64 {
-    ((a as u64) << 32) | b as u64
+    let (lo, hi) = (a.min(b), a.max(b));
+    ((lo as u64) << 32) | hi as u64
 }

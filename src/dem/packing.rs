@@ -19,7 +19,7 @@
 //! length, out-of-plane depth and grain density; one array per grain quantity (`id`, `kind` =
 //! `free` | `bottom_wall` | `top_wall`, `x_m`, `z_m`, `radius_m`, `vx_m_s`, `vz_m_s`,
 //! `rotation_rad`, `omega_rad_s`); the top wall's velocity; and the tangential contact history
-//! as `[id_a, id_b, tx_m, tz_m]` rows. Masses are recomputed from density and radius, and floats
+//! as `[id_a, id_b, t_m]` rows (t along t̂ = (−n_z, n_x) of the pair, n̂ from a to b). Masses are recomputed from density and radius, and floats
 //! round-trip exactly, so two runs loading the same file start from the same bits.
 
 use super::grains::{GrainKind, Grains};
@@ -84,8 +84,8 @@ pub struct Packing {
     pub density_kg_m3: f64,
     pub grains: Grains,
     pub top_wall_velocity_m_s: [f64; 2],
-    /// Tangential contact history (id a, id b, t from a to b).
-    pub history: Vec<(u32, u32, f64, f64)>,
+    /// Tangential contact history (id a < id b, t along t̂ (m)).
+    pub history: Vec<(u32, u32, f64)>,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -106,7 +106,7 @@ struct PackingFile {
     vz_m_s: Vec<f64>,
     rotation_rad: Vec<f64>,
     omega_rad_s: Vec<f64>,
-    history: Vec<(u32, u32, f64, f64)>,
+    history: Vec<(u32, u32, f64)>,
 }
 
 const FORMAT: &str = "faultmargin-dem-packing";
