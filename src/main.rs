@@ -700,7 +700,7 @@ fn bench_dem_cmd(scene: &Scene, opts: &BenchOptions, json: bool) -> Result<(), E
     );
     for (case, r) in &report.packings {
         println!(
-            "  packing {case}: thickness {:.4} m, porosity {:.4}, coordination {:.3}, settled {} ({} compaction steps; 0 = from cache)",
+            "  packing {case}: thickness {:.4} m, porosity {:.4}, coordination {:.3}, at rest after compaction: {} ({} compaction steps)",
             r.thickness_m, r.porosity, r.mean_coordination, r.settled, r.steps
         );
     }

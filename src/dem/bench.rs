@@ -122,13 +122,22 @@ fn prepared(
         "packing_L{:.0}d_{key:016x}.json",
         p.length_m / p.mean_diameter_m
     ));
+    let report_path = path.with_extension("report.json");
     if path.exists() {
         let packing = Packing::load(&path)?;
         let sim = loaded(p, &packing)?;
+        // The compaction report saved with the packing, if any.
+        let saved: Option<serde_json::Value> = std::fs::read_to_string(&report_path)
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok());
+        let flag = |k: &str| saved.as_ref().and_then(|v| v[k].as_bool()).unwrap_or(false);
         let report = CompactionReport {
-            steps: 0,
-            compaction_settled: true,
-            settled: true,
+            steps: saved
+                .as_ref()
+                .and_then(|v| v["steps"].as_u64())
+                .unwrap_or(0),
+            compaction_settled: flag("compaction_settled"),
+            settled: flag("settled"),
             thickness_m: packing.thickness_m(),
             porosity: packing.porosity(),
             mean_coordination: sim.mean_coordination(),
@@ -143,6 +152,9 @@ fn prepared(
         message: format!("cannot create the cache folder: {e}"),
     })?;
     packing.save(&path)?;
+    if let Ok(text) = serde_json::to_string(&report) {
+        std::fs::write(&report_path, text).ok();
+    }
     Ok((packing, report, path))
 }
 
@@ -157,16 +169,17 @@ fn loaded(p: &DemParams, packing: &Packing) -> Result<Simulation, DemError> {
     packing.simulation(p, p.law, top, 0.0)
 }
 
-/// CPU time of this process so far (s), summed over its threads from
-/// `/proc/self/task/*/schedstat` (ns resolution); None where that is not available.
+/// CPU time (user + system) of this process so far, all threads, exited ones included (s),
+/// from `/proc/self/stat` in clock ticks of 1/100 s (Linux' USER_HZ); None where that is not
+/// available. Timed runs last ≥ 0.1 s, so the tick is a few per cent at worst.
 pub fn process_cpu_s() -> Option<f64> {
-    let mut total = 0.0;
-    for entry in std::fs::read_dir("/proc/self/task").ok()? {
-        let path = entry.ok()?.path().join("schedstat");
-        let text = std::fs::read_to_string(path).ok()?;
-        total += text.split_whitespace().next()?.parse::<f64>().ok()? * 1e-9;
-    }
-    Some(total)
+    let text = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name: state is field 3, utime 14, stime 15.
+    let rest = &text[text.rfind(')')? + 1..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let utime: f64 = f.get(11)?.parse().ok()?;
+    let stime: f64 = f.get(12)?.parse().ok()?;
+    Some((utime + stime) / 100.0)
 }
 
 /// (particle-steps per wall-clock second, CPU seconds used / wall seconds).
