@@ -7,6 +7,7 @@
 //! - [`scene`]: the scene file, overrides, validation;
 //! - [`protocol`]: measured boundary histories and proposed schedules;
 //! - [`model`]: the fidelity ladder of failure models, each with an error bound;
+//! - [`dem`]: the DEM engine, the solid phase of the coupled surrogate;
 //! - [`forecast`]: margin now, over a horizon and after shut-in, by the cheapest adequate rung;
 //! - [`plot`]: the paper's figures as SVG;
 //! - [`msgs`]: the ROS 2 wire types and their CDR encoding;
@@ -18,6 +19,7 @@
 pub mod advisor;
 pub mod audit;
 pub mod bench;
+pub mod dem;
 pub mod forecast;
 pub mod model;
 pub mod msgs;
@@ -54,12 +56,15 @@ pub enum Error {
     Node(#[from] ros::node::NodeError),
     #[error("cannot read {path}: {message}")]
     Input { path: String, message: String },
+    #[error(transparent)]
+    Dem(#[from] dem::DemError),
     #[error("cannot write {path}: {message}")]
     Output { path: String, message: String },
 }
 
 impl Error {
-    /// 2 for bad input (scene, units), 1 for a model that could not answer or an output error.
+    /// 2 for bad input (scene, units, DEM input), 1 for a model that could not answer, a DEM
+    /// run that failed, or an output error.
     pub fn exit_code(&self) -> i32 {
         match self {
             Error::Scene(_)
@@ -68,6 +73,8 @@ impl Error {
             | Error::Input { .. }
             | Error::NodeSettings(_)
             | Error::Forecast(forecast::ForecastError::Setting { .. }) => 2,
+            Error::Dem(e) if e.is_input_error() => 2,
+            Error::Dem(_) => 1,
             Error::Model(_)
             | Error::Forecast(_)
             | Error::Output { .. }

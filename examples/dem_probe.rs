@@ -1,0 +1,41 @@
+//! Stage timings of the bench workload: `cargo run --release --example dem_probe -- PACKING.json [STEPS]`.
+use faultmargin::dem::packing::Packing;
+use faultmargin::dem::{DemParams, TopWall};
+use faultmargin::scene::Scene;
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let packing = Packing::load(std::path::Path::new(&args[0]))?;
+    let steps: u64 = args.get(1).map_or(Ok(3000), |s| s.parse())?;
+    let p = DemParams::from_scene(&Scene::builtin_default())?;
+    let top = TopWall::from_stresses(
+        p.normal_stress_pa,
+        p.shear_stress_pa,
+        packing.length_m,
+        packing.depth_m,
+    );
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
+    let mut sim = packing.simulation(&p, p.law, top, 0.0)?;
+    let t = std::time::Instant::now();
+    pool.install(|| sim.run(steps))?;
+    let s = t.elapsed().as_secs_f64();
+    let n = sim.grains.len() as f64;
+    println!(
+        "{} grains, {} pairs ({:.2}/grain), {} builds: {:.3e} p-steps/s",
+        n,
+        sim.list.pairs.len(),
+        sim.list.pairs.len() as f64 / n,
+        sim.list.builds,
+        n * steps as f64 / s
+    );
+    let per = |x: f64| 1e9 * x / (n * steps as f64);
+    let tm = sim.timers;
+    println!(
+        "ns per grain-step: integrate {:.1}, neighbours {:.1}, contacts {:.1}, gather {:.1}, total {:.1}",
+        per(tm.integrate_s),
+        per(tm.neighbours_s),
+        per(tm.contacts_s),
+        per(tm.gather_s),
+        per(s)
+    );
+    Ok(())
+}
