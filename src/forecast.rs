@@ -413,8 +413,7 @@ fn fraction_above(state: &FdState, boundary_pa: f64, threshold: f64) -> f64 {
 }
 
 /// Runs `path` from `state` to `t_end_s`, returning the smallest margin and the first crossing
-/// (time, boundary pressure), stopping at the crossing when `stop_at_failure`.
-#[allow(clippy::too_many_arguments)]
+/// (time, boundary pressure), stopping there.
 fn scan(
     solver: &FiniteDifference,
     grid: &Grid,
@@ -423,40 +422,26 @@ fn scan(
     state: &mut FdState,
     t_end_s: f64,
     threshold: f64,
-    stop_at_failure: bool,
 ) -> (f64, Option<(f64, f64)>) {
     let b0 = path.pressure_pa(state.t_s);
     let m0 = threshold - min_pressure(state, b0);
     let mut min_margin = m0;
-    let mut prev = (state.t_s, m0);
     // A step exactly at the start (the scene's first step at t = 0) is not a jump the solver
     // sees; apply its impulsive drop here.
     let drop = path.interior_drop_at_jump_pa(state.t_s);
     if drop != 0.0 {
         state.interior_pa.iter_mut().for_each(|u| *u -= drop);
     }
-    let mut fail = (m0 <= 0.0).then_some((state.t_s, b0));
-    if fail.is_some() && stop_at_failure {
-        return (min_margin, fail);
+    if m0 <= 0.0 {
+        return (min_margin, Some((state.t_s, b0)));
     }
-    solver.run(grid, path, dt_s, state, t_end_s, |s, b| {
-        let m = threshold - min_pressure(s, b);
-        min_margin = min_margin.min(m);
-        if fail.is_none() && m <= 0.0 {
-            let (t0, m_prev) = prev;
-            let t = if m_prev > m {
-                t0 + (s.t_s - t0) * m_prev / (m_prev - m)
-            } else {
-                s.t_s
-            };
-            fail = Some((t, path.pressure_left_pa(t.max(t0))));
-            if stop_at_failure {
-                return false;
-            }
-        }
-        prev = (s.t_s, m);
-        true
+    let t_fail = solver.first_crossing(grid, path, dt_s, state, t_end_s, threshold, |s, b| {
+        min_margin = min_margin.min(threshold - min_pressure(s, b));
     });
+    let fail = t_fail.map(|t| (t, path.pressure_left_pa(t)));
+    if fail.is_some() {
+        min_margin = min_margin.min(0.0);
+    }
     (min_margin, fail)
 }
 
@@ -551,13 +536,34 @@ fn fd_forecast(
         .map(|&(_, end, dp)| dp * (1.0 + 1.0 / k_beta) * decay(now - end))
         .fold(0.0, |a, b| a + b);
 
+    // Time step: `steps` per diffusion time (100 on the base grid); under a staircase schedule
+    // a whole number of steps per hold, at least fd::MIN_STEPS_PER_HOLD on the base grid, so
+    // every step lands on the jumps and refinement halves every step (see fd.rs).
+    let staircase_hold_s = match path.schedule() {
+        Schedule::Staircase {
+            hold_s,
+            first_step_s,
+            ..
+        } if (first_step_s / hold_s).fract() == 0.0 => Some(*hold_s),
+        _ => None,
+    };
+    let time_step = |steps: usize| -> f64 {
+        let dt = diffusion_time / steps as f64;
+        match staircase_hold_s {
+            Some(hold) => {
+                let min_per_hold = crate::model::fd::MIN_STEPS_PER_HOLD * steps / 100;
+                hold / ((hold / dt).ceil() as usize).max(min_per_hold.max(1)) as f64
+            }
+            None => dt,
+        }
+    };
     let run_grid = |cells: usize, steps: usize| -> RunResult {
         let grid = Grid::new(p.length_m, cells, |x| p.diffusivity_at_m2_s(x));
         let solver = FiniteDifference {
             cells,
             steps_per_diffusion_time: steps,
         };
-        let dt = diffusion_time / steps as f64;
+        let dt = time_step(steps);
         let mut state = FdState {
             t_s: t_start,
             interior_pa: vec![path.pressure_pa(t_start); cells - 1],
@@ -576,7 +582,6 @@ fn fd_forecast(
             &mut future,
             now + request.horizon_s,
             threshold,
-            true,
         );
         // After shut-in the layer tends to P^b now. The least-pressurised point can pass P_c
         // only if P^b does, or if a falling moving average (compaction) still acts as a source:
@@ -603,7 +608,6 @@ fn fd_forecast(
                 &mut held,
                 now + settle,
                 threshold,
-                true,
             )
         };
         RunResult {

@@ -15,6 +15,12 @@
 use super::{FailureModel, FailurePrediction, ModelError, Problem, RungKind, finite};
 use crate::scene::StaircaseSink;
 
+/// Substeps used to re-integrate the step in which the failure threshold is crossed.
+pub const CROSSING_SUBSTEPS: usize = 64;
+
+/// Fewest time steps per staircase hold on the base grid (the fine grid takes twice as many).
+pub const MIN_STEPS_PER_HOLD: usize = 8;
+
 /// Grid settings; they trade speed for accuracy.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FiniteDifference {
@@ -316,31 +322,88 @@ impl FiniteDifference {
         let cells = self.cells * scale;
         let grid = Grid::new(p.length_m, cells, |x| p.diffusivity_at_m2_s(x));
         let diffusion_time = p.length_m * p.length_m / p.diffusivity_m2_s;
-        let dt = diffusion_time / (self.steps_per_diffusion_time * scale) as f64;
+        let mut dt = diffusion_time / (self.steps_per_diffusion_time * scale) as f64;
+        if p.staircase {
+            // Each jump restarts with two backward-Euler steps (Rannacher); a hold needs several
+            // more Crank–Nicolson steps or the scheme degrades to first order at fast rates. A
+            // whole number of steps per hold keeps every step the same length, so refining the
+            // grid refines every step (no remainder steps whose length depends on the phase).
+            let per_hold = ((p.hold_s / dt).ceil() as usize).max(MIN_STEPS_PER_HOLD * scale);
+            dt = p.hold_s / per_hold as f64;
+        }
         let solver = FiniteDifference { cells, ..*self };
         let mut state = FdState {
             t_s: 0.0,
             interior_pa: vec![p.initial_pressure_pa; cells - 1],
         };
-        let mut prev = (0.0, p.initial_pressure_pa - p.threshold_pa);
-        let mut found = None;
-        solver.run(&grid, history, dt, &mut state, t_end_s, |s, _b| {
-            let min = s.interior_pa.iter().copied().fold(f64::INFINITY, f64::min) - p.threshold_pa;
-            if min >= 0.0 {
-                // Linear interpolation of the crossing inside the step.
+        let t = solver.first_crossing(
+            &grid,
+            history,
+            dt,
+            &mut state,
+            t_end_s,
+            p.threshold_pa,
+            |_, _| {},
+        )?;
+        Some((t, history.pressure_pa(t)))
+    }
+
+    /// Runs `state` to `t_end_s` and returns the first time the least-pressurised node reaches
+    /// `threshold_pa` (None if it does not). The step in which that happens is integrated again
+    /// from its start with [`CROSSING_SUBSTEPS`] substeps (and a damped start of its own): a
+    /// crossing just after a boundary jump falls in the backward-Euler restart, whose first-order
+    /// error would otherwise set the failure time. `on_step` sees every step before the crossing.
+    #[allow(clippy::too_many_arguments)]
+    pub fn first_crossing(
+        &self,
+        grid: &Grid,
+        history: &dyn BoundaryHistory,
+        dt_s: f64,
+        state: &mut FdState,
+        t_end_s: f64,
+        threshold_pa: f64,
+        mut on_step: impl FnMut(&FdState, f64),
+    ) -> Option<f64> {
+        // The least-pressurised point, boundary included (it is the minimum while P^b falls).
+        let min_of = |s: &FdState, b: f64| s.interior_pa.iter().copied().fold(b, f64::min);
+        if min_of(state, history.pressure_pa(state.t_s)) >= threshold_pa {
+            return Some(state.t_s);
+        }
+        let mut before = state.clone();
+        let mut crossed = false;
+        self.run(grid, history, dt_s, state, t_end_s, |s, b| {
+            if min_of(s, b) >= threshold_pa {
+                crossed = true;
+                return false;
+            }
+            on_step(s, b);
+            before.t_s = s.t_s;
+            before.interior_pa.copy_from_slice(&s.interior_pa);
+            true
+        });
+        if !crossed {
+            return None;
+        }
+        let t_hi = state.t_s;
+        let sub_dt = (t_hi - before.t_s) / CROSSING_SUBSTEPS as f64;
+        let b_before = history.pressure_pa(before.t_s);
+        let mut prev = (before.t_s, min_of(&before, b_before) - threshold_pa);
+        let mut found = t_hi;
+        self.run(grid, history, sub_dt, &mut before, t_hi, |s, b| {
+            let m = min_of(s, b) - threshold_pa;
+            if m >= 0.0 {
                 let (t0, m0) = prev;
-                let t = if min > m0 {
-                    t0 + (s.t_s - t0) * (-m0) / (min - m0)
+                found = if m > m0 {
+                    t0 + (s.t_s - t0) * (-m0) / (m - m0)
                 } else {
                     s.t_s
                 };
-                found = Some((t, history.pressure_pa(t)));
                 return false;
             }
-            prev = (s.t_s, min);
+            prev = (s.t_s, m);
             true
         });
-        found
+        Some(found)
     }
 }
 
