@@ -5,6 +5,11 @@
 //! order or repeated), the measured history, the decision cadence, and the hash chain of
 //! decisions. It never reads a clock: every time it knows comes from a sample's stamp, which is
 //! what makes a replay reproduce the live run.
+//!
+//! Silence is the one thing the advisor cannot see from samples: the node's clock notices it and
+//! calls [`Advisor::on_silence`] with a stamp, which makes a chained "hold" decision like any
+//! other. Its stamp is the node's (see `ros::core`), so the audit log records it and a replay of
+//! the node's log re-issues `on_silence` at the logged stamp, in the logged order.
 
 use crate::forecast::{Forecast, ForecastRequest, forecast};
 use crate::msgs::{
@@ -75,6 +80,19 @@ pub enum SampleOutcome {
     },
 }
 
+/// `header.frame_id` of a decision made by [`Advisor::on_silence`] (sample-triggered decisions
+/// carry their sample's header).
+pub const SILENCE_FRAME_ID: &str = "faultmargin/stale_input";
+/// How the reason of a decision made by [`Advisor::on_silence`] starts.
+pub const SILENCE_REASON_PREFIX: &str = "hold: stale input";
+
+/// Whether `decision` was made by [`Advisor::on_silence`] (a replay re-issues it at its stamp).
+pub fn is_silence_decision(decision: &Decision) -> bool {
+    decision.header.frame_id == SILENCE_FRAME_ID
+        && decision.action == "hold"
+        && decision.reason.starts_with(SILENCE_REASON_PREFIX)
+}
+
 /// The result of feeding one sample: its fate, and a decision when one was due.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AdvisorStep {
@@ -100,6 +118,11 @@ pub struct Advisor {
     next_sequence: u64,
     previous_digest: [u8; 32],
     inputs_hasher: Sha256,
+    /// The forecast of the last sample-triggered decision (what a silence hold can cite).
+    last_forecast: Option<FailureForecast>,
+    /// Set by a silence hold: the next accepted sample makes a decision whatever the cadence, so
+    /// the hold is replaced as soon as input resumes.
+    decide_next: bool,
 }
 
 impl Advisor {
@@ -131,6 +154,8 @@ impl Advisor {
             next_sequence: 0,
             previous_digest: [0; 32],
             inputs_hasher: Sha256::new(),
+            last_forecast: None,
+            decide_next: false,
         }
     }
 
@@ -165,9 +190,10 @@ impl Advisor {
                 .partition_point(|&(t, _)| t < t_s - self.keep_s);
             self.history.drain(..cut);
         }
-        let due = self
-            .last_decision_s
-            .is_none_or(|last| t_s - last >= self.settings.decision_period_s);
+        let due = self.decide_next
+            || self
+                .last_decision_s
+                .is_none_or(|last| t_s - last >= self.settings.decision_period_s);
         if !due {
             return Ok(AdvisorStep {
                 outcome,
@@ -181,6 +207,69 @@ impl Advisor {
             decision: Some(decision),
             forecast_compute_time_s: compute_time_s,
         })
+    }
+
+    /// The advice on silence: a chained "hold" decision at the last accepted pressure, stamped
+    /// `stamp` (the caller's clock: the advisor reads none), with header frame
+    /// [`SILENCE_FRAME_ID`]. Its `inputs_sha256` covers the samples received since the previous
+    /// decision (rejected ones included); its forecast is the last decision's (stamped when it
+    /// was computed), or an empty one (NaN, model "none") before the first. No forecast is run:
+    /// the decision depends only on the advisor's state and `stamp`, so a replay that calls
+    /// this at the same point with the same stamp reproduces it byte for byte. The next
+    /// accepted sample makes a decision whatever the cadence.
+    pub fn on_silence(&mut self, stamp: Time) -> Result<Decision, AdvisorError> {
+        let header = Header {
+            stamp,
+            frame_id: SILENCE_FRAME_ID.to_string(),
+        };
+        let hold_pa = self.history.last().map(|&(_, p)| p);
+        let forecast = self.last_forecast.clone().unwrap_or_else(|| {
+            no_forecast(&header, self.settings.horizon_s, self.scene.threshold_pa())
+        });
+        let since = match self.last_stamp {
+            Some(last) => format!(
+                "{SILENCE_REASON_PREFIX} since {}.{:09} s (the last accepted sample; silence \
+                 noticed at {}.{:09} s)",
+                last.sec, last.nanosec, stamp.sec, stamp.nanosec
+            ),
+            None => format!(
+                "{SILENCE_REASON_PREFIX}: no sample accepted yet (silence noticed at {}.{:09} s)",
+                stamp.sec, stamp.nanosec
+            ),
+        };
+        let reason = match hold_pa {
+            Some(p) => {
+                format!("{since}; hold P^b at the last accepted {p:.0} Pa until input resumes")
+            }
+            None => format!("{since}; hold: no pressure measured yet, do not raise"),
+        };
+        let inputs_sha256: [u8; 32] = std::mem::replace(&mut self.inputs_hasher, Sha256::new())
+            .finalize()
+            .into();
+        let decision = Decision {
+            header: header.clone(),
+            sequence: self.next_sequence,
+            action: "hold".into(),
+            schedule: PressureSchedule {
+                header: header.clone(),
+                start_time: stamp,
+                action: "hold".into(),
+                step_times_s: hold_pa.map(|_| vec![0.0]).unwrap_or_default(),
+                step_pressures_pa: hold_pa.map(|p| vec![p]).unwrap_or_default(),
+                equivalent_rate_pa_s: 0.0,
+                max_pressure_pa: forecast.threshold_pa,
+                max_rate_pa_s: 0.0,
+                min_margin_pa: 0.0,
+            },
+            forecast,
+            inputs_sha256,
+            previous_sha256: self.previous_digest,
+            reason,
+        };
+        self.previous_digest = decision_digest(&decision)?;
+        self.next_sequence += 1;
+        self.decide_next = true;
+        Ok(decision)
     }
 
     fn screen(&self, sample: &FluidPressure) -> SampleOutcome {
@@ -290,6 +379,8 @@ impl Advisor {
         };
         self.previous_digest = decision_digest(&decision)?;
         self.next_sequence += 1;
+        self.last_forecast = Some(decision.forecast.clone());
+        self.decide_next = false;
         self.last_decision_s = self
             .origin
             .map(|origin| seconds_between(origin, header.stamp));
@@ -321,6 +412,28 @@ pub fn to_message(header: &Header, f: &Forecast, compute_time_s: f64) -> Failure
         model: f.model.name().into(),
         error_bound_pa: f.error_bound_pa,
         compute_time_s,
+    }
+}
+
+/// The forecast of a silence hold before any decision: nothing but the scene's threshold is known
+/// (NaN elsewhere, model "none").
+fn no_forecast(header: &Header, horizon_s: f64, threshold_pa: f64) -> FailureForecast {
+    FailureForecast {
+        header: header.clone(),
+        margin_pa: f64::NAN,
+        min_margin_pa: f64::NAN,
+        horizon_s,
+        fails_within_horizon: false,
+        t_fail_s: f64::NAN,
+        p_fail_pa: f64::NAN,
+        shut_in_fails: false,
+        shut_in_t_fail_s: f64::NAN,
+        shut_in_min_margin_pa: f64::NAN,
+        fraction_above_threshold: f64::NAN,
+        threshold_pa,
+        model: "none".into(),
+        error_bound_pa: f64::NAN,
+        compute_time_s: 0.0,
     }
 }
 

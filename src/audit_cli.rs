@@ -292,7 +292,7 @@ pub fn replay(args: ReplayArgs) -> Result<(), Error> {
             .map(|(k, n)| format!("{n} {k}"))
             .collect();
         println!(
-            "replayed {} samples from {} ({} accepted, rejected: {}) → {} decisions in {} ({:.3} s)",
+            "replayed {} samples from {} ({} accepted, rejected: {}) → {} decisions{} in {} ({:.3} s)",
             report.samples,
             report.topic,
             report.accepted,
@@ -302,6 +302,11 @@ pub fn replay(args: ReplayArgs) -> Result<(), Error> {
                 rejected.join(", ")
             },
             report.decisions,
+            if report.silences > 0 {
+                format!(" ({} stale holds re-issued from the log)", report.silences)
+            } else {
+                String::new()
+            },
             args.out.display(),
             seconds
         );

@@ -377,10 +377,14 @@ fn node_cmd(
             p.count
         );
     }
-    match summary.audit_finished {
-        Some(Err(e)) => Err(Error::Output {
+    match (summary.audit_finished, summary.audit_verified) {
+        (Some(Err(e)), _) => Err(Error::Output {
             path: "audit log".into(),
             message: e,
+        }),
+        (_, Some(Err(e))) => Err(Error::Output {
+            path: "audit log".into(),
+            message: format!("failed verification: {e}"),
         }),
         _ => Ok(()),
     }

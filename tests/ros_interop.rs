@@ -5,12 +5,17 @@
 //! offline (a paced series, then an unpaced burst the node must drain); then NaN / out-of-order /
 //! duplicate / negative / jump samples must each be named in a WARN on
 //! `/diagnostics`; then silence must give STALE and a "hold" schedule. The node must stop cleanly
-//! on SIGTERM. Isolated in a network namespace when `ip netns` works (root), on loopback
-//! otherwise. Fails loudly, never skips, without the Python peer.
+//! on SIGTERM. Then its MCAP audit log must pass `faultmargin audit verify`, and `faultmargin
+//! replay` of that log (its input channel: every sample in the order the node received it,
+//! rejected ones included, and its stale holds, re-issued at their logged stamps) must reproduce
+//! every decision payload byte for byte. Isolated in a network namespace when `ip netns` works
+//! (root), on loopback otherwise. Fails loudly, never skips, without the Python peer.
 
 mod common;
 
-use faultmargin::advisor::Advisor;
+use faultmargin::advisor::{Advisor, is_silence_decision};
+use faultmargin::audit::TOPIC_DECISION;
+use faultmargin::audit::reader::{Mode, read_file};
 use faultmargin::msgs::{
     FailureForecast, FluidPressure, Header, PressureSchedule, Time, from_cdr, to_cdr,
 };
@@ -202,6 +207,7 @@ fn node_interoperates_with_cyclone_dds() {
     let dir = std::env::temp_dir().join(format!("faultmargin-ros-interop-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let plan_path = dir.join("plan.json");
+    let audit_path = dir.join("node-audit.mcap");
     let out_path = dir.join("peer-out.json");
     let triple = |s: &FluidPressure| {
         serde_json::json!([
@@ -225,7 +231,9 @@ fn node_interoperates_with_cyclone_dds() {
 
     // Start the node and wait until it is up.
     let mut node_cmd = command(&netns, &exe);
-    node_cmd.args(["node", "--domain", &domain.to_string()]);
+    node_cmd
+        .args(["node", "--domain", &domain.to_string(), "--audit"])
+        .arg(&audit_path);
     for s in sets {
         node_cmd.args(["--set", &format!("node.{s}")]);
     }
@@ -389,5 +397,92 @@ fn node_interoperates_with_cyclone_dds() {
     assert!(stale["message"].as_str().unwrap().contains("no accepted"));
     assert_eq!(stale["values"]["rejected"], "5", "{stale}");
     assert_eq!(stale["values"]["accepted"], "800", "{stale}");
+    assert!(
+        node_log.contains("audit log verified"),
+        "the node verifies its log on SIGTERM:\n{node_log}"
+    );
+
+    // The node's audit log verifies with the independent command...
+    let run = |args: &[&std::ffi::OsStr]| {
+        let out = Command::new(&exe)
+            .args(args)
+            .output()
+            .expect("run faultmargin");
+        let text = format!(
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(out.status.success(), "faultmargin {args:?} failed:\n{text}");
+        text
+    };
+    let verified = run(&["audit".as_ref(), "verify".as_ref(), audit_path.as_os_str()]);
+    assert!(verified.starts_with("OK"), "{verified}");
+    assert!(verified.contains("closed by its writer"), "{verified}");
+
+    // ... and replaying it (same scene file, same advisor settings) gives the same decisions.
+    let scene_path = dir.join("scene.toml");
+    std::fs::write(&scene_path, faultmargin::scene::DEFAULT_SCENE_TOML).unwrap();
+    let settings_path = dir.join("advisor.toml");
+    let advisor_toml = format!(
+        "[advisor]\n{}",
+        toml::to_string(&settings.advisor).expect("advisor settings as TOML")
+    );
+    std::fs::write(&settings_path, advisor_toml).unwrap();
+    let replay_path = dir.join("replay.mcap");
+    let replayed = run(&[
+        "replay".as_ref(),
+        audit_path.as_os_str(),
+        "--scene".as_ref(),
+        scene_path.as_os_str(),
+        "--settings".as_ref(),
+        settings_path.as_os_str(),
+        "--out".as_ref(),
+        replay_path.as_os_str(),
+    ]);
+    eprintln!("{replayed}");
+    assert!(replayed.contains("replayed 805 samples"), "{replayed}");
+    run(&["audit".as_ref(), "verify".as_ref(), replay_path.as_os_str()]);
+    let decisions = |path: &std::path::Path| -> Vec<Vec<u8>> {
+        let c = read_file(path, Mode::Strict).expect("read the log");
+        let id = c
+            .channel_by_topic(TOPIC_DECISION)
+            .expect("decision channel")
+            .id;
+        c.messages
+            .iter()
+            .filter(|m| m.channel_id == id)
+            .map(|m| m.data.clone())
+            .collect()
+    };
+    let live = decisions(&audit_path);
+    let again = decisions(&replay_path);
+    let decoded: Vec<faultmargin::msgs::Decision> = live
+        .iter()
+        .map(|b| from_cdr(b).expect("decision"))
+        .collect();
+    let holds = decoded.iter().filter(|d| is_silence_decision(d)).count();
+    assert!(
+        holds >= 1,
+        "the final silence is a hold decision in the chain: {decoded:?}"
+    );
+    assert!(
+        decoded.last().is_some_and(is_silence_decision),
+        "the last decision is the stale hold"
+    );
+    assert_eq!(
+        live.len() - holds,
+        expected.len(),
+        "one sample-triggered decision per offline decision"
+    );
+    assert_eq!(live.len(), again.len(), "decision count live vs replay");
+    for (k, (a, b)) in live.iter().zip(&again).enumerate() {
+        assert!(
+            a == b,
+            "decision {k} differs between the live node and the replay:\n{:?}\nvs\n{:?}",
+            decoded[k],
+            from_cdr::<faultmargin::msgs::Decision>(b)
+        );
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }

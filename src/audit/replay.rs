@@ -3,11 +3,17 @@
 //! recording's order (file order, i.e. the order they were received) to the same [`Advisor`] the
 //! live node drives, and writes the audit log with [`AuditWriter::log_step`], as the node does.
 //! Given the same samples, the decisions are byte-identical to the live run's.
+//!
+//! A faultmargin audit log is itself a recording: its input channel holds every sample the node
+//! received, rejected ones included, in the order received. Its stale holds (decisions made by
+//! [`Advisor::on_silence`] when the node's clock saw silence, which no sample shows) are read
+//! from its decision channel too, and the replay re-issues `on_silence` at each one's stamp at
+//! the same point between samples, so the whole decision chain is reproduced, holds included.
 
 use super::reader::{Mode, read_file};
 use super::{AuditError, AuditOptions, AuditWriter, RunInfo};
-use crate::advisor::{Advisor, AdvisorSettings, SampleOutcome};
-use crate::msgs::{FluidPressure, RosMessage, from_cdr};
+use crate::advisor::{Advisor, AdvisorSettings, SampleOutcome, is_silence_decision};
+use crate::msgs::{Decision, FluidPressure, RosMessage, Time, from_cdr};
 use crate::scene::Scene;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -19,6 +25,9 @@ pub struct Recording {
     pub topic: String,
     pub files: Vec<PathBuf>,
     pub samples: Vec<FluidPressure>,
+    /// Stale holds of a faultmargin audit log (empty for a plain rosbag2 recording): the number
+    /// of samples before each and its stamp, in order.
+    pub silences: Vec<(usize, Time)>,
 }
 
 /// The `.mcap` files of a bag directory in recording order (from `metadata.yaml`'s
@@ -100,6 +109,7 @@ pub fn read_recording(path: &Path, topic: Option<&str>) -> Result<Recording, Aud
     let files = recording_files(path)?;
     let mut chosen: Option<String> = topic.map(str::to_string);
     let mut samples = Vec::new();
+    let mut silences = Vec::new();
     let mut found = false;
     let mut present = Vec::new();
     for file in &files {
@@ -161,7 +171,27 @@ pub fn read_recording(path: &Path, topic: Option<&str>) -> Result<Recording, Aud
             });
         }
         let id = ch.id;
-        for m in c.messages.iter().filter(|m| m.channel_id == id) {
+        // A faultmargin audit log's decision channel: its stale holds are replayed too.
+        let decisions_id = c
+            .channel_by_topic(super::TOPIC_DECISION)
+            .filter(|d| {
+                d.message_encoding == "cdr"
+                    && c.schema_of(d)
+                        .is_some_and(|s| s.name == Decision::TYPE_NAME)
+            })
+            .map(|d| d.id);
+        for m in c.messages.iter() {
+            if Some(m.channel_id) == decisions_id {
+                if let Ok(d) = from_cdr::<Decision>(&m.data)
+                    && is_silence_decision(&d)
+                {
+                    silences.push((samples.len(), d.header.stamp));
+                }
+                continue;
+            }
+            if m.channel_id != id {
+                continue;
+            }
             let sample = from_cdr::<FluidPressure>(&m.data).map_err(|e| AuditError::Corrupt {
                 path: fp.clone(),
                 record: format!(
@@ -187,6 +217,7 @@ pub fn read_recording(path: &Path, topic: Option<&str>) -> Result<Recording, Aud
         topic,
         files,
         samples,
+        silences,
     })
 }
 
@@ -198,7 +229,10 @@ pub struct ReplayReport {
     pub accepted: u64,
     /// Rejected samples per kind (`OutOfOrder`, `Jump`, ...).
     pub rejected: BTreeMap<String, u64>,
+    /// Decisions, stale holds included.
     pub decisions: u64,
+    /// Stale holds re-issued from an audit log's decision channel.
+    pub silences: u64,
 }
 
 /// Feeds samples to a fresh advisor and logs every step to `writer`.
@@ -207,8 +241,26 @@ pub fn replay_samples(
     advisor: &mut Advisor,
     writer: &mut AuditWriter,
 ) -> Result<ReplayReport, crate::Error> {
+    replay_with_silences(samples, &[], advisor, writer)
+}
+
+/// Feeds samples to a fresh advisor and logs every step to `writer`, calling
+/// [`Advisor::on_silence`] at each `(samples before, stamp)` of `silences` (in order) and logging
+/// the hold as the node does.
+pub fn replay_with_silences(
+    samples: &[FluidPressure],
+    silences: &[(usize, Time)],
+    advisor: &mut Advisor,
+    writer: &mut AuditWriter,
+) -> Result<ReplayReport, crate::Error> {
     let mut report = ReplayReport::default();
-    for sample in samples {
+    let mut pending = silences.iter().peekable();
+    for (i, sample) in samples.iter().enumerate() {
+        while let Some(&(_, stamp)) = pending.next_if(|&&(before, _)| before <= i) {
+            writer.log_decision(&advisor.on_silence(stamp)?)?;
+            report.silences += 1;
+            report.decisions += 1;
+        }
         let step = advisor.on_sample(sample)?;
         writer.log_step(sample, &step)?;
         report.samples += 1;
@@ -221,6 +273,11 @@ pub fn replay_samples(
         if step.decision.is_some() {
             report.decisions += 1;
         }
+    }
+    for &(_, stamp) in pending {
+        writer.log_decision(&advisor.on_silence(stamp)?)?;
+        report.silences += 1;
+        report.decisions += 1;
     }
     Ok(report)
 }
@@ -268,7 +325,7 @@ pub fn replay(
     ]);
     let mut writer = AuditWriter::create_with(out, &run, &config.options, &extra)?;
     let mut advisor = Advisor::new(config.scene, config.settings);
-    let mut report = replay_samples(&rec.samples, &mut advisor, &mut writer)?;
+    let mut report = replay_with_silences(&rec.samples, &rec.silences, &mut advisor, &mut writer)?;
     writer.finish()?;
     report.topic = rec.topic;
     Ok(report)

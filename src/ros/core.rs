@@ -5,10 +5,15 @@
 //! so everything here is testable without a network.
 //!
 //! Times: `now_s` is a monotonic clock in seconds (the caller's `Instant` epoch); `wall` is the
-//! ROS time stamped on the node's own messages (diagnostics, the hold schedule). Decisions and
-//! forecasts carry the stamp of the sample that triggered them, never the wall clock.
+//! ROS time stamped on the node's own messages (diagnostics). Decisions and forecasts carry the
+//! stamp of the sample that triggered them, never the wall clock. The one decision no sample
+//! triggers, the stale hold ([`Advisor::on_silence`]), is stamped in the sensor's time base: the
+//! last accepted sample's stamp plus the monotonic time since it arrived ([`silence_stamp`]);
+//! only when no sample was ever accepted does it take `wall`. The stamp is logged with the
+//! decision, and a replay re-issues the hold at it.
 
 use crate::advisor::{Advisor, Rejection, SampleOutcome};
+use crate::audit::writer::rejection_diagnostics;
 use crate::msgs::{
     Decision, DiagnosticArray, DiagnosticStatus, FailureForecast, FluidPressure, Header, KeyValue,
     PressureSchedule, Time,
@@ -19,11 +24,21 @@ pub const DIAGNOSTIC_NAME: &str = "faultmargin: advisor";
 /// `hardware_id` of the node's status.
 pub const HARDWARE_ID: &str = "faultmargin";
 
-/// One thing to do, in the order given: log a decision before publishing its schedule.
+/// One thing to do, in the order given: log a decision before publishing its schedule. The
+/// order of the audit records is [`crate::audit::AuditWriter::log_step`]'s: the sample (logged
+/// by the caller before [`NodeCore::on_sample`]), its rejection record, then the forecast and
+/// the decision.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Output {
-    /// A decision for the audit log (not published on its own topic).
-    Decision(Box<Decision>),
+    /// For the audit log only: the rejection of the sample just fed, with its reason (one per
+    /// rejected sample; `/diagnostics` gets throttled WARNs instead).
+    Rejection(DiagnosticArray),
+    /// A decision for the audit log (not published on its own topic), with the forecast to log
+    /// just before it (measured compute time; `None` for a stale hold, which runs none).
+    Decision {
+        decision: Box<Decision>,
+        forecast: Option<FailureForecast>,
+    },
     Schedule(PressureSchedule),
     Forecast(FailureForecast),
     Diagnostics(DiagnosticArray),
@@ -50,6 +65,8 @@ pub struct Counters {
     pub jump: u64,
     pub decisions: u64,
     pub stale_episodes: u64,
+    /// Stale holds that went into the decision chain (`Advisor::on_silence`).
+    pub silence_decisions: u64,
     /// Advisor errors (a message that could not be encoded): reported as ERROR, never fatal.
     pub errors: u64,
 }
@@ -74,6 +91,8 @@ pub struct NodeCore {
     timing: CoreTiming,
     started_s: f64,
     last_accepted_s: Option<f64>,
+    /// Stamp of the last accepted sample (the sensor's time base, for the stale hold's stamp).
+    last_accepted_stamp: Option<Time>,
     /// Excess boundary pressure of the last accepted sample (Pa).
     last_excess_pa: Option<f64>,
     last_decision: Option<Decision>,
@@ -98,6 +117,7 @@ impl NodeCore {
             timing,
             started_s: now_s,
             last_accepted_s: None,
+            last_accepted_stamp: None,
             last_excess_pa: None,
             last_decision: None,
             health: Health::Waiting,
@@ -147,6 +167,7 @@ impl NodeCore {
                 self.counters.accepted += 1;
                 self.rejected_since_accepted = 0;
                 self.last_accepted_s = Some(now_s);
+                self.last_accepted_stamp = Some(sample.header.stamp);
                 self.last_excess_pa = Some(
                     self.advisor
                         .scene()
@@ -158,6 +179,11 @@ impl NodeCore {
                 }
             }
             SampleOutcome::Rejected { kind, reason } => {
+                out.push(Output::Rejection(rejection_diagnostics(
+                    sample,
+                    &format!("{kind:?}"),
+                    &reason,
+                )));
                 match kind {
                     Rejection::NotFinite => self.counters.not_finite += 1,
                     Rejection::NegativeAbsolute => self.counters.negative_absolute += 1,
@@ -182,7 +208,10 @@ impl NodeCore {
             forecast.compute_time_s = step.forecast_compute_time_s;
             let schedule = decision.schedule.clone();
             self.last_decision = Some(decision.clone());
-            out.push(Output::Decision(Box::new(decision)));
+            out.push(Output::Decision {
+                decision: Box::new(decision),
+                forecast: Some(forecast.clone()),
+            });
             out.push(Output::Schedule(schedule));
             out.push(Output::Forecast(forecast));
         }
@@ -197,7 +226,25 @@ impl NodeCore {
         if self.health != Health::Stale && now_s - silent_since >= self.timing.staleness_s {
             self.health = Health::Stale;
             self.counters.stale_episodes += 1;
-            out.push(Output::Schedule(self.hold_schedule(wall)));
+            let stamp = self.silence_stamp(now_s, wall);
+            match self.advisor.on_silence(stamp) {
+                Ok(decision) => {
+                    self.counters.decisions += 1;
+                    self.counters.silence_decisions += 1;
+                    let schedule = decision.schedule.clone();
+                    self.last_decision = Some(decision.clone());
+                    out.push(Output::Decision {
+                        decision: Box::new(decision),
+                        forecast: None,
+                    });
+                    out.push(Output::Schedule(schedule));
+                }
+                Err(e) => {
+                    // Still advise the hold, unaudited, and say so.
+                    self.report_error(format!("advisor could not record the stale hold: {e}"));
+                    out.push(Output::Schedule(self.hold_schedule(wall)));
+                }
+            }
             out.push(self.status(now_s, wall));
             return out;
         }
@@ -214,7 +261,29 @@ impl NodeCore {
         out
     }
 
-    /// The advice on silence: hold the boundary pressure where it was last measured.
+    /// The stamp of a stale hold: the last accepted sample's stamp plus the monotonic time since
+    /// it arrived (the sensor's clock, extrapolated), or `wall` when none was accepted or the sum
+    /// leaves the stamp range.
+    pub fn silence_stamp(&self, now_s: f64, wall: Time) -> Time {
+        let (Some(stamp), Some(at_s)) = (self.last_accepted_stamp, self.last_accepted_s) else {
+            return wall;
+        };
+        let elapsed_ns = ((now_s - at_s).max(0.0) * 1e9).round();
+        if !elapsed_ns.is_finite() || elapsed_ns > i64::MAX as f64 / 2.0 {
+            return wall;
+        }
+        let ns = stamp.sec as i64 * 1_000_000_000 + stamp.nanosec as i64 + elapsed_ns as i64;
+        match i32::try_from(ns.div_euclid(1_000_000_000)) {
+            Ok(sec) => Time {
+                sec,
+                nanosec: ns.rem_euclid(1_000_000_000) as u32,
+            },
+            Err(_) => wall,
+        }
+    }
+
+    /// The advice on silence when the advisor could not make its hold decision: hold the
+    /// boundary pressure where it was last measured (not in the audit chain).
     fn hold_schedule(&self, wall: Time) -> PressureSchedule {
         let header = Header {
             stamp: wall,
@@ -394,7 +463,8 @@ mod tests {
         let kinds: Vec<&str> = out
             .iter()
             .map(|o| match o {
-                Output::Decision(_) => "decision",
+                Output::Rejection(_) => "rejection",
+                Output::Decision { .. } => "decision",
                 Output::Schedule(_) => "schedule",
                 Output::Forecast(_) => "forecast",
                 Output::Diagnostics(_) => "diagnostics",
@@ -444,16 +514,44 @@ mod tests {
         let hold = hold.expect("a hold schedule on going stale");
         assert_eq!(hold.action, "hold");
         assert_eq!(hold.step_pressures_pa, vec![2.0e4]);
-        assert_eq!(hold.header.stamp, Time { sec: 5, nanosec: 0 });
+        // Stamped in the sensor's time base: 10 s + the 1 s of silence.
+        assert_eq!(
+            hold.header.stamp,
+            Time {
+                sec: 11,
+                nanosec: 0
+            }
+        );
+        // The hold is a chained decision, logged before its schedule is published.
+        let decision = out
+            .iter()
+            .position(|o| matches!(o, Output::Decision { forecast: None, .. }))
+            .expect("the hold is a decision");
+        let published = out
+            .iter()
+            .position(|o| matches!(o, Output::Schedule(_)))
+            .unwrap();
+        assert!(decision < published);
+        if let Output::Decision { decision, .. } = &out[decision] {
+            assert!(
+                crate::advisor::is_silence_decision(decision),
+                "{decision:?}"
+            );
+            assert_eq!(decision.sequence, 1);
+            assert_eq!(decision.schedule, hold);
+        }
+        assert_eq!(c.counters().silence_decisions, 1);
         assert_eq!(diag(&out)[0].0, DiagnosticStatus::LEVEL_STALE);
         assert_eq!(c.health(), Health::Stale);
         // Still stale: periodic STALE status, no second hold.
         let out = c.on_tick(1.6, Time::default());
         assert_eq!(diag(&out)[0].0, DiagnosticStatus::LEVEL_STALE);
         assert!(!out.iter().any(|o| matches!(o, Output::Schedule(_))));
-        // A sample brings it back to OK.
-        let out = c.on_sample(&sample(11.0, P_REF + 2.0e4), 1.7, Time::default());
+        // A sample brings it back to OK, with a fresh decision at once (0.2 s of stamps after
+        // the previous one, less than the decision period: the hold is replaced anyway).
+        let out = c.on_sample(&sample(10.2, P_REF + 2.0e4), 1.7, Time::default());
         assert_eq!(diag(&out)[0].0, DiagnosticStatus::LEVEL_OK);
+        assert!(out.iter().any(|o| matches!(o, Output::Decision { .. })));
         assert_eq!(c.counters().stale_episodes, 1);
     }
 
@@ -463,7 +561,12 @@ mod tests {
         let d = diag(&c.on_tick(0.1, Time::default()));
         assert_eq!(d[0].0, DiagnosticStatus::LEVEL_OK);
         assert!(d[0].1.contains("waiting"));
-        let out = c.on_tick(1.05, Time::default());
+        let wall = Time {
+            sec: 1_700_000_000,
+            nanosec: 5,
+        };
+        assert_eq!(c.silence_stamp(1.05, wall), wall, "no sensor time base yet");
+        let out = c.on_tick(1.05, wall);
         assert_eq!(diag(&out)[0].0, DiagnosticStatus::LEVEL_STALE);
         let hold = out.iter().find_map(|o| match o {
             Output::Schedule(s) => Some(s.clone()),
@@ -486,6 +589,26 @@ mod tests {
         assert_eq!(d[0].0, DiagnosticStatus::LEVEL_STALE);
         assert!(d[0].1.contains("NotFinite"), "{}", d[0].1);
         assert_eq!(c.counters().accepted, 0);
+    }
+
+    #[test]
+    fn each_rejection_gets_an_audit_record_with_its_reason() {
+        let mut c = core();
+        c.on_sample(&sample(10.0, P_REF + 2.0e4), 0.0, Time::default());
+        let mut records = Vec::new();
+        for i in 0..5 {
+            let out = c.on_sample(
+                &sample(10.01 + i as f64 * 1e-3, -1.0),
+                0.01,
+                Time::default(),
+            );
+            records.extend(out.into_iter().filter_map(|o| match o {
+                Output::Rejection(d) => Some(d),
+                _ => None,
+            }));
+        }
+        assert_eq!(records.len(), 5, "one per rejected sample, not throttled");
+        assert!(records[0].status[0].message.contains("negative"));
     }
 
     #[test]

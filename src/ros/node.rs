@@ -2,13 +2,20 @@
 //! boundary pressure) and three publishers (schedule, forecast, `/diagnostics`), all run by one
 //! smol `LocalExecutor` with the node's spinner. Each wake-up drains the subscription, so a
 //! burst never leaves the node behind. It owns the order of effects (audit log first, then
-//! publish) and the shutdown order (stop the main future, finish the audit log, drop the DDS
-//! entities, the node, the executor, then the context), so peers see the node leave.
+//! publish) and the shutdown order (stop the main future, finish and verify the audit log, drop
+//! the DDS entities, the node, the executor, then the context), so peers see the node leave.
+//!
+//! The audit log gets, per sample and in [`AuditWriter::log_step`]'s order: the sample as
+//! received (before the advisor sees it, so every decision's `inputs_sha256` covers it), its
+//! rejection record if rejected, then the forecast and the decision (fdatasync'd) before the
+//! schedule and forecast are published. Stale holds are decisions too. The node's periodic
+//! `/diagnostics` statuses are logged as published. `faultmargin replay` of the log's input
+//! channel therefore reproduces every decision byte for byte.
 
 use super::core::{CoreTiming, NodeCore, Output};
 use super::settings::{DurabilityKind, NodeSettings, ReliabilityKind, TopicQos};
 use crate::advisor::Advisor;
-use crate::audit::{AuditError, AuditWriter, RunInfo};
+use crate::audit::{AuditError, AuditOptions, AuditWriter, RunInfo};
 use crate::msgs::{DiagnosticArray, FailureForecast, FluidPressure, PressureSchedule, Time};
 use crate::scene::Scene;
 use futures::StreamExt;
@@ -66,6 +73,9 @@ pub struct RunSummary {
     pub audit_errors: u64,
     /// Whether the audit log was finished cleanly (None: no audit log).
     pub audit_finished: Option<Result<(), String>>,
+    /// `audit verify` of the finished log: its report line, or the first bad record (None: no
+    /// audit log, or it could not be finished).
+    pub audit_verified: Option<Result<String, String>>,
     pub run_s: f64,
 }
 
@@ -193,7 +203,7 @@ impl Live {
             self.audit_result("input", r);
         }
         let outputs = self.core.on_sample(&sample, self.now_s(), wall_now());
-        let decided = outputs.iter().any(|o| matches!(o, Output::Decision(_)));
+        let decided = outputs.iter().any(|o| matches!(o, Output::Decision { .. }));
         self.emit(outputs);
         if decided && self.summary.decision_latency_s.len() < LATENCY_SAMPLES_KEPT {
             self.summary
@@ -210,16 +220,29 @@ impl Live {
     fn emit(&mut self, outputs: Vec<Output>) {
         for o in outputs {
             match o {
-                Output::Decision(d) => {
+                Output::Rejection(d) => {
+                    if let Some(a) = self.audit.as_mut() {
+                        let r = a.log_diagnostics(&d);
+                        self.audit_result("rejection", r);
+                    }
+                }
+                Output::Decision {
+                    decision: d,
+                    forecast,
+                } => {
                     if self.log_decisions {
                         log(&format!(
                             "decision {}: {} (margin {:.1} Pa, model {}; {})",
                             d.sequence, d.action, d.forecast.margin_pa, d.forecast.model, d.reason
                         ));
                     }
-                    // On disk before anything is published.
+                    // On disk before anything is published (log_step's order: forecast, decision).
                     if let Some(a) = self.audit.as_mut() {
-                        let r = a.log_decision(&d);
+                        let r = match &forecast {
+                            Some(f) => a.log_forecast(f),
+                            None => Ok(()),
+                        };
+                        let r = r.and_then(|()| a.log_decision(&d));
                         self.audit_result("decision", r);
                     }
                 }
@@ -228,10 +251,7 @@ impl Live {
                     self.published("schedule", r);
                 }
                 Output::Forecast(f) => {
-                    if let Some(a) = self.audit.as_mut() {
-                        let r = a.log_forecast(&f);
-                        self.audit_result("forecast", r);
-                    }
+                    // Logged with its decision.
                     let r = self.forecast.publish(f);
                     self.published("forecast", r);
                 }
@@ -287,11 +307,21 @@ pub fn run_node(
                 scene_name: config.scene.file.name.clone(),
                 scene_toml: config.scene_text.clone(),
             };
+            // What a replay needs besides the scene (attached): the advisor's settings.
+            let extra = std::collections::BTreeMap::from([
+                (
+                    "advisor_settings".to_string(),
+                    serde_json::to_string(&settings.advisor).unwrap_or_default(),
+                ),
+                ("writer".to_string(), "faultmargin node".to_string()),
+            ]);
             Some(
-                AuditWriter::create(path, &run).map_err(|source| NodeError::Audit {
-                    path: path.display().to_string(),
-                    source,
-                })?,
+                AuditWriter::create_with(path, &run, &AuditOptions::default(), &extra).map_err(
+                    |source| NodeError::Audit {
+                        path: path.display().to_string(),
+                        source,
+                    },
+                )?,
             )
         }
         None => None,
@@ -479,6 +509,29 @@ pub fn run_node(
         match &r {
             Ok(()) => log("audit log finished"),
             Err(e) => log(&format!("audit log could not be finished: {e}")),
+        }
+        if r.is_ok()
+            && let Some(path) = &audit_path
+        {
+            let v = crate::audit::verify::verify_file(path)
+                .map(|report| {
+                    format!(
+                        "{}: {} decisions chained, {} inputs",
+                        report.path,
+                        report.decisions,
+                        report
+                            .messages
+                            .get(crate::audit::TOPIC_INPUT)
+                            .copied()
+                            .unwrap_or(0)
+                    )
+                })
+                .map_err(|e| e.to_string());
+            match &v {
+                Ok(line) => log(&format!("audit log verified: {line}")),
+                Err(e) => log(&format!("audit log FAILED verification: {e}")),
+            }
+            summary.audit_verified = Some(v);
         }
         summary.audit_finished = Some(r);
     }
