@@ -84,3 +84,44 @@ fn bad_samples_are_rejected_with_reasons() {
         }
     }
 }
+
+/// A stale hold is a chained decision that depends only on the advisor's state and the stamp,
+/// and the first accepted sample after it makes a decision whatever the cadence.
+#[test]
+fn silence_hold_is_chained_deterministic_and_resumes_at_once() {
+    use faultmargin::advisor::is_silence_decision;
+    use faultmargin::msgs::decision_digest;
+    let run = || {
+        let mut a = Advisor::new(Scene::builtin_default(), AdvisorSettings::default());
+        let first = a.on_sample(&sample(10.0, 2.0e4)).unwrap().decision.unwrap();
+        a.on_sample(&sample(10.1, f64::NAN)).unwrap();
+        let hold = a.on_silence(sample(13.0, 0.0).header.stamp).unwrap();
+        assert!(is_silence_decision(&hold));
+        assert!(!is_silence_decision(&first));
+        assert_eq!(hold.sequence, 1);
+        assert_eq!(hold.previous_sha256, decision_digest(&first).unwrap());
+        assert_eq!(hold.schedule.step_pressures_pa, vec![2.0e4]);
+        assert_eq!(
+            to_cdr(&hold.forecast).unwrap(),
+            to_cdr(&first.forecast).unwrap(),
+            "cites the last forecast"
+        );
+        assert!(
+            hold.reason.contains("since 1700000010.000000000 s"),
+            "{}",
+            hold.reason
+        );
+        // 0.2 s after the first decision: only due because of the hold.
+        let next = a.on_sample(&sample(10.2, 2.0e4)).unwrap().decision;
+        let next = next.expect("a decision right after the hold");
+        assert_eq!(next.previous_sha256, decision_digest(&hold).unwrap());
+        assert!(
+            a.on_sample(&sample(10.3, 2.0e4))
+                .unwrap()
+                .decision
+                .is_none()
+        );
+        (to_cdr(&hold).unwrap(), to_cdr(&next).unwrap())
+    };
+    assert_eq!(run(), run());
+}

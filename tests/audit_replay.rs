@@ -161,3 +161,102 @@ fn rosbags_recording_replays_to_a_verified_reproducible_log() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A log written the way the node writes it, with stale holds (`Advisor::on_silence`) before the
+/// first sample, mid-run and at the end: it verifies, and replaying it (the log as recording)
+/// re-issues the holds at their stamps and reproduces every decision byte for byte.
+#[test]
+fn stale_holds_in_a_node_log_are_reproduced_by_replay() {
+    use faultmargin::advisor::is_silence_decision;
+    use faultmargin::audit::replay::{read_recording, replay_with_silences};
+    use faultmargin::audit::{AuditOptions, AuditWriter, FsyncPolicy, RunInfo};
+    use faultmargin::msgs::{Decision, Header, Time};
+
+    let dir = std::env::temp_dir().join(format!("fm-audit-silence-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let scene = Scene::from_path(Path::new(SCENE), &[]).unwrap();
+    let reference = scene.file.fluid.reference_pressure_pa;
+    let run = RunInfo {
+        run_id: "silence".into(),
+        scene_name: scene.file.name.clone(),
+        scene_toml: std::fs::read_to_string(SCENE).unwrap(),
+    };
+    let options = AuditOptions {
+        fsync: FsyncPolicy::Never,
+        ..AuditOptions::default()
+    };
+    let sample = |t_ns: i64, p: f64| FluidPressure {
+        header: Header {
+            stamp: Time {
+                sec: (t_ns / 1_000_000_000) as i32,
+                nanosec: (t_ns % 1_000_000_000) as u32,
+            },
+            frame_id: "s".into(),
+        },
+        fluid_pressure: p,
+        variance: 0.0,
+    };
+    let live_path = dir.join("live.mcap");
+    let mut writer =
+        AuditWriter::create_with(&live_path, &run, &options, &Default::default()).unwrap();
+    let mut advisor = Advisor::new(scene.clone(), AdvisorSettings::default());
+    let hold = |advisor: &mut Advisor, writer: &mut AuditWriter, sec: i32| {
+        let d = advisor.on_silence(Time { sec, nanosec: 7 }).unwrap();
+        assert!(is_silence_decision(&d));
+        writer.log_decision(&d).unwrap();
+    };
+    hold(&mut advisor, &mut writer, 50);
+    for i in 0..40i64 {
+        // 10 Hz from t = 100 s; a NaN at i = 5 (rejected, still an input); silence after i = 19.
+        let p = if i == 5 {
+            f64::NAN
+        } else {
+            reference + 2.0e4 + 100.0 * i as f64
+        };
+        let t_ns = 100_000_000_000 + i * 100_000_000 + if i >= 20 { 5_000_000_000 } else { 0 };
+        if i == 20 {
+            hold(&mut advisor, &mut writer, 104);
+        }
+        let s = sample(t_ns, p);
+        let step = advisor.on_sample(&s).unwrap();
+        writer.log_step(&s, &step).unwrap();
+    }
+    hold(&mut advisor, &mut writer, 200);
+    writer.finish().unwrap();
+    verify_file(&live_path).expect("the node-style log verifies");
+
+    let rec = read_recording(&live_path, None).unwrap();
+    assert_eq!(rec.samples.len(), 40);
+    let at: Vec<usize> = rec.silences.iter().map(|&(n, _)| n).collect();
+    assert_eq!(at, [0, 20, 40]);
+    let replay_path = dir.join("replay.mcap");
+    let mut writer =
+        AuditWriter::create_with(&replay_path, &run, &options, &Default::default()).unwrap();
+    let mut advisor = Advisor::new(scene, AdvisorSettings::default());
+    let report =
+        replay_with_silences(&rec.samples, &rec.silences, &mut advisor, &mut writer).unwrap();
+    writer.finish().unwrap();
+    verify_file(&replay_path).expect("the replay verifies");
+    assert_eq!(report.silences, 3);
+    let live = payloads(&live_path, TOPIC_DECISION);
+    let again = payloads(&replay_path, TOPIC_DECISION);
+    assert_eq!(live.len() as u64, report.decisions);
+    assert_eq!(live, again, "decisions byte for byte, holds included");
+    let decoded: Vec<Decision> = live.iter().map(|b| from_cdr(b).unwrap()).collect();
+    // The first hold knows no pressure; the mid-run one holds the last accepted pressure, and
+    // the first sample after it makes a decision.
+    assert!(decoded[0].schedule.step_pressures_pa.is_empty());
+    assert_eq!(decoded[0].forecast.model, "none");
+    let mid = decoded
+        .iter()
+        .position(|d| is_silence_decision(d) && d.header.stamp.sec == 104)
+        .unwrap();
+    assert_eq!(
+        decoded[mid].schedule.step_pressures_pa,
+        vec![2.0e4 + 1900.0]
+    );
+    assert!(!is_silence_decision(&decoded[mid + 1]));
+    assert_eq!(decoded[mid + 1].header.stamp.sec, 107);
+    let _ = std::fs::remove_dir_all(&dir);
+}
