@@ -128,7 +128,7 @@ pub struct Advisor {
 impl Advisor {
     pub fn new(scene: Scene, settings: AdvisorSettings) -> Advisor {
         // The forecast integrates a few diffusion times of the past (its memory term decays
-        // like e^{−π² t α/L²}); ten, plus the sink's averaging window, is ample.
+        // like e^{−π² t α/L²} and it asks for two); four, plus the sink's averaging window, is ample.
         let alpha_min = scene
             .file
             .fluid
@@ -142,7 +142,7 @@ impl Advisor {
             })
             .unwrap_or(scene.diffusivity_m2_s)
             .min(scene.diffusivity_m2_s);
-        let keep_s = 10.0 * scene.length_m().powi(2) / alpha_min + scene.sink_smoothing_s;
+        let keep_s = 4.0 * scene.length_m().powi(2) / alpha_min + scene.sink_smoothing_s;
         Advisor {
             scene,
             settings,
