@@ -8,6 +8,8 @@
 //! - [`protocol`]: measured boundary histories and proposed schedules;
 //! - [`model`]: the fidelity ladder of failure models, each with an error bound;
 //! - [`dem`]: the DEM engine, the solid phase of the coupled surrogate;
+//! - [`fluid`]: the pore-pressure solver on a grid over the grains (its fluid phase);
+//! - [`coupled`]: the coupled DEM–fluid step, injection driver, failure detector, observables;
 //! - [`forecast`]: margin now, over a horizon and after shut-in, by the cheapest adequate rung;
 //! - [`plot`]: the paper's figures as SVG;
 //! - [`msgs`]: the ROS 2 wire types and their CDR encoding;
@@ -19,7 +21,9 @@
 pub mod advisor;
 pub mod audit;
 pub mod bench;
+pub mod coupled;
 pub mod dem;
+pub mod fluid;
 pub mod forecast;
 pub mod model;
 pub mod msgs;
@@ -58,6 +62,10 @@ pub enum Error {
     Input { path: String, message: String },
     #[error(transparent)]
     Dem(#[from] dem::DemError),
+    #[error(transparent)]
+    Fluid(#[from] fluid::FluidError),
+    #[error(transparent)]
+    Coupled(#[from] coupled::CoupledError),
     #[error("cannot write {path}: {message}")]
     Output { path: String, message: String },
 }
@@ -75,6 +83,10 @@ impl Error {
             | Error::Forecast(forecast::ForecastError::Setting { .. }) => 2,
             Error::Dem(e) if e.is_input_error() => 2,
             Error::Dem(_) => 1,
+            Error::Fluid(fluid::FluidError::NonFinite { .. }) => 1,
+            Error::Fluid(_) => 2,
+            Error::Coupled(e) if e.is_input_error() => 2,
+            Error::Coupled(_) => 1,
             Error::Model(_)
             | Error::Forecast(_)
             | Error::Output { .. }

@@ -316,6 +316,85 @@ fn default_seed() -> u64 {
     1
 }
 
+/// `[coupled]`: the coupled DEM–fluid surrogate (`faultmargin simulate`; `src/coupled/`).
+/// Every key is optional; the defaults are shown in configs/paper_L72.toml.
+#[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CoupledSection {
+    /// Fluid grid spacing in mean grain diameters (–). Paper §2.2: 2.
+    #[serde(default = "default_grid_spacing")]
+    pub grid_spacing_diameters: f64,
+    /// κ_c of `eq:kozeny` (m²). Absent: chosen so that κ at the prepared packing's mean
+    /// porosity equals `fluid.permeability_m2` (the scene's mean permeability).
+    #[serde(default)]
+    pub kozeny_prefactor_m2: Option<f64>,
+    /// The fluid is solved every this many DEM steps (backward Euler, stable for any step),
+    /// with the grains' mean velocity over the interval and the drag held in between (–).
+    #[serde(default = "default_fluid_every")]
+    pub fluid_every_steps: u64,
+    /// Time-scale compression c ≥ 1 (–): t_h → t_h / c and κ → c κ (so α → c α), keeping
+    /// α t_h / L² and hence `eq:pfail` unchanged; valid while the compressed hold is still much
+    /// longer than the layer's mechanical relaxation. 1 = uncompressed.
+    #[serde(default = "default_compression")]
+    pub time_compression: f64,
+    /// If given, the compression is chosen per rate as c = max(1, t_h / compressed_hold_s)
+    /// (s), overriding `time_compression`.
+    #[serde(default)]
+    pub compressed_hold_s: Option<f64>,
+    /// Time at P^b_0 with σn and τ applied before the first step (s, simulated, not
+    /// compressed).
+    #[serde(default = "default_equilibration")]
+    pub equilibration_s: f64,
+    /// Failure: the top wall has slid more than this many mean diameters since injection
+    /// started (–). Not given in the paper.
+    #[serde(default = "default_failure_slip")]
+    pub failure_slip_diameters: f64,
+    /// Stop a run that has not failed after this boundary pressure, as a fraction of σn (–).
+    #[serde(default = "default_max_pressure_fraction")]
+    pub max_pressure_fraction: f64,
+    /// Write a time-series row every this many DEM steps (–).
+    #[serde(default = "default_sample_every")]
+    pub sample_every_steps: u64,
+}
+
+fn default_grid_spacing() -> f64 {
+    2.0
+}
+fn default_fluid_every() -> u64 {
+    10
+}
+fn default_compression() -> f64 {
+    1.0
+}
+fn default_equilibration() -> f64 {
+    0.01
+}
+fn default_failure_slip() -> f64 {
+    0.5
+}
+fn default_max_pressure_fraction() -> f64 {
+    0.9
+}
+fn default_sample_every() -> u64 {
+    200
+}
+
+impl Default for CoupledSection {
+    fn default() -> CoupledSection {
+        CoupledSection {
+            grid_spacing_diameters: default_grid_spacing(),
+            kozeny_prefactor_m2: None,
+            fluid_every_steps: default_fluid_every(),
+            time_compression: default_compression(),
+            compressed_hold_s: None,
+            equilibration_s: default_equilibration(),
+            failure_slip_diameters: default_failure_slip(),
+            max_pressure_fraction: default_max_pressure_fraction(),
+            sample_every_steps: default_sample_every(),
+        }
+    }
+}
+
 /// The scene file as written.
 #[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -327,6 +406,8 @@ pub struct SceneFile {
     pub packing: PackingSection,
     pub injection: InjectionSection,
     pub grains: Option<GrainsSection>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coupled: Option<CoupledSection>,
 }
 
 /// A validated scene, with derived quantities resolved.
@@ -751,6 +832,56 @@ impl Scene {
                 g.compaction_friction,
                 |v| v >= 0.0,
                 "≥ 0",
+            )?;
+        }
+
+        if let Some(c) = &file.coupled {
+            check(
+                "coupled.grid_spacing_diameters",
+                c.grid_spacing_diameters,
+                |v| (0.5..=50.0).contains(&v),
+                "0.5 ≤ spacing ≤ 50 mean diameters (paper: 2)",
+            )?;
+            if let Some(k) = c.kozeny_prefactor_m2 {
+                positive("coupled.kozeny_prefactor_m2", k, "κ_c of eq:kozeny")?;
+            }
+            check(
+                "coupled.fluid_every_steps",
+                c.fluid_every_steps as f64,
+                |v| (1.0..=10_000.0).contains(&v),
+                "1 ≤ steps ≤ 10000",
+            )?;
+            check(
+                "coupled.time_compression",
+                c.time_compression,
+                |v| (1.0..=1e6).contains(&v),
+                "1 ≤ c ≤ 1e6 (1 = uncompressed)",
+            )?;
+            if let Some(h) = c.compressed_hold_s {
+                positive("coupled.compressed_hold_s", h, "the compressed hold per step")?;
+            }
+            check(
+                "coupled.equilibration_s",
+                c.equilibration_s,
+                |v| v >= 0.0,
+                "≥ 0 s",
+            )?;
+            positive(
+                "coupled.failure_slip_diameters",
+                c.failure_slip_diameters,
+                "the slip that marks failure",
+            )?;
+            check(
+                "coupled.max_pressure_fraction",
+                c.max_pressure_fraction,
+                |v| v > 0.0 && v < 1.0,
+                "0 < fraction < 1 of σn",
+            )?;
+            check(
+                "coupled.sample_every_steps",
+                c.sample_every_steps as f64,
+                |v| v >= 1.0,
+                "≥ 1",
             )?;
         }
 

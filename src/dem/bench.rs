@@ -111,8 +111,9 @@ fn fnv1a(text: &str) -> u64 {
     h
 }
 
-/// The prepared packing of one case, from the cache or freshly compacted.
-fn prepared(
+/// The prepared packing of one case, from the cache or freshly compacted (shared with the
+/// coupled surrogate, so `bench dem` and `simulate` compact a layer once).
+pub fn prepared(
     p: &DemParams,
     cache_dir: &Path,
     max_steps: u64,

@@ -38,6 +38,10 @@ pub struct Grains {
     pub fx_n: Vec<f64>,
     pub fz_n: Vec<f64>,
     pub torque_n_m: Vec<f64>,
+    /// External (non-contact) force on each grain, added in the gather (N): the fluid drag of
+    /// the coupled surrogate. Zero unless a caller sets it; reordered with the grains.
+    pub ext_fx_n: Vec<f64>,
+    pub ext_fz_n: Vec<f64>,
 }
 
 impl Grains {
@@ -94,6 +98,8 @@ impl Grains {
         self.fx_n.push(0.0);
         self.fz_n.push(0.0);
         self.torque_n_m.push(0.0);
+        self.ext_fx_n.push(0.0);
+        self.ext_fz_n.push(0.0);
     }
 
     /// The current index of the grain with this id.
@@ -167,6 +173,8 @@ impl Grains {
         apply(&mut self.fx_n, order);
         apply(&mut self.fz_n, order);
         apply(&mut self.torque_n_m, order);
+        apply(&mut self.ext_fx_n, order);
+        apply(&mut self.ext_fz_n, order);
     }
 
     /// Kinetic energy, translational plus rotational, of the free grains (J).

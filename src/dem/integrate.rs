@@ -407,6 +407,7 @@ impl Simulation {
         let (pairs, start, rev_start, rev) = (&list.pairs, &list.start, &list.rev_start, &list.rev);
         let g = &mut self.grains;
         let radius = &g.radius_m;
+        let (ext_x, ext_z) = (&g.ext_fx_n, &g.ext_fz_n);
         let bad_grain = (
             g.fx_n.par_chunks_mut(CHUNK),
             g.fz_n.par_chunks_mut(CHUNK),
@@ -431,8 +432,8 @@ impl Simulation {
                         sc += p.ft_n;
                     }
                     let t = radius[i] * sc;
-                    fx[k] = sx;
-                    fz[k] = sz;
+                    fx[k] = sx + ext_x[i];
+                    fz[k] = sz + ext_z[i];
                     tq[k] = t;
                     if !(sx.is_finite() && sz.is_finite() && t.is_finite()) && bad == usize::MAX {
                         bad = i;

@@ -1,0 +1,738 @@
+//! The coupled DEM–fluid surrogate (paper §2, Appendix B): the coupled step, the injection
+//! driver, the failure detector and the observables of `fig:equilibration`, `fig:dilation` and
+//! `fig:Kbeta`. `faultmargin simulate` and `faultmargin sweep` are its front ends.
+//!
+//! # The coupled step
+//! Every DEM step is a velocity-Verlet step of [`crate::dem::Simulation`] with the fluid drag of
+//! `eq:lin` as an external force on each free grain and the pore pressure's push on the
+//! impermeable top wall subtracted from its applied normal force. Every
+//! `coupled.fluid_every_steps` DEM steps the fluid ([`crate::fluid::Fluid`]) is advanced over
+//! that interval: porosity and the grains' *mean* velocity over the interval (displacement / Δt,
+//! so the ∇·u_s source integrates the skeleton's volume change exactly) are deposited on the
+//! grid, `eq:pressure` is stepped implicitly with Dirichlet `P^b(t)` at x = 0 and x = L, and the
+//! drag and wall force are refreshed (held constant until the next fluid step).
+//!
+//! # Protocol
+//! The prepared packing (compacted under σn, cached with `bench dem`'s packings) is loaded with
+//! σn and τ on the top wall and the pore pressure uniform at `P^b_0`, and left for
+//! `coupled.equilibration_s`; then `P^b` rises by ΔP every (compressed) hold, the first step at
+//! the start of injection (the scene's staircase).
+//!
+//! # Failure
+//! The top wall has slid more than `coupled.failure_slip_diameters` × d in x since injection
+//! started. `P^b_fail` is the staircase level at that moment (the paper's definition);
+//! `p_fail_ramp_pa` = P^b_0 + Ṗ^b t_fail is the equivalent on the mean ramp, the quantity
+//! `eq:pfail` predicts without the step quantisation.
+//!
+//! # Compression (named, each measured against a less compressed run)
+//! - **time_compression c** (`coupled.time_compression` or `coupled.compressed_hold_s`,
+//!   `--compression`, `--hold-s`): the hold t_h → t_h/c and κ → c κ, i.e. α → c α. α t_h/L²
+//!   (the ratio of hold to diffusion time) and L² Ṗ^b/α (the drained lag of `eq:pfail`) are
+//!   unchanged, as is the undrained response 1/(β_f φ) ∇·u_s (β_f is not touched), so the fluid
+//!   side of the problem is the same in units of the hold. What changes is the ratio of the hold
+//!   to the grains' mechanical relaxation (collision time t0, creep of the contact network): the
+//!   compression is valid while the compressed hold is still long enough for h(t) to equilibrate
+//!   within a step (`fig:equilibration`'s ζ_h ≪ t_h, reported per step).
+//! - **fluid_every_steps k**: the fluid is solved every k DEM steps; the implicit solve is
+//!   stable for any k, and the error is that of holding the drag for k dt (k dt ≪ the diffusion
+//!   time of a grid cell's neighbourhood at moderate c).
+//!
+//! All pressures are excess pressures above hydrostatic (Pa).
+
+use crate::dem::bench::{process_cpu_s, prepared};
+use crate::dem::neighbours::min_image;
+use crate::dem::{DemParams, GrainKind, Simulation, TopWall};
+use crate::fluid::{Fluid, FluidParams, SolidView, XBoundary, kozeny_prefactor_for};
+use crate::scene::{CoupledSection, Scene};
+use serde::Serialize;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+use thiserror::Error;
+
+/// What went wrong in a coupled run.
+#[derive(Debug, Error)]
+pub enum CoupledError {
+    #[error("coupled surrogate: the scene needs {0}")]
+    MissingInput(String),
+    #[error(transparent)]
+    Dem(#[from] crate::dem::DemError),
+    #[error(transparent)]
+    Fluid(#[from] crate::fluid::FluidError),
+    #[error("cannot write {path}: {message}")]
+    Output { path: String, message: String },
+}
+
+impl CoupledError {
+    pub fn is_input_error(&self) -> bool {
+        match self {
+            CoupledError::MissingInput(_) => true,
+            CoupledError::Dem(e) => e.is_input_error(),
+            CoupledError::Fluid(e) => !matches!(e, crate::fluid::FluidError::NonFinite { .. }),
+            CoupledError::Output { .. } => false,
+        }
+    }
+}
+
+/// How to run.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// Time-series CSV (one row every `sample_every_steps`), written as the run goes.
+    pub out_csv: Option<PathBuf>,
+    /// Progress bar on stderr.
+    pub progress: bool,
+    /// Set to stop cleanly (Ctrl-C): the run returns what it has, `interrupted = true`.
+    pub stop: Option<Arc<AtomicBool>>,
+    /// Where prepared packings are cached (shared with `bench dem`).
+    pub cache_dir: PathBuf,
+    /// Step budget per compaction phase when a packing is prepared.
+    pub compaction_steps: u64,
+    /// Overrides the scene's compression (c ≥ 1).
+    pub time_compression: Option<f64>,
+    /// Overrides the scene's compressed hold (s).
+    pub compressed_hold_s: Option<f64>,
+    /// Run the fluid (false: the dry DEM under the same loads, for the bench).
+    pub fluid: bool,
+    /// Stop after this many DEM steps (bench); None: until failure or the pressure cap.
+    pub max_steps: Option<u64>,
+}
+
+impl Default for RunOptions {
+    fn default() -> RunOptions {
+        RunOptions {
+            out_csv: None,
+            progress: false,
+            stop: None,
+            cache_dir: PathBuf::from("target/faultmargin-bench"),
+            compaction_steps: 150_000,
+            time_compression: None,
+            compressed_hold_s: None,
+            fluid: true,
+            max_steps: None,
+        }
+    }
+}
+
+/// One pressure step's equilibration (`fig:equilibration`).
+#[derive(Debug, Clone, Serialize)]
+pub struct StepSummary {
+    /// Step number (0: the equilibration at P^b_0).
+    pub index: u32,
+    pub boundary_pa: f64,
+    /// Thickness averaged over the last quarter of the hold (m).
+    pub h_eq_m: f64,
+    /// Mean pressure over the last quarter of the hold (Pa).
+    pub p_mean_eq_pa: f64,
+    /// Exponential time scales of h(t) and ⟨p⟩(t) within the hold (s, simulated); None when
+    /// the fit found no decay inside the hold.
+    pub zeta_h_s: Option<f64>,
+    pub zeta_p_s: Option<f64>,
+    /// K = ΔP/(Δh/h0) from the previous step (Pa); None for step 0 or Δh ≤ 0.
+    pub k_pa: Option<f64>,
+    /// K β with β = β_f φ (–).
+    pub k_beta: Option<f64>,
+    /// (h_eq − h_eq,0)/h0 (–).
+    pub dilation: f64,
+    /// Whether the step was held to its end (false for the step that failed).
+    pub complete: bool,
+}
+
+/// A coupled run's result.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunResult {
+    pub scene: String,
+    pub failed: bool,
+    pub interrupted: bool,
+    /// The staircase level at failure (Pa); the last level reached if not failed.
+    pub p_fail_pa: f64,
+    /// P^b_0 + Ṗ^b t_fail (Pa), t_fail in the uncompressed time.
+    pub p_fail_ramp_pa: f64,
+    /// Injection time to failure in physical (uncompressed) time (s).
+    pub t_fail_physical_s: Option<f64>,
+    pub failure_slip_m: f64,
+    pub rate_pa_s: f64,
+    pub hold_s: f64,
+    pub time_compression: f64,
+    pub compressed_hold_s: f64,
+    pub simulated_time_s: f64,
+    pub wall_time_s: f64,
+    pub cpu_time_s: Option<f64>,
+    pub steps: u64,
+    pub grains: usize,
+    pub particle_steps_per_s: f64,
+    pub fluid_cells: [usize; 2],
+    pub fluid_every_steps: u64,
+    pub porosity: f64,
+    pub h0_m: f64,
+    pub kozeny_prefactor_m2: f64,
+    /// α = κ/(η β_f φ) of the uncompressed fluid at the packing's porosity (m²/s).
+    pub diffusivity_m2_s: f64,
+    /// K from a linear fit of h_eq against P^b before failure (Pa).
+    pub k_fit_pa: Option<f64>,
+    pub k_beta_fit: Option<f64>,
+    /// Exponent of Δh/h0 ∝ (ΔP^b/σn)^n (`fig:dilation` B).
+    pub dilation_exponent: Option<f64>,
+    /// P_c = σn − τ/μ with the scene's μ (Pa).
+    pub p_c_pa: f64,
+    /// `eq:pfail` with this run's α and the fitted Kβ, and the bounds Kβ = 0.05 and 1 (Pa).
+    pub eq_pfail_fit_pa: Option<f64>,
+    pub eq_pfail_kbeta_0_05_pa: f64,
+    pub eq_pfail_kbeta_1_pa: f64,
+    pub steps_summary: Vec<StepSummary>,
+}
+
+/// `eq:pfail`: σn − τ/μ + L² Ṗ (1 + 1/Kβ)/(8α).
+pub fn eq_pfail_pa(p_c_pa: f64, length_m: f64, rate_pa_s: f64, alpha_m2_s: f64, k_beta: f64) -> f64 {
+    p_c_pa + length_m * length_m * rate_pa_s * (1.0 + 1.0 / k_beta) / (8.0 * alpha_m2_s)
+}
+
+/// a + b exp(−t/ζ) by least squares over a log grid of ζ; returns ζ if the best ζ is inside
+/// the grid (a decay resolved within the window).
+pub fn fit_exponential(t: &[f64], y: &[f64]) -> Option<f64> {
+    let n = t.len();
+    if n < 6 {
+        return None;
+    }
+    let span = t[n - 1] - t[0];
+    if span <= 0.0 {
+        return None;
+    }
+    let dt = (t[1] - t[0]).max(span * 1e-3);
+    let (lo, hi) = (dt.ln(), (2.0 * span).ln());
+    let mut best = (f64::INFINITY, 0usize);
+    let m = 60;
+    for j in 0..=m {
+        let zeta = (lo + (hi - lo) * j as f64 / m as f64).exp();
+        let e: Vec<f64> = t.iter().map(|&ti| (-(ti - t[0]) / zeta).exp()).collect();
+        let (se, see, sy, sey) = (0..n).fold((0.0, 0.0, 0.0, 0.0), |a, i| {
+            (a.0 + e[i], a.1 + e[i] * e[i], a.2 + y[i], a.3 + e[i] * y[i])
+        });
+        let nf = n as f64;
+        let det = nf * see - se * se;
+        if det.abs() < 1e-300 {
+            continue;
+        }
+        let b = (nf * sey - se * sy) / det;
+        let a = (sy - b * se) / nf;
+        let r: f64 = (0..n).map(|i| (y[i] - a - b * e[i]).powi(2)).sum();
+        if r < best.0 {
+            best = (r, j);
+        }
+    }
+    (best.1 > 0 && best.1 < m).then(|| (lo + (hi - lo) * best.1 as f64 / m as f64).exp())
+}
+
+/// Least-squares slope and intercept.
+fn linear_fit(x: &[f64], y: &[f64]) -> Option<(f64, f64)> {
+    let n = x.len();
+    if n < 2 {
+        return None;
+    }
+    let nf = n as f64;
+    let mx = x.iter().sum::<f64>() / nf;
+    let my = y.iter().sum::<f64>() / nf;
+    let sxx: f64 = x.iter().map(|v| (v - mx).powi(2)).sum();
+    if sxx <= 0.0 {
+        return None;
+    }
+    let sxy: f64 = x.iter().zip(y).map(|(a, b)| (a - mx) * (b - my)).sum();
+    let s = sxy / sxx;
+    Some((s, my - s * mx))
+}
+
+/// The coupled state: DEM, fluid and the bookkeeping between them.
+pub struct Coupled {
+    pub sim: Simulation,
+    pub fluid: Option<Fluid>,
+    pub dem: DemParams,
+    pub cfg: CoupledSection,
+    pub applied_normal_force_n: f64,
+    z_bottom_m: f64,
+    z_top0_m: f64,
+    prev_x_m: Vec<f64>,
+    prev_z_m: Vec<f64>,
+    prev_wall_z_m: f64,
+    vx: Vec<f64>,
+    vz: Vec<f64>,
+    fx: Vec<f64>,
+    fz: Vec<f64>,
+    pub porosity: f64,
+    pub kozeny_prefactor_m2: f64,
+    pub fluid_time_s: f64,
+}
+
+impl Coupled {
+    /// Loads the prepared packing of the scene under σn and τ, the fluid at `p0_pa`
+    /// everywhere; `compression` multiplies κ.
+    pub fn new(
+        scene: &Scene,
+        opts: &RunOptions,
+        compression: f64,
+        p0_pa: f64,
+    ) -> Result<Coupled, CoupledError> {
+        let dem = DemParams::from_scene(scene)?;
+        let cfg = scene.file.coupled.clone().unwrap_or_default();
+        let (packing, _, _) = prepared(&dem, &opts.cache_dir, opts.compaction_steps)?;
+        let top = TopWall::from_stresses(
+            dem.normal_stress_pa,
+            dem.shear_stress_pa,
+            packing.length_m,
+            packing.depth_m,
+        );
+        let applied = top.normal_force_n;
+        let sim = packing.simulation(&dem, dem.law, top, 0.0)?;
+        let g = &sim.grains;
+        let mean_z = |k: GrainKind| {
+            let (s, n) = (0..g.len())
+                .filter(|&i| g.kind[i] == k)
+                .fold((0.0, 0usize), |(s, n), i| (s + g.z_m[i], n + 1));
+            s / n.max(1) as f64
+        };
+        let (zb, zt) = (mean_z(GrainKind::BottomWall), mean_z(GrainKind::TopWall));
+        let porosity = packing.porosity();
+        let f = &scene.file.fluid;
+        let need = |v: Option<f64>, what: &str| {
+            v.ok_or_else(|| CoupledError::MissingInput(format!("fluid.{what}")))
+        };
+        let kc = match cfg.kozeny_prefactor_m2 {
+            Some(k) => k,
+            None => kozeny_prefactor_for(need(f.permeability_m2, "permeability_m2")?, porosity),
+        };
+        let params = FluidParams {
+            kozeny_prefactor_m2: kc * compression,
+            viscosity_pa_s: need(f.viscosity_pa_s, "viscosity_pa_s")?,
+            compressibility_1_pa: need(f.compressibility_1_pa, "compressibility_1_pa")?,
+            depth_m: dem.depth_m,
+        };
+        let spacing = cfg.grid_spacing_diameters * dem.mean_diameter_m;
+        let nx = ((packing.length_m / spacing).round() as usize).max(2);
+        let nz = (((zt - zb) / spacing).round() as usize).max(1);
+        let n = g.len();
+        let mut prev_x = vec![0.0; n];
+        let mut prev_z = vec![0.0; n];
+        for i in 0..n {
+            prev_x[g.id[i] as usize] = g.x_m[i];
+            prev_z[g.id[i] as usize] = g.z_m[i];
+        }
+        let fluid = if opts.fluid {
+            let mut fl = Fluid::new(params, nx, nz, packing.length_m, zb, zt, p0_pa)?;
+            let zeros = vec![0.0; n];
+            let view = SolidView {
+                x_m: &g.x_m,
+                z_m: &g.z_m,
+                radius_m: &g.radius_m,
+                kind: &g.kind,
+                vx_m_s: &zeros,
+                vz_m_s: &zeros,
+            };
+            fl.deposit(&view, zb, zt, 0.0);
+            fl.update_gradient();
+            Some(fl)
+        } else {
+            None
+        };
+        let mut c = Coupled {
+            sim,
+            fluid,
+            dem,
+            cfg,
+            applied_normal_force_n: applied,
+            z_bottom_m: zb,
+            z_top0_m: zt,
+            prev_x_m: prev_x,
+            prev_z_m: prev_z,
+            prev_wall_z_m: 0.0,
+            vx: vec![0.0; n],
+            vz: vec![0.0; n],
+            fx: vec![0.0; n],
+            fz: vec![0.0; n],
+            porosity,
+            kozeny_prefactor_m2: kc,
+            fluid_time_s: 0.0,
+        };
+        c.apply_fluid_forces();
+        Ok(c)
+    }
+
+    /// Current layer thickness: wall centre lines (m).
+    pub fn thickness_m(&self) -> f64 {
+        self.z_top0_m + self.wall_dz_m() - self.z_bottom_m
+    }
+
+    fn wall_dz_m(&self) -> f64 {
+        self.sim.top.as_ref().map_or(0.0, |w| w.displacement_m[1])
+    }
+
+    /// Top wall x displacement since the start (m).
+    pub fn slip_m(&self) -> f64 {
+        self.sim.top.as_ref().map_or(0.0, |w| w.displacement_m[0])
+    }
+
+    fn apply_fluid_forces(&mut self) {
+        let Some(fl) = &self.fluid else { return };
+        let g = &mut self.sim.grains;
+        let view = SolidView {
+            x_m: &g.x_m,
+            z_m: &g.z_m,
+            radius_m: &g.radius_m,
+            kind: &g.kind,
+            vx_m_s: &self.vx,
+            vz_m_s: &self.vz,
+        };
+        fl.drag(&view, &mut self.fx, &mut self.fz);
+        g.ext_fx_n.copy_from_slice(&self.fx);
+        g.ext_fz_n.copy_from_slice(&self.fz);
+        if let Some(w) = &mut self.sim.top {
+            w.normal_force_n = self.applied_normal_force_n - fl.top_wall_force_n();
+        }
+    }
+
+    /// Advances the fluid over the time since its last step with boundary pressure `pb_pa`.
+    fn fluid_step(&mut self, pb_pa: f64) -> Result<(), CoupledError> {
+        let dt = self.sim.time_s() - self.fluid_time_s;
+        if dt <= 0.0 || self.fluid.is_none() {
+            return Ok(());
+        }
+        let period = self.sim.opts.period_m;
+        let g = &self.sim.grains;
+        for i in 0..g.len() {
+            let id = g.id[i] as usize;
+            self.vx[i] = min_image(g.x_m[i] - self.prev_x_m[id], period) / dt;
+            self.vz[i] = (g.z_m[i] - self.prev_z_m[id]) / dt;
+            self.prev_x_m[id] = g.x_m[i];
+            self.prev_z_m[id] = g.z_m[i];
+        }
+        let wall_dz = self.wall_dz_m();
+        let top_vz = (wall_dz - self.prev_wall_z_m) / dt;
+        self.prev_wall_z_m = wall_dz;
+        let zt = self.z_top0_m + wall_dz;
+        let zb = self.z_bottom_m;
+        if let Some(fl) = &mut self.fluid {
+            let view = SolidView {
+                x_m: &g.x_m,
+                z_m: &g.z_m,
+                radius_m: &g.radius_m,
+                kind: &g.kind,
+                vx_m_s: &self.vx,
+                vz_m_s: &self.vz,
+            };
+            fl.deposit(&view, zb, zt, top_vz);
+            fl.boundary = XBoundary::Pressure {
+                left_pa: pb_pa,
+                right_pa: pb_pa,
+            };
+            fl.step(dt)?;
+        }
+        self.fluid_time_s = self.sim.time_s();
+        self.apply_fluid_forces();
+        Ok(())
+    }
+
+    /// One DEM step, and the fluid step when it is due.
+    pub fn step(&mut self, pb_pa: f64) -> Result<(), CoupledError> {
+        self.sim.step()?;
+        if self.fluid.is_some() && self.sim.step.is_multiple_of(self.cfg.fluid_every_steps) {
+            self.fluid_step(pb_pa)?;
+        }
+        Ok(())
+    }
+
+    /// Mean pore pressure (Pa), P^b_0 for a dry run.
+    pub fn mean_pressure_pa(&self) -> f64 {
+        self.fluid.as_ref().map_or(0.0, |f| f.mean_pressure_pa())
+    }
+
+    /// Depth-averaged pressure at x = L/2 (Pa).
+    pub fn mid_pressure_pa(&self) -> f64 {
+        self.fluid
+            .as_ref()
+            .map_or(0.0, |f| f.depth_averaged_pa(0.5 * f.length_m))
+    }
+}
+
+struct Sample {
+    t: f64,
+    h: f64,
+    p: f64,
+}
+
+fn summarise_hold(index: u32, pb: f64, samples: &[Sample], complete: bool) -> StepSummary {
+    let n = samples.len();
+    let tail = &samples[(3 * n / 4).min(n.saturating_sub(1))..];
+    let mean = |f: &dyn Fn(&Sample) -> f64| {
+        tail.iter().map(f).sum::<f64>() / tail.len().max(1) as f64
+    };
+    let t: Vec<f64> = samples.iter().map(|s| s.t).collect();
+    let h: Vec<f64> = samples.iter().map(|s| s.h).collect();
+    let p: Vec<f64> = samples.iter().map(|s| s.p).collect();
+    StepSummary {
+        index,
+        boundary_pa: pb,
+        h_eq_m: mean(&|s| s.h),
+        p_mean_eq_pa: mean(&|s| s.p),
+        zeta_h_s: fit_exponential(&t, &h),
+        zeta_p_s: fit_exponential(&t, &p),
+        k_pa: None,
+        k_beta: None,
+        dilation: 0.0,
+        complete,
+    }
+}
+
+/// The compression and compressed hold a run uses.
+pub fn compression_for(scene: &Scene, opts: &RunOptions) -> (f64, f64) {
+    let cfg = scene.file.coupled.clone().unwrap_or_default();
+    let hold_target = opts.compressed_hold_s.or(cfg.compressed_hold_s);
+    let c = match (opts.time_compression, hold_target) {
+        (Some(c), _) => c,
+        (None, Some(h)) => (scene.hold_s / h).max(1.0),
+        (None, None) => cfg.time_compression,
+    };
+    (c, scene.hold_s / c)
+}
+
+/// Runs injection to failure (or the pressure cap, or a stop).
+pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> {
+    let wall = Instant::now();
+    let cpu0 = process_cpu_s();
+    let inj = &scene.file.injection;
+    let f = &scene.file.fault;
+    let p0 = inj.initial_pressure_pa;
+    let dp = inj.step_pa;
+    let (c, hold) = compression_for(scene, opts);
+    if !(c.is_finite() && c >= 1.0) {
+        return Err(CoupledError::MissingInput(format!(
+            "a time compression ≥ 1, got {c}"
+        )));
+    }
+    let mut cp = Coupled::new(scene, opts, c, p0)?;
+    let cfg = cp.cfg.clone();
+    let d = cp.dem.mean_diameter_m;
+    let slip_limit = cfg.failure_slip_diameters * d;
+    let t_eq = cfg.equilibration_s;
+    let p_max = cfg.max_pressure_fraction * f.normal_stress_pa;
+    let h0 = cp.thickness_m();
+    let mut csv = match &opts.out_csv {
+        Some(path) => {
+            let file = std::fs::File::create(path).map_err(|e| CoupledError::Output {
+                path: path.display().to_string(),
+                message: e.to_string(),
+            })?;
+            let mut w = std::io::BufWriter::new(file);
+            writeln!(
+                w,
+                "time_s,injection_time_physical_s,step,pressure_step,boundary_pa,thickness_m,\
+                 mean_pressure_pa,mid_pressure_pa,slip_m,wall_vx_m_s"
+            )
+            .ok();
+            Some((w, path.clone()))
+        }
+        None => None,
+    };
+    let mut summaries: Vec<StepSummary> = Vec::new();
+    let mut hold_samples: Vec<Sample> = Vec::new();
+    let mut level: u32 = 0; // 0: equilibration at P0
+    let mut slip_at_injection = 0.0;
+    let mut failed = false;
+    let mut interrupted = false;
+    let mut t_fail: Option<f64> = None;
+    let mut last_progress = Instant::now();
+    let n_levels_max = ((p_max - p0) / dp).ceil().max(1.0);
+    let every = cfg.sample_every_steps;
+    loop {
+        let t = cp.sim.time_s();
+        let tau = t - t_eq;
+        let want_level = if tau < 0.0 {
+            0
+        } else {
+            (tau / hold).floor() as u32 + 1
+        };
+        if want_level != level {
+            summaries.push(summarise_hold(
+                level,
+                p0 + level as f64 * dp,
+                &hold_samples,
+                true,
+            ));
+            hold_samples.clear();
+            if level == 0 {
+                slip_at_injection = cp.slip_m();
+            }
+            level = want_level;
+        }
+        let pb = p0 + level as f64 * dp;
+        if pb > p_max {
+            break;
+        }
+        if let Some(m) = opts.max_steps
+            && cp.sim.step >= m
+        {
+            break;
+        }
+        cp.step(pb)?;
+        let step = cp.sim.step;
+        if step.is_multiple_of(every) {
+            let s = Sample {
+                t: cp.sim.time_s(),
+                h: cp.thickness_m(),
+                p: cp.mean_pressure_pa(),
+            };
+            if let Some((w, path)) = &mut csv {
+                let vx = cp.sim.top.as_ref().map_or(0.0, |w| w.v_m_s[0]);
+                writeln!(
+                    w,
+                    "{:.9e},{:.9e},{},{},{:.6},{:.9e},{:.6},{:.6},{:.6e},{:.6e}",
+                    s.t,
+                    (s.t - t_eq).max(0.0) * c,
+                    step,
+                    level,
+                    pb,
+                    s.h,
+                    s.p,
+                    cp.mid_pressure_pa(),
+                    cp.slip_m() - slip_at_injection,
+                    vx
+                )
+                .and_then(|_| w.flush())
+                .map_err(|e| CoupledError::Output {
+                    path: path.display().to_string(),
+                    message: e.to_string(),
+                })?;
+            }
+            hold_samples.push(s);
+        }
+        let slip = cp.slip_m() - if level == 0 { 0.0 } else { slip_at_injection };
+        if slip > slip_limit {
+            failed = true;
+            t_fail = Some((cp.sim.time_s() - t_eq).max(0.0));
+            break;
+        }
+        if let Some(stop) = &opts.stop
+            && stop.load(Ordering::Relaxed)
+        {
+            interrupted = true;
+            break;
+        }
+        if opts.progress && last_progress.elapsed().as_secs_f64() > 0.5 {
+            last_progress = Instant::now();
+            let el = wall.elapsed().as_secs_f64();
+            let t_end = t_eq + n_levels_max * hold;
+            let eta = el * (t_end - cp.sim.time_s()).max(0.0) / cp.sim.time_s().max(1e-12);
+            eprint!(
+                "\r  t = {:.4} s (×{c:.0} = {:.2} s physical)  step {}  P^b step {level} = {:.1} kPa  ⟨p⟩ = {:.2} kPa  slip {:.3} d  ETA ≤ {:.0} s   ",
+                cp.sim.time_s(),
+                tau.max(0.0) * c,
+                step,
+                pb / 1e3,
+                cp.mean_pressure_pa() / 1e3,
+                (cp.slip_m() - slip_at_injection) / d,
+                eta
+            );
+        }
+    }
+    if opts.progress {
+        eprintln!();
+    }
+    if !hold_samples.is_empty() {
+        summaries.push(summarise_hold(
+            level,
+            p0 + level as f64 * dp,
+            &hold_samples,
+            false,
+        ));
+    }
+    // Observables.
+    let beta = cp
+        .fluid
+        .as_ref()
+        .map_or(1e-7, |f| f.params.compressibility_1_pa)
+        * cp.porosity;
+    let h_ref = summaries.first().map_or(h0, |s| s.h_eq_m);
+    for k in 0..summaries.len() {
+        summaries[k].dilation = (summaries[k].h_eq_m - h_ref) / h0;
+        if k > 0 && summaries[k].complete {
+            let dh = summaries[k].h_eq_m - summaries[k - 1].h_eq_m;
+            if dh > 0.0 {
+                let kk = dp / (dh / h0);
+                summaries[k].k_pa = Some(kk);
+                summaries[k].k_beta = Some(kk * beta);
+            }
+        }
+    }
+    let done: Vec<&StepSummary> = summaries.iter().filter(|s| s.complete).collect();
+    let k_fit = linear_fit(
+        &done.iter().map(|s| s.boundary_pa).collect::<Vec<_>>(),
+        &done.iter().map(|s| s.h_eq_m).collect::<Vec<_>>(),
+    )
+    .and_then(|(slope, _)| (slope > 0.0).then(|| h0 / slope));
+    let (lx, ly): (Vec<f64>, Vec<f64>) = done
+        .iter()
+        .filter(|s| s.index > 0 && s.dilation > 0.0)
+        .map(|s| (((s.boundary_pa - p0) / f.normal_stress_pa).ln(), s.dilation.ln()))
+        .unzip();
+    let dilation_exponent = if lx.len() >= 3 {
+        linear_fit(&lx, &ly).map(|(s, _)| s)
+    } else {
+        None
+    };
+    let eta = scene.file.fluid.viscosity_pa_s.unwrap_or(1e-3);
+    let perm = crate::fluid::kozeny_m2(cp.kozeny_prefactor_m2, cp.porosity);
+    let alpha = perm / (eta * beta);
+    let p_c = scene.threshold_pa();
+    let l = f.length_m;
+    let steps = cp.sim.step;
+    let wall_s = wall.elapsed().as_secs_f64();
+    let grains = cp.sim.grains.len();
+    let p_fail = p0 + level as f64 * dp;
+    let k_beta_fit = k_fit.map(|k| k * beta);
+    Ok(RunResult {
+        scene: scene.file.name.clone(),
+        failed,
+        interrupted,
+        p_fail_pa: p_fail,
+        p_fail_ramp_pa: p0 + scene.rate_pa_s * t_fail.map_or((cp.sim.time_s() - t_eq).max(0.0), |t| t) * c,
+        t_fail_physical_s: t_fail.map(|t| t * c),
+        failure_slip_m: slip_limit,
+        rate_pa_s: scene.rate_pa_s,
+        hold_s: scene.hold_s,
+        time_compression: c,
+        compressed_hold_s: hold,
+        simulated_time_s: cp.sim.time_s(),
+        wall_time_s: wall_s,
+        cpu_time_s: match (cpu0, process_cpu_s()) {
+            (Some(a), Some(b)) => Some(b - a),
+            _ => None,
+        },
+        steps,
+        grains,
+        particle_steps_per_s: steps as f64 * grains as f64 / wall_s.max(1e-9),
+        fluid_cells: cp.fluid.as_ref().map_or([0, 0], |f| [f.nx, f.nz]),
+        fluid_every_steps: cfg.fluid_every_steps,
+        porosity: cp.porosity,
+        h0_m: h0,
+        kozeny_prefactor_m2: cp.kozeny_prefactor_m2,
+        diffusivity_m2_s: alpha,
+        k_fit_pa: k_fit,
+        k_beta_fit,
+        dilation_exponent,
+        p_c_pa: p_c,
+        eq_pfail_fit_pa: k_beta_fit.map(|kb| eq_pfail_pa(p_c, l, scene.rate_pa_s, alpha, kb)),
+        eq_pfail_kbeta_0_05_pa: eq_pfail_pa(p_c, l, scene.rate_pa_s, alpha, 0.05),
+        eq_pfail_kbeta_1_pa: eq_pfail_pa(p_c, l, scene.rate_pa_s, alpha, 1.0),
+        steps_summary: summaries,
+    })
+}
+
+/// Writes a result's time series path-independent summary as JSON.
+pub fn write_json(path: &Path, r: &RunResult) -> Result<(), CoupledError> {
+    let text = serde_json::to_string_pretty(r).map_err(|e| CoupledError::Output {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })?;
+    std::fs::write(path, text).map_err(|e| CoupledError::Output {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })
+}
