@@ -58,6 +58,56 @@ struct SceneArgs {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The coupled DEM–fluid surrogate: injection to failure on the scene's layer (needs
+    /// [grains]; [coupled] optional). Progress on stderr; Ctrl-C stops cleanly keeping what was
+    /// written. See src/coupled/mod.rs for the model, failure detector and compression.
+    Simulate {
+        #[command(flatten)]
+        scene: SceneArgs,
+        /// Time series CSV (time, P^b, h, ⟨p⟩, P(L/2), slip), written as the run goes.
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+        /// Write fig:dilation, fig:Kbeta and fig:theory SVGs into this folder.
+        #[arg(long, value_name = "DIR")]
+        svg: Option<PathBuf>,
+        /// Time-scale compression c ≥ 1 (hold / c, κ × c); overrides [coupled].
+        #[arg(long, value_name = "C")]
+        compression: Option<f64>,
+        /// Compressed hold per step (s): c = max(1, t_h / HOLD); overrides [coupled].
+        #[arg(long, value_name = "S")]
+        hold_s: Option<f64>,
+        #[arg(long)]
+        no_progress: bool,
+        /// Where prepared packings are cached (shared with bench dem).
+        #[arg(long, default_value = "target/faultmargin-bench")]
+        cache_dir: PathBuf,
+    },
+    /// Coupled runs at several rates (and --seeds packings per rate), in parallel; with the
+    /// spread of P^b_fail per rate and the fig:dilation, fig:Kbeta, fig:theory SVGs.
+    Sweep {
+        #[command(flatten)]
+        scene: SceneArgs,
+        /// Rates, e.g. 20,40,100,200kPa/min.
+        #[arg(long, default_value = "20,40,100,200kPa/min")]
+        rates: String,
+        #[arg(long, default_value_t = 1)]
+        seeds: u64,
+        #[arg(long)]
+        json: bool,
+        #[arg(long, value_name = "DIR")]
+        svg: Option<PathBuf>,
+        /// Write each run's time series CSV into this folder.
+        #[arg(long, value_name = "DIR")]
+        out_dir: Option<PathBuf>,
+        #[arg(long, value_name = "C")]
+        compression: Option<f64>,
+        #[arg(long, value_name = "S")]
+        hold_s: Option<f64>,
+        #[arg(long, default_value = "target/faultmargin-bench")]
+        cache_dir: PathBuf,
+    },
     /// Failure boundary pressure P^b_fail and failure time t_s, with each rung's error bound.
     ///
     /// Without --model every rung of the ladder answers and the rung that is exact for the
@@ -198,6 +248,18 @@ struct NodeArgs {
 
 #[derive(Subcommand)]
 enum BenchCommand {
+    /// Coupled DEM–fluid speed: particle-steps per second per core on the scene's pre-stressed
+    /// layer with the fluid on, beside the dry DEM on the same layer (1 thread).
+    Coupled {
+        #[command(flatten)]
+        scene: SceneArgs,
+        #[arg(long, default_value_t = 20_000)]
+        steps: u64,
+        #[arg(long)]
+        json: bool,
+        #[arg(long, default_value = "target/faultmargin-bench")]
+        cache_dir: PathBuf,
+    },
     #[command(flatten)]
     Audit(audit_cli::BenchCommand),
     /// Every rung and setting on the paper scenes (3 lengths × 4 rates) and hard cases against a
@@ -405,6 +467,12 @@ fn demo_source_cmd(
 fn bench_cmd(which: BenchCommand) -> Result<(), Error> {
     match which {
         BenchCommand::Audit(command) => audit_cli::bench(command),
+        BenchCommand::Coupled {
+            scene,
+            steps,
+            json,
+            cache_dir,
+        } => cli::coupled::bench(&load_scene(&scene)?, steps, &cache_dir, json),
         BenchCommand::Dem {
             scene,
             json,
@@ -1068,6 +1136,50 @@ fn run(cli: Cli) -> Result<(), Error> {
             cli::forecast::run(&scene, &request, json)
         }
         Command::Bench { which } => bench_cmd(which),
+        Command::Simulate {
+            scene,
+            out,
+            json,
+            svg,
+            compression,
+            hold_s,
+            no_progress,
+            cache_dir,
+        } => cli::coupled::simulate(
+            &load_scene(&scene)?,
+            &cli::coupled::SimulateArgs {
+                out,
+                json,
+                svg,
+                compression,
+                hold_s,
+                cache_dir,
+                no_progress,
+            },
+        ),
+        Command::Sweep {
+            scene,
+            rates,
+            seeds,
+            json,
+            svg,
+            out_dir,
+            compression,
+            hold_s,
+            cache_dir,
+        } => cli::coupled::sweep(
+            &load_scene(&scene)?,
+            &cli::coupled::SweepArgs {
+                rates_pa_s: parse_rate_list_pa_s(&rates)?,
+                seeds,
+                json,
+                svg,
+                out_dir,
+                compression,
+                hold_s,
+                cache_dir,
+            },
+        ),
         Command::Scene { scene } => {
             scene_cmd(&load_scene(&scene)?);
             Ok(())

@@ -2,4 +2,5 @@
 //! arguments into library calls and prints the answer (text with units, or JSON).
 
 pub mod bench;
+pub mod coupled;
 pub mod forecast;

@@ -1,0 +1,433 @@
+//! `faultmargin simulate`, `faultmargin sweep` and `faultmargin bench coupled`: front ends of
+//! the coupled DEM–fluid surrogate (`faultmargin::coupled`).
+
+use faultmargin::Error;
+use faultmargin::coupled::{self, RunOptions, RunResult, eq_pfail_pa};
+use faultmargin::plot::{Chart, Curve, HLine, write_svg};
+use faultmargin::scene::Scene;
+use rayon::prelude::*;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Ctrl-C / SIGTERM set the flag; the run stops cleanly at the next step.
+pub fn stop_flag() -> Result<Arc<AtomicBool>, Error> {
+    let flag = Arc::new(AtomicBool::new(false));
+    let f = flag.clone();
+    ctrlc::set_handler(move || f.store(true, Ordering::Relaxed)).map_err(|e| Error::Output {
+        path: "signal handler".into(),
+        message: e.to_string(),
+    })?;
+    Ok(flag)
+}
+
+fn print_result(r: &RunResult) {
+    let kpa = |p: f64| p / 1e3;
+    println!(
+        "coupled run {}: {} at P^b = {:.2} kPa (ramp-equivalent {:.2} kPa), rate {:.1} kPa/min",
+        r.scene,
+        if r.failed {
+            "FAILED"
+        } else if r.interrupted {
+            "interrupted"
+        } else {
+            "did not fail"
+        },
+        kpa(r.p_fail_pa),
+        kpa(r.p_fail_ramp_pa),
+        r.rate_pa_s * 60.0 / 1e3
+    );
+    println!(
+        "  failure threshold: top-wall slip > {:.4e} m; P_c = σn − τ/μ = {:.2} kPa; eq:pfail \
+         Kβ=0.05 {:.2} kPa, Kβ=1 {:.2} kPa, fitted {}",
+        r.failure_slip_m,
+        kpa(r.p_c_pa),
+        kpa(r.eq_pfail_kbeta_0_05_pa),
+        kpa(r.eq_pfail_kbeta_1_pa),
+        r.eq_pfail_fit_pa
+            .map_or("–".to_string(), |p| format!("{:.2} kPa", kpa(p)))
+    );
+    println!(
+        "  compression c = {:.2} (hold {:.4} s → {:.4} s), fluid every {} steps on {}×{} cells, \
+         α = {:.4} m²/s (uncompressed), φ = {:.4}, h0 = {:.4} m",
+        r.time_compression,
+        r.hold_s,
+        r.compressed_hold_s,
+        r.fluid_every_steps,
+        r.fluid_cells[0],
+        r.fluid_cells[1],
+        r.diffusivity_m2_s,
+        r.porosity,
+        r.h0_m
+    );
+    println!(
+        "  K fit {} , Kβ fit {}, dilation exponent {}",
+        r.k_fit_pa
+            .map_or("–".to_string(), |k| format!("{:.4e} Pa", k)),
+        r.k_beta_fit.map_or("–".to_string(), |k| format!("{k:.4}")),
+        r.dilation_exponent
+            .map_or("–".to_string(), |k| format!("{k:.3}"))
+    );
+    println!(
+        "  {} grains, {} steps, {:.4} s simulated, wall {:.1} s, {:.3e} particle-steps/s",
+        r.grains, r.steps, r.simulated_time_s, r.wall_time_s, r.particle_steps_per_s
+    );
+    println!("  step  P^b kPa   h_eq m        ⟨p⟩ kPa   ζ_h s      ζ_p s      K Pa        Kβ      Δh/h0");
+    for s in &r.steps_summary {
+        let o = |v: Option<f64>, p: usize| v.map_or("–".to_string(), |x| format!("{x:.p$e}"));
+        println!(
+            "  {:4}  {:7.2}  {:.7}  {:8.3}  {:>9}  {:>9}  {:>10}  {:>7}  {:.3e}{}",
+            s.index,
+            kpa(s.boundary_pa),
+            s.h_eq_m,
+            kpa(s.p_mean_eq_pa),
+            o(s.zeta_h_s, 2),
+            o(s.zeta_p_s, 2),
+            o(s.k_pa, 3),
+            s.k_beta.map_or("–".to_string(), |x| format!("{x:.3}")),
+            s.dilation,
+            if s.complete { "" } else { "  (incomplete)" }
+        );
+    }
+}
+
+/// Writes fig:dilation B and fig:Kbeta for a set of runs.
+fn dilation_svgs(dir: &Path, sigma_n_pa: f64, runs: &[RunResult]) -> Result<(), Error> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::Output {
+        path: dir.display().to_string(),
+        message: e.to_string(),
+    })?;
+    let label = |r: &RunResult| format!("{:.0} kPa/min", r.rate_pa_s * 0.06);
+    let mut dil = Vec::new();
+    let mut kb_p = Vec::new();
+    let mut kb_d = Vec::new();
+    for r in runs {
+        let p0 = r.steps_summary.first().map_or(0.0, |s| s.boundary_pa);
+        let pts: Vec<(f64, f64)> = r
+            .steps_summary
+            .iter()
+            .filter(|s| s.complete && s.index > 0 && s.dilation > 0.0)
+            .map(|s| (((s.boundary_pa - p0) / sigma_n_pa).log10(), s.dilation.log10()))
+            .collect();
+        dil.push(Curve {
+            label: label(r),
+            points: pts.clone(),
+            markers: pts,
+            markers_only: true,
+        });
+        let kp: Vec<(f64, f64)> = r
+            .steps_summary
+            .iter()
+            .filter_map(|s| s.k_beta.map(|k| (s.boundary_pa / 1e3, k.log10())))
+            .collect();
+        kb_p.push(Curve {
+            label: label(r),
+            points: kp.clone(),
+            markers: kp,
+            markers_only: true,
+        });
+        let kd: Vec<(f64, f64)> = r
+            .steps_summary
+            .iter()
+            .filter_map(|s| s.k_beta.map(|k| (s.dilation, k.log10())))
+            .collect();
+        kb_d.push(Curve {
+            label: label(r),
+            points: kd.clone(),
+            markers: kd,
+            markers_only: true,
+        });
+    }
+    // The 3/2 power law for reference.
+    dil.push(Curve {
+        label: "slope 3/2".into(),
+        points: vec![(-2.0, -5.0), (-0.5, -2.75)],
+        markers: vec![],
+        markers_only: false,
+    });
+    let out = |name: &str| dir.join(name);
+    write_svg(
+        &out("fig_dilation.svg"),
+        &Chart {
+            title: "fig:dilation B (coupled surrogate)".into(),
+            x_label: "log10 ΔP^b/σn".into(),
+            y_label: "log10 Δh/h0".into(),
+            curves: dil,
+            hlines: vec![],
+        },
+    )?;
+    write_svg(
+        &out("fig_Kbeta_A.svg"),
+        &Chart {
+            title: "fig:Kbeta A: Kβ per step".into(),
+            x_label: "P^b (kPa)".into(),
+            y_label: "log10 Kβ".into(),
+            curves: kb_p,
+            hlines: vec![],
+        },
+    )?;
+    write_svg(
+        &out("fig_Kbeta_B.svg"),
+        &Chart {
+            title: "fig:Kbeta B: Kβ against dilation".into(),
+            x_label: "Δh/h0".into(),
+            y_label: "log10 Kβ".into(),
+            curves: kb_d,
+            hlines: vec![],
+        },
+    )?;
+    Ok(())
+}
+
+/// fig:theory: simulations as symbols, eq:pfail lines for the fitted and bounding Kβ.
+fn theory_svg(dir: &Path, scene: &Scene, runs: &[RunResult]) -> Result<(), Error> {
+    let Some(first) = runs.first() else {
+        return Ok(());
+    };
+    let l = scene.file.fault.length_m;
+    let alpha = first.diffusivity_m2_s;
+    let p_c = first.p_c_pa;
+    let rates: Vec<f64> = (1..=50).map(|k| k as f64 * 4.0 / 60.0 * 1e3).collect();
+    let mut kbs = vec![0.05, 1.0];
+    let fits: Vec<f64> = runs.iter().filter_map(|r| r.k_beta_fit).collect();
+    if !fits.is_empty() {
+        kbs.push(fits.iter().sum::<f64>() / fits.len() as f64);
+    }
+    let mut curves: Vec<Curve> = kbs
+        .iter()
+        .map(|&kb| Curve {
+            label: format!("eq:pfail Kβ = {kb:.3}"),
+            points: rates
+                .iter()
+                .map(|&r| (r * 0.06, eq_pfail_pa(p_c, l, r, alpha, kb) / 1e3))
+                .collect(),
+            markers: vec![],
+            markers_only: false,
+        })
+        .collect();
+    curves.push(Curve {
+        label: "coupled surrogate P^b_fail".into(),
+        points: vec![],
+        markers: runs
+            .iter()
+            .filter(|r| r.failed)
+            .map(|r| (r.rate_pa_s * 0.06, r.p_fail_pa / 1e3))
+            .collect(),
+        markers_only: true,
+    });
+    write_svg(
+        &dir.join("fig_theory.svg"),
+        &Chart {
+            title: format!("fig:theory, L = {:.0} d", l / 0.01),
+            x_label: "rate (kPa/min)".into(),
+            y_label: "P^b_fail (kPa)".into(),
+            curves,
+            hlines: vec![HLine {
+                label: "P_c = σn − τ/μ".into(),
+                y: p_c / 1e3,
+            }],
+        },
+    )
+}
+
+pub struct SimulateArgs {
+    pub out: Option<PathBuf>,
+    pub json: bool,
+    pub svg: Option<PathBuf>,
+    pub compression: Option<f64>,
+    pub hold_s: Option<f64>,
+    pub cache_dir: PathBuf,
+    pub no_progress: bool,
+}
+
+pub fn simulate(scene: &Scene, a: &SimulateArgs) -> Result<(), Error> {
+    let opts = RunOptions {
+        out_csv: a.out.clone(),
+        progress: !a.no_progress,
+        stop: Some(stop_flag()?),
+        cache_dir: a.cache_dir.clone(),
+        time_compression: a.compression,
+        compressed_hold_s: a.hold_s,
+        ..RunOptions::default()
+    };
+    let r = coupled::run(scene, &opts)?;
+    if let Some(dir) = &a.svg {
+        dilation_svgs(dir, scene.normal_stress_pa(), std::slice::from_ref(&r))?;
+        theory_svg(dir, scene, std::slice::from_ref(&r))?;
+    }
+    if a.json {
+        println!(
+            "{}",
+            serde_json::to_string(&r).expect("plain data serialises")
+        );
+    } else {
+        print_result(&r);
+    }
+    Ok(())
+}
+
+pub struct SweepArgs {
+    pub rates_pa_s: Vec<f64>,
+    pub seeds: u64,
+    pub json: bool,
+    pub svg: Option<PathBuf>,
+    pub out_dir: Option<PathBuf>,
+    pub compression: Option<f64>,
+    pub hold_s: Option<f64>,
+    pub cache_dir: PathBuf,
+}
+
+pub fn sweep(scene: &Scene, a: &SweepArgs) -> Result<(), Error> {
+    let stop = stop_flag()?;
+    let base_seed = scene.file.grains.as_ref().map_or(1, |g| g.seed);
+    let mut jobs = Vec::new();
+    for s in 0..a.seeds.max(1) {
+        for &rate in &a.rates_pa_s {
+            jobs.push((rate, base_seed + s));
+        }
+    }
+    // Prepare each seed's packing once, before the parallel runs race to compact it.
+    for s in 0..a.seeds.max(1) {
+        let sc = scene.with_overrides(&[&format!("grains.seed={}", base_seed + s)])?;
+        let dem = faultmargin::dem::DemParams::from_scene(&sc)?;
+        faultmargin::dem::bench::prepared(&dem, &a.cache_dir, 150_000)?;
+    }
+    if let Some(d) = &a.out_dir {
+        std::fs::create_dir_all(d).map_err(|e| Error::Output {
+            path: d.display().to_string(),
+            message: e.to_string(),
+        })?;
+    }
+    let results: Vec<Result<RunResult, Error>> = jobs
+        .par_iter()
+        .map(|&(rate, seed)| {
+            let sc = scene
+                .with_overrides(&[&format!("grains.seed={seed}")])?
+                .with_rate(rate)?;
+            let opts = RunOptions {
+                out_csv: a.out_dir.as_ref().map(|d| {
+                    d.join(format!("run_{:.0}kPa_min_seed{seed}.csv", rate * 0.06))
+                }),
+                progress: false,
+                stop: Some(stop.clone()),
+                cache_dir: a.cache_dir.clone(),
+                time_compression: a.compression,
+                compressed_hold_s: a.hold_s,
+                ..RunOptions::default()
+            };
+            let r = coupled::run(&sc, &opts)?;
+            eprintln!(
+                "[sweep] {:.0} kPa/min seed {seed}: {} at {:.2} kPa in {:.1} s wall",
+                rate * 0.06,
+                if r.failed { "failed" } else { "no failure" },
+                r.p_fail_pa / 1e3,
+                r.wall_time_s
+            );
+            Ok(r)
+        })
+        .collect();
+    let mut runs = Vec::new();
+    for r in results {
+        runs.push(r?);
+    }
+    if let Some(dir) = &a.svg {
+        dilation_svgs(dir, scene.normal_stress_pa(), &runs)?;
+        theory_svg(dir, scene, &runs)?;
+    }
+    if a.json {
+        for r in &runs {
+            println!(
+                "{}",
+                serde_json::to_string(r).expect("plain data serialises")
+            );
+        }
+        return Ok(());
+    }
+    println!("rate kPa/min  seeds  P^b_fail kPa (mean ± sd)  ramp-eq kPa  wall s (sum)  Kβ fit  failed");
+    for &rate in &a.rates_pa_s {
+        let rs: Vec<&RunResult> = runs.iter().filter(|r| r.rate_pa_s == rate).collect();
+        let n = rs.len() as f64;
+        let mean = rs.iter().map(|r| r.p_fail_pa).sum::<f64>() / n;
+        let sd = (rs.iter().map(|r| (r.p_fail_pa - mean).powi(2)).sum::<f64>()
+            / (n - 1.0).max(1.0))
+        .sqrt();
+        let ramp = rs.iter().map(|r| r.p_fail_ramp_pa).sum::<f64>() / n;
+        let wall: f64 = rs.iter().map(|r| r.wall_time_s).sum();
+        let kb: Vec<f64> = rs.iter().filter_map(|r| r.k_beta_fit).collect();
+        println!(
+            "{:12.0}  {:5}  {:8.2} ± {:5.2}           {:8.2}     {:8.1}  {:>6}  {}/{}",
+            rate * 0.06,
+            rs.len(),
+            mean / 1e3,
+            sd / 1e3,
+            ramp / 1e3,
+            wall,
+            if kb.is_empty() {
+                "–".to_string()
+            } else {
+                format!("{:.3}", kb.iter().sum::<f64>() / kb.len() as f64)
+            },
+            rs.iter().filter(|r| r.failed).count(),
+            rs.len()
+        );
+    }
+    Ok(())
+}
+
+/// `bench coupled`: the pre-stressed layer, fluid on against dry, particle-steps per second.
+pub fn bench(scene: &Scene, steps: u64, cache_dir: &Path, json: bool) -> Result<(), Error> {
+    let mut rows = Vec::new();
+    for fluid in [false, true] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .map_err(|e| Error::Output {
+                path: "thread pool".into(),
+                message: e.to_string(),
+            })?;
+        let opts = RunOptions {
+            cache_dir: cache_dir.to_path_buf(),
+            fluid,
+            max_steps: Some(steps),
+            ..RunOptions::default()
+        };
+        let r = pool.install(|| coupled::run(scene, &opts))?;
+        let per_cpu = r
+            .cpu_time_s
+            .filter(|&c| c > 0.0)
+            .map(|c| r.steps as f64 * r.grains as f64 / c);
+        rows.push(serde_json::json!({
+            "case": if fluid { "coupled (fluid on)" } else { "dry DEM" },
+            "threads": 1,
+            "grains": r.grains,
+            "steps": r.steps,
+            "fluid_every_steps": r.fluid_every_steps,
+            "fluid_cells": r.fluid_cells,
+            "wall_s": r.wall_time_s,
+            "particle_steps_per_s_per_core": r.particle_steps_per_s,
+            "particle_steps_per_cpu_s": per_cpu,
+        }));
+    }
+    if json {
+        for r in &rows {
+            println!("{r}");
+        }
+    } else {
+        println!("case                  grains   steps   wall s   p-steps/s/core   p-steps/CPU-s");
+        for r in &rows {
+            println!(
+                "{:20}  {:6}  {:6}  {:7.2}   {:.4e}       {}",
+                r["case"].as_str().unwrap_or(""),
+                r["grains"],
+                r["steps"],
+                r["wall_s"].as_f64().unwrap_or(0.0),
+                r["particle_steps_per_s_per_core"].as_f64().unwrap_or(0.0),
+                r["particle_steps_per_cpu_s"]
+                    .as_f64()
+                    .map_or("–".to_string(), |v| format!("{v:.4e}"))
+            );
+        }
+        println!("(lineage Fortran code, fluid on: ~8e6 particle-steps per CPU-second, as stated in issue 5)");
+    }
+    Ok(())
+}
