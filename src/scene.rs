@@ -330,7 +330,7 @@ pub struct CoupledSection {
     pub kozeny_prefactor_m2: Option<f64>,
     /// The fluid is solved every this many DEM steps (backward Euler, stable for any step),
     /// with the grains' mean velocity over the interval and the drag held in between (–).
-    #[serde(default = "default_fluid_every")]
+    #[serde(default = "default_fluid_every", deserialize_with = "whole_number")]
     pub fluid_every_steps: u64,
     /// Time-scale compression c ≥ 1 (–): t_h → t_h / c and κ → c κ (so α → c α), keeping
     /// α t_h / L² and hence `eq:pfail` unchanged; valid while the compressed hold is still much
@@ -346,15 +346,29 @@ pub struct CoupledSection {
     #[serde(default = "default_equilibration")]
     pub equilibration_s: f64,
     /// Failure: the top wall has slid more than this many mean diameters since injection
-    /// started (–). Not given in the paper.
+    /// started (–). Not given in the paper. Default 0.05: on the L = 72 d layer the creep
+    /// before the onset of sliding stays below ~0.007 d, and once sliding starts (with
+    /// dilatant hardening slowing it) the wall slides ~0.03 d per pressure step.
     #[serde(default = "default_failure_slip")]
     pub failure_slip_diameters: f64,
     /// Stop a run that has not failed after this boundary pressure, as a fraction of σn (–).
     #[serde(default = "default_max_pressure_fraction")]
     pub max_pressure_fraction: f64,
     /// Write a time-series row every this many DEM steps (–).
-    #[serde(default = "default_sample_every")]
+    #[serde(default = "default_sample_every", deserialize_with = "whole_number")]
     pub sample_every_steps: u64,
+}
+
+/// A count that may arrive as a float (`--set` turns an integer for an absent key into one).
+fn whole_number<'de, D: serde::Deserializer<'de>>(d: D) -> Result<u64, D::Error> {
+    let v = f64::deserialize(d)?;
+    if v.is_finite() && v >= 0.0 && v.fract() == 0.0 && v < 1e15 {
+        Ok(v as u64)
+    } else {
+        Err(serde::de::Error::custom(format!(
+            "expected a whole number ≥ 0, got {v}"
+        )))
+    }
 }
 
 fn default_grid_spacing() -> f64 {
@@ -370,7 +384,7 @@ fn default_equilibration() -> f64 {
     0.01
 }
 fn default_failure_slip() -> f64 {
-    0.5
+    0.05
 }
 fn default_max_pressure_fraction() -> f64 {
     0.9
@@ -858,7 +872,11 @@ impl Scene {
                 "1 ≤ c ≤ 1e6 (1 = uncompressed)",
             )?;
             if let Some(h) = c.compressed_hold_s {
-                positive("coupled.compressed_hold_s", h, "the compressed hold per step")?;
+                positive(
+                    "coupled.compressed_hold_s",
+                    h,
+                    "the compressed hold per step",
+                )?;
             }
             check(
                 "coupled.equilibration_s",

@@ -73,17 +73,13 @@ impl Lattice {
 #[test]
 fn rigid_skeleton_reproduces_p_series() {
     // The paper's L = 72 d layer at 200 kPa/min with K beta = 0.1; alpha from the scene.
-    let scene = Scene::from_toml_str(
-        include_str!("../configs/paper_L72.toml"),
-        "paper_L72",
-        &[],
-    )
-    .unwrap()
-    .with_overrides(&[
-        "injection.protocol=\"ramp\"",
-        "injection.rate_pa_s=3333.3333333333335",
-    ])
-    .unwrap();
+    let scene = Scene::from_toml_str(include_str!("../configs/paper_L72.toml"), "paper_L72", &[])
+        .unwrap()
+        .with_overrides(&[
+            "injection.protocol=\"ramp\"",
+            "injection.rate_pa_s=3333.3333333333335",
+        ])
+        .unwrap();
     let problem = Problem::from_scene(&scene);
     let alpha = problem.diffusivity_m2_s;
     let rate = problem.rate_pa_s;
@@ -113,7 +109,10 @@ fn rigid_skeleton_reproduces_p_series() {
             f.step(dt).unwrap();
         }
         let pb = p0 + rate * t;
-        let lag_mid = pb - ramp_pressure(&problem, &settings, 0.5 * L, t).unwrap().value;
+        let lag_mid = pb
+            - ramp_pressure(&problem, &settings, 0.5 * L, t)
+                .unwrap()
+                .value;
         let mut err_max: f64 = 0.0;
         for j in 0..=36 {
             let x = L * j as f64 / 36.0;
@@ -156,7 +155,10 @@ fn uniform_pressure_gives_zero_drag() {
     );
     // Scale: the drag of a gradient of p per grid cell on one grain.
     let scale = p / 0.02 * std::f64::consts::PI * 0.004 * 0.004 * DEPTH / 0.5;
-    println!("  relative to the drag of a gradient p/dx: {:.2e}", worst / scale);
+    println!(
+        "  relative to the drag of a gradient p/dx: {:.2e}",
+        worst / scale
+    );
     assert!(worst < 1e-12 * scale);
     assert!((top - p * L * DEPTH).abs() < 1e-9 * p * L * DEPTH);
 }

@@ -72,7 +72,9 @@ fn print_result(r: &RunResult) {
         "  {} grains, {} steps, {:.4} s simulated, wall {:.1} s, {:.3e} particle-steps/s",
         r.grains, r.steps, r.simulated_time_s, r.wall_time_s, r.particle_steps_per_s
     );
-    println!("  step  P^b kPa   h_eq m        ⟨p⟩ kPa   ζ_h s      ζ_p s      K Pa        Kβ      Δh/h0");
+    println!(
+        "  step  P^b kPa   h_eq m        ⟨p⟩ kPa   ζ_h s      ζ_p s      K Pa        Kβ      Δh/h0"
+    );
     for s in &r.steps_summary {
         let o = |v: Option<f64>, p: usize| v.map_or("–".to_string(), |x| format!("{x:.p$e}"));
         println!(
@@ -107,7 +109,12 @@ fn dilation_svgs(dir: &Path, sigma_n_pa: f64, runs: &[RunResult]) -> Result<(), 
             .steps_summary
             .iter()
             .filter(|s| s.complete && s.index > 0 && s.dilation > 0.0)
-            .map(|s| (((s.boundary_pa - p0) / sigma_n_pa).log10(), s.dilation.log10()))
+            .map(|s| {
+                (
+                    ((s.boundary_pa - p0) / sigma_n_pa).log10(),
+                    s.dilation.log10(),
+                )
+            })
             .collect();
         dil.push(Curve {
             label: label(r),
@@ -305,9 +312,10 @@ pub fn sweep(scene: &Scene, a: &SweepArgs) -> Result<(), Error> {
                 .with_overrides(&[&format!("grains.seed={seed}")])?
                 .with_rate(rate)?;
             let opts = RunOptions {
-                out_csv: a.out_dir.as_ref().map(|d| {
-                    d.join(format!("run_{:.0}kPa_min_seed{seed}.csv", rate * 0.06))
-                }),
+                out_csv: a
+                    .out_dir
+                    .as_ref()
+                    .map(|d| d.join(format!("run_{:.0}kPa_min_seed{seed}.csv", rate * 0.06))),
                 progress: false,
                 stop: Some(stop.clone()),
                 cache_dir: a.cache_dir.clone(),
@@ -343,7 +351,9 @@ pub fn sweep(scene: &Scene, a: &SweepArgs) -> Result<(), Error> {
         }
         return Ok(());
     }
-    println!("rate kPa/min  seeds  P^b_fail kPa (mean ± sd)  ramp-eq kPa  wall s (sum)  Kβ fit  failed");
+    println!(
+        "rate kPa/min  seeds  P^b_fail kPa (mean ± sd)  ramp-eq kPa  wall s (sum)  Kβ fit  failed"
+    );
     for &rate in &a.rates_pa_s {
         let rs: Vec<&RunResult> = runs.iter().filter(|r| r.rate_pa_s == rate).collect();
         let n = rs.len() as f64;
@@ -427,7 +437,9 @@ pub fn bench(scene: &Scene, steps: u64, cache_dir: &Path, json: bool) -> Result<
                     .map_or("–".to_string(), |v| format!("{v:.4e}"))
             );
         }
-        println!("(lineage Fortran code, fluid on: ~8e6 particle-steps per CPU-second, as stated in issue 5)");
+        println!(
+            "(lineage Fortran code, fluid on: ~8e6 particle-steps per CPU-second, as stated in issue 5)"
+        );
     }
     Ok(())
 }

@@ -39,7 +39,7 @@
 //!
 //! All pressures are excess pressures above hydrostatic (Pa).
 
-use crate::dem::bench::{process_cpu_s, prepared};
+use crate::dem::bench::{prepared, process_cpu_s};
 use crate::dem::neighbours::min_image;
 use crate::dem::{DemParams, GrainKind, Simulation, TopWall};
 use crate::fluid::{Fluid, FluidParams, SolidView, XBoundary, kozeny_prefactor_for};
@@ -184,7 +184,13 @@ pub struct RunResult {
 }
 
 /// `eq:pfail`: σn − τ/μ + L² Ṗ (1 + 1/Kβ)/(8α).
-pub fn eq_pfail_pa(p_c_pa: f64, length_m: f64, rate_pa_s: f64, alpha_m2_s: f64, k_beta: f64) -> f64 {
+pub fn eq_pfail_pa(
+    p_c_pa: f64,
+    length_m: f64,
+    rate_pa_s: f64,
+    alpha_m2_s: f64,
+    k_beta: f64,
+) -> f64 {
     p_c_pa + length_m * length_m * rate_pa_s * (1.0 + 1.0 / k_beta) / (8.0 * alpha_m2_s)
 }
 
@@ -461,9 +467,8 @@ struct Sample {
 fn summarise_hold(index: u32, pb: f64, samples: &[Sample], complete: bool) -> StepSummary {
     let n = samples.len();
     let tail = &samples[(3 * n / 4).min(n.saturating_sub(1))..];
-    let mean = |f: &dyn Fn(&Sample) -> f64| {
-        tail.iter().map(f).sum::<f64>() / tail.len().max(1) as f64
-    };
+    let mean =
+        |f: &dyn Fn(&Sample) -> f64| tail.iter().map(f).sum::<f64>() / tail.len().max(1) as f64;
     let t: Vec<f64> = samples.iter().map(|s| s.t).collect();
     let h: Vec<f64> = samples.iter().map(|s| s.h).collect();
     let p: Vec<f64> = samples.iter().map(|s| s.p).collect();
@@ -670,7 +675,12 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
     let (lx, ly): (Vec<f64>, Vec<f64>) = done
         .iter()
         .filter(|s| s.index > 0 && s.dilation > 0.0)
-        .map(|s| (((s.boundary_pa - p0) / f.normal_stress_pa).ln(), s.dilation.ln()))
+        .map(|s| {
+            (
+                ((s.boundary_pa - p0) / f.normal_stress_pa).ln(),
+                s.dilation.ln(),
+            )
+        })
         .unzip();
     let dilation_exponent = if lx.len() >= 3 {
         linear_fit(&lx, &ly).map(|(s, _)| s)
@@ -692,7 +702,8 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         failed,
         interrupted,
         p_fail_pa: p_fail,
-        p_fail_ramp_pa: p0 + scene.rate_pa_s * t_fail.map_or((cp.sim.time_s() - t_eq).max(0.0), |t| t) * c,
+        p_fail_ramp_pa: p0
+            + scene.rate_pa_s * t_fail.map_or((cp.sim.time_s() - t_eq).max(0.0), |t| t) * c,
         t_fail_physical_s: t_fail.map(|t| t * c),
         failure_slip_m: slip_limit,
         rate_pa_s: scene.rate_pa_s,

@@ -271,7 +271,9 @@ impl Fluid {
 
     /// A rigid, uniform skeleton: solid fraction everywhere, zero divergence.
     pub fn set_uniform_solid(&mut self, solid_fraction: f64) {
-        self.solid_fraction.iter_mut().for_each(|s| *s = solid_fraction);
+        self.solid_fraction
+            .iter_mut()
+            .for_each(|s| *s = solid_fraction);
         self.divergence_1_s.iter_mut().for_each(|d| *d = 0.0);
     }
 
@@ -334,12 +336,16 @@ impl Fluid {
     }
 
     fn kappa(&self, c: usize) -> f64 {
-        kozeny_m2(self.params.kozeny_prefactor_m2, 1.0 - self.solid_fraction[c])
+        kozeny_m2(
+            self.params.kozeny_prefactor_m2,
+            1.0 - self.solid_fraction[c],
+        )
     }
 
     /// Hydraulic diffusivity α = κ/(η β_f φ) of a cell (m²/s).
     pub fn diffusivity_m2_s(&self, c: usize) -> f64 {
-        self.kappa(c) / (self.params.viscosity_pa_s * self.params.compressibility_1_pa * self.porosity(c))
+        self.kappa(c)
+            / (self.params.viscosity_pa_s * self.params.compressibility_1_pa * self.porosity(c))
     }
 
     /// One backward-Euler step of `eq:pressure` over `dt_s`.
@@ -363,7 +369,10 @@ impl Fluid {
                 let mut rhs = storage * self.pressure_pa[c] - self.divergence_1_s[c];
                 let row = c * w;
                 // x neighbours
-                for (di, nb) in [(-1i64, i.checked_sub(1)), (1, (i + 1 < nx).then_some(i + 1))] {
+                for (di, nb) in [
+                    (-1i64, i.checked_sub(1)),
+                    (1, (i + 1 < nx).then_some(i + 1)),
+                ] {
                     match nb {
                         Some(j) => {
                             let t = harm(kap[c], kap[j * nz + k]) / (eta * dx * dx);
@@ -381,7 +390,10 @@ impl Fluid {
                     }
                 }
                 // z neighbours (walls: no flux)
-                for (dk, nb) in [(-1i64, k.checked_sub(1)), (1, (k + 1 < nz).then_some(k + 1))] {
+                for (dk, nb) in [
+                    (-1i64, k.checked_sub(1)),
+                    (1, (k + 1 < nz).then_some(k + 1)),
+                ] {
                     if let Some(kk) = nb {
                         let t = harm(kap[c], kap[i * nz + kk]) / (eta * dz * dz);
                         diag += t;

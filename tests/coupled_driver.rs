@@ -1,0 +1,137 @@
+//! The coupled surrogate on a small layer: the pore pressure lowers the top wall's load by
+//! p L depth, a run is bitwise identical on 1 and 2 threads, the fits recover known values,
+//! the compression is chosen as stated, and a scene without grains is refused.
+
+use faultmargin::coupled::{
+    self, Coupled, RunOptions, compression_for, eq_pfail_pa, fit_exponential,
+};
+use faultmargin::model::{Problem, RungKind, rung};
+use faultmargin::scene::Scene;
+
+fn small(extra: &[&str]) -> Scene {
+    let mut ov = vec![
+        "fault.length_m=0.16",
+        "fault.thickness_m=0.06",
+        "coupled.equilibration_s=0.0005",
+        "coupled.sample_every_steps=20",
+    ];
+    ov.extend_from_slice(extra);
+    let ov: Vec<_> = ov.iter().map(|s| s.parse().unwrap()).collect();
+    Scene::from_toml_str(include_str!("../configs/paper_L72.toml"), "small", &ov).unwrap()
+}
+
+fn opts(dir: &str) -> RunOptions {
+    RunOptions {
+        cache_dir: std::env::temp_dir().join(format!("faultmargin-coupled-test-{dir}")),
+        compaction_steps: 40_000,
+        ..RunOptions::default()
+    }
+}
+
+#[test]
+fn pore_pressure_unloads_the_top_wall() {
+    let scene = small(&[]);
+    let o = opts("unload");
+    let p0 = 20_000.0;
+    let c = Coupled::new(&scene, &o, 1.0, p0).unwrap();
+    let w = c.sim.top.as_ref().unwrap();
+    let fl = c.fluid.as_ref().unwrap();
+    let expected = c.applied_normal_force_n - p0 * fl.length_m * fl.params.depth_m;
+    println!(
+        "applied {:.4} N, with p = {p0} Pa: {:.4} N (expected {:.4} N)",
+        c.applied_normal_force_n, w.normal_force_n, expected
+    );
+    assert!((w.normal_force_n - expected).abs() < 1e-9 * expected);
+    // A uniform pressure exerts no drag.
+    let g = &c.sim.grains;
+    assert!(g.ext_fx_n.iter().chain(&g.ext_fz_n).all(|f| f.abs() < 1e-9));
+}
+
+#[test]
+fn a_run_is_identical_on_one_and_two_threads() {
+    let scene = small(&["coupled.fluid_every_steps=5"]);
+    let mut o = opts("threads");
+    o.max_steps = Some(3000);
+    o.compressed_hold_s = Some(0.001);
+    let run = |n: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .unwrap()
+            .install(|| coupled::run(&scene, &o).unwrap())
+    };
+    let a = run(1);
+    let b = run(2);
+    assert_eq!(a.steps, 3000);
+    let ha: Vec<f64> = a.steps_summary.iter().map(|s| s.h_eq_m).collect();
+    let hb: Vec<f64> = b.steps_summary.iter().map(|s| s.h_eq_m).collect();
+    assert_eq!(ha, hb);
+    let pa: Vec<f64> = a.steps_summary.iter().map(|s| s.p_mean_eq_pa).collect();
+    let pb: Vec<f64> = b.steps_summary.iter().map(|s| s.p_mean_eq_pa).collect();
+    assert_eq!(pa, pb);
+    // The pressure follows the boundary: the mean at the end of each complete hold is within
+    // a few per cent of ΔP of P^b (a 16 d layer drains in ~1e-4 s).
+    for s in a.steps_summary.iter().filter(|s| s.complete) {
+        println!(
+            "step {} P^b {:.0} Pa ⟨p⟩ {:.1} Pa h {:.7} m",
+            s.index, s.boundary_pa, s.p_mean_eq_pa, s.h_eq_m
+        );
+        assert!((s.p_mean_eq_pa - s.boundary_pa).abs() < 100.0);
+    }
+}
+
+#[test]
+fn exponential_fit_recovers_the_time_scale() {
+    let t: Vec<f64> = (0..200).map(|k| k as f64 * 1e-4).collect();
+    let y: Vec<f64> = t.iter().map(|&t| 3.0 - 2.0 * (-t / 2.5e-3).exp()).collect();
+    let z = fit_exponential(&t, &y).unwrap();
+    println!("ζ fitted {z:.4e} s (true 2.5e-3 s)");
+    assert!((z / 2.5e-3 - 1.0).abs() < 0.05);
+    // No decay in the window: no time scale.
+    let flat: Vec<f64> = t.iter().map(|&t| 1.0 + t).collect();
+    assert!(fit_exponential(&t, &flat).is_none());
+}
+
+#[test]
+fn eq_pfail_matches_the_closed_form_rung() {
+    let scene =
+        Scene::from_toml_str(include_str!("../configs/paper_L72.toml"), "L72", &[]).unwrap();
+    let p = Problem::from_scene(&scene);
+    let closed = rung(RungKind::ClosedForm).predict(&p).unwrap();
+    let ours = eq_pfail_pa(
+        scene.threshold_pa(),
+        p.length_m,
+        p.rate_pa_s,
+        p.diffusivity_m2_s,
+        p.k_beta,
+    );
+    assert!((ours - closed.p_fail_pa).abs() < 1e-9 * ours);
+}
+
+#[test]
+fn compression_is_chosen_as_stated() {
+    let scene = small(&[]).with_rate(200.0 / 60.0 * 1e3).unwrap(); // hold 0.3 s
+    let mut o = RunOptions::default();
+    assert_eq!(compression_for(&scene, &o).0, 1.0);
+    o.compressed_hold_s = Some(0.02);
+    let (c, h) = compression_for(&scene, &o);
+    assert!((c - 15.0).abs() < 1e-9 && (h - 0.02).abs() < 1e-12);
+    o.time_compression = Some(3.0);
+    assert_eq!(compression_for(&scene, &o).0, 3.0);
+    let bad = Scene::from_toml_str(
+        include_str!("../configs/paper_L72.toml"),
+        "L72",
+        &["coupled.time_compression=0.5".parse().unwrap()],
+    );
+    assert!(bad.is_err());
+}
+
+#[test]
+fn a_scene_without_grains_is_refused() {
+    let text = include_str!("../configs/paper_L72.toml");
+    let cut = &text[..text.find("[grains]").unwrap()];
+    let scene = Scene::from_toml_str(cut, "no grains", &[]).unwrap();
+    let err = coupled::run(&scene, &RunOptions::default()).unwrap_err();
+    assert!(err.is_input_error());
+    assert!(err.to_string().contains("[grains]"), "{err}");
+}
