@@ -192,7 +192,18 @@ fn settings() -> Vec<Setting> {
             }),
         ));
     }
-    for (cells, steps) in [(16, 25), (32, 50), (64, 100), (128, 200), (256, 400)] {
+    // Grid cells and time steps refined together, then time alone on a coarse grid (under a
+    // staircase the failure time's error is mostly in time).
+    for (cells, steps) in [
+        (16, 25),
+        (32, 50),
+        (64, 100),
+        (128, 200),
+        (256, 400),
+        (16, 200),
+        (16, 400),
+        (16, 800),
+    ] {
         for protocol in ["ramp", "staircase"] {
             s.push((
                 "fd",
