@@ -9,6 +9,7 @@
 //! - [`model`]: the fidelity ladder of failure models, each with an error bound;
 //! - [`dem`]: the DEM engine, the solid phase of the coupled surrogate;
 //! - [`forecast`]: margin now, over a horizon and after shut-in, by the cheapest adequate rung;
+//! - [`planner`]: stepwise schedules under a safety envelope;
 //! - [`plot`]: the paper's figures as SVG;
 //! - [`msgs`]: the ROS 2 wire types and their CDR encoding;
 //! - [`advisor`]: the decision loop shared by the live node and replay;
@@ -23,6 +24,7 @@ pub mod dem;
 pub mod forecast;
 pub mod model;
 pub mod msgs;
+pub mod planner;
 pub mod plot;
 pub mod protocol;
 pub mod ros;
@@ -46,6 +48,8 @@ pub enum Error {
     Forecast(#[from] forecast::ForecastError),
     #[error(transparent)]
     Protocol(#[from] protocol::ProtocolError),
+    #[error(transparent)]
+    Plan(#[from] planner::PlanError),
     #[error(transparent)]
     Msg(#[from] msgs::MsgError),
     #[error(transparent)]
@@ -72,7 +76,11 @@ impl Error {
             | Error::Protocol(_)
             | Error::Input { .. }
             | Error::NodeSettings(_)
-            | Error::Forecast(forecast::ForecastError::Setting { .. }) => 2,
+            | Error::Forecast(forecast::ForecastError::Setting { .. })
+            | Error::Plan(planner::PlanError::Envelope(_))
+            | Error::Plan(planner::PlanError::Setting { .. })
+            | Error::Plan(planner::PlanError::Protocol(_)) => 2,
+            Error::Plan(_) => 1,
             Error::Dem(e) if e.is_input_error() => 2,
             Error::Dem(_) => 1,
             Error::Model(_)

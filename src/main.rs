@@ -134,6 +134,61 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Plan a stepwise schedule to a target boundary pressure under a safety envelope.
+    ///
+    /// From now (the last sample of --history, or the scene's equilibrated start) to --target
+    /// (default 0.3 σn), never above --max-pressure (default: the target), never faster than
+    /// --max-rate (default: the scene's rate), in steps the pump makes (--step-sizes LIST, or
+    /// --min-step/--max-step; default 0.1–1 × the scene's step) held --min-hold-s to
+    /// --max-hold-s apart, keeping --min-margin (default 0.005 σn) and --margin-bounds × the
+    /// judge's error bound. The final level must be safe to hold forever unless
+    /// --allow-transient (then a cyclic injection–withdrawal visit of the target is compared).
+    /// When the target cannot be reached safely it says so and plans to the highest safe level.
+    /// Prints the plan as a table (or --json), and --svg writes planned P^b(t), the centre
+    /// pressure, P_c and the margin.
+    Plan {
+        #[command(flatten)]
+        scene: SceneArgs,
+        /// Measured boundary pressure so far, CSV with header time_s,pressure_pa.
+        #[arg(long, value_name = "FILE.csv")]
+        history: Option<PathBuf>,
+        /// Target boundary pressure (excess): Pa, 30kPa, or 0.3sn.
+        #[arg(long, value_name = "P", default_value = "0.3sn")]
+        target: String,
+        /// Maximum boundary pressure (excess); default: the target.
+        #[arg(long, value_name = "P")]
+        max_pressure: Option<String>,
+        /// Maximum raise rate (step over the time since the previous step): 40kPa/min, Pa/s.
+        #[arg(long, value_name = "RATE")]
+        max_rate: Option<String>,
+        /// Margin to keep at all times: Pa, 0.5kPa, 0.005sn.
+        #[arg(long, value_name = "P")]
+        min_margin: Option<String>,
+        /// … and at least this many times the judge's error bound.
+        #[arg(long, value_name = "X")]
+        margin_bounds: Option<f64>,
+        /// The pump's allowed step sizes, e.g. 250,500,1000 (Pa or with units; overrides
+        /// --min-step/--max-step).
+        #[arg(long, value_name = "LIST")]
+        step_sizes: Option<String>,
+        #[arg(long, value_name = "P")]
+        min_step: Option<String>,
+        #[arg(long, value_name = "P")]
+        max_step: Option<String>,
+        /// Shortest time between steps (s).
+        #[arg(long, value_name = "S")]
+        min_hold_s: Option<f64>,
+        /// Longest time between steps inside the schedule (s).
+        #[arg(long, value_name = "S")]
+        max_hold_s: Option<f64>,
+        /// The final level need not be safe to hold forever (compares a cyclic visit).
+        #[arg(long)]
+        allow_transient: bool,
+        #[arg(long)]
+        json: bool,
+        #[arg(long, value_name = "FILE")]
+        svg: Option<PathBuf>,
+    },
     /// Benchmarks: measured speed (and error) of the models; the live node's latency and rate.
     Bench {
         #[command(subcommand)]
@@ -200,6 +255,14 @@ struct NodeArgs {
 enum BenchCommand {
     #[command(flatten)]
     Audit(audit_cli::BenchCommand),
+    /// Planning speed: one schedule on the paper scenes (level-bound strategies, analytic) and
+    /// with the cyclic option (judged by the fd rung); median and max over --repeats.
+    Plan {
+        #[arg(long, default_value_t = 200)]
+        repeats: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// Every rung and setting on the paper scenes (3 lengths × 4 rates) and hard cases against a
     /// converged reference: median time per forecast, max and median relative error of P^b_fail,
     /// whether the bound held; and a forecast on a 10⁵-sample measured history.
@@ -405,6 +468,7 @@ fn demo_source_cmd(
 fn bench_cmd(which: BenchCommand) -> Result<(), Error> {
     match which {
         BenchCommand::Audit(command) => audit_cli::bench(command),
+        BenchCommand::Plan { repeats, json } => cli::bench::plan(repeats, json),
         BenchCommand::Dem {
             scene,
             json,
@@ -1066,6 +1130,44 @@ fn run(cli: Cli) -> Result<(), Error> {
                 tolerance_pa,
             )?;
             cli::forecast::run(&scene, &request, json)
+        }
+        Command::Plan {
+            scene,
+            history,
+            target,
+            max_pressure,
+            max_rate,
+            min_margin,
+            margin_bounds,
+            step_sizes,
+            min_step,
+            max_step,
+            min_hold_s,
+            max_hold_s,
+            allow_transient,
+            json,
+            svg,
+        } => {
+            let scene = load_scene(&scene)?;
+            cli::plan::run(
+                &scene,
+                &cli::plan::PlanArgs {
+                    history,
+                    target,
+                    max_pressure,
+                    max_rate,
+                    min_margin,
+                    margin_bounds,
+                    step_sizes,
+                    min_step,
+                    max_step,
+                    min_hold_s,
+                    max_hold_s,
+                    allow_transient,
+                    json,
+                    svg,
+                },
+            )
         }
         Command::Bench { which } => bench_cmd(which),
         Command::Scene { scene } => {

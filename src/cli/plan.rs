@@ -1,0 +1,294 @@
+//! `faultmargin plan`: a stepwise schedule to a target under the envelope, as a table with units,
+//! JSON, and an SVG of the planned P^b(t), the least (centre) pressure, P_c and the margin.
+
+use faultmargin::Error;
+use faultmargin::planner::verify::{MarginPoint, margin_curve};
+use faultmargin::planner::{Constraints, Plan, StepSizes, plan};
+use faultmargin::plot::{Chart, Curve, HLine, write_svg};
+use faultmargin::protocol::MeasuredHistory;
+use faultmargin::scene::Scene;
+use faultmargin::units::{parse_pressure, parse_rate_pa_s};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+
+/// What the command line gave (strings with units, parsed here).
+pub struct PlanArgs {
+    pub history: Option<PathBuf>,
+    pub target: String,
+    pub max_pressure: Option<String>,
+    pub max_rate: Option<String>,
+    pub min_margin: Option<String>,
+    pub margin_bounds: Option<f64>,
+    pub step_sizes: Option<String>,
+    pub min_step: Option<String>,
+    pub max_step: Option<String>,
+    pub min_hold_s: Option<f64>,
+    pub max_hold_s: Option<f64>,
+    pub allow_transient: bool,
+    pub json: bool,
+    pub svg: Option<PathBuf>,
+}
+
+fn read(path: &Path) -> Result<String, Error> {
+    std::fs::read_to_string(path).map_err(|e| Error::Input {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })
+}
+
+/// The constraints from the arguments, the scene's defaults for what is not given.
+pub fn constraints(scene: &Scene, a: &PlanArgs) -> Result<Constraints, Error> {
+    let sn = scene.normal_stress_pa();
+    let p = |s: &str| -> Result<f64, Error> { Ok(parse_pressure(s)?.to_pa(sn)) };
+    let target = p(&a.target)?;
+    let mut c = Constraints::for_scene(scene, target);
+    if let Some(s) = &a.max_pressure {
+        c.envelope.max_pressure_pa = p(s)?;
+    }
+    if let Some(s) = &a.max_rate {
+        c.envelope.max_rate_pa_s = parse_rate_pa_s(s)?;
+    }
+    if let Some(s) = &a.min_margin {
+        c.min_margin_pa = p(s)?;
+    }
+    if let Some(x) = a.margin_bounds {
+        c.min_margin_bounds = x;
+    }
+    if let Some(list) = &a.step_sizes {
+        let sizes = list
+            .split(',')
+            .map(|s| p(s.trim()))
+            .collect::<Result<Vec<f64>, Error>>()?;
+        c.envelope.step_sizes = StepSizes::List(sizes);
+    } else if let StepSizes::Range { min_pa, max_pa } = &mut c.envelope.step_sizes {
+        if let Some(s) = &a.min_step {
+            *min_pa = p(s)?;
+        }
+        if let Some(s) = &a.max_step {
+            *max_pa = p(s)?;
+        }
+    }
+    if let Some(t) = a.min_hold_s {
+        c.envelope.min_hold_s = t;
+    }
+    if let Some(t) = a.max_hold_s {
+        c.envelope.max_hold_s = t;
+    }
+    c.hold_safe_forever = !a.allow_transient;
+    Ok(c)
+}
+
+#[derive(Serialize)]
+struct PlanJson<'a> {
+    #[serde(flatten)]
+    plan: &'a Plan,
+    /// The chosen plan's margin over time by the finite-difference rung (256 cells).
+    margin_curve: Vec<MarginPoint>,
+}
+
+/// Plans, prints, and writes the plot.
+pub fn run(scene: &Scene, a: &PlanArgs) -> Result<(), Error> {
+    let history = match &a.history {
+        Some(path) => Some(MeasuredHistory::from_csv_str(
+            &read(path)?,
+            &path.display().to_string(),
+            scene.file.injection.measured_pressure,
+            scene.file.fluid.reference_pressure_pa,
+        )?),
+        None => None,
+    };
+    let c = constraints(scene, a)?;
+    let plan = plan(scene, history.as_ref(), &c)?;
+    let diffusion_s = scene.length_m().powi(2) / scene.diffusivity_m2_s;
+    let t_end = plan.schedule.last_time_s() + 0.5 * diffusion_s;
+    let curve = margin_curve(scene, history.as_ref(), &plan.schedule, t_end, 256, 800)?;
+    if let Some(path) = &a.svg {
+        write_svg(path, &chart(scene, &plan, &curve))?;
+        if !a.json {
+            eprintln!("wrote {}", path.display());
+        }
+    }
+    if a.json {
+        let text = serde_json::to_string_pretty(&PlanJson {
+            plan: &plan,
+            margin_curve: curve,
+        })
+        .map_err(|e| Error::Output {
+            path: "stdout".into(),
+            message: e.to_string(),
+        })?;
+        println!("{text}");
+    } else {
+        print_text(scene, &plan, &curve);
+    }
+    Ok(())
+}
+
+/// The smallest margin on the curve at or after `t0` and before `t1`.
+fn min_margin_between(curve: &[MarginPoint], t0: f64, t1: f64) -> f64 {
+    curve
+        .iter()
+        .filter(|m| m.t_s >= t0 - 1e-12 && m.t_s < t1)
+        .map(|m| m.margin_pa)
+        .fold(f64::INFINITY, f64::min)
+}
+
+fn print_text(scene: &Scene, plan: &Plan, curve: &[MarginPoint]) {
+    println!(
+        "plan for {} from P^b = {:.1} Pa at t = {:.3} s to the target {:.1} Pa ({:.4} σn): {}",
+        scene.file.name,
+        plan.now_pa,
+        plan.now_s,
+        plan.target_pa,
+        plan.target_pa / scene.normal_stress_pa(),
+        if plan.feasible {
+            "FEASIBLE"
+        } else {
+            "NOT REACHABLE SAFELY"
+        }
+    );
+    println!(
+        "  action {} — {} (judged by {}); P_c = {:.1} Pa, required margin {:.1} Pa, highest safe level {:.1} Pa",
+        plan.action.name().to_uppercase(),
+        plan.strategy.name(),
+        plan.judged_by,
+        plan.threshold_pa,
+        plan.required_margin_pa,
+        plan.highest_safe_pa
+    );
+    println!();
+    println!(
+        "| step | time after now (s) | ΔP (Pa) | P^b (Pa) | P^b (σn) | hold (s) | fd min margin in hold (Pa) |"
+    );
+    println!("|---:|---:|---:|---:|---:|---:|---:|");
+    let times = &plan.schedule.step_times_s;
+    let levels = &plan.schedule.step_pressures_pa;
+    let end = curve.last().map(|m| m.t_s).unwrap_or(0.0);
+    let mut prev = plan.now_pa;
+    for (k, (&t, &p)) in times.iter().zip(levels).enumerate() {
+        let next = times.get(k + 1).copied();
+        let hold = next
+            .map(|n| format!("{:.3}", n - t))
+            .unwrap_or("held".into());
+        println!(
+            "| {} | {:.3} | {:+.1} | {:.1} | {:.4} | {} | {:.1} |",
+            k + 1,
+            t,
+            p - prev,
+            p,
+            p / scene.normal_stress_pa(),
+            hold,
+            min_margin_between(curve, t, next.unwrap_or(end + 1.0))
+        );
+        prev = p;
+    }
+    if times.is_empty() {
+        println!(
+            "| – | – | 0 | {:.1} | {:.4} | held | {:.1} |",
+            plan.now_pa,
+            plan.now_pa / scene.normal_stress_pa(),
+            min_margin_between(curve, 0.0, end + 1.0)
+        );
+    }
+    println!();
+    let fd_min = curve
+        .iter()
+        .map(|m| m.margin_pa)
+        .fold(f64::INFINITY, f64::min);
+    println!(
+        "  time to target   = {}",
+        match plan.time_to_target_s {
+            Some(t) if plan.feasible => format!("{t:.3} s"),
+            Some(t) => format!(
+                "{t:.3} s to the final level {:.1} Pa (target not reached)",
+                plan.final_pa
+            ),
+            None => "–".into(),
+        }
+    );
+    println!(
+        "  mean rate        = {:.1} Pa/s ({:.1} kPa/min)",
+        plan.equivalent_rate_pa_s,
+        plan.equivalent_rate_pa_s * 0.06
+    );
+    println!(
+        "  margin ≥         = {:.1} Pa (planner's judge); fd curve minimum {:.1} Pa over {:.2} s (256 cells)",
+        plan.min_margin_pa, fd_min, end
+    );
+    println!(
+        "  centre lag C at the max rate = {:.1} Pa (eq:pfail){}",
+        plan.lag_at_max_rate_pa,
+        plan.min_rate_to_target_pa_s
+            .map(|r| format!("; reaching the target needs ≥ {:.1} kPa/min", r * 0.06))
+            .unwrap_or_default()
+    );
+    println!("  candidates compared:");
+    for p in &plan.proposals {
+        println!(
+            "    {:<28} {:<5} final {:>9.1} Pa  peak {:>9.1} Pa  time {:>9}  margin ≥ {:>8.1} Pa  by {}",
+            p.strategy.name(),
+            if p.safe { "safe" } else { "NO" },
+            p.final_pa,
+            p.peak_pa,
+            p.time_to_target_s
+                .map(|t| format!("{t:.2} s"))
+                .unwrap_or("–".into()),
+            p.min_margin_pa,
+            p.judged_by
+        );
+    }
+    println!("  planned in {:.3} ms", plan.compute_time_s * 1e3);
+    println!("  why: {}", plan.reason);
+}
+
+fn chart(scene: &Scene, plan: &Plan, curve: &[MarginPoint]) -> Chart {
+    let kpa = |p: f64| p / 1e3;
+    let sel = |f: &dyn Fn(&MarginPoint) -> f64| curve.iter().map(|m| (m.t_s, f(m))).collect();
+    Chart {
+        title: format!(
+            "plan for {}: {} to {:.2} kPa ({})",
+            scene.file.name,
+            plan.strategy.name(),
+            plan.final_pa / 1e3,
+            plan.action.name()
+        ),
+        x_label: "time after now (s)".into(),
+        y_label: "pressure (kPa)".into(),
+        curves: vec![
+            Curve {
+                label: "planned P^b(t)".into(),
+                points: sel(&|m| kpa(m.boundary_pa)),
+                markers: plan
+                    .schedule
+                    .step_times_s
+                    .iter()
+                    .zip(&plan.schedule.step_pressures_pa)
+                    .map(|(&t, &p)| (t, kpa(p)))
+                    .collect(),
+                markers_only: false,
+            },
+            Curve {
+                label: "forecast centre (least) pressure, fd".into(),
+                points: sel(&|m| kpa(m.min_pressure_pa)),
+                markers: Vec::new(),
+                markers_only: false,
+            },
+            Curve {
+                label: "margin P_c − min P".into(),
+                points: sel(&|m| kpa(m.margin_pa)),
+                markers: Vec::new(),
+                markers_only: false,
+            },
+        ],
+        hlines: vec![
+            HLine {
+                label: format!("threshold P_c = {:.2} kPa", kpa(plan.threshold_pa)),
+                y: kpa(plan.threshold_pa),
+            },
+            HLine {
+                label: format!("required margin {:.2} kPa", kpa(plan.required_margin_pa)),
+                y: kpa(plan.required_margin_pa),
+            },
+        ],
+    }
+}
