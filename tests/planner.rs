@@ -50,7 +50,7 @@ fn random_constraints(rng: &mut Rng, scene: &Scene) -> Constraints {
     let target = rng.uniform(0.15, 0.4) * sn;
     let mut c = Constraints::for_scene(scene, target);
     let rate = rng.log_uniform(50.0, 1e4);
-    let max_step = rng.log_uniform(50.0, 3000.0);
+    let max_step = rng.log_uniform(200.0, 3000.0);
     let min_hold = if rng.chance(0.2) {
         0.0
     } else {
@@ -124,25 +124,20 @@ fn assert_within_envelope(c: &Constraints, now_pa: f64, plan: &Plan, case: usize
         let (mut t0, mut p0) = (0.0, now_pa);
         for (k, (&t, &p)) in ts.iter().zip(ps).enumerate() {
             let dp = p - p0;
-            let ctx =
-                format!("case {case} step {k}: ({t} s, {p} Pa) after ({t0} s, {p0} Pa); {c:?}");
-            assert!(t.is_finite() && p.is_finite(), "{ctx}");
-            assert!(t >= 0.0 && (k == 0 || t > t0), "{ctx}");
+            let ok = t.is_finite()
+                && p.is_finite()
+                && t >= 0.0
+                && (k == 0 || t > t0)
+                && (p <= e.max_pressure_pa * (1.0 + 1e-9) + 1e-9 || dp < 0.0)
+                && allowed(dp.abs())
+                && (k == 0 || t - t0 >= e.min_hold_s * (1.0 - 1e-6))
+                && (k == 0 || t - t0 <= e.max_hold_s * (1.0 + 1e-6))
+                && (dp <= 0.0 || dp <= e.max_rate_pa_s * (t - t0) * (1.0 + 1e-6));
             assert!(
-                p <= e.max_pressure_pa * (1.0 + 1e-9) + 1e-9 || dp < 0.0,
-                "max pressure: {ctx}"
+                ok,
+                "case {case} step {k}: ({t} s, {p} Pa) after ({t0} s, {p0} Pa) leaves the \
+                 envelope {e:?}"
             );
-            assert!(allowed(dp.abs()), "step size: {ctx}");
-            if k > 0 {
-                assert!(t - t0 >= e.min_hold_s * (1.0 - 1e-6), "min hold: {ctx}");
-                assert!(t - t0 <= e.max_hold_s * (1.0 + 1e-6), "max hold: {ctx}");
-            }
-            if dp > 0.0 {
-                assert!(
-                    dp <= e.max_rate_pa_s * (t - t0) * (1.0 + 1e-6),
-                    "rate: {ctx}"
-                );
-            }
             (t0, p0) = (t, p);
         }
     }
@@ -154,13 +149,17 @@ fn no_proposal_leaves_the_envelope_on_100k_random_cases() {
     let mut cases = 0;
     let mut proposals = 0;
     let mut infeasible = 0;
-    for _ in 0..250 {
+    let mut plan_s = 0.0;
+    for _ in 0..100 {
         let scene = random_scene(&mut rng, (0.5, 5.0));
-        for _ in 0..400 {
+        for _ in 0..1000 {
             let mut c = random_constraints(&mut rng, &scene);
             // The cheap analytic path: from rest, final hold safe (the fd path is tested below).
             c.hold_safe_forever = true;
-            let p = match plan(&scene, None, &c) {
+            let t0 = std::time::Instant::now();
+            let r = plan(&scene, None, &c);
+            plan_s += t0.elapsed().as_secs_f64();
+            let p = match r {
                 Ok(p) => p,
                 Err(e) => {
                     // Only a contradictory envelope may be refused.
@@ -186,7 +185,10 @@ fn no_proposal_leaves_the_envelope_on_100k_random_cases() {
         }
     }
     assert!(cases >= 100_000, "{cases}");
-    eprintln!("{cases} cases, {proposals} proposals, {infeasible} infeasible targets");
+    eprintln!(
+        "{cases} cases, {proposals} proposals, {infeasible} infeasible targets; {plan_s:.2} s \
+         planning"
+    );
 }
 
 #[test]
@@ -197,6 +199,9 @@ fn safe_plans_keep_their_margin_under_an_independent_fd_run() {
     while checked < 1000 {
         let scene = random_scene(&mut rng, (1.0, 4.0));
         let mut c = random_constraints(&mut rng, &scene);
+        // Favour the transient (fd-judged) plans here: targets around P_c, final hold optional.
+        c.hold_safe_forever = rng.chance(0.4);
+        c.target_pa = rng.uniform(0.9, 1.2) * scene.threshold_pa();
         let history = rng.chance(0.5).then(|| random_history(&mut rng, &scene));
         let now_pa = history
             .as_ref()

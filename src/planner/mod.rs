@@ -296,7 +296,12 @@ pub fn plan(
         .min_margin_pa
         .max(constraints.min_margin_bounds * level_error);
     let safe_level = (threshold - required).min(env.max_pressure_pa);
+    let problem = crate::model::Problem::from_scene(scene);
+    let diffusion_s = problem.length_m * problem.length_m / problem.diffusivity_m2_s;
+    let lag_per_rate = problem.steady_lag_pa() / problem.rate_pa_s;
     let ctx = search::Context {
+        min_spacing_s: env.min_hold_s.max(1e-6 * diffusion_s).max(1e-9),
+        lag_per_rate_s: lag_per_rate,
         scene,
         history,
         constraints,
@@ -323,8 +328,6 @@ pub fn plan(
         }
     });
     search::rank(&mut proposals);
-    let problem = crate::model::Problem::from_scene(scene);
-    let lag_per_rate = problem.steady_lag_pa() / problem.rate_pa_s;
     let lag_at_max = lag_per_rate * env.max_rate_pa_s;
     let min_rate = (constraints.target_pa > safe_level)
         .then(|| (constraints.target_pa - threshold + required) / lag_per_rate);

@@ -19,6 +19,10 @@ pub struct Context<'a> {
     pub level_error_pa: f64,
     /// min(P_c − required margin, max pressure) (Pa).
     pub safe_level_pa: f64,
+    /// min_hold_s, but at least 10⁻⁶ L²/α (s).
+    pub min_spacing_s: f64,
+    /// C per unit rate, L² (1 + 1/Kβ)/(8α) (s).
+    pub lag_per_rate_s: f64,
 }
 
 impl Context<'_> {
@@ -33,9 +37,7 @@ impl Context<'_> {
 
     /// The shortest spacing between steps: min_hold_s, and never zero (times must increase).
     fn min_spacing_s(&self) -> f64 {
-        let p = Problem::from_scene(self.scene);
-        let diffusion_s = p.length_m * p.length_m / p.diffusivity_m2_s;
-        self.env().min_hold_s.max(1e-6 * diffusion_s).max(1e-9)
+        self.min_spacing_s
     }
 
     /// The level the staircase reaches going up to the safe level, or the level a reduction
@@ -282,6 +284,17 @@ pub fn propose(ctx: &Context) -> Result<Vec<Proposal>, PlanError> {
         let sizes = cover(&env.step_sizes, ctx.now_pa - goal);
         let mut fast = PlanSchedule::default();
         descend(&mut fast, ctx.now_pa, &sizes, 0.0, 0.0, spacing);
+        if ctx.now_pa <= ctx.threshold_pa - ctx.required_margin_pa {
+            // Above the maximum pressure but below P_c − margin: every level of the descent is
+            // below the present one, so the level bound judges it.
+            out.push(level_judged(
+                ctx,
+                Strategy::Reduce,
+                fast,
+                format!("down to {goal:.0} Pa, under the maximum pressure"),
+            ));
+            return Ok(out);
+        }
         out.push(forecast_judged(
             ctx,
             Strategy::Reduce,
@@ -361,8 +374,7 @@ fn cyclic(ctx: &Context, spacing: f64) -> Result<Vec<Proposal>, PlanError> {
     let schedule = rise(ctx, &up, |_| 1.0);
     let peak = schedule.final_pa(ctx.now_pa);
     let t_peak = schedule.last_time_s();
-    let p = Problem::from_scene(ctx.scene);
-    let lag = p.steady_lag_pa() / p.rate_pa_s * env.max_rate_pa_s;
+    let lag = ctx.lag_per_rate_s * env.max_rate_pa_s;
     let step_max = env.step_sizes.largest_pa();
     if ctx.history.is_none() && peak - lag - step_max >= ctx.threshold_pa - ctx.required_margin_pa {
         // From an equilibrated start the centre lags by at most C (+ one step for a
