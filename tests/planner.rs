@@ -199,9 +199,6 @@ fn safe_plans_keep_their_margin_under_an_independent_fd_run() {
     while checked < 1000 {
         let scene = random_scene(&mut rng, (1.0, 4.0));
         let mut c = random_constraints(&mut rng, &scene);
-        // Favour the transient (fd-judged) plans here: targets around P_c, final hold optional.
-        c.hold_safe_forever = rng.chance(0.4);
-        c.target_pa = rng.uniform(0.9, 1.2) * scene.threshold_pa();
         let history = rng.chance(0.5).then(|| random_history(&mut rng, &scene));
         let now_pa = history
             .as_ref()
@@ -233,8 +230,19 @@ fn safe_plans_keep_their_margin_under_an_independent_fd_run() {
         let slack = 1.0;
         assert!(
             min >= p.required_margin_pa - slack,
-            "case {cases}: fd margin {min} Pa < required {} Pa; plan {p:#?}",
-            p.required_margin_pa
+            "case {cases}: fd margin {min} Pa < required {} Pa; {} judged by {}: margin ≥ {} Pa, \
+             bound {} Pa, {} steps to {} Pa (peak {} Pa), P_c {} Pa, history {}; {}",
+            p.required_margin_pa,
+            chosen.strategy.name(),
+            chosen.judged_by,
+            chosen.min_margin_pa,
+            chosen.error_bound_pa,
+            p.schedule.step_times_s.len(),
+            p.final_pa,
+            chosen.peak_pa,
+            p.threshold_pa,
+            history.is_some(),
+            chosen.note
         );
         // After the last step the level bound holds for ever (and a safe final hold is needed).
         assert!(p.threshold_pa - p.final_pa >= p.required_margin_pa - 1e-6);

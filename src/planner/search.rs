@@ -210,13 +210,22 @@ fn forecast_judged(
     };
     let f = forecast(ctx.scene, &request)?;
     let bound = f.error_bound_pa;
+    // A second opinion on a fixed grid (256 cells, 800 steps per L²/α): the forecast's own
+    // estimate compares two of its grids, which agree exactly where the smallest margin sits on
+    // the boundary; their disagreement with this run is added to the bound.
+    let curve = super::verify::margin_curve(ctx.scene, ctx.history, &schedule, horizon, 128, 400)?;
+    let curve_min = curve
+        .iter()
+        .map(|m| m.margin_pa)
+        .fold(f64::INFINITY, f64::min);
+    let bound = bound + (f.min_margin_pa - curve_min).abs();
     let required = ctx
         .required_margin_pa
         .max(ctx.constraints.min_margin_bounds * bound);
-    let over_horizon = if f.fails_within_horizon {
+    let over_horizon = if f.fails_within_horizon || curve_min <= 0.0 {
         0.0
     } else {
-        f.min_margin_pa - bound
+        f.min_margin_pa.min(curve_min) - bound
     };
     let after = ctx.threshold_pa - final_pa - ctx.level_error_pa;
     let min_margin = over_horizon.min(after);
