@@ -83,7 +83,7 @@ impl StepSizes {
     /// Sizes summing to the largest total ≤ `distance_pa` that the pump can make with steps no
     /// larger than `cap_pa`, largest first (greedy for a list; exact for a range).
     pub fn decompose(&self, distance_pa: f64, cap_pa: f64) -> Vec<f64> {
-        if !(distance_pa > 0.0) {
+        if distance_pa.is_nan() || distance_pa <= 0.0 {
             return Vec::new();
         }
         match self {

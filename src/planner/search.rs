@@ -65,7 +65,7 @@ impl Context<'_> {
 /// Step sizes summing to at least `distance_pa` (for a reduction, which may go lower).
 fn cover(sizes: &super::StepSizes, distance_pa: f64) -> Vec<f64> {
     use super::StepSizes;
-    if !(distance_pa > 0.0) {
+    if distance_pa.is_nan() || distance_pa <= 0.0 {
         return Vec::new();
     }
     match sizes {
