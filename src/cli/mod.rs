@@ -4,3 +4,4 @@
 pub mod bench;
 pub mod coupled;
 pub mod forecast;
+pub mod plan;
