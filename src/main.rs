@@ -199,45 +199,8 @@ enum Command {
     Plan {
         #[command(flatten)]
         scene: SceneArgs,
-        /// Measured boundary pressure so far, CSV with header time_s,pressure_pa.
-        #[arg(long, value_name = "FILE.csv")]
-        history: Option<PathBuf>,
-        /// Target boundary pressure (excess): Pa, 30kPa, or 0.3sn.
-        #[arg(long, value_name = "P", default_value = "0.3sn")]
-        target: String,
-        /// Maximum boundary pressure (excess); default: the target.
-        #[arg(long, value_name = "P")]
-        max_pressure: Option<String>,
-        /// Maximum raise rate (step over the time since the previous step): 40kPa/min, Pa/s.
-        #[arg(long, value_name = "RATE")]
-        max_rate: Option<String>,
-        /// Margin to keep at all times: Pa, 0.5kPa, 0.005sn.
-        #[arg(long, value_name = "P")]
-        min_margin: Option<String>,
-        /// … and at least this many times the judge's error bound.
-        #[arg(long, value_name = "X")]
-        margin_bounds: Option<f64>,
-        /// The pump's allowed step sizes, e.g. 250,500,1000 (Pa or with units; overrides
-        /// --min-step/--max-step).
-        #[arg(long, value_name = "LIST")]
-        step_sizes: Option<String>,
-        #[arg(long, value_name = "P")]
-        min_step: Option<String>,
-        #[arg(long, value_name = "P")]
-        max_step: Option<String>,
-        /// Shortest time between steps (s).
-        #[arg(long, value_name = "S")]
-        min_hold_s: Option<f64>,
-        /// Longest time between steps inside the schedule (s).
-        #[arg(long, value_name = "S")]
-        max_hold_s: Option<f64>,
-        /// The final level need not be safe to hold forever (compares a cyclic visit).
-        #[arg(long)]
-        allow_transient: bool,
-        #[arg(long)]
-        json: bool,
-        #[arg(long, value_name = "FILE")]
-        svg: Option<PathBuf>,
+        #[command(flatten)]
+        args: cli::plan::PlanArgs,
     },
     /// Benchmarks: measured speed (and error) of the models; the live node's latency and rate.
     Bench {
@@ -1203,44 +1166,7 @@ fn run(cli: Cli) -> Result<(), Error> {
             )?;
             cli::forecast::run(&scene, &request, json)
         }
-        Command::Plan {
-            scene,
-            history,
-            target,
-            max_pressure,
-            max_rate,
-            min_margin,
-            margin_bounds,
-            step_sizes,
-            min_step,
-            max_step,
-            min_hold_s,
-            max_hold_s,
-            allow_transient,
-            json,
-            svg,
-        } => {
-            let scene = load_scene(&scene)?;
-            cli::plan::run(
-                &scene,
-                &cli::plan::PlanArgs {
-                    history,
-                    target,
-                    max_pressure,
-                    max_rate,
-                    min_margin,
-                    margin_bounds,
-                    step_sizes,
-                    min_step,
-                    max_step,
-                    min_hold_s,
-                    max_hold_s,
-                    allow_transient,
-                    json,
-                    svg,
-                },
-            )
-        }
+        Command::Plan { scene, args } => cli::plan::run(&load_scene(&scene)?, &args),
         Command::Bench { which } => bench_cmd(which),
         Command::Simulate {
             scene,
@@ -1370,6 +1296,13 @@ fn bench_dem_cmd(scene: &Scene, opts: &BenchOptions, json: bool) -> Result<(), E
 }
 
 fn main() -> ExitCode {
+    // A closed pipe (`faultmargin plan | head`) should end the program quietly, as for any Unix
+    // tool, not panic inside println!: restore the default SIGPIPE action Rust replaces.
+    #[cfg(unix)]
+    // SAFETY: setting a signal disposition to SIG_DFL at start-up, before any thread exists.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -13,6 +13,16 @@ fn read(path: &Path) -> Result<String, Error> {
     })
 }
 
+/// Reads a measured history CSV, converted as the scene says (absolute or excess).
+pub fn read_history(scene: &Scene, path: &Path) -> Result<MeasuredHistory, Error> {
+    Ok(MeasuredHistory::from_csv_str(
+        &read(path)?,
+        &path.display().to_string(),
+        scene.file.injection.measured_pressure,
+        scene.file.fluid.reference_pressure_pa,
+    )?)
+}
+
 /// Reads the history and schedule files and builds the request.
 pub fn request(
     scene: &Scene,
@@ -22,12 +32,7 @@ pub fn request(
     tolerance_pa: f64,
 ) -> Result<ForecastRequest, Error> {
     let history = match history {
-        Some(path) => Some(MeasuredHistory::from_csv_str(
-            &read(path)?,
-            &path.display().to_string(),
-            scene.file.injection.measured_pressure,
-            scene.file.fluid.reference_pressure_pa,
-        )?),
+        Some(path) => Some(read_history(scene, path)?),
         None => None,
     };
     let schedule = match schedule {

@@ -5,35 +5,53 @@ use faultmargin::Error;
 use faultmargin::planner::verify::{MarginPoint, margin_curve};
 use faultmargin::planner::{Constraints, Plan, StepSizes, plan};
 use faultmargin::plot::{Chart, Curve, HLine, write_svg};
-use faultmargin::protocol::MeasuredHistory;
 use faultmargin::scene::Scene;
 use faultmargin::units::{parse_pressure, parse_rate_pa_s};
 use serde::Serialize;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 /// What the command line gave (strings with units, parsed here).
+#[derive(clap::Args, Clone)]
 pub struct PlanArgs {
+    /// Measured boundary pressure so far, CSV with header time_s,pressure_pa.
+    #[arg(long, value_name = "FILE.csv")]
     pub history: Option<PathBuf>,
+    /// Target boundary pressure (excess): Pa, 30kPa, or 0.3sn.
+    #[arg(long, value_name = "P", default_value = "0.3sn")]
     pub target: String,
+    /// Maximum boundary pressure (excess); default: the target.
+    #[arg(long, value_name = "P")]
     pub max_pressure: Option<String>,
+    /// Maximum raise rate (step over the time since the previous step): 40kPa/min, Pa/s.
+    #[arg(long, value_name = "RATE")]
     pub max_rate: Option<String>,
+    /// Margin to keep at all times: Pa, 0.5kPa, 0.005sn.
+    #[arg(long, value_name = "P")]
     pub min_margin: Option<String>,
+    /// … and at least this many times the judge's error bound.
+    #[arg(long, value_name = "X")]
     pub margin_bounds: Option<f64>,
+    /// The pump's allowed step sizes, e.g. 250,500,1000 (Pa or with units; overrides
+    /// --min-step/--max-step).
+    #[arg(long, value_name = "LIST")]
     pub step_sizes: Option<String>,
+    #[arg(long, value_name = "P")]
     pub min_step: Option<String>,
+    #[arg(long, value_name = "P")]
     pub max_step: Option<String>,
+    /// Shortest time between steps (s).
+    #[arg(long, value_name = "S")]
     pub min_hold_s: Option<f64>,
+    /// Longest time between steps inside the schedule (s).
+    #[arg(long, value_name = "S")]
     pub max_hold_s: Option<f64>,
+    /// The final level need not be safe to hold forever (compares a cyclic visit).
+    #[arg(long)]
     pub allow_transient: bool,
+    #[arg(long)]
     pub json: bool,
+    #[arg(long, value_name = "FILE")]
     pub svg: Option<PathBuf>,
-}
-
-fn read(path: &Path) -> Result<String, Error> {
-    std::fs::read_to_string(path).map_err(|e| Error::Input {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    })
 }
 
 /// The constraints from the arguments, the scene's defaults for what is not given.
@@ -89,12 +107,7 @@ struct PlanJson<'a> {
 /// Plans, prints, and writes the plot.
 pub fn run(scene: &Scene, a: &PlanArgs) -> Result<(), Error> {
     let history = match &a.history {
-        Some(path) => Some(MeasuredHistory::from_csv_str(
-            &read(path)?,
-            &path.display().to_string(),
-            scene.file.injection.measured_pressure,
-            scene.file.fluid.reference_pressure_pa,
-        )?),
+        Some(path) => Some(super::forecast::read_history(scene, path)?),
         None => None,
     };
     let c = constraints(scene, a)?;
