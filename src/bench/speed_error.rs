@@ -319,23 +319,14 @@ pub fn run(mut progress: impl FnMut(&str)) -> Result<Report, Error> {
 }
 
 /// A 10⁵-sample measured history at 100 Hz (1000 s): the paper's staircase at 20 kPa/min up to
-/// 0.27 σn, then held, with 30 Pa of sensor noise; forecast continuing the scene's protocol.
+/// 0.27 σn, then held, with Gaussian sensor noise of σ = 30 Pa; forecast continuing the scene's
+/// protocol.
 fn long_history_timing() -> Result<HistoryTiming, Error> {
     let scene = Scene::builtin_default();
     let samples = 100_000;
     let (p0, step, hold) = (20_000.0, 1_000.0, 3.0);
-    let mut state = 0x9e37_79b9_7f4a_7c15u64;
-    let mut noise = || {
-        // SplitMix64 → a sum of uniforms: a cheap, deterministic, roughly Gaussian noise.
-        let mut u = || {
-            state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
-            let mut z = state;
-            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-            ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-        };
-        (u() + u() + u() + u() - 2.0) * 30.0 * (3.0f64).sqrt()
-    };
+    let mut rng = crate::dem::packing::Rng::new(0x9e37_79b9_7f4a_7c15);
+    let mut noise = || 30.0 * rng.normal();
     let mut csv = String::from("time_s,excess_pressure_pa\n");
     for i in 0..samples {
         let t = i as f64 * 0.01;
