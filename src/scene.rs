@@ -469,30 +469,39 @@ impl std::str::FromStr for Override {
     }
 }
 
-fn apply_override(root: &mut toml::Table, ov: &Override) -> Result<(), SceneError> {
-    let parts: Vec<&str> = ov.key.split('.').collect();
-    let (last, sections) = parts.split_last().expect("key has at least one part");
-    let mut table = root;
-    for seg in sections {
-        let entry = table
-            .entry(seg.to_string())
-            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
-        table = entry
-            .as_table_mut()
-            .ok_or_else(|| SceneError::OverrideThroughValue {
-                key: ov.key.clone(),
-                segment: seg.to_string(),
-            })?;
-    }
-    // An integer typed where a float is stored (`--set fault.length_m=4`) stays a number.
-    let value = match (&ov.value, table.get(*last)) {
-        (toml::Value::Integer(i), Some(toml::Value::Float(_)) | None) => {
-            toml::Value::Float(*i as f64)
+impl Override {
+    /// Sets this dotted key in a TOML table, creating the sections it names. An integer typed
+    /// where a float is stored (`--set fault.length_m=4`) becomes a float, and also where nothing
+    /// is stored when `float_if_absent`. `Err(segment)` names a segment that is a value, not a
+    /// section. The scene and the node settings both apply `--set` through this.
+    pub fn apply_to(&self, root: &mut toml::Table, float_if_absent: bool) -> Result<(), String> {
+        let parts: Vec<&str> = self.key.split('.').collect();
+        let Some((last, sections)) = parts.split_last() else {
+            return Ok(());
+        };
+        let mut table = root;
+        for seg in sections {
+            let entry = table
+                .entry(seg.to_string())
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+            table = entry.as_table_mut().ok_or_else(|| seg.to_string())?;
         }
-        (v, _) => v.clone(),
-    };
-    table.insert(last.to_string(), value);
-    Ok(())
+        let value = match (&self.value, table.get(*last)) {
+            (toml::Value::Integer(i), Some(toml::Value::Float(_))) => toml::Value::Float(*i as f64),
+            (toml::Value::Integer(i), None) if float_if_absent => toml::Value::Float(*i as f64),
+            (v, _) => v.clone(),
+        };
+        table.insert(last.to_string(), value);
+        Ok(())
+    }
+}
+
+fn apply_override(root: &mut toml::Table, ov: &Override) -> Result<(), SceneError> {
+    ov.apply_to(root, true)
+        .map_err(|segment| SceneError::OverrideThroughValue {
+            key: ov.key.clone(),
+            segment,
+        })
 }
 
 /// Parses TOML text into a table, naming `origin` in the error.

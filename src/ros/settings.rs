@@ -287,29 +287,12 @@ fn valid_segment(seg: &str) -> bool {
 }
 
 fn apply_override(root: &mut toml::Table, ov: &Override) -> Result<(), SettingsError> {
-    let parts: Vec<&str> = ov.key.split('.').collect();
-    let Some((last, sections)) = parts.split_last() else {
-        return Ok(());
-    };
-    let mut table = root;
-    for seg in sections {
-        let entry = table
-            .entry(seg.to_string())
-            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
-        table = entry
-            .as_table_mut()
-            .ok_or_else(|| SettingsError::OverrideThroughValue {
-                key: ov.key.clone(),
-                segment: seg.to_string(),
-            })?;
-    }
-    // `--set node.timing.staleness_s=2` stays a float where a float is stored.
-    let value = match (&ov.value, table.get(*last)) {
-        (toml::Value::Integer(i), Some(toml::Value::Float(_))) => toml::Value::Float(*i as f64),
-        (v, _) => v.clone(),
-    };
-    table.insert(last.to_string(), value);
-    Ok(())
+    // Settings have integer fields, so an integer stays one where nothing is stored.
+    ov.apply_to(root, false)
+        .map_err(|segment| SettingsError::OverrideThroughValue {
+            key: ov.key.clone(),
+            segment,
+        })
 }
 
 #[cfg(test)]
