@@ -24,7 +24,7 @@
 //! up, so the layer tends to P^b everywhere: the fault fails after shut-in exactly when P^b now
 //! exceeds P_c. When it does, the finite-difference run gives the time.
 
-use crate::model::fd::{BoundaryHistory, FdState, FiniteDifference, Grid};
+use crate::model::fd::{self, BoundaryHistory, FdState, FiniteDifference, Grid, Stepping};
 use crate::model::series::{SeriesRamp, Summed, ramp_pressure};
 use crate::model::staircase::Staircase;
 use crate::model::{ModelError, Problem, RungKind, rung};
@@ -34,6 +34,9 @@ use serde::Serialize;
 use std::f64::consts::PI;
 use std::time::Instant;
 use thiserror::Error;
+
+/// Time steps per diffusion time on the fd rung's base grid (the first of its refinements).
+const BASE_STEPS: usize = 100;
 
 /// Climb when the smallest margin is within this multiple of the error bound of zero.
 pub const CLIMB_FACTOR: f64 = 3.0;
@@ -418,7 +421,7 @@ fn scan(
     solver: &FiniteDifference,
     grid: &Grid,
     path: &BoundaryPath,
-    dt_s: f64,
+    stepping: Stepping,
     state: &mut FdState,
     t_end_s: f64,
     threshold: f64,
@@ -435,7 +438,7 @@ fn scan(
     if m0 <= 0.0 {
         return (min_margin, Some((state.t_s, b0)));
     }
-    let t_fail = solver.first_crossing(grid, path, dt_s, state, t_end_s, threshold, |s, b| {
+    let t_fail = solver.first_crossing(grid, path, stepping, state, t_end_s, threshold, |s, b| {
         min_margin = min_margin.min(threshold - min_pressure(s, b));
     });
     let fail = t_fail.map(|t| (t, path.pressure_left_pa(t)));
@@ -551,7 +554,7 @@ fn fd_forecast(
         let dt = diffusion_time / steps as f64;
         match staircase_hold_s {
             Some(hold) => {
-                let min_per_hold = crate::model::fd::MIN_STEPS_PER_HOLD * steps / 100;
+                let min_per_hold = fd::MIN_STEPS_PER_HOLD * steps / 100;
                 hold / ((hold / dt).ceil() as usize).max(min_per_hold.max(1)) as f64
             }
             None => dt,
@@ -564,6 +567,11 @@ fn fd_forecast(
             steps_per_diffusion_time: steps,
         };
         let dt = time_step(steps);
+        // One span for every level of refinement, so each refines the substeps too.
+        let stepping = Stepping {
+            dt_s: dt,
+            jump_resolve_s: fd::CROSSING_JUMP_STEPS as f64 * time_step(BASE_STEPS),
+        };
         let mut state = FdState {
             t_s: t_start,
             interior_pa: vec![path.pressure_pa(t_start); cells - 1],
@@ -578,7 +586,7 @@ fn fd_forecast(
             &solver,
             &grid,
             &path,
-            dt,
+            stepping,
             &mut future,
             now + request.horizon_s,
             threshold,
@@ -604,7 +612,7 @@ fn fd_forecast(
                 &solver,
                 &grid,
                 &shut_in,
-                dt,
+                stepping,
                 &mut held,
                 now + settle,
                 threshold,
@@ -620,7 +628,7 @@ fn fd_forecast(
         }
     };
 
-    let (mut cells, mut steps) = (64usize, 100usize);
+    let (mut cells, mut steps) = (64usize, BASE_STEPS);
     let max_refinements = 4;
     let mut refinements = 0;
     let mut coarse = run_grid(cells, steps);

@@ -322,17 +322,41 @@ impl Schedule {
     }
 }
 
-/// Steps of a staircase (first at `first_s`, then every `hold_s`) taken by τ: those at or
-/// before τ, or strictly before it for the left limit.
-fn steps_taken(tau_s: f64, hold_s: f64, first_s: f64, left: bool) -> f64 {
-    let x = (tau_s - first_s) / hold_s;
-    if left {
-        if x <= 0.0 { 0.0 } else { x.ceil() }
-    } else if x < 0.0 {
-        0.0
-    } else {
-        x.floor() + 1.0
+/// Absolute time of step k of a staircase whose first step is `first_s` after `origin_s`.
+/// Every place that names a step's time goes through this one expression, so a time the solver
+/// lands on (a value returned here) counts that step exactly: `floor((t − t0)/t_h)` on such a
+/// time can come out one short and move the jump to the end of the next solver step.
+pub fn staircase_step_s(origin_s: f64, first_s: f64, hold_s: f64, k: u64) -> f64 {
+    origin_s + (first_s + k as f64 * hold_s)
+}
+
+/// Steps k ≥ 0 of that staircase taken by t: those at or before t, or strictly before it for
+/// the left limit.
+pub fn staircase_steps_taken(
+    t_s: f64,
+    origin_s: f64,
+    first_s: f64,
+    hold_s: f64,
+    left: bool,
+) -> u64 {
+    let x = ((t_s - origin_s) - first_s) / hold_s;
+    // NaN (an unusable time) counts no steps, like a time before the first.
+    if x.is_nan() || x <= -1.0 {
+        return 0;
     }
+    let taken = |k: u64| {
+        let t_k = staircase_step_s(origin_s, first_s, hold_s, k);
+        if left { t_k < t_s } else { t_k <= t_s }
+    };
+    // The estimate is off by at most one either way; settle it on the exact step times.
+    let mut n = x.floor().max(0.0) as u64;
+    while taken(n) {
+        n += 1;
+    }
+    while n > 0 && !taken(n - 1) {
+        n -= 1;
+    }
+    n
 }
 
 /// P^b(t) over all time: the measured part up to now, then the schedule, with the moving-average
@@ -423,25 +447,28 @@ impl BoundaryPath {
         }
     }
 
-    /// The schedule's pressure τ = t − now after now; `left` takes the limit from below.
-    fn future_pa(&self, tau_s: f64, left: bool) -> f64 {
-        let p0 = self.now_pa();
+    /// The schedule's pressure at absolute t ≥ now; `left` takes the limit from below. Jumps
+    /// are compared in absolute time, as `jumps_s` reports them.
+    fn future_pa(&self, t_s: f64, left: bool) -> f64 {
+        let (now, p0) = (self.now_s(), self.now_pa());
         match &self.schedule {
             Schedule::Hold => p0,
-            Schedule::Ramp { rate_pa_s } => p0 + rate_pa_s * tau_s,
+            Schedule::Ramp { rate_pa_s } => p0 + rate_pa_s * (t_s - now),
             Schedule::Staircase {
                 step_pa,
                 hold_s,
                 first_step_s,
-            } => p0 + step_pa * steps_taken(tau_s, *hold_s, *first_step_s, left),
+            } => {
+                p0 + step_pa * staircase_steps_taken(t_s, now, *first_step_s, *hold_s, left) as f64
+            }
             Schedule::Steps {
                 times_s,
                 pressures_pa,
             } => {
                 let n = if left {
-                    times_s.partition_point(|&t| t < tau_s)
+                    times_s.partition_point(|&t| now + t < t_s)
                 } else {
-                    times_s.partition_point(|&t| t <= tau_s)
+                    times_s.partition_point(|&t| now + t <= t_s)
                 };
                 if n == 0 { p0 } else { pressures_pa[n - 1] }
             }
@@ -459,7 +486,7 @@ impl BoundaryPath {
                 hold_s,
                 first_step_s,
             } => {
-                let n = steps_taken(tau_s, *hold_s, *first_step_s, false);
+                let n = staircase_steps_taken(tau_s, 0.0, *first_step_s, *hold_s, false) as f64;
                 p0 * tau_s + step_pa * (n * (tau_s - first_step_s) - hold_s * n * (n - 1.0) / 2.0)
             }
             Schedule::Steps {
@@ -508,7 +535,7 @@ impl BoundaryHistory for BoundaryPath {
         if t_s < now {
             self.measured_pa(t_s)
         } else {
-            self.future_pa(t_s - now, false)
+            self.future_pa(t_s, false)
         }
     }
     fn pressure_left_pa(&self, t_s: f64) -> f64 {
@@ -516,7 +543,7 @@ impl BoundaryHistory for BoundaryPath {
         if t_s <= now {
             self.measured_pa(t_s)
         } else {
-            self.future_pa(t_s - now, true)
+            self.future_pa(t_s, true)
         }
     }
     fn sink_pa_s(&self, t0_s: f64, t1_s: f64) -> f64 {
@@ -528,12 +555,11 @@ impl BoundaryHistory for BoundaryPath {
     }
     fn jumps_s(&self, t0_s: f64, t1_s: f64) -> Vec<f64> {
         let now = self.now_s();
-        let (a, b) = (t0_s.max(now) - now, t1_s - now);
-        if b <= 0.0 {
+        if t1_s <= now {
             return Vec::new();
         }
-        // Candidates are generated in schedule time and filtered in absolute time: a jump the
-        // solver has just landed on (t0 = now + τ_k, rounded) must not come back.
+        // Candidates come from the same expressions `future_pa` compares against, and are
+        // filtered in absolute time: a jump the solver has just landed on must not come back.
         let candidates: Vec<f64> = match &self.schedule {
             Schedule::Hold | Schedule::Ramp { .. } => Vec::new(),
             Schedule::Staircase {
@@ -541,14 +567,14 @@ impl BoundaryHistory for BoundaryPath {
                 first_step_s,
                 ..
             } => {
-                let k0 = (steps_taken(a, *hold_s, *first_step_s, false) - 1.0).max(0.0) as u64;
+                let k0 = staircase_steps_taken(t0_s.max(now), now, *first_step_s, *hold_s, false)
+                    .saturating_sub(1);
                 (k0..)
-                    .map(|k| first_step_s + k as f64 * hold_s)
-                    .take_while(|&t| t <= b + hold_s)
-                    .map(|t| t + now)
+                    .map(|k| staircase_step_s(now, *first_step_s, *hold_s, k))
+                    .take_while(|&t| t <= t1_s + hold_s)
                     .collect()
             }
-            Schedule::Steps { times_s, .. } => times_s.iter().map(|&t| t + now).collect(),
+            Schedule::Steps { times_s, .. } => times_s.iter().map(|&t| now + t).collect(),
         };
         candidates
             .into_iter()
@@ -572,6 +598,53 @@ mod tests {
         let t: Vec<f64> = (0..n).map(|i| i as f64 * dt).collect();
         let p: Vec<f64> = t.iter().map(|t| 1000.0 + rate * t).collect();
         MeasuredHistory::new(t, p, "test").unwrap()
+    }
+
+    /// Every jump the solver is told about is a jump at exactly that time: the post-jump level
+    /// at t, the pre-jump level just before. (Counting steps as ⌊(t − now)/t_h⌋ on the reported
+    /// times came out one short at some holds and moved those jumps a solver step late.)
+    #[test]
+    fn reported_jumps_are_jumps_at_exactly_those_times() {
+        let now = 17.3;
+        let h = ramp_history(174, 0.1, 3.0);
+        let schedules = [
+            Schedule::Staircase {
+                step_pa: 1000.0,
+                hold_s: 0.3,
+                first_step_s: 0.3,
+            },
+            Schedule::Steps {
+                times_s: (1..200).map(|k| k as f64 * 0.1).collect(),
+                pressures_pa: (1..200).map(|k| 1100.0 + 100.0 * k as f64).collect(),
+            },
+        ];
+        for schedule in schedules {
+            let path = BoundaryPath::new(&h, schedule.clone(), 0.1, 0.0);
+            let jumps = path.jumps_s(now, now + 19.0);
+            assert!(jumps.len() > 50, "{schedule:?}");
+            for t in jumps {
+                let dp = path.pressure_pa(t) - path.pressure_left_pa(t);
+                assert!(
+                    dp > 50.0,
+                    "{schedule:?}: no jump at t = {t:.17} (ΔP = {dp})"
+                );
+            }
+        }
+        let fd = crate::model::fd::ProtocolHistory {
+            initial_pressure_pa: 0.0,
+            rate_pa_s: 1000.0 / 0.3,
+            step_pa: 1000.0,
+            hold_s: 0.3,
+            k_beta: 0.1,
+            staircase: Some(crate::scene::StaircaseSink::Uniform),
+        };
+        for t in fd.jumps_s(0.0, 100.0) {
+            assert_eq!(
+                fd.pressure_pa(t) - fd.pressure_left_pa(t),
+                1000.0,
+                "t = {t:.17}"
+            );
+        }
     }
 
     #[test]

@@ -4,7 +4,7 @@
 mod common;
 
 use common::scene_with;
-use faultmargin::model::fd::{FdState, FiniteDifference, Grid, ProtocolHistory};
+use faultmargin::model::fd::{FdState, FiniteDifference, Grid, ProtocolHistory, Stepping};
 use faultmargin::model::series::{SeriesRamp, ramp_pressure};
 use faultmargin::model::staircase::Staircase;
 use faultmargin::model::{FailureModel, Problem};
@@ -127,7 +127,7 @@ fn reproduces_the_exact_staircase() {
         );
         // The FD's own estimate covers its actual error (grid refinement, not a proof).
         assert!(
-            (fd.t_fail_s - exact.t_fail_s).abs() <= 2.0 * fd.t_error_bound_s + 1e-9,
+            (fd.t_fail_s - exact.t_fail_s).abs() <= fd.t_error_bound_s + 1e-9,
             "{sink}"
         );
     }
@@ -144,4 +144,102 @@ fn ramp_failure_matches_the_series() {
         fd.p_fail_pa, fd.error_bound_pa, exact.p_fail_pa
     );
     assert!(rel < 1e-5);
+}
+
+/// The staircase's failure time at the paper's four rates on the default (L = 384 d) scene:
+/// second order in the time step at a few steps per hold, where the threshold is crossed a
+/// fraction of a hold after a jump (this failed before jumps were landed on exactly and the
+/// crossing re-integrated from the latest jump).
+#[test]
+fn staircase_failure_time_is_second_order_in_time() {
+    let cells = 512;
+    for kpa_min in [20.0, 40.0, 100.0, 200.0] {
+        let scene =
+            scene_with(&[("injection.rate_pa_s", format!("{}", kpa_min * 1e3 / 60.0))]).unwrap();
+        let p = Problem::from_scene(&scene);
+        let exact = Staircase {
+            tolerance_rel: 1e-15,
+            ..Staircase::default()
+        }
+        .predict(&p)
+        .unwrap();
+        let history = ProtocolHistory::from_problem(&p, true);
+        let grid = Grid::new(p.length_m, cells, |x| p.diffusivity_at_m2_s(x));
+        let solver = FiniteDifference {
+            cells,
+            ..FiniteDifference::default()
+        };
+        let errors: Vec<f64> = [8usize, 16, 32, 64]
+            .iter()
+            .map(|&per_hold| {
+                let mut state = FdState {
+                    t_s: 0.0,
+                    interior_pa: vec![p.initial_pressure_pa; cells - 1],
+                };
+                let stepping = Stepping {
+                    dt_s: p.hold_s / per_hold as f64,
+                    jump_resolve_s: 2.0 * p.hold_s,
+                };
+                let t = solver
+                    .first_crossing(
+                        &grid,
+                        &history,
+                        stepping,
+                        &mut state,
+                        1e3,
+                        p.threshold_pa,
+                        |_, _| {},
+                    )
+                    .unwrap();
+                (t - exact.t_fail_s).abs()
+            })
+            .collect();
+        let orders = order(&errors);
+        println!(
+            "{kpa_min} kPa/min: |Δt_s| at 8, 16, 32, 64 steps per hold {:?}, orders {orders:.2?}",
+            errors
+                .iter()
+                .map(|e| format!("{e:.3e}"))
+                .collect::<Vec<_>>()
+        );
+        assert!(
+            orders.iter().all(|&q| q >= 1.9),
+            "{kpa_min} kPa/min: orders {orders:?}"
+        );
+    }
+}
+
+/// The rung's coarse–fine estimate covers its error on the paper's scenes at coarse settings.
+#[test]
+fn staircase_error_estimate_holds_at_coarse_settings() {
+    for config in ["paper_L72", "paper_L192", "paper_L384"] {
+        for kpa_min in [20.0, 40.0, 100.0, 200.0] {
+            let scene = common::config_with(
+                config,
+                &[("injection.rate_pa_s", format!("{}", kpa_min * 1e3 / 60.0))],
+            )
+            .unwrap();
+            let p = Problem::from_scene(&scene);
+            let exact = Staircase {
+                tolerance_rel: 1e-15,
+                ..Staircase::default()
+            }
+            .predict(&p)
+            .unwrap();
+            for (cells, steps) in [(16, 25), (32, 50), (64, 100)] {
+                let fd = FiniteDifference {
+                    cells,
+                    steps_per_diffusion_time: steps,
+                }
+                .predict(&p)
+                .unwrap();
+                let err = (fd.t_fail_s - exact.t_fail_s).abs();
+                assert!(
+                    err <= fd.t_error_bound_s,
+                    "{config} {kpa_min} kPa/min, {cells} cells: |Δt_s| {err:e} > bound {:e}",
+                    fd.t_error_bound_s
+                );
+            }
+        }
+    }
 }

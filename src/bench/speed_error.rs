@@ -272,6 +272,12 @@ pub fn run(mut progress: impl FnMut(&str)) -> Result<Report, Error> {
                 && error_t <= prediction.t_error_bound_s + 1e-9 * reference.t_fail_s
             {
                 held += 1;
+            } else {
+                progress(&format!(
+                    "  bound missed: {rung} {setting} on {}: |Δt_s| {error_t:.3e} s > bound {:.3e} s \
+                     or |ΔP| {error:.3e} Pa > bound {:.3e} Pa",
+                    case.name, prediction.t_error_bound_s, prediction.error_bound_pa
+                ));
             }
             let time = time_per_call(|| {
                 std::hint::black_box(model.predict(std::hint::black_box(problem)).ok());

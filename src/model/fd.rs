@@ -13,10 +13,27 @@
 //! analytic rungs give proofs; `bench speed-vs-error` counts how often it held).
 
 use super::{FailureModel, FailurePrediction, ModelError, Problem, RungKind, finite};
+use crate::protocol::{staircase_step_s, staircase_steps_taken};
 use crate::scene::StaircaseSink;
 
-/// Substeps used to re-integrate the step in which the failure threshold is crossed.
-pub const CROSSING_SUBSTEPS: usize = 64;
+/// Substeps per solver step used to re-integrate the approach to the failure threshold.
+pub const CROSSING_SUBSTEPS: usize = 32;
+
+/// How many base-grid steps after the latest boundary jump that re-integration takes in
+/// substeps: the error of a step h at a time τ after a jump goes as (h/τ)², so it is the first
+/// steps after the jump that need them.
+pub const CROSSING_JUMP_STEPS: usize = 16;
+
+/// Time stepping of a crossing search.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stepping {
+    /// The solver step (s).
+    pub dt_s: f64,
+    /// How long after the latest jump the crossing re-integration takes substeps (s). The same
+    /// on a grid and its refinement, so refining the step refines every substep:
+    /// [`CROSSING_JUMP_STEPS`] steps of the base grid.
+    pub jump_resolve_s: f64,
+}
 
 /// Fewest time steps per staircase hold on the base grid (the fine grid takes twice as many).
 pub const MIN_STEPS_PER_HOLD: usize = 8;
@@ -87,8 +104,8 @@ impl BoundaryHistory for ProtocolHistory {
         match self.staircase {
             None => self.initial_pressure_pa + self.rate_pa_s * t_s,
             Some(_) => {
-                self.initial_pressure_pa
-                    + ((t_s / self.hold_s).floor().max(0.0) + 1.0) * self.step_pa
+                let steps = staircase_steps_taken(t_s, 0.0, 0.0, self.hold_s, false).max(1);
+                self.initial_pressure_pa + steps as f64 * self.step_pa
             }
         }
     }
@@ -96,7 +113,8 @@ impl BoundaryHistory for ProtocolHistory {
         match self.staircase {
             None => self.pressure_pa(t_s),
             Some(_) => {
-                self.initial_pressure_pa + (t_s / self.hold_s).ceil().max(1.0) * self.step_pa
+                let steps = staircase_steps_taken(t_s, 0.0, 0.0, self.hold_s, true).max(1);
+                self.initial_pressure_pa + steps as f64 * self.step_pa
             }
         }
     }
@@ -110,9 +128,9 @@ impl BoundaryHistory for ProtocolHistory {
         if self.staircase.is_none() {
             return Vec::new();
         }
-        let first = (t0 / self.hold_s).floor() as i64 + 1;
+        let first = staircase_steps_taken(t0, 0.0, 0.0, self.hold_s, false).max(1);
         (first..)
-            .map(|k| k as f64 * self.hold_s)
+            .map(|k| staircase_step_s(0.0, 0.0, self.hold_s, k))
             .take_while(|&t| t <= t1)
             .filter(|&t| t > t0)
             .collect()
@@ -229,7 +247,7 @@ fn theta_step(u: &mut [f64], faces: &[f64], dx: f64, step: ThetaStep, scratch: &
 
 impl FiniteDifference {
     /// Advances `state` to `t_end`, calling `observe` after every step. Stops early when
-    /// `observe` returns false.
+    /// `observe` returns false. Starts damped, as from an unknown (possibly rough) state.
     pub fn run(
         &self,
         grid: &Grid,
@@ -237,12 +255,29 @@ impl FiniteDifference {
         dt_s: f64,
         state: &mut FdState,
         t_end_s: f64,
+        observe: impl FnMut(&FdState, f64) -> bool,
+    ) {
+        self.advance(grid, history, dt_s, state, t_end_s, true, observe);
+    }
+
+    /// As [`FiniteDifference::run`]; `damped_start = false` continues a state that this solver
+    /// produced, on a smooth boundary, with Crank–Nicolson from the first step (a damped start
+    /// there would only add a first-order step).
+    #[allow(clippy::too_many_arguments)]
+    pub fn advance(
+        &self,
+        grid: &Grid,
+        history: &dyn BoundaryHistory,
+        dt_s: f64,
+        state: &mut FdState,
+        t_end_s: f64,
+        damped_start: bool,
         mut observe: impl FnMut(&FdState, f64) -> bool,
     ) {
         let faces = grid.faces.as_slice();
         let dx = grid.length_m / faces.len() as f64;
         let mut scratch = Scratch::default();
-        let mut rannacher_left = 4;
+        let mut rannacher_left = if damped_start { 4 } else { 0 };
         let mut b = history.pressure_pa(state.t_s);
         while state.t_s < t_end_s {
             let mut jumps = history.jumps_s(state.t_s, (state.t_s + dt_s).min(t_end_s));
@@ -322,15 +357,24 @@ impl FiniteDifference {
         let cells = self.cells * scale;
         let grid = Grid::new(p.length_m, cells, |x| p.diffusivity_at_m2_s(x));
         let diffusion_time = p.length_m * p.length_m / p.diffusivity_m2_s;
-        let mut dt = diffusion_time / (self.steps_per_diffusion_time * scale) as f64;
-        if p.staircase {
-            // Each jump restarts with two backward-Euler steps (Rannacher); a hold needs several
-            // more Crank–Nicolson steps or the scheme degrades to first order at fast rates. A
-            // whole number of steps per hold keeps every step the same length, so refining the
-            // grid refines every step (no remainder steps whose length depends on the phase).
-            let per_hold = ((p.hold_s / dt).ceil() as usize).max(MIN_STEPS_PER_HOLD * scale);
-            dt = p.hold_s / per_hold as f64;
-        }
+        let step_s = |scale: usize| {
+            let dt = diffusion_time / (self.steps_per_diffusion_time * scale) as f64;
+            if p.staircase {
+                // Each jump restarts with two backward-Euler steps (Rannacher); a hold needs
+                // several more Crank–Nicolson steps or the scheme degrades to first order at fast
+                // rates. A whole number of steps per hold keeps every step the same length, so
+                // refining the grid refines every step (no remainder steps whose length depends
+                // on the phase).
+                let per_hold = ((p.hold_s / dt).ceil() as usize).max(MIN_STEPS_PER_HOLD * scale);
+                p.hold_s / per_hold as f64
+            } else {
+                dt
+            }
+        };
+        let stepping = Stepping {
+            dt_s: step_s(scale),
+            jump_resolve_s: CROSSING_JUMP_STEPS as f64 * step_s(1),
+        };
         let solver = FiniteDifference { cells, ..*self };
         let mut state = FdState {
             t_s: 0.0,
@@ -339,7 +383,7 @@ impl FiniteDifference {
         let t = solver.first_crossing(
             &grid,
             history,
-            dt,
+            stepping,
             &mut state,
             t_end_s,
             p.threshold_pa,
@@ -349,27 +393,35 @@ impl FiniteDifference {
     }
 
     /// Runs `state` to `t_end_s` and returns the first time the least-pressurised node reaches
-    /// `threshold_pa` (None if it does not). The step in which that happens is integrated again
-    /// from its start with [`CROSSING_SUBSTEPS`] substeps (and a damped start of its own): a
-    /// crossing just after a boundary jump falls in the backward-Euler restart, whose first-order
-    /// error would otherwise set the failure time. `on_step` sees every step before the crossing.
+    /// `threshold_pa` (None if it does not). `on_step` sees every step before the crossing.
+    ///
+    /// The approach to the crossing is integrated again: from the latest boundary jump (if
+    /// there was one) with [`CROSSING_SUBSTEPS`] substeps per step for `jump_resolve_s`, then
+    /// with whole steps, and the crossing step itself in substeps again. Under a staircase the threshold is usually crossed a fraction of a hold
+    /// after a jump, while the centre still feels that jump's transient: there the error of the
+    /// solver step h goes as (h/τ)², τ the time since the jump, which is far from its asymptotic
+    /// regime at a few steps per hold and made the coarse–fine error estimate unreliable.
+    /// Every substep is a fixed fraction of the step over a fixed span, so refining the step
+    /// refines them all and the estimate still measures what is left.
     #[allow(clippy::too_many_arguments)]
     pub fn first_crossing(
         &self,
         grid: &Grid,
         history: &dyn BoundaryHistory,
-        dt_s: f64,
+        stepping: Stepping,
         state: &mut FdState,
         t_end_s: f64,
         threshold_pa: f64,
         mut on_step: impl FnMut(&FdState, f64),
     ) -> Option<f64> {
+        let dt_s = stepping.dt_s;
         // The least-pressurised point, boundary included (it is the minimum while P^b falls).
         let min_of = |s: &FdState, b: f64| s.interior_pa.iter().copied().fold(b, f64::min);
         if min_of(state, history.pressure_pa(state.t_s)) >= threshold_pa {
             return Some(state.t_s);
         }
         let mut before = state.clone();
+        let mut at_jump: Option<FdState> = None;
         let mut crossed = false;
         self.run(grid, history, dt_s, state, t_end_s, |s, b| {
             if min_of(s, b) >= threshold_pa {
@@ -379,31 +431,77 @@ impl FiniteDifference {
             on_step(s, b);
             before.t_s = s.t_s;
             before.interior_pa.copy_from_slice(&s.interior_pa);
+            if history.pressure_left_pa(s.t_s) != b {
+                match &mut at_jump {
+                    Some(j) => {
+                        j.t_s = s.t_s;
+                        j.interior_pa.copy_from_slice(&s.interior_pa);
+                    }
+                    None => at_jump = Some(s.clone()),
+                }
+            }
             true
         });
         if !crossed {
             return None;
         }
         let t_hi = state.t_s;
-        let sub_dt = (t_hi - before.t_s) / CROSSING_SUBSTEPS as f64;
-        let b_before = history.pressure_pa(before.t_s);
-        let mut prev = (before.t_s, min_of(&before, b_before) - threshold_pa);
-        let mut found = t_hi;
-        self.run(grid, history, sub_dt, &mut before, t_hi, |s, b| {
-            let m = min_of(s, b) - threshold_pa;
-            if m >= 0.0 {
-                let (t0, m0) = prev;
-                found = if m > m0 {
-                    t0 + (s.t_s - t0) * (-m0) / (m - m0)
-                } else {
-                    s.t_s
-                };
-                return false;
+        let sub_dt = dt_s / CROSSING_SUBSTEPS as f64;
+        let mut det = CrossingDetector {
+            threshold_pa,
+            last: None,
+            found: None,
+        };
+        let mut s = match at_jump {
+            Some(j) => {
+                let t_fine_end = (j.t_s + stepping.jump_resolve_s).min(before.t_s);
+                let mut s = j;
+                det.observe(s.t_s, min_of(&s, history.pressure_pa(s.t_s)));
+                self.advance(grid, history, sub_dt, &mut s, t_fine_end, true, |s, b| {
+                    det.observe(s.t_s, min_of(s, b))
+                });
+                if s.t_s < before.t_s && det.found.is_none() {
+                    self.advance(grid, history, dt_s, &mut s, before.t_s, false, |s, b| {
+                        det.observe(s.t_s, min_of(s, b))
+                    });
+                }
+                s
             }
-            prev = (s.t_s, m);
-            true
-        });
-        Some(found)
+            None => {
+                det.observe(before.t_s, min_of(&before, history.pressure_pa(before.t_s)));
+                before
+            }
+        };
+        if det.found.is_none() {
+            self.advance(grid, history, sub_dt, &mut s, t_hi, false, |s, b| {
+                det.observe(s.t_s, min_of(s, b))
+            });
+        }
+        Some(det.found.unwrap_or(t_hi))
+    }
+}
+
+/// The first time a sampled minimum pressure reaches the threshold, linearly interpolated
+/// between the last two samples.
+struct CrossingDetector {
+    threshold_pa: f64,
+    last: Option<(f64, f64)>,
+    found: Option<f64>,
+}
+
+impl CrossingDetector {
+    /// Takes one sample; false once the crossing is found.
+    fn observe(&mut self, t_s: f64, min_pa: f64) -> bool {
+        let m = min_pa - self.threshold_pa;
+        if m >= 0.0 {
+            self.found = Some(match self.last {
+                Some((t0, m0)) if m > m0 => t0 + (t_s - t0) * (-m0) / (m - m0),
+                _ => t_s,
+            });
+            return false;
+        }
+        self.last = Some((t_s, m));
+        true
     }
 }
 

@@ -92,6 +92,20 @@ pub fn scene_with(sets: &[(&str, String)]) -> Result<Scene, faultmargin::scene::
     Scene::from_toml_str(faultmargin::scene::DEFAULT_SCENE_TOML, "test", &overrides)
 }
 
+/// One of the scenes in `configs/` (by file stem) with overrides.
+pub fn config_with(
+    stem: &str,
+    sets: &[(&str, String)],
+) -> Result<Scene, faultmargin::scene::SceneError> {
+    let path = format!("{}/configs/{stem}.toml", env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(&path).expect("config file");
+    let overrides: Vec<_> = sets
+        .iter()
+        .map(|(k, v)| format!("{k}={v}").parse().expect("override syntax"))
+        .collect();
+    Scene::from_toml_str(&text, &path, &overrides)
+}
+
 /// A small deterministic generator (SplitMix64), so the random sweeps are reproducible.
 pub struct SplitMix(pub u64);
 
