@@ -11,12 +11,13 @@
 //! other. Its stamp is the node's (see `ros::core`), so the audit log records it and a replay of
 //! the node's log re-issues `on_silence` at the logged stamp, in the logged order.
 
-use crate::forecast::{Forecast, ForecastRequest, forecast};
+use crate::forecast::Forecast;
+use crate::forecast::live::LiveForecast;
 use crate::msgs::{
     Decision, FailureForecast, FluidPressure, Header, MsgError, PressureSchedule, Time,
     decision_digest, to_cdr,
 };
-use crate::protocol::{MeasuredHistory, Schedule};
+use crate::protocol::Schedule;
 use crate::scene::{ProtocolKind, Scene};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -107,12 +108,11 @@ pub struct AdvisorStep {
 pub struct Advisor {
     scene: Scene,
     settings: AdvisorSettings,
-    /// Accepted samples: (seconds since the first accepted stamp, excess boundary pressure Pa),
-    /// trimmed to the last `keep_s` so memory and work per sample stay bounded.
-    history: Vec<(f64, f64)>,
+    /// Accepted samples (seconds since the first accepted stamp, excess boundary pressure Pa)
+    /// and the fd states carried forward with them: memory and work per sample stay bounded.
+    live: LiveForecast,
     /// The first accepted stamp: times are kept relative to it so f64 keeps sub-µs resolution.
     origin: Option<Time>,
-    keep_s: f64,
     last_stamp: Option<Time>,
     last_decision_s: Option<f64>,
     next_sequence: u64,
@@ -127,28 +127,13 @@ pub struct Advisor {
 
 impl Advisor {
     pub fn new(scene: Scene, settings: AdvisorSettings) -> Advisor {
-        // The forecast integrates a few diffusion times of the past (its memory term decays
-        // like e^{−π² t α/L²} and it asks for two); four, plus the sink's averaging window, is ample.
-        let alpha_min = scene
-            .file
-            .fluid
-            .diffusivity_table
-            .as_ref()
-            .map(|t| {
-                t.diffusivity_m2_s
-                    .iter()
-                    .copied()
-                    .fold(f64::INFINITY, f64::min)
-            })
-            .unwrap_or(scene.diffusivity_m2_s)
-            .min(scene.diffusivity_m2_s);
-        let keep_s = 4.0 * scene.length_m().powi(2) / alpha_min + scene.sink_smoothing_s;
+        let schedule = protocol_schedule(&scene);
+        let live = LiveForecast::new(&scene, schedule, settings.horizon_s, settings.tolerance_pa);
         Advisor {
             scene,
             settings,
-            history: Vec::new(),
+            live,
             origin: None,
-            keep_s,
             last_stamp: None,
             last_decision_s: None,
             next_sequence: 0,
@@ -182,14 +167,8 @@ impl Advisor {
         let origin = *self.origin.get_or_insert(sample.header.stamp);
         let t_s = seconds_between(origin, sample.header.stamp);
         let excess_pa = self.scene.excess_from_absolute_pa(sample.fluid_pressure);
-        self.history.push((t_s, excess_pa));
+        self.live.push(t_s, excess_pa)?;
         self.last_stamp = Some(sample.header.stamp);
-        if t_s - self.history[0].0 > 2.0 * self.keep_s {
-            let cut = self
-                .history
-                .partition_point(|&(t, _)| t < t_s - self.keep_s);
-            self.history.drain(..cut);
-        }
         let due = self.decide_next
             || self
                 .last_decision_s
@@ -222,7 +201,7 @@ impl Advisor {
             stamp,
             frame_id: SILENCE_FRAME_ID.to_string(),
         };
-        let hold_pa = self.history.last().map(|&(_, p)| p);
+        let hold_pa = self.live.newest().map(|(_, p)| p);
         let forecast = self.last_forecast.clone().unwrap_or_else(|| {
             no_forecast(&header, self.settings.horizon_s, self.scene.threshold_pa())
         });
@@ -307,7 +286,7 @@ impl Advisor {
                     ),
                 );
             }
-            if let (Some(&(t_last, p_last)), Some(origin)) = (self.history.last(), self.origin) {
+            if let (Some((t_last, p_last)), Some(origin)) = (self.live.newest(), self.origin) {
                 let dt = seconds_between(origin, stamp) - t_last;
                 let dp = self.scene.excess_from_absolute_pa(p) - p_last;
                 if dp.abs() > self.settings.max_jump_rate_pa_s * dt + self.scene.step_pa() {
@@ -327,26 +306,9 @@ impl Advisor {
     }
 
     fn decide(&mut self, header: &Header) -> Result<(Decision, f64), AdvisorError> {
-        let (times, pressures): (Vec<f64>, Vec<f64>) = self.history.iter().copied().unzip();
-        let history = MeasuredHistory::new(times, pressures, "measured boundary pressure")?;
-        let now_pa = history.last().map(|(_, p)| p).unwrap_or(0.0);
-        let schedule = match self.scene.file.injection.protocol {
-            ProtocolKind::Ramp => Schedule::Ramp {
-                rate_pa_s: self.scene.rate_pa_s,
-            },
-            ProtocolKind::Staircase => Schedule::Staircase {
-                step_pa: self.scene.step_pa(),
-                hold_s: self.scene.hold_s,
-                first_step_s: self.scene.hold_s,
-            },
-        };
-        let request = ForecastRequest {
-            history: Some(history),
-            schedule: Some(schedule.clone()),
-            horizon_s: self.settings.horizon_s,
-            tolerance_pa: self.settings.tolerance_pa,
-        };
-        let f = forecast(&self.scene, &request)?;
+        let now_pa = self.live.newest().map(|(_, p)| p).unwrap_or(0.0);
+        let schedule = protocol_schedule(&self.scene);
+        let f = self.live.forecast()?;
         let compute_time_s = f.compute_time_s;
         let (action, steps, reason) = advise(&self.scene, &f, &schedule, now_pa);
         let inputs_sha256: [u8; 32] = std::mem::replace(&mut self.inputs_hasher, Sha256::new())
@@ -385,6 +347,20 @@ impl Advisor {
             .origin
             .map(|origin| seconds_between(origin, header.stamp));
         Ok((decision, compute_time_s))
+    }
+}
+
+/// The scene's protocol continued after the newest sample: what each decision forecasts.
+fn protocol_schedule(scene: &Scene) -> Schedule {
+    match scene.file.injection.protocol {
+        ProtocolKind::Ramp => Schedule::Ramp {
+            rate_pa_s: scene.rate_pa_s,
+        },
+        ProtocolKind::Staircase => Schedule::Staircase {
+            step_pa: scene.step_pa(),
+            hold_s: scene.hold_s,
+            first_step_s: scene.hold_s,
+        },
     }
 }
 

@@ -220,17 +220,11 @@ impl MeasuredHistory {
 
     /// Gaps: intervals longer than `factor` × the median interval, as (start s, end s, |ΔP| Pa).
     pub fn gaps(&self, factor: f64) -> Vec<(f64, f64, f64)> {
-        let limit = factor * self.median_interval_s();
-        (1..self.len())
-            .filter(|&i| self.times_s[i] - self.times_s[i - 1] > limit)
-            .map(|i| {
-                (
-                    self.times_s[i - 1],
-                    self.times_s[i],
-                    (self.pressures_pa[i] - self.pressures_pa[i - 1]).abs(),
-                )
-            })
-            .collect()
+        gaps_longer_than(
+            &self.times_s,
+            &self.pressures_pa,
+            factor * self.median_interval_s(),
+        )
     }
 }
 
@@ -252,6 +246,24 @@ fn relabel(e: ProtocolError, origin: &str, line: usize) -> ProtocolError {
 }
 
 /// Median by selection, O(n): a forecast on a long history must not sort it.
+/// Intervals of a series longer than `limit_s`, as (start s, end s, |ΔP| Pa).
+pub fn gaps_longer_than(
+    times_s: &[f64],
+    pressures_pa: &[f64],
+    limit_s: f64,
+) -> Vec<(f64, f64, f64)> {
+    (1..times_s.len().min(pressures_pa.len()))
+        .filter(|&i| times_s[i] - times_s[i - 1] > limit_s)
+        .map(|i| {
+            (
+                times_s[i - 1],
+                times_s[i],
+                (pressures_pa[i] - pressures_pa[i - 1]).abs(),
+            )
+        })
+        .collect()
+}
+
 fn median(v: &mut [f64]) -> f64 {
     if v.is_empty() {
         return 0.0;
@@ -370,6 +382,9 @@ pub struct BoundaryPath {
     schedule: Schedule,
     k_beta: f64,
     window_s: f64,
+    /// Sample times in the measured part the solver lands a step on (and restarts damped
+    /// after): both ends of every interval over which P^b changes by more than a threshold.
+    landings_s: Vec<f64>,
 }
 
 impl BoundaryPath {
@@ -398,7 +413,29 @@ impl BoundaryPath {
             schedule,
             k_beta,
             window_s,
+            landings_s: Vec::new(),
         }
+    }
+
+    /// The same path, with the solver landing on every measured sample where P^b kinks by more
+    /// than `threshold_pa`: the slope change times the shorter adjacent interval (the second
+    /// difference, for even sampling). A measured staircase rises by a whole step between two
+    /// samples: inside a solver step that rise is a jump the step does not see (its boundary is
+    /// linear between the step's ends), so Crank–Nicolson misplaces it and the coarse–fine
+    /// estimate misses the error. Landing on both kinks of the rise resolves it. A straight
+    /// stretch, however sparsely sampled, has no kinks; the threshold keeps noise out.
+    pub fn landing_on_changes_over(mut self, threshold_pa: f64) -> BoundaryPath {
+        let (t, p) = (&self.times_s, &self.pressures_pa);
+        let mut landings = Vec::new();
+        for i in 1..t.len().saturating_sub(1) {
+            let (dt0, dt1) = (t[i] - t[i - 1], t[i + 1] - t[i]);
+            let kink = ((p[i + 1] - p[i]) / dt1 - (p[i] - p[i - 1]) / dt0) * dt0.min(dt1);
+            if kink.abs() > threshold_pa {
+                landings.push(t[i]);
+            }
+        }
+        self.landings_s = landings;
+        self
     }
 
     /// The same measured part with another schedule.
@@ -555,8 +592,14 @@ impl BoundaryHistory for BoundaryPath {
     }
     fn jumps_s(&self, t0_s: f64, t1_s: f64) -> Vec<f64> {
         let now = self.now_s();
+        let first = self.landings_s.partition_point(|&t| t <= t0_s);
+        let mut landed: Vec<f64> = self.landings_s[first..]
+            .iter()
+            .copied()
+            .take_while(|&t| t <= t1_s)
+            .collect();
         if t1_s <= now {
-            return Vec::new();
+            return landed;
         }
         // Candidates come from the same expressions `future_pa` compares against, and are
         // filtered in absolute time: a jump the solver has just landed on must not come back.
@@ -576,10 +619,8 @@ impl BoundaryHistory for BoundaryPath {
             }
             Schedule::Steps { times_s, .. } => times_s.iter().map(|&t| now + t).collect(),
         };
-        candidates
-            .into_iter()
-            .filter(|&t| t > t0_s && t <= t1_s)
-            .collect()
+        landed.extend(candidates.into_iter().filter(|&t| t > t0_s && t <= t1_s));
+        landed
     }
     fn interior_drop_at_jump_pa(&self, t_s: f64) -> f64 {
         if self.window_s > 0.0 {

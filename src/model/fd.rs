@@ -66,7 +66,9 @@ pub trait BoundaryHistory {
     }
     /// The dilative sink σ(t) = Ṗ^b/(Kβ) (Pa/s), averaged over [t0, t1].
     fn sink_pa_s(&self, t0_s: f64, t1_s: f64) -> f64;
-    /// Times of jumps in P^b in (t0, t1], in order: the solver lands a step on each.
+    /// Times of jumps in P^b in (t0, t1], in order: the solver lands a step on each (and
+    /// restarts damped where P^b is discontinuous). May include times where P^b is continuous
+    /// but changes steeply, so that a step does not straddle them.
     fn jumps_s(&self, t0_s: f64, t1_s: f64) -> Vec<f64>;
     /// Instant interior drop at the jump at `t_s` (Pa): ΔP/(Kβ) for the impulsive sink, else 0.
     fn interior_drop_at_jump_pa(&self, _t_s: f64) -> f64 {
@@ -337,7 +339,12 @@ impl FiniteDifference {
                 if drop != 0.0 {
                     state.interior_pa.iter_mut().for_each(|u| *u -= drop);
                 }
-                rannacher_left = 4;
+                // A discontinuity excites stiff modes Crank–Nicolson would leave ringing: restart
+                // damped. A landing where P^b is continuous (a steep measured rise) needs no
+                // damping, and its backward-Euler steps would only add first-order error.
+                if b != history.pressure_left_pa(t_next) {
+                    rannacher_left = 4;
+                }
             }
             if !observe(state, b) {
                 return;

@@ -35,8 +35,16 @@ use std::f64::consts::PI;
 use std::time::Instant;
 use thiserror::Error;
 
+pub mod live;
+
 /// Time steps per diffusion time on the fd rung's base grid (the first of its refinements).
-const BASE_STEPS: usize = 100;
+pub(crate) const BASE_STEPS: usize = 100;
+
+/// Cells of the fd rung's base grid.
+pub(crate) const BASE_CELLS: usize = 64;
+
+/// How many times the fd forecast may double its grid before it gives up.
+pub(crate) const MAX_REFINEMENTS: usize = 4;
 
 /// Climb when the smallest margin is within this multiple of the error bound of zero.
 pub const CLIMB_FACTOR: f64 = 3.0;
@@ -143,20 +151,7 @@ pub struct Forecast {
 /// Forecasts with the cheapest rung that meets the tolerance.
 pub fn forecast(scene: &Scene, request: &ForecastRequest) -> Result<Forecast, ForecastError> {
     let started = Instant::now();
-    if !(request.horizon_s.is_finite() && request.horizon_s > 0.0) {
-        return Err(ForecastError::Setting {
-            field: "horizon_s",
-            value: request.horizon_s,
-            allowed: "a positive number of seconds",
-        });
-    }
-    if !(request.tolerance_pa.is_finite() && request.tolerance_pa > 0.0) {
-        return Err(ForecastError::Setting {
-            field: "tolerance_pa",
-            value: request.tolerance_pa,
-            allowed: "a positive pressure in Pa",
-        });
-    }
+    check_request(request)?;
     let problem = Problem::from_scene(scene);
     let mut reasons: Vec<String> = Vec::new();
     let analytic = if request.history.is_some() {
@@ -224,6 +219,25 @@ pub fn forecast(scene: &Scene, request: &ForecastRequest) -> Result<Forecast, Fo
         f.error_budget.discretisation_pa
     ));
     Ok(finish(f, reasons, started))
+}
+
+/// The horizon and tolerance must be positive numbers.
+fn check_request(request: &ForecastRequest) -> Result<(), ForecastError> {
+    if !(request.horizon_s.is_finite() && request.horizon_s > 0.0) {
+        return Err(ForecastError::Setting {
+            field: "horizon_s",
+            value: request.horizon_s,
+            allowed: "a positive number of seconds",
+        });
+    }
+    if !(request.tolerance_pa.is_finite() && request.tolerance_pa > 0.0) {
+        return Err(ForecastError::Setting {
+            field: "tolerance_pa",
+            value: request.tolerance_pa,
+            allowed: "a positive pressure in Pa",
+        });
+    }
+    Ok(())
 }
 
 /// Whether the error bound could flip a verdict: the margin now near zero, a failure near the
@@ -453,8 +467,6 @@ fn fd_forecast(
     p: &Problem,
     request: &ForecastRequest,
 ) -> Result<Forecast, ForecastError> {
-    let k_beta = p.k_beta;
-    let window = scene.sink_smoothing_s;
     // Without a history: the scene's equilibrated start, its protocol from now.
     let (history, schedule) = match &request.history {
         Some(h) => (
@@ -477,141 +489,237 @@ fn fd_forecast(
                 .unwrap_or_else(|| protocol_schedule(scene, 0.0)),
         ),
     };
-    let path = BoundaryPath::new(&history, schedule, k_beta, window);
-    let shut_in = path.with_schedule(Schedule::Hold);
-    let now = path.now_s();
-    let b_now = path.now_pa();
-    let threshold = p.threshold_pa;
-
-    let alpha_min = (0..=64)
-        .map(|i| p.diffusivity_at_m2_s(p.length_m * i as f64 / 64.0))
-        .fold(f64::INFINITY, f64::min);
-    let alpha_max = (0..=64)
-        .map(|i| p.diffusivity_at_m2_s(p.length_m * i as f64 / 64.0))
-        .fold(0.0, f64::max);
-    let lambda_min = alpha_min * (PI / p.length_m).powi(2);
-    let diffusion_time = p.length_m * p.length_m / alpha_max;
+    let stats = HistoryStats::of(&history, p.k_beta);
+    let plan = FdPlan::new(scene, p, request, &history, &stats, schedule);
 
     // Memory: integrate only the last stretch of a long history, from a uniform state whose
     // error is at most the range of pressures the layer can have seen.
-    let range = {
-        let ps = history.pressures_pa();
-        let (lo, hi) = ps
+    let mut t_start = history.times_s()[0];
+    let mut memory_pa = 0.0;
+    if plan.range_pa > 0.0 {
+        let age = plan.memory_age_s();
+        if plan.now_s - age > t_start {
+            t_start = plan.now_s - age;
+            memory_pa = plan.memory_error_pa(age);
+        }
+    }
+    plan.refine(&mut |plan, grid, solver, dt| {
+        let mut state = FdState {
+            t_s: t_start,
+            interior_pa: vec![plan.path.pressure_pa(t_start); solver.cells - 1],
+        };
+        if t_start < plan.now_s {
+            solver.run(grid, &plan.path, dt, &mut state, plan.now_s, |_, _| true);
+        }
+        (state, memory_pa)
+    })
+}
+
+/// An fd forecast but for the layer's state now: the boundary path past and future, the error
+/// terms that do not depend on the grid, and the time steps. [`FdPlan::refine`] takes the state
+/// now from a closure, so a one-off forecast integrates the history and the live forecaster
+/// (`forecast::live`) hands over the states it keeps.
+pub(crate) struct FdPlan<'a> {
+    p: &'a Problem,
+    horizon_s: f64,
+    tolerance_pa: f64,
+    pub(crate) path: BoundaryPath,
+    shut_in: BoundaryPath,
+    pub(crate) now_s: f64,
+    b_now_pa: f64,
+    k_beta: f64,
+    window_s: f64,
+    lambda_min_s: f64,
+    diffusion_time_s: f64,
+    /// The range of pressures the layer can have seen, sink included (Pa).
+    range_pa: f64,
+    memory_target_pa: f64,
+    noise_pa: f64,
+    gaps_pa: f64,
+    staircase_hold_s: Option<f64>,
+}
+
+/// The layer's state now on a grid: (plan, grid, solver, past time step) → the state at
+/// `now_s` and the error it carries from having started from a uniform state (Pa).
+pub(crate) type StateAtNow<'s> =
+    dyn FnMut(&FdPlan<'_>, &Grid, &FiniteDifference, f64) -> (FdState, f64) + 's;
+
+/// What the fd forecast's error budget reads from a measured history.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct HistoryStats {
+    /// Robust estimate of the sensor noise σ (Pa).
+    pub noise_sigma_pa: f64,
+    /// Median sampling interval (s).
+    pub median_interval_s: f64,
+    /// Gaps as (start s, end s, |ΔP| Pa).
+    pub gaps: Vec<(f64, f64, f64)>,
+    /// Range of pressures plus total variation through the sink (Pa): what the layer can have
+    /// seen, which bounds the error of starting from a uniform state.
+    pub range_pa: f64,
+}
+
+impl HistoryStats {
+    pub(crate) fn of(history: &MeasuredHistory, k_beta: f64) -> HistoryStats {
+        HistoryStats {
+            noise_sigma_pa: history.noise_pa(),
+            median_interval_s: history.median_interval_s(),
+            gaps: history.gaps(GAP_FACTOR),
+            range_pa: pressure_range_pa(history.pressures_pa(), k_beta),
+        }
+    }
+}
+
+/// (max − min) + total variation / Kβ of a pressure series (Pa).
+pub(crate) fn pressure_range_pa(pressures_pa: &[f64], k_beta: f64) -> f64 {
+    let (lo, hi) = pressures_pa
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+            (a.min(x), b.max(x))
+        });
+    let tv: f64 = pressures_pa.windows(2).map(|w| (w[1] - w[0]).abs()).sum();
+    (hi - lo) + tv / k_beta
+}
+
+impl<'a> FdPlan<'a> {
+    /// A plan for the boundary path `history` then `schedule`; `stats` are the history's (or,
+    /// live, those of the kept samples while `history` is only the stretch the sink needs).
+    pub(crate) fn new(
+        scene: &Scene,
+        p: &'a Problem,
+        request: &ForecastRequest,
+        history: &MeasuredHistory,
+        stats: &HistoryStats,
+        schedule: Schedule,
+    ) -> FdPlan<'a> {
+        let k_beta = p.k_beta;
+        let window_s = scene.sink_smoothing_s;
+        let sigma = stats.noise_sigma_pa;
+        let path = BoundaryPath::new(history, schedule, k_beta, window_s)
+            .landing_on_changes_over(landing_threshold_pa(request.tolerance_pa, sigma));
+        let shut_in = path.with_schedule(Schedule::Hold);
+        let now_s = path.now_s();
+        let b_now_pa = path.now_pa();
+        let (alpha_min, alpha_max) = diffusivity_range(p);
+        let mut plan = FdPlan {
+            p,
+            horizon_s: request.horizon_s,
+            tolerance_pa: request.tolerance_pa,
+            staircase_hold_s: match path.schedule() {
+                Schedule::Staircase {
+                    hold_s,
+                    first_step_s,
+                    ..
+                } if (first_step_s / hold_s).fract() == 0.0 => Some(*hold_s),
+                _ => None,
+            },
+            path,
+            shut_in,
+            now_s,
+            b_now_pa,
+            k_beta,
+            window_s,
+            lambda_min_s: alpha_min * (PI / p.length_m).powi(2),
+            diffusion_time_s: p.length_m * p.length_m / alpha_max,
+            range_pa: stats.range_pa,
+            memory_target_pa: 1e-3 * request.tolerance_pa,
+            noise_pa: 0.0,
+            gaps_pa: 0.0,
+        };
+        // Noise and gaps: what discretisation cannot remove.
+        let dt_sample = stats.median_interval_s;
+        plan.noise_pa = if sigma > 0.0 {
+            let through_sink = (dt_sample / window_s.max(dt_sample)).sqrt();
+            NOISE_SIGMAS * sigma * (1.0 + (1.0 + through_sink) / k_beta)
+        } else {
+            0.0
+        };
+        plan.gaps_pa = stats
+            .gaps
             .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
-                (a.min(x), b.max(x))
-            });
-        let tv: f64 = ps.windows(2).map(|w| (w[1] - w[0]).abs()).sum();
-        (hi - lo) + tv / k_beta
-    };
-    let decay = |age_s: f64| -> f64 {
+            .map(|&(_, end, dp)| dp * (1.0 + 1.0 / k_beta) * plan.decay(now_s - end))
+            .fold(0.0, |a, b| a + b);
+        plan
+    }
+
+    /// Bound on the relative remainder of a disturbance `age_s` old (the slowest mode's decay).
+    fn decay(&self, age_s: f64) -> f64 {
         if age_s <= 0.0 {
             return 1.0;
         }
-        let x = lambda_min * age_s;
+        let x = self.lambda_min_s * age_s;
         (4.0 / PI * (-x).exp() / (1.0 - (-8.0 * x).exp())).min(1.0)
-    };
-    let memory_target = 1e-3 * request.tolerance_pa;
-    let mut t_start = history.times_s()[0];
-    let mut memory_pa = 0.0;
-    if range > 0.0 {
-        // Smallest age whose decay brings the range under the target, rounded up.
-        let age = ((4.0 / PI) * range / memory_target).ln().max(1.0) / lambda_min;
-        let age = age.max(2.0 * diffusion_time) + window;
-        if now - age > t_start {
-            t_start = now - age;
-            memory_pa = range * decay(age - window);
-        }
     }
 
-    // Noise and gaps: what discretisation cannot remove.
-    let sigma = history.noise_pa();
-    let dt_sample = history.median_interval_s();
-    let noise_pa = if sigma > 0.0 {
-        let through_sink = (dt_sample / window.max(dt_sample)).sqrt();
-        NOISE_SIGMAS * sigma * (1.0 + (1.0 + through_sink) / k_beta)
-    } else {
-        0.0
-    };
-    let gaps_pa: f64 = history
-        .gaps(GAP_FACTOR)
-        .iter()
-        .map(|&(_, end, dp)| dp * (1.0 + 1.0 / k_beta) * decay(now - end))
-        .fold(0.0, |a, b| a + b);
+    /// How much history to integrate so that starting from a uniform state leaves an error under
+    /// the memory target: the smallest age whose decay brings the range under it, at least two
+    /// diffusion times, plus the sink's window.
+    pub(crate) fn memory_age_s(&self) -> f64 {
+        let age = ((4.0 / PI) * self.range_pa / self.memory_target_pa)
+            .ln()
+            .max(1.0)
+            / self.lambda_min_s;
+        age.max(2.0 * self.diffusion_time_s) + self.window_s
+    }
 
-    // Time step: `steps` per diffusion time (100 on the base grid); under a staircase schedule
-    // a whole number of steps per hold, at least fd::MIN_STEPS_PER_HOLD on the base grid, so
-    // every step lands on the jumps and refinement halves every step (see fd.rs).
-    let staircase_hold_s = match path.schedule() {
-        Schedule::Staircase {
-            hold_s,
-            first_step_s,
-            ..
-        } if (first_step_s / hold_s).fract() == 0.0 => Some(*hold_s),
-        _ => None,
-    };
-    let time_step = |steps: usize| -> f64 {
-        let dt = diffusion_time / steps as f64;
-        match staircase_hold_s {
-            Some(hold) => {
-                let min_per_hold = fd::MIN_STEPS_PER_HOLD * steps / 100;
-                hold / ((hold / dt).ceil() as usize).max(min_per_hold.max(1)) as f64
-            }
-            None => dt,
-        }
-    };
-    let run_grid = |cells: usize, steps: usize| -> RunResult {
-        let grid = Grid::new(p.length_m, cells, |x| p.diffusivity_at_m2_s(x));
-        let solver = FiniteDifference {
-            cells,
-            steps_per_diffusion_time: steps,
-        };
-        let dt = time_step(steps);
+    /// The error of having started `age_s` ago from a uniform state (Pa).
+    pub(crate) fn memory_error_pa(&self, age_s: f64) -> f64 {
+        self.memory_error_with_range_pa(self.range_pa, age_s)
+    }
+
+    /// As [`FdPlan::memory_error_pa`] for pressures that ranged over `range_pa` (sink included).
+    pub(crate) fn memory_error_with_range_pa(&self, range_pa: f64, age_s: f64) -> f64 {
+        range_pa * self.decay(age_s - self.window_s)
+    }
+
+    /// Time step for `steps` per diffusion time (BASE_STEPS on the base grid); under a staircase
+    /// schedule a whole number of steps per hold, at least fd::MIN_STEPS_PER_HOLD on the base
+    /// grid, so every step lands on the jumps and refinement halves every step (see fd.rs).
+    pub(crate) fn time_step_s(&self, steps: usize) -> f64 {
+        time_step_s(self.diffusion_time_s, self.staircase_hold_s, steps)
+    }
+
+    /// One grid's forecast from its state now.
+    fn run_grid(&self, grid: &Grid, solver: &FiniteDifference, state: FdState) -> RunResult {
+        let threshold = self.p.threshold_pa;
+        let (now, b_now) = (self.now_s, self.b_now_pa);
         // One span for every level of refinement, so each refines the substeps too.
         let stepping = Stepping {
-            dt_s: dt,
-            jump_resolve_s: fd::CROSSING_JUMP_STEPS as f64 * time_step(BASE_STEPS),
+            dt_s: self.time_step_s(solver.steps_per_diffusion_time),
+            jump_resolve_s: fd::CROSSING_JUMP_STEPS as f64 * self.time_step_s(BASE_STEPS),
         };
-        let mut state = FdState {
-            t_s: t_start,
-            interior_pa: vec![path.pressure_pa(t_start); cells - 1],
-        };
-        if t_start < now {
-            solver.run(&grid, &path, dt, &mut state, now, |_, _| true);
-        }
         let margin = threshold - min_pressure(&state, b_now);
         let fraction = fraction_above(&state, b_now, threshold);
         let mut future = state.clone();
         let (min_margin, fail) = scan(
-            &solver,
-            &grid,
-            &path,
+            solver,
+            grid,
+            &self.path,
             stepping,
             &mut future,
-            now + request.horizon_s,
+            now + self.horizon_s,
             threshold,
         );
         // After shut-in the layer tends to P^b now. The least-pressurised point can pass P_c
         // only if P^b does, or if a falling moving average (compaction) still acts as a source:
         // otherwise the verdict is "holds" with the limit P_c − P^b, and no run is needed.
-        let source_pa = (shut_in.smoothed_pa(now, false) - b_now).max(0.0) / k_beta;
-        let (shut_min, shut_fail) = if b_now + source_pa < threshold - request.tolerance_pa {
+        let source_pa = (self.shut_in.smoothed_pa(now, false) - b_now).max(0.0) / self.k_beta;
+        let (shut_min, shut_fail) = if b_now + source_pa < threshold - self.tolerance_pa {
             (threshold - b_now, None)
         } else {
             let mut held = state;
             // Run until it fails, or long enough that the remaining transient is below the
             // memory target.
-            let settle = (((4.0 / PI) * (range + (b_now - threshold).abs() + source_pa)
-                / memory_target)
+            let settle = (((4.0 / PI) * (self.range_pa + (b_now - threshold).abs() + source_pa)
+                / self.memory_target_pa)
                 .ln()
                 .max(1.0)
-                / lambda_min)
-                .max(request.horizon_s)
-                + window;
+                / self.lambda_min_s)
+                .max(self.horizon_s)
+                + self.window_s;
             scan(
-                &solver,
-                &grid,
-                &shut_in,
+                solver,
+                grid,
+                &self.shut_in,
                 stepping,
                 &mut held,
                 now + settle,
@@ -626,91 +734,141 @@ fn fd_forecast(
             shut_in_min_margin_pa: shut_min.min(threshold - b_now),
             shut_in_fail_s: shut_fail.map(|(t, _)| t),
         }
-    };
+    }
 
-    let (mut cells, mut steps) = (64usize, BASE_STEPS);
-    let max_refinements = 4;
-    let mut refinements = 0;
-    let mut coarse = run_grid(cells, steps);
-    loop {
-        let fine = run_grid(2 * cells, 2 * steps);
-        let d = |a: f64, b: f64| (a - b).abs();
-        let mut disc = d(coarse.margin_pa, fine.margin_pa)
-            .max(d(coarse.shut_in_min_margin_pa, fine.shut_in_min_margin_pa));
-        if coarse.fail.is_none() && fine.fail.is_none() {
-            // With a failure the smallest margin is 0 by definition; the failure pressure and
-            // time carry the error instead.
-            disc = disc.max(d(coarse.min_margin_pa, fine.min_margin_pa));
-        }
-        let mut t_err = 0.0;
-        match (coarse.fail, fine.fail) {
-            (Some((tc, pc)), Some((tf, pf))) => {
-                disc = disc.max(d(pc, pf));
-                t_err = d(tc, tf);
-            }
-            (None, None) => {}
-            // The grids disagree on whether the fault fails within the horizon.
-            _ => disc = disc.max(coarse.min_margin_pa.abs().max(fine.min_margin_pa.abs())),
-        }
-        if let (Some(a), Some(b)) = (coarse.shut_in_fail_s, fine.shut_in_fail_s) {
-            t_err = t_err.max(d(a, b));
-        }
-        let budget = ErrorBudget {
-            discretisation_pa: disc,
-            memory_pa,
-            noise_pa,
-            gaps_pa,
+    /// Refines the grid (cells and steps doubled each time, from 64 cells and BASE_STEPS) until
+    /// the coarse–fine difference meets the tolerance; the fine run answers.
+    pub(crate) fn refine(
+        &self,
+        state_at_now: &mut StateAtNow<'_>,
+    ) -> Result<Forecast, ForecastError> {
+        let p = self.p;
+        let (now, b_now, threshold) = (self.now_s, self.b_now_pa, p.threshold_pa);
+        let mut run_grid = |cells: usize, steps: usize| -> (RunResult, f64) {
+            let grid = Grid::new(p.length_m, cells, |x| p.diffusivity_at_m2_s(x));
+            let solver = FiniteDifference {
+                cells,
+                steps_per_diffusion_time: steps,
+            };
+            let (state, memory_pa) = state_at_now(self, &grid, &solver, self.time_step_s(steps));
+            (self.run_grid(&grid, &solver, state), memory_pa)
         };
-        let near = verdict_uncertain(
-            fine.margin_pa,
-            fine.min_margin_pa,
-            fine.fail.map(|(t, _)| t - now),
-            t_err,
-            budget.total_pa(),
-            request.horizon_s,
-        );
-        // Refining helps only while discretisation is a sizeable part of the budget.
-        let done = disc <= request.tolerance_pa && (!near || disc <= 0.1 * budget.total_pa());
-        if done || refinements == max_refinements {
-            if disc > request.tolerance_pa {
-                return Err(ForecastError::NotConverged {
-                    tolerance_pa: request.tolerance_pa,
-                    achieved_pa: disc,
-                    refinements,
-                    cells: 2 * cells,
+        let (mut cells, mut steps) = (BASE_CELLS, BASE_STEPS);
+        let max_refinements = MAX_REFINEMENTS;
+        let mut refinements = 0;
+        let (mut coarse, mut coarse_memory_pa) = run_grid(cells, steps);
+        loop {
+            let (fine, fine_memory_pa) = run_grid(2 * cells, 2 * steps);
+            let memory_pa = coarse_memory_pa.max(fine_memory_pa);
+            let d = |a: f64, b: f64| (a - b).abs();
+            let mut disc = d(coarse.margin_pa, fine.margin_pa)
+                .max(d(coarse.shut_in_min_margin_pa, fine.shut_in_min_margin_pa));
+            if coarse.fail.is_none() && fine.fail.is_none() {
+                // With a failure the smallest margin is 0 by definition; the failure pressure and
+                // time carry the error instead.
+                disc = disc.max(d(coarse.min_margin_pa, fine.min_margin_pa));
+            }
+            let mut t_err = 0.0;
+            match (coarse.fail, fine.fail) {
+                (Some((tc, pc)), Some((tf, pf))) => {
+                    disc = disc.max(d(pc, pf));
+                    t_err = d(tc, tf);
+                }
+                (None, None) => {}
+                // The grids disagree on whether the fault fails within the horizon.
+                _ => disc = disc.max(coarse.min_margin_pa.abs().max(fine.min_margin_pa.abs())),
+            }
+            if let (Some(a), Some(b)) = (coarse.shut_in_fail_s, fine.shut_in_fail_s) {
+                t_err = t_err.max(d(a, b));
+            }
+            let budget = ErrorBudget {
+                discretisation_pa: disc,
+                memory_pa,
+                noise_pa: self.noise_pa,
+                gaps_pa: self.gaps_pa,
+            };
+            let near = verdict_uncertain(
+                fine.margin_pa,
+                fine.min_margin_pa,
+                fine.fail.map(|(t, _)| t - now),
+                t_err,
+                budget.total_pa(),
+                self.horizon_s,
+            );
+            // Refining helps only while discretisation is a sizeable part of the budget.
+            let done = disc <= self.tolerance_pa && (!near || disc <= 0.1 * budget.total_pa());
+            if done || refinements == max_refinements {
+                if disc > self.tolerance_pa {
+                    return Err(ForecastError::NotConverged {
+                        tolerance_pa: self.tolerance_pa,
+                        achieved_pa: disc,
+                        refinements,
+                        cells: 2 * cells,
+                    });
+                }
+                let fail = fine.fail;
+                return Ok(Forecast {
+                    now_s: now,
+                    boundary_pressure_pa: b_now,
+                    threshold_pa: threshold,
+                    margin_pa: fine.margin_pa,
+                    min_margin_pa: if fail.is_some() {
+                        0.0
+                    } else {
+                        fine.min_margin_pa
+                    },
+                    horizon_s: self.horizon_s,
+                    fails_within_horizon: fail.is_some(),
+                    t_fail_s: fail.map(|(t, _)| t - now),
+                    p_fail_pa: fail.map(|(_, p)| p),
+                    shut_in_fails: b_now > threshold || fine.shut_in_fail_s.is_some(),
+                    shut_in_t_fail_s: fine.shut_in_fail_s.map(|t| t - now),
+                    shut_in_min_margin_pa: fine.shut_in_min_margin_pa,
+                    fraction_above_threshold: fine.fraction_above,
+                    model: RungKind::Fd,
+                    error_bound_pa: budget.total_pa(),
+                    t_error_bound_s: t_err,
+                    error_budget: budget,
+                    reason: String::new(),
+                    grid: Some((2 * cells, 2 * steps)),
+                    compute_time_s: 0.0,
                 });
             }
-            let fail = fine.fail;
-            return Ok(Forecast {
-                now_s: now,
-                boundary_pressure_pa: b_now,
-                threshold_pa: threshold,
-                margin_pa: fine.margin_pa,
-                min_margin_pa: if fail.is_some() {
-                    0.0
-                } else {
-                    fine.min_margin_pa
-                },
-                horizon_s: request.horizon_s,
-                fails_within_horizon: fail.is_some(),
-                t_fail_s: fail.map(|(t, _)| t - now),
-                p_fail_pa: fail.map(|(_, p)| p),
-                shut_in_fails: b_now > threshold || fine.shut_in_fail_s.is_some(),
-                shut_in_t_fail_s: fine.shut_in_fail_s.map(|t| t - now),
-                shut_in_min_margin_pa: fine.shut_in_min_margin_pa,
-                fraction_above_threshold: fine.fraction_above,
-                model: RungKind::Fd,
-                error_bound_pa: budget.total_pa(),
-                t_error_bound_s: t_err,
-                error_budget: budget,
-                reason: String::new(),
-                grid: Some((2 * cells, 2 * steps)),
-                compute_time_s: 0.0,
-            });
+            coarse = fine;
+            coarse_memory_pa = fine_memory_pa;
+            cells *= 2;
+            steps *= 2;
+            refinements += 1;
         }
-        coarse = fine;
-        cells *= 2;
-        steps *= 2;
-        refinements += 1;
+    }
+}
+
+/// A measured change over one sample interval larger than this is a jump the fd solver lands
+/// on (`BoundaryPath::landing_on_changes_over`): above the tolerance, and far above the noise
+/// (twice the 4σ band, so noise alone practically never triggers it).
+pub(crate) fn landing_threshold_pa(tolerance_pa: f64, noise_sigma_pa: f64) -> f64 {
+    tolerance_pa.max(2.0 * NOISE_SIGMAS * noise_sigma_pa)
+}
+
+/// (α_min, α_max) over the layer (m²/s), sampled at 65 points.
+fn diffusivity_range(p: &Problem) -> (f64, f64) {
+    (0..=64)
+        .map(|i| p.diffusivity_at_m2_s(p.length_m * i as f64 / 64.0))
+        .fold((f64::INFINITY, 0.0), |(lo, hi), a| (lo.min(a), hi.max(a)))
+}
+
+/// The fd time step for `steps` per diffusion time, whole steps per staircase hold if any.
+pub(crate) fn time_step_s(
+    diffusion_time_s: f64,
+    staircase_hold_s: Option<f64>,
+    steps: usize,
+) -> f64 {
+    let dt = diffusion_time_s / steps as f64;
+    match staircase_hold_s {
+        Some(hold) => {
+            let min_per_hold = fd::MIN_STEPS_PER_HOLD * steps / BASE_STEPS;
+            hold / ((hold / dt).ceil() as usize).max(min_per_hold.max(1)) as f64
+        }
+        None => dt,
     }
 }
