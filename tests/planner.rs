@@ -258,6 +258,78 @@ fn safe_plans_keep_their_margin_under_an_independent_fd_run() {
     assert!(fd_judged > 0);
 }
 
+#[test]
+fn transient_visits_near_the_threshold_keep_their_margin_under_an_independent_fd_run() {
+    let mut rng = Rng(29);
+    let (mut checked, mut cases, mut with_history, mut fd_judged) = (0, 0, 0, 0);
+    let mut cyclic = 0;
+    let mut worst = f64::INFINITY;
+    while checked < 200 && cases < 5000 {
+        let scene = random_scene(&mut rng, (1.0, 4.0));
+        let mut c = random_constraints(&mut rng, &scene);
+        let history = rng.chance(0.5).then(|| random_history(&mut rng, &scene));
+        let now_pa = history
+            .as_ref()
+            .and_then(|h| h.last())
+            .map_or(scene.initial_pressure_pa(), |l| l.1);
+        // Targets around P_c, reachable only as a transient visit (cyclic injection–withdrawal).
+        c.target_pa = scene.threshold_pa() * rng.uniform(0.9, 1.2);
+        c.hold_safe_forever = false;
+        c.envelope.max_pressure_pa = c.target_pa;
+        cases += 1;
+        let Ok(p) = plan(&scene, history.as_ref(), &c) else {
+            continue;
+        };
+        assert_within_envelope(&c, now_pa, &p, cases);
+        let chosen = &p.proposals.first();
+        let Some(chosen) = chosen else { continue };
+        if !chosen.safe {
+            continue;
+        }
+        let diffusion_s = scene.length_m().powi(2) / scene.diffusivity_m2_s;
+        let t_end = p.schedule.last_time_s() + 0.5 * diffusion_s;
+        let total =
+            (t_end + history.as_ref().map_or(0.0, |h| h.times_s()[h.len() - 1])) / diffusion_s;
+        let steps = ((40_000.0 / total) as usize).clamp(200, 800);
+        let curve = margin_curve(&scene, history.as_ref(), &p.schedule, t_end, 256, steps).unwrap();
+        let min = curve
+            .iter()
+            .map(|m| m.margin_pa)
+            .fold(f64::INFINITY, f64::min);
+        let slack = 1.0;
+        assert!(
+            min >= p.required_margin_pa - slack,
+            "case {cases}: fd margin {min} Pa < required {} Pa; {} judged by {}: margin ≥ {} Pa, \
+             bound {} Pa, {} steps to {} Pa (peak {} Pa), P_c {} Pa, history {}; {}",
+            p.required_margin_pa,
+            chosen.strategy.name(),
+            chosen.judged_by,
+            chosen.min_margin_pa,
+            chosen.error_bound_pa,
+            p.schedule.step_times_s.len(),
+            p.final_pa,
+            chosen.peak_pa,
+            p.threshold_pa,
+            history.is_some(),
+            chosen.note
+        );
+        worst = worst.min(min - p.required_margin_pa);
+        checked += 1;
+        with_history += history.is_some() as usize;
+        fd_judged += (chosen.judged_by != "level-bound") as usize;
+        cyclic += (chosen.strategy == Strategy::Cyclic) as usize;
+    }
+    eprintln!(
+        "{checked} safe plans re-checked by fd of {cases} cases ({with_history} with a history, \
+         {fd_judged} judged by the fd forecast, {cyclic} cyclic); worst fd margin − required = \
+         {worst:.3} Pa"
+    );
+    assert!(
+        cyclic >= 20 && checked >= 100,
+        "{checked} checked, {cyclic} cyclic"
+    );
+}
+
 fn paper(l: usize) -> Scene {
     let text = std::fs::read_to_string(format!("configs/paper_L{l}.toml")).unwrap();
     Scene::from_toml_str(&text, "paper", &[]).unwrap()
