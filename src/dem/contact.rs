@@ -42,12 +42,16 @@ impl ContactLaw {
 }
 
 /// One candidate pair of the half neighbour list (i < j in the current order) with its
-/// contact history and the force of the last evaluation.
+/// contact history.
 ///
 /// In 2D the tangent plane is the line along t̂ = (−n_z, n_x), so the tangential displacement
 /// since contact formation is one signed length `t_m` along t̂: it turns with the contact
 /// frame by construction and keeps its length. The same number describes the contact seen from
 /// j (both n̂ and t̂ flip), so it is stored once per pair of grain ids.
+///
+/// The pair's force is not stored here: the contact loop streams over every pair each step, and
+/// 32 bytes per pair instead of 56 is half the memory traffic (the force goes straight into the
+/// grains' sums on one thread, or into a scratch array on several, see `integrate.rs`).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Pair {
     pub i: u32,
@@ -56,74 +60,204 @@ pub struct Pair {
     pub m_eff_kg: f64,
     /// Tangential displacement along t̂ since the contact formed (m).
     pub t_m: f64,
-    /// Force on i (N); j receives the opposite.
-    pub fx_n: f64,
-    pub fz_n: f64,
-    /// The tangential force along t̂, n̂ × F (N): the torque is r_i times this on i and r_j
-    /// times this on j.
-    pub ft_n: f64,
     /// Overlap δ (m), ≤ 0 when the pair does not touch.
     pub overlap_m: f64,
 }
 
-/// The kinematic state of one grain that the contact law reads.
-#[derive(Debug, Clone, Copy)]
-pub struct Side {
-    pub x_m: f64,
-    pub z_m: f64,
-    pub vx_m_s: f64,
-    pub vz_m_s: f64,
-    pub omega_rad_s: f64,
-    pub radius_m: f64,
+/// The force of one evaluation: on i (N) (j receives the opposite), and the tangential force
+/// along t̂, n̂ × F (N): the torque is r_i times it on i and r_j times it on j.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct PairForce {
+    pub fx_n: f64,
+    pub fz_n: f64,
+    pub ft_n: f64,
 }
 
-/// Evaluates the contact law for one pair and updates its history in place. `dx_m` is the
-/// x separation x_j − x_i already reduced to the minimum image; `inv_kt` is 1/k_t (0 if k_t = 0).
-#[inline(always)]
-pub fn evaluate(
-    law: &ContactLaw,
-    inv_kt: f64,
-    pair: &mut Pair,
-    a: &Side,
-    b: &Side,
-    dx_m: f64,
-    dt_s: f64,
-) {
-    let dz = b.z_m - a.z_m;
-    let rsum = a.radius_m + b.radius_m;
-    let d2 = dx_m * dx_m + dz * dz;
-    if d2 >= rsum * rsum {
-        pair.t_m = 0.0;
-        pair.fx_n = 0.0;
-        pair.fz_n = 0.0;
-        pair.ft_n = 0.0;
-        pair.overlap_m = rsum - d2.sqrt();
-        return;
+/// The grain arrays the contact law reads, by current index.
+#[derive(Debug, Clone, Copy)]
+pub struct GrainView<'a> {
+    pub x_m: &'a [f64],
+    pub z_m: &'a [f64],
+    pub vx_m_s: &'a [f64],
+    pub vz_m_s: &'a [f64],
+    pub omega_rad_s: &'a [f64],
+    pub radius_m: &'a [f64],
+}
+
+/// Pairs evaluated together by [`evaluate_batch`].
+pub const BATCH: usize = 64;
+
+/// The result of [`evaluate_batch`]: the force of each pair of the batch, in batch order, and
+/// whether an overlap passed the quarantine limit.
+#[derive(Debug, Clone)]
+pub struct Batch {
+    pub fx_n: [f64; BATCH],
+    pub fz_n: [f64; BATCH],
+    pub ft_n: [f64; BATCH],
+    pub any_overlap: bool,
+    // Inputs of the law, gathered from the grain arrays.
+    dx: [f64; BATCH],
+    dz: [f64; BATCH],
+    dvx: [f64; BATCH],
+    dvz: [f64; BATCH],
+    spin: [f64; BATCH],
+    rsum: [f64; BATCH],
+    limit: [f64; BATCH],
+    m_eff: [f64; BATCH],
+    t: [f64; BATCH],
+    overlap: [f64; BATCH],
+}
+
+impl Default for Batch {
+    fn default() -> Batch {
+        Batch {
+            fx_n: [0.0; BATCH],
+            fz_n: [0.0; BATCH],
+            ft_n: [0.0; BATCH],
+            any_overlap: false,
+            dx: [0.0; BATCH],
+            dz: [0.0; BATCH],
+            dvx: [0.0; BATCH],
+            dvz: [0.0; BATCH],
+            spin: [0.0; BATCH],
+            rsum: [0.0; BATCH],
+            limit: [0.0; BATCH],
+            m_eff: [0.0; BATCH],
+            t: [0.0; BATCH],
+            overlap: [0.0; BATCH],
+        }
     }
+}
+
+/// Settings of the contact pass that do not change from pair to pair.
+#[derive(Debug, Clone, Copy)]
+pub struct PassSettings {
+    pub law: ContactLaw,
+    /// 1/k_t (0 if k_t = 0).
+    pub inv_kt: f64,
+    /// Time over which the tangential history is incremented (s).
+    pub dt_s: f64,
+    pub period_m: Option<f64>,
+    /// Quarantine: overlap limit as a fraction of the smaller radius.
+    pub max_overlap_fraction: f64,
+}
+
+/// Evaluates the contact law for up to [`BATCH`] pairs, updating their history in place; the
+/// forces are left in `out`.
+///
+/// In three passes, for speed: the indexed loads of the grain state first, then the law on
+/// plain arrays (no indexing, no branches, so the compiler evaluates several pairs per
+/// instruction and the long sqrt–divide chain of one pair overlaps the others'), then the
+/// history written back. One pair at a time the loop is bound by that chain's latency. Every
+/// expression is the one of the single-pair law, so the results are the same to the bit.
+#[inline(always)]
+pub fn evaluate_batch(s: &PassSettings, g: &GrainView, pairs: &mut [Pair], out: &mut Batch) {
+    let n = pairs.len().min(BATCH);
+    let pairs = &mut pairs[..n];
+    for (k, p) in pairs.iter().enumerate() {
+        let (i, j) = (p.i as usize, p.j as usize);
+        out.dx[k] = super::neighbours::min_image(g.x_m[j] - g.x_m[i], s.period_m);
+        out.dz[k] = g.z_m[j] - g.z_m[i];
+        out.dvx[k] = g.vx_m_s[j] - g.vx_m_s[i];
+        out.dvz[k] = g.vz_m_s[j] - g.vz_m_s[i];
+        let (ri, rj) = (g.radius_m[i], g.radius_m[j]);
+        out.spin[k] = g.omega_rad_s[i] * ri + g.omega_rad_s[j] * rj;
+        out.rsum[k] = ri + rj;
+        out.limit[k] = s.max_overlap_fraction * ri.min(rj);
+        out.m_eff[k] = p.m_eff_kg;
+        out.t[k] = p.t_m;
+    }
+    let mut any = false;
+    for k in 0..n {
+        let f = law(
+            &s.law,
+            s.inv_kt,
+            s.dt_s,
+            LawInput {
+                dx_m: out.dx[k],
+                dz_m: out.dz[k],
+                dvx_m_s: out.dvx[k],
+                dvz_m_s: out.dvz[k],
+                spin_m_s: out.spin[k],
+                rsum_m: out.rsum[k],
+                m_eff_kg: out.m_eff[k],
+                t_m: out.t[k],
+            },
+        );
+        out.fx_n[k] = f.fx_n;
+        out.fz_n[k] = f.fz_n;
+        out.ft_n[k] = f.ft_n;
+        out.t[k] = f.t_m;
+        out.overlap[k] = f.overlap_m;
+        any |= f.overlap_m > out.limit[k];
+    }
+    out.any_overlap = any;
+    for (k, p) in pairs.iter_mut().enumerate() {
+        p.t_m = out.t[k];
+        p.overlap_m = out.overlap[k];
+    }
+}
+
+/// What the law reads of one pair: separation x_j − x_i (minimum image), relative velocity of
+/// j with respect to i, ω_i r_i + ω_j r_j, r_i + r_j, m_eff and the tangential history.
+#[derive(Debug, Clone, Copy)]
+pub struct LawInput {
+    pub dx_m: f64,
+    pub dz_m: f64,
+    pub dvx_m_s: f64,
+    pub dvz_m_s: f64,
+    pub spin_m_s: f64,
+    pub rsum_m: f64,
+    pub m_eff_kg: f64,
+    pub t_m: f64,
+}
+
+/// What the law gives for one pair: the force on i (j receives the opposite), the tangential
+/// force along t̂ (n̂ × F), the new history and the overlap.
+#[derive(Debug, Clone, Copy)]
+pub struct LawOutput {
+    pub fx_n: f64,
+    pub fz_n: f64,
+    pub ft_n: f64,
+    pub t_m: f64,
+    pub overlap_m: f64,
+}
+
+/// The contact law of one pair (see the module documentation).
+///
+/// Written without branches: whether a candidate pair touches changes from pair to pair in no
+/// pattern a branch predictor can learn (about half of the list touches), so both outcomes are
+/// computed and the result selected. On a pair that does not touch d² ≥ (r_i + r_j)² > 0, so
+/// the discarded division is finite.
+#[inline(always)]
+pub fn law(law: &ContactLaw, inv_kt: f64, dt_s: f64, p: LawInput) -> LawOutput {
+    let rsum = p.rsum_m;
+    let d2 = p.dx_m * p.dx_m + p.dz_m * p.dz_m;
+    let touching = d2 < rsum * rsum;
     let d = d2.sqrt();
     let inv = 1.0 / d;
-    let nx = dx_m * inv;
-    let nz = dz * inv;
+    let nx = p.dx_m * inv;
+    let nz = p.dz_m * inv;
     let overlap = rsum - d;
     // Relative velocity of j's contact point with respect to i's: normal part, and tangential
     // part along t̂ = (−n_z, n_x) (the grains' spins move the contact points along −t̂).
-    let dvx = b.vx_m_s - a.vx_m_s;
-    let dvz = b.vz_m_s - a.vz_m_s;
-    let vn = dvx * nx + dvz * nz;
-    let vt = dvz * nx - dvx * nz - (a.omega_rad_s * a.radius_m + b.omega_rad_s * b.radius_m);
-    let fn_scalar =
-        -law.normal_stiffness_n_m * overlap + law.normal_damping_1_s * pair.m_eff_kg * vn;
-    let mut t = pair.t_m + vt * dt_s;
-    let mut ft = law.tangential_stiffness_n_m * t;
+    let vn = p.dvx_m_s * nx + p.dvz_m_s * nz;
+    let vt = p.dvz_m_s * nx - p.dvx_m_s * nz - p.spin_m_s;
+    let fn_scalar = -law.normal_stiffness_n_m * overlap + law.normal_damping_1_s * p.m_eff_kg * vn;
+    let t = p.t_m + vt * dt_s;
+    let ft = law.tangential_stiffness_n_m * t;
     let cap = law.friction * fn_scalar.abs();
-    if ft.abs() > cap {
-        // Sliding: the spring is reset to the Coulomb cap.
-        ft = cap.copysign(ft);
-        t = ft * inv_kt;
+    // Sliding: the spring is reset to the Coulomb cap.
+    let sliding = ft.abs() > cap;
+    let ft = if sliding { cap.copysign(ft) } else { ft };
+    let t = if sliding { ft * inv_kt } else { t };
+    // A contact that opens forgets its history and exerts no force.
+    let keep = |v: f64| if touching { v } else { 0.0 };
+    LawOutput {
+        fx_n: keep(fn_scalar * nx - ft * nz),
+        fz_n: keep(fn_scalar * nz + ft * nx),
+        ft_n: keep(ft),
+        t_m: keep(t),
+        overlap_m: overlap,
     }
-    pair.t_m = t;
-    pair.fx_n = fn_scalar * nx - ft * nz;
-    pair.fz_n = fn_scalar * nz + ft * nx;
-    pair.ft_n = ft;
-    pair.overlap_m = overlap;
 }

@@ -6,7 +6,7 @@
 //! if a grain moved more than half the skin (grains reordered by cell every few builds) →
 //! contact forces from positions at n+1 and velocities at n+½ → gather → second half kick.
 
-use super::contact::{self, ContactLaw, Side};
+use super::contact::{self, BATCH, Batch, ContactLaw, GrainView, Pair, PairForce, PassSettings};
 use super::grains::{GrainKind, Grains};
 use super::neighbours::{NeighbourList, min_image};
 use super::walls::{TopWall, WallSample};
@@ -85,6 +85,10 @@ pub struct Simulation {
     top_members: Vec<u32>,
     bottom_members: Vec<u32>,
     stability_limit_s: f64,
+    /// Scratch of the threaded contact pass: the force of each pair.
+    pair_forces: Vec<PairForce>,
+    /// Scratch of the one-thread contact pass (boxed: it is a few kB).
+    batch: Box<Batch>,
 }
 
 fn check_finite(field: &'static str, value: f64, allowed: &str) -> Result<(), DemError> {
@@ -234,6 +238,8 @@ impl Simulation {
             top_members: Vec::new(),
             bottom_members: Vec::new(),
             stability_limit_s: limit,
+            pair_forces: Vec::new(),
+            batch: Box::default(),
         };
         if let Some(l) = sim.opts.period_m {
             let cutoff = sim.list.cutoff_m(&sim.grains);
@@ -344,105 +350,62 @@ impl Simulation {
 
     /// Contact forces from the current positions and velocities, gathered per grain, then the
     /// wall forces. `dt_hist_s` is the time over which the tangential history is incremented.
+    ///
+    /// Every grain sums its contributions in one fixed order: first the pairs in which it is the
+    /// second grain (`rev`, increasing pair index), then its own pairs (increasing j). On one
+    /// thread the pairs are evaluated in list order and each force is added to both grains at
+    /// once (Newton's third law); since a pair (i, j) with i < j lies before every pair of j's
+    /// own row, that is exactly this order, so the result is the same to the bit as the
+    /// two-pass form used on several threads (forces per pair into a scratch array, then a
+    /// per-grain gather in that order).
     fn compute_forces(&mut self, dt_hist_s: f64) -> Result<(), DemError> {
         let law = self.law;
         let period = self.opts.period_m;
         let max_frac = self.opts.max_overlap_fraction;
-        let g = &self.grains;
-        let side = |i: usize| Side {
-            x_m: g.x_m[i],
-            z_m: g.z_m[i],
-            vx_m_s: g.vx_m_s[i],
-            vz_m_s: g.vz_m_s[i],
-            omega_rad_s: g.omega_rad_s[i],
-            radius_m: g.radius_m[i],
-        };
         let inv_kt = if law.tangential_stiffness_n_m > 0.0 {
             1.0 / law.tangential_stiffness_n_m
         } else {
             0.0
         };
         let clock = std::time::Instant::now();
-        let bad_pair = self
-            .list
-            .pairs
-            .par_chunks_mut(PAIR_CHUNK)
-            .enumerate()
-            .map(|(c, chunk)| {
-                let mut bad = usize::MAX;
-                for (k, p) in chunk.iter_mut().enumerate() {
-                    let (i, j) = (p.i as usize, p.j as usize);
-                    let dx = min_image(g.x_m[j] - g.x_m[i], period);
-                    contact::evaluate(&law, inv_kt, p, &side(i), &side(j), dx, dt_hist_s);
-                    if p.overlap_m > max_frac * g.radius_m[i].min(g.radius_m[j])
-                        && bad == usize::MAX
-                    {
-                        bad = c * PAIR_CHUNK + k;
-                    }
-                }
-                bad
-            })
-            .min()
-            .unwrap_or(usize::MAX);
+        let settings = PassSettings {
+            law,
+            inv_kt,
+            dt_s: dt_hist_s,
+            period_m: period,
+            max_overlap_fraction: max_frac,
+        };
+        let (any_overlap, bad_grain) = if rayon::current_num_threads() == 1 {
+            self.forces_one_thread(&settings)
+        } else {
+            self.forces_threaded(&settings)
+        };
         self.timers.contacts_s += clock.elapsed().as_secs_f64();
         let clock = std::time::Instant::now();
-        if bad_pair != usize::MAX {
-            let p = self.list.pairs[bad_pair];
-            let (i, j) = (p.i as usize, p.j as usize);
-            let rmin = g.radius_m[i].min(g.radius_m[j]);
-            return Err(DemError::RunawayOverlap {
-                step: self.step,
-                time_s: self.time_s(),
-                a: g.id[i].min(g.id[j]),
-                b: g.id[i].max(g.id[j]),
-                overlap_m: p.overlap_m,
-                fraction: p.overlap_m / rmin,
-                limit: max_frac,
-                cause: self.likely_cause(),
-            });
+        let g = &self.grains;
+        if any_overlap {
+            // The first offending pair in list order (the same on every thread count).
+            let r = &g.radius_m;
+            if let Some(p) = self
+                .list
+                .pairs
+                .iter()
+                .find(|p| p.overlap_m > max_frac * r[p.i as usize].min(r[p.j as usize]))
+            {
+                let (i, j) = (p.i as usize, p.j as usize);
+                let rmin = r[i].min(r[j]);
+                return Err(DemError::RunawayOverlap {
+                    step: self.step,
+                    time_s: self.time_s(),
+                    a: g.id[i].min(g.id[j]),
+                    b: g.id[i].max(g.id[j]),
+                    overlap_m: p.overlap_m,
+                    fraction: p.overlap_m / rmin,
+                    limit: max_frac,
+                    cause: self.likely_cause(),
+                });
+            }
         }
-
-        // Gather, in a fixed order per grain.
-        let list = &self.list;
-        let (pairs, start, rev_start, rev) = (&list.pairs, &list.start, &list.rev_start, &list.rev);
-        let g = &mut self.grains;
-        let radius = &g.radius_m;
-        let (ext_x, ext_z) = (&g.ext_fx_n, &g.ext_fz_n);
-        let bad_grain = (
-            g.fx_n.par_chunks_mut(CHUNK),
-            g.fz_n.par_chunks_mut(CHUNK),
-            g.torque_n_m.par_chunks_mut(CHUNK),
-        )
-            .into_par_iter()
-            .enumerate()
-            .map(|(c, (fx, fz, tq))| {
-                let mut bad = usize::MAX;
-                for k in 0..fx.len() {
-                    let i = c * CHUNK + k;
-                    let (mut sx, mut sz, mut sc) = (0.0, 0.0, 0.0);
-                    for p in &pairs[start[i] as usize..start[i + 1] as usize] {
-                        sx += p.fx_n;
-                        sz += p.fz_n;
-                        sc += p.ft_n;
-                    }
-                    for &q in &rev[rev_start[i] as usize..rev_start[i + 1] as usize] {
-                        let p = &pairs[q as usize];
-                        sx -= p.fx_n;
-                        sz -= p.fz_n;
-                        sc += p.ft_n;
-                    }
-                    let t = radius[i] * sc;
-                    fx[k] = sx + ext_x[i];
-                    fz[k] = sz + ext_z[i];
-                    tq[k] = t;
-                    if !(sx.is_finite() && sz.is_finite() && t.is_finite()) && bad == usize::MAX {
-                        bad = i;
-                    }
-                }
-                bad
-            })
-            .min()
-            .unwrap_or(usize::MAX);
         if bad_grain != usize::MAX {
             return Err(DemError::NonFinite {
                 step: self.step,
@@ -479,6 +442,107 @@ impl Simulation {
             }
         }
         Ok(())
+    }
+
+    /// The contact pass on one thread: each pair's force added to both of its grains in list
+    /// order. Returns whether some pair's overlap passed the quarantine limit and the first grain
+    /// whose force or torque is not finite (`usize::MAX` if none).
+    fn forces_one_thread(&mut self, s: &PassSettings) -> (bool, usize) {
+        let g = &mut self.grains;
+        let view = GrainView {
+            x_m: &g.x_m,
+            z_m: &g.z_m,
+            vx_m_s: &g.vx_m_s,
+            vz_m_s: &g.vz_m_s,
+            omega_rad_s: &g.omega_rad_s,
+            radius_m: &g.radius_m,
+        };
+        let (sx, sz, sc) = (&mut g.fx_n, &mut g.fz_n, &mut g.torque_n_m);
+        sx.fill(0.0);
+        sz.fill(0.0);
+        sc.fill(0.0);
+        let any_overlap = scatter_pass(s, &view, &mut self.list.pairs, &mut self.batch, sx, sz, sc);
+        let mut bad = usize::MAX;
+        let (r, ext_x, ext_z) = (&g.radius_m, &g.ext_fx_n, &g.ext_fz_n);
+        for i in 0..sx.len() {
+            let t = r[i] * sc[i];
+            if !(sx[i].is_finite() && sz[i].is_finite() && t.is_finite()) && bad == usize::MAX {
+                bad = i;
+            }
+            sx[i] += ext_x[i];
+            sz[i] += ext_z[i];
+            sc[i] = t;
+        }
+        (any_overlap, bad)
+    }
+
+    /// The contact pass on several threads: forces per pair into a scratch array (pairs split
+    /// into fixed chunks), then a per-grain gather in the fixed order of [`Self::compute_forces`].
+    fn forces_threaded(&mut self, s: &PassSettings) -> (bool, usize) {
+        let g = &self.grains;
+        let view = GrainView {
+            x_m: &g.x_m,
+            z_m: &g.z_m,
+            vx_m_s: &g.vx_m_s,
+            vz_m_s: &g.vz_m_s,
+            omega_rad_s: &g.omega_rad_s,
+            radius_m: &g.radius_m,
+        };
+        let forces = &mut self.pair_forces;
+        forces.resize(self.list.pairs.len(), PairForce::default());
+        let any_overlap = self
+            .list
+            .pairs
+            .par_chunks_mut(PAIR_CHUNK)
+            .zip(forces.par_chunks_mut(PAIR_CHUNK))
+            .map(|(chunk, out)| {
+                let mut batch = Box::<Batch>::default();
+                store_pass(s, &view, chunk, out, &mut batch)
+            })
+            .reduce(|| false, |a, b| a || b);
+
+        let list = &self.list;
+        let forces = &self.pair_forces;
+        let (start, rev_start, rev) = (&list.start, &list.rev_start, &list.rev);
+        let g = &mut self.grains;
+        let radius = &g.radius_m;
+        let (ext_x, ext_z) = (&g.ext_fx_n, &g.ext_fz_n);
+        let bad_grain = (
+            g.fx_n.par_chunks_mut(CHUNK),
+            g.fz_n.par_chunks_mut(CHUNK),
+            g.torque_n_m.par_chunks_mut(CHUNK),
+        )
+            .into_par_iter()
+            .enumerate()
+            .map(|(c, (fx, fz, tq))| {
+                let mut bad = usize::MAX;
+                for k in 0..fx.len() {
+                    let i = c * CHUNK + k;
+                    let (mut sx, mut sz, mut sc) = (0.0, 0.0, 0.0);
+                    for &q in &rev[rev_start[i] as usize..rev_start[i + 1] as usize] {
+                        let f = &forces[q as usize];
+                        sx -= f.fx_n;
+                        sz -= f.fz_n;
+                        sc += f.ft_n;
+                    }
+                    for f in &forces[start[i] as usize..start[i + 1] as usize] {
+                        sx += f.fx_n;
+                        sz += f.fz_n;
+                        sc += f.ft_n;
+                    }
+                    let t = radius[i] * sc;
+                    fx[k] = sx + ext_x[i];
+                    fz[k] = sz + ext_z[i];
+                    tq[k] = t;
+                    if !(sx.is_finite() && sz.is_finite() && t.is_finite()) && bad == usize::MAX {
+                        bad = i;
+                    }
+                }
+                bad
+            })
+            .min()
+            .unwrap_or(usize::MAX);
+        (any_overlap, bad_grain)
     }
 
     /// Half kick of the free grains; with `drift_dt_s > 0` also the drift. Returns the index of
@@ -736,4 +800,133 @@ impl Simulation {
             .map(|i| g.vx_m_s[i].hypot(g.vz_m_s[i]))
             .fold(0.0, f64::max)
     }
+}
+
+/// Whether the CPU runs the AVX2 form of the contact passes. The law's loop over a batch only
+/// pays off in vector registers of 4 doubles (with 2, the compiler's cost model keeps it scalar);
+/// AVX2 adds no fused multiply–add (that is the separate "fma" feature, not enabled, and Rust
+/// never contracts a·b + c by itself), so both forms give the same bits.
+#[inline]
+fn use_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// The one-thread contact pass: every pair in list order, its force added to both grains at
+/// once. Returns whether an overlap passed the quarantine limit.
+fn scatter_pass(
+    s: &PassSettings,
+    view: &GrainView,
+    pairs: &mut [Pair],
+    batch: &mut Batch,
+    sx: &mut [f64],
+    sz: &mut [f64],
+    sc: &mut [f64],
+) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    if use_avx2() {
+        // SAFETY: the CPU has AVX2, checked just above.
+        return unsafe { scatter_pass_avx2(s, view, pairs, batch, sx, sz, sc) };
+    }
+    scatter_pass_body(s, view, pairs, batch, sx, sz, sc)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn scatter_pass_avx2(
+    s: &PassSettings,
+    view: &GrainView,
+    pairs: &mut [Pair],
+    batch: &mut Batch,
+    sx: &mut [f64],
+    sz: &mut [f64],
+    sc: &mut [f64],
+) -> bool {
+    scatter_pass_body(s, view, pairs, batch, sx, sz, sc)
+}
+
+#[inline(always)]
+fn scatter_pass_body(
+    s: &PassSettings,
+    view: &GrainView,
+    pairs: &mut [Pair],
+    batch: &mut Batch,
+    sx: &mut [f64],
+    sz: &mut [f64],
+    sc: &mut [f64],
+) -> bool {
+    let mut any_overlap = false;
+    for chunk in pairs.chunks_mut(BATCH) {
+        contact::evaluate_batch(s, view, chunk, batch);
+        any_overlap |= batch.any_overlap;
+        for (k, p) in chunk.iter().enumerate() {
+            let (i, j) = (p.i as usize, p.j as usize);
+            let (fx, fz, ft) = (batch.fx_n[k], batch.fz_n[k], batch.ft_n[k]);
+            sx[i] += fx;
+            sz[i] += fz;
+            sc[i] += ft;
+            sx[j] -= fx;
+            sz[j] -= fz;
+            sc[j] += ft;
+        }
+    }
+    any_overlap
+}
+
+/// The contact pass of one chunk on several threads: each pair's force stored in `out`.
+/// Returns whether an overlap passed the quarantine limit.
+fn store_pass(
+    s: &PassSettings,
+    view: &GrainView,
+    pairs: &mut [Pair],
+    out: &mut [PairForce],
+    batch: &mut Batch,
+) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    if use_avx2() {
+        // SAFETY: the CPU has AVX2, checked just above.
+        return unsafe { store_pass_avx2(s, view, pairs, out, batch) };
+    }
+    store_pass_body(s, view, pairs, out, batch)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn store_pass_avx2(
+    s: &PassSettings,
+    view: &GrainView,
+    pairs: &mut [Pair],
+    out: &mut [PairForce],
+    batch: &mut Batch,
+) -> bool {
+    store_pass_body(s, view, pairs, out, batch)
+}
+
+#[inline(always)]
+fn store_pass_body(
+    s: &PassSettings,
+    view: &GrainView,
+    pairs: &mut [Pair],
+    out: &mut [PairForce],
+    batch: &mut Batch,
+) -> bool {
+    let mut any = false;
+    for (pc, oc) in pairs.chunks_mut(BATCH).zip(out.chunks_mut(BATCH)) {
+        contact::evaluate_batch(s, view, pc, batch);
+        any |= batch.any_overlap;
+        for (k, f) in oc.iter_mut().enumerate() {
+            *f = PairForce {
+                fx_n: batch.fx_n[k],
+                fz_n: batch.fz_n[k],
+                ft_n: batch.ft_n[k],
+            };
+        }
+    }
+    any
 }
