@@ -549,14 +549,47 @@ impl Simulation {
     /// the first grain whose state became non-finite and the largest squared displacement of a
     /// free grain since the last list build (m²; infinite if there is no list yet).
     fn kick(&mut self, half_dt_s: f64, drift_dt_s: f64) -> (usize, f64) {
-        let gx = self.opts.gravity_m_s2[0];
-        let gz = self.opts.gravity_m_s2[1];
-        let gamma = self.opts.background_damping_1_s;
-        let period = self.opts.period_m;
+        let k = KickSettings {
+            half_dt_s,
+            drift_dt_s,
+            gx: self.opts.gravity_m_s2[0],
+            gz: self.opts.gravity_m_s2[1],
+            gamma: self.opts.background_damping_1_s,
+            period: self.opts.period_m,
+        };
         let g = &mut self.grains;
         let (ref_x, ref_z) = self.list.reference_positions();
         if ref_x.len() != g.len() {
             return (usize::MAX, f64::INFINITY);
+        }
+        let run = |offset: usize, a: KickArrays| {
+            if drift_dt_s > 0.0 {
+                kick_block::<true>(&k, offset, a)
+            } else {
+                kick_block::<false>(&k, offset, a)
+            }
+        };
+        if rayon::current_num_threads() == 1 {
+            // No task splitting on one thread: one pass over the whole arrays.
+            return run(
+                0,
+                KickArrays {
+                    x: &mut g.x_m,
+                    z: &mut g.z_m,
+                    vx: &mut g.vx_m_s,
+                    vz: &mut g.vz_m_s,
+                    rot: &mut g.rotation_rad,
+                    om: &mut g.omega_rad_s,
+                    fx: &g.fx_n,
+                    fz: &g.fz_n,
+                    tq: &g.torque_n_m,
+                    im: &g.inv_mass_1_kg,
+                    ii: &g.inv_inertia_1_kg_m2,
+                    kind: &g.kind,
+                    rx: ref_x,
+                    rz: ref_z,
+                },
+            );
         }
         (
             g.x_m.par_chunks_mut(CHUNK),
@@ -575,55 +608,29 @@ impl Simulation {
             .into_par_iter()
             .enumerate()
             .map(|(c, (x, z, vx, vz, rot, om, fx, fz, tq, im, ii, kind))| {
-                let mut bad = usize::MAX;
-                let mut d2max: f64 = 0.0;
-                let rx = &ref_x[c * CHUNK..c * CHUNK + x.len()];
-                let rz = &ref_z[c * CHUNK..c * CHUNK + x.len()];
-                for k in 0..x.len() {
-                    if kind[k] != GrainKind::Free {
-                        continue;
-                    }
-                    vx[k] += half_dt_s * (fx[k] * im[k] + gx - gamma * vx[k]);
-                    vz[k] += half_dt_s * (fz[k] * im[k] + gz - gamma * vz[k]);
-                    om[k] += half_dt_s * (tq[k] * ii[k] - gamma * om[k]);
-                    if drift_dt_s > 0.0 {
-                        x[k] += drift_dt_s * vx[k];
-                        z[k] += drift_dt_s * vz[k];
-                        rot[k] += drift_dt_s * om[k];
-                        if let Some(l) = period {
-                            if x[k] >= l {
-                                x[k] -= l;
-                            } else if x[k] < 0.0 {
-                                x[k] += l;
-                            }
-                        }
-                        let dx = min_image(x[k] - rx[k], period);
-                        let dz = z[k] - rz[k];
-                        let d2 = dx * dx + dz * dz;
-                        // NaN propagates as "rebuild"; the finite check below reports it.
-                        if d2 > d2max || d2.is_nan() {
-                            d2max = d2;
-                        }
-                    }
-                    let ok = x[k].is_finite()
-                        && z[k].is_finite()
-                        && vx[k].is_finite()
-                        && vz[k].is_finite()
-                        && om[k].is_finite();
-                    if !ok && bad == usize::MAX {
-                        bad = c * CHUNK + k;
-                    }
-                }
-                (bad, d2max)
+                let lo = c * CHUNK;
+                let (rx, rz) = (&ref_x[lo..lo + x.len()], &ref_z[lo..lo + x.len()]);
+                let a = KickArrays {
+                    x,
+                    z,
+                    vx,
+                    vz,
+                    rot,
+                    om,
+                    fx,
+                    fz,
+                    tq,
+                    im,
+                    ii,
+                    kind,
+                    rx,
+                    rz,
+                };
+                run(lo, a)
             })
             .reduce(
                 || (usize::MAX, 0.0),
-                |a, b| {
-                    (
-                        a.0.min(b.0),
-                        if b.1 > a.1 || b.1.is_nan() { b.1 } else { a.1 },
-                    )
-                },
+                |a, b| (a.0.min(b.0), max_nan(a.1, b.1)),
             )
     }
 
@@ -929,4 +936,127 @@ fn store_pass_body(
         }
     }
     any
+}
+
+/// The larger of two squared displacements; NaN wins (it means "rebuild", and the finite check
+/// reports it). Associative and commutative, so any split gives the same result.
+#[inline(always)]
+fn max_nan(a: f64, b: f64) -> f64 {
+    if b > a || b.is_nan() { b } else { a }
+}
+
+/// The constants of one kick.
+struct KickSettings {
+    half_dt_s: f64,
+    drift_dt_s: f64,
+    gx: f64,
+    gz: f64,
+    gamma: f64,
+    period: Option<f64>,
+}
+
+/// The grain arrays one kick reads and writes (a contiguous block of grains).
+struct KickArrays<'a> {
+    x: &'a mut [f64],
+    z: &'a mut [f64],
+    vx: &'a mut [f64],
+    vz: &'a mut [f64],
+    rot: &'a mut [f64],
+    om: &'a mut [f64],
+    fx: &'a [f64],
+    fz: &'a [f64],
+    tq: &'a [f64],
+    im: &'a [f64],
+    ii: &'a [f64],
+    kind: &'a [GrainKind],
+    rx: &'a [f64],
+    rz: &'a [f64],
+}
+
+/// Half kick (and with `DRIFT` the drift) of the free grains of one block whose first grain has
+/// index `offset`: returns the index of the first grain whose state became non-finite and the
+/// largest squared displacement of a free grain since the last build.
+///
+/// Without branches on the grain: wall grains are written back unchanged (selects instead of
+/// `continue`), and finiteness is tested once per block through x·0 (NaN exactly when x is not
+/// finite), the offender looked up again only when there is one. Every arithmetic expression is
+/// the one of the branching form.
+#[inline(always)]
+fn kick_block<const DRIFT: bool>(s: &KickSettings, offset: usize, a: KickArrays) -> (usize, f64) {
+    let n = a.x.len();
+    let (x, z, vx, vz, rot, om) = (
+        &mut a.x[..n],
+        &mut a.z[..n],
+        &mut a.vx[..n],
+        &mut a.vz[..n],
+        &mut a.rot[..n],
+        &mut a.om[..n],
+    );
+    let (fx, fz, tq, im, ii, kind, rx, rz) = (
+        &a.fx[..n],
+        &a.fz[..n],
+        &a.tq[..n],
+        &a.im[..n],
+        &a.ii[..n],
+        &a.kind[..n],
+        &a.rx[..n],
+        &a.rz[..n],
+    );
+    let (h, gamma) = (s.half_dt_s, s.gamma);
+    let (periodic, l) = match s.period {
+        Some(l) => (true, l),
+        None => (false, 0.0),
+    };
+    let mut d2max: f64 = 0.0;
+    let mut probe = 0.0;
+    for k in 0..n {
+        let free = kind[k] == GrainKind::Free;
+        let nvx = vx[k] + h * (fx[k] * im[k] + s.gx - gamma * vx[k]);
+        let nvz = vz[k] + h * (fz[k] * im[k] + s.gz - gamma * vz[k]);
+        let nom = om[k] + h * (tq[k] * ii[k] - gamma * om[k]);
+        vx[k] = if free { nvx } else { vx[k] };
+        vz[k] = if free { nvz } else { vz[k] };
+        om[k] = if free { nom } else { om[k] };
+        if DRIFT {
+            let mut nx = x[k] + s.drift_dt_s * nvx;
+            let nz = z[k] + s.drift_dt_s * nvz;
+            let nrot = rot[k] + s.drift_dt_s * nom;
+            if periodic {
+                nx = if nx >= l {
+                    nx - l
+                } else if nx < 0.0 {
+                    nx + l
+                } else {
+                    nx
+                };
+            }
+            x[k] = if free { nx } else { x[k] };
+            z[k] = if free { nz } else { z[k] };
+            rot[k] = if free { nrot } else { rot[k] };
+            let dx = if periodic {
+                min_image(nx - rx[k], Some(l))
+            } else {
+                nx - rx[k]
+            };
+            let dz = nz - rz[k];
+            let d2 = dx * dx + dz * dz;
+            d2max = if free { max_nan(d2max, d2) } else { d2max };
+        }
+        let p = (x[k] * 0.0 + z[k] * 0.0) + (vx[k] * 0.0 + vz[k] * 0.0) + om[k] * 0.0;
+        probe += if free { p } else { 0.0 };
+    }
+    let mut bad = usize::MAX;
+    if probe != 0.0 {
+        bad = (0..n)
+            .find(|&k| {
+                kind[k] == GrainKind::Free
+                    && !(x[k].is_finite()
+                        && z[k].is_finite()
+                        && vx[k].is_finite()
+                        && vz[k].is_finite()
+                        && om[k].is_finite())
+            })
+            .map_or(usize::MAX, |k| offset + k);
+    }
+    (bad, d2max)
 }
