@@ -546,12 +546,14 @@ impl Simulation {
     }
 
     /// Half kick of the free grains; with `drift_dt_s > 0` also the drift. Returns the index of
-    /// the first grain whose state became non-finite and the largest squared displacement of a
-    /// free grain since the last list build (m²; infinite if there is no list yet).
-    fn kick(&mut self, half_dt_s: f64, drift_dt_s: f64) -> (usize, f64) {
+    /// the first grain whose state became non-finite and whether a free grain's squared
+    /// displacement since the last list build exceeds `rebuild_d2_m2` (or is NaN; true if there
+    /// is no list yet).
+    fn kick(&mut self, half_dt_s: f64, drift_dt_s: f64, rebuild_d2_m2: f64) -> (usize, bool) {
         let k = KickSettings {
             half_dt_s,
             drift_dt_s,
+            rebuild_d2_m2,
             gx: self.opts.gravity_m_s2[0],
             gz: self.opts.gravity_m_s2[1],
             gamma: self.opts.background_damping_1_s,
@@ -560,15 +562,9 @@ impl Simulation {
         let g = &mut self.grains;
         let (ref_x, ref_z) = self.list.reference_positions();
         if ref_x.len() != g.len() {
-            return (usize::MAX, f64::INFINITY);
+            return (usize::MAX, true);
         }
-        let run = |offset: usize, a: KickArrays| {
-            if drift_dt_s > 0.0 {
-                kick_block::<true>(&k, offset, a)
-            } else {
-                kick_block::<false>(&k, offset, a)
-            }
-        };
+        let run = |offset: usize, a: KickArrays| kick_dispatch(&k, drift_dt_s > 0.0, offset, a);
         if rayon::current_num_threads() == 1 {
             // No task splitting on one thread: one pass over the whole arrays.
             return run(
@@ -628,10 +624,7 @@ impl Simulation {
                 };
                 run(lo, a)
             })
-            .reduce(
-                || (usize::MAX, 0.0),
-                |a, b| (a.0.min(b.0), max_nan(a.1, b.1)),
-            )
+            .reduce(|| (usize::MAX, false), |a, b| (a.0.min(b.0), a.1 || b.1))
     }
 
     fn wall_kick(&mut self, half_dt_s: f64, drift_dt_s: f64) {
@@ -676,7 +669,8 @@ impl Simulation {
         let dt = self.opts.dt_s;
         let h = 0.5 * dt;
         let clock = std::time::Instant::now();
-        let (bad, d2_free) = self.kick(h, dt);
+        let rebuild_d2 = 0.25 * self.opts.skin_m * self.opts.skin_m;
+        let (bad, moved_free) = self.kick(h, dt, rebuild_d2);
         self.wall_kick(h, dt);
         self.step += 1;
         if bad != usize::MAX {
@@ -690,8 +684,7 @@ impl Simulation {
             let dz = w.displacement_m[1] - self.wall_at_build_m[1];
             dx * dx + dz * dz
         });
-        let d2 = d2_free.max(d2_wall);
-        if d2.is_nan() || d2 > 0.25 * self.opts.skin_m * self.opts.skin_m {
+        if moved_free || d2_wall.is_nan() || d2_wall > rebuild_d2 {
             let every = self.opts.reorder_every_builds;
             let reorder = every > 0 && self.list.builds.is_multiple_of(every);
             self.rebuild(reorder);
@@ -699,7 +692,7 @@ impl Simulation {
         self.timers.neighbours_s += clock2.elapsed().as_secs_f64();
         self.compute_forces(dt)?;
         let clock = std::time::Instant::now();
-        let (bad, _) = self.kick(h, 0.0);
+        let (bad, _) = self.kick(h, 0.0, rebuild_d2);
         self.wall_kick(h, 0.0);
         self.timers.integrate_s += clock.elapsed().as_secs_f64();
         if bad != usize::MAX {
@@ -938,17 +931,36 @@ fn store_pass_body(
     any
 }
 
-/// The larger of two squared displacements; NaN wins (it means "rebuild", and the finite check
-/// reports it). Associative and commutative, so any split gives the same result.
-#[inline(always)]
-fn max_nan(a: f64, b: f64) -> f64 {
-    if b > a || b.is_nan() { b } else { a }
+/// [`kick_block`] in its AVX2 form where the CPU has it (see [`use_avx2`]: the same bits).
+fn kick_dispatch(s: &KickSettings, drift: bool, offset: usize, a: KickArrays) -> (usize, bool) {
+    #[cfg(target_arch = "x86_64")]
+    if use_avx2() {
+        // SAFETY: the CPU has AVX2, checked just above.
+        return unsafe { kick_avx2(s, drift, offset, a) };
+    }
+    if drift {
+        kick_block::<true>(s, offset, a)
+    } else {
+        kick_block::<false>(s, offset, a)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn kick_avx2(s: &KickSettings, drift: bool, offset: usize, a: KickArrays) -> (usize, bool) {
+    if drift {
+        kick_block::<true>(s, offset, a)
+    } else {
+        kick_block::<false>(s, offset, a)
+    }
 }
 
 /// The constants of one kick.
 struct KickSettings {
     half_dt_s: f64,
     drift_dt_s: f64,
+    /// A squared displacement since the last build above this asks for a rebuild (m²).
+    rebuild_d2_m2: f64,
     gx: f64,
     gz: f64,
     gamma: f64,
@@ -974,15 +986,17 @@ struct KickArrays<'a> {
 }
 
 /// Half kick (and with `DRIFT` the drift) of the free grains of one block whose first grain has
-/// index `offset`: returns the index of the first grain whose state became non-finite and the
-/// largest squared displacement of a free grain since the last build.
+/// index `offset`: returns the index of the first grain whose state became non-finite and
+/// whether a free grain moved more than the rebuild distance since the last build (a NaN
+/// displacement counts: it means "rebuild", and the finite check reports it).
 ///
 /// Without branches on the grain: wall grains are written back unchanged (selects instead of
 /// `continue`), and finiteness is tested once per block through x·0 (NaN exactly when x is not
-/// finite), the offender looked up again only when there is one. Every arithmetic expression is
-/// the one of the branching form.
+/// finite), the offender looked up again only when there is one. The block's results are
+/// or-reductions, not a running sum or maximum, so the compiler can evaluate several grains per
+/// instruction. Every arithmetic expression is the one of the branching form.
 #[inline(always)]
-fn kick_block<const DRIFT: bool>(s: &KickSettings, offset: usize, a: KickArrays) -> (usize, f64) {
+fn kick_block<const DRIFT: bool>(s: &KickSettings, offset: usize, a: KickArrays) -> (usize, bool) {
     let n = a.x.len();
     let (x, z, vx, vz, rot, om) = (
         &mut a.x[..n],
@@ -1007,8 +1021,8 @@ fn kick_block<const DRIFT: bool>(s: &KickSettings, offset: usize, a: KickArrays)
         Some(l) => (true, l),
         None => (false, 0.0),
     };
-    let mut d2max: f64 = 0.0;
-    let mut probe = 0.0;
+    let mut moved = false;
+    let mut nonfinite = false;
     for k in 0..n {
         let free = kind[k] == GrainKind::Free;
         let nvx = vx[k] + h * (fx[k] * im[k] + s.gx - gamma * vx[k]);
@@ -1040,13 +1054,13 @@ fn kick_block<const DRIFT: bool>(s: &KickSettings, offset: usize, a: KickArrays)
             };
             let dz = nz - rz[k];
             let d2 = dx * dx + dz * dz;
-            d2max = if free { max_nan(d2max, d2) } else { d2max };
+            moved |= free & (d2 > s.rebuild_d2_m2 || d2.is_nan());
         }
         let p = (x[k] * 0.0 + z[k] * 0.0) + (vx[k] * 0.0 + vz[k] * 0.0) + om[k] * 0.0;
-        probe += if free { p } else { 0.0 };
+        nonfinite |= free & p.is_nan();
     }
     let mut bad = usize::MAX;
-    if probe != 0.0 {
+    if nonfinite {
         bad = (0..n)
             .find(|&k| {
                 kind[k] == GrainKind::Free
@@ -1058,5 +1072,5 @@ fn kick_block<const DRIFT: bool>(s: &KickSettings, offset: usize, a: KickArrays)
             })
             .map_or(usize::MAX, |k| offset + k);
     }
-    (bad, d2max)
+    (bad, moved)
 }
