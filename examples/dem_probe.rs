@@ -15,17 +15,25 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
     let mut sim = packing.simulation(&p, p.law, top, 0.0)?;
+    let cpu0 = faultmargin::dem::bench::process_cpu_s();
     let t = std::time::Instant::now();
     pool.install(|| sim.run(steps))?;
     let s = t.elapsed().as_secs_f64();
+    // CPU seconds of this process over the run: on a shared machine the wall clock also counts
+    // the time other processes held the core.
+    let cpu = match (cpu0, faultmargin::dem::bench::process_cpu_s()) {
+        (Some(a), Some(b)) => b - a,
+        _ => f64::NAN,
+    };
     let n = sim.grains.len() as f64;
     println!(
-        "{} grains, {} pairs ({:.2}/grain), {} builds: {:.3e} p-steps/s",
+        "{} grains, {} pairs ({:.2}/grain), {} builds: {:.3e} p-steps/s, {:.3e} p-steps/CPU-s",
         n,
         sim.list.pairs.len(),
         sim.list.pairs.len() as f64 / n,
         sim.list.builds,
-        n * steps as f64 / s
+        n * steps as f64 / s,
+        n * steps as f64 / cpu
     );
     let per = |x: f64| 1e9 * x / (n * steps as f64);
     let tm = sim.timers;

@@ -102,7 +102,6 @@ pub struct Batch {
     dvz: [f64; BATCH],
     spin: [f64; BATCH],
     rsum: [f64; BATCH],
-    limit: [f64; BATCH],
     m_eff: [f64; BATCH],
     t: [f64; BATCH],
     overlap: [f64; BATCH],
@@ -121,7 +120,6 @@ impl Default for Batch {
             dvz: [0.0; BATCH],
             spin: [0.0; BATCH],
             rsum: [0.0; BATCH],
-            limit: [0.0; BATCH],
             m_eff: [0.0; BATCH],
             t: [0.0; BATCH],
             overlap: [0.0; BATCH],
@@ -138,12 +136,16 @@ pub struct PassSettings {
     /// Time over which the tangential history is incremented (s).
     pub dt_s: f64,
     pub period_m: Option<f64>,
-    /// Quarantine: overlap limit as a fraction of the smaller radius.
-    pub max_overlap_fraction: f64,
+    /// An overlap above this may pass the quarantine limit (m): the limit (a fraction of the
+    /// smaller radius of the pair) times the smallest radius of all grains, which no pair's
+    /// limit is below. The pass only flags such an overlap; the caller checks the pair's own
+    /// limit, which keeps the per-pair radius minimum out of the hot loop.
+    pub overlap_alarm_m: f64,
 }
 
 /// Evaluates the contact law for up to [`BATCH`] pairs, updating their history in place; the
-/// forces are left in `out`.
+/// forces are left in `out`, and `out.any_overlap` says whether an overlap passed
+/// `overlap_alarm_m`.
 ///
 /// In three passes, for speed: the indexed loads of the grain state first, then the law on
 /// plain arrays (no indexing, no branches, so the compiler evaluates several pairs per
@@ -154,16 +156,25 @@ pub struct PassSettings {
 pub fn evaluate_batch(s: &PassSettings, g: &GrainView, pairs: &mut [Pair], out: &mut Batch) {
     let n = pairs.len().min(BATCH);
     let pairs = &mut pairs[..n];
+    // All six arrays cut to one length, so one bounds check per grain index covers them all.
+    let len = g.x_m.len();
+    let (x, z, vx, vz, om, r) = (
+        &g.x_m[..len],
+        &g.z_m[..len],
+        &g.vx_m_s[..len],
+        &g.vz_m_s[..len],
+        &g.omega_rad_s[..len],
+        &g.radius_m[..len],
+    );
     for (k, p) in pairs.iter().enumerate() {
         let (i, j) = (p.i as usize, p.j as usize);
-        out.dx[k] = super::neighbours::min_image(g.x_m[j] - g.x_m[i], s.period_m);
-        out.dz[k] = g.z_m[j] - g.z_m[i];
-        out.dvx[k] = g.vx_m_s[j] - g.vx_m_s[i];
-        out.dvz[k] = g.vz_m_s[j] - g.vz_m_s[i];
-        let (ri, rj) = (g.radius_m[i], g.radius_m[j]);
-        out.spin[k] = g.omega_rad_s[i] * ri + g.omega_rad_s[j] * rj;
+        out.dx[k] = super::neighbours::min_image(x[j] - x[i], s.period_m);
+        out.dz[k] = z[j] - z[i];
+        out.dvx[k] = vx[j] - vx[i];
+        out.dvz[k] = vz[j] - vz[i];
+        let (ri, rj) = (r[i], r[j]);
+        out.spin[k] = om[i] * ri + om[j] * rj;
         out.rsum[k] = ri + rj;
-        out.limit[k] = s.max_overlap_fraction * ri.min(rj);
         out.m_eff[k] = p.m_eff_kg;
         out.t[k] = p.t_m;
     }
@@ -189,7 +200,7 @@ pub fn evaluate_batch(s: &PassSettings, g: &GrainView, pairs: &mut [Pair], out: 
         out.ft_n[k] = f.ft_n;
         out.t[k] = f.t_m;
         out.overlap[k] = f.overlap_m;
-        any |= f.overlap_m > out.limit[k];
+        any |= f.overlap_m > s.overlap_alarm_m;
     }
     out.any_overlap = any;
     for (k, p) in pairs.iter_mut().enumerate() {

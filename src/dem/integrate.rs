@@ -89,6 +89,8 @@ pub struct Simulation {
     pair_forces: Vec<PairForce>,
     /// Scratch of the one-thread contact pass (boxed: it is a few kB).
     batch: Box<Batch>,
+    /// Scratch of the one-thread contact pass: per grain (fx, fz, tangential force, 0).
+    grain_sums: Vec<[f64; 4]>,
 }
 
 fn check_finite(field: &'static str, value: f64, allowed: &str) -> Result<(), DemError> {
@@ -240,6 +242,7 @@ impl Simulation {
             stability_limit_s: limit,
             pair_forces: Vec::new(),
             batch: Box::default(),
+            grain_sums: Vec::new(),
         };
         if let Some(l) = sim.opts.period_m {
             let cutoff = sim.list.cutoff_m(&sim.grains);
@@ -373,7 +376,7 @@ impl Simulation {
             inv_kt,
             dt_s: dt_hist_s,
             period_m: period,
-            max_overlap_fraction: max_frac,
+            overlap_alarm_m: max_frac * self.list.min_radius_m,
         };
         let (any_overlap, bad_grain) = if rayon::current_num_threads() == 1 {
             self.forces_one_thread(&settings)
@@ -384,7 +387,8 @@ impl Simulation {
         let clock = std::time::Instant::now();
         let g = &self.grains;
         if any_overlap {
-            // The first offending pair in list order (the same on every thread count).
+            // Some overlap is large enough to look: the first pair past its own limit in list
+            // order (the same on every thread count), if any.
             let r = &g.radius_m;
             if let Some(p) = self
                 .list
@@ -457,21 +461,23 @@ impl Simulation {
             omega_rad_s: &g.omega_rad_s,
             radius_m: &g.radius_m,
         };
-        let (sx, sz, sc) = (&mut g.fx_n, &mut g.fz_n, &mut g.torque_n_m);
-        sx.fill(0.0);
-        sz.fill(0.0);
-        sc.fill(0.0);
-        let any_overlap = scatter_pass(s, &view, &mut self.list.pairs, &mut self.batch, sx, sz, sc);
+        // The sums of one grain side by side (fx, fz, tangential force, padding): the six
+        // read–modify–writes of a pair then touch two cache lines, not six.
+        let acc = &mut self.grain_sums;
+        acc.clear();
+        acc.resize(g.len(), [0.0; 4]);
+        let any_overlap = scatter_pass(s, &view, &mut self.list.pairs, &mut self.batch, acc);
         let mut bad = usize::MAX;
         let (r, ext_x, ext_z) = (&g.radius_m, &g.ext_fx_n, &g.ext_fz_n);
-        for i in 0..sx.len() {
-            let t = r[i] * sc[i];
-            if !(sx[i].is_finite() && sz[i].is_finite() && t.is_finite()) && bad == usize::MAX {
+        for (i, a) in acc.iter().enumerate() {
+            let [sx, sz, sc, _] = *a;
+            let t = r[i] * sc;
+            if !(sx.is_finite() && sz.is_finite() && t.is_finite()) && bad == usize::MAX {
                 bad = i;
             }
-            sx[i] += ext_x[i];
-            sz[i] += ext_z[i];
-            sc[i] = t;
+            g.fx_n[i] = sx + ext_x[i];
+            g.fz_n[i] = sz + ext_z[i];
+            g.torque_n_m[i] = t;
         }
         (any_overlap, bad)
     }
@@ -825,16 +831,14 @@ fn scatter_pass(
     view: &GrainView,
     pairs: &mut [Pair],
     batch: &mut Batch,
-    sx: &mut [f64],
-    sz: &mut [f64],
-    sc: &mut [f64],
+    acc: &mut [[f64; 4]],
 ) -> bool {
     #[cfg(target_arch = "x86_64")]
     if use_avx2() {
         // SAFETY: the CPU has AVX2, checked just above.
-        return unsafe { scatter_pass_avx2(s, view, pairs, batch, sx, sz, sc) };
+        return unsafe { scatter_pass_avx2(s, view, pairs, batch, acc) };
     }
-    scatter_pass_body(s, view, pairs, batch, sx, sz, sc)
+    scatter_pass_body(s, view, pairs, batch, acc)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -844,11 +848,9 @@ fn scatter_pass_avx2(
     view: &GrainView,
     pairs: &mut [Pair],
     batch: &mut Batch,
-    sx: &mut [f64],
-    sz: &mut [f64],
-    sc: &mut [f64],
+    acc: &mut [[f64; 4]],
 ) -> bool {
-    scatter_pass_body(s, view, pairs, batch, sx, sz, sc)
+    scatter_pass_body(s, view, pairs, batch, acc)
 }
 
 #[inline(always)]
@@ -857,9 +859,7 @@ fn scatter_pass_body(
     view: &GrainView,
     pairs: &mut [Pair],
     batch: &mut Batch,
-    sx: &mut [f64],
-    sz: &mut [f64],
-    sc: &mut [f64],
+    acc: &mut [[f64; 4]],
 ) -> bool {
     let mut any_overlap = false;
     for chunk in pairs.chunks_mut(BATCH) {
@@ -868,12 +868,14 @@ fn scatter_pass_body(
         for (k, p) in chunk.iter().enumerate() {
             let (i, j) = (p.i as usize, p.j as usize);
             let (fx, fz, ft) = (batch.fx_n[k], batch.fz_n[k], batch.ft_n[k]);
-            sx[i] += fx;
-            sz[i] += fz;
-            sc[i] += ft;
-            sx[j] -= fx;
-            sz[j] -= fz;
-            sc[j] += ft;
+            let a = &mut acc[i];
+            a[0] += fx;
+            a[1] += fz;
+            a[2] += ft;
+            let b = &mut acc[j];
+            b[0] -= fx;
+            b[1] -= fz;
+            b[2] += ft;
         }
     }
     any_overlap

@@ -126,6 +126,9 @@ pub struct NeighbourList {
     /// caller may reorder the grains before the next build.
     ids: Vec<u32>,
     pub skin_m: f64,
+    /// The smallest grain radius at the last build (m): with the pairs' m_eff, the one number
+    /// of the grains' sizes the list keeps.
+    pub min_radius_m: f64,
     /// How many times the list has been built.
     pub builds: u64,
     // Scratch of the cell sort, kept to avoid reallocating.
@@ -280,6 +283,7 @@ impl NeighbourList {
         self.ref_x.clone_from(&g.x_m);
         self.ref_z.clone_from(&g.z_m);
         self.ids.clone_from(&g.id);
+        self.min_radius_m = g.radius_m.iter().cloned().fold(f64::INFINITY, f64::min);
         self.builds += 1;
     }
 
