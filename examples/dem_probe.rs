@@ -1,4 +1,4 @@
-//! Stage timings of the bench workload: `cargo run --release --example dem_probe -- PACKING.json [STEPS]`.
+//! Stage timings of the bench workload: `cargo run --release --example dem_probe -- PACKING.json [STEPS [THREADS]]`.
 use faultmargin::dem::packing::Packing;
 use faultmargin::dem::{DemParams, TopWall};
 use faultmargin::scene::Scene;
@@ -13,7 +13,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         packing.length_m,
         packing.depth_m,
     );
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
+    let threads: usize = args.get(2).map_or(Ok(1), |s| s.parse())?;
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
     let mut sim = packing.simulation(&p, p.law, top, 0.0)?;
     let cpu0 = faultmargin::dem::bench::process_cpu_s();
     let t = std::time::Instant::now();
