@@ -42,7 +42,7 @@ dimension       2
 atom_style      sphere
 atom_modify     map array
 boundary        p m p
-newton          off
+newton          ${LAMMPS_NEWTON:-off}
 comm_modify     vel yes
 read_data       $data
 group           free type 1
