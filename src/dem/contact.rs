@@ -85,7 +85,7 @@ pub struct GrainView<'a> {
 }
 
 /// Pairs evaluated together by [`evaluate_batch`].
-pub const BATCH: usize = 64;
+pub const BATCH: usize = 32;
 
 /// The result of [`evaluate_batch`]: the force of each pair of the batch, in batch order, and
 /// whether an overlap passed the quarantine limit.
