@@ -14,7 +14,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         packing.depth_m,
     );
     let threads: usize = args.get(2).map_or(Ok(1), |s| s.parse())?;
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()?;
     let mut sim = packing.simulation(&p, p.law, top, 0.0)?;
     let cpu0 = faultmargin::dem::bench::process_cpu_s();
     let t = std::time::Instant::now();
@@ -36,6 +38,24 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         n * steps as f64 / s,
         n * steps as f64 / cpu
     );
+    // A hash of the final state's bits: equal across thread counts and vector widths
+    // (`FAULTMARGIN_DEM_WIDTH=scalar|avx2`) when the engine is deterministic.
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let g = &sim.grains;
+    for v in [
+        &g.x_m,
+        &g.z_m,
+        &g.vx_m_s,
+        &g.vz_m_s,
+        &g.omega_rad_s,
+        &g.fx_n,
+        &g.torque_n_m,
+    ] {
+        for x in v.iter() {
+            h = (h ^ x.to_bits()).wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+    println!("state hash {h:016x}");
     let per = |x: f64| 1e9 * x / (n * steps as f64);
     let tm = sim.timers;
     println!(

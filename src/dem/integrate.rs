@@ -824,18 +824,27 @@ enum Width {
     Avx512,
 }
 
+/// The widest form the CPU runs, or a narrower one named by `FAULTMARGIN_DEM_WIDTH` (`scalar`,
+/// `avx2`), which exists to check that every form gives the same bits. Read once.
 #[inline]
 fn width() -> Width {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            return Width::Avx512;
+    static WIDTH: std::sync::OnceLock<Width> = std::sync::OnceLock::new();
+    *WIDTH.get_or_init(|| {
+        let cap = std::env::var("FAULTMARGIN_DEM_WIDTH").unwrap_or_default();
+        if cap == "scalar" {
+            return Width::Scalar;
         }
-        if std::arch::is_x86_feature_detected!("avx2") {
-            return Width::Avx2;
+        #[cfg(target_arch = "x86_64")]
+        {
+            if cap != "avx2" && std::arch::is_x86_feature_detected!("avx512f") {
+                return Width::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                return Width::Avx2;
+            }
         }
-    }
-    Width::Scalar
+        Width::Scalar
+    })
 }
 
 /// Defines `$name`, which runs `$body` (an `#[inline(always)]` function with the same
