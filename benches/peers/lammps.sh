@@ -8,6 +8,8 @@
 #       Runs STEPS steps of the packing in the LAMMPS data file DATA (written by the bench:
 #       types 1 = free, 2 = bottom wall, 3 = top wall) on one process and prints one JSON line
 #       {"engine":"lammps","atoms":N,"steps":S,"loop_time_s":T,"particle_steps_per_s":R,...}.
+#       LAMMPS_NEWTON=on runs it with `newton on` (default off; on one process the two were
+#       measured within 2 % of each other on both bench packings).
 #
 # The model, matched to faultmargin's:
 #   gran/hooke/history KN KT GAMMA_N 0 MU 0: normal force kn δ − m_eff γn v_n (not clipped),
