@@ -1,4 +1,4 @@
-//! Stage timings of the bench workload: `cargo run --release --example dem_probe -- PACKING.json [STEPS]`.
+//! Stage timings of the bench workload: `cargo run --release --example dem_probe -- PACKING.json [STEPS [THREADS]]`.
 use faultmargin::dem::packing::Packing;
 use faultmargin::dem::{DemParams, TopWall};
 use faultmargin::scene::Scene;
@@ -13,20 +13,49 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         packing.length_m,
         packing.depth_m,
     );
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
+    let threads: usize = args.get(2).map_or(Ok(1), |s| s.parse())?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()?;
     let mut sim = packing.simulation(&p, p.law, top, 0.0)?;
+    let cpu0 = faultmargin::dem::bench::process_cpu_s();
     let t = std::time::Instant::now();
     pool.install(|| sim.run(steps))?;
     let s = t.elapsed().as_secs_f64();
+    // CPU seconds of this process over the run: on a shared machine the wall clock also counts
+    // the time other processes held the core.
+    let cpu = match (cpu0, faultmargin::dem::bench::process_cpu_s()) {
+        (Some(a), Some(b)) => b - a,
+        _ => f64::NAN,
+    };
     let n = sim.grains.len() as f64;
     println!(
-        "{} grains, {} pairs ({:.2}/grain), {} builds: {:.3e} p-steps/s",
+        "{} grains, {} pairs ({:.2}/grain), {} builds: {:.3e} p-steps/s, {:.3e} p-steps/CPU-s",
         n,
         sim.list.pairs.len(),
         sim.list.pairs.len() as f64 / n,
         sim.list.builds,
-        n * steps as f64 / s
+        n * steps as f64 / s,
+        n * steps as f64 / cpu
     );
+    // A hash of the final state's bits: equal across thread counts and vector widths
+    // (`FAULTMARGIN_DEM_WIDTH=scalar|avx2`) when the engine is deterministic.
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let g = &sim.grains;
+    for v in [
+        &g.x_m,
+        &g.z_m,
+        &g.vx_m_s,
+        &g.vz_m_s,
+        &g.omega_rad_s,
+        &g.fx_n,
+        &g.torque_n_m,
+    ] {
+        for x in v.iter() {
+            h = (h ^ x.to_bits()).wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+    println!("state hash {h:016x}");
     let per = |x: f64| 1e9 * x / (n * steps as f64);
     let tm = sim.timers;
     println!(

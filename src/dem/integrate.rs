@@ -6,7 +6,7 @@
 //! if a grain moved more than half the skin (grains reordered by cell every few builds) →
 //! contact forces from positions at n+1 and velocities at n+½ → gather → second half kick.
 
-use super::contact::{self, ContactLaw, Side};
+use super::contact::{self, BATCH, Batch, ContactLaw, GrainView, Pair, PairForce, PassSettings};
 use super::grains::{GrainKind, Grains};
 use super::neighbours::{NeighbourList, min_image};
 use super::walls::{TopWall, WallSample};
@@ -85,6 +85,12 @@ pub struct Simulation {
     top_members: Vec<u32>,
     bottom_members: Vec<u32>,
     stability_limit_s: f64,
+    /// Scratch of the threaded contact pass: the force of each pair.
+    pair_forces: Vec<PairForce>,
+    /// Scratch of the one-thread contact pass (boxed: it is a few kB).
+    batch: Box<Batch>,
+    /// Scratch of the one-thread contact pass: per grain (fx, fz, tangential force, 0).
+    grain_sums: Vec<[f64; 4]>,
 }
 
 fn check_finite(field: &'static str, value: f64, allowed: &str) -> Result<(), DemError> {
@@ -234,6 +240,9 @@ impl Simulation {
             top_members: Vec::new(),
             bottom_members: Vec::new(),
             stability_limit_s: limit,
+            pair_forces: Vec::new(),
+            batch: Box::default(),
+            grain_sums: Vec::new(),
         };
         if let Some(l) = sim.opts.period_m {
             let cutoff = sim.list.cutoff_m(&sim.grains);
@@ -344,105 +353,63 @@ impl Simulation {
 
     /// Contact forces from the current positions and velocities, gathered per grain, then the
     /// wall forces. `dt_hist_s` is the time over which the tangential history is incremented.
+    ///
+    /// Every grain sums its contributions in one fixed order: first the pairs in which it is the
+    /// second grain (`rev`, increasing pair index), then its own pairs (increasing j). On one
+    /// thread the pairs are evaluated in list order and each force is added to both grains at
+    /// once (Newton's third law); since a pair (i, j) with i < j lies before every pair of j's
+    /// own row, that is exactly this order, so the result is the same to the bit as the
+    /// two-pass form used on several threads (forces per pair into a scratch array, then a
+    /// per-grain gather in that order).
     fn compute_forces(&mut self, dt_hist_s: f64) -> Result<(), DemError> {
         let law = self.law;
         let period = self.opts.period_m;
         let max_frac = self.opts.max_overlap_fraction;
-        let g = &self.grains;
-        let side = |i: usize| Side {
-            x_m: g.x_m[i],
-            z_m: g.z_m[i],
-            vx_m_s: g.vx_m_s[i],
-            vz_m_s: g.vz_m_s[i],
-            omega_rad_s: g.omega_rad_s[i],
-            radius_m: g.radius_m[i],
-        };
         let inv_kt = if law.tangential_stiffness_n_m > 0.0 {
             1.0 / law.tangential_stiffness_n_m
         } else {
             0.0
         };
         let clock = std::time::Instant::now();
-        let bad_pair = self
-            .list
-            .pairs
-            .par_chunks_mut(PAIR_CHUNK)
-            .enumerate()
-            .map(|(c, chunk)| {
-                let mut bad = usize::MAX;
-                for (k, p) in chunk.iter_mut().enumerate() {
-                    let (i, j) = (p.i as usize, p.j as usize);
-                    let dx = min_image(g.x_m[j] - g.x_m[i], period);
-                    contact::evaluate(&law, inv_kt, p, &side(i), &side(j), dx, dt_hist_s);
-                    if p.overlap_m > max_frac * g.radius_m[i].min(g.radius_m[j])
-                        && bad == usize::MAX
-                    {
-                        bad = c * PAIR_CHUNK + k;
-                    }
-                }
-                bad
-            })
-            .min()
-            .unwrap_or(usize::MAX);
+        let settings = PassSettings {
+            law,
+            inv_kt,
+            dt_s: dt_hist_s,
+            period_m: period,
+            overlap_alarm_m: max_frac * self.list.min_radius_m,
+        };
+        let (any_overlap, bad_grain) = if rayon::current_num_threads() == 1 {
+            self.forces_one_thread(&settings)
+        } else {
+            self.forces_threaded(&settings)
+        };
         self.timers.contacts_s += clock.elapsed().as_secs_f64();
         let clock = std::time::Instant::now();
-        if bad_pair != usize::MAX {
-            let p = self.list.pairs[bad_pair];
-            let (i, j) = (p.i as usize, p.j as usize);
-            let rmin = g.radius_m[i].min(g.radius_m[j]);
-            return Err(DemError::RunawayOverlap {
-                step: self.step,
-                time_s: self.time_s(),
-                a: g.id[i].min(g.id[j]),
-                b: g.id[i].max(g.id[j]),
-                overlap_m: p.overlap_m,
-                fraction: p.overlap_m / rmin,
-                limit: max_frac,
-                cause: self.likely_cause(),
-            });
+        let g = &self.grains;
+        if any_overlap {
+            // Some overlap is large enough to look: the first pair past its own limit in list
+            // order (the same on every thread count), if any.
+            let r = &g.radius_m;
+            if let Some(p) = self
+                .list
+                .pairs
+                .iter()
+                .find(|p| p.overlap_m > max_frac * r[p.i as usize].min(r[p.j as usize]))
+            {
+                let (i, j) = (p.i as usize, p.j as usize);
+                let rmin = r[i].min(r[j]);
+                return Err(DemError::RunawayOverlap {
+                    step: self.step,
+                    time_s: self.time_s(),
+                    a: g.id[i].min(g.id[j]),
+                    b: g.id[i].max(g.id[j]),
+                    overlap_m: p.overlap_m,
+                    fraction: p.overlap_m / rmin,
+                    limit: max_frac,
+                    cause: self.likely_cause(),
+                });
+            }
         }
-
-        // Gather, in a fixed order per grain.
-        let list = &self.list;
-        let (pairs, start, rev_start, rev) = (&list.pairs, &list.start, &list.rev_start, &list.rev);
-        let g = &mut self.grains;
-        let radius = &g.radius_m;
-        let (ext_x, ext_z) = (&g.ext_fx_n, &g.ext_fz_n);
-        let bad_grain = (
-            g.fx_n.par_chunks_mut(CHUNK),
-            g.fz_n.par_chunks_mut(CHUNK),
-            g.torque_n_m.par_chunks_mut(CHUNK),
-        )
-            .into_par_iter()
-            .enumerate()
-            .map(|(c, (fx, fz, tq))| {
-                let mut bad = usize::MAX;
-                for k in 0..fx.len() {
-                    let i = c * CHUNK + k;
-                    let (mut sx, mut sz, mut sc) = (0.0, 0.0, 0.0);
-                    for p in &pairs[start[i] as usize..start[i + 1] as usize] {
-                        sx += p.fx_n;
-                        sz += p.fz_n;
-                        sc += p.ft_n;
-                    }
-                    for &q in &rev[rev_start[i] as usize..rev_start[i + 1] as usize] {
-                        let p = &pairs[q as usize];
-                        sx -= p.fx_n;
-                        sz -= p.fz_n;
-                        sc += p.ft_n;
-                    }
-                    let t = radius[i] * sc;
-                    fx[k] = sx + ext_x[i];
-                    fz[k] = sz + ext_z[i];
-                    tq[k] = t;
-                    if !(sx.is_finite() && sz.is_finite() && t.is_finite()) && bad == usize::MAX {
-                        bad = i;
-                    }
-                }
-                bad
-            })
-            .min()
-            .unwrap_or(usize::MAX);
         if bad_grain != usize::MAX {
             return Err(DemError::NonFinite {
                 step: self.step,
@@ -481,18 +448,150 @@ impl Simulation {
         Ok(())
     }
 
+    /// The contact pass on one thread: each pair's force added to both of its grains in list
+    /// order. Returns whether some pair's overlap passed the quarantine limit and the first grain
+    /// whose force or torque is not finite (`usize::MAX` if none).
+    fn forces_one_thread(&mut self, s: &PassSettings) -> (bool, usize) {
+        let g = &mut self.grains;
+        let view = GrainView {
+            x_m: &g.x_m,
+            z_m: &g.z_m,
+            vx_m_s: &g.vx_m_s,
+            vz_m_s: &g.vz_m_s,
+            omega_rad_s: &g.omega_rad_s,
+            radius_m: &g.radius_m,
+        };
+        // The sums of one grain side by side (fx, fz, tangential force, padding): the six
+        // read–modify–writes of a pair then touch two cache lines, not six.
+        let acc = &mut self.grain_sums;
+        acc.clear();
+        acc.resize(g.len(), [0.0; 4]);
+        let any_overlap = scatter_pass(s, &view, &mut self.list.pairs, &mut self.batch, acc);
+        let mut bad = usize::MAX;
+        let (r, ext_x, ext_z) = (&g.radius_m, &g.ext_fx_n, &g.ext_fz_n);
+        for (i, a) in acc.iter().enumerate() {
+            let [sx, sz, sc, _] = *a;
+            let t = r[i] * sc;
+            if !(sx.is_finite() && sz.is_finite() && t.is_finite()) && bad == usize::MAX {
+                bad = i;
+            }
+            g.fx_n[i] = sx + ext_x[i];
+            g.fz_n[i] = sz + ext_z[i];
+            g.torque_n_m[i] = t;
+        }
+        (any_overlap, bad)
+    }
+
+    /// The contact pass on several threads: forces per pair into a scratch array (pairs split
+    /// into fixed chunks), then a per-grain gather in the fixed order of [`Self::compute_forces`].
+    fn forces_threaded(&mut self, s: &PassSettings) -> (bool, usize) {
+        let g = &self.grains;
+        let view = GrainView {
+            x_m: &g.x_m,
+            z_m: &g.z_m,
+            vx_m_s: &g.vx_m_s,
+            vz_m_s: &g.vz_m_s,
+            omega_rad_s: &g.omega_rad_s,
+            radius_m: &g.radius_m,
+        };
+        let forces = &mut self.pair_forces;
+        forces.resize(self.list.pairs.len(), PairForce::default());
+        let any_overlap = self
+            .list
+            .pairs
+            .par_chunks_mut(PAIR_CHUNK)
+            .zip(forces.par_chunks_mut(PAIR_CHUNK))
+            .map(|(chunk, out)| {
+                let mut batch = Box::<Batch>::default();
+                store_pass(s, &view, chunk, out, &mut batch)
+            })
+            .reduce(|| false, |a, b| a || b);
+
+        let list = &self.list;
+        let forces = &self.pair_forces;
+        let (start, rev_start, rev) = (&list.start, &list.rev_start, &list.rev);
+        let g = &mut self.grains;
+        let radius = &g.radius_m;
+        let (ext_x, ext_z) = (&g.ext_fx_n, &g.ext_fz_n);
+        let bad_grain = (
+            g.fx_n.par_chunks_mut(CHUNK),
+            g.fz_n.par_chunks_mut(CHUNK),
+            g.torque_n_m.par_chunks_mut(CHUNK),
+        )
+            .into_par_iter()
+            .enumerate()
+            .map(|(c, (fx, fz, tq))| {
+                let mut bad = usize::MAX;
+                for k in 0..fx.len() {
+                    let i = c * CHUNK + k;
+                    let (mut sx, mut sz, mut sc) = (0.0, 0.0, 0.0);
+                    for &q in &rev[rev_start[i] as usize..rev_start[i + 1] as usize] {
+                        let f = &forces[q as usize];
+                        sx -= f.fx_n;
+                        sz -= f.fz_n;
+                        sc += f.ft_n;
+                    }
+                    for f in &forces[start[i] as usize..start[i + 1] as usize] {
+                        sx += f.fx_n;
+                        sz += f.fz_n;
+                        sc += f.ft_n;
+                    }
+                    let t = radius[i] * sc;
+                    fx[k] = sx + ext_x[i];
+                    fz[k] = sz + ext_z[i];
+                    tq[k] = t;
+                    if !(sx.is_finite() && sz.is_finite() && t.is_finite()) && bad == usize::MAX {
+                        bad = i;
+                    }
+                }
+                bad
+            })
+            .min()
+            .unwrap_or(usize::MAX);
+        (any_overlap, bad_grain)
+    }
+
     /// Half kick of the free grains; with `drift_dt_s > 0` also the drift. Returns the index of
-    /// the first grain whose state became non-finite and the largest squared displacement of a
-    /// free grain since the last list build (m²; infinite if there is no list yet).
-    fn kick(&mut self, half_dt_s: f64, drift_dt_s: f64) -> (usize, f64) {
-        let gx = self.opts.gravity_m_s2[0];
-        let gz = self.opts.gravity_m_s2[1];
-        let gamma = self.opts.background_damping_1_s;
-        let period = self.opts.period_m;
+    /// the first grain whose state became non-finite and whether a free grain's squared
+    /// displacement since the last list build exceeds `rebuild_d2_m2` (or is NaN; true if there
+    /// is no list yet).
+    fn kick(&mut self, half_dt_s: f64, drift_dt_s: f64, rebuild_d2_m2: f64) -> (usize, bool) {
+        let k = KickSettings {
+            half_dt_s,
+            drift_dt_s,
+            rebuild_d2_m2,
+            gx: self.opts.gravity_m_s2[0],
+            gz: self.opts.gravity_m_s2[1],
+            gamma: self.opts.background_damping_1_s,
+            period: self.opts.period_m,
+        };
         let g = &mut self.grains;
         let (ref_x, ref_z) = self.list.reference_positions();
         if ref_x.len() != g.len() {
-            return (usize::MAX, f64::INFINITY);
+            return (usize::MAX, true);
+        }
+        let run = |offset: usize, a: KickArrays| kick_dispatch(&k, drift_dt_s > 0.0, offset, a);
+        if rayon::current_num_threads() == 1 {
+            // No task splitting on one thread: one pass over the whole arrays.
+            return run(
+                0,
+                KickArrays {
+                    x: &mut g.x_m,
+                    z: &mut g.z_m,
+                    vx: &mut g.vx_m_s,
+                    vz: &mut g.vz_m_s,
+                    rot: &mut g.rotation_rad,
+                    om: &mut g.omega_rad_s,
+                    fx: &g.fx_n,
+                    fz: &g.fz_n,
+                    tq: &g.torque_n_m,
+                    im: &g.inv_mass_1_kg,
+                    ii: &g.inv_inertia_1_kg_m2,
+                    kind: &g.kind,
+                    rx: ref_x,
+                    rz: ref_z,
+                },
+            );
         }
         (
             g.x_m.par_chunks_mut(CHUNK),
@@ -511,56 +610,27 @@ impl Simulation {
             .into_par_iter()
             .enumerate()
             .map(|(c, (x, z, vx, vz, rot, om, fx, fz, tq, im, ii, kind))| {
-                let mut bad = usize::MAX;
-                let mut d2max: f64 = 0.0;
-                let rx = &ref_x[c * CHUNK..c * CHUNK + x.len()];
-                let rz = &ref_z[c * CHUNK..c * CHUNK + x.len()];
-                for k in 0..x.len() {
-                    if kind[k] != GrainKind::Free {
-                        continue;
-                    }
-                    vx[k] += half_dt_s * (fx[k] * im[k] + gx - gamma * vx[k]);
-                    vz[k] += half_dt_s * (fz[k] * im[k] + gz - gamma * vz[k]);
-                    om[k] += half_dt_s * (tq[k] * ii[k] - gamma * om[k]);
-                    if drift_dt_s > 0.0 {
-                        x[k] += drift_dt_s * vx[k];
-                        z[k] += drift_dt_s * vz[k];
-                        rot[k] += drift_dt_s * om[k];
-                        if let Some(l) = period {
-                            if x[k] >= l {
-                                x[k] -= l;
-                            } else if x[k] < 0.0 {
-                                x[k] += l;
-                            }
-                        }
-                        let dx = min_image(x[k] - rx[k], period);
-                        let dz = z[k] - rz[k];
-                        let d2 = dx * dx + dz * dz;
-                        // NaN propagates as "rebuild"; the finite check below reports it.
-                        if d2 > d2max || d2.is_nan() {
-                            d2max = d2;
-                        }
-                    }
-                    let ok = x[k].is_finite()
-                        && z[k].is_finite()
-                        && vx[k].is_finite()
-                        && vz[k].is_finite()
-                        && om[k].is_finite();
-                    if !ok && bad == usize::MAX {
-                        bad = c * CHUNK + k;
-                    }
-                }
-                (bad, d2max)
+                let lo = c * CHUNK;
+                let (rx, rz) = (&ref_x[lo..lo + x.len()], &ref_z[lo..lo + x.len()]);
+                let a = KickArrays {
+                    x,
+                    z,
+                    vx,
+                    vz,
+                    rot,
+                    om,
+                    fx,
+                    fz,
+                    tq,
+                    im,
+                    ii,
+                    kind,
+                    rx,
+                    rz,
+                };
+                run(lo, a)
             })
-            .reduce(
-                || (usize::MAX, 0.0),
-                |a, b| {
-                    (
-                        a.0.min(b.0),
-                        if b.1 > a.1 || b.1.is_nan() { b.1 } else { a.1 },
-                    )
-                },
-            )
+            .reduce(|| (usize::MAX, false), |a, b| (a.0.min(b.0), a.1 || b.1))
     }
 
     fn wall_kick(&mut self, half_dt_s: f64, drift_dt_s: f64) {
@@ -605,7 +675,8 @@ impl Simulation {
         let dt = self.opts.dt_s;
         let h = 0.5 * dt;
         let clock = std::time::Instant::now();
-        let (bad, d2_free) = self.kick(h, dt);
+        let rebuild_d2 = 0.25 * self.opts.skin_m * self.opts.skin_m;
+        let (bad, moved_free) = self.kick(h, dt, rebuild_d2);
         self.wall_kick(h, dt);
         self.step += 1;
         if bad != usize::MAX {
@@ -619,8 +690,7 @@ impl Simulation {
             let dz = w.displacement_m[1] - self.wall_at_build_m[1];
             dx * dx + dz * dz
         });
-        let d2 = d2_free.max(d2_wall);
-        if d2.is_nan() || d2 > 0.25 * self.opts.skin_m * self.opts.skin_m {
+        if moved_free || d2_wall.is_nan() || d2_wall > rebuild_d2 {
             let every = self.opts.reorder_every_builds;
             let reorder = every > 0 && self.list.builds.is_multiple_of(every);
             self.rebuild(reorder);
@@ -628,7 +698,7 @@ impl Simulation {
         self.timers.neighbours_s += clock2.elapsed().as_secs_f64();
         self.compute_forces(dt)?;
         let clock = std::time::Instant::now();
-        let (bad, _) = self.kick(h, 0.0);
+        let (bad, _) = self.kick(h, 0.0, rebuild_d2);
         self.wall_kick(h, 0.0);
         self.timers.integrate_s += clock.elapsed().as_secs_f64();
         if bad != usize::MAX {
@@ -736,4 +806,260 @@ impl Simulation {
             .map(|i| g.vx_m_s[i].hypot(g.vz_m_s[i]))
             .fold(0.0, f64::max)
     }
+}
+
+/// Which vector width the CPU gives the contact and kick loops. The law's loop over a batch
+/// only pays off in vector registers of 4 or 8 doubles (with 2, the compiler's cost model keeps
+/// it scalar), so those loops are compiled three times and the widest the CPU has is run
+/// (8 doubles measured about 10 % faster than 4 on this project's machine). Neither form fuses
+/// a·b + c into one rounding (Rust never contracts floating-point expressions, even where the
+/// CPU has FMA), and vector sqrt and division round as the scalar ones, so every form gives the
+/// same bits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Width {
+    Scalar,
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
+}
+
+/// The widest form the CPU runs, or a narrower one named by `FAULTMARGIN_DEM_WIDTH` (`scalar`,
+/// `avx2`), which exists to check that every form gives the same bits. Read once.
+#[inline]
+fn width() -> Width {
+    static WIDTH: std::sync::OnceLock<Width> = std::sync::OnceLock::new();
+    *WIDTH.get_or_init(|| {
+        let cap = std::env::var("FAULTMARGIN_DEM_WIDTH").unwrap_or_default();
+        if cap == "scalar" {
+            return Width::Scalar;
+        }
+        #[cfg(target_arch = "x86_64")]
+        {
+            if cap != "avx2" && std::arch::is_x86_feature_detected!("avx512f") {
+                return Width::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                return Width::Avx2;
+            }
+        }
+        Width::Scalar
+    })
+}
+
+/// Defines `$name`, which runs `$body` (an `#[inline(always)]` function with the same
+/// arguments) compiled for the widest vector unit the CPU has (see [`Width`]).
+macro_rules! dispatch_wide {
+    ($name:ident, $body:ident, ($($arg:ident: $ty:ty),*) -> $ret:ty) => {
+        fn $name($($arg: $ty),*) -> $ret {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2")]
+                fn avx2($($arg: $ty),*) -> $ret {
+                    $body($($arg),*)
+                }
+                #[target_feature(enable = "avx512f")]
+                fn avx512($($arg: $ty),*) -> $ret {
+                    $body($($arg),*)
+                }
+                match width() {
+                    // SAFETY: the CPU has the feature, detected at run time by `width`.
+                    Width::Avx512 => return unsafe { avx512($($arg),*) },
+                    // SAFETY: as above.
+                    Width::Avx2 => return unsafe { avx2($($arg),*) },
+                    Width::Scalar => {}
+                }
+            }
+            $body($($arg),*)
+        }
+    };
+}
+
+dispatch_wide!(scatter_pass, scatter_pass_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], batch: &mut Batch, acc: &mut [[f64; 4]]) -> bool);
+dispatch_wide!(store_pass, store_pass_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], out: &mut [PairForce], batch: &mut Batch) -> bool);
+dispatch_wide!(kick_dispatch, kick_body, (s: &KickSettings, drift: bool, offset: usize, a: KickArrays) -> (usize, bool));
+
+/// [`kick_block`] with the drift chosen at run time.
+#[inline(always)]
+fn kick_body(s: &KickSettings, drift: bool, offset: usize, a: KickArrays) -> (usize, bool) {
+    if drift {
+        kick_block::<true>(s, offset, a)
+    } else {
+        kick_block::<false>(s, offset, a)
+    }
+}
+
+/// The one-thread contact pass: every pair in list order, its force added to both grains at
+/// once. Returns whether an overlap passed the quarantine limit.
+#[inline(always)]
+fn scatter_pass_body(
+    s: &PassSettings,
+    view: &GrainView,
+    pairs: &mut [Pair],
+    batch: &mut Batch,
+    acc: &mut [[f64; 4]],
+) -> bool {
+    let mut any_overlap = false;
+    for chunk in pairs.chunks_mut(BATCH) {
+        contact::evaluate_batch(s, view, chunk, batch);
+        any_overlap |= batch.any_overlap;
+        for (k, p) in chunk.iter().enumerate() {
+            let (i, j) = (p.i as usize, p.j as usize);
+            let (fx, fz, ft) = (batch.fx_n[k], batch.fz_n[k], batch.ft_n[k]);
+            let a = &mut acc[i];
+            a[0] += fx;
+            a[1] += fz;
+            a[2] += ft;
+            let b = &mut acc[j];
+            b[0] -= fx;
+            b[1] -= fz;
+            b[2] += ft;
+        }
+    }
+    any_overlap
+}
+
+/// The contact pass of one chunk on several threads: each pair's force stored in `out`.
+/// Returns whether an overlap passed the quarantine limit.
+#[inline(always)]
+fn store_pass_body(
+    s: &PassSettings,
+    view: &GrainView,
+    pairs: &mut [Pair],
+    out: &mut [PairForce],
+    batch: &mut Batch,
+) -> bool {
+    let mut any = false;
+    for (pc, oc) in pairs.chunks_mut(BATCH).zip(out.chunks_mut(BATCH)) {
+        contact::evaluate_batch(s, view, pc, batch);
+        any |= batch.any_overlap;
+        for (k, f) in oc.iter_mut().enumerate() {
+            *f = PairForce {
+                fx_n: batch.fx_n[k],
+                fz_n: batch.fz_n[k],
+                ft_n: batch.ft_n[k],
+            };
+        }
+    }
+    any
+}
+
+/// The constants of one kick.
+struct KickSettings {
+    half_dt_s: f64,
+    drift_dt_s: f64,
+    /// A squared displacement since the last build above this asks for a rebuild (m²).
+    rebuild_d2_m2: f64,
+    gx: f64,
+    gz: f64,
+    gamma: f64,
+    period: Option<f64>,
+}
+
+/// The grain arrays one kick reads and writes (a contiguous block of grains).
+struct KickArrays<'a> {
+    x: &'a mut [f64],
+    z: &'a mut [f64],
+    vx: &'a mut [f64],
+    vz: &'a mut [f64],
+    rot: &'a mut [f64],
+    om: &'a mut [f64],
+    fx: &'a [f64],
+    fz: &'a [f64],
+    tq: &'a [f64],
+    im: &'a [f64],
+    ii: &'a [f64],
+    kind: &'a [GrainKind],
+    rx: &'a [f64],
+    rz: &'a [f64],
+}
+
+/// Half kick (and with `DRIFT` the drift) of the free grains of one block whose first grain has
+/// index `offset`: returns the index of the first grain whose state became non-finite and
+/// whether a free grain moved more than the rebuild distance since the last build (a NaN
+/// displacement counts: it means "rebuild", and the finite check reports it).
+///
+/// Without branches on the grain: wall grains are written back unchanged (selects instead of
+/// `continue`), and finiteness is tested once per block through x·0 (NaN exactly when x is not
+/// finite), the offender looked up again only when there is one. The block's results are
+/// or-reductions, not a running sum or maximum, so the compiler can evaluate several grains per
+/// instruction. Every arithmetic expression is the one of the branching form.
+#[inline(always)]
+fn kick_block<const DRIFT: bool>(s: &KickSettings, offset: usize, a: KickArrays) -> (usize, bool) {
+    let n = a.x.len();
+    let (x, z, vx, vz, rot, om) = (
+        &mut a.x[..n],
+        &mut a.z[..n],
+        &mut a.vx[..n],
+        &mut a.vz[..n],
+        &mut a.rot[..n],
+        &mut a.om[..n],
+    );
+    let (fx, fz, tq, im, ii, kind, rx, rz) = (
+        &a.fx[..n],
+        &a.fz[..n],
+        &a.tq[..n],
+        &a.im[..n],
+        &a.ii[..n],
+        &a.kind[..n],
+        &a.rx[..n],
+        &a.rz[..n],
+    );
+    let (h, gamma) = (s.half_dt_s, s.gamma);
+    let (periodic, l) = match s.period {
+        Some(l) => (true, l),
+        None => (false, 0.0),
+    };
+    let mut moved = false;
+    let mut nonfinite = false;
+    for k in 0..n {
+        let free = kind[k] == GrainKind::Free;
+        let nvx = vx[k] + h * (fx[k] * im[k] + s.gx - gamma * vx[k]);
+        let nvz = vz[k] + h * (fz[k] * im[k] + s.gz - gamma * vz[k]);
+        let nom = om[k] + h * (tq[k] * ii[k] - gamma * om[k]);
+        vx[k] = if free { nvx } else { vx[k] };
+        vz[k] = if free { nvz } else { vz[k] };
+        om[k] = if free { nom } else { om[k] };
+        if DRIFT {
+            let mut nx = x[k] + s.drift_dt_s * nvx;
+            let nz = z[k] + s.drift_dt_s * nvz;
+            let nrot = rot[k] + s.drift_dt_s * nom;
+            if periodic {
+                nx = if nx >= l {
+                    nx - l
+                } else if nx < 0.0 {
+                    nx + l
+                } else {
+                    nx
+                };
+            }
+            x[k] = if free { nx } else { x[k] };
+            z[k] = if free { nz } else { z[k] };
+            rot[k] = if free { nrot } else { rot[k] };
+            let dx = if periodic {
+                min_image(nx - rx[k], Some(l))
+            } else {
+                nx - rx[k]
+            };
+            let dz = nz - rz[k];
+            let d2 = dx * dx + dz * dz;
+            moved |= free & (d2 > s.rebuild_d2_m2 || d2.is_nan());
+        }
+        let p = (x[k] * 0.0 + z[k] * 0.0) + (vx[k] * 0.0 + vz[k] * 0.0) + om[k] * 0.0;
+        nonfinite |= free & p.is_nan();
+    }
+    let mut bad = usize::MAX;
+    if nonfinite {
+        bad = (0..n)
+            .find(|&k| {
+                kind[k] == GrainKind::Free
+                    && !(x[k].is_finite()
+                        && z[k].is_finite()
+                        && vx[k].is_finite()
+                        && vz[k].is_finite()
+                        && om[k].is_finite())
+            })
+            .map_or(usize::MAX, |k| offset + k);
+    }
+    (bad, moved)
 }
