@@ -245,7 +245,6 @@ fn relabel(e: ProtocolError, origin: &str, line: usize) -> ProtocolError {
     }
 }
 
-/// Median by selection, O(n): a forecast on a long history must not sort it.
 /// Intervals of a series longer than `limit_s`, as (start s, end s, |ΔP| Pa).
 pub fn gaps_longer_than(
     times_s: &[f64],
@@ -264,6 +263,7 @@ pub fn gaps_longer_than(
         .collect()
 }
 
+/// Median by selection, O(n): a forecast on a long history must not sort it.
 fn median(v: &mut [f64]) -> f64 {
     if v.is_empty() {
         return 0.0;
@@ -351,6 +351,10 @@ pub fn staircase_steps_taken(
     hold_s: f64,
     left: bool,
 ) -> u64 {
+    if !(hold_s > 0.0 && hold_s.is_finite()) {
+        // No staircase to count (scenes and schedules refuse such a hold): one step at most.
+        return (staircase_step_s(origin_s, first_s, 0.0, 0) <= t_s) as u64;
+    }
     let x = ((t_s - origin_s) - first_s) / hold_s;
     // NaN (an unusable time) counts no steps, like a time before the first.
     if x.is_nan() || x <= -1.0 {
@@ -362,7 +366,7 @@ pub fn staircase_steps_taken(
     };
     // The estimate is off by at most one either way; settle it on the exact step times.
     let mut n = x.floor().max(0.0) as u64;
-    while taken(n) {
+    while n < u64::MAX && taken(n) {
         n += 1;
     }
     while n > 0 && !taken(n - 1) {

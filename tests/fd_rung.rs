@@ -239,6 +239,12 @@ fn staircase_error_estimate_holds_at_coarse_settings() {
                     "{config} {kpa_min} kPa/min, {cells} cells: |Δt_s| {err:e} > bound {:e}",
                     fd.t_error_bound_s
                 );
+                // … and not by a bound so loose it says nothing.
+                assert!(
+                    fd.t_error_bound_s <= 30.0 * err + 1e-6 * exact.t_fail_s,
+                    "{config} {kpa_min} kPa/min, {cells} cells: bound {:e} ≫ |Δt_s| {err:e}",
+                    fd.t_error_bound_s
+                );
             }
         }
     }

@@ -71,7 +71,18 @@ fn agree_within_bounds(sigma_pa: f64, rate_hz: f64) {
             },
         )
         .unwrap();
-        let bound = carried.error_bound_pa + one_off.error_bound_pa;
+        // Both see the same samples, so noise and gaps cannot part them: only discretisation
+        // and the one-off run's memory term (it integrates only the last stretch).
+        let numerical = |f: &faultmargin::forecast::Forecast| {
+            f.error_budget.discretisation_pa + f.error_budget.memory_pa
+        };
+        let bound = numerical(&carried) + numerical(&one_off);
+        if t > 40.0 {
+            assert!(
+                one_off.error_budget.memory_pa > 0.0,
+                "t = {t}: the one-off run trims"
+            );
+        }
         // Each against a converged reference, by its own bound (the clean case, where the
         // bound is the discretisation estimate; with noise the bound is the noise band).
         if sigma_pa == 0.0 {

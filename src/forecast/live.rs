@@ -94,9 +94,8 @@ impl Level {
     }
 }
 
-/// The kept samples from just before `from_s`, then `schedule`, as a measured history and a
-/// boundary path that lands on steep measured changes (threshold from `noise_sigma_pa`, or from
-/// the stretch's own noise estimate).
+/// The kept samples from just before `from_s`, then `schedule`, as a boundary path that lands on
+/// steep measured changes (threshold from the tolerance and `noise_sigma_pa`).
 #[allow(clippy::too_many_arguments)]
 fn path_over(
     times_s: &[f64],
@@ -106,10 +105,10 @@ fn path_over(
     k_beta: f64,
     window_s: f64,
     tolerance_pa: f64,
-    noise_sigma_pa: Option<f64>,
+    noise_sigma_pa: f64,
 ) -> Result<BoundaryPath, ForecastError> {
     let history = stretch(times_s, pressures_pa, from_s)?;
-    let sigma = noise_sigma_pa.unwrap_or_else(|| history.noise_pa());
+    let sigma = noise_sigma_pa;
     Ok(
         BoundaryPath::new(&history, schedule.clone(), k_beta, window_s)
             .landing_on_changes_over(super::landing_threshold_pa(tolerance_pa, sigma)),
@@ -146,8 +145,6 @@ pub struct LiveForecast {
     problem: Problem,
     /// What decisions forecast after the newest sample; the time steps are aligned to it.
     schedule: Schedule,
-    /// What the grids' own paths continue with (never used: they stop at the newest sample).
-    schedule_after: Schedule,
     horizon_s: f64,
     tolerance_pa: f64,
     /// The kept samples (s, excess Pa), the last `keep_s` (trimmed in chunks).
@@ -189,7 +186,6 @@ impl LiveForecast {
             scene: scene.clone(),
             problem,
             schedule,
-            schedule_after: Schedule::Hold,
             horizon_s,
             tolerance_pa,
             times_s: Vec::new(),
@@ -217,9 +213,21 @@ impl LiveForecast {
         self.times_s.len()
     }
 
-    /// Adds a sample (times strictly increasing: the advisor screens them) and advances every
-    /// grid through the whole steps that end by it.
+    /// Adds a sample (finite, later than the newest: the advisor screens them; others are
+    /// refused unchanged) and advances every grid through the whole steps that end by it.
     pub fn push(&mut self, t_s: f64, pressure_pa: f64) -> Result<(), ForecastError> {
+        // Refuse before changing anything, so a bad sample cannot leave the state half updated.
+        let after_last = self.times_s.last().is_none_or(|&last| t_s > last);
+        if !(t_s.is_finite() && pressure_pa.is_finite() && after_last) {
+            return Err(ModelError::NotApplicable {
+                rung: "fd",
+                reason: format!(
+                    "sample (t = {t_s} s, P = {pressure_pa} Pa) is not finite or not after the \
+                     newest sample"
+                ),
+            }
+            .into());
+        }
         if let Some(&last) = self.pressures_pa.last() {
             self.total_variation_pa += (pressure_pa - last).abs();
         }
@@ -268,12 +276,25 @@ impl LiveForecast {
             &self.times_s,
             &self.pressures_pa,
             from_s,
-            &self.schedule_after,
+            &Schedule::Hold,
             self.problem.k_beta,
             self.scene.sink_smoothing_s,
             self.tolerance_pa,
-            None,
+            self.recent_noise_sigma_pa()?,
         )
+    }
+
+    /// σ of the newest [`NOISE_WINDOW_SAMPLES`] samples: the one noise estimate that sets the
+    /// landing threshold, for the carried grids and for a decision alike.
+    fn recent_noise_sigma_pa(&self) -> Result<f64, ForecastError> {
+        let n = self.times_s.len();
+        let from = n.saturating_sub(NOISE_WINDOW_SAMPLES);
+        Ok(stretch(
+            &self.times_s[from..],
+            &self.pressures_pa[from..],
+            f64::NEG_INFINITY,
+        )?
+        .noise_pa())
     }
 
     fn advance_levels(&mut self) -> Result<(), ForecastError> {
@@ -322,7 +343,7 @@ impl LiveForecast {
         )?;
         let median_interval_s = recent.median_interval_s();
         let stats = HistoryStats {
-            noise_sigma_pa: recent.noise_pa(),
+            noise_sigma_pa: self.recent_noise_sigma_pa()?,
             median_interval_s,
             gaps: gaps_longer_than(
                 &self.times_s,
@@ -331,12 +352,15 @@ impl LiveForecast {
             ),
             range_pa: pressure_range_pa(&self.pressures_pa, k_beta),
         };
-        // The plan's path: only what the carried states' last partial step and the sink need.
+        // The plan's path: only what the carried states' last partial step and the sink need;
+        // a grid started during this decision ends its whole steps within the coarsest step
+        // (the longest) of now.
+        let now_s = self.times_s[n - 1];
         let from_s = self
             .levels
             .iter()
             .map(|l| l.state.t_s)
-            .fold(self.times_s[n - 1], f64::min)
+            .fold(now_s - self.time_step_s(0), f64::min)
             - self.scene.sink_smoothing_s;
         let history = stretch(&self.times_s, &self.pressures_pa, from_s)?;
         let problem = self.problem.clone();
@@ -377,10 +401,16 @@ impl LiveForecast {
                     k_beta,
                     window_s,
                     tolerance_pa,
-                    Some(sigma),
+                    sigma,
                 ) {
                     Ok(full) => level.advance_whole_steps(&full, plan.now_s),
-                    Err(e) => failed = Some(e),
+                    Err(e) => {
+                        // Reported after the refinement; a level that was not brought to now
+                        // is not kept.
+                        failed = Some(e);
+                        let state = level.state.clone();
+                        return (state, f64::INFINITY);
+                    }
                 }
                 levels.push(level);
             }

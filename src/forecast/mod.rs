@@ -529,7 +529,7 @@ pub(crate) struct FdPlan<'a> {
     b_now_pa: f64,
     k_beta: f64,
     window_s: f64,
-    lambda_min_s: f64,
+    lambda_min_per_s: f64,
     diffusion_time_s: f64,
     /// The range of pressures the layer can have seen, sink included (Pa).
     range_pa: f64,
@@ -618,7 +618,7 @@ impl<'a> FdPlan<'a> {
             b_now_pa,
             k_beta,
             window_s,
-            lambda_min_s: alpha_min * (PI / p.length_m).powi(2),
+            lambda_min_per_s: alpha_min * (PI / p.length_m).powi(2),
             diffusion_time_s: p.length_m * p.length_m / alpha_max,
             range_pa: stats.range_pa,
             memory_target_pa: 1e-3 * request.tolerance_pa,
@@ -646,7 +646,7 @@ impl<'a> FdPlan<'a> {
         if age_s <= 0.0 {
             return 1.0;
         }
-        let x = self.lambda_min_s * age_s;
+        let x = self.lambda_min_per_s * age_s;
         (4.0 / PI * (-x).exp() / (1.0 - (-8.0 * x).exp())).min(1.0)
     }
 
@@ -657,7 +657,7 @@ impl<'a> FdPlan<'a> {
         let age = ((4.0 / PI) * self.range_pa / self.memory_target_pa)
             .ln()
             .max(1.0)
-            / self.lambda_min_s;
+            / self.lambda_min_per_s;
         age.max(2.0 * self.diffusion_time_s) + self.window_s
     }
 
@@ -713,7 +713,7 @@ impl<'a> FdPlan<'a> {
                 / self.memory_target_pa)
                 .ln()
                 .max(1.0)
-                / self.lambda_min_s)
+                / self.lambda_min_per_s)
                 .max(self.horizon_s)
                 + self.window_s;
             scan(
@@ -843,11 +843,12 @@ impl<'a> FdPlan<'a> {
     }
 }
 
-/// A measured change over one sample interval larger than this is a jump the fd solver lands
-/// on (`BoundaryPath::landing_on_changes_over`): above the tolerance, and far above the noise
-/// (twice the 4σ band, so noise alone practically never triggers it).
+/// A measured kink (second difference, for even sampling) larger than this is a step the fd
+/// solver lands on (`BoundaryPath::landing_on_changes_over`): above the tolerance, and twice the
+/// 4σ band of the second difference of pure noise (whose standard deviation is √6 σ), so noise
+/// alone lands about once in 10¹⁵ samples.
 pub(crate) fn landing_threshold_pa(tolerance_pa: f64, noise_sigma_pa: f64) -> f64 {
-    tolerance_pa.max(2.0 * NOISE_SIGMAS * noise_sigma_pa)
+    tolerance_pa.max(2.0 * NOISE_SIGMAS * 6f64.sqrt() * noise_sigma_pa)
 }
 
 /// (α_min, α_max) over the layer (m²/s), sampled at 65 points.

@@ -16,7 +16,9 @@ use super::{FailureModel, FailurePrediction, ModelError, Problem, RungKind, fini
 use crate::protocol::{staircase_step_s, staircase_steps_taken};
 use crate::scene::StaircaseSink;
 
-/// Substeps per solver step used to re-integrate the approach to the failure threshold.
+/// Substeps per solver step used to re-integrate the approach to the failure threshold (the
+/// re-integration now spans up to `jump_resolve_s` after a jump, not one step, so 32 instead of
+/// the 64 it used for one step: the substep error is (1/32)² of the step's).
 pub const CROSSING_SUBSTEPS: usize = 32;
 
 /// How many base-grid steps after the latest boundary jump that re-integration takes in
@@ -291,6 +293,10 @@ impl FiniteDifference {
                 .copied()
                 .unwrap_or((state.t_s + dt_s).min(t_end_s));
             let h = t_next - state.t_s;
+            if h <= 0.0 && jumps.is_empty() {
+                // dt below the resolution of t: no step can advance; stop rather than spin.
+                return;
+            }
             if h > 0.0 {
                 let sink = history.sink_pa_s(state.t_s, t_next);
                 // The boundary just before t_next: a jump there is applied after the step.
@@ -427,6 +433,7 @@ impl FiniteDifference {
         if min_of(state, history.pressure_pa(state.t_s)) >= threshold_pa {
             return Some(state.t_s);
         }
+        let t_start = state.t_s;
         let mut before = state.clone();
         let mut at_jump: Option<FdState> = None;
         let mut crossed = false;
@@ -459,32 +466,48 @@ impl FiniteDifference {
             last: None,
             found: None,
         };
+        let mut observe = |s: &FdState, b: f64| det.observe(s.t_s, min_of(s, b));
         let mut s = match at_jump {
             Some(j) => {
-                let t_fine_end = (j.t_s + stepping.jump_resolve_s).min(before.t_s);
+                // Damped from the jump, in substeps, through the span or the crossing step.
+                let t_fine_end = (j.t_s + stepping.jump_resolve_s).min(t_hi);
                 let mut s = j;
-                det.observe(s.t_s, min_of(&s, history.pressure_pa(s.t_s)));
-                self.advance(grid, history, sub_dt, &mut s, t_fine_end, true, |s, b| {
-                    det.observe(s.t_s, min_of(s, b))
-                });
-                if s.t_s < before.t_s && det.found.is_none() {
-                    self.advance(grid, history, dt_s, &mut s, before.t_s, false, |s, b| {
-                        det.observe(s.t_s, min_of(s, b))
-                    });
+                observe(&s, history.pressure_pa(s.t_s));
+                self.advance(
+                    grid,
+                    history,
+                    sub_dt,
+                    &mut s,
+                    t_fine_end,
+                    true,
+                    &mut observe,
+                );
+                if s.t_s < before.t_s {
+                    self.advance(grid, history, dt_s, &mut s, before.t_s, false, &mut observe);
                 }
                 s
             }
             None => {
-                det.observe(before.t_s, min_of(&before, history.pressure_pa(before.t_s)));
+                observe(&before, history.pressure_pa(before.t_s));
                 before
             }
         };
-        if det.found.is_none() {
-            self.advance(grid, history, sub_dt, &mut s, t_hi, false, |s, b| {
-                det.observe(s.t_s, min_of(s, b))
-            });
-        }
-        Some(det.found.unwrap_or(t_hi))
+        // The crossing step in substeps; damped if it is the run's first step (from a state
+        // this run did not produce, possibly rough).
+        let damped = s.t_s == t_start;
+        self.advance(grid, history, sub_dt, &mut s, t_hi, damped, &mut observe);
+        // The finer integration may cross a little later than the step did: follow it.
+        self.advance(
+            grid,
+            history,
+            sub_dt,
+            &mut s,
+            (t_hi + dt_s).min(t_end_s),
+            false,
+            &mut observe,
+        );
+        self.advance(grid, history, dt_s, &mut s, t_end_s, false, &mut observe);
+        det.found
     }
 }
 
@@ -497,8 +520,11 @@ struct CrossingDetector {
 }
 
 impl CrossingDetector {
-    /// Takes one sample; false once the crossing is found.
+    /// Takes one sample; false once the crossing is found (and for every sample after).
     fn observe(&mut self, t_s: f64, min_pa: f64) -> bool {
+        if self.found.is_some() {
+            return false;
+        }
         let m = min_pa - self.threshold_pa;
         if m >= 0.0 {
             self.found = Some(match self.last {
