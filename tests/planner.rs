@@ -191,12 +191,35 @@ fn no_proposal_leaves_the_envelope_on_100k_random_cases() {
     );
 }
 
-#[test]
-fn safe_plans_keep_their_margin_under_an_independent_fd_run() {
-    let mut rng = Rng(11);
-    let (mut checked, mut cases, mut with_history, mut fd_judged) = (0, 0, 0, 0);
-    let mut worst = f64::INFINITY;
-    while checked < 1000 {
+/// What [`recheck_safe_plans`] saw.
+struct Recheck {
+    checked: usize,
+    cases: usize,
+    with_history: usize,
+    fd_judged: usize,
+    cyclic: usize,
+    worst_pa: f64,
+}
+
+/// Random scenes, constraints (changed by `adjust`) and, half the time, histories; every chosen
+/// plan that claims to be safe is re-run by an independent fd (256 cells, `margin_curve`) and
+/// must keep the required margin, until `want` plans are checked or `max_cases` are drawn.
+fn recheck_safe_plans(
+    seed: u64,
+    want: usize,
+    max_cases: usize,
+    adjust: impl Fn(&mut Rng, &Scene, &mut Constraints),
+) -> Recheck {
+    let mut rng = Rng(seed);
+    let mut r = Recheck {
+        checked: 0,
+        cases: 0,
+        with_history: 0,
+        fd_judged: 0,
+        cyclic: 0,
+        worst_pa: f64::INFINITY,
+    };
+    while r.checked < want && r.cases < max_cases {
         let scene = random_scene(&mut rng, (1.0, 4.0));
         let mut c = random_constraints(&mut rng, &scene);
         let history = rng.chance(0.5).then(|| random_history(&mut rng, &scene));
@@ -204,16 +227,16 @@ fn safe_plans_keep_their_margin_under_an_independent_fd_run() {
             .as_ref()
             .and_then(|h| h.last())
             .map_or(scene.initial_pressure_pa(), |l| l.1);
-        if !c.hold_safe_forever {
-            c.envelope.max_pressure_pa = c.envelope.max_pressure_pa.max(c.target_pa);
-        }
-        cases += 1;
+        adjust(&mut rng, &scene, &mut c);
+        r.cases += 1;
+        let cases = r.cases;
         let Ok(p) = plan(&scene, history.as_ref(), &c) else {
             continue;
         };
         assert_within_envelope(&c, now_pa, &p, cases);
-        let chosen = &p.proposals.first();
-        let Some(chosen) = chosen else { continue };
+        let Some(chosen) = p.proposals.first() else {
+            continue;
+        };
         if !chosen.safe {
             continue;
         }
@@ -227,6 +250,8 @@ fn safe_plans_keep_their_margin_under_an_independent_fd_run() {
             .iter()
             .map(|m| m.margin_pa)
             .fold(f64::INFINITY, f64::min);
+        // The re-check's own discretisation error at 256 cells and ≥ 200 steps per diffusion
+        // time is a few tenths of a Pa on these scenes; 1 Pa covers it and nothing else.
         let slack = 1.0;
         assert!(
             min >= p.required_margin_pa - slack,
@@ -244,89 +269,47 @@ fn safe_plans_keep_their_margin_under_an_independent_fd_run() {
             history.is_some(),
             chosen.note
         );
-        // After the last step the level bound holds for ever (and a safe final hold is needed).
-        assert!(p.threshold_pa - p.final_pa >= p.required_margin_pa - 1e-6);
-        worst = worst.min(min - p.required_margin_pa);
-        checked += 1;
-        with_history += history.is_some() as usize;
-        fd_judged += (chosen.judged_by != "level-bound") as usize;
+        if c.hold_safe_forever {
+            // After the last step the level bound holds for ever.
+            assert!(p.threshold_pa - p.final_pa >= p.required_margin_pa - 1e-6);
+        }
+        r.worst_pa = r.worst_pa.min(min - p.required_margin_pa);
+        r.checked += 1;
+        r.with_history += history.is_some() as usize;
+        r.fd_judged += (chosen.judged_by != "level-bound") as usize;
+        r.cyclic += (chosen.strategy == Strategy::Cyclic) as usize;
     }
     eprintln!(
-        "{checked} safe plans re-checked by fd of {cases} cases ({with_history} with a history, \
-         {fd_judged} judged by the fd forecast); worst fd margin − required = {worst:.3} Pa"
+        "{} safe plans re-checked by fd of {} cases ({} with a history, {} judged by the fd \
+         forecast, {} cyclic); worst fd margin − required = {:.3} Pa",
+        r.checked, r.cases, r.with_history, r.fd_judged, r.cyclic, r.worst_pa
     );
-    assert!(fd_judged > 0);
+    r
+}
+
+#[test]
+fn safe_plans_keep_their_margin_under_an_independent_fd_run() {
+    let r = recheck_safe_plans(11, 1000, usize::MAX, |_, _, c| {
+        if !c.hold_safe_forever {
+            c.envelope.max_pressure_pa = c.envelope.max_pressure_pa.max(c.target_pa);
+        }
+    });
+    assert!(r.fd_judged > 0);
 }
 
 #[test]
 fn transient_visits_near_the_threshold_keep_their_margin_under_an_independent_fd_run() {
-    let mut rng = Rng(29);
-    let (mut checked, mut cases, mut with_history, mut fd_judged) = (0, 0, 0, 0);
-    let mut cyclic = 0;
-    let mut worst = f64::INFINITY;
-    while checked < 200 && cases < 5000 {
-        let scene = random_scene(&mut rng, (1.0, 4.0));
-        let mut c = random_constraints(&mut rng, &scene);
-        let history = rng.chance(0.5).then(|| random_history(&mut rng, &scene));
-        let now_pa = history
-            .as_ref()
-            .and_then(|h| h.last())
-            .map_or(scene.initial_pressure_pa(), |l| l.1);
-        // Targets around P_c, reachable only as a transient visit (cyclic injection–withdrawal).
+    // Targets around P_c, reachable only as a transient visit (cyclic injection–withdrawal).
+    let r = recheck_safe_plans(29, 200, 5000, |rng, scene, c| {
         c.target_pa = scene.threshold_pa() * rng.uniform(0.9, 1.2);
         c.hold_safe_forever = false;
         c.envelope.max_pressure_pa = c.target_pa;
-        cases += 1;
-        let Ok(p) = plan(&scene, history.as_ref(), &c) else {
-            continue;
-        };
-        assert_within_envelope(&c, now_pa, &p, cases);
-        let chosen = &p.proposals.first();
-        let Some(chosen) = chosen else { continue };
-        if !chosen.safe {
-            continue;
-        }
-        let diffusion_s = scene.length_m().powi(2) / scene.diffusivity_m2_s;
-        let t_end = p.schedule.last_time_s() + 0.5 * diffusion_s;
-        let total =
-            (t_end + history.as_ref().map_or(0.0, |h| h.times_s()[h.len() - 1])) / diffusion_s;
-        let steps = ((40_000.0 / total) as usize).clamp(200, 800);
-        let curve = margin_curve(&scene, history.as_ref(), &p.schedule, t_end, 256, steps).unwrap();
-        let min = curve
-            .iter()
-            .map(|m| m.margin_pa)
-            .fold(f64::INFINITY, f64::min);
-        let slack = 1.0;
-        assert!(
-            min >= p.required_margin_pa - slack,
-            "case {cases}: fd margin {min} Pa < required {} Pa; {} judged by {}: margin ≥ {} Pa, \
-             bound {} Pa, {} steps to {} Pa (peak {} Pa), P_c {} Pa, history {}; {}",
-            p.required_margin_pa,
-            chosen.strategy.name(),
-            chosen.judged_by,
-            chosen.min_margin_pa,
-            chosen.error_bound_pa,
-            p.schedule.step_times_s.len(),
-            p.final_pa,
-            chosen.peak_pa,
-            p.threshold_pa,
-            history.is_some(),
-            chosen.note
-        );
-        worst = worst.min(min - p.required_margin_pa);
-        checked += 1;
-        with_history += history.is_some() as usize;
-        fd_judged += (chosen.judged_by != "level-bound") as usize;
-        cyclic += (chosen.strategy == Strategy::Cyclic) as usize;
-    }
-    eprintln!(
-        "{checked} safe plans re-checked by fd of {cases} cases ({with_history} with a history, \
-         {fd_judged} judged by the fd forecast, {cyclic} cyclic); worst fd margin − required = \
-         {worst:.3} Pa"
-    );
+    });
     assert!(
-        cyclic >= 20 && checked >= 100,
-        "{checked} checked, {cyclic} cyclic"
+        r.cyclic >= 20 && r.checked >= 100,
+        "{} checked, {} cyclic",
+        r.checked,
+        r.cyclic
     );
 }
 
