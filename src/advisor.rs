@@ -18,7 +18,7 @@ use crate::msgs::{
     decision_digest, to_cdr,
 };
 use crate::protocol::Schedule;
-use crate::scene::{ProtocolKind, Scene};
+use crate::scene::Scene;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
@@ -350,18 +350,10 @@ impl Advisor {
     }
 }
 
-/// The scene's protocol continued after the newest sample: what each decision forecasts.
+/// The scene's protocol continued after the newest sample (its first step one hold on): what
+/// each decision forecasts.
 fn protocol_schedule(scene: &Scene) -> Schedule {
-    match scene.file.injection.protocol {
-        ProtocolKind::Ramp => Schedule::Ramp {
-            rate_pa_s: scene.rate_pa_s,
-        },
-        ProtocolKind::Staircase => Schedule::Staircase {
-            step_pa: scene.step_pa(),
-            hold_s: scene.hold_s,
-            first_step_s: scene.hold_s,
-        },
-    }
+    crate::forecast::protocol_schedule(scene, scene.hold_s)
 }
 
 /// Seconds from `origin` to `stamp`, exact in integer nanoseconds before the conversion.

@@ -169,14 +169,7 @@ impl LiveForecast {
         let problem = Problem::from_scene(scene);
         let (alpha_min, alpha_max) = super::diffusivity_range(&problem);
         let length = problem.length_m;
-        let staircase_hold_s = match &schedule {
-            Schedule::Staircase {
-                hold_s,
-                first_step_s,
-                ..
-            } if (first_step_s / hold_s).fract() == 0.0 => Some(*hold_s),
-            _ => None,
-        };
+        let staircase_hold_s = super::aligned_hold_s(&schedule);
         LiveForecast {
             // Four slowest-mode diffusion times plus the sink window: what a grid started late
             // integrates (the one-off forecast asks for about two at the default tolerance).
@@ -343,7 +336,8 @@ impl LiveForecast {
         )?;
         let median_interval_s = recent.median_interval_s();
         let stats = HistoryStats {
-            noise_sigma_pa: self.recent_noise_sigma_pa()?,
+            // The same window as `recent_noise_sigma_pa`, already built.
+            noise_sigma_pa: recent.noise_pa(),
             median_interval_s,
             gaps: gaps_longer_than(
                 &self.times_s,

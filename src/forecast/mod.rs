@@ -371,7 +371,7 @@ fn analytic_forecast(
 }
 
 /// The scene's protocol as a schedule from an equilibrated start at `now`.
-fn protocol_schedule(scene: &Scene, first_step_s: f64) -> Schedule {
+pub(crate) fn protocol_schedule(scene: &Scene, first_step_s: f64) -> Schedule {
     match scene.file.injection.protocol {
         ProtocolKind::Ramp => Schedule::Ramp {
             rate_pa_s: scene.rate_pa_s,
@@ -604,14 +604,7 @@ impl<'a> FdPlan<'a> {
             p,
             horizon_s: request.horizon_s,
             tolerance_pa: request.tolerance_pa,
-            staircase_hold_s: match path.schedule() {
-                Schedule::Staircase {
-                    hold_s,
-                    first_step_s,
-                    ..
-                } if (first_step_s / hold_s).fract() == 0.0 => Some(*hold_s),
-                _ => None,
-            },
+            staircase_hold_s: aligned_hold_s(path.schedule()),
             path,
             shut_in,
             now_s,
@@ -845,8 +838,8 @@ impl<'a> FdPlan<'a> {
 
 /// A measured kink (second difference, for even sampling) larger than this is a step the fd
 /// solver lands on (`BoundaryPath::landing_on_changes_over`): above the tolerance, and twice the
-/// 4σ band of the second difference of pure noise (whose standard deviation is √6 σ), so noise
-/// alone lands about once in 10¹⁵ samples.
+/// 4σ band of the second difference of pure noise (whose standard deviation is √6 σ): 8 of its
+/// standard deviations, which Gaussian noise exceeds about once in 10¹⁵ samples.
 pub(crate) fn landing_threshold_pa(tolerance_pa: f64, noise_sigma_pa: f64) -> f64 {
     tolerance_pa.max(2.0 * NOISE_SIGMAS * 6f64.sqrt() * noise_sigma_pa)
 }
@@ -856,6 +849,19 @@ fn diffusivity_range(p: &Problem) -> (f64, f64) {
     (0..=64)
         .map(|i| p.diffusivity_at_m2_s(p.length_m * i as f64 / 64.0))
         .fold((f64::INFINITY, 0.0), |(lo, hi), a| (lo.min(a), hi.max(a)))
+}
+
+/// The hold of a staircase whose steps fall on whole holds from now (the fd time step is then
+/// cut to a whole number of steps per hold), else None.
+pub(crate) fn aligned_hold_s(schedule: &Schedule) -> Option<f64> {
+    match schedule {
+        Schedule::Staircase {
+            hold_s,
+            first_step_s,
+            ..
+        } if (first_step_s / hold_s).fract() == 0.0 => Some(*hold_s),
+        _ => None,
+    }
 }
 
 /// The fd time step for `steps` per diffusion time, whole steps per staircase hold if any.
