@@ -78,6 +78,11 @@ enum Command {
         /// Compressed hold per step (s): c = max(1, t_h / HOLD); overrides [coupled].
         #[arg(long, value_name = "S")]
         hold_s: Option<f64>,
+        /// The drained limit: pore pressure held uniform at P^b (no drag, the wall carries
+        /// σn − P^b). It fails at the packing's own P_c = σn − τ/μ, bracketed by the staircase
+        /// (finer: --set injection.step_pa=100), and reports that μ.
+        #[arg(long)]
+        drained: bool,
         #[arg(long)]
         no_progress: bool,
         /// Where prepared packings are cached (shared with bench dem).
@@ -105,6 +110,11 @@ enum Command {
         compression: Option<f64>,
         #[arg(long, value_name = "S")]
         hold_s: Option<f64>,
+        /// Also run each packing drained (pore pressure uniform at P^b; the same staircase at the
+        /// slowest rate): it fails at the packing's P_c = σn − τ/μ, and the table bounds each
+        /// rate by eq:pfail with that μ (Kβ = 1 and 0.05), within the staircase's resolution ΔP.
+        #[arg(long)]
+        calibrate_mu: bool,
         #[arg(long, default_value = "target/faultmargin-bench")]
         cache_dir: PathBuf,
     },
@@ -1175,6 +1185,7 @@ fn run(cli: Cli) -> Result<(), Error> {
             svg,
             compression,
             hold_s,
+            drained,
             no_progress,
             cache_dir,
         } => cli::coupled::simulate(
@@ -1185,6 +1196,7 @@ fn run(cli: Cli) -> Result<(), Error> {
                 svg,
                 compression,
                 hold_s,
+                drained,
                 cache_dir,
                 no_progress,
             },
@@ -1198,6 +1210,7 @@ fn run(cli: Cli) -> Result<(), Error> {
             out_dir,
             compression,
             hold_s,
+            calibrate_mu,
             cache_dir,
         } => cli::coupled::sweep(
             &load_scene(&scene)?,
@@ -1210,6 +1223,7 @@ fn run(cli: Cli) -> Result<(), Error> {
                 compression,
                 hold_s,
                 cache_dir,
+                calibrate_mu,
             },
         ),
         Command::Scene { scene } => {

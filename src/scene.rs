@@ -357,6 +357,11 @@ pub struct CoupledSection {
     /// Write a time-series row every this many DEM steps (–).
     #[serde(default = "default_sample_every", deserialize_with = "whole_number")]
     pub sample_every_steps: u64,
+    /// The drained limit (α → ∞): the pore pressure is held uniform at P^b, so there is no drag
+    /// and the top wall carries σn − P^b. A drained run fails at the packing's uniform-pressure
+    /// critical value P_c = σn − τ/μ, which calibrates the μ of the analytic rungs.
+    #[serde(default)]
+    pub drained: bool,
 }
 
 /// A count that may arrive as a float (`--set` turns an integer for an absent key into one).
@@ -405,6 +410,7 @@ impl Default for CoupledSection {
             failure_slip_diameters: default_failure_slip(),
             max_pressure_fraction: default_max_pressure_fraction(),
             sample_every_steps: default_sample_every(),
+            drained: false,
         }
     }
 }

@@ -191,124 +191,180 @@ fn no_proposal_leaves_the_envelope_on_100k_random_cases() {
     );
 }
 
-/// What [`recheck_safe_plans`] saw.
+/// What the fd re-check saw, summed over cases (in case order, so the figures do not depend on
+/// the thread count).
+#[derive(Default)]
 struct Recheck {
-    checked: usize,
     cases: usize,
+    plans_refused: usize,
+    transient_cases: usize,
     with_history: usize,
+    /// Safe proposals re-checked (every safe proposal of a case, not only the chosen one).
+    checked: usize,
     fd_judged: usize,
     cyclic: usize,
+    /// min over checked proposals of (fd margin − required margin) (Pa).
     worst_pa: f64,
+    plan_s: f64,
+    check_s: f64,
 }
 
-/// Random scenes, constraints (changed by `adjust`) and, half the time, histories; every chosen
-/// plan that claims to be safe is re-run by an independent fd (256 cells, `margin_curve`) and
-/// must keep the required margin, until `want` plans are checked or `max_cases` are drawn.
-fn recheck_safe_plans(
-    seed: u64,
-    want: usize,
-    max_cases: usize,
-    adjust: impl Fn(&mut Rng, &Scene, &mut Constraints),
-) -> Recheck {
-    let mut rng = Rng(seed);
+impl Recheck {
+    fn add(mut self, o: Recheck) -> Recheck {
+        self.cases += o.cases;
+        self.plans_refused += o.plans_refused;
+        self.transient_cases += o.transient_cases;
+        self.with_history += o.with_history;
+        self.checked += o.checked;
+        self.fd_judged += o.fd_judged;
+        self.cyclic += o.cyclic;
+        self.worst_pa = self.worst_pa.min(o.worst_pa);
+        self.plan_s += o.plan_s;
+        self.check_s += o.check_s;
+        self
+    }
+}
+
+/// One random case: a scene, constraints and, half the time, a measured history; one case in
+/// ten asks for a target of 0.9–1.2 P_c that only a transient visit (cyclic injection–withdrawal)
+/// can reach. Every proposal the planner calls safe is re-run by the finite-difference rung
+/// (`margin_curve`, its own grid) and must keep the required margin over the schedule and half a
+/// diffusion time after it; where the final hold must be safe, the final level must keep it for
+/// ever (the exact level bound: the centre tends to the final level).
+fn recheck_case(index: u64) -> Recheck {
+    let mut rng = Rng(0x5EED_0000 ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15));
     let mut r = Recheck {
-        checked: 0,
-        cases: 0,
-        with_history: 0,
-        fd_judged: 0,
-        cyclic: 0,
+        cases: 1,
         worst_pa: f64::INFINITY,
+        ..Recheck::default()
     };
-    while r.checked < want && r.cases < max_cases {
-        let scene = random_scene(&mut rng, (1.0, 4.0));
-        let mut c = random_constraints(&mut rng, &scene);
-        let history = rng.chance(0.5).then(|| random_history(&mut rng, &scene));
-        let now_pa = history
-            .as_ref()
-            .and_then(|h| h.last())
-            .map_or(scene.initial_pressure_pa(), |l| l.1);
-        adjust(&mut rng, &scene, &mut c);
-        r.cases += 1;
-        let cases = r.cases;
-        let Ok(p) = plan(&scene, history.as_ref(), &c) else {
-            continue;
+    let scene = random_scene(&mut rng, (1.0, 4.0));
+    let mut c = random_constraints(&mut rng, &scene);
+    let history = rng.chance(0.5).then(|| random_history(&mut rng, &scene));
+    let now_pa = history
+        .as_ref()
+        .and_then(|h| h.last())
+        .map_or(scene.initial_pressure_pa(), |l| l.1);
+    if rng.chance(0.1) {
+        r.transient_cases = 1;
+        c.target_pa = scene.threshold_pa() * rng.uniform(0.9, 1.2);
+        c.hold_safe_forever = false;
+        c.envelope.max_pressure_pa = c.target_pa;
+    } else if !c.hold_safe_forever {
+        c.envelope.max_pressure_pa = c.envelope.max_pressure_pa.max(c.target_pa);
+    }
+    r.with_history = history.is_some() as usize;
+    let clock = std::time::Instant::now();
+    let planned = plan(&scene, history.as_ref(), &c);
+    r.plan_s = clock.elapsed().as_secs_f64();
+    let Ok(p) = planned else {
+        r.plans_refused = 1;
+        return r;
+    };
+    assert_within_envelope(&c, now_pa, &p, index as usize);
+    let diffusion_s = scene.length_m().powi(2) / scene.diffusivity_m2_s;
+    let history_s = history.as_ref().map_or(0.0, |h| h.times_s()[h.len() - 1]);
+    let clock = std::time::Instant::now();
+    for prop in p.proposals.iter().filter(|p| p.safe) {
+        let t_end = prop.schedule.last_time_s() + 0.5 * diffusion_s;
+        let total = (t_end + history_s) / diffusion_s;
+        let level = prop.judged_by == "level-bound";
+        // A level-judged plan claims only min_x P ≤ max P^b, which holds on any grid, so a
+        // coarse re-check tests the same claim; a forecast-judged plan may sit exactly on its
+        // required margin, so it is re-run fine: 256 cells and ≥ 200 steps per L²/α, whose
+        // own error on these scenes is a few tenths of a Pa (the 1 Pa slack below).
+        let (cells, steps) = if level {
+            (64, ((8_000.0 / total) as usize).clamp(50, 400))
+        } else {
+            (256, ((40_000.0 / total) as usize).clamp(200, 800))
         };
-        assert_within_envelope(&c, now_pa, &p, cases);
-        let Some(chosen) = p.proposals.first() else {
-            continue;
-        };
-        if !chosen.safe {
-            continue;
-        }
-        let diffusion_s = scene.length_m().powi(2) / scene.diffusivity_m2_s;
-        let t_end = p.schedule.last_time_s() + 0.5 * diffusion_s;
-        let total =
-            (t_end + history.as_ref().map_or(0.0, |h| h.times_s()[h.len() - 1])) / diffusion_s;
-        let steps = ((40_000.0 / total) as usize).clamp(200, 800);
-        let curve = margin_curve(&scene, history.as_ref(), &p.schedule, t_end, 256, steps).unwrap();
+        let curve = margin_curve(
+            &scene,
+            history.as_ref(),
+            &prop.schedule,
+            t_end,
+            cells,
+            steps,
+        )
+        .expect("the planner's own schedule is valid");
         let min = curve
             .iter()
             .map(|m| m.margin_pa)
             .fold(f64::INFINITY, f64::min);
-        // The re-check's own discretisation error at 256 cells and ≥ 200 steps per diffusion
-        // time is a few tenths of a Pa on these scenes; 1 Pa covers it and nothing else.
         let slack = 1.0;
         assert!(
             min >= p.required_margin_pa - slack,
-            "case {cases}: fd margin {min} Pa < required {} Pa; {} judged by {}: margin ≥ {} Pa, \
+            "case {index}: fd margin {min} Pa < required {} Pa; {} judged by {}: margin ≥ {} Pa, \
              bound {} Pa, {} steps to {} Pa (peak {} Pa), P_c {} Pa, history {}; {}",
             p.required_margin_pa,
-            chosen.strategy.name(),
-            chosen.judged_by,
-            chosen.min_margin_pa,
-            chosen.error_bound_pa,
-            p.schedule.step_times_s.len(),
-            p.final_pa,
-            chosen.peak_pa,
+            prop.strategy.name(),
+            prop.judged_by,
+            prop.min_margin_pa,
+            prop.error_bound_pa,
+            prop.schedule.step_times_s.len(),
+            prop.final_pa,
+            prop.peak_pa,
             p.threshold_pa,
             history.is_some(),
-            chosen.note
+            prop.note
         );
         if c.hold_safe_forever {
-            // After the last step the level bound holds for ever.
-            assert!(p.threshold_pa - p.final_pa >= p.required_margin_pa - 1e-6);
+            assert!(
+                p.threshold_pa - prop.final_pa >= p.required_margin_pa - 1e-6,
+                "case {index}: final level {} Pa not safe for ever",
+                prop.final_pa
+            );
         }
         r.worst_pa = r.worst_pa.min(min - p.required_margin_pa);
         r.checked += 1;
-        r.with_history += history.is_some() as usize;
-        r.fd_judged += (chosen.judged_by != "level-bound") as usize;
-        r.cyclic += (chosen.strategy == Strategy::Cyclic) as usize;
+        r.fd_judged += !level as usize;
+        r.cyclic += (prop.strategy == Strategy::Cyclic) as usize;
     }
-    eprintln!(
-        "{} safe plans re-checked by fd of {} cases ({} with a history, {} judged by the fd \
-         forecast, {} cyclic); worst fd margin − required = {:.3} Pa",
-        r.checked, r.cases, r.with_history, r.fd_judged, r.cyclic, r.worst_pa
-    );
+    r.check_s = clock.elapsed().as_secs_f64();
     r
 }
 
-#[test]
-fn safe_plans_keep_their_margin_under_an_independent_fd_run() {
-    let r = recheck_safe_plans(11, 1000, usize::MAX, |_, _, c| {
-        if !c.hold_safe_forever {
-            c.envelope.max_pressure_pa = c.envelope.max_pressure_pa.max(c.target_pa);
-        }
-    });
-    assert!(r.fd_judged > 0);
-}
+/// The number of random cases of the fd re-check.
+const RECHECK_CASES: u64 = 100_000;
 
 #[test]
-fn transient_visits_near_the_threshold_keep_their_margin_under_an_independent_fd_run() {
-    // Targets around P_c, reachable only as a transient visit (cyclic injection–withdrawal).
-    let r = recheck_safe_plans(29, 200, 5000, |rng, scene, c| {
-        c.target_pa = scene.threshold_pa() * rng.uniform(0.9, 1.2);
-        c.hold_safe_forever = false;
-        c.envelope.max_pressure_pa = c.target_pa;
-    });
-    assert!(
-        r.cyclic >= 20 && r.checked >= 100,
-        "{} checked, {} cyclic",
+fn every_safe_proposal_keeps_its_margin_under_an_independent_fd_run_on_100k_cases() {
+    use rayon::prelude::*;
+    let clock = std::time::Instant::now();
+    let parts: Vec<Recheck> = (0..RECHECK_CASES)
+        .into_par_iter()
+        .map(recheck_case)
+        .collect();
+    let r = parts.into_iter().fold(
+        Recheck {
+            worst_pa: f64::INFINITY,
+            ..Recheck::default()
+        },
+        Recheck::add,
+    );
+    eprintln!(
+        "{} cases ({} with a history, {} transient-visit targets, {} refused as contradictory): \
+         {} safe proposals re-checked by fd ({} judged by the fd forecast, {} cyclic); worst fd \
+         margin − required = {:.4} Pa; planning {:.1} s, re-check {:.1} s of CPU, {:.1} s wall",
+        r.cases,
+        r.with_history,
+        r.transient_cases,
+        r.plans_refused,
         r.checked,
+        r.fd_judged,
+        r.cyclic,
+        r.worst_pa,
+        r.plan_s,
+        r.check_s,
+        clock.elapsed().as_secs_f64()
+    );
+    assert_eq!(r.cases as u64, RECHECK_CASES);
+    // The mix is what makes the test: many safe plans, and the hard ones among them.
+    assert!(r.checked >= RECHECK_CASES as usize / 2, "{}", r.checked);
+    assert!(
+        r.fd_judged >= 1000 && r.cyclic >= 300,
+        "{} {}",
+        r.fd_judged,
         r.cyclic
     );
 }

@@ -47,6 +47,18 @@ fn print_result(r: &RunResult) {
         r.eq_pfail_fit_pa
             .map_or("–".to_string(), |p| format!("{:.2} kPa", kpa(p)))
     );
+    if let (Some(mu), Some([lo, hi]), Some([p_lo, p_hi])) = (
+        r.friction_drained,
+        r.friction_drained_range,
+        r.p_c_drained_range_pa,
+    ) {
+        println!(
+            "  drained: the packing's P_c is in ({:.2}, {:.2}] kPa, so its μ = τ/(σn − P_c) is in \
+             ({lo:.4}, {hi:.4}] ({mu:.4} at the failure level)",
+            kpa(p_lo),
+            kpa(p_hi)
+        );
+    }
     println!(
         "  compression c = {:.2} (hold {:.4} s → {:.4} s), fluid every {} steps on {}×{} cells, \
          α = {:.4} m²/s (uncompressed), φ = {:.4}, h0 = {:.4} m",
@@ -187,23 +199,39 @@ fn dilation_svgs(dir: &Path, sigma_n_pa: f64, runs: &[RunResult]) -> Result<(), 
 }
 
 /// fig:theory: simulations as symbols, eq:pfail lines for the fitted and bounding Kβ.
-fn theory_svg(dir: &Path, scene: &Scene, runs: &[RunResult]) -> Result<(), Error> {
+fn theory_svg(
+    dir: &Path,
+    scene: &Scene,
+    runs: &[RunResult],
+    calibration: Option<&MuCalibration>,
+) -> Result<(), Error> {
     let Some(first) = runs.first() else {
         return Ok(());
     };
     let l = scene.file.fault.length_m;
     let alpha = first.diffusivity_m2_s;
-    let p_c = first.p_c_pa;
+    // With a drained calibration the lines start from the packing's own P_c: the Kβ = 1 line
+    // from the lowest P_c the drained runs allow, the Kβ = 0.05 line from the highest.
+    let (p_c_lo, p_c_hi, p_c_label) = match calibration {
+        Some(c) => (c.p_c_pa[0], c.p_c_pa[1], "drained"),
+        None => (first.p_c_pa, first.p_c_pa, "scene μ"),
+    };
     let rates: Vec<f64> = (1..=50).map(|k| k as f64 * 4.0 / 60.0 * 1e3).collect();
-    let mut kbs = vec![0.05, 1.0];
+    let mut lines = vec![(0.05, p_c_hi), (1.0, p_c_lo)];
     let fits: Vec<f64> = runs.iter().filter_map(|r| r.k_beta_fit).collect();
     if !fits.is_empty() {
-        kbs.push(fits.iter().sum::<f64>() / fits.len() as f64);
+        lines.push((
+            fits.iter().sum::<f64>() / fits.len() as f64,
+            0.5 * (p_c_lo + p_c_hi),
+        ));
     }
-    let mut curves: Vec<Curve> = kbs
+    let mut curves: Vec<Curve> = lines
         .iter()
-        .map(|&kb| Curve {
-            label: format!("eq:pfail Kβ = {kb:.3}"),
+        .map(|&(kb, p_c)| Curve {
+            label: format!(
+                "eq:pfail Kβ = {kb:.3}, P_c {:.2} kPa ({p_c_label})",
+                p_c / 1e3
+            ),
             points: rates
                 .iter()
                 .map(|&r| (r * 0.06, eq_pfail_pa(p_c, l, r, alpha, kb) / 1e3))
@@ -230,8 +258,8 @@ fn theory_svg(dir: &Path, scene: &Scene, runs: &[RunResult]) -> Result<(), Error
             y_label: "P^b_fail (kPa)".into(),
             curves,
             hlines: vec![HLine {
-                label: "P_c = σn − τ/μ".into(),
-                y: p_c / 1e3,
+                label: format!("P_c = σn − τ/μ, scene μ = {:.3}", scene.file.fault.friction),
+                y: first.p_c_pa / 1e3,
             }],
         },
     )
@@ -243,6 +271,7 @@ pub struct SimulateArgs {
     pub svg: Option<PathBuf>,
     pub compression: Option<f64>,
     pub hold_s: Option<f64>,
+    pub drained: bool,
     pub cache_dir: PathBuf,
     pub no_progress: bool,
 }
@@ -255,12 +284,13 @@ pub fn simulate(scene: &Scene, a: &SimulateArgs) -> Result<(), Error> {
         cache_dir: a.cache_dir.clone(),
         time_compression: a.compression,
         compressed_hold_s: a.hold_s,
+        drained: a.drained,
         ..RunOptions::default()
     };
     let r = coupled::run(scene, &opts)?;
     if let Some(dir) = &a.svg {
         dilation_svgs(dir, scene.normal_stress_pa(), std::slice::from_ref(&r))?;
-        theory_svg(dir, scene, std::slice::from_ref(&r))?;
+        theory_svg(dir, scene, std::slice::from_ref(&r), None)?;
     }
     if a.json {
         println!(
@@ -282,15 +312,22 @@ pub struct SweepArgs {
     pub compression: Option<f64>,
     pub hold_s: Option<f64>,
     pub cache_dir: PathBuf,
+    /// Also run each packing drained (the same staircase at the slowest rate) to measure its
+    /// P_c = σn − τ/μ, and bound the wet runs by eq:pfail with that μ.
+    pub calibrate_mu: bool,
 }
 
 pub fn sweep(scene: &Scene, a: &SweepArgs) -> Result<(), Error> {
     let stop = stop_flag()?;
     let base_seed = scene.file.grains.as_ref().map_or(1, |g| g.seed);
     let mut jobs = Vec::new();
+    let slowest = a.rates_pa_s.iter().copied().fold(f64::INFINITY, f64::min);
     for s in 0..a.seeds.max(1) {
+        if a.calibrate_mu {
+            jobs.push((slowest, base_seed + s, true));
+        }
         for &rate in &a.rates_pa_s {
-            jobs.push((rate, base_seed + s));
+            jobs.push((rate, base_seed + s, false));
         }
     }
     // Prepare each seed's packing once, before the parallel runs race to compact it.
@@ -307,15 +344,19 @@ pub fn sweep(scene: &Scene, a: &SweepArgs) -> Result<(), Error> {
     }
     let results: Vec<Result<RunResult, Error>> = jobs
         .par_iter()
-        .map(|&(rate, seed)| {
+        .map(|&(rate, seed, drained)| {
             let sc = scene
                 .with_overrides(&[&format!("grains.seed={seed}")])?
                 .with_rate(rate)?;
+            let kind = if drained { "drained_" } else { "" };
             let opts = RunOptions {
-                out_csv: a
-                    .out_dir
-                    .as_ref()
-                    .map(|d| d.join(format!("run_{:.0}kPa_min_seed{seed}.csv", rate * 0.06))),
+                out_csv: a.out_dir.as_ref().map(|d| {
+                    d.join(format!(
+                        "run_{kind}{:.0}kPa_min_seed{seed}.csv",
+                        rate * 0.06
+                    ))
+                }),
+                drained,
                 progress: false,
                 stop: Some(stop.clone()),
                 cache_dir: a.cache_dir.clone(),
@@ -325,7 +366,8 @@ pub fn sweep(scene: &Scene, a: &SweepArgs) -> Result<(), Error> {
             };
             let r = coupled::run(&sc, &opts)?;
             eprintln!(
-                "[sweep] {:.0} kPa/min seed {seed}: {} at {:.2} kPa in {:.1} s wall",
+                "[sweep] {}{:.0} kPa/min seed {seed}: {} at {:.2} kPa in {:.1} s wall",
+                if drained { "drained " } else { "" },
                 rate * 0.06,
                 if r.failed { "failed" } else { "no failure" },
                 r.p_fail_pa / 1e3,
@@ -338,12 +380,15 @@ pub fn sweep(scene: &Scene, a: &SweepArgs) -> Result<(), Error> {
     for r in results {
         runs.push(r?);
     }
+    let (drained, runs): (Vec<RunResult>, Vec<RunResult>) =
+        runs.into_iter().partition(|r| r.drained);
+    let calibration = MuCalibration::from_drained(scene, &drained);
     if let Some(dir) = &a.svg {
         dilation_svgs(dir, scene.normal_stress_pa(), &runs)?;
-        theory_svg(dir, scene, &runs)?;
+        theory_svg(dir, scene, &runs, calibration.as_ref())?;
     }
     if a.json {
-        for r in &runs {
+        for r in drained.iter().chain(&runs) {
             println!(
                 "{}",
                 serde_json::to_string(r).expect("plain data serialises")
@@ -351,8 +396,32 @@ pub fn sweep(scene: &Scene, a: &SweepArgs) -> Result<(), Error> {
         }
         return Ok(());
     }
+    if let Some(c) = &calibration {
+        println!(
+            "drained (P_c of the packing{}): P_c in ({:.2}, {:.2}] kPa, μ in ({:.4}, {:.4}]; the \
+             scene's μ = {:.3} gives P_c = {:.2} kPa",
+            if drained.len() > 1 {
+                "s, widest bracket"
+            } else {
+                ""
+            },
+            c.p_c_pa[0] / 1e3,
+            c.p_c_pa[1] / 1e3,
+            c.friction[0],
+            c.friction[1],
+            scene.file.fault.friction,
+            scene.threshold_pa() / 1e3
+        );
+    } else if a.calibrate_mu {
+        println!("drained run did not fail: no calibrated μ");
+    }
     println!(
-        "rate kPa/min  seeds  P^b_fail kPa (mean ± sd)  ramp-eq kPa  wall s (sum)  Kβ fit  failed"
+        "rate kPa/min  seeds  P^b_fail kPa (mean ± sd)  ramp-eq kPa  wall s (sum)  Kβ fit  failed{}",
+        if calibration.is_some() {
+            "  eq:pfail band (μ cal.) kPa  inside"
+        } else {
+            ""
+        }
     );
     for &rate in &a.rates_pa_s {
         let rs: Vec<&RunResult> = runs.iter().filter(|r| r.rate_pa_s == rate).collect();
@@ -364,8 +433,24 @@ pub fn sweep(scene: &Scene, a: &SweepArgs) -> Result<(), Error> {
         let ramp = rs.iter().map(|r| r.p_fail_ramp_pa).sum::<f64>() / n;
         let wall: f64 = rs.iter().map(|r| r.wall_time_s).sum();
         let kb: Vec<f64> = rs.iter().filter_map(|r| r.k_beta_fit).collect();
+        let band = calibration.as_ref().and_then(|c| {
+            let r0 = rs.first()?;
+            let [lo, hi] = c.band_pa(scene.file.fault.length_m, rate, r0.diffusivity_m2_s);
+            // A wet run failing at level L failed somewhere in (L − ΔP, L]: inside the band if
+            // that interval meets it.
+            let step = scene.step_pa();
+            let inside = rs
+                .iter()
+                .all(|r| r.failed && r.p_fail_pa >= lo && r.p_fail_pa - step <= hi);
+            Some(format!(
+                "  {:8.2} – {:8.2}          {}",
+                lo / 1e3,
+                hi / 1e3,
+                if inside { "yes" } else { "NO" }
+            ))
+        });
         println!(
-            "{:12.0}  {:5}  {:8.2} ± {:5.2}           {:8.2}     {:8.1}  {:>6}  {}/{}",
+            "{:12.0}  {:5}  {:8.2} ± {:5.2}           {:8.2}     {:8.1}  {:>6}  {}/{}{}",
             rate * 0.06,
             rs.len(),
             mean / 1e3,
@@ -378,10 +463,52 @@ pub fn sweep(scene: &Scene, a: &SweepArgs) -> Result<(), Error> {
                 format!("{:.3}", kb.iter().sum::<f64>() / kb.len() as f64)
             },
             rs.iter().filter(|r| r.failed).count(),
-            rs.len()
+            rs.len(),
+            band.unwrap_or_default()
         );
     }
     Ok(())
+}
+
+/// The packing's P_c from drained runs: every failed drained run brackets it between the
+/// level below its failure and that level; with several packings, the widest bracket.
+pub struct MuCalibration {
+    /// (lowest, highest) P_c consistent with the drained runs (Pa).
+    pub p_c_pa: [f64; 2],
+    /// μ = τ/(σn − P_c) at those two ends (–).
+    pub friction: [f64; 2],
+}
+
+impl MuCalibration {
+    fn from_drained(scene: &Scene, drained: &[RunResult]) -> Option<MuCalibration> {
+        let ranges: Vec<[f64; 2]> = drained
+            .iter()
+            .filter_map(|r| r.p_c_drained_range_pa)
+            .collect();
+        if ranges.is_empty() {
+            return None;
+        }
+        let lo = ranges.iter().map(|r| r[0]).fold(f64::INFINITY, f64::min);
+        let hi = ranges
+            .iter()
+            .map(|r| r[1])
+            .fold(f64::NEG_INFINITY, f64::max);
+        let f = &scene.file.fault;
+        let mu = |p: f64| f.shear_stress_pa / (f.normal_stress_pa - p);
+        Some(MuCalibration {
+            p_c_pa: [lo, hi],
+            friction: [mu(lo), mu(hi)],
+        })
+    }
+
+    /// The eq:pfail band at a rate: from the Kβ = 1 line on the lowest P_c the drained runs allow
+    /// to the Kβ = 0.05 line on the highest (the paper's bounding Kβ; Pa).
+    pub fn band_pa(&self, length_m: f64, rate_pa_s: f64, alpha_m2_s: f64) -> [f64; 2] {
+        [
+            eq_pfail_pa(self.p_c_pa[0], length_m, rate_pa_s, alpha_m2_s, 1.0),
+            eq_pfail_pa(self.p_c_pa[1], length_m, rate_pa_s, alpha_m2_s, 0.05),
+        ]
+    }
 }
 
 /// `bench coupled`: the pre-stressed layer, fluid on against dry, particle-steps per second.

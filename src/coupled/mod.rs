@@ -97,6 +97,8 @@ pub struct RunOptions {
     pub fluid: bool,
     /// Stop after this many DEM steps (bench); None: until failure or the pressure cap.
     pub max_steps: Option<u64>,
+    /// Run drained (pore pressure uniform at P^b) whatever the scene's `coupled.drained`.
+    pub drained: bool,
 }
 
 impl Default for RunOptions {
@@ -111,6 +113,7 @@ impl Default for RunOptions {
             compressed_hold_s: None,
             fluid: true,
             max_steps: None,
+            drained: false,
         }
     }
 }
@@ -180,6 +183,15 @@ pub struct RunResult {
     pub eq_pfail_fit_pa: Option<f64>,
     pub eq_pfail_kbeta_0_05_pa: f64,
     pub eq_pfail_kbeta_1_pa: f64,
+    /// A drained run (pore pressure uniform at P^b): its P^b_fail measures the packing's P_c.
+    pub drained: bool,
+    /// From a drained failure: μ = τ/(σn − P^b_fail), the packing's friction at the staircase
+    /// level where it failed (the level below gives the other end, `friction_drained_range`).
+    pub friction_drained: Option<f64>,
+    /// A drained failure brackets P_c between the level below and the level it failed at (Pa).
+    pub p_c_drained_range_pa: Option<[f64; 2]>,
+    /// μ at those two levels (–).
+    pub friction_drained_range: Option<[f64; 2]>,
     pub steps_summary: Vec<StepSummary>,
 }
 
@@ -279,7 +291,8 @@ impl Coupled {
         p0_pa: f64,
     ) -> Result<Coupled, CoupledError> {
         let dem = DemParams::from_scene(scene)?;
-        let cfg = scene.file.coupled.clone().unwrap_or_default();
+        let mut cfg = scene.file.coupled.clone().unwrap_or_default();
+        cfg.drained |= opts.drained;
         let (packing, _, _) = prepared(&dem, &opts.cache_dir, opts.compaction_steps)?;
         let top = TopWall::from_stresses(
             dem.normal_stress_pa,
@@ -425,11 +438,15 @@ impl Coupled {
                 vz_m_s: &self.vz,
             };
             fl.deposit(&view, zb, zt, top_vz);
-            fl.boundary = XBoundary::Pressure {
-                left_pa: pb_pa,
-                right_pa: pb_pa,
-            };
-            fl.step(dt)?;
+            if self.cfg.drained {
+                fl.hold_uniform(pb_pa);
+            } else {
+                fl.boundary = XBoundary::Pressure {
+                    left_pa: pb_pa,
+                    right_pa: pb_pa,
+                };
+                fl.step(dt)?;
+            }
         }
         self.fluid_time_s = self.sim.time_s();
         self.apply_fluid_forces();
@@ -697,6 +714,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
     let grains = cp.sim.grains.len();
     let p_fail = p0 + level as f64 * dp;
     let k_beta_fit = k_fit.map(|k| k * beta);
+    let friction_at = |p_pa: f64| f.shear_stress_pa / (f.normal_stress_pa - p_pa);
     Ok(RunResult {
         scene: scene.file.name.clone(),
         failed,
@@ -732,6 +750,11 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         eq_pfail_fit_pa: k_beta_fit.map(|kb| eq_pfail_pa(p_c, l, scene.rate_pa_s, alpha, kb)),
         eq_pfail_kbeta_0_05_pa: eq_pfail_pa(p_c, l, scene.rate_pa_s, alpha, 0.05),
         eq_pfail_kbeta_1_pa: eq_pfail_pa(p_c, l, scene.rate_pa_s, alpha, 1.0),
+        drained: cfg.drained,
+        friction_drained: (cfg.drained && failed).then(|| friction_at(p_fail)),
+        p_c_drained_range_pa: (cfg.drained && failed).then_some([p_fail - dp, p_fail]),
+        friction_drained_range: (cfg.drained && failed)
+            .then(|| [friction_at(p_fail - dp), friction_at(p_fail)]),
         steps_summary: summaries,
     })
 }

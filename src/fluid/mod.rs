@@ -443,6 +443,17 @@ impl Fluid {
         Ok(())
     }
 
+    /// The drained limit: the pressure uniform at `pressure_pa` everywhere, boundaries included,
+    /// so ∇p = 0 (no drag) and the top wall carries `pressure_pa` (the solve is skipped).
+    pub fn hold_uniform(&mut self, pressure_pa: f64) {
+        self.pressure_pa.iter_mut().for_each(|p| *p = pressure_pa);
+        self.boundary = XBoundary::Pressure {
+            left_pa: pressure_pa,
+            right_pa: pressure_pa,
+        };
+        self.update_gradient();
+    }
+
     /// Cell-centred ∇p from the face gradients (Dirichlet faces at half a cell; walls zero).
     pub fn update_gradient(&mut self) {
         let (nx, nz) = (self.nx, self.nz);

@@ -38,7 +38,7 @@ use thiserror::Error;
 pub mod live;
 
 /// Time steps per diffusion time on the fd rung's base grid (the first of its refinements).
-pub(crate) const BASE_STEPS: usize = 100;
+pub(crate) const BASE_STEPS: usize = fd::BASE_STEPS;
 
 /// Cells of the fd rung's base grid.
 pub(crate) const BASE_CELLS: usize = 64;

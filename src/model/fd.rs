@@ -40,6 +40,14 @@ pub struct Stepping {
 /// Fewest time steps per staircase hold on the base grid (the fine grid takes twice as many).
 pub const MIN_STEPS_PER_HOLD: usize = 8;
 
+/// Time steps per diffusion time of the base grid: [`MIN_STEPS_PER_HOLD`] is counted on it, and
+/// a grid of `steps_per_diffusion_time` steps takes that many times more between close jumps.
+pub const BASE_STEPS: usize = 100;
+
+/// Most steps between two close jumps, whatever the refinement: bounds the work of a schedule
+/// with many jumps per step (2¹⁰ refinements of the base grid's [`MIN_STEPS_PER_HOLD`]).
+pub const MAX_STEPS_PER_CLOSE_INTERVAL: usize = MIN_STEPS_PER_HOLD << 10;
+
 /// Grid settings; they trade speed for accuracy.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FiniteDifference {
@@ -283,15 +291,49 @@ impl FiniteDifference {
         let mut scratch = Scratch::default();
         let mut rannacher_left = if damped_start { 4 } else { 0 };
         let mut b = history.pressure_pa(state.t_s);
+        // Between two discontinuities closer than `per_interval` steps the step is cut to a
+        // `per_interval`-th of the interval, `per_interval` being MIN_STEPS_PER_HOLD at the base
+        // grid's step (L²/α_max / BASE_STEPS) and doubling each time dt halves. Landing alone would
+        // take one step per interval whatever dt, so refining would not refine those steps and
+        // the coarse–fine estimate would miss their error (a fast withdrawal in steps closer
+        // than dt). Staircases with MIN_STEPS_PER_HOLD steps per hold are not affected.
+        let alpha_max = faces.iter().copied().fold(0.0, f64::max);
+        let base_step_s = grid.length_m * grid.length_m / alpha_max / BASE_STEPS as f64;
+        // Whole refinements of the base step (floor: a step cut to fit a hold stays on its level),
+        // so per_interval doubles exactly when dt halves.
+        let level = ((base_step_s / dt_s).log2() + 1e-9)
+            .floor()
+            .clamp(-30.0, 30.0);
+        let per_interval = ((MIN_STEPS_PER_HOLD as f64 * level.exp2()) as usize)
+            .clamp(1, MAX_STEPS_PER_CLOSE_INTERVAL);
+        let discontinuous = |t: f64| {
+            history.pressure_left_pa(t) != history.pressure_pa(t)
+                || history.interior_drop_at_jump_pa(t) != 0.0
+        };
+        let close_interval = |t: f64| -> Option<(f64, f64)> {
+            let window_end = (t + per_interval as f64 * dt_s).min(t_end_s);
+            history
+                .jumps_s(t, window_end)
+                .into_iter()
+                .find(|&tj| tj > t && discontinuous(tj))
+                .map(|tj| (tj, (tj - t) / per_interval as f64))
+        };
+        // (end of the close interval being stepped, its step).
+        let mut close = close_interval(state.t_s);
         while state.t_s < t_end_s {
-            let mut jumps = history.jumps_s(state.t_s, (state.t_s + dt_s).min(t_end_s));
+            let mut t_step = state.t_s + dt_s;
+            if let Some((end, h)) = close {
+                t_step = state.t_s + h;
+                if end - t_step < 0.5 * h {
+                    t_step = end;
+                }
+            }
+            let t_step = t_step.min(t_end_s);
+            let mut jumps = history.jumps_s(state.t_s, t_step);
             // Defensive: a jump at or before now (rounding in a history) would never advance.
             jumps.retain(|&t| t > state.t_s);
             // Land exactly on the next jump, if any, or on t_end.
-            let t_next = jumps
-                .first()
-                .copied()
-                .unwrap_or((state.t_s + dt_s).min(t_end_s));
+            let t_next = jumps.first().copied().unwrap_or(t_step);
             let h = t_next - state.t_s;
             if h <= 0.0 && jumps.is_empty() {
                 // dt below the resolution of t: no step can advance; stop rather than spin.
@@ -340,8 +382,16 @@ impl FiniteDifference {
                 b = b_new;
             }
             if jumps.first() == Some(&t_next) {
-                b = history.pressure_pa(t_next);
+                let b_after = history.pressure_pa(t_next);
                 let drop = history.interior_drop_at_jump_pa(t_next);
+                // The state just before a jump is a state of the layer too, and under a falling
+                // P^b it is the binding one: the interior has been rising towards the higher
+                // boundary of the hold that ends here, above the boundary after the jump, so
+                // min_x P peaks at this left limit. Observers see it with the boundary it had.
+                if (b_after != b || drop != 0.0) && !observe(state, b) {
+                    return;
+                }
+                b = b_after;
                 if drop != 0.0 {
                     state.interior_pa.iter_mut().for_each(|u| *u -= drop);
                 }
@@ -350,6 +400,9 @@ impl FiniteDifference {
                 // damping, and its backward-Euler steps would only add first-order error.
                 if b != history.pressure_left_pa(t_next) {
                     rannacher_left = 4;
+                }
+                if discontinuous(t_next) {
+                    close = close_interval(t_next);
                 }
             }
             if !observe(state, b) {

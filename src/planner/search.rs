@@ -8,6 +8,9 @@ use crate::protocol::MeasuredHistory;
 use crate::scene::Scene;
 use std::cmp::Ordering;
 
+/// Roache's safety factor for a two-grid discretisation estimate (–).
+const GCI_SAFETY_FACTOR: f64 = 3.0;
+
 /// What every strategy needs to know.
 pub struct Context<'a> {
     pub scene: &'a Scene,
@@ -209,7 +212,12 @@ fn forecast_judged(
         tolerance_pa: ctx.constraints.tolerance_pa,
     };
     let f = forecast(ctx.scene, &request)?;
-    let bound = f.error_bound_pa;
+    // The forecast's discretisation term is the plain two-grid difference, exact for a
+    // second-order run in its asymptotic range; a plan is a safety decision on a schedule the
+    // forecast has not seen converge (a fast withdrawal restarts damped at every step, first
+    // order there), so it takes Roache's grid-convergence-index factor Fs = 3 for a two-grid
+    // estimate whose order is not verified.
+    let bound = f.error_bound_pa + (GCI_SAFETY_FACTOR - 1.0) * f.error_budget.discretisation_pa;
     // A second opinion on a fixed grid (256 cells, 800 steps per L²/α): the forecast's own
     // estimate compares two of its grids, which agree exactly where the smallest margin sits on
     // the boundary; their disagreement with this run is added to the bound.
