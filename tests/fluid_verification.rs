@@ -70,6 +70,14 @@ impl Lattice {
     }
 }
 
+/// The largest drag component on any grain of the lattice (N).
+fn max_drag_n(f: &Fluid, lat: &Lattice) -> f64 {
+    let n = lat.x.len();
+    let (mut fx, mut fz) = (vec![1.0; n], vec![1.0; n]);
+    f.drag(&lat.view(), &mut fx, &mut fz);
+    fx.iter().chain(&fz).fold(0.0f64, |a, v| a.max(v.abs()))
+}
+
 #[test]
 fn rigid_skeleton_reproduces_p_series() {
     // The paper's L = 72 d layer at 200 kPa/min with K beta = 0.1; alpha from the scene.
@@ -143,10 +151,7 @@ fn uniform_pressure_gives_zero_drag() {
     for _ in 0..10 {
         f.step(1e-4).unwrap();
     }
-    let n = lat.x.len();
-    let (mut fx, mut fz) = (vec![1.0; n], vec![1.0; n]);
-    f.drag(&lat.view(), &mut fx, &mut fz);
-    let worst = fx.iter().chain(&fz).fold(0.0f64, |a, v| a.max(v.abs()));
+    let worst = max_drag_n(&f, &lat);
     let top = f.top_wall_force_n();
     println!(
         "uniform pressure {p} Pa: max |drag| on a grain {worst:.3e} N; top-wall force {top:.6} N \
@@ -249,4 +254,45 @@ fn undrained_compaction_raises_pressure_as_eq_pressure_predicts() {
     );
     assert!(rel < 1e-9);
     assert!(rel_c < 1e-3);
+}
+
+/// The drained limit (`coupled.drained`): whatever the field was, holding it at P^b leaves no
+/// drag and a top wall carrying exactly P^b over its length, even on a compacting skeleton.
+#[test]
+fn drained_hold_is_uniform_with_zero_drag_and_full_wall_force() {
+    let mut lat = Lattice::new(0.01, 0.004, H);
+    let mut f = Fluid::new(params(1e-11, 0.5), 36, 10, L, 0.0, H, 20_000.0).unwrap();
+    f.deposit(&lat.view(), 0.0, H, 0.0);
+    // A rough field first: a boundary step and a compacting skeleton.
+    f.boundary = XBoundary::Pressure {
+        left_pa: 30_000.0,
+        right_pa: 30_000.0,
+    };
+    for v in lat.vz.iter_mut() {
+        *v = -1e-3;
+    }
+    f.deposit(&lat.view(), 0.0, H, -1e-3);
+    f.step(1e-4).unwrap();
+    let spread = |f: &Fluid| {
+        let (lo, hi) = (0..f.nx * f.nz).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), c| {
+            let p = f.column_pressure_pa((c / f.nz) as f64 * f.dx_m() + 0.5 * f.dx_m());
+            (a.min(p), b.max(p))
+        });
+        hi - lo
+    };
+    assert!(spread(&f) > 1.0, "the rough field is rough");
+    let pb = 31_000.0;
+    f.hold_uniform(pb);
+    let worst = max_drag_n(&f, &lat);
+    let top = f.top_wall_force_n();
+    println!(
+        "drained hold at {pb} Pa: max |drag| {worst:.3e} N, top-wall force {top:.6} N (P^b L depth \
+         {:.6} N), column spread {:.3e} Pa",
+        pb * L * DEPTH,
+        spread(&f)
+    );
+    assert_eq!(worst, 0.0);
+    assert!((top - pb * L * DEPTH).abs() <= 1e-12 * pb * L * DEPTH);
+    assert_eq!(spread(&f), 0.0);
+    assert!((f.mean_pressure_pa() - pb).abs() <= 1e-12 * pb);
 }

@@ -416,7 +416,7 @@ pub fn sweep(scene: &Scene, a: &SweepArgs) -> Result<(), Error> {
         println!("drained run did not fail: no calibrated μ");
     }
     println!(
-        "rate kPa/min  seeds  P^b_fail kPa (mean ± sd)  ramp-eq kPa  wall s (sum)  Kβ fit  failed{}",
+        "rate kPa/min  seeds  P^b_fail kPa (mean ± sd)  ramp-eq kPa  wall s (sum)  Kβ fit  K fit Pa    dil. exp.  failed{}",
         if calibration.is_some() {
             "  eq:pfail band (μ cal.) kPa  inside"
         } else {
@@ -449,19 +449,26 @@ pub fn sweep(scene: &Scene, a: &SweepArgs) -> Result<(), Error> {
                 if inside { "yes" } else { "NO" }
             ))
         });
+        let mean_of = |v: Vec<f64>, fmt: &dyn Fn(f64) -> String| {
+            if v.is_empty() {
+                "–".to_string()
+            } else {
+                fmt(v.iter().sum::<f64>() / v.len() as f64)
+            }
+        };
+        let k_fit = rs.iter().filter_map(|r| r.k_fit_pa).collect();
+        let dil = rs.iter().filter_map(|r| r.dilation_exponent).collect();
         println!(
-            "{:12.0}  {:5}  {:8.2} ± {:5.2}           {:8.2}     {:8.1}  {:>6}  {}/{}{}",
+            "{:12.0}  {:5}  {:8.2} ± {:5.2}           {:8.2}     {:8.1}  {:>6}  {:>10}  {:>9}  {}/{}{}",
             rate * 0.06,
             rs.len(),
             mean / 1e3,
             sd / 1e3,
             ramp / 1e3,
             wall,
-            if kb.is_empty() {
-                "–".to_string()
-            } else {
-                format!("{:.3}", kb.iter().sum::<f64>() / kb.len() as f64)
-            },
+            mean_of(kb, &|x| format!("{x:.3}")),
+            mean_of(k_fit, &|x| format!("{x:.3e}")),
+            mean_of(dil, &|x| format!("{x:.2}")),
             rs.iter().filter(|r| r.failed).count(),
             rs.len(),
             band.unwrap_or_default()

@@ -218,7 +218,7 @@ fn forecast_judged(
     // order there), so it takes Roache's grid-convergence-index factor Fs = 3 for a two-grid
     // estimate whose order is not verified.
     let bound = f.error_bound_pa + (GCI_SAFETY_FACTOR - 1.0) * f.error_budget.discretisation_pa;
-    // A second opinion on a fixed grid (256 cells, 800 steps per L²/α): the forecast's own
+    // A second opinion on a fixed grid (128 cells, 400 steps per L²/α): the forecast's own
     // estimate compares two of its grids, which agree exactly where the smallest margin sits on
     // the boundary; their disagreement with this run is added to the bound.
     let curve = super::verify::margin_curve(ctx.scene, ctx.history, &schedule, horizon, 128, 400)?;
