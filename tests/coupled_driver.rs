@@ -135,3 +135,30 @@ fn a_scene_without_grains_is_refused() {
     assert!(err.is_input_error());
     assert!(err.to_string().contains("[grains]"), "{err}");
 }
+
+/// A drained step holds the pore pressure uniform at P^b whatever the skeleton does: no drag,
+/// the top wall carries σn − P^b over its length.
+#[test]
+fn a_drained_step_holds_the_pressure_uniform_at_the_boundary_value() {
+    let scene = small(&["coupled.fluid_every_steps=5"]);
+    let mut o = opts("drained");
+    o.drained = true;
+    let mut c = Coupled::new(&scene, &o, 1.0, 20_000.0).unwrap();
+    let pb = 27_000.0;
+    for _ in 0..20 {
+        c.step(pb).unwrap();
+    }
+    let fl = c.fluid.as_ref().unwrap();
+    let w = c.sim.top.as_ref().unwrap();
+    let expected = c.applied_normal_force_n - pb * fl.length_m * fl.params.depth_m;
+    println!(
+        "drained at P^b = {pb} Pa: mean pore pressure {:.6} Pa, wall load {:.6} N (expected \
+         {expected:.6} N)",
+        fl.mean_pressure_pa(),
+        w.normal_force_n
+    );
+    assert_eq!(fl.mean_pressure_pa(), pb);
+    assert!((w.normal_force_n - expected).abs() <= 1e-12 * expected.abs());
+    let g = &c.sim.grains;
+    assert!(g.ext_fx_n.iter().chain(&g.ext_fz_n).all(|&f| f == 0.0));
+}

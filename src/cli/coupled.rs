@@ -382,7 +382,17 @@ pub fn sweep(scene: &Scene, a: &SweepArgs) -> Result<(), Error> {
     }
     let (drained, runs): (Vec<RunResult>, Vec<RunResult>) =
         runs.into_iter().partition(|r| r.drained);
+    // The widest bracket over the packings (for the figure), and each packing's own (for the
+    // table: a wet run is judged against the drained run on its packing).
     let calibration = MuCalibration::from_drained(scene, &drained);
+    let own_calibration = |seed: u64| {
+        let mine: Vec<RunResult> = drained
+            .iter()
+            .filter(|r| r.packing_seed == seed)
+            .cloned()
+            .collect();
+        MuCalibration::from_drained(scene, &mine)
+    };
     if let Some(dir) = &a.svg {
         dilation_svgs(dir, scene.normal_stress_pa(), &runs)?;
         theory_svg(dir, scene, &runs, calibration.as_ref())?;
@@ -412,13 +422,25 @@ pub fn sweep(scene: &Scene, a: &SweepArgs) -> Result<(), Error> {
             scene.file.fault.friction,
             scene.threshold_pa() / 1e3
         );
+        if drained.len() > 1 {
+            for r in &drained {
+                if let Some([lo, hi]) = r.p_c_drained_range_pa {
+                    println!(
+                        "  packing seed {}: P_c in ({:.2}, {:.2}] kPa",
+                        r.packing_seed,
+                        lo / 1e3,
+                        hi / 1e3
+                    );
+                }
+            }
+        }
     } else if a.calibrate_mu {
         println!("drained run did not fail: no calibrated μ");
     }
     println!(
         "rate kPa/min  seeds  P^b_fail kPa (mean ± sd)  ramp-eq kPa  wall s (sum)  Kβ fit  K fit Pa    dil. exp.  failed{}",
         if calibration.is_some() {
-            "  eq:pfail band (μ cal.) kPa  inside"
+            "  eq:pfail band (μ cal.) kPa  inside own packing's band"
         } else {
             ""
         }
@@ -435,18 +457,25 @@ pub fn sweep(scene: &Scene, a: &SweepArgs) -> Result<(), Error> {
         let kb: Vec<f64> = rs.iter().filter_map(|r| r.k_beta_fit).collect();
         let band = calibration.as_ref().and_then(|c| {
             let r0 = rs.first()?;
-            let [lo, hi] = c.band_pa(scene.file.fault.length_m, rate, r0.diffusivity_m2_s);
-            // A wet run failing at level L failed somewhere in (L − ΔP, L]: inside the band if
-            // that interval meets it.
+            let l = scene.file.fault.length_m;
+            let [lo, hi] = c.band_pa(l, rate, r0.diffusivity_m2_s);
+            // A wet run failing at level L failed somewhere in (L − ΔP, L]: inside its packing's
+            // band if that interval meets it.
             let step = scene.step_pa();
             let inside = rs
                 .iter()
-                .all(|r| r.failed && r.p_fail_pa >= lo && r.p_fail_pa - step <= hi);
+                .filter(|r| {
+                    own_calibration(r.packing_seed).is_some_and(|own| {
+                        let [lo, hi] = own.band_pa(l, rate, r.diffusivity_m2_s);
+                        r.failed && r.p_fail_pa >= lo && r.p_fail_pa - step <= hi
+                    })
+                })
+                .count();
             Some(format!(
-                "  {:8.2} – {:8.2}          {}",
+                "  {:8.2} – {:8.2}          {inside}/{}",
                 lo / 1e3,
                 hi / 1e3,
-                if inside { "yes" } else { "NO" }
+                rs.len()
             ))
         });
         let mean_of = |v: Vec<f64>, fmt: &dyn Fn(f64) -> String| {

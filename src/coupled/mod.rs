@@ -146,6 +146,8 @@ pub struct StepSummary {
 #[derive(Debug, Clone, Serialize)]
 pub struct RunResult {
     pub scene: String,
+    /// The packing generator's seed (`grains.seed`): runs on one packing share it.
+    pub packing_seed: u64,
     pub failed: bool,
     pub interrupted: bool,
     /// The staircase level at failure (Pa); the last level reached if not failed.
@@ -717,6 +719,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
     let friction_at = |p_pa: f64| f.shear_stress_pa / (f.normal_stress_pa - p_pa);
     Ok(RunResult {
         scene: scene.file.name.clone(),
+        packing_seed: scene.file.grains.as_ref().map_or(0, |g| g.seed),
         failed,
         interrupted,
         p_fail_pa: p_fail,
