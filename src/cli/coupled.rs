@@ -47,14 +47,11 @@ fn print_result(r: &RunResult) {
         r.eq_pfail_fit_pa
             .map_or("–".to_string(), |p| format!("{:.2} kPa", kpa(p)))
     );
-    if let (Some(mu), Some([lo, hi]), Some([p_lo, p_hi])) = (
-        r.friction_drained,
-        r.friction_drained_range,
-        r.p_c_drained_range_pa,
-    ) {
+    if let (Some([lo, hi]), Some([p_lo, p_hi])) = (r.friction_drained_range, r.p_c_drained_range_pa)
+    {
         println!(
             "  drained: the packing's P_c is in ({:.2}, {:.2}] kPa, so its μ = τ/(σn − P_c) is in \
-             ({lo:.4}, {hi:.4}] ({mu:.4} at the failure level)",
+             ({lo:.4}, {hi:.4}]",
             kpa(p_lo),
             kpa(p_hi)
         );

@@ -187,12 +187,9 @@ pub struct RunResult {
     pub eq_pfail_kbeta_1_pa: f64,
     /// A drained run (pore pressure uniform at P^b): its P^b_fail measures the packing's P_c.
     pub drained: bool,
-    /// From a drained failure: μ = τ/(σn − P^b_fail), the packing's friction at the staircase
-    /// level where it failed (the level below gives the other end, `friction_drained_range`).
-    pub friction_drained: Option<f64>,
     /// A drained failure brackets P_c between the level below and the level it failed at (Pa).
     pub p_c_drained_range_pa: Option<[f64; 2]>,
-    /// μ at those two levels (–).
+    /// μ = τ/(σn − P) at those two levels (–).
     pub friction_drained_range: Option<[f64; 2]>,
     pub steps_summary: Vec<StepSummary>,
 }
@@ -754,7 +751,6 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         eq_pfail_kbeta_0_05_pa: eq_pfail_pa(p_c, l, scene.rate_pa_s, alpha, 0.05),
         eq_pfail_kbeta_1_pa: eq_pfail_pa(p_c, l, scene.rate_pa_s, alpha, 1.0),
         drained: cfg.drained,
-        friction_drained: (cfg.drained && failed).then(|| friction_at(p_fail)),
         p_c_drained_range_pa: (cfg.drained && failed).then_some([p_fail - dp, p_fail]),
         friction_drained_range: (cfg.drained && failed)
             .then(|| [friction_at(p_fail - dp), friction_at(p_fail)]),

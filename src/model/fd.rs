@@ -169,15 +169,19 @@ pub struct FdState {
 pub struct Grid {
     pub length_m: f64,
     pub faces: Vec<f64>,
+    /// The largest face diffusivity (m²/s): sets the base time step L²/α_max / BASE_STEPS.
+    pub alpha_max_m2_s: f64,
 }
 
 impl Grid {
     /// `cells` equal cells with α(x) sampled at the cell centres.
     pub fn new(length_m: f64, cells: usize, alpha: impl Fn(f64) -> f64) -> Grid {
         let dx = length_m / cells as f64;
+        let faces: Vec<f64> = (0..cells).map(|i| alpha((i as f64 + 0.5) * dx)).collect();
         Grid {
             length_m,
-            faces: (0..cells).map(|i| alpha((i as f64 + 0.5) * dx)).collect(),
+            alpha_max_m2_s: faces.iter().copied().fold(0.0, f64::max),
+            faces,
         }
     }
 }
@@ -296,9 +300,11 @@ impl FiniteDifference {
         // grid's step (L²/α_max / BASE_STEPS) and doubling each time dt halves. Landing alone would
         // take one step per interval whatever dt, so refining would not refine those steps and
         // the coarse–fine estimate would miss their error (a fast withdrawal in steps closer
-        // than dt). Staircases with MIN_STEPS_PER_HOLD steps per hold are not affected.
-        let alpha_max = faces.iter().copied().fold(0.0, f64::max);
-        let base_step_s = grid.length_m * grid.length_m / alpha_max / BASE_STEPS as f64;
+        // than dt). Staircases with MIN_STEPS_PER_HOLD steps per hold are not affected. The
+        // interval from the start of this call (usually not a jump: now, or inside a hold when
+        // the crossing is re-integrated) counts as close only if its jump is within one dt: a
+        // longer one is stepped by dt and refines with it.
+        let base_step_s = grid.length_m * grid.length_m / grid.alpha_max_m2_s / BASE_STEPS as f64;
         // Whole refinements of the base step (floor: a step cut to fit a hold stays on its level),
         // so per_interval doubles exactly when dt halves.
         let level = ((base_step_s / dt_s).log2() + 1e-9)
@@ -310,8 +316,8 @@ impl FiniteDifference {
             history.pressure_left_pa(t) != history.pressure_pa(t)
                 || history.interior_drop_at_jump_pa(t) != 0.0
         };
-        let close_interval = |t: f64| -> Option<(f64, f64)> {
-            let window_end = (t + per_interval as f64 * dt_s).min(t_end_s);
+        let close_interval = |t: f64, window_s: f64| -> Option<(f64, f64)> {
+            let window_end = (t + window_s).min(t_end_s);
             history
                 .jumps_s(t, window_end)
                 .into_iter()
@@ -319,7 +325,7 @@ impl FiniteDifference {
                 .map(|tj| (tj, (tj - t) / per_interval as f64))
         };
         // (end of the close interval being stepped, its step).
-        let mut close = close_interval(state.t_s);
+        let mut close = close_interval(state.t_s, dt_s);
         while state.t_s < t_end_s {
             let mut t_step = state.t_s + dt_s;
             if let Some((end, h)) = close {
@@ -402,7 +408,7 @@ impl FiniteDifference {
                     rannacher_left = 4;
                 }
                 if discontinuous(t_next) {
-                    close = close_interval(t_next);
+                    close = close_interval(t_next, per_interval as f64 * dt_s);
                 }
             }
             if !observe(state, b) {
