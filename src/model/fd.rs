@@ -301,9 +301,8 @@ impl FiniteDifference {
         // take one step per interval whatever dt, so refining would not refine those steps and
         // the coarse–fine estimate would miss their error (a fast withdrawal in steps closer
         // than dt). Staircases with MIN_STEPS_PER_HOLD steps per hold are not affected. The
-        // interval from the start of this call (usually not a jump: now, or inside a hold when
-        // the crossing is re-integrated) counts as close only if its jump is within one dt: a
-        // longer one is stepped by dt and refines with it.
+        // interval from the start of this call is judged by the same rule (counting only from
+        // there, so refining the grid refines it the same way on every level).
         let base_step_s = grid.length_m * grid.length_m / grid.alpha_max_m2_s / BASE_STEPS as f64;
         // Whole refinements of the base step (floor: a step cut to fit a hold stays on its level),
         // so per_interval doubles exactly when dt halves.
@@ -316,7 +315,8 @@ impl FiniteDifference {
             history.pressure_left_pa(t) != history.pressure_pa(t)
                 || history.interior_drop_at_jump_pa(t) != 0.0
         };
-        let close_interval = |t: f64, window_s: f64| -> Option<(f64, f64)> {
+        let window_s = per_interval as f64 * dt_s;
+        let close_interval = |t: f64| -> Option<(f64, f64)> {
             let window_end = (t + window_s).min(t_end_s);
             history
                 .jumps_s(t, window_end)
@@ -325,7 +325,7 @@ impl FiniteDifference {
                 .map(|tj| (tj, (tj - t) / per_interval as f64))
         };
         // (end of the close interval being stepped, its step).
-        let mut close = close_interval(state.t_s, dt_s);
+        let mut close = close_interval(state.t_s);
         while state.t_s < t_end_s {
             let mut t_step = state.t_s + dt_s;
             if let Some((end, h)) = close {
@@ -408,7 +408,7 @@ impl FiniteDifference {
                     rannacher_left = 4;
                 }
                 if discontinuous(t_next) {
-                    close = close_interval(t_next, per_interval as f64 * dt_s);
+                    close = close_interval(t_next);
                 }
             }
             if !observe(state, b) {
