@@ -96,6 +96,53 @@ fn results_are_bitwise_identical_for_1_2_and_3_threads() {
     }
 }
 
+/// The contact pass's block partition on a system small enough to have 2 blocks by default,
+/// forced to many small blocks: seam pairs (across the periodic x), leftover pairs (longer than
+/// a block) and the phases on 1, 2 and 3 threads must still give the same bits.
+#[test]
+fn many_blocks_seam_and_leftover_pairs_are_bitwise_identical_for_1_2_and_3_threads() {
+    let p = params(24.0, 10.0);
+    let loose = Packing::generate(&p, p.length_m, p.thickness_m).unwrap();
+    for pairs_per_block in [8, 40] {
+        let run = |threads: usize| {
+            pool(threads).install(|| {
+                let top = TopWall::new(
+                    p.normal_stress_pa * loose.length_m * loose.depth_m,
+                    XDrive::Force {
+                        force_n: 0.3 * p.normal_stress_pa * loose.length_m * loose.depth_m,
+                    },
+                );
+                let mut sim = loose.simulation(&p, p.law, top, 0.0).unwrap();
+                sim.opts.pairs_per_block = pairs_per_block;
+                // (blocks, seam pairs, leftover pairs) seen at some checkpoint.
+                let mut seen = (0usize, 0usize, 0usize);
+                for _ in 0..30 {
+                    sim.run(100).unwrap();
+                    let b = &sim.list.blocks;
+                    let nb = b.count();
+                    seen.0 = seen.0.max(nb);
+                    seen.1 = seen.1.max(b.seam_pairs(nb - 1).len());
+                    seen.2 = seen.2.max(b.leftover(sim.list.pairs.len()));
+                }
+                (sim, seen)
+            })
+        };
+        let (one, seen) = run(1);
+        println!("{pairs_per_block} pairs per block: (blocks, seam, leftover) up to {seen:?}");
+        assert!(seen.0 >= 6, "several blocks: {seen:?}");
+        assert!(seen.1 > 0, "seam pairs: {seen:?}");
+        if pairs_per_block == 8 {
+            assert!(seen.2 > 0, "leftover pairs: {seen:?}");
+        }
+        for threads in [2, 3] {
+            let (other, _) = run(threads);
+            assert_eq!(one.grains, other.grains, "{threads} threads differ from 1");
+            assert_eq!(one.top, other.top);
+            assert_eq!(one.list.pairs, other.list.pairs);
+        }
+    }
+}
+
 /// Shears a prepared layer at constant top-wall velocity under σn; returns the macroscopic
 /// friction τ/σn over the steady half of the run (mean, sd of 10 block means, sd of samples).
 fn shear_friction(

@@ -51,7 +51,7 @@ impl ContactLaw {
 ///
 /// The pair's force is not stored here: the contact loop streams over every pair each step, and
 /// 32 bytes per pair instead of 56 is half the memory traffic (the force goes straight into the
-/// grains' sums on one thread, or into a scratch array on several, see `integrate.rs`).
+/// grains' sums, on any thread count, see `integrate.rs`).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Pair {
     pub i: u32,
@@ -64,24 +64,43 @@ pub struct Pair {
     pub overlap_m: f64,
 }
 
-/// The force of one evaluation: on i (N) (j receives the opposite), and the tangential force
-/// along t̂, n̂ × F (N): the torque is r_i times it on i and r_j times it on j.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct PairForce {
-    pub fx_n: f64,
-    pub fz_n: f64,
-    pub ft_n: f64,
-}
-
-/// The grain arrays the contact law reads, by current index.
+/// The grain arrays the contact law reads, over a window of consecutive grains: grain k is at
+/// `k - lo` (the contact pass on several threads hands each task only the grains it may touch).
 #[derive(Debug, Clone, Copy)]
 pub struct GrainView<'a> {
+    /// Index of the window's first grain.
+    pub lo: usize,
     pub x_m: &'a [f64],
     pub z_m: &'a [f64],
     pub vx_m_s: &'a [f64],
     pub vz_m_s: &'a [f64],
     pub omega_rad_s: &'a [f64],
     pub radius_m: &'a [f64],
+}
+
+type Six<'a> = (
+    &'a [f64],
+    &'a [f64],
+    &'a [f64],
+    &'a [f64],
+    &'a [f64],
+    &'a [f64],
+);
+
+impl<'a> GrainView<'a> {
+    /// The six arrays cut to the length of the first.
+    #[inline(always)]
+    fn cut(&self) -> Six<'a> {
+        let len = self.x_m.len();
+        (
+            &self.x_m[..len],
+            &self.z_m[..len],
+            &self.vx_m_s[..len],
+            &self.vz_m_s[..len],
+            &self.omega_rad_s[..len],
+            &self.radius_m[..len],
+        )
+    }
 }
 
 /// Pairs evaluated together by [`evaluate_batch`].
@@ -145,7 +164,8 @@ pub struct PassSettings {
 
 /// Evaluates the contact law for up to [`BATCH`] pairs, updating their history in place; the
 /// forces are left in `out`, and `out.any_overlap` says whether an overlap passed
-/// `overlap_alarm_m`.
+/// `overlap_alarm_m`. Each pair's first grain is read from `gi`, its second from `gj` (the same
+/// window except for the pairs across the periodic seam, see `neighbours::Blocks`).
 ///
 /// In three passes, for speed: the indexed loads of the grain state first, then the law on
 /// plain arrays (no indexing, no branches, so the compiler evaluates several pairs per
@@ -153,27 +173,31 @@ pub struct PassSettings {
 /// history written back. One pair at a time the loop is bound by that chain's latency. Every
 /// expression is the one of the single-pair law, so the results are the same to the bit.
 #[inline(always)]
-pub fn evaluate_batch(s: &PassSettings, g: &GrainView, pairs: &mut [Pair], out: &mut Batch) {
+pub fn evaluate_batch(
+    s: &PassSettings,
+    gi: &GrainView,
+    gj: &GrainView,
+    pairs: &mut [Pair],
+    out: &mut Batch,
+) {
     let n = pairs.len().min(BATCH);
     let pairs = &mut pairs[..n];
-    // All six arrays cut to one length, so one bounds check per grain index covers them all.
-    let len = g.x_m.len();
-    let (x, z, vx, vz, om, r) = (
-        &g.x_m[..len],
-        &g.z_m[..len],
-        &g.vx_m_s[..len],
-        &g.vz_m_s[..len],
-        &g.omega_rad_s[..len],
-        &g.radius_m[..len],
-    );
+    // All six arrays of a view cut to one length, so one bounds check per grain index covers
+    // them all.
+    let (xi, zi, vxi, vzi, omi, ri_) = gi.cut();
+    let (xj, zj, vxj, vzj, omj, rj_) = gj.cut();
+    let (loi, loj) = (gi.lo, gj.lo);
     for (k, p) in pairs.iter().enumerate() {
-        let (i, j) = (p.i as usize, p.j as usize);
-        out.dx[k] = super::neighbours::min_image(x[j] - x[i], s.period_m);
-        out.dz[k] = z[j] - z[i];
-        out.dvx[k] = vx[j] - vx[i];
-        out.dvz[k] = vz[j] - vz[i];
-        let (ri, rj) = (r[i], r[j]);
-        out.spin[k] = om[i] * ri + om[j] * rj;
+        // An index below the window's start wraps to a huge number: a bounds-check panic,
+        // never a wrong grain.
+        let i = (p.i as usize).wrapping_sub(loi);
+        let j = (p.j as usize).wrapping_sub(loj);
+        out.dx[k] = super::neighbours::min_image(xj[j] - xi[i], s.period_m);
+        out.dz[k] = zj[j] - zi[i];
+        out.dvx[k] = vxj[j] - vxi[i];
+        out.dvz[k] = vzj[j] - vzi[i];
+        let (ri, rj) = (ri_[i], rj_[j]);
+        out.spin[k] = omi[i] * ri + omj[j] * rj;
         out.rsum[k] = ri + rj;
         out.m_eff[k] = p.m_eff_kg;
         out.t[k] = p.t_m;

@@ -38,8 +38,8 @@ pub struct Grains {
     pub fx_n: Vec<f64>,
     pub fz_n: Vec<f64>,
     pub torque_n_m: Vec<f64>,
-    /// External (non-contact) force on each grain, added in the gather (N): the fluid drag of
-    /// the coupled surrogate. Zero unless a caller sets it; reordered with the grains.
+    /// External (non-contact) force on each grain, added when the contact sums are turned into
+    /// forces (N): the fluid drag of the coupled surrogate. Zero unless a caller sets it; reordered with the grains.
     pub ext_fx_n: Vec<f64>,
     pub ext_fz_n: Vec<f64>,
 }

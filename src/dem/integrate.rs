@@ -1,22 +1,19 @@
 //! The simulation: velocity Verlet for translation and rotation of the free grains and for the
-//! rigid top wall, the force evaluation (per contact, then a fixed-order gather per grain), and
-//! the quarantine that stops a step producing non-finite numbers or runaway overlaps.
+//! rigid top wall, the force evaluation (per contact, added to both grains in block-coloured
+//! phases whose order does not depend on the thread count), and the quarantine that stops a
+//! step producing non-finite numbers or runaway overlaps.
 //!
-//! One step: half kick and drift (positions at n+1, velocities at n+½) → neighbour list rebuilt
-//! if a grain moved more than half the skin (grains reordered by cell every few builds) →
-//! contact forces from positions at n+1 and velocities at n+½ → gather → second half kick.
+//! One step: half kick and drift (positions at n+1, velocities at n+½; one parallel region) →
+//! neighbour list rebuilt if a grain moved more than half the skin (grains reordered by cell
+//! every few builds) → contact forces from positions at n+1 and velocities at n+½, phase A then
+//! phase B, the second half kick fused into phase B (two parallel regions; see
+//! `Simulation::compute_forces`) → wall sums and the wall's kick (serial, a few hundred grains).
 
-use super::contact::{self, BATCH, Batch, ContactLaw, GrainView, Pair, PairForce, PassSettings};
+use super::contact::{self, BATCH, Batch, ContactLaw, GrainView, Pair, PassSettings};
 use super::grains::{GrainKind, Grains};
-use super::neighbours::{NeighbourList, min_image};
+use super::neighbours::{Blocks, NeighbourList, min_image};
 use super::walls::{TopWall, WallSample};
 use super::{DemError, PLACEMENT_OVERLAP_FRACTION, stability_limit_s};
-use rayon::prelude::*;
-
-/// Grains per parallel task in the per-grain passes.
-const CHUNK: usize = 1024;
-/// Pairs per parallel task in the contact pass.
-const PAIR_CHUNK: usize = 2048;
 
 /// Numerical settings of a run.
 #[derive(Debug, Clone, PartialEq)]
@@ -35,6 +32,10 @@ pub struct SimulationOptions {
     pub background_damping_1_s: f64,
     /// Reorder grains by cell every this many list builds (0: never).
     pub reorder_every_builds: u64,
+    /// Pairs per block of the contact pass's partition (0: the default,
+    /// [`super::neighbours::DEFAULT_PAIRS_PER_BLOCK`]). Speed only: results are the same bits
+    /// for any thread count whatever this is (but change with it: it fixes the summation order).
+    pub pairs_per_block: usize,
 }
 
 impl SimulationOptions {
@@ -49,6 +50,7 @@ impl SimulationOptions {
             skin_m,
             background_damping_1_s: 0.0,
             reorder_every_builds: 16,
+            pairs_per_block: 0,
         }
     }
 }
@@ -60,9 +62,9 @@ pub struct StageTimers {
     pub integrate_s: f64,
     /// Displacement check and list rebuilds (with reordering).
     pub neighbours_s: f64,
-    /// Contact law, per pair.
+    /// Contact law and per-grain sums, and the second half kick fused with them.
     pub contacts_s: f64,
-    /// Per-grain gather of the pair forces and the wall sums.
+    /// The wall sums and the force checks (the per-grain finish is in `contacts_s`).
     pub gather_s: f64,
 }
 
@@ -85,11 +87,9 @@ pub struct Simulation {
     top_members: Vec<u32>,
     bottom_members: Vec<u32>,
     stability_limit_s: f64,
-    /// Scratch of the threaded contact pass: the force of each pair.
-    pair_forces: Vec<PairForce>,
-    /// Scratch of the one-thread contact pass (boxed: it is a few kB).
-    batch: Box<Batch>,
-    /// Scratch of the one-thread contact pass: per grain (fx, fz, tangential force, 0).
+    /// Scratch of the contact pass: per grain (fx, fz, tangential force, 0), side by side so
+    /// the six read–modify–writes of a pair touch two cache lines, not six. Zero between
+    /// passes.
     grain_sums: Vec<[f64; 4]>,
 }
 
@@ -240,8 +240,6 @@ impl Simulation {
             top_members: Vec::new(),
             bottom_members: Vec::new(),
             stability_limit_s: limit,
-            pair_forces: Vec::new(),
-            batch: Box::default(),
             grain_sums: Vec::new(),
         };
         if let Some(l) = sim.opts.period_m {
@@ -269,7 +267,7 @@ impl Simulation {
         }
         sim.check_placement()?;
         // Initial forces: no tangential increment (dt 0) so a restart does not slip.
-        sim.compute_forces(0.0)?;
+        sim.compute_forces(0.0, None)?;
         Ok(sim)
     }
 
@@ -321,6 +319,7 @@ impl Simulation {
                 }
             }
         }
+        self.list.pairs_per_block = self.opts.pairs_per_block;
         self.list.build(&self.grains, self.opts.period_m);
         if let Some(w) = &self.top {
             self.wall_at_build_m = w.displacement_m;
@@ -351,17 +350,34 @@ impl Simulation {
         }
     }
 
-    /// Contact forces from the current positions and velocities, gathered per grain, then the
-    /// wall forces. `dt_hist_s` is the time over which the tangential history is incremented.
+    /// Contact forces from the current positions and velocities, summed per grain, then the
+    /// wall forces; with `kick`, also the free grains' second half kick (fused into the same
+    /// parallel region, see below). `dt_hist_s` is the time over which the tangential history is
+    /// incremented. Returns the first grain whose state the kick made non-finite
+    /// (`usize::MAX` if none or without kick).
     ///
-    /// Every grain sums its contributions in one fixed order: first the pairs in which it is the
-    /// second grain (`rev`, increasing pair index), then its own pairs (increasing j). On one
-    /// thread the pairs are evaluated in list order and each force is added to both grains at
-    /// once (Newton's third law); since a pair (i, j) with i < j lies before every pair of j's
-    /// own row, that is exactly this order, so the result is the same to the bit as the
-    /// two-pass form used on several threads (forces per pair into a scratch array, then a
-    /// per-grain gather in that order).
-    fn compute_forces(&mut self, dt_hist_s: f64) -> Result<(), DemError> {
+    /// **Order of the sums, and why it does not depend on the thread count.** The pairs are
+    /// grouped by the block of grains that owns them (`neighbours::Blocks`): block b's pairs
+    /// touch only blocks b and b + 1 (mod B). Each pair's force is added to both of its grains
+    /// at once (Newton's third law) in three phases: A, the even blocks; B, the odd blocks;
+    /// then the leftover pairs (those no block owns; none in a freshly reordered layer). The
+    /// blocks of one phase touch disjoint grains, so they run in parallel without two threads
+    /// writing one sum, and each block adds its pairs in list order on one thread. A grain's
+    /// sum therefore receives its terms in one sequence fixed by the list alone; on one thread
+    /// the same phases run block after block, so every thread count gives the same bits.
+    ///
+    /// **Fewer parallel regions.** After a phase-B task for odd block b has added its pairs,
+    /// the sums of blocks b and b + 1 are complete (their other terms came in phase A), so the
+    /// same task turns them into forces and torques and kicks those grains: the forces of a
+    /// step take two parallel regions, not a pass per stage. With leftover pairs the finish is
+    /// a third region after the serial leftover phase. So the final kick happens before the
+    /// force checks below; a step that fails them returns an error with the kick applied (the
+    /// run is stopped either way).
+    fn compute_forces(
+        &mut self,
+        dt_hist_s: f64,
+        kick: Option<&KickSettings>,
+    ) -> Result<usize, DemError> {
         let law = self.law;
         let period = self.opts.period_m;
         let max_frac = self.opts.max_overlap_fraction;
@@ -378,11 +394,8 @@ impl Simulation {
             period_m: period,
             overlap_alarm_m: max_frac * self.list.min_radius_m,
         };
-        let (any_overlap, bad_grain) = if rayon::current_num_threads() == 1 {
-            self.forces_one_thread(&settings)
-        } else {
-            self.forces_threaded(&settings)
-        };
+        let out = self.force_phases(&settings, kick);
+        let (any_overlap, bad_grain) = (out.any_overlap, out.bad_force);
         self.timers.contacts_s += clock.elapsed().as_secs_f64();
         let clock = std::time::Instant::now();
         let g = &self.grains;
@@ -445,118 +458,98 @@ impl Simulation {
                 });
             }
         }
-        Ok(())
+        Ok(out.bad_state)
     }
 
-    /// The contact pass on one thread: each pair's force added to both of its grains in list
-    /// order. Returns whether some pair's overlap passed the quarantine limit and the first grain
-    /// whose force or torque is not finite (`usize::MAX` if none).
-    fn forces_one_thread(&mut self, s: &PassSettings) -> (bool, usize) {
-        let g = &mut self.grains;
-        let view = GrainView {
-            x_m: &g.x_m,
-            z_m: &g.z_m,
-            vx_m_s: &g.vx_m_s,
-            vz_m_s: &g.vz_m_s,
-            omega_rad_s: &g.omega_rad_s,
-            radius_m: &g.radius_m,
-        };
-        // The sums of one grain side by side (fx, fz, tangential force, padding): the six
-        // read–modify–writes of a pair then touch two cache lines, not six.
-        let acc = &mut self.grain_sums;
-        acc.clear();
-        acc.resize(g.len(), [0.0; 4]);
-        let any_overlap = scatter_pass(s, &view, &mut self.list.pairs, &mut self.batch, acc);
-        let mut bad = usize::MAX;
-        let (r, ext_x, ext_z) = (&g.radius_m, &g.ext_fx_n, &g.ext_fz_n);
-        for (i, a) in acc.iter().enumerate() {
-            let [sx, sz, sc, _] = *a;
-            let t = r[i] * sc;
-            if !(sx.is_finite() && sz.is_finite() && t.is_finite()) && bad == usize::MAX {
-                bad = i;
-            }
-            g.fx_n[i] = sx + ext_x[i];
-            g.fz_n[i] = sz + ext_z[i];
-            g.torque_n_m[i] = t;
+    /// The phases of the contact pass (see [`Self::compute_forces`]), with the finish (sums to
+    /// forces and torques, and the kick if any) fused into phase B when there are no leftover
+    /// pairs.
+    fn force_phases(&mut self, s: &PassSettings, kick: Option<&KickSettings>) -> RegionOut {
+        let n = self.grains.len();
+        if self.grain_sums.len() != n {
+            // The finish leaves every sum at zero, so this happens only when the grain count
+            // changes (or on the first pass).
+            self.grain_sums = vec![[0.0; 4]; n];
         }
-        (any_overlap, bad)
+        let parallel = rayon::current_num_threads() > 1;
+        let (pairs, blocks, rx, rz) = self.list.parts();
+        let nb = blocks.count();
+        let n_pairs = pairs.len();
+        let leftover_from = blocks.seg[2 * nb] as usize;
+        let geo = Units { blocks, n };
+        let whole = Win::new(&mut self.grains, &mut self.grain_sums, rx, rz);
+        let mut out = run_units(
+            &geo,
+            Job::PhaseA(s),
+            0,
+            0..nb / 2,
+            whole,
+            &mut pairs[..],
+            None,
+            parallel,
+        );
+        let fused = leftover_from == n_pairs;
+        let (head, rest) = Win::new(&mut self.grains, &mut self.grain_sums, rx, rz)
+            .split(blocks.grain_start[1] as usize);
+        let finish = if fused { Some(kick) } else { None };
+        out = out.merge(run_units(
+            &geo,
+            Job::PhaseB(s, finish),
+            1,
+            0..nb / 2,
+            rest,
+            &mut pairs[blocks.seg[2] as usize..],
+            Some(head),
+            parallel,
+        ));
+        if !fused {
+            // The leftover pairs, in list order, on this thread; then the finish.
+            let mut whole = Win::new(&mut self.grains, &mut self.grain_sums, rx, rz);
+            let (view, acc) = whole.view_acc();
+            out.any_overlap |= scatter_pass(s, &view, &mut pairs[leftover_from..], acc);
+            out = out.merge(run_units(
+                &geo,
+                Job::Finish(kick),
+                0,
+                0..nb / 2,
+                Win::new(&mut self.grains, &mut self.grain_sums, rx, rz),
+                &mut pairs[..],
+                None,
+                parallel,
+            ));
+        }
+        out
     }
 
-    /// The contact pass on several threads: forces per pair into a scratch array (pairs split
-    /// into fixed chunks), then a per-grain gather in the fixed order of [`Self::compute_forces`].
-    fn forces_threaded(&mut self, s: &PassSettings) -> (bool, usize) {
-        let g = &self.grains;
-        let view = GrainView {
-            x_m: &g.x_m,
-            z_m: &g.z_m,
-            vx_m_s: &g.vx_m_s,
-            vz_m_s: &g.vz_m_s,
-            omega_rad_s: &g.omega_rad_s,
-            radius_m: &g.radius_m,
-        };
-        let forces = &mut self.pair_forces;
-        forces.resize(self.list.pairs.len(), PairForce::default());
-        let any_overlap = self
-            .list
-            .pairs
-            .par_chunks_mut(PAIR_CHUNK)
-            .zip(forces.par_chunks_mut(PAIR_CHUNK))
-            .map(|(chunk, out)| {
-                let mut batch = Box::<Batch>::default();
-                store_pass(s, &view, chunk, out, &mut batch)
-            })
-            .reduce(|| false, |a, b| a || b);
-
-        let list = &self.list;
-        let forces = &self.pair_forces;
-        let (start, rev_start, rev) = (&list.start, &list.rev_start, &list.rev);
-        let g = &mut self.grains;
-        let radius = &g.radius_m;
-        let (ext_x, ext_z) = (&g.ext_fx_n, &g.ext_fz_n);
-        let bad_grain = (
-            g.fx_n.par_chunks_mut(CHUNK),
-            g.fz_n.par_chunks_mut(CHUNK),
-            g.torque_n_m.par_chunks_mut(CHUNK),
-        )
-            .into_par_iter()
-            .enumerate()
-            .map(|(c, (fx, fz, tq))| {
-                let mut bad = usize::MAX;
-                for k in 0..fx.len() {
-                    let i = c * CHUNK + k;
-                    let (mut sx, mut sz, mut sc) = (0.0, 0.0, 0.0);
-                    for &q in &rev[rev_start[i] as usize..rev_start[i + 1] as usize] {
-                        let f = &forces[q as usize];
-                        sx -= f.fx_n;
-                        sz -= f.fz_n;
-                        sc += f.ft_n;
-                    }
-                    for f in &forces[start[i] as usize..start[i + 1] as usize] {
-                        sx += f.fx_n;
-                        sz += f.fz_n;
-                        sc += f.ft_n;
-                    }
-                    let t = radius[i] * sc;
-                    fx[k] = sx + ext_x[i];
-                    fz[k] = sz + ext_z[i];
-                    tq[k] = t;
-                    if !(sx.is_finite() && sz.is_finite() && t.is_finite()) && bad == usize::MAX {
-                        bad = i;
-                    }
-                }
-                bad
-            })
-            .min()
-            .unwrap_or(usize::MAX);
-        (any_overlap, bad_grain)
+    /// Half kick of the free grains and the drift. Returns the index of the first grain whose
+    /// state became non-finite and whether a free grain's squared displacement since the last
+    /// list build exceeds `rebuild_d2_m2` (or is NaN; true if there is no list yet).
+    fn kick_drift(&mut self, k: &KickSettings) -> (usize, bool) {
+        let n = self.grains.len();
+        if self.grain_sums.len() != n {
+            self.grain_sums = vec![[0.0; 4]; n];
+        }
+        let parallel = rayon::current_num_threads() > 1;
+        let (pairs, blocks, rx, rz) = self.list.parts();
+        if rx.len() != n || blocks.count() == 0 {
+            return (usize::MAX, true);
+        }
+        let geo = Units { blocks, n };
+        let out = run_units(
+            &geo,
+            Job::KickDrift(k),
+            0,
+            0..blocks.count() / 2,
+            Win::new(&mut self.grains, &mut self.grain_sums, rx, rz),
+            &mut pairs[..],
+            None,
+            parallel,
+        );
+        (out.bad_state, out.moved)
     }
 
-    /// Half kick of the free grains; with `drift_dt_s > 0` also the drift. Returns the index of
-    /// the first grain whose state became non-finite and whether a free grain's squared
-    /// displacement since the last list build exceeds `rebuild_d2_m2` (or is NaN; true if there
-    /// is no list yet).
-    fn kick(&mut self, half_dt_s: f64, drift_dt_s: f64, rebuild_d2_m2: f64) -> (usize, bool) {
-        let k = KickSettings {
+    fn kick_settings(&self, half_dt_s: f64, drift_dt_s: f64, rebuild_d2_m2: f64) -> KickSettings {
+        KickSettings {
             half_dt_s,
             drift_dt_s,
             rebuild_d2_m2,
@@ -564,73 +557,7 @@ impl Simulation {
             gz: self.opts.gravity_m_s2[1],
             gamma: self.opts.background_damping_1_s,
             period: self.opts.period_m,
-        };
-        let g = &mut self.grains;
-        let (ref_x, ref_z) = self.list.reference_positions();
-        if ref_x.len() != g.len() {
-            return (usize::MAX, true);
         }
-        let run = |offset: usize, a: KickArrays| kick_dispatch(&k, drift_dt_s > 0.0, offset, a);
-        if rayon::current_num_threads() == 1 {
-            // No task splitting on one thread: one pass over the whole arrays.
-            return run(
-                0,
-                KickArrays {
-                    x: &mut g.x_m,
-                    z: &mut g.z_m,
-                    vx: &mut g.vx_m_s,
-                    vz: &mut g.vz_m_s,
-                    rot: &mut g.rotation_rad,
-                    om: &mut g.omega_rad_s,
-                    fx: &g.fx_n,
-                    fz: &g.fz_n,
-                    tq: &g.torque_n_m,
-                    im: &g.inv_mass_1_kg,
-                    ii: &g.inv_inertia_1_kg_m2,
-                    kind: &g.kind,
-                    rx: ref_x,
-                    rz: ref_z,
-                },
-            );
-        }
-        (
-            g.x_m.par_chunks_mut(CHUNK),
-            g.z_m.par_chunks_mut(CHUNK),
-            g.vx_m_s.par_chunks_mut(CHUNK),
-            g.vz_m_s.par_chunks_mut(CHUNK),
-            g.rotation_rad.par_chunks_mut(CHUNK),
-            g.omega_rad_s.par_chunks_mut(CHUNK),
-            g.fx_n.par_chunks(CHUNK),
-            g.fz_n.par_chunks(CHUNK),
-            g.torque_n_m.par_chunks(CHUNK),
-            g.inv_mass_1_kg.par_chunks(CHUNK),
-            g.inv_inertia_1_kg_m2.par_chunks(CHUNK),
-            g.kind.par_chunks(CHUNK),
-        )
-            .into_par_iter()
-            .enumerate()
-            .map(|(c, (x, z, vx, vz, rot, om, fx, fz, tq, im, ii, kind))| {
-                let lo = c * CHUNK;
-                let (rx, rz) = (&ref_x[lo..lo + x.len()], &ref_z[lo..lo + x.len()]);
-                let a = KickArrays {
-                    x,
-                    z,
-                    vx,
-                    vz,
-                    rot,
-                    om,
-                    fx,
-                    fz,
-                    tq,
-                    im,
-                    ii,
-                    kind,
-                    rx,
-                    rz,
-                };
-                run(lo, a)
-            })
-            .reduce(|| (usize::MAX, false), |a, b| (a.0.min(b.0), a.1 || b.1))
     }
 
     fn wall_kick(&mut self, half_dt_s: f64, drift_dt_s: f64) {
@@ -676,7 +603,7 @@ impl Simulation {
         let h = 0.5 * dt;
         let clock = std::time::Instant::now();
         let rebuild_d2 = 0.25 * self.opts.skin_m * self.opts.skin_m;
-        let (bad, moved_free) = self.kick(h, dt, rebuild_d2);
+        let (bad, moved_free) = self.kick_drift(&self.kick_settings(h, dt, rebuild_d2));
         self.wall_kick(h, dt);
         self.step += 1;
         if bad != usize::MAX {
@@ -696,9 +623,10 @@ impl Simulation {
             self.rebuild(reorder);
         }
         self.timers.neighbours_s += clock2.elapsed().as_secs_f64();
-        self.compute_forces(dt)?;
+        // The free grains' second half kick runs inside the force pass (see compute_forces),
+        // so its time counts as contacts.
+        let bad = self.compute_forces(dt, Some(&self.kick_settings(h, 0.0, rebuild_d2)))?;
         let clock = std::time::Instant::now();
-        let (bad, _) = self.kick(h, 0.0, rebuild_d2);
         self.wall_kick(h, 0.0);
         self.timers.integrate_s += clock.elapsed().as_secs_f64();
         if bad != usize::MAX {
@@ -875,8 +803,8 @@ macro_rules! dispatch_wide {
     };
 }
 
-dispatch_wide!(scatter_pass, scatter_pass_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], batch: &mut Batch, acc: &mut [[f64; 4]]) -> bool);
-dispatch_wide!(store_pass, store_pass_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], out: &mut [PairForce], batch: &mut Batch) -> bool);
+dispatch_wide!(scatter_pass, scatter_pass_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], acc: &mut [[f64; 4]]) -> bool);
+dispatch_wide!(scatter_seam_pass, scatter_seam_pass_body, (s: &PassSettings, vi: &GrainView, vj: &GrainView, pairs: &mut [Pair], acc_i: &mut [[f64; 4]], acc_j: &mut [[f64; 4]]) -> bool);
 dispatch_wide!(kick_dispatch, kick_body, (s: &KickSettings, drift: bool, offset: usize, a: KickArrays) -> (usize, bool));
 
 /// [`kick_block`] with the drift chosen at run time.
@@ -889,22 +817,27 @@ fn kick_body(s: &KickSettings, drift: bool, offset: usize, a: KickArrays) -> (us
     }
 }
 
-/// The one-thread contact pass: every pair in list order, its force added to both grains at
-/// once. Returns whether an overlap passed the quarantine limit.
+/// The contact pass over `pairs` (in list order), each pair's force added to both of its
+/// grains at once. `acc` holds the sums of the grains of `view`'s window (grain k at
+/// `k - view.lo`). Returns whether an overlap passed the quarantine alarm.
 #[inline(always)]
 fn scatter_pass_body(
     s: &PassSettings,
     view: &GrainView,
     pairs: &mut [Pair],
-    batch: &mut Batch,
     acc: &mut [[f64; 4]],
 ) -> bool {
+    let mut batch = Batch::default();
+    let lo = view.lo;
     let mut any_overlap = false;
     for chunk in pairs.chunks_mut(BATCH) {
-        contact::evaluate_batch(s, view, chunk, batch);
+        contact::evaluate_batch(s, view, view, chunk, &mut batch);
         any_overlap |= batch.any_overlap;
         for (k, p) in chunk.iter().enumerate() {
-            let (i, j) = (p.i as usize, p.j as usize);
+            let (i, j) = (
+                (p.i as usize).wrapping_sub(lo),
+                (p.j as usize).wrapping_sub(lo),
+            );
             let (fx, fz, ft) = (batch.fx_n[k], batch.fz_n[k], batch.ft_n[k]);
             let a = &mut acc[i];
             a[0] += fx;
@@ -919,29 +852,346 @@ fn scatter_pass_body(
     any_overlap
 }
 
-/// The contact pass of one chunk on several threads: each pair's force stored in `out`.
-/// Returns whether an overlap passed the quarantine limit.
+/// As [`scatter_pass_body`] for pairs whose first grain is in window `vi` (sums `acc_i`) and
+/// second in window `vj` (sums `acc_j`): the pairs across the periodic seam.
 #[inline(always)]
-fn store_pass_body(
+fn scatter_seam_pass_body(
     s: &PassSettings,
-    view: &GrainView,
+    vi: &GrainView,
+    vj: &GrainView,
     pairs: &mut [Pair],
-    out: &mut [PairForce],
-    batch: &mut Batch,
+    acc_i: &mut [[f64; 4]],
+    acc_j: &mut [[f64; 4]],
 ) -> bool {
-    let mut any = false;
-    for (pc, oc) in pairs.chunks_mut(BATCH).zip(out.chunks_mut(BATCH)) {
-        contact::evaluate_batch(s, view, pc, batch);
-        any |= batch.any_overlap;
-        for (k, f) in oc.iter_mut().enumerate() {
-            *f = PairForce {
-                fx_n: batch.fx_n[k],
-                fz_n: batch.fz_n[k],
-                ft_n: batch.ft_n[k],
-            };
+    let mut batch = Batch::default();
+    let mut any_overlap = false;
+    for chunk in pairs.chunks_mut(BATCH) {
+        contact::evaluate_batch(s, vi, vj, chunk, &mut batch);
+        any_overlap |= batch.any_overlap;
+        for (k, p) in chunk.iter().enumerate() {
+            let i = (p.i as usize).wrapping_sub(vi.lo);
+            let j = (p.j as usize).wrapping_sub(vj.lo);
+            let (fx, fz, ft) = (batch.fx_n[k], batch.fz_n[k], batch.ft_n[k]);
+            let a = &mut acc_i[i];
+            a[0] += fx;
+            a[1] += fz;
+            a[2] += ft;
+            let b = &mut acc_j[j];
+            b[0] -= fx;
+            b[1] -= fz;
+            b[2] += ft;
         }
     }
-    any
+    any_overlap
+}
+
+/// Mutable windows of every grain array a step writes (and the read-only ones it needs), over
+/// the consecutive grains `lo..lo + x.len()`. A region splits one window covering all grains
+/// into disjoint windows, one per task, so the tasks share no mutable data (plain safe Rust,
+/// no locks).
+struct Win<'a> {
+    lo: usize,
+    x: &'a mut [f64],
+    z: &'a mut [f64],
+    vx: &'a mut [f64],
+    vz: &'a mut [f64],
+    rot: &'a mut [f64],
+    om: &'a mut [f64],
+    fx: &'a mut [f64],
+    fz: &'a mut [f64],
+    tq: &'a mut [f64],
+    /// Per grain (fx, fz, tangential force, 0) of the contact pass, zero between passes.
+    acc: &'a mut [[f64; 4]],
+    r: &'a [f64],
+    im: &'a [f64],
+    ii: &'a [f64],
+    ext_x: &'a [f64],
+    ext_z: &'a [f64],
+    rx: &'a [f64],
+    rz: &'a [f64],
+    kind: &'a [GrainKind],
+}
+
+impl<'a> Win<'a> {
+    /// The window of all grains. `rx`, `rz`: the positions at the last list build.
+    fn new(g: &'a mut Grains, acc: &'a mut [[f64; 4]], rx: &'a [f64], rz: &'a [f64]) -> Win<'a> {
+        Win {
+            lo: 0,
+            x: &mut g.x_m,
+            z: &mut g.z_m,
+            vx: &mut g.vx_m_s,
+            vz: &mut g.vz_m_s,
+            rot: &mut g.rotation_rad,
+            om: &mut g.omega_rad_s,
+            fx: &mut g.fx_n,
+            fz: &mut g.fz_n,
+            tq: &mut g.torque_n_m,
+            acc,
+            r: &g.radius_m,
+            im: &g.inv_mass_1_kg,
+            ii: &g.inv_inertia_1_kg_m2,
+            ext_x: &g.ext_fx_n,
+            ext_z: &g.ext_fz_n,
+            rx,
+            rz,
+            kind: &g.kind,
+        }
+    }
+
+    /// Splits into the grains before `at` (an absolute index) and from `at` on.
+    fn split(self, at: usize) -> (Win<'a>, Win<'a>) {
+        let m = at - self.lo;
+        macro_rules! cut {
+            ($($f:ident),*; $($r:ident),*) => {{
+                $(let $f = self.$f.split_at_mut(m);)*
+                $(let $r = self.$r.split_at(m);)*
+                (
+                    Win { lo: self.lo, $($f: $f.0,)* $($r: $r.0,)* },
+                    Win { lo: at, $($f: $f.1,)* $($r: $r.1,)* },
+                )
+            }};
+        }
+        cut!(x, z, vx, vz, rot, om, fx, fz, tq, acc; r, im, ii, ext_x, ext_z, rx, rz, kind)
+    }
+
+    /// What the contact law reads, and the sums, of this window.
+    fn view_acc(&mut self) -> (GrainView<'_>, &mut [[f64; 4]]) {
+        (
+            GrainView {
+                lo: self.lo,
+                x_m: self.x,
+                z_m: self.z,
+                vx_m_s: self.vx,
+                vz_m_s: self.vz,
+                omega_rad_s: self.om,
+                radius_m: self.r,
+            },
+            self.acc,
+        )
+    }
+
+    fn kick_arrays(&mut self) -> KickArrays<'_> {
+        KickArrays {
+            x: self.x,
+            z: self.z,
+            vx: self.vx,
+            vz: self.vz,
+            rot: self.rot,
+            om: self.om,
+            fx: self.fx,
+            fz: self.fz,
+            tq: self.tq,
+            im: self.im,
+            ii: self.ii,
+            kind: self.kind,
+            rx: self.rx,
+            rz: self.rz,
+        }
+    }
+
+    /// The finished sums of this window into forces (plus the external force) and torques,
+    /// the sums reset to zero; then the half kick `kick`, if any. Returns the first grain whose
+    /// force or torque is not finite, and the first whose state the kick made non-finite.
+    fn finish(&mut self, kick: Option<&KickSettings>) -> (usize, usize) {
+        let n = self.x.len();
+        let (acc, r, ext_x, ext_z) = (
+            &mut self.acc[..n],
+            &self.r[..n],
+            &self.ext_x[..n],
+            &self.ext_z[..n],
+        );
+        let (fx, fz, tq) = (&mut self.fx[..n], &mut self.fz[..n], &mut self.tq[..n]);
+        let mut bad_force = false;
+        for k in 0..n {
+            let [sx, sz, sc, _] = acc[k];
+            let t = r[k] * sc;
+            // x·0 is NaN exactly when x is not finite: one or-flag, no branch per grain.
+            bad_force |= ((sx * 0.0 + sz * 0.0) + t * 0.0).is_nan();
+            fx[k] = sx + ext_x[k];
+            fz[k] = sz + ext_z[k];
+            tq[k] = t;
+        }
+        let mut first_bad = usize::MAX;
+        if bad_force {
+            first_bad = (0..n)
+                .find(|&k| {
+                    let [sx, sz, sc, _] = acc[k];
+                    !(sx.is_finite() && sz.is_finite() && (r[k] * sc).is_finite())
+                })
+                .map_or(usize::MAX, |k| self.lo + k);
+        }
+        acc.fill([0.0; 4]);
+        let bad_state = match kick {
+            Some(k) => kick_dispatch(k, false, self.lo, self.kick_arrays()).0,
+            None => usize::MAX,
+        };
+        (first_bad, bad_state)
+    }
+}
+
+/// What one task of a parallel region does with its unit (see [`Units`]).
+#[derive(Clone, Copy)]
+enum Job<'s> {
+    /// Half kick and drift of the unit's grains.
+    KickDrift(&'s KickSettings),
+    /// Phase A: the pairs of the unit's even block.
+    PhaseA(&'s PassSettings),
+    /// Phase B: the pairs of the unit's odd block (and the seam pairs, for the last); then,
+    /// with `Some(kick)`, the finish of the unit's grains (their sums are complete then).
+    PhaseB(&'s PassSettings, Option<Option<&'s KickSettings>>),
+    /// The finish of the unit's grains, after the leftover phase.
+    Finish(Option<&'s KickSettings>),
+}
+
+/// The results of a region: or-flags and first indices (`usize::MAX`: none), whose
+/// reductions do not depend on how the region was split.
+#[derive(Debug, Clone, Copy)]
+struct RegionOut {
+    any_overlap: bool,
+    bad_force: usize,
+    bad_state: usize,
+    moved: bool,
+}
+
+impl RegionOut {
+    const NONE: RegionOut = RegionOut {
+        any_overlap: false,
+        bad_force: usize::MAX,
+        bad_state: usize::MAX,
+        moved: false,
+    };
+
+    fn merge(self, o: RegionOut) -> RegionOut {
+        RegionOut {
+            any_overlap: self.any_overlap | o.any_overlap,
+            bad_force: self.bad_force.min(o.bad_force),
+            bad_state: self.bad_state.min(o.bad_state),
+            moved: self.moved | o.moved,
+        }
+    }
+}
+
+/// The units of a region: in phase 0 (A, and the per-grain passes) unit k is blocks 2k and
+/// 2k + 1; in phase 1 (B) it is blocks 2k + 1 and 2k + 2, the last one block B − 1 and (as the
+/// separate "head" window) block 0.
+struct Units<'b> {
+    blocks: &'b Blocks,
+    n: usize,
+}
+
+impl Units<'_> {
+    /// First grain of unit k of `phase` (k = B/2: the end).
+    fn grain(&self, phase: usize, k: usize) -> usize {
+        let nb = self.blocks.count();
+        if k == nb / 2 {
+            self.n
+        } else {
+            self.blocks.grain_start[2 * k + phase] as usize
+        }
+    }
+
+    /// First pair of unit k of `phase` (k = B/2: the start of the leftovers).
+    fn pair(&self, phase: usize, k: usize) -> usize {
+        let nb = self.blocks.count();
+        if k == nb / 2 {
+            self.blocks.seg[2 * nb] as usize
+        } else {
+            self.blocks.seg[2 * (2 * k + phase)] as usize
+        }
+    }
+}
+
+/// Runs `job` on units `units` of `phase`, given their grains `w` and pairs `pairs`, split in
+/// halves at unit boundaries (with `rayon::join` when `parallel`, else left then right). The
+/// head window (phase B) goes with the last unit.
+#[allow(clippy::too_many_arguments)]
+fn run_units(
+    geo: &Units,
+    job: Job,
+    phase: usize,
+    units: std::ops::Range<usize>,
+    w: Win,
+    pairs: &mut [Pair],
+    head: Option<Win>,
+    parallel: bool,
+) -> RegionOut {
+    if units.len() <= 1 {
+        return leaf(geo, job, units.start, w, pairs, head);
+    }
+    let mid = units.start + units.len() / 2;
+    let (wl, wr) = w.split(geo.grain(phase, mid));
+    let (pl, pr) = pairs.split_at_mut(geo.pair(phase, mid) - geo.pair(phase, units.start));
+    let (left, right) = (units.start..mid, mid..units.end);
+    if parallel {
+        let (a, b) = rayon::join(
+            || run_units(geo, job, phase, left, wl, pl, None, parallel),
+            || run_units(geo, job, phase, right, wr, pr, head, parallel),
+        );
+        a.merge(b)
+    } else {
+        let a = run_units(geo, job, phase, left, wl, pl, None, parallel);
+        a.merge(run_units(geo, job, phase, right, wr, pr, head, parallel))
+    }
+}
+
+/// One unit's task (see [`Job`]).
+fn leaf(
+    geo: &Units,
+    job: Job,
+    k: usize,
+    mut w: Win,
+    pairs: &mut [Pair],
+    head: Option<Win>,
+) -> RegionOut {
+    let mut out = RegionOut::NONE;
+    let blocks = geo.blocks;
+    match job {
+        Job::KickDrift(s) => {
+            let (bad, moved) = kick_dispatch(s, true, w.lo, w.kick_arrays());
+            out.bad_state = bad;
+            out.moved = moved;
+        }
+        Job::PhaseA(s) => {
+            let b = 2 * k;
+            let normal = blocks.normal_pairs(b).len();
+            let (view, acc) = w.view_acc();
+            out.any_overlap = scatter_pass(s, &view, &mut pairs[..normal], acc);
+        }
+        Job::PhaseB(s, finish) => {
+            let b = 2 * k + 1;
+            let normal = blocks.normal_pairs(b).len();
+            let seam = blocks.seam_pairs(b).len();
+            let (normal_pairs, rest) = pairs.split_at_mut(normal);
+            {
+                let (view, acc) = w.view_acc();
+                out.any_overlap = scatter_pass(s, &view, normal_pairs, acc);
+            }
+            let mut head = head;
+            if let Some(h) = head.as_mut()
+                && seam > 0
+            {
+                let (vi, acc_i) = h.view_acc();
+                let (vj, acc_j) = w.view_acc();
+                out.any_overlap |= scatter_seam_pass(s, &vi, &vj, &mut rest[..seam], acc_i, acc_j);
+            }
+            if let Some(kick) = finish {
+                let (f, st) = w.finish(kick);
+                out.bad_force = f;
+                out.bad_state = st;
+                if let Some(h) = head.as_mut() {
+                    let (f, st) = h.finish(kick);
+                    out.bad_force = out.bad_force.min(f);
+                    out.bad_state = out.bad_state.min(st);
+                }
+            }
+        }
+        Job::Finish(kick) => {
+            let (f, st) = w.finish(kick);
+            out.bad_force = f;
+            out.bad_state = st;
+        }
+    }
+    out
 }
 
 /// The constants of one kick.

@@ -55,10 +55,12 @@
 //!
 //! # Determinism
 //! Results are bitwise identical for any rayon thread count: forces are computed per contact
-//! (each contact owns its history) and summed per grain in a fixed order (the pairs where the
-//! grain is second, then its own; on one thread that is list order, so each force goes to both
-//! grains at once); the only parallel reductions are "or" and "first index". They are also the
-//! same for every vector width the contact and kick loops are compiled for (no contraction).
+//! (each contact owns its history) and added to both grains of the contact at once, in phases
+//! over a partition of the grains into blocks fixed by the neighbour list alone (never by the
+//! thread count), so that every grain receives its terms in one fixed sequence
+//! (`neighbours::Blocks`); the only parallel reductions are "or" and "first index". They are
+//! also the same for every vector width the contact and kick loops are compiled for (no
+//! contraction).
 //! Run a simulation inside `ThreadPool::install` to pick the count.
 
 pub mod bench;

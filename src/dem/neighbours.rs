@@ -1,9 +1,10 @@
 //! Neighbour search: a cell list (cells of at least the largest cut-off, column-major so a
 //! column of the thin layer is contiguous) and a half Verlet list with a skin, rebuilt when any
-//! grain has moved more than half the skin since the last build. The list is stored as
-//! compressed rows: the pairs (i, j > i) of grain i are `pairs[start[i]..start[i+1]]`, and
-//! `rev[rev_start[j]..rev_start[j+1]]` lists, in increasing order, the pairs in which j is the
-//! second grain. Both orders are fixed by the grain order alone, never by the thread count.
+//! grain has moved more than half the skin since the last build. Each build finds the pairs
+//! (i, j > i) row by row (increasing i, then j), then splits the grains into a fixed, even
+//! number of contiguous [`Blocks`] and stores the pairs grouped by the block that owns them
+//! (see [`Blocks`] for the rule and why). Both the pair order and the blocks are fixed by the
+//! grain order and positions alone, never by the thread count.
 //!
 //! Contact history survives rebuilds and reorderings: it is carried over by the pair of grain
 //! ids, not by index.
@@ -113,13 +114,85 @@ pub fn min_image(dx: f64, period_m: Option<f64>) -> f64 {
     }
 }
 
+/// Pairs per block the partition aims at when [`NeighbourList::pairs_per_block`] is left at 0.
+/// L = 72 d (≈ 4000 pairs) then has 4 blocks (two tasks per colour phase, one per thread on
+/// two threads), L = 384 d (≈ 21 000 pairs) 20.
+pub const DEFAULT_PAIRS_PER_BLOCK: usize = 1024;
+
+/// The grains split into `count()` (even, ≥ 2) contiguous index ranges, and the pairs grouped
+/// by the block that owns them, so that the contact pass can add each pair's force to both of
+/// its grains (Newton's third law) on several threads without two threads ever writing the
+/// same grain's sum, and in an order that does not depend on the thread count.
+///
+/// **Ownership.** With bi, bj the blocks of a pair's grains (i < j, so bi ≤ bj):
+/// - bj = bi or bj = bi + 1: block bi owns it ("normal" pair);
+/// - bi = 0 and bj = B − 1 (B blocks; the pairs across the periodic seam, since grains are in
+///   cell order from x = 0 to x = L): block B − 1 owns it ("seam" pair), which also touches only
+///   its own block and the next one, counted round the ring;
+/// - anything else (a pair longer than a block, e.g. after grains moved far since the last
+///   reordering): a "leftover" pair, owned by no block.
+///
+/// So the pairs of block b touch only blocks b and b + 1 (mod B). The pass runs in three
+/// phases: A, the even blocks (in parallel: blocks 0, 2, 4, … touch 0–1, 2–3, 4–5, …, disjoint
+/// sets of grains); B, the odd blocks (1–2, 3–4, …, (B−1)–0, again disjoint); then the leftover
+/// pairs, in list order on one thread. Within a phase each grain is touched by at most one
+/// block, whose pairs one thread adds in list order. Each grain therefore receives its
+/// contributions in one fixed sequence (its block in one phase, its neighbour block in the
+/// other, then leftovers), fixed by the list alone; one thread runs the very same phases
+/// block after block, so every thread count gives the same bits.
+///
+/// The block boundaries are placed by pair count (about equal work per block), and the block
+/// count is chosen from the pair count alone ([`NeighbourList::pairs_per_block`]), never from
+/// the thread count. Correctness never depends on the geometry: a pair that breaks the rule is
+/// a leftover, not an error, only slower.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Blocks {
+    /// First grain of block b; `grain_start[B]` is the number of grains.
+    pub grain_start: Vec<u32>,
+    /// Pair ranges: block b's normal pairs are `pairs[seg[2b]..seg[2b+1]]`, its seam pairs
+    /// `pairs[seg[2b+1]..seg[2b+2]]` (only the last block has any), the leftover pairs
+    /// `pairs[seg[2B]..]`.
+    pub seg: Vec<u32>,
+}
+
+impl Blocks {
+    /// Number of blocks (even; 0 before the first build).
+    pub fn count(&self) -> usize {
+        self.grain_start.len().saturating_sub(1)
+    }
+
+    /// The grain index range of block b.
+    pub fn grains(&self, b: usize) -> std::ops::Range<usize> {
+        self.grain_start[b] as usize..self.grain_start[b + 1] as usize
+    }
+
+    /// Block b's normal pairs (indices into the pair list).
+    pub fn normal_pairs(&self, b: usize) -> std::ops::Range<usize> {
+        self.seg[2 * b] as usize..self.seg[2 * b + 1] as usize
+    }
+
+    /// Block b's seam pairs (indices into the pair list).
+    pub fn seam_pairs(&self, b: usize) -> std::ops::Range<usize> {
+        self.seg[2 * b + 1] as usize..self.seg[2 * b + 2] as usize
+    }
+
+    /// Number of leftover pairs.
+    pub fn leftover(&self, n_pairs: usize) -> usize {
+        n_pairs - self.seg.last().map_or(0, |&s| s as usize)
+    }
+}
+
 /// The half Verlet list with its contact history.
 #[derive(Debug, Clone, Default)]
 pub struct NeighbourList {
+    /// The pairs, grouped by owning block (see [`Blocks`]), in row order within a group.
     pub pairs: Vec<Pair>,
-    pub start: Vec<u32>,
-    pub rev_start: Vec<u32>,
-    pub rev: Vec<u32>,
+    /// The block partition of the last build.
+    pub blocks: Blocks,
+    /// Pairs per block the partition aims at (0: [`DEFAULT_PAIRS_PER_BLOCK`]). Changes speed
+    /// only, never results' determinism; small values exist to test many blocks on a small
+    /// system.
+    pub pairs_per_block: usize,
     ref_x: Vec<f64>,
     ref_z: Vec<f64>,
     /// Grain ids by index at the last build: the history of a pair is keyed by ids, so the
@@ -252,34 +325,23 @@ impl NeighbourList {
             })
             .collect();
 
-        self.pairs.clear();
-        self.start.clear();
-        self.start.push(0);
+        let mut row_start: Vec<u32> = Vec::with_capacity(n + 1);
+        row_start.push(0);
+        let mut rows: Vec<Pair> = Vec::with_capacity(self.pairs.len());
         for (counts, pairs) in chunks {
             for c in counts {
-                let last = *self.start.last().unwrap_or(&0);
-                self.start.push(last + c);
+                let last = *row_start.last().unwrap_or(&0);
+                row_start.push(last + c);
             }
-            self.pairs.extend_from_slice(&pairs);
+            rows.extend_from_slice(&pairs);
         }
-        apply_history(&mut self.pairs, &g.id, &old);
-        // Reverse index: for each grain, the pairs where it is j, in increasing pair order.
-        self.rev_start.clear();
-        self.rev_start.resize(n + 1, 0);
-        for p in &self.pairs {
-            self.rev_start[p.j as usize + 1] += 1;
-        }
-        for k in 0..n {
-            self.rev_start[k + 1] += self.rev_start[k];
-        }
-        let mut fill: Vec<u32> = self.rev_start[..n].to_vec();
-        self.rev.clear();
-        self.rev.resize(self.pairs.len(), 0);
-        for (k, p) in self.pairs.iter().enumerate() {
-            let j = p.j as usize;
-            self.rev[fill[j] as usize] = k as u32;
-            fill[j] += 1;
-        }
+        apply_history(&mut rows, &g.id, &old);
+        let ppb = if self.pairs_per_block == 0 {
+            DEFAULT_PAIRS_PER_BLOCK
+        } else {
+            self.pairs_per_block
+        };
+        self.blocks = partition(&rows, &row_start, ppb, &mut self.pairs);
         self.ref_x.clone_from(&g.x_m);
         self.ref_z.clone_from(&g.z_m);
         self.ids.clone_from(&g.id);
@@ -327,6 +389,11 @@ impl NeighbourList {
             )
     }
 
+    /// The pairs (mutable), the blocks and the positions at the last build, borrowed together.
+    pub fn parts(&mut self) -> (&mut [Pair], &Blocks, &[f64], &[f64]) {
+        (&mut self.pairs, &self.blocks, &self.ref_x, &self.ref_z)
+    }
+
     /// The positions at the last build (empty before the first).
     pub fn reference_positions(&self) -> (&[f64], &[f64]) {
         (&self.ref_x, &self.ref_z)
@@ -340,6 +407,73 @@ impl NeighbourList {
         let d2 = self.max_displacement2_m2(g, period_m);
         d2.is_nan() || d2 > 0.25 * self.skin_m * self.skin_m
     }
+}
+
+/// Splits the grains into blocks of about `pairs_per_block` pairs each (an even number of
+/// blocks, at least 2) and writes the pairs `rows` (in row order, `row_start` the first pair of
+/// each grain) into `out` grouped by owner: block 0's normal pairs, its seam pairs, block 1's,
+/// …, then the leftover pairs, each group in row order (see [`Blocks`]).
+fn partition(
+    rows: &[Pair],
+    row_start: &[u32],
+    pairs_per_block: usize,
+    out: &mut Vec<Pair>,
+) -> Blocks {
+    let n_grains = row_start.len() - 1;
+    let n_pairs = rows.len();
+    // Rounded to the nearest: L = 72 d's ≈ 4000 pairs make 4 blocks at 1024 per block.
+    let ppb = pairs_per_block.max(1);
+    let half = ((n_pairs + ppb) / (2 * ppb)).max(1);
+    let nb = 2 * half;
+    // Boundary b: the first grain whose row starts at or after b/nb of the pairs.
+    let mut grain_start: Vec<u32> = (0..=nb)
+        .map(|b| {
+            if b == nb {
+                n_grains as u32
+            } else {
+                let target = (b * n_pairs / nb) as u32;
+                row_start[..n_grains].partition_point(|&s| s < target) as u32
+            }
+        })
+        .collect();
+    grain_start[0] = 0;
+    let mut block_of = vec![0u32; n_grains];
+    for b in 0..nb {
+        for k in grain_start[b]..grain_start[b + 1] {
+            block_of[k as usize] = b as u32;
+        }
+    }
+    // Group of each pair: 2 owner + (1 if seam); 2 nb for leftovers.
+    let group = |p: &Pair| -> usize {
+        let (bi, bj) = (
+            block_of[p.i as usize] as usize,
+            block_of[p.j as usize] as usize,
+        );
+        if bj == bi || bj == bi + 1 {
+            2 * bi
+        } else if bi == 0 && bj == nb - 1 {
+            2 * (nb - 1) + 1
+        } else {
+            2 * nb
+        }
+    };
+    let mut seg = vec![0u32; 2 * nb + 2];
+    for p in rows {
+        seg[group(p) + 1] += 1;
+    }
+    for k in 0..2 * nb + 1 {
+        seg[k + 1] += seg[k];
+    }
+    let mut fill: Vec<u32> = seg[..2 * nb + 1].to_vec();
+    out.clear();
+    out.resize(n_pairs, Pair::default());
+    for p in rows {
+        let gi = group(p);
+        out[fill[gi] as usize] = *p;
+        fill[gi] += 1;
+    }
+    seg.truncate(2 * nb + 1);
+    Blocks { grain_start, seg }
 }
 
 /// Sets the history of `pairs` from entries sorted by key (lower id, higher id).
