@@ -162,8 +162,9 @@ pub struct PassSettings {
     pub overlap_alarm_m: f64,
 }
 
-/// Evaluates the contact law for up to [`BATCH`] pairs, updating their history in place; the
-/// forces are left in `out`, and `out.any_overlap` says whether an overlap passed
+/// Evaluates the contact law for up to [`BATCH`] pairs; the forces and the updated history are
+/// left in `out` (the caller writes the history with [`Batch::write_history`] or holds it back
+/// with [`Batch::defer_history`]), and `out.any_overlap` says whether an overlap passed
 /// `overlap_alarm_m`. Each pair's first grain is read from `gi`, its second from `gj` (the same
 /// window except for the pairs across the periodic seam, see `neighbours::Blocks`).
 ///
@@ -177,11 +178,11 @@ pub fn evaluate_batch(
     s: &PassSettings,
     gi: &GrainView,
     gj: &GrainView,
-    pairs: &mut [Pair],
+    pairs: &[Pair],
     out: &mut Batch,
 ) {
     let n = pairs.len().min(BATCH);
-    let pairs = &mut pairs[..n];
+    let pairs = &pairs[..n];
     // All six arrays of a view cut to one length, so one bounds check per grain index covers
     // them all.
     let (xi, zi, vxi, vzi, omi, ri_) = gi.cut();
@@ -227,9 +228,36 @@ pub fn evaluate_batch(
         any |= f.overlap_m > s.overlap_alarm_m;
     }
     out.any_overlap = any;
-    for (k, p) in pairs.iter_mut().enumerate() {
-        p.t_m = out.t[k];
-        p.overlap_m = out.overlap[k];
+}
+
+/// A pair's updated history as the pass may hold it back: (t, overlap) (m).
+pub type History = [f64; 2];
+
+impl Batch {
+    /// Writes the batch's updated history into its pairs (those given to [`evaluate_batch`]).
+    #[inline(always)]
+    pub fn write_history(&self, pairs: &mut [Pair]) {
+        for (k, p) in pairs.iter_mut().take(BATCH).enumerate() {
+            p.t_m = self.t[k];
+            p.overlap_m = self.overlap[k];
+        }
+    }
+
+    /// Writes the batch's updated history into `side` instead (one entry per pair), to be
+    /// committed later with [`commit_history`] or dropped.
+    #[inline(always)]
+    pub fn defer_history(&self, side: &mut [History]) {
+        for (k, h) in side.iter_mut().take(BATCH).enumerate() {
+            *h = [self.t[k], self.overlap[k]];
+        }
+    }
+}
+
+/// Writes history held back by [`Batch::defer_history`] into the pairs.
+pub fn commit_history(pairs: &mut [Pair], side: &[History]) {
+    for (p, h) in pairs.iter_mut().zip(side) {
+        p.t_m = h[0];
+        p.overlap_m = h[1];
     }
 }
 

@@ -9,7 +9,7 @@
 //! phase B, the second half kick fused into phase B (two parallel regions; see
 //! `Simulation::compute_forces`) → wall sums and the wall's kick (serial, a few hundred grains).
 
-use super::contact::{self, BATCH, Batch, ContactLaw, GrainView, Pair, PassSettings};
+use super::contact::{self, BATCH, Batch, ContactLaw, GrainView, History, Pair, PassSettings};
 use super::grains::{GrainKind, Grains};
 use super::neighbours::{Blocks, NeighbourList, min_image};
 use super::walls::{TopWall, WallSample};
@@ -91,6 +91,9 @@ pub struct Simulation {
     /// the six read–modify–writes of a pair touch two cache lines, not six. Zero between
     /// passes.
     grain_sums: Vec<[f64; 4]>,
+    /// Scratch of the contact pass: phase A's updated pair history, held back until the
+    /// step knows the list is not rebuilt (see [`Simulation::kick_drift_phase_a`]).
+    side: Vec<History>,
 }
 
 fn check_finite(field: &'static str, value: f64, allowed: &str) -> Result<(), DemError> {
@@ -241,6 +244,7 @@ impl Simulation {
             bottom_members: Vec::new(),
             stability_limit_s: limit,
             grain_sums: Vec::new(),
+            side: Vec::new(),
         };
         if let Some(l) = sim.opts.period_m {
             let cutoff = sim.list.cutoff_m(&sim.grains);
@@ -267,7 +271,7 @@ impl Simulation {
         }
         sim.check_placement()?;
         // Initial forces: no tangential increment (dt 0) so a restart does not slip.
-        sim.compute_forces(0.0, None)?;
+        sim.compute_forces(&sim.pass_settings(0.0), None, None)?;
         Ok(sim)
     }
 
@@ -353,7 +357,8 @@ impl Simulation {
     /// Contact forces from the current positions and velocities, summed per grain, then the
     /// wall forces; with `kick`, also the free grains' second half kick (fused into the same
     /// parallel region, see below). `dt_hist_s` is the time over which the tangential history is
-    /// incremented. Returns the first grain whose state the kick made non-finite
+    /// incremented (in `settings`). `phase_a`: the result of phase A if it already ran, fused
+    /// with the kick and drift. Returns the first grain whose state the kick made non-finite
     /// (`usize::MAX` if none or without kick).
     ///
     /// **Order of the sums, and why it does not depend on the thread count.** The pairs are
@@ -375,26 +380,16 @@ impl Simulation {
     /// run is stopped either way).
     fn compute_forces(
         &mut self,
-        dt_hist_s: f64,
+        settings: &PassSettings,
         kick: Option<&KickSettings>,
+        phase_a: Option<RegionOut>,
     ) -> Result<usize, DemError> {
-        let law = self.law;
-        let period = self.opts.period_m;
         let max_frac = self.opts.max_overlap_fraction;
-        let inv_kt = if law.tangential_stiffness_n_m > 0.0 {
-            1.0 / law.tangential_stiffness_n_m
-        } else {
-            0.0
-        };
         let clock = std::time::Instant::now();
-        let settings = PassSettings {
-            law,
-            inv_kt,
-            dt_s: dt_hist_s,
-            period_m: period,
-            overlap_alarm_m: max_frac * self.list.min_radius_m,
-        };
-        let out = self.force_phases(&settings, kick);
+        let mut out = self.force_phases(settings, kick, phase_a.is_some());
+        if let Some(a) = phase_a {
+            out.any_overlap |= a.any_overlap;
+        }
         let (any_overlap, bad_grain) = (out.any_overlap, out.bad_force);
         self.timers.contacts_s += clock.elapsed().as_secs_f64();
         let clock = std::time::Instant::now();
@@ -463,42 +458,61 @@ impl Simulation {
 
     /// The phases of the contact pass (see [`Self::compute_forces`]), with the finish (sums to
     /// forces and torques, and the kick if any) fused into phase B when there are no leftover
-    /// pairs.
-    fn force_phases(&mut self, s: &PassSettings, kick: Option<&KickSettings>) -> RegionOut {
+    /// pairs. With `phase_a_done`, phase A already ran (fused with the kick and drift, see
+    /// [`Self::kick_drift_phase_a`]) and its held-back history is committed in phase B.
+    fn force_phases(
+        &mut self,
+        s: &PassSettings,
+        kick: Option<&KickSettings>,
+        phase_a_done: bool,
+    ) -> RegionOut {
+        self.size_scratch();
         let n = self.grains.len();
-        if self.grain_sums.len() != n {
-            // The finish leaves every sum at zero, so this happens only when the grain count
-            // changes (or on the first pass).
-            self.grain_sums = vec![[0.0; 4]; n];
-        }
         let parallel = rayon::current_num_threads() > 1;
         let (pairs, blocks, rx, rz) = self.list.parts();
+        let side = &mut self.side[..];
         let nb = blocks.count();
         let n_pairs = pairs.len();
         let leftover_from = blocks.seg[2 * nb] as usize;
         let geo = Units { blocks, n };
-        let whole = Win::new(&mut self.grains, &mut self.grain_sums, rx, rz);
-        let mut out = run_units(
-            &geo,
-            Job::PhaseA(s),
-            0,
-            0..nb / 2,
-            whole,
-            &mut pairs[..],
-            None,
-            parallel,
-        );
+        let mut out = RegionOut::NONE;
+        if !phase_a_done {
+            out = run_units(
+                &geo,
+                Job::PhaseA(s),
+                0,
+                0..nb / 2,
+                Win::new(&mut self.grains, &mut self.grain_sums, rx, rz),
+                &mut pairs[..],
+                &mut side[..],
+                None,
+                parallel,
+            );
+        }
         let fused = leftover_from == n_pairs;
-        let (head, rest) = Win::new(&mut self.grains, &mut self.grain_sums, rx, rz)
+        let (hw, rest) = Win::new(&mut self.grains, &mut self.grain_sums, rx, rz)
             .split(blocks.grain_start[1] as usize);
-        let finish = if fused { Some(kick) } else { None };
+        let at = blocks.seg[2] as usize;
+        let (hp, rp) = pairs.split_at_mut(at);
+        let (hs, rs) = side.split_at_mut(at);
+        let head = Head {
+            w: hw,
+            pairs: hp,
+            side: hs,
+        };
+        let job = Job::PhaseB {
+            pass: s,
+            commit: phase_a_done,
+            finish: if fused { Some(kick) } else { None },
+        };
         out = out.merge(run_units(
             &geo,
-            Job::PhaseB(s, finish),
+            job,
             1,
             0..nb / 2,
             rest,
-            &mut pairs[blocks.seg[2] as usize..],
+            rp,
+            rs,
             Some(head),
             parallel,
         ));
@@ -514,6 +528,7 @@ impl Simulation {
                 0..nb / 2,
                 Win::new(&mut self.grains, &mut self.grain_sums, rx, rz),
                 &mut pairs[..],
+                &mut side[..],
                 None,
                 parallel,
             ));
@@ -521,14 +536,23 @@ impl Simulation {
         out
     }
 
-    /// Half kick of the free grains and the drift. Returns the index of the first grain whose
-    /// state became non-finite and whether a free grain's squared displacement since the last
-    /// list build exceeds `rebuild_d2_m2` (or is NaN; true if there is no list yet).
-    fn kick_drift(&mut self, k: &KickSettings) -> (usize, bool) {
+    /// The per-grain sums and the side buffer sized to the grains and pairs. The finish leaves
+    /// every sum at zero, so the sums are re-made only when the grain count changes.
+    fn size_scratch(&mut self) {
         let n = self.grains.len();
         if self.grain_sums.len() != n {
             self.grain_sums = vec![[0.0; 4]; n];
         }
+        self.side.resize(self.list.pairs.len(), [0.0; 2]);
+    }
+
+    /// Half kick of the free grains and the drift (one parallel region). Returns the index of
+    /// the first grain whose state became non-finite and whether a free grain's squared
+    /// displacement since the last list build exceeds the rebuild distance (or is NaN; true if
+    /// there is no list yet).
+    fn kick_drift(&mut self, k: &KickSettings) -> (usize, bool) {
+        self.size_scratch();
+        let n = self.grains.len();
         let parallel = rayon::current_num_threads() > 1;
         let (pairs, blocks, rx, rz) = self.list.parts();
         if rx.len() != n || blocks.count() == 0 {
@@ -542,10 +566,53 @@ impl Simulation {
             0..blocks.count() / 2,
             Win::new(&mut self.grains, &mut self.grain_sums, rx, rz),
             &mut pairs[..],
+            &mut self.side[..],
             None,
             parallel,
         );
         (out.bad_state, out.moved)
+    }
+
+    /// The half kick and drift and phase A in one parallel region: each task kicks and drifts
+    /// the grains of blocks 2k and 2k + 1, then adds block 2k's pairs, which touch only those
+    /// grains. Phase A must see the list the step will use, and whether the list must be
+    /// rebuilt is known only after every grain has drifted; so the pairs' updated history is
+    /// held back in the side buffer (phase B commits it), and a rebuild found necessary after
+    /// the region just drops it and the sums (the pairs are as before the step; the forces are
+    /// then computed from scratch on the new list). The arithmetic is that of the separate
+    /// passes, so the bits are the same.
+    fn kick_drift_phase_a(&mut self, k: &KickSettings, s: &PassSettings) -> RegionOut {
+        self.size_scratch();
+        let n = self.grains.len();
+        let (pairs, blocks, rx, rz) = self.list.parts();
+        let geo = Units { blocks, n };
+        run_units(
+            &geo,
+            Job::KickDriftPhaseA(k, s),
+            0,
+            0..blocks.count() / 2,
+            Win::new(&mut self.grains, &mut self.grain_sums, rx, rz),
+            &mut pairs[..],
+            &mut self.side[..],
+            None,
+            true,
+        )
+    }
+
+    /// The settings of the contact pass for a history increment over `dt_hist_s`.
+    fn pass_settings(&self, dt_hist_s: f64) -> PassSettings {
+        let law = self.law;
+        PassSettings {
+            law,
+            inv_kt: if law.tangential_stiffness_n_m > 0.0 {
+                1.0 / law.tangential_stiffness_n_m
+            } else {
+                0.0
+            },
+            dt_s: dt_hist_s,
+            period_m: self.opts.period_m,
+            overlap_alarm_m: self.opts.max_overlap_fraction * self.list.min_radius_m,
+        }
     }
 
     fn kick_settings(&self, half_dt_s: f64, drift_dt_s: f64, rebuild_d2_m2: f64) -> KickSettings {
@@ -598,15 +665,33 @@ impl Simulation {
     }
 
     /// One velocity-Verlet step.
+    ///
+    /// On several threads it takes two parallel regions when the list is not rebuilt (kick,
+    /// drift and phase A; phase B, finish and kick), on one thread the same work in the same
+    /// order per grain without them. Either way the top wall moves first (serially): the
+    /// grains' kick leaves wall grains as they are, and phase A must see the wall grains at
+    /// their new positions.
     pub fn step(&mut self) -> Result<(), DemError> {
         let dt = self.opts.dt_s;
         let h = 0.5 * dt;
         let clock = std::time::Instant::now();
         let rebuild_d2 = 0.25 * self.opts.skin_m * self.opts.skin_m;
-        let (bad, moved_free) = self.kick_drift(&self.kick_settings(h, dt, rebuild_d2));
         self.wall_kick(h, dt);
+        let first = self.kick_settings(h, dt, rebuild_d2);
+        let n = self.grains.len();
+        let fuse = rayon::current_num_threads() > 1
+            && self.list.blocks.count() > 2
+            && self.list.reference_positions().0.len() == n;
+        let (bad, moved_free, phase_a) = if fuse {
+            let a = self.kick_drift_phase_a(&first, &self.pass_settings(dt));
+            (a.bad_state, a.moved, Some(a))
+        } else {
+            let (bad, moved) = self.kick_drift(&first);
+            (bad, moved, None)
+        };
         self.step += 1;
         if bad != usize::MAX {
+            self.drop_phase_a();
             return Err(self.non_finite_state(bad));
         }
         let clock2 = std::time::Instant::now();
@@ -617,7 +702,12 @@ impl Simulation {
             let dz = w.displacement_m[1] - self.wall_at_build_m[1];
             dx * dx + dz * dz
         });
+        let mut phase_a = phase_a;
         if moved_free || d2_wall.is_nan() || d2_wall > rebuild_d2 {
+            if phase_a.take().is_some() {
+                // Phase A ran on the old list: drop its sums (its history was held back).
+                self.drop_phase_a();
+            }
             let every = self.opts.reorder_every_builds;
             let reorder = every > 0 && self.list.builds.is_multiple_of(every);
             self.rebuild(reorder);
@@ -625,7 +715,8 @@ impl Simulation {
         self.timers.neighbours_s += clock2.elapsed().as_secs_f64();
         // The free grains' second half kick runs inside the force pass (see compute_forces),
         // so its time counts as contacts.
-        let bad = self.compute_forces(dt, Some(&self.kick_settings(h, 0.0, rebuild_d2)))?;
+        let second = self.kick_settings(h, 0.0, rebuild_d2);
+        let bad = self.compute_forces(&self.pass_settings(dt), Some(&second), phase_a)?;
         let clock = std::time::Instant::now();
         self.wall_kick(h, 0.0);
         self.timers.integrate_s += clock.elapsed().as_secs_f64();
@@ -633,6 +724,12 @@ impl Simulation {
             return Err(self.non_finite_state(bad));
         }
         Ok(())
+    }
+
+    /// Forgets the sums of a phase A whose list is not used (they must be zero for the next
+    /// pass); its history was only held back, so the pairs are as they were.
+    fn drop_phase_a(&mut self) {
+        self.grain_sums.fill([0.0; 4]);
     }
 
     /// `steps` steps.
@@ -804,6 +901,7 @@ macro_rules! dispatch_wide {
 }
 
 dispatch_wide!(scatter_pass, scatter_pass_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], acc: &mut [[f64; 4]]) -> bool);
+dispatch_wide!(scatter_defer_pass, scatter_defer_pass_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], side: &mut [History], acc: &mut [[f64; 4]]) -> bool);
 dispatch_wide!(scatter_seam_pass, scatter_seam_pass_body, (s: &PassSettings, vi: &GrainView, vj: &GrainView, pairs: &mut [Pair], acc_i: &mut [[f64; 4]], acc_j: &mut [[f64; 4]]) -> bool);
 dispatch_wide!(kick_dispatch, kick_body, (s: &KickSettings, drift: bool, offset: usize, a: KickArrays) -> (usize, bool));
 
@@ -827,11 +925,39 @@ fn scatter_pass_body(
     pairs: &mut [Pair],
     acc: &mut [[f64; 4]],
 ) -> bool {
+    scatter::<false>(s, view, pairs, &mut [], acc)
+}
+
+/// As [`scatter_pass_body`], the updated history held back in `side` (one entry per pair).
+#[inline(always)]
+fn scatter_defer_pass_body(
+    s: &PassSettings,
+    view: &GrainView,
+    pairs: &mut [Pair],
+    side: &mut [History],
+    acc: &mut [[f64; 4]],
+) -> bool {
+    scatter::<true>(s, view, pairs, side, acc)
+}
+
+#[inline(always)]
+fn scatter<const DEFER: bool>(
+    s: &PassSettings,
+    view: &GrainView,
+    pairs: &mut [Pair],
+    side: &mut [History],
+    acc: &mut [[f64; 4]],
+) -> bool {
     let mut batch = Batch::default();
     let lo = view.lo;
     let mut any_overlap = false;
-    for chunk in pairs.chunks_mut(BATCH) {
+    for (c, chunk) in pairs.chunks_mut(BATCH).enumerate() {
         contact::evaluate_batch(s, view, view, chunk, &mut batch);
+        if DEFER {
+            batch.defer_history(&mut side[c * BATCH..c * BATCH + chunk.len()]);
+        } else {
+            batch.write_history(chunk);
+        }
         any_overlap |= batch.any_overlap;
         for (k, p) in chunk.iter().enumerate() {
             let (i, j) = (
@@ -867,6 +993,7 @@ fn scatter_seam_pass_body(
     let mut any_overlap = false;
     for chunk in pairs.chunks_mut(BATCH) {
         contact::evaluate_batch(s, vi, vj, chunk, &mut batch);
+        batch.write_history(chunk);
         any_overlap |= batch.any_overlap;
         for (k, p) in chunk.iter().enumerate() {
             let i = (p.i as usize).wrapping_sub(vi.lo);
@@ -1036,11 +1163,27 @@ enum Job<'s> {
     KickDrift(&'s KickSettings),
     /// Phase A: the pairs of the unit's even block.
     PhaseA(&'s PassSettings),
-    /// Phase B: the pairs of the unit's odd block (and the seam pairs, for the last); then,
-    /// with `Some(kick)`, the finish of the unit's grains (their sums are complete then).
-    PhaseB(&'s PassSettings, Option<Option<&'s KickSettings>>),
+    /// Half kick and drift of the unit's grains, then phase A on them, the pairs' updated
+    /// history held back in the side buffer (a rebuild found necessary after the region drops
+    /// it; phase B commits it otherwise).
+    KickDriftPhaseA(&'s KickSettings, &'s PassSettings),
+    /// Phase B: the pairs of the unit's odd block (and the seam pairs, for the last); with
+    /// `commit`, the held-back history of the even block after it (block 0 for the last unit);
+    /// then, with `Some(kick)`, the finish of the unit's grains (their sums are complete then).
+    PhaseB {
+        pass: &'s PassSettings,
+        commit: bool,
+        finish: Option<Option<&'s KickSettings>>,
+    },
     /// The finish of the unit's grains, after the leftover phase.
     Finish(Option<&'s KickSettings>),
+}
+
+/// Block 0 in phase B, handed to the last unit: its grains, its pairs and their side buffer.
+struct Head<'a> {
+    w: Win<'a>,
+    pairs: &'a mut [Pair],
+    side: &'a mut [History],
 }
 
 /// The results of a region: or-flags and first indices (`usize::MAX`: none), whose
@@ -1101,9 +1244,9 @@ impl Units<'_> {
     }
 }
 
-/// Runs `job` on units `units` of `phase`, given their grains `w` and pairs `pairs`, split in
-/// halves at unit boundaries (with `rayon::join` when `parallel`, else left then right). The
-/// head window (phase B) goes with the last unit.
+/// Runs `job` on units `units` of `phase`, given their grains `w`, pairs `pairs` and the
+/// pairs' side buffer `side`, split in halves at unit boundaries (with `rayon::join` when
+/// `parallel`, else left then right). The head (phase B) goes with the last unit.
 #[allow(clippy::too_many_arguments)]
 fn run_units(
     geo: &Units,
@@ -1112,25 +1255,30 @@ fn run_units(
     units: std::ops::Range<usize>,
     w: Win,
     pairs: &mut [Pair],
-    head: Option<Win>,
+    side: &mut [History],
+    head: Option<Head>,
     parallel: bool,
 ) -> RegionOut {
     if units.len() <= 1 {
-        return leaf(geo, job, units.start, w, pairs, head);
+        return leaf(geo, job, units.start, w, pairs, side, head);
     }
     let mid = units.start + units.len() / 2;
     let (wl, wr) = w.split(geo.grain(phase, mid));
-    let (pl, pr) = pairs.split_at_mut(geo.pair(phase, mid) - geo.pair(phase, units.start));
+    let at = geo.pair(phase, mid) - geo.pair(phase, units.start);
+    let (pl, pr) = pairs.split_at_mut(at);
+    let (sl, sr) = side.split_at_mut(at);
     let (left, right) = (units.start..mid, mid..units.end);
     if parallel {
         let (a, b) = rayon::join(
-            || run_units(geo, job, phase, left, wl, pl, None, parallel),
-            || run_units(geo, job, phase, right, wr, pr, head, parallel),
+            || run_units(geo, job, phase, left, wl, pl, sl, None, parallel),
+            || run_units(geo, job, phase, right, wr, pr, sr, head, parallel),
         );
         a.merge(b)
     } else {
-        let a = run_units(geo, job, phase, left, wl, pl, None, parallel);
-        a.merge(run_units(geo, job, phase, right, wr, pr, head, parallel))
+        let a = run_units(geo, job, phase, left, wl, pl, sl, None, parallel);
+        a.merge(run_units(
+            geo, job, phase, right, wr, pr, sr, head, parallel,
+        ))
     }
 }
 
@@ -1141,7 +1289,8 @@ fn leaf(
     k: usize,
     mut w: Win,
     pairs: &mut [Pair],
-    head: Option<Win>,
+    side: &mut [History],
+    head: Option<Head>,
 ) -> RegionOut {
     let mut out = RegionOut::NONE;
     let blocks = geo.blocks;
@@ -1152,12 +1301,24 @@ fn leaf(
             out.moved = moved;
         }
         Job::PhaseA(s) => {
-            let b = 2 * k;
-            let normal = blocks.normal_pairs(b).len();
+            let normal = blocks.normal_pairs(2 * k).len();
             let (view, acc) = w.view_acc();
             out.any_overlap = scatter_pass(s, &view, &mut pairs[..normal], acc);
         }
-        Job::PhaseB(s, finish) => {
+        Job::KickDriftPhaseA(ks, s) => {
+            let (bad, moved) = kick_dispatch(ks, true, w.lo, w.kick_arrays());
+            out.bad_state = bad;
+            out.moved = moved;
+            let normal = blocks.normal_pairs(2 * k).len();
+            let (view, acc) = w.view_acc();
+            out.any_overlap =
+                scatter_defer_pass(s, &view, &mut pairs[..normal], &mut side[..normal], acc);
+        }
+        Job::PhaseB {
+            pass: s,
+            commit,
+            finish,
+        } => {
             let b = 2 * k + 1;
             let normal = blocks.normal_pairs(b).len();
             let seam = blocks.seam_pairs(b).len();
@@ -1170,16 +1331,30 @@ fn leaf(
             if let Some(h) = head.as_mut()
                 && seam > 0
             {
-                let (vi, acc_i) = h.view_acc();
+                let (vi, acc_i) = h.w.view_acc();
                 let (vj, acc_j) = w.view_acc();
                 out.any_overlap |= scatter_seam_pass(s, &vi, &vj, &mut rest[..seam], acc_i, acc_j);
+            }
+            if commit {
+                // The even block after b: the rest of this unit's pairs, or block 0.
+                match head.as_mut() {
+                    None => {
+                        let e = blocks.normal_pairs(b + 1).len();
+                        let from = normal + seam;
+                        contact::commit_history(&mut pairs[from..from + e], &side[from..from + e]);
+                    }
+                    Some(h) => {
+                        let e = blocks.normal_pairs(0).len();
+                        contact::commit_history(&mut h.pairs[..e], &h.side[..e]);
+                    }
+                }
             }
             if let Some(kick) = finish {
                 let (f, st) = w.finish(kick);
                 out.bad_force = f;
                 out.bad_state = st;
                 if let Some(h) = head.as_mut() {
-                    let (f, st) = h.finish(kick);
+                    let (f, st) = h.w.finish(kick);
                     out.bad_force = out.bad_force.min(f);
                     out.bad_state = out.bad_state.min(st);
                 }
