@@ -12,7 +12,11 @@
 use super::contact::{self, BATCH, Batch, ContactLaw, GrainView, History, Pair, PassSettings};
 use super::grains::{GrainKind, Grains};
 use super::neighbours::{Blocks, NeighbourList, min_image};
+use super::team::{StopOnDrop, Team};
 use super::walls::{TopWall, WallSample};
+
+/// The shortest run that starts a helper thread (starting one costs tens of µs).
+pub const TEAM_MIN_STEPS: u64 = 64;
 use super::{DemError, PLACEMENT_OVERLAP_FRACTION, stability_limit_s};
 
 /// Numerical settings of a run.
@@ -271,7 +275,12 @@ impl Simulation {
         }
         sim.check_placement()?;
         // Initial forces: no tangential increment (dt 0) so a restart does not slip.
-        sim.compute_forces(&sim.pass_settings(0.0), None, None)?;
+        let exec = if rayon::current_num_threads() > 1 {
+            Exec::Rayon
+        } else {
+            Exec::Serial
+        };
+        sim.compute_forces(&sim.pass_settings(0.0), None, None, exec)?;
         Ok(sim)
     }
 
@@ -383,10 +392,11 @@ impl Simulation {
         settings: &PassSettings,
         kick: Option<&KickSettings>,
         phase_a: Option<RegionOut>,
+        exec: Exec,
     ) -> Result<usize, DemError> {
         let max_frac = self.opts.max_overlap_fraction;
         let clock = std::time::Instant::now();
-        let mut out = self.force_phases(settings, kick, phase_a.is_some());
+        let mut out = self.force_phases(settings, kick, phase_a.is_some(), exec);
         if let Some(a) = phase_a {
             out.any_overlap |= a.any_overlap;
         }
@@ -465,10 +475,10 @@ impl Simulation {
         s: &PassSettings,
         kick: Option<&KickSettings>,
         phase_a_done: bool,
+        exec: Exec,
     ) -> RegionOut {
         self.size_scratch();
         let n = self.grains.len();
-        let parallel = rayon::current_num_threads() > 1;
         let (pairs, blocks, rx, rz) = self.list.parts();
         let side = &mut self.side[..];
         let nb = blocks.count();
@@ -486,7 +496,7 @@ impl Simulation {
                 &mut pairs[..],
                 &mut side[..],
                 None,
-                parallel,
+                exec,
             );
         }
         let fused = leftover_from == n_pairs;
@@ -514,7 +524,7 @@ impl Simulation {
             rp,
             rs,
             Some(head),
-            parallel,
+            exec,
         ));
         if !fused {
             // The leftover pairs, in list order, on this thread; then the finish.
@@ -530,7 +540,7 @@ impl Simulation {
                 &mut pairs[..],
                 &mut side[..],
                 None,
-                parallel,
+                exec,
             ));
         }
         out
@@ -550,10 +560,9 @@ impl Simulation {
     /// the first grain whose state became non-finite and whether a free grain's squared
     /// displacement since the last list build exceeds the rebuild distance (or is NaN; true if
     /// there is no list yet).
-    fn kick_drift(&mut self, k: &KickSettings) -> (usize, bool) {
+    fn kick_drift(&mut self, k: &KickSettings, exec: Exec) -> (usize, bool) {
         self.size_scratch();
         let n = self.grains.len();
-        let parallel = rayon::current_num_threads() > 1;
         let (pairs, blocks, rx, rz) = self.list.parts();
         if rx.len() != n || blocks.count() == 0 {
             return (usize::MAX, true);
@@ -568,7 +577,7 @@ impl Simulation {
             &mut pairs[..],
             &mut self.side[..],
             None,
-            parallel,
+            exec,
         );
         (out.bad_state, out.moved)
     }
@@ -581,7 +590,7 @@ impl Simulation {
     /// the region just drops it and the sums (the pairs are as before the step; the forces are
     /// then computed from scratch on the new list). The arithmetic is that of the separate
     /// passes, so the bits are the same.
-    fn kick_drift_phase_a(&mut self, k: &KickSettings, s: &PassSettings) -> RegionOut {
+    fn kick_drift_phase_a(&mut self, k: &KickSettings, s: &PassSettings, exec: Exec) -> RegionOut {
         self.size_scratch();
         let n = self.grains.len();
         let (pairs, blocks, rx, rz) = self.list.parts();
@@ -595,7 +604,7 @@ impl Simulation {
             &mut pairs[..],
             &mut self.side[..],
             None,
-            true,
+            exec,
         )
     }
 
@@ -672,6 +681,16 @@ impl Simulation {
     /// grains' kick leaves wall grains as they are, and phase A must see the wall grains at
     /// their new positions.
     pub fn step(&mut self) -> Result<(), DemError> {
+        self.step_with(None)
+    }
+
+    /// [`Self::step`], with the helper thread of a run if there is one.
+    fn step_with(&mut self, team: Option<&Team>) -> Result<(), DemError> {
+        let exec = match team {
+            Some(t) => Exec::Team(t),
+            None if rayon::current_num_threads() > 1 => Exec::Rayon,
+            None => Exec::Serial,
+        };
         let dt = self.opts.dt_s;
         let h = 0.5 * dt;
         let clock = std::time::Instant::now();
@@ -679,14 +698,14 @@ impl Simulation {
         self.wall_kick(h, dt);
         let first = self.kick_settings(h, dt, rebuild_d2);
         let n = self.grains.len();
-        let fuse = rayon::current_num_threads() > 1
+        let fuse = !matches!(exec, Exec::Serial)
             && self.list.blocks.count() > 2
             && self.list.reference_positions().0.len() == n;
         let (bad, moved_free, phase_a) = if fuse {
-            let a = self.kick_drift_phase_a(&first, &self.pass_settings(dt));
+            let a = self.kick_drift_phase_a(&first, &self.pass_settings(dt), exec);
             (a.bad_state, a.moved, Some(a))
         } else {
-            let (bad, moved) = self.kick_drift(&first);
+            let (bad, moved) = self.kick_drift(&first, exec);
             (bad, moved, None)
         };
         self.step += 1;
@@ -716,7 +735,7 @@ impl Simulation {
         // The free grains' second half kick runs inside the force pass (see compute_forces),
         // so its time counts as contacts.
         let second = self.kick_settings(h, 0.0, rebuild_d2);
-        let bad = self.compute_forces(&self.pass_settings(dt), Some(&second), phase_a)?;
+        let bad = self.compute_forces(&self.pass_settings(dt), Some(&second), phase_a, exec)?;
         let clock = std::time::Instant::now();
         self.wall_kick(h, 0.0);
         self.timers.integrate_s += clock.elapsed().as_secs_f64();
@@ -734,10 +753,7 @@ impl Simulation {
 
     /// `steps` steps.
     pub fn run(&mut self, steps: u64) -> Result<(), DemError> {
-        for _ in 0..steps {
-            self.step()?;
-        }
-        Ok(())
+        self.run_each(steps, |_, _| {})
     }
 
     /// `steps` steps, recording the top wall every `every` steps (and after the last).
@@ -748,13 +764,42 @@ impl Simulation {
         out: &mut Vec<WallSample>,
     ) -> Result<(), DemError> {
         let every = every.max(1);
-        for k in 1..=steps {
-            self.step()?;
+        self.run_each(steps, |sim, k| {
             if (k.is_multiple_of(every) || k == steps)
-                && let Some(s) = self.wall_sample()
+                && let Some(s) = sim.wall_sample()
             {
                 out.push(s);
             }
+        })
+    }
+
+    /// `steps` steps, calling `after(self, k)` after step k (from 1).
+    ///
+    /// On a pool of exactly two threads and a run of at least [`TEAM_MIN_STEPS`] steps, a
+    /// helper thread is kept awake for the run (see `team.rs` for why `rayon::join` alone
+    /// loses most of the second thread on a step of tens of µs); the pool's own second thread
+    /// then only serves the list rebuilds. The helper computes the same units as rayon would,
+    /// so the results are the same bits. Other thread counts use rayon.
+    fn run_each(
+        &mut self,
+        steps: u64,
+        mut after: impl FnMut(&Simulation, u64),
+    ) -> Result<(), DemError> {
+        if rayon::current_num_threads() == 2 && steps >= TEAM_MIN_STEPS {
+            let team = Team::default();
+            return std::thread::scope(|scope| {
+                scope.spawn(|| team.serve());
+                let _stop = StopOnDrop(&team);
+                for k in 1..=steps {
+                    self.step_with(Some(&team))?;
+                    after(self, k);
+                }
+                Ok(())
+            });
+        }
+        for k in 1..=steps {
+            self.step_with(None)?;
+            after(self, k);
         }
         Ok(())
     }
@@ -1244,9 +1289,21 @@ impl Units<'_> {
     }
 }
 
+/// How a region's units are run.
+#[derive(Clone, Copy)]
+enum Exec<'t> {
+    /// One after the other on this thread.
+    Serial,
+    /// Split in halves with `rayon::join`, recursively.
+    Rayon,
+    /// Split once: the first half on this thread, the second on the run's helper thread.
+    Team(&'t Team),
+}
+
 /// Runs `job` on units `units` of `phase`, given their grains `w`, pairs `pairs` and the
-/// pairs' side buffer `side`, split in halves at unit boundaries (with `rayon::join` when
-/// `parallel`, else left then right). The head (phase B) goes with the last unit.
+/// pairs' side buffer `side`, split in halves at unit boundaries (see [`Exec`]). The head
+/// (phase B) goes with the last unit. How it is split changes who computes a unit, never what
+/// a unit computes: the units of a region touch disjoint grains and pairs.
 #[allow(clippy::too_many_arguments)]
 fn run_units(
     geo: &Units,
@@ -1257,7 +1314,7 @@ fn run_units(
     pairs: &mut [Pair],
     side: &mut [History],
     head: Option<Head>,
-    parallel: bool,
+    exec: Exec,
 ) -> RegionOut {
     if units.len() <= 1 {
         return leaf(geo, job, units.start, w, pairs, side, head);
@@ -1268,18 +1325,21 @@ fn run_units(
     let (pl, pr) = pairs.split_at_mut(at);
     let (sl, sr) = side.split_at_mut(at);
     let (left, right) = (units.start..mid, mid..units.end);
-    if parallel {
-        let (a, b) = rayon::join(
-            || run_units(geo, job, phase, left, wl, pl, sl, None, parallel),
-            || run_units(geo, job, phase, right, wr, pr, sr, head, parallel),
-        );
-        a.merge(b)
-    } else {
-        let a = run_units(geo, job, phase, left, wl, pl, sl, None, parallel);
-        a.merge(run_units(
-            geo, job, phase, right, wr, pr, sr, head, parallel,
-        ))
-    }
+    let (a, b) = match exec {
+        Exec::Rayon => rayon::join(
+            || run_units(geo, job, phase, left, wl, pl, sl, None, exec),
+            || run_units(geo, job, phase, right, wr, pr, sr, head, exec),
+        ),
+        Exec::Team(team) => team.join(
+            || run_units(geo, job, phase, left, wl, pl, sl, None, Exec::Serial),
+            || run_units(geo, job, phase, right, wr, pr, sr, head, Exec::Serial),
+        ),
+        Exec::Serial => (
+            run_units(geo, job, phase, left, wl, pl, sl, None, exec),
+            run_units(geo, job, phase, right, wr, pr, sr, head, exec),
+        ),
+    };
+    a.merge(b)
 }
 
 /// One unit's task (see [`Job`]).

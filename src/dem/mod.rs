@@ -69,6 +69,7 @@ pub mod grains;
 pub mod integrate;
 pub mod neighbours;
 pub mod packing;
+pub mod team;
 pub mod walls;
 
 pub use contact::ContactLaw;

@@ -1,0 +1,192 @@
+//! A second thread kept awake for the length of one [`super::Simulation::run`], so the two
+//! parallel regions of a DEM step each cost well under a microsecond of synchronisation.
+//!
+//! Why not `rayon::join` alone: a step of the L = 72 d layer is about 40 µs on one thread, so
+//! each region's half is 10 µs of work. Rayon's idle worker spins for a few µs and then sleeps;
+//! waking it (a futex) took longer than 10 µs on this project's VM, so the thread that forked
+//! finished its own half, found the other half not yet stolen, ran it too, and the woken worker
+//! went back to sleep: each region ran serially (measured: one extra µs per join when the worker
+//! is busy, 14 µs after a 17 µs serial gap). The helper here never sleeps during a run: it spins
+//! (with `spin_loop`, then `yield_now` so another process on a shared core still gets to run)
+//! on a sequence number.
+//!
+//! Protocol (one job in flight, one producer, one consumer): the caller writes the job, then
+//! publishes its sequence number (`Release`) and runs its own half. Whoever is first to move
+//! `claimed` from the previous number to this one (a compare-exchange) runs the posted half:
+//! the helper if it is awake, else the caller itself once its own half is done, so a helper
+//! that the OS has not scheduled (a loaded machine) costs no waiting, only the parallelism.
+//! The helper touches the job only after winning the claim, and publishes it finished
+//! (`Release`); the caller, if it lost the claim, waits for that (`Acquire`) before it
+//! returns, so the job (which lives on the caller's stack and may borrow anything there)
+//! outlives its use. A panic on either side is carried over to the caller after both halves
+//! are done.
+
+use std::cell::UnsafeCell;
+use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+/// Busy-wait iterations (`spin_loop`, tens of ns each) before a wait also yields the core.
+const SPIN_BEFORE_YIELD: u32 = 1 << 10;
+
+/// A type-erased pointer to a job on the caller's stack, and the function that runs it.
+#[derive(Clone, Copy)]
+struct JobRef {
+    data: *const (),
+    run: unsafe fn(*const ()),
+}
+
+/// The shared state of the caller and its helper.
+pub struct Team {
+    posted: AtomicU64,
+    claimed: AtomicU64,
+    finished: AtomicU64,
+    stop: AtomicBool,
+    /// Written by the caller only while no job is in flight, read by the helper only after
+    /// winning the claim of the job and before publishing `finished`.
+    job: UnsafeCell<Option<JobRef>>,
+}
+
+// SAFETY: `job` is accessed by one side at a time, as the protocol in the module documentation
+// orders it through `posted` and `finished`; the jobs it points to are `Send` closures (see
+// `join`).
+unsafe impl Sync for Team {}
+
+impl Default for Team {
+    fn default() -> Team {
+        Team {
+            posted: AtomicU64::new(0),
+            claimed: AtomicU64::new(0),
+            finished: AtomicU64::new(0),
+            stop: AtomicBool::new(false),
+            job: UnsafeCell::new(None),
+        }
+    }
+}
+
+/// A closure and the place for its result, on the caller's stack.
+struct StackJob<F, R> {
+    f: UnsafeCell<Option<F>>,
+    result: UnsafeCell<Option<std::thread::Result<R>>>,
+}
+
+/// Runs the `StackJob<F, R>` at `data`.
+///
+/// # Safety
+/// `data` points to a live `StackJob<F, R>` that nobody else touches until the run is
+/// published finished.
+unsafe fn run_stack_job<F: FnOnce() -> R, R>(data: *const ()) {
+    // SAFETY: the caller guarantees the job is alive and ours alone.
+    let job = unsafe { &*(data as *const StackJob<F, R>) };
+    // SAFETY: as above.
+    let f = unsafe { (*job.f.get()).take() };
+    if let Some(f) = f {
+        let r = catch_unwind(AssertUnwindSafe(f));
+        // SAFETY: as above.
+        unsafe { *job.result.get() = Some(r) };
+    }
+}
+
+fn wait_until(cond: impl Fn() -> bool) {
+    let mut spins = 0u32;
+    while !cond() {
+        if spins < SPIN_BEFORE_YIELD {
+            spins += 1;
+            std::hint::spin_loop();
+        } else {
+            std::thread::yield_now();
+        }
+    }
+}
+
+impl Team {
+    /// The helper's loop: runs posted jobs until [`Team::stop`].
+    pub fn serve(&self) {
+        let mut seen = 0u64;
+        let mut spins = 0u32;
+        loop {
+            let p = self.posted.load(Ordering::Acquire);
+            if p != seen {
+                seen = p;
+                spins = 0;
+                if self.claim(p) {
+                    // SAFETY: the caller wrote the job before publishing `p`, and having lost
+                    // the claim it does not touch the job until `finished` says `p`.
+                    let job = unsafe { *self.job.get() };
+                    if let Some(j) = job {
+                        // SAFETY: the job is alive until we publish `finished` (see `join`).
+                        unsafe { (j.run)(j.data) };
+                    }
+                    self.finished.store(p, Ordering::Release);
+                }
+            } else if self.stop.load(Ordering::Acquire) {
+                return;
+            } else if spins < SPIN_BEFORE_YIELD {
+                spins += 1;
+                std::hint::spin_loop();
+            } else {
+                std::thread::yield_now();
+            }
+        }
+    }
+
+    /// Claims job `seq` (posted after `seq - 1`): true for exactly one of the two threads.
+    fn claim(&self, seq: u64) -> bool {
+        self.claimed
+            .compare_exchange(seq - 1, seq, Ordering::AcqRel, Ordering::Acquire)
+            .is_ok()
+    }
+
+    /// Tells the helper to return from [`Team::serve`] once idle.
+    pub fn stop(&self) {
+        self.stop.store(true, Ordering::Release);
+    }
+
+    /// Runs `a` on this thread and `b` on the helper, and returns both results. Call it from one
+    /// thread only (the one that owns the run), never from inside `a` or `b`.
+    pub fn join<A, B, RA, RB>(&self, a: A, b: B) -> (RA, RB)
+    where
+        A: FnOnce() -> RA,
+        B: FnOnce() -> RB + Send,
+        RB: Send,
+    {
+        let job = StackJob {
+            f: UnsafeCell::new(Some(b)),
+            result: UnsafeCell::new(None),
+        };
+        let seq = self.posted.load(Ordering::Relaxed) + 1;
+        // SAFETY: no job is in flight (the previous `join` waited for `finished`), so the
+        // helper does not read `job` now.
+        unsafe {
+            *self.job.get() = Some(JobRef {
+                data: &job as *const StackJob<B, RB> as *const (),
+                run: run_stack_job::<B, RB>,
+            });
+        }
+        self.posted.store(seq, Ordering::Release);
+        let ra = catch_unwind(AssertUnwindSafe(a));
+        if self.claim(seq) {
+            // The helper did not take it (asleep or not scheduled): run it here.
+            // SAFETY: the job is alive, and the helper, having lost the claim, never touches it.
+            unsafe { run_stack_job::<B, RB>(&job as *const StackJob<B, RB> as *const ()) };
+        } else {
+            // `job` must outlive the helper's use of it, panic or not: wait before anything
+            // else.
+            wait_until(|| self.finished.load(Ordering::Acquire) == seq);
+        }
+        let rb = job.result.into_inner();
+        match (ra, rb) {
+            (Ok(ra), Some(Ok(rb))) => (ra, rb),
+            (Err(p), _) | (_, Some(Err(p))) => resume_unwind(p),
+            (Ok(_), None) => unreachable!("the helper publishes a job finished after running it"),
+        }
+    }
+}
+
+/// Sets [`Team::stop`] when dropped, so a panicking caller does not leave the helper spinning.
+pub struct StopOnDrop<'t>(pub &'t Team);
+
+impl Drop for StopOnDrop<'_> {
+    fn drop(&mut self) {
+        self.0.stop();
+    }
+}
