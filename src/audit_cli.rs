@@ -26,12 +26,14 @@ pub enum AuditCommand {
     Recover {
         file: PathBuf,
         out: PathBuf,
+        /// Chunk compression of the salvaged file.
         #[arg(long, value_enum, default_value_t = CompressionArg::Zstd)]
         compression: CompressionArg,
     },
     /// Summarize a log: run, scene, messages per topic, decisions with units.
     Show {
         file: PathBuf,
+        /// The summary as JSON on stdout.
         #[arg(long)]
         json: bool,
     },
@@ -91,6 +93,7 @@ pub struct ReplayArgs {
     /// decision (same file layout) and fsyncs once at the end: it can simply be rerun.
     #[arg(long)]
     fsync_every_decision: bool,
+    /// The replay's summary (decisions, verdict per decision) as JSON on stdout.
     #[arg(long)]
     json: bool,
 }
@@ -99,6 +102,7 @@ pub struct ReplayArgs {
 pub enum BenchCommand {
     /// Decisions logged per second (per-decision flush) and replay samples per second.
     Audit {
+        /// One JSON row per figure instead of the table.
         #[arg(long)]
         json: bool,
         /// Fraction of the full workload (1 = the README figures).

@@ -67,6 +67,8 @@ enum Command {
         /// Time series CSV (time, P^b, h, ⟨p⟩, P(L/2), slip), written as the run goes.
         #[arg(long, value_name = "FILE")]
         out: Option<PathBuf>,
+        /// One JSON object on stdout (p_fail_pa, failed, simulated_time_s, wall_time_s, steps,
+        /// grains, k_beta_fit, …) instead of the summary.
         #[arg(long)]
         json: bool,
         /// Write fig:dilation, fig:Kbeta and fig:theory SVGs into this folder.
@@ -83,6 +85,7 @@ enum Command {
         /// (finer: --set injection.step_pa=100), and reports that μ.
         #[arg(long)]
         drained: bool,
+        /// No progress line on stderr (for logs and CI).
         #[arg(long)]
         no_progress: bool,
         /// Where prepared packings are cached (shared with bench dem).
@@ -97,17 +100,24 @@ enum Command {
         /// Rates, e.g. 20,40,100,200kPa/min.
         #[arg(long, default_value = "20,40,100,200kPa/min")]
         rates: String,
+        /// Packings per rate: seeds grains.seed, grains.seed + 1, …, so each P^b_fail comes
+        /// with its spread over packings.
         #[arg(long, default_value_t = 1)]
         seeds: u64,
+        /// One JSON object on stdout (the rows and every run) instead of the table.
         #[arg(long)]
         json: bool,
+        /// Write fig:dilation, fig:Kbeta and fig:theory SVGs (all runs) into this folder.
         #[arg(long, value_name = "DIR")]
         svg: Option<PathBuf>,
         /// Write each run's time series CSV into this folder.
         #[arg(long, value_name = "DIR")]
         out_dir: Option<PathBuf>,
+        /// Time-scale compression c ≥ 1 for every rate (hold / c, κ × c); overrides [coupled].
         #[arg(long, value_name = "C")]
         compression: Option<f64>,
+        /// Compressed hold per step (s) for every rate: c = max(1, t_h / HOLD), so slower rates
+        /// are compressed more; overrides [coupled].
         #[arg(long, value_name = "S")]
         hold_s: Option<f64>,
         /// Also run each packing drained (pore pressure uniform at P^b; the same staircase at the
@@ -115,6 +125,7 @@ enum Command {
         /// rate by eq:pfail with that μ (Kβ = 1 and 0.05), within the staircase's resolution ΔP.
         #[arg(long)]
         calibrate_mu: bool,
+        /// Where prepared packings are cached (shared with bench dem).
         #[arg(long, default_value = "target/faultmargin-bench")]
         cache_dir: PathBuf,
     },
@@ -153,6 +164,7 @@ enum Command {
         /// Number of points on 0 ≤ x ≤ L.
         #[arg(long, default_value_t = 11)]
         points: usize,
+        /// The profile as JSON on stdout (x, P, margin) instead of the table.
         #[arg(long, conflicts_with = "svg")]
         json: bool,
         /// Write the fig:cartoon chart (profiles at --svg-rates, threshold, crossings) as SVG.
@@ -281,10 +293,13 @@ enum BenchCommand {
     Coupled {
         #[command(flatten)]
         scene: SceneArgs,
+        /// Timed DEM steps per figure (the fluid is solved every fluid_every_steps of them).
         #[arg(long, default_value_t = 20_000)]
         steps: u64,
+        /// One JSON row per figure (dry, fluid on) instead of the table.
         #[arg(long)]
         json: bool,
+        /// Where prepared packings are cached (shared with bench dem).
         #[arg(long, default_value = "target/faultmargin-bench")]
         cache_dir: PathBuf,
     },
@@ -293,8 +308,10 @@ enum BenchCommand {
     /// Planning speed: one schedule on the paper scenes (level-bound strategies, analytic) and
     /// with the cyclic option (judged by the fd rung); median and max over --repeats.
     Plan {
+        /// Plans timed per case (median and max reported).
         #[arg(long, default_value_t = 200)]
         repeats: usize,
+        /// One JSON row per case instead of the table.
         #[arg(long)]
         json: bool,
     },
@@ -302,6 +319,7 @@ enum BenchCommand {
     /// converged reference: median time per forecast, max and median relative error of P^b_fail,
     /// whether the bound held; and a forecast on a 10⁵-sample measured history.
     SpeedVsError {
+        /// One JSON row per rung, setting and case instead of the table.
         #[arg(long)]
         json: bool,
         /// Write the Pareto chart (log time against log error) as SVG.
@@ -328,6 +346,7 @@ enum BenchCommand {
         /// Decision period during the benchmark (s); 0 = every sample is a decision.
         #[arg(long, default_value_t = 0.0)]
         decision_period_s: f64,
+        /// One JSON row per input rate instead of the table.
         #[arg(long)]
         json: bool,
     },
@@ -338,13 +357,16 @@ enum BenchCommand {
         scene: SceneArgs,
         #[command(flatten)]
         node: NodeArgs,
+        /// Measured samples fed through the node core.
         #[arg(long, default_value_t = 1_000_000)]
         samples: u64,
+        /// Their stamp rate (Hz): sets the simulated time they span.
         #[arg(long, default_value_t = 1000.0)]
         rate_hz: f64,
         /// Samples averaged for the start and end figures.
         #[arg(long, default_value_t = 10_000)]
         window: u64,
+        /// The figures as one JSON object instead of the summary.
         #[arg(long)]
         json: bool,
     },

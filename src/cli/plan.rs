@@ -35,8 +35,10 @@ pub struct PlanArgs {
     /// --min-step/--max-step).
     #[arg(long, value_name = "LIST")]
     pub step_sizes: Option<String>,
+    /// Smallest pressure step the pump can make (Pa or with units, e.g. 250 or 0.25kPa).
     #[arg(long, value_name = "P")]
     pub min_step: Option<String>,
+    /// Largest pressure step (Pa or with units).
     #[arg(long, value_name = "P")]
     pub max_step: Option<String>,
     /// Shortest time between steps (s).
@@ -48,8 +50,10 @@ pub struct PlanArgs {
     /// The final level need not be safe to hold forever (compares a cyclic visit).
     #[arg(long)]
     pub allow_transient: bool,
+    /// The plan as JSON on stdout (schedule, margins, judge) instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// Write the proposed schedule and its forecast margin against time as SVG.
     #[arg(long, value_name = "FILE")]
     pub svg: Option<PathBuf>,
 }
