@@ -103,7 +103,10 @@ fn results_are_bitwise_identical_for_1_2_and_3_threads() {
 fn many_blocks_seam_and_leftover_pairs_are_bitwise_identical_for_1_2_and_3_threads() {
     let p = params(24.0, 10.0);
     let loose = Packing::generate(&p, p.length_m, p.thickness_m).unwrap();
-    for pairs_per_block in [8, 40] {
+    // 8 and 40: many blocks, leftover pairs (the three-phase path); 75 and 100: 8 or 6 blocks
+    // without leftovers, where two threads take the path that keeps each block on the thread
+    // that kicked it (blocks split 4 + 4 and 2 + 4).
+    for pairs_per_block in [8, 40, 75, 100] {
         let run = |threads: usize| {
             pool(threads).install(|| {
                 let top = TopWall::new(
@@ -114,25 +117,37 @@ fn many_blocks_seam_and_leftover_pairs_are_bitwise_identical_for_1_2_and_3_threa
                 );
                 let mut sim = loose.simulation(&p, p.law, top, 0.0).unwrap();
                 sim.opts.pairs_per_block = pairs_per_block;
-                // (blocks, seam pairs, leftover pairs) seen at some checkpoint.
-                let mut seen = (0usize, 0usize, 0usize);
+                // (blocks, seam pairs, leftover pairs, checkpoints with ≥ 4 blocks and no
+                // leftover) seen at the checkpoints.
+                let mut seen = (0usize, 0usize, 0usize, 0usize);
                 for _ in 0..30 {
                     sim.run(100).unwrap();
                     let b = &sim.list.blocks;
                     let nb = b.count();
+                    let leftover = b.leftover(sim.list.pairs.len());
                     seen.0 = seen.0.max(nb);
                     seen.1 = seen.1.max(b.seam_pairs(nb - 1).len());
-                    seen.2 = seen.2.max(b.leftover(sim.list.pairs.len()));
+                    seen.2 = seen.2.max(leftover);
+                    seen.3 += usize::from(nb >= 4 && leftover == 0);
                 }
                 (sim, seen)
             })
         };
         let (one, seen) = run(1);
-        println!("{pairs_per_block} pairs per block: (blocks, seam, leftover) up to {seen:?}");
-        assert!(seen.0 >= 6, "several blocks: {seen:?}");
+        println!(
+            "{pairs_per_block} pairs per block: (blocks, seam, leftover) up to {:?}, \
+             {} of 30 checkpoints with ≥ 4 blocks and no leftover",
+            (seen.0, seen.1, seen.2),
+            seen.3
+        );
+        let fewest = if pairs_per_block >= 100 { 4 } else { 6 };
+        assert!(seen.0 >= fewest, "several blocks: {seen:?}");
         assert!(seen.1 > 0, "seam pairs: {seen:?}");
         if pairs_per_block == 8 {
             assert!(seen.2 > 0, "leftover pairs: {seen:?}");
+        }
+        if pairs_per_block >= 75 {
+            assert!(seen.3 > 0, "the owner-computes path must run: {seen:?}");
         }
         for threads in [2, 3] {
             let (other, _) = run(threads);

@@ -88,6 +88,20 @@ type Six<'a> = (
 );
 
 impl<'a> GrainView<'a> {
+    /// The view of the grains from index `lo` on (a view that starts at 0 cut at `lo`).
+    pub fn from(&self, lo: usize) -> GrainView<'a> {
+        let at = lo - self.lo;
+        GrainView {
+            lo,
+            x_m: &self.x_m[at..],
+            z_m: &self.z_m[at..],
+            vx_m_s: &self.vx_m_s[at..],
+            vz_m_s: &self.vz_m_s[at..],
+            omega_rad_s: &self.omega_rad_s[at..],
+            radius_m: &self.radius_m[at..],
+        }
+    }
+
     /// The six arrays cut to the length of the first.
     #[inline(always)]
     fn cut(&self) -> Six<'a> {

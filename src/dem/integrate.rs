@@ -98,6 +98,20 @@ pub struct Simulation {
     /// Scratch of the contact pass: phase A's updated pair history, held back until the
     /// step knows the list is not rebuilt (see [`Simulation::kick_drift_phase_a`]).
     side: Vec<History>,
+    /// Scratch of phase B on the two-thread team: the terms a pair adds to a grain of the
+    /// other thread's blocks, held until that thread adds them (see
+    /// [`Simulation::force_phases_two`]).
+    cross_a: Vec<Cross>,
+    cross_b: Vec<Cross>,
+}
+
+/// A term one thread's pair adds to a grain of the other thread (see
+/// [`Simulation::force_phases_two`]): the grain's index and (fx, fz, ft) as the pair gives them
+/// to its first grain.
+#[derive(Debug, Clone, Copy)]
+struct Cross {
+    grain: u32,
+    f: [f64; 3],
 }
 
 fn check_finite(field: &'static str, value: f64, allowed: &str) -> Result<(), DemError> {
@@ -249,6 +263,8 @@ impl Simulation {
             stability_limit_s: limit,
             grain_sums: Vec::new(),
             side: Vec::new(),
+            cross_a: Vec::new(),
+            cross_b: Vec::new(),
         };
         if let Some(l) = sim.opts.period_m {
             let cutoff = sim.list.cutoff_m(&sim.grains);
@@ -484,6 +500,12 @@ impl Simulation {
         let nb = blocks.count();
         let n_pairs = pairs.len();
         let leftover_from = blocks.seg[2 * nb] as usize;
+        if let Exec::Team(team) = exec
+            && nb >= 4
+            && leftover_from == n_pairs
+        {
+            return self.force_phases_two(s, kick, phase_a_done, team);
+        }
         let geo = Units { blocks, n };
         let mut out = RegionOut::NONE;
         if !phase_a_done {
@@ -543,6 +565,151 @@ impl Simulation {
                 exec,
             ));
         }
+        out
+    }
+
+    /// The contact pass on the two-thread team, each thread on the blocks it kicked and drifted
+    /// in phase A, so that no block's grains move between the two cores' caches in the middle
+    /// of a step (on a 40 µs step of the L = 72 d layer that traffic, not the arithmetic, was
+    /// what kept the second thread from paying off: each half of phase B took 13.5 µs on two
+    /// threads against 10 µs when one thread ran both).
+    ///
+    /// The caller owns blocks 0..2m and the helper 2m..B (2m = the unit split of
+    /// [`run_units`], so phase A already ran on these). In phase B each runs the odd blocks of
+    /// its own range; two of them reach into the other range: block 2m − 1's pairs touch block
+    /// 2m, and block B − 1's seam pairs block 0. Those terms are not added where they land but
+    /// kept in `cross`, one entry per pair; after a join each thread adds the terms aimed at
+    /// its grains, in list order, and then finishes its own blocks. A grain's sum therefore
+    /// receives exactly the terms it receives on one thread, in the same order (its phase-B
+    /// terms all come from one block's pairs), so the bits are those of every other thread
+    /// count. Two joins instead of one, but neither moves a block.
+    fn force_phases_two(
+        &mut self,
+        s: &PassSettings,
+        kick: Option<&KickSettings>,
+        phase_a_done: bool,
+        team: &Team,
+    ) -> RegionOut {
+        let n = self.grains.len();
+        let mut out = RegionOut::NONE;
+        if !phase_a_done {
+            let (pairs, blocks, rx, rz) = self.list.parts();
+            let geo = Units { blocks, n };
+            out = run_units(
+                &geo,
+                Job::PhaseA(s),
+                0,
+                0..blocks.count() / 2,
+                Win::new(&mut self.grains, &mut self.grain_sums, rx, rz),
+                &mut pairs[..],
+                &mut self.side[..],
+                None,
+                Exec::Team(team),
+            );
+        }
+        let (pairs, blocks, rx, rz) = self.list.parts();
+        let nb = blocks.count();
+        // The first block of the helper: the split of `run_units` at unit (B/2)/2.
+        let m2 = 2 * ((nb / 2) / 2);
+        let split_grain = blocks.grain_start[m2] as usize;
+        let split_pair = blocks.seg[2 * m2] as usize;
+        let across_a = blocks.normal_pairs(m2 - 1);
+        let across_b = blocks.seam_pairs(nb - 1);
+        let (cross_a, cross_b) = (&mut self.cross_a, &mut self.cross_b);
+        cross_a.clear();
+        cross_b.clear();
+
+        // Phase B: both threads read every grain's position and velocity (nobody writes them
+        // in this region) and write only their own sums, pairs and crossing terms.
+        let g = &self.grains;
+        let view = GrainView {
+            lo: 0,
+            x_m: &g.x_m,
+            z_m: &g.z_m,
+            vx_m_s: &g.vx_m_s,
+            vz_m_s: &g.vz_m_s,
+            omega_rad_s: &g.omega_rad_s,
+            radius_m: &g.radius_m,
+        };
+        let (acc_l, acc_r) = self.grain_sums.split_at_mut(split_grain);
+        let (pairs_l, pairs_r) = pairs.split_at_mut(split_pair);
+        let (side_l, side_r) = self.side.split_at_mut(split_pair);
+        let commit = phase_a_done;
+        let local = |r: std::ops::Range<usize>, at: usize| r.start - at..r.end - at;
+        let (a, b) = team.join(
+            || {
+                let mut any = false;
+                for b in (1..m2 - 1).step_by(2) {
+                    any |= scatter_pass(s, &view, &mut pairs_l[blocks.normal_pairs(b)], acc_l);
+                }
+                any |= scatter_cross_pass(
+                    s,
+                    &view,
+                    &mut pairs_l[across_a.clone()],
+                    acc_l,
+                    split_grain,
+                    cross_a,
+                );
+                if commit {
+                    for e in (0..m2).step_by(2) {
+                        let r = blocks.normal_pairs(e);
+                        contact::commit_history(&mut pairs_l[r.clone()], &side_l[r]);
+                    }
+                }
+                any
+            },
+            || {
+                let mut any = false;
+                let view_r = view.from(split_grain);
+                for b in (m2 + 1..nb).step_by(2) {
+                    let r = local(blocks.normal_pairs(b), split_pair);
+                    any |= scatter_pass(s, &view_r, &mut pairs_r[r], acc_r);
+                }
+                any |= scatter_seam_cross_pass(
+                    s,
+                    &view,
+                    &view_r,
+                    &mut pairs_r[local(across_b.clone(), split_pair)],
+                    acc_r,
+                    cross_b,
+                );
+                if commit {
+                    for e in (m2..nb).step_by(2) {
+                        let r = local(blocks.normal_pairs(e), split_pair);
+                        contact::commit_history(&mut pairs_r[r.clone()], &side_r[r]);
+                    }
+                }
+                any
+            },
+        );
+        out.any_overlap |= a | b;
+
+        // The crossing terms onto their grains, then each thread's finish.
+        let (mut wl, mut wr) =
+            Win::new(&mut self.grains, &mut self.grain_sums, rx, rz).split(split_grain);
+        let (cross_a, cross_b) = (&self.cross_a, &self.cross_b);
+        let (a, b) = team.join(
+            || {
+                for c in cross_b {
+                    let a = &mut wl.acc[c.grain as usize];
+                    a[0] += c.f[0];
+                    a[1] += c.f[1];
+                    a[2] += c.f[2];
+                }
+                wl.finish(kick)
+            },
+            || {
+                for c in cross_a {
+                    let b = &mut wr.acc[c.grain as usize - split_grain];
+                    b[0] -= c.f[0];
+                    b[1] -= c.f[1];
+                    b[2] += c.f[2];
+                }
+                wr.finish(kick)
+            },
+        );
+        out.bad_force = a.0.min(b.0);
+        out.bad_state = a.1.min(b.1);
         out
     }
 
@@ -948,6 +1115,8 @@ macro_rules! dispatch_wide {
 dispatch_wide!(scatter_pass, scatter_pass_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], acc: &mut [[f64; 4]]) -> bool);
 dispatch_wide!(scatter_defer_pass, scatter_defer_pass_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], side: &mut [History], acc: &mut [[f64; 4]]) -> bool);
 dispatch_wide!(scatter_seam_pass, scatter_seam_pass_body, (s: &PassSettings, vi: &GrainView, vj: &GrainView, pairs: &mut [Pair], acc_i: &mut [[f64; 4]], acc_j: &mut [[f64; 4]]) -> bool);
+dispatch_wide!(scatter_cross_pass, scatter_cross_pass_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], acc: &mut [[f64; 4]], own_end: usize, cross: &mut Vec<Cross>) -> bool);
+dispatch_wide!(scatter_seam_cross_pass, scatter_seam_cross_pass_body, (s: &PassSettings, vi: &GrainView, vj: &GrainView, pairs: &mut [Pair], acc_j: &mut [[f64; 4]], cross: &mut Vec<Cross>) -> bool);
 dispatch_wide!(kick_dispatch, kick_body, (s: &KickSettings, drift: bool, offset: usize, a: KickArrays) -> (usize, bool));
 
 /// [`kick_block`] with the drift chosen at run time.
@@ -1049,6 +1218,82 @@ fn scatter_seam_pass_body(
             a[1] += fz;
             a[2] += ft;
             let b = &mut acc_j[j];
+            b[0] -= fx;
+            b[1] -= fz;
+            b[2] += ft;
+        }
+    }
+    any_overlap
+}
+
+/// As [`scatter_pass_body`] for one block's pairs (sums `acc` from grain `view.lo`) whose
+/// second grain may be at or past `own_end`, another thread's grain: such a pair's terms for
+/// that grain are appended to `cross` and added later by the other thread, `-`, `-`, `+`, in
+/// list order. (Only these few terms cross to the other core, not the block's pairs.)
+#[inline(always)]
+fn scatter_cross_pass_body(
+    s: &PassSettings,
+    view: &GrainView,
+    pairs: &mut [Pair],
+    acc: &mut [[f64; 4]],
+    own_end: usize,
+    cross: &mut Vec<Cross>,
+) -> bool {
+    let mut batch = Batch::default();
+    let lo = view.lo;
+    let mut any_overlap = false;
+    for chunk in pairs.chunks_mut(BATCH) {
+        contact::evaluate_batch(s, view, view, chunk, &mut batch);
+        batch.write_history(chunk);
+        any_overlap |= batch.any_overlap;
+        for (k, p) in chunk.iter().enumerate() {
+            let (fx, fz, ft) = (batch.fx_n[k], batch.fz_n[k], batch.ft_n[k]);
+            let a = &mut acc[(p.i as usize).wrapping_sub(lo)];
+            a[0] += fx;
+            a[1] += fz;
+            a[2] += ft;
+            let j = p.j as usize;
+            if j < own_end {
+                let b = &mut acc[j.wrapping_sub(lo)];
+                b[0] -= fx;
+                b[1] -= fz;
+                b[2] += ft;
+            } else {
+                cross.push(Cross {
+                    grain: p.j,
+                    f: [fx, fz, ft],
+                });
+            }
+        }
+    }
+    any_overlap
+}
+
+/// As [`scatter_seam_pass_body`] when the first grains (window `vi`) belong to another
+/// thread: their terms are appended to `cross` instead of their sums, to be added later by
+/// that thread, in list order.
+#[inline(always)]
+fn scatter_seam_cross_pass_body(
+    s: &PassSettings,
+    vi: &GrainView,
+    vj: &GrainView,
+    pairs: &mut [Pair],
+    acc_j: &mut [[f64; 4]],
+    cross: &mut Vec<Cross>,
+) -> bool {
+    let mut batch = Batch::default();
+    let mut any_overlap = false;
+    for chunk in pairs.chunks_mut(BATCH) {
+        contact::evaluate_batch(s, vi, vj, chunk, &mut batch);
+        batch.write_history(chunk);
+        any_overlap |= batch.any_overlap;
+        for (k, p) in chunk.iter().enumerate() {
+            let (fx, fz, ft) = (batch.fx_n[k], batch.fz_n[k], batch.ft_n[k]);
+            cross.push(Cross {
+                grain: p.i,
+                f: [fx, fz, ft],
+            });
+            let b = &mut acc_j[(p.j as usize).wrapping_sub(vj.lo)];
             b[0] -= fx;
             b[1] -= fz;
             b[2] += ft;
