@@ -111,6 +111,12 @@ fn fnv1a(text: &str) -> u64 {
     h
 }
 
+/// Part of every packing's cache key: raised whenever the engine's arithmetic changes (a
+/// different summation order is enough), so that a cached packing is always the one this
+/// engine compacts on a fresh machine, and figures measured here are reproducible there.
+/// 2: the block-coloured Newton-3 scatter.
+pub const PACKING_ENGINE_VERSION: u32 = 2;
+
 /// The prepared packing of one case, from the cache or freshly compacted (shared with the
 /// coupled surrogate, so `bench dem` and `simulate` compact a layer once).
 pub fn prepared(
@@ -118,7 +124,7 @@ pub fn prepared(
     cache_dir: &Path,
     max_steps: u64,
 ) -> Result<(Packing, CompactionReport, PathBuf), DemError> {
-    let key = fnv1a(&format!("{p:?} {max_steps} v1"));
+    let key = fnv1a(&format!("{p:?} {max_steps} v{PACKING_ENGINE_VERSION}"));
     let path = cache_dir.join(format!(
         "packing_L{:.0}d_{key:016x}.json",
         p.length_m / p.mean_diameter_m

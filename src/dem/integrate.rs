@@ -6,8 +6,9 @@
 //! One step: half kick and drift (positions at n+1, velocities at n+½; one parallel region) →
 //! neighbour list rebuilt if a grain moved more than half the skin (grains reordered by cell
 //! every few builds) → contact forces from positions at n+1 and velocities at n+½, phase A then
-//! phase B, the second half kick fused into phase B (two parallel regions; see
-//! `Simulation::compute_forces`) → wall sums and the wall's kick (serial, a few hundred grains).
+//! phase B, the second half kick fused into phase B (two parallel regions; three on the
+//! two-thread team, which keeps each block on one core: see `Simulation::compute_forces` and
+//! `Simulation::force_phases_two`) → wall sums and the wall's kick (serial, a few hundred grains).
 
 use super::contact::{self, BATCH, Batch, ContactLaw, GrainView, History, Pair, PassSettings};
 use super::grains::{GrainKind, Grains};
@@ -400,7 +401,9 @@ impl Simulation {
     /// the sums of blocks b and b + 1 are complete (their other terms came in phase A), so the
     /// same task turns them into forces and torques and kicks those grains: the forces of a
     /// step take two parallel regions, not a pass per stage. With leftover pairs the finish is
-    /// a third region after the serial leftover phase. So the final kick happens before the
+    /// a third region after the serial leftover phase. (The two-thread team instead splits
+    /// phase B from the finish to keep blocks on their core: [`Self::force_phases_two`].)
+    /// So the final kick happens before the
     /// force checks below; a step that fails them returns an error with the kick applied (the
     /// run is stopped either way).
     fn compute_forces(
@@ -843,7 +846,8 @@ impl Simulation {
     /// One velocity-Verlet step.
     ///
     /// On several threads it takes two parallel regions when the list is not rebuilt (kick,
-    /// drift and phase A; phase B, finish and kick), on one thread the same work in the same
+    /// drift and phase A; phase B, finish and kick; three on the two-thread team, phase B and
+    /// the finish apart), on one thread the same work in the same
     /// order per grain without them. Either way the top wall moves first (serially): the
     /// grains' kick leaves wall grains as they are, and phase A must see the wall grains at
     /// their new positions.
