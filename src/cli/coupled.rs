@@ -284,7 +284,7 @@ pub fn simulate(scene: &Scene, a: &SimulateArgs) -> Result<(), Error> {
         drained: a.drained,
         ..RunOptions::default()
     };
-    let r = coupled::run(scene, &opts)?;
+    let r = run_on_one_thread(scene, &opts)?;
     if let Some(dir) = &a.svg {
         dilation_svgs(dir, scene.normal_stress_pa(), std::slice::from_ref(&r))?;
         theory_svg(dir, scene, std::slice::from_ref(&r), None)?;
@@ -312,6 +312,21 @@ pub struct SweepArgs {
     /// Also run each packing drained (the same staircase at the slowest rate) to measure its
     /// P_c = σn − τ/μ, and bound the wet runs by eq:pfail with that μ.
     pub calibrate_mu: bool,
+}
+
+/// A coupled run on a pool of one thread. The driver steps the DEM one step at a time
+/// between fluid updates, and a step of these layers is tens of µs: split over rayon's
+/// threads it only adds synchronisation (L = 72 d, 200 kPa/min: 43.1 s on two threads against
+/// 24.6 s on one, same bits), and a sweep's runs fill the cores themselves.
+fn run_on_one_thread(scene: &Scene, opts: &RunOptions) -> Result<RunResult, Error> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .map_err(|e| Error::Output {
+            path: "thread pool".into(),
+            message: e.to_string(),
+        })?;
+    Ok(pool.install(|| coupled::run(scene, opts))?)
 }
 
 pub fn sweep(scene: &Scene, a: &SweepArgs) -> Result<(), Error> {
@@ -361,7 +376,7 @@ pub fn sweep(scene: &Scene, a: &SweepArgs) -> Result<(), Error> {
                 compressed_hold_s: a.hold_s,
                 ..RunOptions::default()
             };
-            let r = coupled::run(&sc, &opts)?;
+            let r = run_on_one_thread(&sc, &opts)?;
             eprintln!(
                 "[sweep] {}{:.0} kPa/min seed {seed}: {} at {:.2} kPa in {:.1} s wall",
                 if drained { "drained " } else { "" },
