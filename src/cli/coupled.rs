@@ -5,7 +5,6 @@ use faultmargin::Error;
 use faultmargin::coupled::{self, RunOptions, RunResult, eq_pfail_pa};
 use faultmargin::plot::{Chart, Curve, HLine, write_svg};
 use faultmargin::scene::Scene;
-use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -329,6 +328,36 @@ fn run_on_one_thread(scene: &Scene, opts: &RunOptions) -> Result<RunResult, Erro
     Ok(pool.install(|| coupled::run(scene, opts))?)
 }
 
+/// `run(job)` for every job, at most as many at once as the global pool has threads (the
+/// cores, or `RAYON_NUM_THREADS`), each on its own thread; results in job order. Not
+/// `par_iter`: a rayon worker blocked in another pool's `install` goes on taking jobs, so
+/// every run of a sweep would start at once and each run's wall time would mean nothing.
+fn run_jobs<J: Sync, R: Send>(jobs: &[J], run: impl Fn(&J) -> R + Sync) -> Vec<R> {
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let workers = rayon::current_num_threads().clamp(1, jobs.len().max(1));
+    let mut done: Vec<(usize, R)> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..workers)
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut mine = Vec::new();
+                    loop {
+                        let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        let Some(job) = jobs.get(k) else { break };
+                        mine.push((k, run(job)));
+                    }
+                    mine
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+            .collect()
+    });
+    done.sort_by_key(|(k, _)| *k);
+    done.into_iter().map(|(_, r)| r).collect()
+}
+
 pub fn sweep(scene: &Scene, a: &SweepArgs) -> Result<(), Error> {
     let stop = stop_flag()?;
     let base_seed = scene.file.grains.as_ref().map_or(1, |g| g.seed);
@@ -354,40 +383,37 @@ pub fn sweep(scene: &Scene, a: &SweepArgs) -> Result<(), Error> {
             message: e.to_string(),
         })?;
     }
-    let results: Vec<Result<RunResult, Error>> = jobs
-        .par_iter()
-        .map(|&(rate, seed, drained)| {
-            let sc = scene
-                .with_overrides(&[&format!("grains.seed={seed}")])?
-                .with_rate(rate)?;
-            let kind = if drained { "drained_" } else { "" };
-            let opts = RunOptions {
-                out_csv: a.out_dir.as_ref().map(|d| {
-                    d.join(format!(
-                        "run_{kind}{:.0}kPa_min_seed{seed}.csv",
-                        rate * 0.06
-                    ))
-                }),
-                drained,
-                progress: false,
-                stop: Some(stop.clone()),
-                cache_dir: a.cache_dir.clone(),
-                time_compression: a.compression,
-                compressed_hold_s: a.hold_s,
-                ..RunOptions::default()
-            };
-            let r = run_on_one_thread(&sc, &opts)?;
-            eprintln!(
-                "[sweep] {}{:.0} kPa/min seed {seed}: {} at {:.2} kPa in {:.1} s wall",
-                if drained { "drained " } else { "" },
-                rate * 0.06,
-                if r.failed { "failed" } else { "no failure" },
-                r.p_fail_pa / 1e3,
-                r.wall_time_s
-            );
-            Ok(r)
-        })
-        .collect();
+    let results: Vec<Result<RunResult, Error>> = run_jobs(&jobs, |&(rate, seed, drained)| {
+        let sc = scene
+            .with_overrides(&[&format!("grains.seed={seed}")])?
+            .with_rate(rate)?;
+        let kind = if drained { "drained_" } else { "" };
+        let opts = RunOptions {
+            out_csv: a.out_dir.as_ref().map(|d| {
+                d.join(format!(
+                    "run_{kind}{:.0}kPa_min_seed{seed}.csv",
+                    rate * 0.06
+                ))
+            }),
+            drained,
+            progress: false,
+            stop: Some(stop.clone()),
+            cache_dir: a.cache_dir.clone(),
+            time_compression: a.compression,
+            compressed_hold_s: a.hold_s,
+            ..RunOptions::default()
+        };
+        let r = run_on_one_thread(&sc, &opts)?;
+        eprintln!(
+            "[sweep] {}{:.0} kPa/min seed {seed}: {} at {:.2} kPa in {:.1} s wall",
+            if drained { "drained " } else { "" },
+            rate * 0.06,
+            if r.failed { "failed" } else { "no failure" },
+            r.p_fail_pa / 1e3,
+            r.wall_time_s
+        );
+        Ok(r)
+    });
     let mut runs = Vec::new();
     for r in results {
         runs.push(r?);

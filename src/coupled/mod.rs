@@ -39,7 +39,7 @@
 //!
 //! All pressures are excess pressures above hydrostatic (Pa).
 
-use crate::dem::bench::{prepared, process_cpu_s};
+use crate::dem::bench::{prepared, thread_cpu_s};
 use crate::dem::neighbours::min_image;
 use crate::dem::{DemParams, GrainKind, Simulation, TopWall};
 use crate::fluid::{Fluid, FluidParams, SolidView, XBoundary, kozeny_prefactor_for};
@@ -163,6 +163,8 @@ pub struct RunResult {
     pub compressed_hold_s: f64,
     pub simulated_time_s: f64,
     pub wall_time_s: f64,
+    /// CPU seconds of the thread that ran the run (the driver runs on one thread), so it is
+    /// the run's own cost even when a sweep runs several at once.
     pub cpu_time_s: Option<f64>,
     pub steps: u64,
     pub grains: usize,
@@ -517,7 +519,7 @@ pub fn compression_for(scene: &Scene, opts: &RunOptions) -> (f64, f64) {
 /// Runs injection to failure (or the pressure cap, or a stop).
 pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> {
     let wall = Instant::now();
-    let cpu0 = process_cpu_s();
+    let cpu0 = thread_cpu_s();
     let inj = &scene.file.injection;
     let f = &scene.file.fault;
     let p0 = inj.initial_pressure_pa;
@@ -730,7 +732,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         compressed_hold_s: hold,
         simulated_time_s: cp.sim.time_s(),
         wall_time_s: wall_s,
-        cpu_time_s: match (cpu0, process_cpu_s()) {
+        cpu_time_s: match (cpu0, thread_cpu_s()) {
             (Some(a), Some(b)) => Some(b - a),
             _ => None,
         },
