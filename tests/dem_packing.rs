@@ -68,6 +68,18 @@ fn compacted_layer_is_dense_and_survives_save_and_load_bitwise() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// The loose layer under σn with a shear force of 0.3 σn on the top wall: many collisions,
+/// list rebuilds and reorderings.
+fn sheared_loose_layer(p: &DemParams, loose: &Packing) -> Simulation {
+    let top = TopWall::new(
+        p.normal_stress_pa * loose.length_m * loose.depth_m,
+        XDrive::Force {
+            force_n: 0.3 * p.normal_stress_pa * loose.length_m * loose.depth_m,
+        },
+    );
+    loose.simulation(p, p.law, top, 0.0).unwrap()
+}
+
 #[test]
 fn results_are_bitwise_identical_for_1_2_and_3_threads() {
     let p = params(24.0, 10.0);
@@ -75,13 +87,7 @@ fn results_are_bitwise_identical_for_1_2_and_3_threads() {
     let loose = Packing::generate(&p, p.length_m, p.thickness_m).unwrap();
     let run = |threads: usize| {
         pool(threads).install(|| {
-            let top = TopWall::new(
-                p.normal_stress_pa * loose.length_m * loose.depth_m,
-                XDrive::Force {
-                    force_n: 0.3 * p.normal_stress_pa * loose.length_m * loose.depth_m,
-                },
-            );
-            let mut sim = loose.simulation(&p, p.law, top, 0.0).unwrap();
+            let mut sim = sheared_loose_layer(&p, &loose);
             sim.run(3000).unwrap();
             sim
         })
@@ -109,13 +115,7 @@ fn many_blocks_seam_and_leftover_pairs_are_bitwise_identical_for_1_2_and_3_threa
     for pairs_per_block in [8, 40, 75, 100] {
         let run = |threads: usize| {
             pool(threads).install(|| {
-                let top = TopWall::new(
-                    p.normal_stress_pa * loose.length_m * loose.depth_m,
-                    XDrive::Force {
-                        force_n: 0.3 * p.normal_stress_pa * loose.length_m * loose.depth_m,
-                    },
-                );
-                let mut sim = loose.simulation(&p, p.law, top, 0.0).unwrap();
+                let mut sim = sheared_loose_layer(&p, &loose);
                 sim.opts.pairs_per_block = pairs_per_block;
                 // (blocks, seam pairs, leftover pairs, checkpoints with ≥ 4 blocks and no
                 // leftover) seen at the checkpoints.

@@ -589,20 +589,13 @@ impl MuCalibration {
 pub fn bench(scene: &Scene, steps: u64, cache_dir: &Path, json: bool) -> Result<(), Error> {
     let mut rows = Vec::new();
     for fluid in [false, true] {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(1)
-            .build()
-            .map_err(|e| Error::Output {
-                path: "thread pool".into(),
-                message: e.to_string(),
-            })?;
         let opts = RunOptions {
             cache_dir: cache_dir.to_path_buf(),
             fluid,
             max_steps: Some(steps),
             ..RunOptions::default()
         };
-        let r = pool.install(|| coupled::run(scene, &opts))?;
+        let r = run_on_one_thread(scene, &opts)?;
         let per_cpu = r
             .cpu_time_s
             .filter(|&c| c > 0.0)

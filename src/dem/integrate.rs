@@ -694,19 +694,13 @@ impl Simulation {
         let (a, b) = team.join(
             || {
                 for c in cross_b {
-                    let a = &mut wl.acc[c.grain as usize];
-                    a[0] += c.f[0];
-                    a[1] += c.f[1];
-                    a[2] += c.f[2];
+                    add_to_first(&mut wl.acc[c.grain as usize], c.f);
                 }
                 wl.finish(kick)
             },
             || {
                 for c in cross_a {
-                    let b = &mut wr.acc[c.grain as usize - split_grain];
-                    b[0] -= c.f[0];
-                    b[1] -= c.f[1];
-                    b[2] += c.f[2];
+                    add_to_second(&mut wr.acc[c.grain as usize - split_grain], c.f);
                 }
                 wr.finish(kick)
             },
@@ -1133,6 +1127,23 @@ fn kick_body(s: &KickSettings, drift: bool, offset: usize, a: KickArrays) -> (us
     }
 }
 
+/// A pair's force (fx, fz) and tangential force ft added to the sums of its first grain …
+#[inline(always)]
+fn add_to_first(sum: &mut [f64; 4], f: [f64; 3]) {
+    sum[0] += f[0];
+    sum[1] += f[1];
+    sum[2] += f[2];
+}
+
+/// … and to its second grain: the reaction (−fx, −fz); ft enters both grains' torque with the
+/// same sign (each is later scaled by its own radius).
+#[inline(always)]
+fn add_to_second(sum: &mut [f64; 4], f: [f64; 3]) {
+    sum[0] -= f[0];
+    sum[1] -= f[1];
+    sum[2] += f[2];
+}
+
 /// The contact pass over `pairs` (in list order), each pair's force added to both of its
 /// grains at once. `acc` holds the sums of the grains of `view`'s window (grain k at
 /// `k - view.lo`). Returns whether an overlap passed the quarantine alarm.
@@ -1183,14 +1194,8 @@ fn scatter<const DEFER: bool>(
                 (p.j as usize).wrapping_sub(lo),
             );
             let (fx, fz, ft) = (batch.fx_n[k], batch.fz_n[k], batch.ft_n[k]);
-            let a = &mut acc[i];
-            a[0] += fx;
-            a[1] += fz;
-            a[2] += ft;
-            let b = &mut acc[j];
-            b[0] -= fx;
-            b[1] -= fz;
-            b[2] += ft;
+            add_to_first(&mut acc[i], [fx, fz, ft]);
+            add_to_second(&mut acc[j], [fx, fz, ft]);
         }
     }
     any_overlap
@@ -1217,14 +1222,8 @@ fn scatter_seam_pass_body(
             let i = (p.i as usize).wrapping_sub(vi.lo);
             let j = (p.j as usize).wrapping_sub(vj.lo);
             let (fx, fz, ft) = (batch.fx_n[k], batch.fz_n[k], batch.ft_n[k]);
-            let a = &mut acc_i[i];
-            a[0] += fx;
-            a[1] += fz;
-            a[2] += ft;
-            let b = &mut acc_j[j];
-            b[0] -= fx;
-            b[1] -= fz;
-            b[2] += ft;
+            add_to_first(&mut acc_i[i], [fx, fz, ft]);
+            add_to_second(&mut acc_j[j], [fx, fz, ft]);
         }
     }
     any_overlap
@@ -1252,16 +1251,10 @@ fn scatter_cross_pass_body(
         any_overlap |= batch.any_overlap;
         for (k, p) in chunk.iter().enumerate() {
             let (fx, fz, ft) = (batch.fx_n[k], batch.fz_n[k], batch.ft_n[k]);
-            let a = &mut acc[(p.i as usize).wrapping_sub(lo)];
-            a[0] += fx;
-            a[1] += fz;
-            a[2] += ft;
+            add_to_first(&mut acc[(p.i as usize).wrapping_sub(lo)], [fx, fz, ft]);
             let j = p.j as usize;
             if j < own_end {
-                let b = &mut acc[j.wrapping_sub(lo)];
-                b[0] -= fx;
-                b[1] -= fz;
-                b[2] += ft;
+                add_to_second(&mut acc[j.wrapping_sub(lo)], [fx, fz, ft]);
             } else {
                 cross.push(Cross {
                     grain: p.j,
@@ -1297,10 +1290,7 @@ fn scatter_seam_cross_pass_body(
                 grain: p.i,
                 f: [fx, fz, ft],
             });
-            let b = &mut acc_j[(p.j as usize).wrapping_sub(vj.lo)];
-            b[0] -= fx;
-            b[1] -= fz;
-            b[2] += ft;
+            add_to_second(&mut acc_j[(p.j as usize).wrapping_sub(vj.lo)], [fx, fz, ft]);
         }
     }
     any_overlap
