@@ -1,5 +1,6 @@
 //! A second thread kept awake for the length of one [`super::Simulation::run`], so the
-//! parallel regions of a DEM step (two or three) each cost well under a microsecond of synchronisation.
+//! parallel regions of a DEM step (two or three) each cost well under a microsecond of
+//! synchronisation.
 //!
 //! Why not `rayon::join` alone: a step of the L = 72 d layer is about 40 µs on one thread, so
 //! each region's half is 10 µs of work. Rayon's idle worker spins for a few µs and then sleeps;
