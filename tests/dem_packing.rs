@@ -118,8 +118,9 @@ fn many_blocks_seam_and_leftover_pairs_are_bitwise_identical_for_1_2_and_3_threa
                 let mut sim = sheared_loose_layer(&p, &loose);
                 sim.opts.pairs_per_block = pairs_per_block;
                 // (blocks, seam pairs, leftover pairs, checkpoints with ≥ 4 blocks and no
-                // leftover) seen at the checkpoints.
-                let mut seen = (0usize, 0usize, 0usize, 0usize);
+                // leftover, those of them with B % 4 = 2, where the two threads' ranges differ
+                // in size) seen at the checkpoints.
+                let mut seen = (0usize, 0usize, 0usize, 0usize, 0usize);
                 for _ in 0..30 {
                     sim.run(100).unwrap();
                     let b = &sim.list.blocks;
@@ -129,6 +130,7 @@ fn many_blocks_seam_and_leftover_pairs_are_bitwise_identical_for_1_2_and_3_threa
                     seen.1 = seen.1.max(b.seam_pairs(nb - 1).len());
                     seen.2 = seen.2.max(leftover);
                     seen.3 += usize::from(nb >= 4 && leftover == 0);
+                    seen.4 += usize::from(nb >= 6 && nb % 4 == 2 && leftover == 0);
                 }
                 (sim, seen)
             })
@@ -136,9 +138,10 @@ fn many_blocks_seam_and_leftover_pairs_are_bitwise_identical_for_1_2_and_3_threa
         let (one, seen) = run(1);
         println!(
             "{pairs_per_block} pairs per block: (blocks, seam, leftover) up to {:?}, \
-             {} of 30 checkpoints with ≥ 4 blocks and no leftover",
+             {} of 30 checkpoints with ≥ 4 blocks and no leftover ({} with B % 4 = 2)",
             (seen.0, seen.1, seen.2),
-            seen.3
+            seen.3,
+            seen.4
         );
         let fewest = if pairs_per_block >= 100 { 4 } else { 6 };
         assert!(seen.0 >= fewest, "several blocks: {seen:?}");
@@ -148,6 +151,9 @@ fn many_blocks_seam_and_leftover_pairs_are_bitwise_identical_for_1_2_and_3_threa
         }
         if pairs_per_block >= 75 {
             assert!(seen.3 > 0, "the owner-computes path must run: {seen:?}");
+        }
+        if pairs_per_block == 75 {
+            assert!(seen.4 > 0, "an uneven split (B % 4 = 2) must run: {seen:?}");
         }
         for threads in [2, 3] {
             let (other, _) = run(threads);

@@ -283,6 +283,9 @@ pub fn simulate(scene: &Scene, a: &SimulateArgs) -> Result<(), Error> {
         drained: a.drained,
         ..RunOptions::default()
     };
+    // Compact (or load) the packing on every core first; only the run itself is serial.
+    let dem = faultmargin::dem::DemParams::from_scene(scene)?;
+    faultmargin::dem::bench::prepared(&dem, &a.cache_dir, 150_000)?;
     let r = run_on_one_thread(scene, &opts)?;
     if let Some(dir) = &a.svg {
         dilation_svgs(dir, scene.normal_stress_pa(), std::slice::from_ref(&r))?;

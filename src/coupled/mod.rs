@@ -163,8 +163,9 @@ pub struct RunResult {
     pub compressed_hold_s: f64,
     pub simulated_time_s: f64,
     pub wall_time_s: f64,
-    /// CPU seconds of the thread that ran the run (the driver runs on one thread), so it is
-    /// the run's own cost even when a sweep runs several at once.
+    /// CPU seconds of the thread that called [`run`]: the run's whole cost when it runs on a
+    /// one-thread pool, as `simulate` and `sweep` run it (then it stays the run's own even when
+    /// a sweep runs several at once); on a larger pool it leaves out the other threads' work.
     pub cpu_time_s: Option<f64>,
     pub steps: u64,
     pub grains: usize,

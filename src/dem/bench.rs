@@ -191,6 +191,7 @@ pub fn process_cpu_s() -> Option<f64> {
 
 /// CPU seconds used so far by the calling thread (user + system), if the clock is readable.
 /// Unlike [`process_cpu_s`] it stays the run's own when other runs share the process.
+#[cfg(unix)]
 pub fn thread_cpu_s() -> Option<f64> {
     let mut t = libc::timespec {
         tv_sec: 0,
@@ -199,6 +200,12 @@ pub fn thread_cpu_s() -> Option<f64> {
     // SAFETY: `t` is a valid, writable timespec; the call only writes it.
     let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
     (rc == 0).then_some(t.tv_sec as f64 + 1e-9 * t.tv_nsec as f64)
+}
+
+/// No per-thread CPU clock here.
+#[cfg(not(unix))]
+pub fn thread_cpu_s() -> Option<f64> {
+    None
 }
 
 /// (particle-steps per wall-clock second, CPU seconds used / wall seconds).
