@@ -284,8 +284,7 @@ pub fn simulate(scene: &Scene, a: &SimulateArgs) -> Result<(), Error> {
         ..RunOptions::default()
     };
     // Compact (or load) the packing on every core first; only the run itself is serial.
-    let dem = faultmargin::dem::DemParams::from_scene(scene)?;
-    faultmargin::dem::bench::prepared(&dem, &a.cache_dir, 150_000)?;
+    coupled::prepare_packing(scene, &opts)?;
     let r = run_on_one_thread(scene, &opts)?;
     if let Some(dir) = &a.svg {
         dilation_svgs(dir, scene.normal_stress_pa(), std::slice::from_ref(&r))?;
@@ -377,8 +376,11 @@ pub fn sweep(scene: &Scene, a: &SweepArgs) -> Result<(), Error> {
     // Prepare each seed's packing once, before the parallel runs race to compact it.
     for s in 0..a.seeds.max(1) {
         let sc = scene.with_overrides(&[&format!("grains.seed={}", base_seed + s)])?;
-        let dem = faultmargin::dem::DemParams::from_scene(&sc)?;
-        faultmargin::dem::bench::prepared(&dem, &a.cache_dir, 150_000)?;
+        let opts = RunOptions {
+            cache_dir: a.cache_dir.clone(),
+            ..RunOptions::default()
+        };
+        coupled::prepare_packing(&sc, &opts)?;
     }
     if let Some(d) = &a.out_dir {
         std::fs::create_dir_all(d).map_err(|e| Error::Output {

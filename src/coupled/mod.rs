@@ -283,6 +283,17 @@ pub struct Coupled {
     pub fluid_time_s: f64,
 }
 
+/// The scene's prepared packing, from `opts.cache_dir` or compacted there (with
+/// `opts.compaction_steps`): what [`Coupled::new`] loads. A caller that will run on one thread
+/// can call it first on a full pool, so that a fresh compaction uses every core.
+pub fn prepare_packing(
+    scene: &Scene,
+    opts: &RunOptions,
+) -> Result<crate::dem::packing::Packing, CoupledError> {
+    let dem = DemParams::from_scene(scene)?;
+    Ok(prepared(&dem, &opts.cache_dir, opts.compaction_steps)?.0)
+}
+
 impl Coupled {
     /// Loads the prepared packing of the scene under σn and τ, the fluid at `p0_pa`
     /// everywhere; `compression` multiplies κ.
@@ -295,7 +306,7 @@ impl Coupled {
         let dem = DemParams::from_scene(scene)?;
         let mut cfg = scene.file.coupled.clone().unwrap_or_default();
         cfg.drained |= opts.drained;
-        let (packing, _, _) = prepared(&dem, &opts.cache_dir, opts.compaction_steps)?;
+        let packing = prepare_packing(scene, opts)?;
         let top = TopWall::from_stresses(
             dem.normal_stress_pa,
             dem.shear_stress_pa,

@@ -1212,6 +1212,22 @@ fn scatter_seam_pass_body(
     acc_i: &mut [[f64; 4]],
     acc_j: &mut [[f64; 4]],
 ) -> bool {
+    seam_pairs(s, vi, vj, pairs, acc_j, |p, f| {
+        add_to_first(&mut acc_i[(p.i as usize).wrapping_sub(vi.lo)], f);
+    })
+}
+
+/// The seam pairs' loop: each pair's terms go to its second grain's sum in `acc_j` (window
+/// `vj`) and, through `first`, wherever the caller keeps its first grain's.
+#[inline(always)]
+fn seam_pairs(
+    s: &PassSettings,
+    vi: &GrainView,
+    vj: &GrainView,
+    pairs: &mut [Pair],
+    acc_j: &mut [[f64; 4]],
+    mut first: impl FnMut(&Pair, [f64; 3]),
+) -> bool {
     let mut batch = Batch::default();
     let mut any_overlap = false;
     for chunk in pairs.chunks_mut(BATCH) {
@@ -1219,11 +1235,9 @@ fn scatter_seam_pass_body(
         batch.write_history(chunk);
         any_overlap |= batch.any_overlap;
         for (k, p) in chunk.iter().enumerate() {
-            let i = (p.i as usize).wrapping_sub(vi.lo);
-            let j = (p.j as usize).wrapping_sub(vj.lo);
-            let (fx, fz, ft) = (batch.fx_n[k], batch.fz_n[k], batch.ft_n[k]);
-            add_to_first(&mut acc_i[i], [fx, fz, ft]);
-            add_to_second(&mut acc_j[j], [fx, fz, ft]);
+            let f = [batch.fx_n[k], batch.fz_n[k], batch.ft_n[k]];
+            first(p, f);
+            add_to_second(&mut acc_j[(p.j as usize).wrapping_sub(vj.lo)], f);
         }
     }
     any_overlap
@@ -1278,22 +1292,9 @@ fn scatter_seam_cross_pass_body(
     acc_j: &mut [[f64; 4]],
     cross: &mut Vec<Cross>,
 ) -> bool {
-    let mut batch = Batch::default();
-    let mut any_overlap = false;
-    for chunk in pairs.chunks_mut(BATCH) {
-        contact::evaluate_batch(s, vi, vj, chunk, &mut batch);
-        batch.write_history(chunk);
-        any_overlap |= batch.any_overlap;
-        for (k, p) in chunk.iter().enumerate() {
-            let (fx, fz, ft) = (batch.fx_n[k], batch.fz_n[k], batch.ft_n[k]);
-            cross.push(Cross {
-                grain: p.i,
-                f: [fx, fz, ft],
-            });
-            add_to_second(&mut acc_j[(p.j as usize).wrapping_sub(vj.lo)], [fx, fz, ft]);
-        }
-    }
-    any_overlap
+    seam_pairs(s, vi, vj, pairs, acc_j, |p, f| {
+        cross.push(Cross { grain: p.i, f });
+    })
 }
 
 /// Mutable windows of every grain array a step writes (and the read-only ones it needs), over
