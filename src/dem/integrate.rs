@@ -498,10 +498,9 @@ impl Simulation {
     ) -> RegionOut {
         self.size_scratch();
         let n = self.grains.len();
-        let (pairs, blocks, rx, rz) = self.list.parts();
-        let side = &mut self.side[..];
+        let blocks = &self.list.blocks;
         let nb = blocks.count();
-        let n_pairs = pairs.len();
+        let n_pairs = self.list.pairs.len();
         let leftover_from = blocks.seg[2 * nb] as usize;
         if let Exec::Team(team) = exec
             && nb >= 4
@@ -509,21 +508,13 @@ impl Simulation {
         {
             return self.force_phases_two(s, kick, phase_a_done, team);
         }
-        let geo = Units { blocks, n };
         let mut out = RegionOut::NONE;
         if !phase_a_done {
-            out = run_units(
-                &geo,
-                Job::PhaseA(s),
-                0,
-                0..nb / 2,
-                Win::new(&mut self.grains, &mut self.grain_sums, rx, rz),
-                &mut pairs[..],
-                &mut side[..],
-                None,
-                exec,
-            );
+            out = self.phase_a(s, exec);
         }
+        let (pairs, blocks, rx, rz) = self.list.parts();
+        let side = &mut self.side[..];
+        let geo = Units { blocks, n };
         let fused = leftover_from == n_pairs;
         let (hw, rest) = Win::new(&mut self.grains, &mut self.grain_sums, rx, rz)
             .split(blocks.grain_start[1] as usize);
@@ -571,6 +562,23 @@ impl Simulation {
         out
     }
 
+    /// Phase A on its own (when it was not fused with the kick and drift): the even blocks.
+    fn phase_a(&mut self, s: &PassSettings, exec: Exec) -> RegionOut {
+        let n = self.grains.len();
+        let (pairs, blocks, rx, rz) = self.list.parts();
+        run_units(
+            &Units { blocks, n },
+            Job::PhaseA(s),
+            0,
+            0..blocks.count() / 2,
+            Win::new(&mut self.grains, &mut self.grain_sums, rx, rz),
+            &mut pairs[..],
+            &mut self.side[..],
+            None,
+            exec,
+        )
+    }
+
     /// The contact pass on the two-thread team, each thread on the blocks it kicked and drifted
     /// in phase A, so that no block's grains move between the two cores' caches in the middle
     /// of a step (on a 40 µs step of the L = 72 d layer that traffic, not the arithmetic, was
@@ -593,22 +601,9 @@ impl Simulation {
         phase_a_done: bool,
         team: &Team,
     ) -> RegionOut {
-        let n = self.grains.len();
         let mut out = RegionOut::NONE;
         if !phase_a_done {
-            let (pairs, blocks, rx, rz) = self.list.parts();
-            let geo = Units { blocks, n };
-            out = run_units(
-                &geo,
-                Job::PhaseA(s),
-                0,
-                0..blocks.count() / 2,
-                Win::new(&mut self.grains, &mut self.grain_sums, rx, rz),
-                &mut pairs[..],
-                &mut self.side[..],
-                None,
-                Exec::Team(team),
-            );
+            out = self.phase_a(s, Exec::Team(team));
         }
         let (pairs, blocks, rx, rz) = self.list.parts();
         let nb = blocks.count();
