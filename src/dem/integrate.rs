@@ -89,8 +89,7 @@ pub struct Simulation {
     pub timers: StageTimers,
     /// The top wall's displacement at the last list build (m).
     wall_at_build_m: [f64; 2],
-    top_members: Vec<u32>,
-    bottom_members: Vec<u32>,
+    walls: WallGrains,
     stability_limit_s: f64,
     /// Scratch of the contact pass: per grain (fx, fz, tangential force, 0), side by side so
     /// the six read–modify–writes of a pair touch two cache lines, not six. Zero between
@@ -113,6 +112,64 @@ pub struct Simulation {
 struct Cross {
     grain: u32,
     f: [f64; 3],
+}
+
+/// The grains glued into each wall (ascending indices) and their last forces, copied there by
+/// the finish of the thread that owns each grain's block: the wall sums then read two short
+/// arrays instead of two force entries per wall grain spread over every block (whose cache
+/// lines the serial sum moved to its core every step). The copies are summed in member order,
+/// so the sums are those of the grains' own forces.
+#[derive(Debug, Clone, Default)]
+struct WallGrains {
+    top: Vec<u32>,
+    bottom: Vec<u32>,
+    top_force_n: Vec<[f64; 2]>,
+    bottom_force_n: Vec<[f64; 2]>,
+}
+
+impl WallGrains {
+    fn taps(&mut self) -> Taps<'_> {
+        Taps {
+            top: &self.top,
+            top_force_n: &mut self.top_force_n,
+            bottom: &self.bottom,
+            bottom_force_n: &mut self.bottom_force_n,
+        }
+    }
+}
+
+/// The wall grains of a window and the slots its finish copies their forces into.
+struct Taps<'a> {
+    top: &'a [u32],
+    top_force_n: &'a mut [[f64; 2]],
+    bottom: &'a [u32],
+    bottom_force_n: &'a mut [[f64; 2]],
+}
+
+impl<'a> Taps<'a> {
+    /// The wall grains before grain `at` and those from it on.
+    fn split(self, at: usize) -> (Taps<'a>, Taps<'a>) {
+        let t = self.top.partition_point(|&i| (i as usize) < at);
+        let b = self.bottom.partition_point(|&i| (i as usize) < at);
+        let (top_l, top_r) = self.top.split_at(t);
+        let (tf_l, tf_r) = self.top_force_n.split_at_mut(t);
+        let (bot_l, bot_r) = self.bottom.split_at(b);
+        let (bf_l, bf_r) = self.bottom_force_n.split_at_mut(b);
+        (
+            Taps {
+                top: top_l,
+                top_force_n: tf_l,
+                bottom: bot_l,
+                bottom_force_n: bf_l,
+            },
+            Taps {
+                top: top_r,
+                top_force_n: tf_r,
+                bottom: bot_r,
+                bottom_force_n: bf_r,
+            },
+        )
+    }
 }
 
 fn check_finite(field: &'static str, value: f64, allowed: &str) -> Result<(), DemError> {
@@ -259,8 +316,7 @@ impl Simulation {
             bottom_force_n: [0.0; 2],
             timers: StageTimers::default(),
             wall_at_build_m: [0.0; 2],
-            top_members: Vec::new(),
-            bottom_members: Vec::new(),
+            walls: WallGrains::default(),
             stability_limit_s: limit,
             grain_sums: Vec::new(),
             side: Vec::new(),
@@ -280,12 +336,13 @@ impl Simulation {
         sim.list.set_history(&sim.grains, history);
         if let Some(w) = &mut sim.top {
             w.mass_kg = sim
-                .top_members
+                .walls
+                .top
                 .iter()
                 .map(|&i| sim.grains.mass_kg[i as usize])
                 .sum();
             // The wall grains move with the wall.
-            for &i in &sim.top_members {
+            for &i in &sim.walls.top {
                 sim.grains.vx_m_s[i as usize] = w.v_m_s[0];
                 sim.grains.vz_m_s[i as usize] = w.v_m_s[1];
             }
@@ -338,16 +395,22 @@ impl Simulation {
             let order = self.list.cell_order(&self.grains, self.opts.period_m);
             self.grains.permute(&order);
         }
-        if reorder || self.top_members.len() + self.bottom_members.len() == 0 {
-            self.top_members.clear();
-            self.bottom_members.clear();
+        if reorder || self.walls.top.len() + self.walls.bottom.len() == 0 {
+            self.walls.top.clear();
+            self.walls.bottom.clear();
             for (i, k) in self.grains.kind.iter().enumerate() {
                 match k {
-                    GrainKind::TopWall => self.top_members.push(i as u32),
-                    GrainKind::BottomWall => self.bottom_members.push(i as u32),
+                    GrainKind::TopWall => self.walls.top.push(i as u32),
+                    GrainKind::BottomWall => self.walls.bottom.push(i as u32),
                     GrainKind::Free => {}
                 }
             }
+            self.walls
+                .top_force_n
+                .resize(self.walls.top.len(), [0.0; 2]);
+            self.walls
+                .bottom_force_n
+                .resize(self.walls.bottom.len(), [0.0; 2]);
         }
         self.list.pairs_per_block = self.opts.pairs_per_block;
         self.list.build(&self.grains, self.opts.period_m);
@@ -457,22 +520,23 @@ impl Simulation {
             });
         }
 
-        let g = &self.grains;
-        let sum = |members: &[u32]| {
+        // The wall grains' forces, in member order, as the finish copied them (see `Taps`).
+        let sum = |forces: &[[f64; 2]]| {
             let mut s = [0.0; 2];
-            for &i in members {
-                s[0] += g.fx_n[i as usize];
-                s[1] += g.fz_n[i as usize];
+            for f in forces {
+                s[0] += f[0];
+                s[1] += f[1];
             }
             s
         };
-        self.bottom_force_n = sum(&self.bottom_members);
-        let top_force = sum(&self.top_members);
+        self.bottom_force_n = sum(&self.walls.bottom_force_n);
+        let top_force = sum(&self.walls.top_force_n);
+        let g = &self.grains;
         self.timers.gather_s += clock.elapsed().as_secs_f64();
         if let Some(w) = &mut self.top {
             w.set_forces(top_force, self.opts.gravity_m_s2);
             if !(w.accel_m_s2[0].is_finite() && w.accel_m_s2[1].is_finite()) {
-                let grain = self.top_members.first().map_or(0, |&i| g.id[i as usize]);
+                let grain = self.walls.top.first().map_or(0, |&i| g.id[i as usize]);
                 return Err(DemError::NonFinite {
                     step: self.step,
                     time_s: self.time_s(),
@@ -516,8 +580,14 @@ impl Simulation {
         let side = &mut self.side[..];
         let geo = Units { blocks, n };
         let fused = leftover_from == n_pairs;
-        let (hw, rest) = Win::new(&mut self.grains, &mut self.grain_sums, rx, rz)
-            .split(blocks.grain_start[1] as usize);
+        let (hw, rest) = Win::new(
+            &mut self.grains,
+            &mut self.grain_sums,
+            rx,
+            rz,
+            self.walls.taps(),
+        )
+        .split(blocks.grain_start[1] as usize);
         let at = blocks.seg[2] as usize;
         let (hp, rp) = pairs.split_at_mut(at);
         let (hs, rs) = side.split_at_mut(at);
@@ -544,7 +614,13 @@ impl Simulation {
         ));
         if !fused {
             // The leftover pairs, in list order, on this thread; then the finish.
-            let mut whole = Win::new(&mut self.grains, &mut self.grain_sums, rx, rz);
+            let mut whole = Win::new(
+                &mut self.grains,
+                &mut self.grain_sums,
+                rx,
+                rz,
+                self.walls.taps(),
+            );
             let (view, acc) = whole.view_acc();
             out.any_overlap |= scatter_pass(s, &view, &mut pairs[leftover_from..], acc);
             out = out.merge(run_units(
@@ -552,7 +628,13 @@ impl Simulation {
                 Job::Finish(kick),
                 0,
                 0..nb / 2,
-                Win::new(&mut self.grains, &mut self.grain_sums, rx, rz),
+                Win::new(
+                    &mut self.grains,
+                    &mut self.grain_sums,
+                    rx,
+                    rz,
+                    self.walls.taps(),
+                ),
                 &mut pairs[..],
                 &mut side[..],
                 None,
@@ -571,7 +653,13 @@ impl Simulation {
             Job::PhaseA(s),
             0,
             0..blocks.count() / 2,
-            Win::new(&mut self.grains, &mut self.grain_sums, rx, rz),
+            Win::new(
+                &mut self.grains,
+                &mut self.grain_sums,
+                rx,
+                rz,
+                self.walls.taps(),
+            ),
             &mut pairs[..],
             &mut self.side[..],
             None,
@@ -683,8 +771,14 @@ impl Simulation {
         out.any_overlap |= a | b;
 
         // The crossing terms onto their grains, then each thread's finish.
-        let (mut wl, mut wr) =
-            Win::new(&mut self.grains, &mut self.grain_sums, rx, rz).split(split_grain);
+        let (mut wl, mut wr) = Win::new(
+            &mut self.grains,
+            &mut self.grain_sums,
+            rx,
+            rz,
+            self.walls.taps(),
+        )
+        .split(split_grain);
         let (cross_a, cross_b) = (&self.cross_a, &self.cross_b);
         let (a, b) = team.join(
             || {
@@ -732,7 +826,13 @@ impl Simulation {
             Job::KickDrift(k),
             0,
             0..blocks.count() / 2,
-            Win::new(&mut self.grains, &mut self.grain_sums, rx, rz),
+            Win::new(
+                &mut self.grains,
+                &mut self.grain_sums,
+                rx,
+                rz,
+                self.walls.taps(),
+            ),
             &mut pairs[..],
             &mut self.side[..],
             None,
@@ -759,7 +859,13 @@ impl Simulation {
             Job::KickDriftPhaseA(k, s),
             0,
             0..blocks.count() / 2,
-            Win::new(&mut self.grains, &mut self.grain_sums, rx, rz),
+            Win::new(
+                &mut self.grains,
+                &mut self.grain_sums,
+                rx,
+                rz,
+                self.walls.taps(),
+            ),
             &mut pairs[..],
             &mut self.side[..],
             None,
@@ -783,7 +889,16 @@ impl Simulation {
         }
     }
 
-    fn kick_settings(&self, half_dt_s: f64, drift_dt_s: f64, rebuild_d2_m2: f64) -> KickSettings {
+    /// The settings of a kick; `wall`: the top wall's velocity and shift this step, for a
+    /// kick with drift that moves the wall's grains (see [`KickSettings`]).
+    fn kick_settings(
+        &self,
+        half_dt_s: f64,
+        drift_dt_s: f64,
+        rebuild_d2_m2: f64,
+        wall: Option<([f64; 2], [f64; 2])>,
+    ) -> KickSettings {
+        let (wall_v_m_s, wall_shift_m) = wall.unwrap_or_default();
         KickSettings {
             half_dt_s,
             drift_dt_s,
@@ -792,30 +907,30 @@ impl Simulation {
             gz: self.opts.gravity_m_s2[1],
             gamma: self.opts.background_damping_1_s,
             period: self.opts.period_m,
+            move_top_wall: wall.is_some(),
+            wall_v_m_s,
+            wall_shift_m,
         }
     }
 
-    fn wall_kick(&mut self, half_dt_s: f64, drift_dt_s: f64) {
-        let period = self.opts.period_m;
+    /// The top wall's half kick and, with `drift_dt_s` > 0, its drift; returns its velocity
+    /// and this step's shift for the kick that moves its grains (None without a top wall or
+    /// without drift).
+    fn wall_kick_drift(&mut self, half_dt_s: f64, drift_dt_s: f64) -> Option<([f64; 2], [f64; 2])> {
+        let w = self.top.as_mut()?;
+        w.kick(half_dt_s);
+        let shift = [drift_dt_s * w.v_m_s[0], drift_dt_s * w.v_m_s[1]];
+        w.displacement_m[0] += shift[0];
+        w.displacement_m[1] += shift[1];
+        Some((w.v_m_s, shift))
+    }
+
+    /// The top wall's second half kick, its grains given its velocity.
+    fn wall_kick(&mut self, half_dt_s: f64) {
         if let Some(w) = &mut self.top {
             w.kick(half_dt_s);
             let g = &mut self.grains;
-            if drift_dt_s > 0.0 {
-                let dx = drift_dt_s * w.v_m_s[0];
-                let dz = drift_dt_s * w.v_m_s[1];
-                w.displacement_m[0] += dx;
-                w.displacement_m[1] += dz;
-                for &i in &self.top_members {
-                    let i = i as usize;
-                    let mut x = g.x_m[i] + dx;
-                    if let Some(l) = period {
-                        x = x.rem_euclid(l);
-                    }
-                    g.x_m[i] = x;
-                    g.z_m[i] += dz;
-                }
-            }
-            for &i in &self.top_members {
+            for &i in &self.walls.top {
                 g.vx_m_s[i as usize] = w.v_m_s[0];
                 g.vz_m_s[i as usize] = w.v_m_s[1];
             }
@@ -855,8 +970,8 @@ impl Simulation {
         let h = 0.5 * dt;
         let clock = std::time::Instant::now();
         let rebuild_d2 = 0.25 * self.opts.skin_m * self.opts.skin_m;
-        self.wall_kick(h, dt);
-        let first = self.kick_settings(h, dt, rebuild_d2);
+        let wall = self.wall_kick_drift(h, dt);
+        let first = self.kick_settings(h, dt, rebuild_d2, wall);
         let n = self.grains.len();
         let fuse = !matches!(exec, Exec::Serial)
             && self.list.blocks.count() > 2
@@ -894,10 +1009,10 @@ impl Simulation {
         self.timers.neighbours_s += clock2.elapsed().as_secs_f64();
         // The free grains' second half kick runs inside the force pass (see compute_forces),
         // so its time counts as contacts.
-        let second = self.kick_settings(h, 0.0, rebuild_d2);
+        let second = self.kick_settings(h, 0.0, rebuild_d2, None);
         let bad = self.compute_forces(&self.pass_settings(dt), Some(&second), phase_a, exec)?;
         let clock = std::time::Instant::now();
-        self.wall_kick(h, 0.0);
+        self.wall_kick(h);
         self.timers.integrate_s += clock.elapsed().as_secs_f64();
         if bad != usize::MAX {
             return Err(self.non_finite_state(bad));
@@ -1317,11 +1432,18 @@ struct Win<'a> {
     rx: &'a [f64],
     rz: &'a [f64],
     kind: &'a [GrainKind],
+    taps: Taps<'a>,
 }
 
 impl<'a> Win<'a> {
     /// The window of all grains. `rx`, `rz`: the positions at the last list build.
-    fn new(g: &'a mut Grains, acc: &'a mut [[f64; 4]], rx: &'a [f64], rz: &'a [f64]) -> Win<'a> {
+    fn new(
+        g: &'a mut Grains,
+        acc: &'a mut [[f64; 4]],
+        rx: &'a [f64],
+        rz: &'a [f64],
+        taps: Taps<'a>,
+    ) -> Win<'a> {
         Win {
             lo: 0,
             x: &mut g.x_m,
@@ -1342,6 +1464,7 @@ impl<'a> Win<'a> {
             rx,
             rz,
             kind: &g.kind,
+            taps,
         }
     }
 
@@ -1352,9 +1475,10 @@ impl<'a> Win<'a> {
             ($($f:ident),*; $($r:ident),*) => {{
                 $(let $f = self.$f.split_at_mut(m);)*
                 $(let $r = self.$r.split_at(m);)*
+                let taps = self.taps.split(at);
                 (
-                    Win { lo: self.lo, $($f: $f.0,)* $($r: $r.0,)* },
-                    Win { lo: at, $($f: $f.1,)* $($r: $r.1,)* },
+                    Win { lo: self.lo, $($f: $f.0,)* $($r: $r.0,)* taps: taps.0 },
+                    Win { lo: at, $($f: $f.1,)* $($r: $r.1,)* taps: taps.1 },
                 )
             }};
         }
@@ -1417,6 +1541,14 @@ impl<'a> Win<'a> {
             fx[k] = sx + ext_x[k];
             fz[k] = sz + ext_z[k];
             tq[k] = t;
+        }
+        let lo = self.lo;
+        let taps = &mut self.taps;
+        for (f, &i) in taps.top_force_n.iter_mut().zip(taps.top) {
+            *f = [fx[i as usize - lo], fz[i as usize - lo]];
+        }
+        for (f, &i) in taps.bottom_force_n.iter_mut().zip(taps.bottom) {
+            *f = [fx[i as usize - lo], fz[i as usize - lo]];
         }
         let mut first_bad = usize::MAX;
         if bad_force {
@@ -1674,6 +1806,13 @@ struct KickSettings {
     gz: f64,
     gamma: f64,
     period: Option<f64>,
+    /// With `DRIFT`, the top wall's grains are moved rigidly with the wall by the thread that
+    /// owns their block (not serially by the caller: a serial loop over a row of wall grains
+    /// spread over every block moved their cache lines between the cores twice a step):
+    /// velocity set to `wall_v_m_s`, position shifted by `wall_shift_m` (x wrapped).
+    move_top_wall: bool,
+    wall_v_m_s: [f64; 2],
+    wall_shift_m: [f64; 2],
 }
 
 /// The grain arrays one kick reads and writes (a contiguous block of grains).
@@ -1730,31 +1869,63 @@ fn kick_block<const DRIFT: bool>(s: &KickSettings, offset: usize, a: KickArrays)
         Some(l) => (true, l),
         None => (false, 0.0),
     };
+    // The wrap of a drift: x − l or x + l are exact here (Sterbenz), so this gives the bits of
+    // `rem_euclid` for any x in [−l, 2l).
+    let wrap = |x: f64| {
+        if !periodic {
+            x
+        } else if x >= l {
+            x - l
+        } else if x < 0.0 {
+            x + l
+        } else {
+            x
+        }
+    };
+    let [wvx, wvz] = s.wall_v_m_s;
+    let [wdx, wdz] = s.wall_shift_m;
     let mut moved = false;
     let mut nonfinite = false;
     for k in 0..n {
         let free = kind[k] == GrainKind::Free;
+        let top = DRIFT & s.move_top_wall & (kind[k] == GrainKind::TopWall);
         let nvx = vx[k] + h * (fx[k] * im[k] + s.gx - gamma * vx[k]);
         let nvz = vz[k] + h * (fz[k] * im[k] + s.gz - gamma * vz[k]);
         let nom = om[k] + h * (tq[k] * ii[k] - gamma * om[k]);
-        vx[k] = if free { nvx } else { vx[k] };
-        vz[k] = if free { nvz } else { vz[k] };
+        vx[k] = if free {
+            nvx
+        } else if top {
+            wvx
+        } else {
+            vx[k]
+        };
+        vz[k] = if free {
+            nvz
+        } else if top {
+            wvz
+        } else {
+            vz[k]
+        };
         om[k] = if free { nom } else { om[k] };
         if DRIFT {
-            let mut nx = x[k] + s.drift_dt_s * nvx;
+            let nx = wrap(x[k] + s.drift_dt_s * nvx);
             let nz = z[k] + s.drift_dt_s * nvz;
             let nrot = rot[k] + s.drift_dt_s * nom;
-            if periodic {
-                nx = if nx >= l {
-                    nx - l
-                } else if nx < 0.0 {
-                    nx + l
-                } else {
-                    nx
-                };
-            }
-            x[k] = if free { nx } else { x[k] };
-            z[k] = if free { nz } else { z[k] };
+            let (tx, tz) = (wrap(x[k] + wdx), z[k] + wdz);
+            x[k] = if free {
+                nx
+            } else if top {
+                tx
+            } else {
+                x[k]
+            };
+            z[k] = if free {
+                nz
+            } else if top {
+                tz
+            } else {
+                z[k]
+            };
             rot[k] = if free { nrot } else { rot[k] };
             let dx = if periodic {
                 min_image(nx - rx[k], Some(l))
