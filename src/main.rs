@@ -117,9 +117,9 @@ enum Command {
         #[arg(long, value_name = "C")]
         compression: Option<f64>,
         /// Compressed hold per step (s) for every rate: c = max(1, t_h / HOLD), so slower rates
-        /// are compressed more, and more compression lowers P^b_fail (L = 72 d, 20 kPa/min:
-        /// 2.4 kPa lower at c = 150 than at 15). To compare rates use --compression, one c for
-        /// all; overrides [coupled].
+        /// are compressed more, and more compression lowers P^b_fail (one L = 72 d packing at
+        /// 20 kPa/min: 43 against 46 kPa, ramp equivalent 2.4 kPa lower, at c = 150 than at
+        /// 15). To compare rates use --compression, one c for all; overrides [coupled].
         #[arg(long, value_name = "S")]
         hold_s: Option<f64>,
         /// Also run each packing drained (pore pressure uniform at P^b; the same staircase at the

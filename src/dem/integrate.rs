@@ -8,7 +8,9 @@
 //! every few builds) → contact forces from positions at n+1 and velocities at n+½, phase A then
 //! phase B, the second half kick fused into phase B (two parallel regions; three on the
 //! two-thread team, which keeps each block on one core: see `Simulation::compute_forces` and
-//! `Simulation::force_phases_two`) → wall sums and the wall's kick (serial, a few hundred grains).
+//! `Simulation::force_phases_two`) → wall sums and the wall's kick (serial: the sums read the
+//! wall grains' forces as their threads' finish copied them, and the top wall's grains get the
+//! wall's velocity, on the two-thread team only after a run's last step; see `Simulation::run_each`).
 
 use super::contact::{self, BATCH, Batch, ContactLaw, GrainView, History, Pair, PassSettings};
 use super::grains::{GrainKind, Grains};
@@ -585,7 +587,7 @@ impl Simulation {
             &mut self.grain_sums,
             rx,
             rz,
-            self.walls.taps(),
+            &mut self.walls,
         )
         .split(blocks.grain_start[1] as usize);
         let at = blocks.seg[2] as usize;
@@ -619,7 +621,7 @@ impl Simulation {
                 &mut self.grain_sums,
                 rx,
                 rz,
-                self.walls.taps(),
+                &mut self.walls,
             );
             let (view, acc) = whole.view_acc();
             out.any_overlap |= scatter_pass(s, &view, &mut pairs[leftover_from..], acc);
@@ -628,13 +630,7 @@ impl Simulation {
                 Job::Finish(kick),
                 0,
                 0..nb / 2,
-                Win::new(
-                    &mut self.grains,
-                    &mut self.grain_sums,
-                    rx,
-                    rz,
-                    self.walls.taps(),
-                ),
+                whole,
                 &mut pairs[..],
                 &mut side[..],
                 None,
@@ -646,22 +642,30 @@ impl Simulation {
 
     /// Phase A on its own (when it was not fused with the kick and drift): the even blocks.
     fn phase_a(&mut self, s: &PassSettings, exec: Exec) -> RegionOut {
+        self.run_all_units(Job::PhaseA(s), exec)
+    }
+
+    /// One region of `job` over every unit (the even-block phase's units: all grains).
+    fn run_all_units(&mut self, job: Job, exec: Exec) -> RegionOut {
         let n = self.grains.len();
         let (pairs, blocks, rx, rz) = self.list.parts();
+        let all = Win::new(
+            &mut self.grains,
+            &mut self.grain_sums,
+            rx,
+            rz,
+            &mut self.walls,
+        );
+        let units = 0..blocks.count() / 2;
+        let (pairs, side) = (&mut pairs[..], &mut self.side[..]);
         run_units(
             &Units { blocks, n },
-            Job::PhaseA(s),
+            job,
             0,
-            0..blocks.count() / 2,
-            Win::new(
-                &mut self.grains,
-                &mut self.grain_sums,
-                rx,
-                rz,
-                self.walls.taps(),
-            ),
-            &mut pairs[..],
-            &mut self.side[..],
+            units,
+            all,
+            pairs,
+            side,
             None,
             exec,
         )
@@ -776,7 +780,7 @@ impl Simulation {
             &mut self.grain_sums,
             rx,
             rz,
-            self.walls.taps(),
+            &mut self.walls,
         )
         .split(split_grain);
         let (cross_a, cross_b) = (&self.cross_a, &self.cross_b);
@@ -816,28 +820,11 @@ impl Simulation {
     fn kick_drift(&mut self, k: &KickSettings, exec: Exec) -> (usize, bool) {
         self.size_scratch();
         let n = self.grains.len();
-        let (pairs, blocks, rx, rz) = self.list.parts();
-        if rx.len() != n || blocks.count() == 0 {
+        if self.list.reference_positions().0.len() != n || self.list.blocks.count() == 0 {
+            // No list yet: unreachable after `new`, which builds one of at least two blocks.
             return (usize::MAX, true);
         }
-        let geo = Units { blocks, n };
-        let out = run_units(
-            &geo,
-            Job::KickDrift(k),
-            0,
-            0..blocks.count() / 2,
-            Win::new(
-                &mut self.grains,
-                &mut self.grain_sums,
-                rx,
-                rz,
-                self.walls.taps(),
-            ),
-            &mut pairs[..],
-            &mut self.side[..],
-            None,
-            exec,
-        );
+        let out = self.run_all_units(Job::KickDrift(k), exec);
         (out.bad_state, out.moved)
     }
 
@@ -851,26 +838,7 @@ impl Simulation {
     /// passes, so the bits are the same.
     fn kick_drift_phase_a(&mut self, k: &KickSettings, s: &PassSettings, exec: Exec) -> RegionOut {
         self.size_scratch();
-        let n = self.grains.len();
-        let (pairs, blocks, rx, rz) = self.list.parts();
-        let geo = Units { blocks, n };
-        run_units(
-            &geo,
-            Job::KickDriftPhaseA(k, s),
-            0,
-            0..blocks.count() / 2,
-            Win::new(
-                &mut self.grains,
-                &mut self.grain_sums,
-                rx,
-                rz,
-                self.walls.taps(),
-            ),
-            &mut pairs[..],
-            &mut self.side[..],
-            None,
-            exec,
-        )
+        self.run_all_units(Job::KickDriftPhaseA(k, s), exec)
     }
 
     /// The settings of the contact pass for a history increment over `dt_hist_s`.
@@ -913,9 +881,8 @@ impl Simulation {
         }
     }
 
-    /// The top wall's half kick and, with `drift_dt_s` > 0, its drift; returns its velocity
-    /// and this step's shift for the kick that moves its grains (None without a top wall or
-    /// without drift).
+    /// The top wall's half kick and its drift over `drift_dt_s`; returns its velocity and this
+    /// step's shift for the kick that moves its grains (None without a top wall).
     fn wall_kick_drift(&mut self, half_dt_s: f64, drift_dt_s: f64) -> Option<([f64; 2], [f64; 2])> {
         let w = self.top.as_mut()?;
         w.kick(half_dt_s);
@@ -925,14 +892,18 @@ impl Simulation {
         Some((w.v_m_s, shift))
     }
 
-    /// The top wall's second half kick, its grains given its velocity.
-    fn wall_kick(&mut self, half_dt_s: f64) {
+    /// The top wall's second half kick; with `give_grains`, its grains given its velocity.
+    /// Without, they keep the velocity of the step's first half kick, which the next step's
+    /// kick region overwrites before anything reads it (see [`Self::run_each`]).
+    fn wall_kick(&mut self, half_dt_s: f64, give_grains: bool) {
         if let Some(w) = &mut self.top {
             w.kick(half_dt_s);
-            let g = &mut self.grains;
-            for &i in &self.walls.top {
-                g.vx_m_s[i as usize] = w.v_m_s[0];
-                g.vz_m_s[i as usize] = w.v_m_s[1];
+            if give_grains {
+                let g = &mut self.grains;
+                for &i in &self.walls.top {
+                    g.vx_m_s[i as usize] = w.v_m_s[0];
+                    g.vz_m_s[i as usize] = w.v_m_s[1];
+                }
             }
         }
     }
@@ -952,15 +923,16 @@ impl Simulation {
     /// On several threads it takes two parallel regions when the list is not rebuilt (kick,
     /// drift and phase A; phase B, finish and kick; three on the two-thread team, phase B and
     /// the finish apart), on one thread the same work in the same
-    /// order per grain without them. Either way the top wall moves first (serially): the
-    /// grains' kick leaves wall grains as they are, and phase A must see the wall grains at
-    /// their new positions.
+    /// order per grain without them. Either way the top wall's body is kicked and drifted
+    /// first (serially, a few scalars); its grains move with it inside the kick region, each by
+    /// the thread of its block and before phase A reads them.
     pub fn step(&mut self) -> Result<(), DemError> {
-        self.step_with(None)
+        self.step_with(None, true)
     }
 
     /// [`Self::step`], with the helper thread of a run if there is one.
-    fn step_with(&mut self, team: Option<&Team>) -> Result<(), DemError> {
+    /// `give_wall_grains`: see [`Self::wall_kick`].
+    fn step_with(&mut self, team: Option<&Team>, give_wall_grains: bool) -> Result<(), DemError> {
         let exec = match team {
             Some(t) => Exec::Team(t),
             None if rayon::current_num_threads() > 1 => Exec::Rayon,
@@ -1012,7 +984,7 @@ impl Simulation {
         let second = self.kick_settings(h, 0.0, rebuild_d2, None);
         let bad = self.compute_forces(&self.pass_settings(dt), Some(&second), phase_a, exec)?;
         let clock = std::time::Instant::now();
-        self.wall_kick(h);
+        self.wall_kick(h, give_wall_grains);
         self.timers.integrate_s += clock.elapsed().as_secs_f64();
         if bad != usize::MAX {
             return Err(self.non_finite_state(bad));
@@ -1055,6 +1027,11 @@ impl Simulation {
     /// loses most of the second thread on a step of tens of µs); the pool's own second thread
     /// then only serves the list rebuilds. The helper computes the same units as rayon would,
     /// so the results are the same bits. Other thread counts use rayon.
+    ///
+    /// On the team, the top wall's grains are given the wall's end-of-step velocity only after
+    /// the last step (the serial write of a row of grains spread over both threads' blocks
+    /// moved their cache lines every step, and the next kick overwrites it unread): `after`
+    /// must read the wall's velocity from `top`, as `wall_sample` does, not from its grains.
     fn run_each(
         &mut self,
         steps: u64,
@@ -1066,14 +1043,14 @@ impl Simulation {
                 scope.spawn(|| team.serve());
                 let _stop = StopOnDrop(&team);
                 for k in 1..=steps {
-                    self.step_with(Some(&team))?;
+                    self.step_with(Some(&team), k == steps)?;
                     after(self, k);
                 }
                 Ok(())
             });
         }
         for k in 1..=steps {
-            self.step_with(None)?;
+            self.step_with(None, true)?;
             after(self, k);
         }
         Ok(())
@@ -1442,7 +1419,7 @@ impl<'a> Win<'a> {
         acc: &'a mut [[f64; 4]],
         rx: &'a [f64],
         rz: &'a [f64],
-        taps: Taps<'a>,
+        walls: &'a mut WallGrains,
     ) -> Win<'a> {
         Win {
             lo: 0,
@@ -1464,7 +1441,7 @@ impl<'a> Win<'a> {
             rx,
             rz,
             kind: &g.kind,
-            taps,
+            taps: walls.taps(),
         }
     }
 
@@ -1796,6 +1773,21 @@ fn leaf(
     out
 }
 
+/// x moved back into [0, l) by one period, for x in (−l, 2l) (a drift of less than a period
+/// from a wrapped position). There it gives the bits of `x.rem_euclid(l)`, which the top wall's
+/// grains were once wrapped with: for x ≥ l both compute x − l (exact by Sterbenz), for x < 0
+/// both compute x + l, and otherwise both return x (`tests::wrap_once_is_rem_euclid`).
+#[inline(always)]
+fn wrap_once(x: f64, l: f64) -> f64 {
+    if x >= l {
+        x - l
+    } else if x < 0.0 {
+        x + l
+    } else {
+        x
+    }
+}
+
 /// The constants of one kick.
 struct KickSettings {
     half_dt_s: f64,
@@ -1808,7 +1800,7 @@ struct KickSettings {
     period: Option<f64>,
     /// With `DRIFT`, the top wall's grains are moved rigidly with the wall by the thread that
     /// owns their block (not serially by the caller: a serial loop over a row of wall grains
-    /// spread over every block moved their cache lines between the cores twice a step):
+    /// spread over every block moved their cache lines between the cores every step):
     /// velocity set to `wall_v_m_s`, position shifted by `wall_shift_m` (x wrapped).
     move_top_wall: bool,
     wall_v_m_s: [f64; 2],
@@ -1834,11 +1826,12 @@ struct KickArrays<'a> {
 }
 
 /// Half kick (and with `DRIFT` the drift) of the free grains of one block whose first grain has
-/// index `offset`: returns the index of the first grain whose state became non-finite and
-/// whether a free grain moved more than the rebuild distance since the last build (a NaN
+/// index `offset`, and with `DRIFT` and `move_top_wall` the rigid move of its top-wall grains
+/// (see [`KickSettings`]): returns the index of the first grain whose state became non-finite
+/// and whether a free grain moved more than the rebuild distance since the last build (a NaN
 /// displacement counts: it means "rebuild", and the finite check reports it).
 ///
-/// Without branches on the grain: wall grains are written back unchanged (selects instead of
+/// Without branches on the grain: the other wall grains are written back unchanged (selects instead of
 /// `continue`), and finiteness is tested once per block through x·0 (NaN exactly when x is not
 /// finite), the offender looked up again only when there is one. The block's results are
 /// or-reductions, not a running sum or maximum, so the compiler can evaluate several grains per
@@ -1869,19 +1862,7 @@ fn kick_block<const DRIFT: bool>(s: &KickSettings, offset: usize, a: KickArrays)
         Some(l) => (true, l),
         None => (false, 0.0),
     };
-    // The wrap of a drift: x − l or x + l are exact here (Sterbenz), so this gives the bits of
-    // `rem_euclid` for any x in [−l, 2l).
-    let wrap = |x: f64| {
-        if !periodic {
-            x
-        } else if x >= l {
-            x - l
-        } else if x < 0.0 {
-            x + l
-        } else {
-            x
-        }
-    };
+    let wrap = |x: f64| if periodic { wrap_once(x, l) } else { x };
     let [wvx, wvz] = s.wall_v_m_s;
     let [wdx, wdz] = s.wall_shift_m;
     let mut moved = false;
@@ -1953,4 +1934,55 @@ fn kick_block<const DRIFT: bool>(s: &KickSettings, offset: usize, a: KickArrays)
             .map_or(usize::MAX, |k| offset + k);
     }
     (bad, moved)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::wrap_once;
+
+    /// The drift's wrap against `rem_euclid` on the whole range a drift can reach: every bit
+    /// the same (the top wall's grains were wrapped with `rem_euclid` before they moved in the
+    /// kick region), including the ends of the period and values one ulp either side.
+    #[test]
+    fn wrap_once_is_rem_euclid() {
+        let mut state: u64 = 0x9e37_79b9_7f4a_7c15;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for l in [0.72, 1.92, 3.84, 1.0, 0.1 + 0.2] {
+            let mut xs = vec![
+                0.0,
+                l,
+                -0.0 + 1e-300,
+                l - f64::EPSILON * l,
+                l + f64::EPSILON * l,
+            ];
+            xs.extend([
+                f64::from_bits(l.to_bits() - 1),
+                f64::from_bits(l.to_bits() + 1),
+            ]);
+            xs.extend([
+                -1e-12,
+                -1e-18,
+                -f64::MIN_POSITIVE,
+                2.0 * l - 1e-12,
+                -l + 1e-12,
+            ]);
+            for _ in 0..200_000 {
+                // A wrapped position plus a drift of up to a period either way.
+                xs.push(next() * l + (2.0 * next() - 1.0) * l * 0.999_999);
+            }
+            for &x in &xs {
+                assert!(x > -l && x < 2.0 * l);
+                assert_eq!(
+                    wrap_once(x, l).to_bits(),
+                    x.rem_euclid(l).to_bits(),
+                    "x = {x:e}, l = {l}"
+                );
+            }
+        }
+    }
 }
