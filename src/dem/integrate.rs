@@ -116,59 +116,123 @@ struct Cross {
     f: [f64; 3],
 }
 
-/// The grains glued into each wall (ascending indices) and their last forces, copied there by
-/// the finish of the thread that owns each grain's block: the wall sums then read two short
-/// arrays instead of two force entries per wall grain spread over every block (whose cache
-/// lines the serial sum moved to its core every step). The copies are summed in member order,
-/// so the sums are those of the grains' own forces.
+/// The grains glued into the two walls, each wall's row with its grains' last forces.
 #[derive(Debug, Clone, Default)]
 struct WallGrains {
-    top: Vec<u32>,
-    bottom: Vec<u32>,
-    top_force_n: Vec<[f64; 2]>,
-    bottom_force_n: Vec<[f64; 2]>,
+    top: WallRow,
+    bottom: WallRow,
 }
 
-impl WallGrains {
-    fn taps(&mut self) -> Taps<'_> {
-        Taps {
-            top: &self.top,
-            top_force_n: &mut self.top_force_n,
-            bottom: &self.bottom,
-            bottom_force_n: &mut self.bottom_force_n,
+/// The grains glued into one wall (ascending indices) and their last forces, copied there by
+/// the finish of the thread that owns each grain's block: the wall sum then reads one short
+/// array instead of a force entry per wall grain spread over every block (whose cache lines the
+/// serial sum moved to its core every step). The copies are summed in member order, so the sum
+/// is that of the grains' own forces.
+#[derive(Debug, Clone, Default)]
+struct WallRow {
+    members: Vec<u32>,
+    force_n: Vec<[f64; 2]>,
+}
+
+impl WallRow {
+    /// The wall's contact force: its grains' forces in member order (N).
+    fn sum_n(&self) -> [f64; 2] {
+        let mut s = [0.0; 2];
+        for f in &self.force_n {
+            s[0] += f[0];
+            s[1] += f[1];
+        }
+        s
+    }
+
+    fn tap(&mut self) -> Tap<'_> {
+        Tap {
+            members: &self.members,
+            force_n: &mut self.force_n,
         }
     }
 }
 
-/// The wall grains of a window and the slots its finish copies their forces into.
+impl WallGrains {
+    /// The members of each wall from the grains' kinds, and a force slot per member.
+    fn collect(&mut self, kind: &[GrainKind]) {
+        for row in [&mut self.top, &mut self.bottom] {
+            row.members.clear();
+        }
+        for (i, k) in kind.iter().enumerate() {
+            match k {
+                GrainKind::TopWall => self.top.members.push(i as u32),
+                GrainKind::BottomWall => self.bottom.members.push(i as u32),
+                GrainKind::Free => {}
+            }
+        }
+        for row in [&mut self.top, &mut self.bottom] {
+            row.force_n.resize(row.members.len(), [0.0; 2]);
+        }
+    }
+
+    fn is_empty(&self) -> bool {
+        self.top.members.is_empty() && self.bottom.members.is_empty()
+    }
+
+    fn taps(&mut self) -> Taps<'_> {
+        Taps {
+            top: self.top.tap(),
+            bottom: self.bottom.tap(),
+        }
+    }
+}
+
+/// One wall's grains in a window and the slots its finish copies their forces into.
+struct Tap<'a> {
+    members: &'a [u32],
+    force_n: &'a mut [[f64; 2]],
+}
+
+impl<'a> Tap<'a> {
+    /// The members before grain `at` and those from it on.
+    fn split(self, at: usize) -> (Tap<'a>, Tap<'a>) {
+        let m = self.members.partition_point(|&i| (i as usize) < at);
+        let (members_l, members_r) = self.members.split_at(m);
+        let (force_l, force_r) = self.force_n.split_at_mut(m);
+        (
+            Tap {
+                members: members_l,
+                force_n: force_l,
+            },
+            Tap {
+                members: members_r,
+                force_n: force_r,
+            },
+        )
+    }
+
+    /// The members' forces from the window's `fx`, `fz`, whose first grain is `lo`.
+    fn copy(&mut self, lo: usize, fx: &[f64], fz: &[f64]) {
+        for (f, &i) in self.force_n.iter_mut().zip(self.members) {
+            *f = [fx[i as usize - lo], fz[i as usize - lo]];
+        }
+    }
+}
+
+/// Both walls' taps of a window.
 struct Taps<'a> {
-    top: &'a [u32],
-    top_force_n: &'a mut [[f64; 2]],
-    bottom: &'a [u32],
-    bottom_force_n: &'a mut [[f64; 2]],
+    top: Tap<'a>,
+    bottom: Tap<'a>,
 }
 
 impl<'a> Taps<'a> {
-    /// The wall grains before grain `at` and those from it on.
     fn split(self, at: usize) -> (Taps<'a>, Taps<'a>) {
-        let t = self.top.partition_point(|&i| (i as usize) < at);
-        let b = self.bottom.partition_point(|&i| (i as usize) < at);
-        let (top_l, top_r) = self.top.split_at(t);
-        let (tf_l, tf_r) = self.top_force_n.split_at_mut(t);
-        let (bot_l, bot_r) = self.bottom.split_at(b);
-        let (bf_l, bf_r) = self.bottom_force_n.split_at_mut(b);
+        let (top_l, top_r) = self.top.split(at);
+        let (bottom_l, bottom_r) = self.bottom.split(at);
         (
             Taps {
                 top: top_l,
-                top_force_n: tf_l,
-                bottom: bot_l,
-                bottom_force_n: bf_l,
+                bottom: bottom_l,
             },
             Taps {
                 top: top_r,
-                top_force_n: tf_r,
-                bottom: bot_r,
-                bottom_force_n: bf_r,
+                bottom: bottom_r,
             },
         )
     }
@@ -340,11 +404,12 @@ impl Simulation {
             w.mass_kg = sim
                 .walls
                 .top
+                .members
                 .iter()
                 .map(|&i| sim.grains.mass_kg[i as usize])
                 .sum();
             // The wall grains move with the wall.
-            for &i in &sim.walls.top {
+            for &i in &sim.walls.top.members {
                 sim.grains.vx_m_s[i as usize] = w.v_m_s[0];
                 sim.grains.vz_m_s[i as usize] = w.v_m_s[1];
             }
@@ -397,22 +462,8 @@ impl Simulation {
             let order = self.list.cell_order(&self.grains, self.opts.period_m);
             self.grains.permute(&order);
         }
-        if reorder || self.walls.top.len() + self.walls.bottom.len() == 0 {
-            self.walls.top.clear();
-            self.walls.bottom.clear();
-            for (i, k) in self.grains.kind.iter().enumerate() {
-                match k {
-                    GrainKind::TopWall => self.walls.top.push(i as u32),
-                    GrainKind::BottomWall => self.walls.bottom.push(i as u32),
-                    GrainKind::Free => {}
-                }
-            }
-            self.walls
-                .top_force_n
-                .resize(self.walls.top.len(), [0.0; 2]);
-            self.walls
-                .bottom_force_n
-                .resize(self.walls.bottom.len(), [0.0; 2]);
+        if reorder || self.walls.is_empty() {
+            self.walls.collect(&self.grains.kind);
         }
         self.list.pairs_per_block = self.opts.pairs_per_block;
         self.list.build(&self.grains, self.opts.period_m);
@@ -522,23 +573,20 @@ impl Simulation {
             });
         }
 
-        // The wall grains' forces, in member order, as the finish copied them (see `Taps`).
-        let sum = |forces: &[[f64; 2]]| {
-            let mut s = [0.0; 2];
-            for f in forces {
-                s[0] += f[0];
-                s[1] += f[1];
-            }
-            s
-        };
-        self.bottom_force_n = sum(&self.walls.bottom_force_n);
-        let top_force = sum(&self.walls.top_force_n);
+        // The wall grains' forces as the finish copied them (see `WallRow`).
+        self.bottom_force_n = self.walls.bottom.sum_n();
+        let top_force = self.walls.top.sum_n();
         let g = &self.grains;
         self.timers.gather_s += clock.elapsed().as_secs_f64();
         if let Some(w) = &mut self.top {
             w.set_forces(top_force, self.opts.gravity_m_s2);
             if !(w.accel_m_s2[0].is_finite() && w.accel_m_s2[1].is_finite()) {
-                let grain = self.walls.top.first().map_or(0, |&i| g.id[i as usize]);
+                let grain = self
+                    .walls
+                    .top
+                    .members
+                    .first()
+                    .map_or(0, |&i| g.id[i as usize]);
                 return Err(DemError::NonFinite {
                     step: self.step,
                     time_s: self.time_s(),
@@ -900,7 +948,7 @@ impl Simulation {
             w.kick(half_dt_s);
             if give_grains {
                 let g = &mut self.grains;
-                for &i in &self.walls.top {
+                for &i in &self.walls.top.members {
                     g.vx_m_s[i as usize] = w.v_m_s[0];
                     g.vz_m_s[i as usize] = w.v_m_s[1];
                 }
@@ -1519,14 +1567,8 @@ impl<'a> Win<'a> {
             fz[k] = sz + ext_z[k];
             tq[k] = t;
         }
-        let lo = self.lo;
-        let taps = &mut self.taps;
-        for (f, &i) in taps.top_force_n.iter_mut().zip(taps.top) {
-            *f = [fx[i as usize - lo], fz[i as usize - lo]];
-        }
-        for (f, &i) in taps.bottom_force_n.iter_mut().zip(taps.bottom) {
-            *f = [fx[i as usize - lo], fz[i as usize - lo]];
-        }
+        self.taps.top.copy(self.lo, fx, fz);
+        self.taps.bottom.copy(self.lo, fx, fz);
         let mut first_bad = usize::MAX;
         if bad_force {
             first_bad = (0..n)
