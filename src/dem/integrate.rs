@@ -6,16 +6,16 @@
 //! One step: half kick and drift (positions at n+1, velocities at n+½; one parallel region) →
 //! neighbour list rebuilt if a grain moved more than half the skin (grains reordered by cell
 //! every few builds) → contact forces from positions at n+1 and velocities at n+½, phase A then
-//! phase B, the second half kick fused into phase B (two parallel regions; three on the
-//! two-thread team, which keeps each block on one core: see `Simulation::compute_forces` and
-//! `Simulation::force_phases_two`) → wall sums and the wall's kick (serial: the sums read the
+//! phase B, the second half kick fused into phase B (two parallel regions, with the first:
+//! see `Simulation::compute_forces`, and `Simulation::force_phases_two` for the two-thread team,
+//! which keeps each block on one core) → wall sums and the wall's kick (serial: the sums read the
 //! wall grains' forces as their threads' finish copied them, and the top wall's grains get the
 //! wall's velocity, on the two-thread team only after a run's last step; see `Simulation::run_each`).
 
 use super::contact::{self, BATCH, Batch, ContactLaw, GrainView, History, Pair, PassSettings};
 use super::grains::{GrainKind, Grains};
 use super::neighbours::{Blocks, NeighbourList, min_image};
-use super::team::{StopOnDrop, Team};
+use super::team::{Relay, StopOnDrop, Team};
 use super::walls::{TopWall, WallSample};
 
 /// The shortest run that starts a helper thread (starting one costs tens of µs).
@@ -100,20 +100,6 @@ pub struct Simulation {
     /// Scratch of the contact pass: phase A's updated pair history, held back until the
     /// step knows the list is not rebuilt (see [`Simulation::kick_drift_phase_a`]).
     side: Vec<History>,
-    /// Scratch of phase B on the two-thread team: the terms a pair adds to a grain of the
-    /// other thread's blocks, held until that thread adds them (see
-    /// [`Simulation::force_phases_two`]).
-    cross_a: Vec<Cross>,
-    cross_b: Vec<Cross>,
-}
-
-/// A term one thread's pair adds to a grain of the other thread (see
-/// [`Simulation::force_phases_two`]): the grain's index and (fx, fz, ft) as the pair gives them
-/// to its first grain.
-#[derive(Debug, Clone, Copy)]
-struct Cross {
-    grain: u32,
-    f: [f64; 3],
 }
 
 /// The grains glued into the two walls, each wall's row with its grains' last forces.
@@ -386,8 +372,6 @@ impl Simulation {
             stability_limit_s: limit,
             grain_sums: Vec::new(),
             side: Vec::new(),
-            cross_a: Vec::new(),
-            cross_b: Vec::new(),
         };
         if let Some(l) = sim.opts.period_m {
             let cutoff = sim.list.cutoff_m(&sim.grains);
@@ -517,8 +501,9 @@ impl Simulation {
     /// the sums of blocks b and b + 1 are complete (their other terms came in phase A), so the
     /// same task turns them into forces and torques and kicks those grains: the forces of a
     /// step take two parallel regions, not a pass per stage. With leftover pairs the finish is
-    /// a third region after the serial leftover phase. (The two-thread team instead splits
-    /// phase B from the finish to keep blocks on their core: [`Self::force_phases_two`].)
+    /// a third region after the serial leftover phase. (The two-thread team instead hands the
+    /// two blocks at the seams back to their owners to keep blocks on their core:
+    /// [`Self::force_phases_two`].)
     /// So the final kick happens before the
     /// force checks below; a step that fails them returns an error with the kick applied (the
     /// run is stopped either way).
@@ -723,17 +708,25 @@ impl Simulation {
     /// in phase A, so that no block's grains move between the two cores' caches in the middle
     /// of a step (on a 40 µs step of the L = 72 d layer that traffic, not the arithmetic, was
     /// what kept the second thread from paying off: each half of phase B took 13.5 µs on two
-    /// threads against 10 µs when one thread ran both).
+    /// threads against 10 µs when one thread ran both), and phase B and the finish in one
+    /// region.
     ///
     /// The caller owns blocks 0..2m and the helper 2m..B (2m = the unit split of
     /// [`run_units`], so phase A already ran on these). In phase B each runs the odd blocks of
     /// its own range; two of them reach into the other range: block 2m − 1's pairs touch block
-    /// 2m, and block B − 1's seam pairs block 0. Those terms are not added where they land but
-    /// kept in `cross`, one entry per pair; after a join each thread adds the terms aimed at
-    /// its grains, in list order, and then finishes its own blocks. A grain's sum therefore
-    /// receives exactly the terms it receives on one thread, in the same order (its phase-B
-    /// terms all come from one block's pairs), so the bits are those of every other thread
-    /// count. Two joins instead of one, but neither moves a block.
+    /// 2m, and block B − 1's seam pairs block 0. So the caller starts the region owning block
+    /// 2m's grains as well and the helper block 0's: each runs that reaching block first,
+    /// adding its pairs' terms straight into the borrowed block's sums, then hands the block
+    /// (its mutable window) back to its owner through a [`Relay`], runs its other odd blocks,
+    /// finishes its own blocks, and last finishes the block handed back. Every grain's sum
+    /// receives the same terms in the same order as on one thread (phase A's, then its one
+    /// phase-B block's in list order), so the bits are those of every other thread count.
+    ///
+    /// Only the helper ever waits for the caller: the caller waits for block 0 only while the
+    /// helper is running its half, which hands block 0 back before it waits for anything (a
+    /// helper that has not taken its half yet may be asleep, and the caller cannot run it
+    /// before its own half ends). A caller that gets no block 0 in its half finishes it after
+    /// the join.
     fn force_phases_two(
         &mut self,
         s: &PassSettings,
@@ -749,106 +742,96 @@ impl Simulation {
         let nb = blocks.count();
         // The first block of the helper: the split of `run_units` at unit (B/2)/2.
         let m2 = 2 * ((nb / 2) / 2);
-        let split_grain = blocks.grain_start[m2] as usize;
         let split_pair = blocks.seg[2 * m2] as usize;
-        let across_a = blocks.normal_pairs(m2 - 1);
-        let across_b = blocks.seam_pairs(nb - 1);
-        let (cross_a, cross_b) = (&mut self.cross_a, &mut self.cross_b);
-        cross_a.clear();
-        cross_b.clear();
-
-        // Phase B: both threads read every grain's position and velocity (nobody writes them
-        // in this region) and write only their own sums, pairs and crossing terms.
-        let g = &self.grains;
-        let view = GrainView {
-            lo: 0,
-            x_m: &g.x_m,
-            z_m: &g.z_m,
-            vx_m_s: &g.vx_m_s,
-            vz_m_s: &g.vz_m_s,
-            omega_rad_s: &g.omega_rad_s,
-            radius_m: &g.radius_m,
-        };
-        let (acc_l, acc_r) = self.grain_sums.split_at_mut(split_grain);
+        let at = |b: usize| blocks.grain_start[b] as usize;
+        // Block 0 | blocks 1..2m | block 2m | blocks 2m + 1..B.
+        let all = Win::new(
+            &mut self.grains,
+            &mut self.grain_sums,
+            rx,
+            rz,
+            &mut self.walls,
+        );
+        let (head, rest) = all.split(at(1));
+        let (mut near, mut far) = rest.split(at(m2 + 1));
         let (pairs_l, pairs_r) = pairs.split_at_mut(split_pair);
         let (side_l, side_r) = self.side.split_at_mut(split_pair);
-        let commit = phase_a_done;
         let local = |r: std::ops::Range<usize>, at: usize| r.start - at..r.end - at;
-        let (a, b) = team.join(
+        let commit = phase_a_done;
+        let mut block_2m: Relay<Win> = Relay::default();
+        let mut block_0: Relay<Win> = Relay::default();
+        let (block_2m_tx, block_2m_rx) = block_2m.split();
+        let (block_0_tx, block_0_rx) = block_0.split();
+        let (mut a, b) = team.join(
             || {
-                let mut any = false;
-                for b in (1..m2 - 1).step_by(2) {
-                    any |= scatter_pass(s, &view, &mut pairs_l[blocks.normal_pairs(b)], acc_l);
+                let mut o = RegionOut::NONE;
+                {
+                    let (view, acc) = near.view_acc();
+                    let r = blocks.normal_pairs(m2 - 1);
+                    o.any_overlap |= scatter_pass(s, &view, &mut pairs_l[r], acc);
                 }
-                any |= scatter_cross_pass(
-                    s,
-                    &view,
-                    &mut pairs_l[across_a.clone()],
-                    acc_l,
-                    split_grain,
-                    cross_a,
-                );
+                let (mut own, lent) = near.split(at(m2));
+                block_2m_tx.send(lent);
+                {
+                    let (view, acc) = own.view_acc();
+                    for b in (1..m2 - 1).step_by(2) {
+                        let r = blocks.normal_pairs(b);
+                        o.any_overlap |= scatter_pass(s, &view, &mut pairs_l[r], acc);
+                    }
+                }
                 if commit {
                     for e in (0..m2).step_by(2) {
                         let r = blocks.normal_pairs(e);
                         contact::commit_history(&mut pairs_l[r.clone()], &side_l[r]);
                     }
                 }
-                any
+                o = o.finished(own.finish(kick));
+                match block_0_rx.recv_while(|| team.helper_runs_posted()) {
+                    Ok(Some(mut w)) => (o.finished(w.finish(kick)), None),
+                    Ok(None) => (o, None),
+                    Err(rx) => (o, Some(rx)),
+                }
             },
             || {
-                let mut any = false;
-                let view_r = view.from(split_grain);
-                for b in (m2 + 1..nb).step_by(2) {
-                    let r = local(blocks.normal_pairs(b), split_pair);
-                    any |= scatter_pass(s, &view_r, &mut pairs_r[r], acc_r);
+                let mut o = RegionOut::NONE;
+                let mut head = head;
+                {
+                    let (vj, acc_j) = far.view_acc();
+                    let r = local(blocks.normal_pairs(nb - 1), split_pair);
+                    o.any_overlap |= scatter_pass(s, &vj, &mut pairs_r[r], acc_j);
+                    let (vi, acc_i) = head.view_acc();
+                    let r = local(blocks.seam_pairs(nb - 1), split_pair);
+                    o.any_overlap |= scatter_seam_pass(s, &vi, &vj, &mut pairs_r[r], acc_i, acc_j);
                 }
-                any |= scatter_seam_cross_pass(
-                    s,
-                    &view,
-                    &view_r,
-                    &mut pairs_r[local(across_b.clone(), split_pair)],
-                    acc_r,
-                    cross_b,
-                );
+                block_0_tx.send(head);
+                {
+                    let (view, acc) = far.view_acc();
+                    for b in (m2 + 1..nb - 1).step_by(2) {
+                        let r = local(blocks.normal_pairs(b), split_pair);
+                        o.any_overlap |= scatter_pass(s, &view, &mut pairs_r[r], acc);
+                    }
+                }
                 if commit {
                     for e in (m2..nb).step_by(2) {
                         let r = local(blocks.normal_pairs(e), split_pair);
                         contact::commit_history(&mut pairs_r[r.clone()], &side_r[r]);
                     }
                 }
-                any
+                o = o.finished(far.finish(kick));
+                // None only if the caller's half panicked; the join then re-raises it.
+                if let Some(mut w) = block_2m_rx.recv() {
+                    o = o.finished(w.finish(kick));
+                }
+                o
             },
         );
-        out.any_overlap |= a | b;
-
-        // The crossing terms onto their grains, then each thread's finish.
-        let (mut wl, mut wr) = Win::new(
-            &mut self.grains,
-            &mut self.grain_sums,
-            rx,
-            rz,
-            &mut self.walls,
-        )
-        .split(split_grain);
-        let (cross_a, cross_b) = (&self.cross_a, &self.cross_b);
-        let (a, b) = team.join(
-            || {
-                for c in cross_b {
-                    add_to_first(&mut wl.acc[c.grain as usize], c.f);
-                }
-                wl.finish(kick)
-            },
-            || {
-                for c in cross_a {
-                    add_to_second(&mut wr.acc[c.grain as usize - split_grain], c.f);
-                }
-                wr.finish(kick)
-            },
-        );
-        out.bad_force = a.0.min(b.0);
-        out.bad_state = a.1.min(b.1);
-        out
+        if let Some(rx) = a.1.take()
+            && let Some(mut w) = rx.recv()
+        {
+            // The helper handed block 0 back after the caller stopped waiting for it.
+            a.0 = a.0.finished(w.finish(kick));
+        }
+        out.merge(a.0).merge(b)
     }
 
     /// The per-grain sums and the side buffer sized to the grains and pairs. The finish leaves
@@ -969,8 +952,7 @@ impl Simulation {
     /// One velocity-Verlet step.
     ///
     /// On several threads it takes two parallel regions when the list is not rebuilt (kick,
-    /// drift and phase A; phase B, finish and kick; three on the two-thread team, phase B and
-    /// the finish apart), on one thread the same work in the same
+    /// drift and phase A; phase B, finish and kick), on one thread the same work in the same
     /// order per grain without them. Either way the top wall's body is kicked and drifted
     /// first (serially, a few scalars); its grains move with it inside the kick region, each by
     /// the thread of its block and before phase A reads them.
@@ -1248,8 +1230,6 @@ macro_rules! dispatch_wide {
 dispatch_wide!(scatter_pass, scatter_pass_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], acc: &mut [[f64; 4]]) -> bool);
 dispatch_wide!(scatter_defer_pass, scatter_defer_pass_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], side: &mut [History], acc: &mut [[f64; 4]]) -> bool);
 dispatch_wide!(scatter_seam_pass, scatter_seam_pass_body, (s: &PassSettings, vi: &GrainView, vj: &GrainView, pairs: &mut [Pair], acc_i: &mut [[f64; 4]], acc_j: &mut [[f64; 4]]) -> bool);
-dispatch_wide!(scatter_cross_pass, scatter_cross_pass_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], acc: &mut [[f64; 4]], own_end: usize, cross: &mut Vec<Cross>) -> bool);
-dispatch_wide!(scatter_seam_cross_pass, scatter_seam_cross_pass_body, (s: &PassSettings, vi: &GrainView, vj: &GrainView, pairs: &mut [Pair], acc_j: &mut [[f64; 4]], cross: &mut Vec<Cross>) -> bool);
 dispatch_wide!(kick_dispatch, kick_body, (s: &KickSettings, drift: bool, offset: usize, a: KickArrays) -> (usize, bool));
 
 /// [`kick_block`] with the drift chosen at run time.
@@ -1376,60 +1356,6 @@ fn seam_pairs(
         }
     }
     any_overlap
-}
-
-/// As [`scatter_pass_body`] for one block's pairs (sums `acc` from grain `view.lo`) whose
-/// second grain may be at or past `own_end`, another thread's grain: such a pair's terms for
-/// that grain are appended to `cross` and added later by the other thread, `-`, `-`, `+`, in
-/// list order. (Only these few terms cross to the other core, not the block's pairs.)
-#[inline(always)]
-fn scatter_cross_pass_body(
-    s: &PassSettings,
-    view: &GrainView,
-    pairs: &mut [Pair],
-    acc: &mut [[f64; 4]],
-    own_end: usize,
-    cross: &mut Vec<Cross>,
-) -> bool {
-    let mut batch = Batch::default();
-    let lo = view.lo;
-    let mut any_overlap = false;
-    for chunk in pairs.chunks_mut(BATCH) {
-        contact::evaluate_batch(s, view, view, chunk, &mut batch);
-        batch.write_history(chunk);
-        any_overlap |= batch.any_overlap;
-        for (k, p) in chunk.iter().enumerate() {
-            let (fx, fz, ft) = (batch.fx_n[k], batch.fz_n[k], batch.ft_n[k]);
-            add_to_first(&mut acc[(p.i as usize).wrapping_sub(lo)], [fx, fz, ft]);
-            let j = p.j as usize;
-            if j < own_end {
-                add_to_second(&mut acc[j.wrapping_sub(lo)], [fx, fz, ft]);
-            } else {
-                cross.push(Cross {
-                    grain: p.j,
-                    f: [fx, fz, ft],
-                });
-            }
-        }
-    }
-    any_overlap
-}
-
-/// As [`scatter_seam_pass_body`] when the first grains (window `vi`) belong to another
-/// thread: their terms are appended to `cross` instead of their sums, to be added later by
-/// that thread, in list order.
-#[inline(always)]
-fn scatter_seam_cross_pass_body(
-    s: &PassSettings,
-    vi: &GrainView,
-    vj: &GrainView,
-    pairs: &mut [Pair],
-    acc_j: &mut [[f64; 4]],
-    cross: &mut Vec<Cross>,
-) -> bool {
-    seam_pairs(s, vi, vj, pairs, acc_j, |p, f| {
-        cross.push(Cross { grain: p.i, f });
-    })
 }
 
 /// Mutable windows of every grain array a step writes (and the read-only ones it needs), over
@@ -1634,6 +1560,15 @@ impl RegionOut {
         bad_state: usize::MAX,
         moved: false,
     };
+
+    /// With the (first bad force, first bad state) of a finish.
+    fn finished(self, (bad_force, bad_state): (usize, usize)) -> RegionOut {
+        RegionOut {
+            bad_force: self.bad_force.min(bad_force),
+            bad_state: self.bad_state.min(bad_state),
+            ..self
+        }
+    }
 
     fn merge(self, o: RegionOut) -> RegionOut {
         RegionOut {
@@ -1981,6 +1916,62 @@ fn kick_block<const DRIFT: bool>(s: &KickSettings, offset: usize, a: KickArrays)
 #[cfg(test)]
 mod tests {
     use super::wrap_once;
+    use super::{Simulation, Team};
+
+    /// The loose 24 d × 10 d layer of the paper scene's grains under σn and a shear force of
+    /// 0.3 σn, its contact pass split into blocks of about `pairs_per_block` pairs.
+    fn sheared_small_layer(pairs_per_block: usize) -> Simulation {
+        use crate::dem::packing::Packing;
+        use crate::dem::{DemParams, TopWall, XDrive};
+        use crate::scene::{Override, Scene};
+        let ov: Vec<Override> = ["fault.length_m=0.24", "fault.thickness_m=0.1"]
+            .iter()
+            .map(|o| o.parse().expect("a valid override"))
+            .collect();
+        let scene = Scene::from_toml_str(
+            include_str!("../../configs/paper_L72.toml"),
+            "paper_L72",
+            &ov,
+        )
+        .expect("the paper scene parses");
+        let p = DemParams::from_scene(&scene).expect("valid DEM parameters");
+        let loose = Packing::generate(&p, p.length_m, p.thickness_m).expect("a packing");
+        let load_n = p.normal_stress_pa * loose.length_m * loose.depth_m;
+        let top = TopWall::new(
+            load_n,
+            XDrive::Force {
+                force_n: 0.3 * load_n,
+            },
+        );
+        let mut sim = loose.simulation(&p, p.law, top, 0.0).expect("a simulation");
+        sim.opts.pairs_per_block = pairs_per_block;
+        sim
+    }
+
+    /// The two-thread path with a team whose helper never runs: the caller runs both halves of
+    /// every region, the second after the first, so in the contact pass it cannot wait for
+    /// block 0 and must finish it after the join. Same bits as one thread.
+    #[test]
+    fn team_without_helper_finishes_block_0_after_the_join_with_the_same_bits() {
+        let mut serial = sheared_small_layer(100);
+        let mut team_run = serial.clone();
+        let team = Team::default();
+        let mut team_steps = 0;
+        for _ in 0..1500 {
+            serial.step().expect("serial step");
+            let b = &team_run.list.blocks;
+            let nb = b.count();
+            team_steps += usize::from(nb >= 4 && b.leftover(team_run.list.pairs.len()) == 0);
+            team_run.step_with(Some(&team), true).expect("team step");
+        }
+        assert!(
+            team_steps > 500,
+            "the team's contact pass ran {team_steps} times"
+        );
+        assert_eq!(serial.grains, team_run.grains);
+        assert_eq!(serial.top, team_run.top);
+        assert_eq!(serial.list.pairs, team_run.list.pairs);
+    }
 
     /// The drift's wrap against `rem_euclid` on the whole range a drift can reach: every bit
     /// the same (the top wall's grains were wrapped with `rem_euclid` before they moved in the

@@ -1,6 +1,7 @@
 //! A second thread kept awake for the length of one [`super::Simulation::run`], so the
-//! parallel regions of a DEM step (two or three) each cost well under a microsecond of
-//! synchronisation.
+//! two parallel regions of a DEM step each cost a microsecond or two of synchronisation, and
+//! one-value hand-overs ([`Relay`]) between the two halves of a region, which let a thread
+//! pass the other a block it has finished with without ending the region.
 //!
 //! Why not `rayon::join` alone: a step of the L = 72 d layer is about 40 µs on one thread, so
 //! each region's half is 10 µs of work. Rayon's idle worker spins for a few µs and then sleeps;
@@ -137,6 +138,13 @@ impl Team {
             .is_ok()
     }
 
+    /// Whether the helper has taken the second half of the [`Team::join`] in progress. Only
+    /// meaningful inside that join's first half: the caller claims the second half only after
+    /// its first returns, so a claim seen there is the helper's.
+    pub fn helper_runs_posted(&self) -> bool {
+        self.claimed.load(Ordering::Acquire) == self.posted.load(Ordering::Relaxed)
+    }
+
     /// Tells the helper to return from [`Team::serve`] once idle.
     pub fn stop(&self) {
         self.stop.store(true, Ordering::Release);
@@ -189,5 +197,170 @@ pub struct StopOnDrop<'t>(pub &'t Team);
 impl Drop for StopOnDrop<'_> {
     fn drop(&mut self) {
         self.0.stop();
+    }
+}
+
+/// A one-value hand-over between the two halves of one [`Team::join`]: one half sends, the
+/// other waits for it, without ending the region (a join costs several cache-line round trips
+/// between the cores; one value costs one).
+///
+/// [`Relay::split`] borrows the slot mutably for the region and gives one [`RelaySender`] and
+/// one [`RelayReceiver`], so there is one writer, once, and one reader. A sender dropped without
+/// sending (its half panicked) sends `None`, so the receiver never waits forever.
+///
+/// Deadlock: the receiving half must be the helper's (the second closure of `join`), the
+/// sending half the caller's. The caller always runs its own half first; so either the
+/// helper runs the receiver while the caller runs the sender, or the caller runs the receiver
+/// itself after its own half has sent.
+pub struct Relay<T> {
+    ready: AtomicBool,
+    value: UnsafeCell<Option<T>>,
+}
+
+// SAFETY: `value` is written only through the one `RelaySender` (before `ready` is set with
+// `Release`) and read only through the one `RelayReceiver` (after it sees `ready` with
+// `Acquire`); `split` borrows the relay mutably, so nothing else touches it meanwhile.
+unsafe impl<T: Send> Sync for Relay<T> {}
+
+impl<T> Default for Relay<T> {
+    fn default() -> Relay<T> {
+        Relay {
+            ready: AtomicBool::new(false),
+            value: UnsafeCell::new(None),
+        }
+    }
+}
+
+impl<T: Send> Relay<T> {
+    /// The two ends, for one hand-over.
+    pub fn split(&mut self) -> (RelaySender<'_, T>, RelayReceiver<'_, T>) {
+        *self.ready.get_mut() = false;
+        *self.value.get_mut() = None;
+        let relay: &Relay<T> = self;
+        (RelaySender { relay, sent: false }, RelayReceiver { relay })
+    }
+}
+
+/// The sending end of a [`Relay`].
+pub struct RelaySender<'r, T> {
+    relay: &'r Relay<T>,
+    sent: bool,
+}
+
+impl<T> RelaySender<'_, T> {
+    /// Hands `value` over.
+    pub fn send(mut self, value: T) {
+        // SAFETY: this sender is the only writer and writes once (it is consumed); the
+        // receiver reads only after `ready`, stored below with `Release`.
+        unsafe { *self.relay.value.get() = Some(value) };
+        self.relay.ready.store(true, Ordering::Release);
+        self.sent = true;
+    }
+}
+
+impl<T> Drop for RelaySender<'_, T> {
+    fn drop(&mut self) {
+        if !self.sent {
+            // Nothing was written: `None` stays in the slot; release the receiver.
+            self.relay.ready.store(true, Ordering::Release);
+        }
+    }
+}
+
+/// The receiving end of a [`Relay`].
+pub struct RelayReceiver<'r, T> {
+    relay: &'r Relay<T>,
+}
+
+impl<T> RelayReceiver<'_, T> {
+    /// Waits for the sender while `keep_waiting()` holds: the value (`None` if the sender was
+    /// dropped without sending), or this receiver back once `keep_waiting()` fails first.
+    pub fn recv_while(self, keep_waiting: impl Fn() -> bool) -> Result<Option<T>, Self> {
+        let mut spins = 0u32;
+        while !self.relay.ready.load(Ordering::Acquire) {
+            if !keep_waiting() {
+                return Err(self);
+            }
+            if spins < SPIN_BEFORE_YIELD {
+                spins += 1;
+                std::hint::spin_loop();
+            } else {
+                std::thread::yield_now();
+            }
+        }
+        // SAFETY: as in `recv`.
+        Ok(unsafe { (*self.relay.value.get()).take() })
+    }
+
+    /// Waits for the sender; `None` if it was dropped without sending.
+    pub fn recv(self) -> Option<T> {
+        wait_until(|| self.relay.ready.load(Ordering::Acquire));
+        // SAFETY: `ready` was set after the sender's last write to the slot (or by a sender
+        // that never wrote), and nobody writes it again while the relay is split.
+        unsafe { (*self.relay.value.get()).take() }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A helper serving `team` for the length of `f`.
+    fn with_helper<R>(f: impl FnOnce(&Team) -> R) -> R {
+        let team = Team::default();
+        std::thread::scope(|scope| {
+            scope.spawn(|| team.serve());
+            let _stop = StopOnDrop(&team);
+            f(&team)
+        })
+    }
+
+    #[test]
+    fn relay_hands_a_value_from_the_caller_to_the_helper_and_back() {
+        with_helper(|team| {
+            for k in 0..1000u64 {
+                let (mut up, mut down) = (Relay::default(), Relay::default());
+                let (up_tx, up_rx) = up.split();
+                let (down_tx, down_rx) = down.split();
+                let (a, b) = team.join(
+                    || {
+                        up_tx.send(k);
+                        down_rx.recv_while(|| team.helper_runs_posted())
+                    },
+                    || {
+                        down_tx.send(2 * k);
+                        up_rx.recv()
+                    },
+                );
+                assert_eq!(b, Some(k));
+                // Given up on (the helper had not taken its half yet): the value is there now.
+                let a = a.unwrap_or_else(|rx| rx.recv());
+                assert_eq!(a, Some(2 * k));
+            }
+        });
+    }
+
+    #[test]
+    fn a_caller_without_helper_is_not_kept_waiting() {
+        // No helper thread: the caller runs both halves, the second after the first, so the
+        // first must give up waiting for the second's value.
+        let team = Team::default();
+        let mut relay = Relay::default();
+        let (tx, rx) = relay.split();
+        let (a, b) = team.join(
+            || rx.recv_while(|| team.helper_runs_posted()),
+            || tx.send(7u32),
+        );
+        let rx = a.expect_err("no helper ran the second half");
+        let () = b;
+        assert_eq!(rx.recv(), Some(7));
+    }
+
+    #[test]
+    fn a_sender_dropped_unsent_releases_the_receiver_with_none() {
+        let mut relay: Relay<u32> = Relay::default();
+        let (tx, rx) = relay.split();
+        drop(tx);
+        assert_eq!(rx.recv(), None);
     }
 }
