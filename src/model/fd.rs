@@ -198,11 +198,19 @@ struct ThetaStep {
     sink: f64,
 }
 
-/// Work vectors of the Thomas solve, kept across steps so the time loop does not allocate.
+/// Work vectors of the Thomas solve, kept across steps so the time loop does not allocate, and
+/// the forward sweep's coefficients of the last (Δt, θ): the matrix depends on nothing else on
+/// one grid, and most steps repeat the previous step's Δt, so its sweep reduces to one chain of
+/// a multiply, a subtract and a divide per cell instead of two (the same operations on the
+/// same numbers, so the same bits).
 #[derive(Debug, Default)]
 struct Scratch {
     rhs: Vec<f64>,
     c_prime: Vec<f64>,
+    lower: Vec<f64>,
+    denom: Vec<f64>,
+    /// (Δt, θ) bits the coefficients were computed for.
+    factored_for: Option<(u64, u64)>,
 }
 
 fn theta_step(u: &mut [f64], faces: &[f64], dx: f64, step: ThetaStep, scratch: &mut Scratch) {
@@ -215,14 +223,22 @@ fn theta_step(u: &mut [f64], faces: &[f64], dx: f64, step: ThetaStep, scratch: &
     } = step;
     let n = u.len();
     let k = 1.0 / (dx * dx);
-    // Right-hand side.
-    let Scratch { rhs, c_prime } = scratch;
-    rhs.clear();
-    rhs.extend((0..n).map(|i| {
+    let Scratch {
+        rhs,
+        c_prime,
+        lower,
+        denom,
+        factored_for,
+    } = scratch;
+    // Right-hand side: the end cells (which see the boundary) apart, so the interior loop has
+    // no branch and vectorises; every cell's arithmetic is the one written in `edge`.
+    let explicit = (1.0 - theta) * dt;
+    let sink_dt = dt * sink;
+    let edge = |i: usize| {
         let left = if i == 0 { b_old } else { u[i - 1] };
         let right = if i + 1 == n { b_old } else { u[i + 1] };
         let au = k * (faces[i + 1] * (right - u[i]) - faces[i] * (u[i] - left));
-        let mut r = u[i] + (1.0 - theta) * dt * au - dt * sink;
+        let mut r = u[i] + explicit * au - sink_dt;
         if i == 0 {
             r += theta * dt * k * faces[0] * b_new;
         }
@@ -230,30 +246,53 @@ fn theta_step(u: &mut [f64], faces: &[f64], dx: f64, step: ThetaStep, scratch: &
             r += theta * dt * k * faces[n] * b_new;
         }
         r
-    }));
+    };
+    rhs.clear();
+    rhs.resize(n, 0.0);
+    rhs[0] = edge(0);
+    if n > 1 {
+        rhs[n - 1] = edge(n - 1);
+    }
+    if n > 2 {
+        let interior = rhs[1..n - 1].iter_mut();
+        let cells = u.windows(3).zip(faces[1..n].windows(2));
+        for (r, (w, f)) in interior.zip(cells) {
+            let au = k * (f[1] * (w[2] - w[1]) - f[0] * (w[1] - w[0]));
+            *r = w[1] + explicit * au - sink_dt;
+        }
+    }
     // Forward sweep of the Thomas algorithm; the matrix is an M-matrix, diagonally dominant,
     // so no pivoting is needed.
-    c_prime.clear();
-    c_prime.resize(n, 0.0);
-    let mut prev_c = 0.0;
+    let key = (dt.to_bits(), theta.to_bits());
+    if *factored_for != Some(key) || c_prime.len() != n {
+        c_prime.clear();
+        lower.clear();
+        denom.clear();
+        let mut prev_c = 0.0;
+        for i in 0..n {
+            let low = if i == 0 {
+                0.0
+            } else {
+                -theta * dt * k * faces[i]
+            };
+            let upper = if i + 1 == n {
+                0.0
+            } else {
+                -theta * dt * k * faces[i + 1]
+            };
+            let diag = 1.0 + theta * dt * k * (faces[i] + faces[i + 1]);
+            let d = diag - low * prev_c;
+            prev_c = upper / d;
+            c_prime.push(prev_c);
+            lower.push(low);
+            denom.push(d);
+        }
+        *factored_for = Some(key);
+    }
     let mut prev_d = 0.0;
-    for i in 0..n {
-        let lower = if i == 0 {
-            0.0
-        } else {
-            -theta * dt * k * faces[i]
-        };
-        let upper = if i + 1 == n {
-            0.0
-        } else {
-            -theta * dt * k * faces[i + 1]
-        };
-        let diag = 1.0 + theta * dt * k * (faces[i] + faces[i + 1]);
-        let denom = diag - lower * prev_c;
-        prev_c = upper / denom;
-        prev_d = (rhs[i] - lower * prev_d) / denom;
-        c_prime[i] = prev_c;
-        rhs[i] = prev_d;
+    for ((r, &low), &d) in rhs.iter_mut().zip(lower.iter()).zip(denom.iter()) {
+        prev_d = (*r - low * prev_d) / d;
+        *r = prev_d;
     }
     u[n - 1] = rhs[n - 1];
     for i in (0..n - 1).rev() {
