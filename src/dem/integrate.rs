@@ -678,9 +678,9 @@ impl Simulation {
         self.run_all_units(Job::PhaseA(s), exec)
     }
 
-    /// One region of `job` over every unit (the even-block phase's units: all grains).
-    fn run_all_units(&mut self, job: Job, exec: Exec) -> RegionOut {
-        let n = self.grains.len();
+    /// The window of all grains, and the pairs, their blocks and their side buffer, borrowed
+    /// apart for one region.
+    fn all_parts(&mut self) -> (Win<'_>, &mut [Pair], &Blocks, &mut [History]) {
         let (pairs, blocks, rx, rz) = self.list.parts();
         let all = Win::new(
             &mut self.grains,
@@ -689,8 +689,14 @@ impl Simulation {
             rz,
             &mut self.walls,
         );
+        (all, pairs, blocks, &mut self.side[..])
+    }
+
+    /// One region of `job` over every unit (the even-block phase's units: all grains).
+    fn run_all_units(&mut self, job: Job, exec: Exec) -> RegionOut {
+        let n = self.grains.len();
+        let (all, pairs, blocks, side) = self.all_parts();
         let units = 0..blocks.count() / 2;
-        let (pairs, side) = (&mut pairs[..], &mut self.side[..]);
         run_units(
             &Units { blocks, n },
             job,
@@ -738,24 +744,17 @@ impl Simulation {
         if !phase_a_done {
             out = self.phase_a(s, Exec::Team(team));
         }
-        let (pairs, blocks, rx, rz) = self.list.parts();
+        let (all, pairs, blocks, side) = self.all_parts();
         let nb = blocks.count();
         // The first block of the helper: the split of `run_units` at unit (B/2)/2.
         let m2 = 2 * ((nb / 2) / 2);
         let split_pair = blocks.seg[2 * m2] as usize;
         let at = |b: usize| blocks.grain_start[b] as usize;
         // Block 0 | blocks 1..2m | block 2m | blocks 2m + 1..B.
-        let all = Win::new(
-            &mut self.grains,
-            &mut self.grain_sums,
-            rx,
-            rz,
-            &mut self.walls,
-        );
         let (head, rest) = all.split(at(1));
         let (mut near, mut far) = rest.split(at(m2 + 1));
         let (pairs_l, pairs_r) = pairs.split_at_mut(split_pair);
-        let (side_l, side_r) = self.side.split_at_mut(split_pair);
+        let (side_l, side_r) = side.split_at_mut(split_pair);
         let local = |r: std::ops::Range<usize>, at: usize| r.start - at..r.end - at;
         let commit = phase_a_done;
         let mut block_2m: Relay<Win> = Relay::default();
