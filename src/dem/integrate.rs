@@ -6,9 +6,10 @@
 //! One step: half kick and drift (positions at n+1, velocities at n+½; one parallel region) →
 //! neighbour list rebuilt if a grain moved more than half the skin (grains reordered by cell
 //! every few builds) → contact forces from positions at n+1 and velocities at n+½, phase A then
-//! phase B, the second half kick fused into phase B (two parallel regions, with the first:
-//! see `Simulation::compute_forces`, and `Simulation::force_phases_two` for the two-thread team,
-//! which keeps each block on one core) → wall sums and the wall's kick (serial: the sums read the
+//! phase B, the second half kick fused into phase B (with the kick region, two parallel regions
+//! per step when the list is not rebuilt, three when it is: see `Simulation::compute_forces`, and
+//! `Simulation::force_phases_two` for the two-thread team, which keeps each block on one core)
+//! → wall sums and the wall's kick (serial: the sums read the
 //! wall grains' forces as their threads' finish copied them, and the top wall's grains get the
 //! wall's velocity, on the two-thread team only after a run's last step; see `Simulation::run_each`).
 

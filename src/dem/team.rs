@@ -1,7 +1,7 @@
 //! A second thread kept awake for the length of one [`super::Simulation::run`], so the
-//! two parallel regions of a DEM step each cost a microsecond or two of synchronisation, and
-//! one-value hand-overs ([`Relay`]) between the two halves of a region, which let a thread
-//! pass the other a block it has finished with without ending the region.
+//! parallel regions of a DEM step (two without a list rebuild) each cost a microsecond or two
+//! of synchronisation, and one-value hand-overs ([`Relay`]) between the two halves of a region,
+//! which let a thread pass the other a block it has finished with without ending the region.
 //!
 //! Why not `rayon::join` alone: a step of the L = 72 d layer is about 40 µs on one thread, so
 //! each region's half is 10 µs of work. Rayon's idle worker spins for a few µs and then sleeps;
@@ -138,10 +138,11 @@ impl Team {
             .is_ok()
     }
 
-    /// Whether the helper has taken the second half of the [`Team::join`] in progress. Only
-    /// meaningful inside that join's first half: the caller claims the second half only after
-    /// its first returns, so a claim seen there is the helper's.
-    pub fn helper_runs_posted(&self) -> bool {
+    /// Whether the helper has taken the second half of the [`Team::join`] in progress. Call it
+    /// only inside that join's first half: the caller claims the second half only after its
+    /// first returns, so a claim seen there is the helper's (elsewhere, e.g. inside the second
+    /// half run by the caller, "claimed" does not say who claimed it).
+    pub(super) fn helper_runs_posted(&self) -> bool {
         self.claimed.load(Ordering::Acquire) == self.posted.load(Ordering::Relaxed)
     }
 
@@ -202,24 +203,27 @@ impl Drop for StopOnDrop<'_> {
 
 /// A one-value hand-over between the two halves of one [`Team::join`]: one half sends, the
 /// other waits for it, without ending the region (a join costs several cache-line round trips
-/// between the cores; one value costs one).
+/// between the cores; a hand-over costs the value's lines and one flag's).
 ///
 /// [`Relay::split`] borrows the slot mutably for the region and gives one [`RelaySender`] and
 /// one [`RelayReceiver`], so there is one writer, once, and one reader. A sender dropped without
-/// sending (its half panicked) sends `None`, so the receiver never waits forever.
+/// sending (its half panicked) sends `None`, so a waiting receiver is released.
 ///
-/// Deadlock: the receiving half must be the helper's (the second closure of `join`), the
-/// sending half the caller's. The caller always runs its own half first; so either the
-/// helper runs the receiver while the caller runs the sender, or the caller runs the receiver
-/// itself after its own half has sent.
+/// Deadlock: a half may wait only for values the other half sends before it waits for
+/// anything. And the caller's half (the first closure of `join`) must not wait unconditionally:
+/// the helper may not have taken the second half yet, and the caller runs it only after its
+/// own half returns. The caller therefore waits with [`RelayReceiver::recv_while`] and
+/// [`Team::helper_runs_posted`], and takes the value after the join if it gave up; the helper's
+/// half may use [`RelayReceiver::recv`], since the caller's half is running or already done.
 pub struct Relay<T> {
     ready: AtomicBool,
     value: UnsafeCell<Option<T>>,
 }
 
-// SAFETY: `value` is written only through the one `RelaySender` (before `ready` is set with
-// `Release`) and read only through the one `RelayReceiver` (after it sees `ready` with
-// `Acquire`); `split` borrows the relay mutably, so nothing else touches it meanwhile.
+// SAFETY: while split, `value` is written by the one `RelaySender` only before it sets `ready`
+// (`Release`), and never again, and read and taken by the one `RelayReceiver` only after it
+// sees `ready` (`Acquire`); `split` resets both through `&mut self`, before any end exists, and
+// borrows the relay mutably for as long as the ends live, so nothing else touches it.
 unsafe impl<T: Send> Sync for Relay<T> {}
 
 impl<T> Default for Relay<T> {

@@ -186,7 +186,6 @@ impl Grid {
     }
 }
 
-/// One θ-step: (I − θΔt A) u' = (I + (1−θ)Δt A) u + Δt σ + boundary terms. Thomas algorithm.
 /// One θ-step's parameters: step length, θ (1 = backward Euler, ½ = Crank–Nicolson), the
 /// boundary pressure at both ends of the step and the mean sink over it.
 #[derive(Debug, Clone, Copy)]
@@ -213,6 +212,9 @@ struct Scratch {
     factored_for: Option<(u64, u64)>,
 }
 
+/// One θ-step: (I − θΔt A) u' = (I + (1−θ)Δt A) u + Δt σ + boundary terms, by the Thomas
+/// algorithm. `scratch` must belong to one grid (`faces`, `dx`): its cached coefficients are
+/// keyed by Δt and θ only.
 fn theta_step(u: &mut [f64], faces: &[f64], dx: f64, step: ThetaStep, scratch: &mut Scratch) {
     let ThetaStep {
         dt,
