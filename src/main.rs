@@ -85,6 +85,12 @@ enum Command {
         /// (finer: --set injection.step_pa=100), and reports that μ.
         #[arg(long)]
         drained: bool,
+        /// Wet until the staircase reaches this level, drained from it on (Pa, kPa, or a
+        /// fraction of σn: 45kPa, 0.45sn): the P_c of the layer as the wet steps left it, to set
+        /// against the fresh packing's (--drained). The JSON's drained_from_pa and
+        /// p_c_drained_range_pa report it.
+        #[arg(long, value_name = "P", conflicts_with = "drained")]
+        drain_from: Option<String>,
         /// No progress line on stderr (for logs and CI).
         #[arg(long)]
         no_progress: bool,
@@ -1210,21 +1216,29 @@ fn run(cli: Cli) -> Result<(), Error> {
             compression,
             hold_s,
             drained,
+            drain_from,
             no_progress,
             cache_dir,
-        } => cli::coupled::simulate(
-            &load_scene(&scene)?,
-            &cli::coupled::SimulateArgs {
-                out,
-                json,
-                svg,
-                compression,
-                hold_s,
-                drained,
-                cache_dir,
-                no_progress,
-            },
-        ),
+        } => {
+            let scene = load_scene(&scene)?;
+            let drain_from_pa = drain_from
+                .map(|p| parse_pressure(&p).map(|p| p.to_pa(scene.normal_stress_pa())))
+                .transpose()?;
+            cli::coupled::simulate(
+                &scene,
+                &cli::coupled::SimulateArgs {
+                    out,
+                    json,
+                    svg,
+                    compression,
+                    hold_s,
+                    drained,
+                    drain_from_pa,
+                    cache_dir,
+                    no_progress,
+                },
+            )
+        }
         Command::Sweep {
             scene,
             rates,

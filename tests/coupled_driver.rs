@@ -162,3 +162,32 @@ fn a_drained_step_holds_the_pressure_uniform_at_the_boundary_value() {
     let g = &c.sim.grains;
     assert!(g.ext_fx_n.iter().chain(&g.ext_fz_n).all(|&f| f == 0.0));
 }
+
+#[test]
+fn a_run_drained_from_a_level_goes_on_with_the_pressure_uniform_from_that_level() {
+    let scene = small(&["coupled.fluid_every_steps=5"]);
+    let mut o = opts("drain-from");
+    o.max_steps = Some(3000);
+    o.compressed_hold_s = Some(0.001);
+    o.drain_from_pa = Some(22_000.0);
+    let r = coupled::run(&scene, &o).unwrap();
+    assert!(!r.drained, "the run started wet");
+    assert_eq!(r.drained_from_pa, Some(22_000.0));
+    let after: Vec<_> = r
+        .steps_summary
+        .iter()
+        .filter(|s| s.complete && s.boundary_pa >= 22_000.0)
+        .collect();
+    assert!(!after.is_empty(), "{:#?}", r.steps_summary);
+    for s in after {
+        println!(
+            "step {} P^b {:.0} Pa ⟨p⟩ {:.6} Pa",
+            s.index, s.boundary_pa, s.p_mean_eq_pa
+        );
+        assert!((s.p_mean_eq_pa - s.boundary_pa).abs() <= 1e-9 * s.boundary_pa);
+    }
+    // Not reached: the run stays wet and says so.
+    o.drain_from_pa = Some(90_000.0);
+    let r = coupled::run(&scene, &o).unwrap();
+    assert_eq!(r.drained_from_pa, None);
+}

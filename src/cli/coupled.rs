@@ -268,6 +268,7 @@ pub struct SimulateArgs {
     pub compression: Option<f64>,
     pub hold_s: Option<f64>,
     pub drained: bool,
+    pub drain_from_pa: Option<f64>,
     pub cache_dir: PathBuf,
     pub no_progress: bool,
 }
@@ -281,6 +282,7 @@ pub fn simulate(scene: &Scene, a: &SimulateArgs) -> Result<(), Error> {
         time_compression: a.compression,
         compressed_hold_s: a.hold_s,
         drained: a.drained,
+        drain_from_pa: a.drain_from_pa,
         ..RunOptions::default()
     };
     // Compact (or load) the packing on every core first; only the run itself is serial.

@@ -99,6 +99,9 @@ pub struct RunOptions {
     pub max_steps: Option<u64>,
     /// Run drained (pore pressure uniform at P^b) whatever the scene's `coupled.drained`.
     pub drained: bool,
+    /// Wet until the staircase reaches this level (Pa), drained from that level on: the P_c of
+    /// the layer as the wet injection has left it, against the fresh packing's of `drained`.
+    pub drain_from_pa: Option<f64>,
 }
 
 impl Default for RunOptions {
@@ -114,6 +117,7 @@ impl Default for RunOptions {
             fluid: true,
             max_steps: None,
             drained: false,
+            drain_from_pa: None,
         }
     }
 }
@@ -190,6 +194,9 @@ pub struct RunResult {
     pub eq_pfail_kbeta_1_pa: f64,
     /// A drained run (pore pressure uniform at P^b): its P^b_fail measures the packing's P_c.
     pub drained: bool,
+    /// The level (Pa) from which a wet run went on drained (`RunOptions::drain_from_pa`), if it
+    /// got there; its failure then brackets the P_c of the layer as the wet steps left it.
+    pub drained_from_pa: Option<f64>,
     /// A drained failure brackets P_c between the level below and the level it failed at (Pa).
     pub p_c_drained_range_pa: Option<[f64; 2]>,
     /// μ = τ/(σn − P) at those two levels (–).
@@ -574,6 +581,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
     let mut interrupted = false;
     let mut t_fail: Option<f64> = None;
     let mut last_progress = Instant::now();
+    let mut drained_from: Option<f64> = None;
     let n_levels_max = ((p_max - p0) / dp).ceil().max(1.0);
     let every = cfg.sample_every_steps;
     loop {
@@ -600,6 +608,14 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         let pb = p0 + level as f64 * dp;
         if pb > p_max {
             break;
+        }
+        if let Some(from) = opts.drain_from_pa
+            && drained_from.is_none()
+            && !cp.cfg.drained
+            && pb >= from
+        {
+            cp.cfg.drained = true;
+            drained_from = Some(pb);
         }
         if let Some(m) = opts.max_steps
             && cp.sim.step >= m
@@ -765,8 +781,9 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         eq_pfail_kbeta_0_05_pa: eq_pfail_pa(p_c, l, scene.rate_pa_s, alpha, 0.05),
         eq_pfail_kbeta_1_pa: eq_pfail_pa(p_c, l, scene.rate_pa_s, alpha, 1.0),
         drained: cfg.drained,
-        p_c_drained_range_pa: (cfg.drained && failed).then_some([p_fail - dp, p_fail]),
-        friction_drained_range: (cfg.drained && failed)
+        drained_from_pa: drained_from,
+        p_c_drained_range_pa: (cp.cfg.drained && failed).then_some([p_fail - dp, p_fail]),
+        friction_drained_range: (cp.cfg.drained && failed)
             .then(|| [friction_at(p_fail - dp), friction_at(p_fail)]),
         steps_summary: summaries,
     })
