@@ -48,8 +48,15 @@ fn print_result(r: &RunResult) {
     );
     if let (Some([lo, hi]), Some([p_lo, p_hi])) = (r.friction_drained_range, r.p_c_drained_range_pa)
     {
+        let whose = match r.drained_from_pa {
+            Some(from) => format!(
+                "drained from {:.2} kPa on: the P_c of the layer as the wet steps left it",
+                kpa(from)
+            ),
+            None => "drained: the packing's P_c".to_string(),
+        };
         println!(
-            "  drained: the packing's P_c is in ({:.2}, {:.2}] kPa, so its μ = τ/(σn − P_c) is in \
+            "  {whose} is in ({:.2}, {:.2}] kPa, so its μ = τ/(σn − P_c) is in \
              ({lo:.4}, {hi:.4}]",
             kpa(p_lo),
             kpa(p_hi)
