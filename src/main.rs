@@ -82,13 +82,16 @@ enum Command {
         hold_s: Option<f64>,
         /// The drained limit: pore pressure held uniform at P^b (no drag, the wall carries
         /// σn − P^b). It fails at the packing's own P_c = σn − τ/μ, bracketed by the staircase
-        /// (finer: --set injection.step_pa=100), and reports that μ.
+        /// (finer: --set injection.step_pa=100), and reports that μ. Each step's ΔP then hits
+        /// the whole layer at once; --set injection.protocol=ramp raises P^b continuously at the
+        /// mean rate instead, and the P^b at failure is P_c at that loading rate.
         #[arg(long)]
         drained: bool,
         /// Wet until the staircase reaches this level, drained from it on (Pa, kPa, or a
         /// fraction of σn: 45kPa, 0.45sn): the P_c of the layer as the wet steps left it, to set
         /// against the fresh packing's (--drained). The JSON's drained_from_pa and
-        /// p_c_drained_range_pa report it.
+        /// p_c_drained_at_most_pa report it, and p_c_drained_range_pa if a level was held
+        /// drained before the failure (else the lower bound is unknown).
         #[arg(long, value_name = "P", conflicts_with = "drained")]
         drain_from: Option<String>,
         /// No progress line on stderr (for logs and CI).

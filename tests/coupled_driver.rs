@@ -1,6 +1,7 @@
 //! The coupled surrogate on a small layer: the pore pressure lowers the top wall's load by
 //! p L depth, a run is bitwise identical on 1 and 2 threads, the fits recover known values,
-//! the compression is chosen as stated, and a scene without grains is refused.
+//! the compression is chosen as stated, a ramp rises at the mean rate, and a scene without
+//! grains is refused.
 
 use faultmargin::coupled::{
     self, Coupled, RunOptions, compression_for, eq_pfail_pa, fit_exponential,
@@ -190,4 +191,45 @@ fn a_run_drained_from_a_level_goes_on_with_the_pressure_uniform_from_that_level(
     o.drain_from_pa = Some(90_000.0);
     let r = coupled::run(&scene, &o).unwrap();
     assert_eq!(r.drained_from_pa, None);
+}
+
+/// `injection.protocol = "ramp"`: P^b rises continuously at the mean rate from the start of
+/// injection (no ΔP at once), and a drained ramp holds the pore pressure at that P^b.
+#[test]
+fn a_drained_ramp_raises_the_boundary_pressure_continuously_at_the_mean_rate() {
+    let scene = small(&["coupled.fluid_every_steps=5", "injection.protocol=\"ramp\""]);
+    let mut o = opts("ramp");
+    o.max_steps = Some(3000);
+    o.compressed_hold_s = Some(0.001);
+    o.drained = true;
+    let csv = std::env::temp_dir().join("faultmargin-coupled-test-ramp.csv");
+    o.out_csv = Some(csv.clone());
+    let r = coupled::run(&scene, &o).unwrap();
+    assert_eq!(r.protocol, faultmargin::scene::ProtocolKind::Ramp);
+    let (c, _) = compression_for(&scene, &o);
+    let t_eq = 0.0005;
+    let p0 = scene.file.injection.initial_pressure_pa;
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut rising = 0;
+    for line in text.lines().skip(1) {
+        let v: Vec<f64> = line.split(',').map(|x| x.parse().unwrap()).collect();
+        let (t, pb, p_mean) = (v[0], v[4], v[6]);
+        // Rows are written after the step that ends at t; the step ran at the P^b of its start.
+        let dt = r.simulated_time_s / r.steps as f64;
+        let expected = p0 + scene.rate_pa_s * (t - dt - t_eq).max(0.0) * c;
+        assert!(
+            (pb - expected).abs() <= 1e-6 * expected,
+            "t {t} s: P^b {pb} Pa, the ramp gives {expected} Pa"
+        );
+        assert!(
+            (p_mean - pb).abs() <= 1e-9 * pb,
+            "drained: ⟨p⟩ {p_mean} Pa at P^b {pb} Pa"
+        );
+        rising += (pb > p0 + 1.0) as usize;
+    }
+    assert!(rising > 10, "the ramp rose over {rising} rows:\n{text}");
+    // Not failed: P^b_fail is the last P^b, on the ramp.
+    assert!(!r.failed);
+    assert!((r.p_fail_pa - r.p_fail_ramp_pa).abs() <= 1e-9 * r.p_fail_pa);
+    assert!(r.p_c_drained_range_pa.is_none());
 }

@@ -4,7 +4,7 @@
 use faultmargin::Error;
 use faultmargin::coupled::{self, RunOptions, RunResult, eq_pfail_pa};
 use faultmargin::plot::{Chart, Curve, HLine, write_svg};
-use faultmargin::scene::Scene;
+use faultmargin::scene::{ProtocolKind, Scene};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -60,6 +60,20 @@ fn print_result(r: &RunResult) {
              ({lo:.4}, {hi:.4}]",
             kpa(p_lo),
             kpa(p_hi)
+        );
+    } else if r.drained && r.failed && r.protocol == ProtocolKind::Ramp {
+        println!(
+            "  drained ramp: P_c = σn − τ/μ ≈ {:.2} kPa (P^b when the slip passed the threshold; \
+             every lower pressure was held)",
+            kpa(r.p_fail_pa)
+        );
+    } else if let (Some(from), Some(at_most)) = (r.drained_from_pa, r.p_c_drained_at_most_pa) {
+        println!(
+            "  drained from {:.2} kPa on, it failed in its first drained hold: the layer as the \
+             wet steps left it has P_c ≤ {:.2} kPa (an upper bound only: the level below was \
+             held wet, not drained)",
+            kpa(from),
+            kpa(at_most)
         );
     }
     println!(

@@ -16,11 +16,14 @@
 //! The prepared packing (compacted under σn, cached with `bench dem`'s packings) is loaded with
 //! σn and τ on the top wall and the pore pressure uniform at `P^b_0`, and left for
 //! `coupled.equilibration_s`; then `P^b` rises by ΔP every (compressed) hold, the first step at
-//! the start of injection (the scene's staircase).
+//! the start of injection (the scene's staircase); with `injection.protocol = "ramp"`, P^b
+//! rises continuously at the mean rate instead (a drained ramp measures P_c without the
+//! staircase's sudden ΔP, see `simulate --help`).
 //!
 //! # Failure
 //! The top wall has slid more than `coupled.failure_slip_diameters` × d in x since injection
-//! started. `P^b_fail` is the staircase level at that moment (the paper's definition);
+//! started. `P^b_fail` is the staircase level at that moment (the paper's definition; on a ramp,
+//! P^b at that moment);
 //! `p_fail_ramp_pa` = P^b_0 + Ṗ^b t_fail is the equivalent on the mean ramp, the quantity
 //! `eq:pfail` predicts without the step quantisation.
 //!
@@ -43,7 +46,7 @@ use crate::dem::bench::{prepared, thread_cpu_s};
 use crate::dem::neighbours::min_image;
 use crate::dem::{DemParams, GrainKind, Simulation, TopWall};
 use crate::fluid::{Fluid, FluidParams, SolidView, XBoundary, kozeny_prefactor_for};
-use crate::scene::{CoupledSection, Scene};
+use crate::scene::{CoupledSection, ProtocolKind, Scene};
 use serde::Serialize;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -154,7 +157,10 @@ pub struct RunResult {
     pub packing_seed: u64,
     pub failed: bool,
     pub interrupted: bool,
-    /// The staircase level at failure (Pa); the last level reached if not failed.
+    /// The boundary pressure's schedule: the staircase, or a ramp at the mean rate.
+    pub protocol: ProtocolKind,
+    /// The staircase level at failure (Pa), on a ramp P^b at failure; the last reached if not
+    /// failed.
     pub p_fail_pa: f64,
     /// P^b_0 + Ṗ^b t_fail (Pa), t_fail in the uncompressed time.
     pub p_fail_ramp_pa: f64,
@@ -197,10 +203,14 @@ pub struct RunResult {
     /// The level (Pa) from which a wet run went on drained (`RunOptions::drain_from_pa`), if it
     /// got there; its failure then brackets the P_c of the layer as the wet steps left it.
     pub drained_from_pa: Option<f64>,
-    /// A drained failure brackets P_c between the level below and the level it failed at (Pa).
+    /// A drained failure brackets P_c between the level below, held drained, and the level it
+    /// failed at (Pa). None for a continuation (`drained_from_pa`) that failed in its first
+    /// drained hold: the level below was held wet, so only `p_c_drained_at_most_pa` holds.
     pub p_c_drained_range_pa: Option<[f64; 2]>,
     /// μ = τ/(σn − P) at those two levels (–).
     pub friction_drained_range: Option<[f64; 2]>,
+    /// A drained failure's upper bound on P_c: the level it failed at (Pa).
+    pub p_c_drained_at_most_pa: Option<f64>,
     pub steps_summary: Vec<StepSummary>,
 }
 
@@ -582,6 +592,16 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
     let mut t_fail: Option<f64> = None;
     let mut last_progress = Instant::now();
     let mut drained_from: Option<f64> = None;
+    // A ramp (`injection.protocol = "ramp"`) raises P^b continuously at the mean rate; its
+    // summaries are the same windows of one hold, each labelled by its mean P^b.
+    let ramp = inj.protocol == ProtocolKind::Ramp;
+    let window_pa = |level: u32| {
+        if ramp && level > 0 {
+            p0 + (level as f64 - 0.5) * dp
+        } else {
+            p0 + level as f64 * dp
+        }
+    };
     let n_levels_max = ((p_max - p0) / dp).ceil().max(1.0);
     let every = cfg.sample_every_steps;
     loop {
@@ -593,19 +613,18 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
             (tau / hold).floor() as u32 + 1
         };
         if want_level != level {
-            summaries.push(summarise_hold(
-                level,
-                p0 + level as f64 * dp,
-                &hold_samples,
-                true,
-            ));
+            summaries.push(summarise_hold(level, window_pa(level), &hold_samples, true));
             hold_samples.clear();
             if level == 0 {
                 slip_at_injection = cp.slip_m();
             }
             level = want_level;
         }
-        let pb = p0 + level as f64 * dp;
+        let pb = if ramp {
+            p0 + scene.rate_pa_s * tau.max(0.0) * c
+        } else {
+            p0 + level as f64 * dp
+        };
         if pb > p_max {
             break;
         }
@@ -689,7 +708,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
     if !hold_samples.is_empty() {
         summaries.push(summarise_hold(
             level,
-            p0 + level as f64 * dp,
+            window_pa(level),
             &hold_samples,
             false,
         ));
@@ -741,17 +760,27 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
     let steps = cp.sim.step;
     let wall_s = wall.elapsed().as_secs_f64();
     let grains = cp.sim.grains.len();
-    let p_fail = p0 + level as f64 * dp;
+    let p_fail_ramp =
+        p0 + scene.rate_pa_s * t_fail.map_or((cp.sim.time_s() - t_eq).max(0.0), |t| t) * c;
+    // On a ramp the failure pressure is P^b at the moment of failure, not a level.
+    let p_fail = if ramp {
+        p_fail_ramp
+    } else {
+        p0 + level as f64 * dp
+    };
     let k_beta_fit = k_fit.map(|k| k * beta);
     let friction_at = |p_pa: f64| f.shear_stress_pa / (f.normal_stress_pa - p_pa);
+    // A drained ramp passed every pressure below P^b_fail: it measures P_c itself (to the
+    // detector's delay), not a bracket of the staircase.
+    let bracket = drained_bracket(cp.cfg.drained && failed && !ramp, drained_from, p_fail, dp);
     Ok(RunResult {
         scene: scene.file.name.clone(),
         packing_seed: scene.file.grains.as_ref().map_or(0, |g| g.seed),
         failed,
         interrupted,
+        protocol: inj.protocol,
         p_fail_pa: p_fail,
-        p_fail_ramp_pa: p0
-            + scene.rate_pa_s * t_fail.map_or((cp.sim.time_s() - t_eq).max(0.0), |t| t) * c,
+        p_fail_ramp_pa: p_fail_ramp,
         t_fail_physical_s: t_fail.map(|t| t * c),
         failure_slip_m: slip_limit,
         rate_pa_s: scene.rate_pa_s,
@@ -782,11 +811,25 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         eq_pfail_kbeta_1_pa: eq_pfail_pa(p_c, l, scene.rate_pa_s, alpha, 1.0),
         drained: cfg.drained,
         drained_from_pa: drained_from,
-        p_c_drained_range_pa: (cp.cfg.drained && failed).then_some([p_fail - dp, p_fail]),
-        friction_drained_range: (cp.cfg.drained && failed)
-            .then(|| [friction_at(p_fail - dp), friction_at(p_fail)]),
+        p_c_drained_range_pa: bracket,
+        friction_drained_range: bracket.map(|[lo, hi]| [friction_at(lo), friction_at(hi)]),
+        p_c_drained_at_most_pa: (cp.cfg.drained && failed).then_some(p_fail),
         steps_summary: summaries,
     })
+}
+
+/// The P_c bracket of a drained failure at `p_fail_pa` on a staircase of `dp_pa`: the level
+/// below bounds P_c from below only if the layer held it drained, so a continuation drained from
+/// `drained_from_pa` that failed at that very level has no bracket (only P_c ≤ p_fail_pa).
+fn drained_bracket(
+    drained_failure: bool,
+    drained_from_pa: Option<f64>,
+    p_fail_pa: f64,
+    dp_pa: f64,
+) -> Option<[f64; 2]> {
+    let below = p_fail_pa - dp_pa;
+    (drained_failure && drained_from_pa.is_none_or(|from| below >= from - 0.5 * dp_pa))
+        .then_some([below, p_fail_pa])
 }
 
 /// Writes a result's time series path-independent summary as JSON.
@@ -799,4 +842,30 @@ pub fn write_json(path: &Path, r: &RunResult) -> Result<(), CoupledError> {
         path: path.display().to_string(),
         message: e.to_string(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::drained_bracket;
+
+    #[test]
+    fn a_drained_failure_is_bracketed_only_by_a_level_held_drained() {
+        // Drained from the start: the level below was held drained.
+        assert_eq!(
+            drained_bracket(true, None, 42_000.0, 1_000.0),
+            Some([41_000.0, 42_000.0])
+        );
+        // Drained from 43 kPa, failed at 45: 44 was held drained.
+        assert_eq!(
+            drained_bracket(true, Some(43_000.0), 45_000.0, 1_000.0),
+            Some([44_000.0, 45_000.0])
+        );
+        // Drained from 45 kPa and failed there: 44 was held wet, so no lower bound.
+        assert_eq!(
+            drained_bracket(true, Some(45_000.0), 45_000.0, 1_000.0),
+            None
+        );
+        // No drained failure, no bracket.
+        assert_eq!(drained_bracket(false, None, 45_000.0, 1_000.0), None);
+    }
 }
