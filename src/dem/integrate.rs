@@ -86,8 +86,6 @@ pub struct Simulation {
     pub list: NeighbourList,
     /// Steps taken.
     pub step: u64,
-    /// Force of the layer on the bottom wall in the last evaluation (N).
-    pub bottom_force_n: [f64; 2],
     /// Time per stage.
     pub timers: StageTimers,
     /// The top wall's displacement at the last list build (m).
@@ -366,7 +364,6 @@ impl Simulation {
             opts,
             top,
             step: 0,
-            bottom_force_n: [0.0; 2],
             timers: StageTimers::default(),
             wall_at_build_m: [0.0; 2],
             walls: WallGrains::default(),
@@ -559,8 +556,8 @@ impl Simulation {
             });
         }
 
-        // The wall grains' forces as the finish copied them (see `WallRow`).
-        self.bottom_force_n = self.walls.bottom.sum_n();
+        // The wall grains' forces as the finish copied them (see `WallRow`); the bottom wall's
+        // only when asked for (`bottom_force_n`): nothing in the step needs it.
         let top_force = self.walls.top.sum_n();
         let g = &self.grains;
         self.timers.gather_s += clock.elapsed().as_secs_f64();
@@ -1084,6 +1081,11 @@ impl Simulation {
             after(self, k);
         }
         Ok(())
+    }
+
+    /// Force of the layer on the bottom wall in the last force evaluation (N).
+    pub fn bottom_force_n(&self) -> [f64; 2] {
+        self.walls.bottom.sum_n()
     }
 
     /// The top wall's current state, if there is a top wall.
