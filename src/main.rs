@@ -94,6 +94,12 @@ enum Command {
         /// drained before the failure (else the lower bound is unknown).
         #[arg(long, value_name = "P", conflicts_with = "drained")]
         drain_from: Option<String>,
+        /// With --drain-from: from that level on, P^b rises on the mean ramp from the last wet
+        /// level instead of by ΔP at once (a sudden drained ΔP can start the runaway by
+        /// itself), so every lower pressure was held drained and P^b at failure is the P_c of
+        /// the layer as the wet steps left it.
+        #[arg(long, requires = "drain_from")]
+        drain_ramp: bool,
         /// No progress line on stderr (for logs and CI).
         #[arg(long)]
         no_progress: bool,
@@ -1220,6 +1226,7 @@ fn run(cli: Cli) -> Result<(), Error> {
             hold_s,
             drained,
             drain_from,
+            drain_ramp,
             no_progress,
             cache_dir,
         } => {
@@ -1237,6 +1244,7 @@ fn run(cli: Cli) -> Result<(), Error> {
                     hold_s,
                     drained,
                     drain_from_pa,
+                    drain_ramp,
                     cache_dir,
                     no_progress,
                 },

@@ -233,3 +233,53 @@ fn a_drained_ramp_raises_the_boundary_pressure_continuously_at_the_mean_rate() {
     assert!((r.p_fail_pa - r.p_fail_ramp_pa).abs() <= 1e-9 * r.p_fail_pa);
     assert!(r.p_c_drained_range_pa.is_none());
 }
+
+/// `drain_ramp`: wet on the staircase below the drained level, then drained on the mean ramp,
+/// which there passes the last wet level, so P^b goes on without a jump.
+#[test]
+fn a_drained_continuation_on_the_ramp_goes_on_from_the_last_wet_level_without_a_jump() {
+    let scene = small(&["coupled.fluid_every_steps=5"]);
+    let mut o = opts("drain-ramp");
+    o.max_steps = Some(3000);
+    o.compressed_hold_s = Some(0.001);
+    o.drain_from_pa = Some(22_000.0);
+    o.drain_ramp = true;
+    let csv = std::env::temp_dir().join("faultmargin-coupled-test-drain-ramp.csv");
+    o.out_csv = Some(csv.clone());
+    let r = coupled::run(&scene, &o).unwrap();
+    assert_eq!(r.drained_from_pa, Some(22_000.0));
+    assert!(r.drain_ramp);
+    let (c, _) = compression_for(&scene, &o);
+    let (t_eq, p0, dp) = (0.0005, 20_000.0, 1_000.0);
+    let dt = r.simulated_time_s / r.steps as f64;
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let (mut wet, mut ramped) = (0, 0);
+    for line in text.lines().skip(1) {
+        let v: Vec<f64> = line.split(',').map(|x| x.parse().unwrap()).collect();
+        let (t, level, pb, p_mean) = (v[0], v[3], v[4], v[6]);
+        if level < 2.0 {
+            assert_eq!(pb, p0 + level * dp, "t {t} s: a wet level");
+            wet += 1;
+        } else {
+            let expected = p0 + scene.rate_pa_s * (t - dt - t_eq) * c;
+            assert!(
+                (pb - expected).abs() <= 1e-6 * expected,
+                "t {t} s: {pb} vs {expected} Pa"
+            );
+            assert!(
+                pb >= p0 + dp - 1e-6,
+                "t {t} s: {pb} Pa, below the last wet level"
+            );
+            assert!(
+                (p_mean - pb).abs() <= 1e-9 * pb,
+                "drained: ⟨p⟩ {p_mean} at P^b {pb} Pa"
+            );
+            ramped += 1;
+        }
+    }
+    assert!(
+        wet > 10 && ramped > 10,
+        "{wet} wet rows, {ramped} on the ramp:\n{text}"
+    );
+    assert!(r.p_c_drained_range_pa.is_none());
+}

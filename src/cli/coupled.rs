@@ -61,6 +61,14 @@ fn print_result(r: &RunResult) {
             kpa(p_lo),
             kpa(p_hi)
         );
+    } else if let (Some(from), true) = (r.drained_from_pa, r.drain_ramp && r.failed) {
+        println!(
+            "  drained from {:.2} kPa on, on the mean ramp: the layer as the wet steps left it \
+             has P_c ≈ {:.2} kPa (P^b when the slip passed the threshold; every pressure \
+             below was held drained)",
+            kpa(from),
+            kpa(r.p_fail_pa)
+        );
     } else if r.drained && r.failed && r.protocol == ProtocolKind::Ramp {
         println!(
             "  drained ramp: P_c = σn − τ/μ ≈ {:.2} kPa (P^b when the slip passed the threshold; \
@@ -290,6 +298,7 @@ pub struct SimulateArgs {
     pub hold_s: Option<f64>,
     pub drained: bool,
     pub drain_from_pa: Option<f64>,
+    pub drain_ramp: bool,
     pub cache_dir: PathBuf,
     pub no_progress: bool,
 }
@@ -304,6 +313,7 @@ pub fn simulate(scene: &Scene, a: &SimulateArgs) -> Result<(), Error> {
         compressed_hold_s: a.hold_s,
         drained: a.drained,
         drain_from_pa: a.drain_from_pa,
+        drain_ramp: a.drain_ramp,
         ..RunOptions::default()
     };
     // Compact (or load) the packing on every core first; only the run itself is serial.

@@ -105,6 +105,10 @@ pub struct RunOptions {
     /// Wet until the staircase reaches this level (Pa), drained from that level on: the P_c of
     /// the layer as the wet injection has left it, against the fresh packing's of `drained`.
     pub drain_from_pa: Option<f64>,
+    /// With `drain_from_pa`: from the drained level on, P^b rises on the mean ramp (from the
+    /// last wet level, continuously) instead of by ΔP at once, so every pressure below the
+    /// failure was held drained and P^b at failure measures that layer's P_c.
+    pub drain_ramp: bool,
 }
 
 impl Default for RunOptions {
@@ -121,6 +125,7 @@ impl Default for RunOptions {
             max_steps: None,
             drained: false,
             drain_from_pa: None,
+            drain_ramp: false,
         }
     }
 }
@@ -203,6 +208,8 @@ pub struct RunResult {
     /// The level (Pa) from which a wet run went on drained (`RunOptions::drain_from_pa`), if it
     /// got there; its failure then brackets the P_c of the layer as the wet steps left it.
     pub drained_from_pa: Option<f64>,
+    /// The drained continuation went on on the mean ramp (`RunOptions::drain_ramp`).
+    pub drain_ramp: bool,
     /// A drained failure brackets P_c between the level below, held drained, and the level it
     /// failed at (Pa). None for a continuation (`drained_from_pa`) that failed in its first
     /// drained hold: the level below was held wet, so only `p_c_drained_at_most_pa` holds.
@@ -620,21 +627,25 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
             }
             level = want_level;
         }
-        let pb = if ramp {
-            p0 + scene.rate_pa_s * tau.max(0.0) * c
-        } else {
-            p0 + level as f64 * dp
-        };
-        if pb > p_max {
-            break;
-        }
+        let level_pa = p0 + level as f64 * dp;
         if let Some(from) = opts.drain_from_pa
             && drained_from.is_none()
             && !cp.cfg.drained
-            && pb >= from
+            && level_pa >= from
         {
             cp.cfg.drained = true;
-            drained_from = Some(pb);
+            drained_from = Some(level_pa);
+        }
+        // The mean ramp passes the last level at the start of each hold, so a drained ramp
+        // from a level goes on from the wet layer's pressure without a jump.
+        let on_ramp = ramp || (opts.drain_ramp && drained_from.is_some());
+        let pb = if on_ramp {
+            p0 + scene.rate_pa_s * tau.max(0.0) * c
+        } else {
+            level_pa
+        };
+        if pb > p_max {
+            break;
         }
         if let Some(m) = opts.max_steps
             && cp.sim.step >= m
@@ -763,7 +774,8 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
     let p_fail_ramp =
         p0 + scene.rate_pa_s * t_fail.map_or((cp.sim.time_s() - t_eq).max(0.0), |t| t) * c;
     // On a ramp the failure pressure is P^b at the moment of failure, not a level.
-    let p_fail = if ramp {
+    let ended_on_ramp = ramp || (opts.drain_ramp && drained_from.is_some());
+    let p_fail = if ended_on_ramp {
         p_fail_ramp
     } else {
         p0 + level as f64 * dp
@@ -772,7 +784,12 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
     let friction_at = |p_pa: f64| f.shear_stress_pa / (f.normal_stress_pa - p_pa);
     // A drained ramp passed every pressure below P^b_fail: it measures P_c itself (to the
     // detector's delay), not a bracket of the staircase.
-    let bracket = drained_bracket(cp.cfg.drained && failed && !ramp, drained_from, p_fail, dp);
+    let bracket = drained_bracket(
+        cp.cfg.drained && failed && !ended_on_ramp,
+        drained_from,
+        p_fail,
+        dp,
+    );
     Ok(RunResult {
         scene: scene.file.name.clone(),
         packing_seed: scene.file.grains.as_ref().map_or(0, |g| g.seed),
@@ -811,6 +828,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         eq_pfail_kbeta_1_pa: eq_pfail_pa(p_c, l, scene.rate_pa_s, alpha, 1.0),
         drained: cfg.drained,
         drained_from_pa: drained_from,
+        drain_ramp: opts.drain_ramp && drained_from.is_some(),
         p_c_drained_range_pa: bracket,
         friction_drained_range: bracket.map(|[lo, hi]| [friction_at(lo), friction_at(hi)]),
         p_c_drained_at_most_pa: (cp.cfg.drained && failed).then_some(p_fail),
