@@ -45,7 +45,12 @@ def main() -> int:
         for r in rows(sys.argv[2])
         if r.get("drained") and r.get("failed") and r.get("protocol") == "ramp"
     }
-    wet = [r for r in wet_all if not r.get("drained")]
+    # Wet runs proper: not drained, not a drained continuation, failed.
+    wet = [
+        r
+        for r in wet_all
+        if not r.get("drained") and r.get("drained_from_pa") is None and r.get("failed")
+    ]
     print(
         "| seed | rate kPa/min | ramp-eq kPa | staircase P_c | band | inside "
         "| ramp P_c | band | inside |"

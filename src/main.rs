@@ -94,10 +94,10 @@ enum Command {
         /// drained before the failure (else the lower bound is unknown).
         #[arg(long, value_name = "P", conflicts_with = "drained")]
         drain_from: Option<String>,
-        /// With --drain-from: from that level on, P^b rises on the mean ramp from the last wet
-        /// level instead of by ΔP at once (a sudden drained ΔP can start the runaway by
-        /// itself), so every lower pressure was held drained and P^b at failure is the P_c of
-        /// the layer as the wet steps left it.
+        /// With --drain-from: from that level's hold on, P^b rises on the mean ramp from the
+        /// last wet level instead of by ΔP at once (a sudden drained ΔP can start the runaway
+        /// by itself), so every pressure from the last wet level up to the failure was held
+        /// drained and P^b at failure is the P_c of the layer as the wet steps left it.
         #[arg(long, requires = "drain_from")]
         drain_ramp: bool,
         /// No progress line on stderr (for logs and CI).

@@ -250,7 +250,10 @@ fn a_drained_continuation_on_the_ramp_goes_on_from_the_last_wet_level_without_a_
     assert_eq!(r.drained_from_pa, Some(22_000.0));
     assert!(r.drain_ramp);
     let (c, _) = compression_for(&scene, &o);
-    let (t_eq, p0, dp) = (0.0005, 20_000.0, 1_000.0);
+    let inj = &scene.file.injection;
+    let (t_eq, p0, dp) = (0.0005, inj.initial_pressure_pa, inj.step_pa);
+    // 22 kPa is the second level above P0 on this scene's staircase.
+    assert_eq!((p0, dp), (20_000.0, 1_000.0));
     let dt = r.simulated_time_s / r.steps as f64;
     let text = std::fs::read_to_string(&csv).unwrap();
     let (mut wet, mut ramped) = (0, 0);

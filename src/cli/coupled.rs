@@ -63,9 +63,10 @@ fn print_result(r: &RunResult) {
         );
     } else if let (Some(from), true) = (r.drained_from_pa, r.drain_ramp && r.failed) {
         println!(
-            "  drained from {:.2} kPa on, on the mean ramp: the layer as the wet steps left it \
-             has P_c ≈ {:.2} kPa (P^b when the slip passed the threshold; every pressure \
-             below was held drained)",
+            "  drained from the start of the {:.2} kPa hold on, on the mean ramp from the last \
+             wet level: the layer as the wet steps left it has P_c ≈ {:.2} kPa (P^b when the \
+             slip passed the threshold; every pressure from the last wet level on was held \
+             drained)",
             kpa(from),
             kpa(r.p_fail_pa)
         );

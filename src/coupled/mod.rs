@@ -23,7 +23,7 @@
 //! # Failure
 //! The top wall has slid more than `coupled.failure_slip_diameters` × d in x since injection
 //! started. `P^b_fail` is the staircase level at that moment (the paper's definition; on a ramp,
-//! P^b at that moment);
+//! and on a drained continuation on the ramp (`RunOptions::drain_ramp`), P^b at that moment);
 //! `p_fail_ramp_pa` = P^b_0 + Ṗ^b t_fail is the equivalent on the mean ramp, the quantity
 //! `eq:pfail` predicts without the step quantisation.
 //!
@@ -105,9 +105,12 @@ pub struct RunOptions {
     /// Wet until the staircase reaches this level (Pa), drained from that level on: the P_c of
     /// the layer as the wet injection has left it, against the fresh packing's of `drained`.
     pub drain_from_pa: Option<f64>,
-    /// With `drain_from_pa`: from the drained level on, P^b rises on the mean ramp (from the
-    /// last wet level, continuously) instead of by ΔP at once, so every pressure below the
-    /// failure was held drained and P^b at failure measures that layer's P_c.
+    /// With `drain_from_pa`: from the start of the drained level's hold on, P^b rises on the
+    /// mean ramp, which starts there from the level below (the last wet level), instead of by
+    /// ΔP at once. Every pressure from the last wet level up to the failure is then held
+    /// drained, so P^b at failure measures that layer's P_c, as long as it fails clear of the
+    /// last wet level (that level itself was held wet; a failure right after the switch says
+    /// P_c ≤ P^b only).
     pub drain_ramp: bool,
 }
 
@@ -205,18 +208,22 @@ pub struct RunResult {
     pub eq_pfail_kbeta_1_pa: f64,
     /// A drained run (pore pressure uniform at P^b): its P^b_fail measures the packing's P_c.
     pub drained: bool,
-    /// The level (Pa) from which a wet run went on drained (`RunOptions::drain_from_pa`), if it
-    /// got there; its failure then brackets the P_c of the layer as the wet steps left it.
+    /// The level (Pa) at the start of whose hold a wet run went on drained
+    /// (`RunOptions::drain_from_pa`), if it got there below the pressure cap; its failure then
+    /// bounds the P_c of the layer as the wet steps left it. With `drain_ramp`, P^b there
+    /// starts from the level below, on the ramp.
     pub drained_from_pa: Option<f64>,
     /// The drained continuation went on on the mean ramp (`RunOptions::drain_ramp`).
     pub drain_ramp: bool,
-    /// A drained failure brackets P_c between the level below, held drained, and the level it
-    /// failed at (Pa). None for a continuation (`drained_from_pa`) that failed in its first
-    /// drained hold: the level below was held wet, so only `p_c_drained_at_most_pa` holds.
+    /// A drained staircase failure brackets P_c between the level below, held drained, and the
+    /// level it failed at (Pa). None for a continuation (`drained_from_pa`) that failed in its
+    /// first drained hold (the level below was held wet, so only `p_c_drained_at_most_pa`
+    /// holds) and for a failure on a ramp (P^b at failure is the measurement itself).
     pub p_c_drained_range_pa: Option<[f64; 2]>,
     /// μ = τ/(σn − P) at those two levels (–).
     pub friction_drained_range: Option<[f64; 2]>,
-    /// A drained failure's upper bound on P_c: the level it failed at (Pa).
+    /// A drained failure's upper bound on P_c: the level it failed at, on a ramp P^b at
+    /// failure (Pa).
     pub p_c_drained_at_most_pa: Option<f64>,
     pub steps_summary: Vec<StepSummary>,
 }
@@ -516,13 +523,28 @@ struct Sample {
     t: f64,
     h: f64,
     p: f64,
+    /// The boundary pressure of the step (Pa).
+    pb: f64,
 }
 
-fn summarise_hold(index: u32, pb: f64, samples: &[Sample], complete: bool) -> StepSummary {
+/// A hold's summary from its samples. A staircase hold is labelled by its level `level_pa`; a
+/// hold on a ramp (`on_ramp`) by the mean P^b of the samples its equilibrated values average.
+fn summarise_hold(
+    index: u32,
+    level_pa: f64,
+    samples: &[Sample],
+    complete: bool,
+    on_ramp: bool,
+) -> StepSummary {
     let n = samples.len();
     let tail = &samples[(3 * n / 4).min(n.saturating_sub(1))..];
     let mean =
         |f: &dyn Fn(&Sample) -> f64| tail.iter().map(f).sum::<f64>() / tail.len().max(1) as f64;
+    let pb = if on_ramp && !tail.is_empty() {
+        mean(&|s| s.pb)
+    } else {
+        level_pa
+    };
     let t: Vec<f64> = samples.iter().map(|s| s.t).collect();
     let h: Vec<f64> = samples.iter().map(|s| s.h).collect();
     let p: Vec<f64> = samples.iter().map(|s| s.p).collect();
@@ -600,15 +622,10 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
     let mut last_progress = Instant::now();
     let mut drained_from: Option<f64> = None;
     // A ramp (`injection.protocol = "ramp"`) raises P^b continuously at the mean rate; its
-    // summaries are the same windows of one hold, each labelled by its mean P^b.
+    // summaries are the same windows of one hold, each labelled by its P^b (see
+    // `summarise_hold`). `hold_on_ramp`: whether the hold in progress is on the ramp.
     let ramp = inj.protocol == ProtocolKind::Ramp;
-    let window_pa = |level: u32| {
-        if ramp && level > 0 {
-            p0 + (level as f64 - 0.5) * dp
-        } else {
-            p0 + level as f64 * dp
-        }
-    };
+    let mut hold_on_ramp = false;
     let n_levels_max = ((p_max - p0) / dp).ceil().max(1.0);
     let every = cfg.sample_every_steps;
     loop {
@@ -620,7 +637,13 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
             (tau / hold).floor() as u32 + 1
         };
         if want_level != level {
-            summaries.push(summarise_hold(level, window_pa(level), &hold_samples, true));
+            summaries.push(summarise_hold(
+                level,
+                p0 + level as f64 * dp,
+                &hold_samples,
+                true,
+                hold_on_ramp,
+            ));
             hold_samples.clear();
             if level == 0 {
                 slip_at_injection = cp.slip_m();
@@ -632,6 +655,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
             && drained_from.is_none()
             && !cp.cfg.drained
             && level_pa >= from
+            && level_pa <= p_max
         {
             cp.cfg.drained = true;
             drained_from = Some(level_pa);
@@ -639,6 +663,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         // The mean ramp passes the last level at the start of each hold, so a drained ramp
         // from a level goes on from the wet layer's pressure without a jump.
         let on_ramp = ramp || (opts.drain_ramp && drained_from.is_some());
+        hold_on_ramp = on_ramp && level > 0;
         let pb = if on_ramp {
             p0 + scene.rate_pa_s * tau.max(0.0) * c
         } else {
@@ -659,6 +684,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
                 t: cp.sim.time_s(),
                 h: cp.thickness_m(),
                 p: cp.mean_pressure_pa(),
+                pb,
             };
             if let Some((w, path)) = &mut csv {
                 let vx = cp.sim.top.as_ref().map_or(0.0, |w| w.v_m_s[0]);
@@ -719,9 +745,10 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
     if !hold_samples.is_empty() {
         summaries.push(summarise_hold(
             level,
-            window_pa(level),
+            p0 + level as f64 * dp,
             &hold_samples,
             false,
+            hold_on_ramp,
         ));
     }
     // Observables.
