@@ -64,48 +64,8 @@ enum Command {
     Simulate {
         #[command(flatten)]
         scene: SceneArgs,
-        /// Time series CSV (time, P^b, h, ⟨p⟩, P(L/2), slip), written as the run goes.
-        #[arg(long, value_name = "FILE")]
-        out: Option<PathBuf>,
-        /// One JSON object on stdout (p_fail_pa, failed, simulated_time_s, wall_time_s, steps,
-        /// grains, k_beta_fit, …) instead of the summary.
-        #[arg(long)]
-        json: bool,
-        /// Write fig:dilation, fig:Kbeta and fig:theory SVGs into this folder.
-        #[arg(long, value_name = "DIR")]
-        svg: Option<PathBuf>,
-        /// Time-scale compression c ≥ 1 (hold / c, κ × c); overrides [coupled].
-        #[arg(long, value_name = "C")]
-        compression: Option<f64>,
-        /// Compressed hold per step (s): c = max(1, t_h / HOLD); overrides [coupled].
-        #[arg(long, value_name = "S")]
-        hold_s: Option<f64>,
-        /// The drained limit: pore pressure held uniform at P^b (no drag, the wall carries
-        /// σn − P^b). It fails at the packing's own P_c = σn − τ/μ, bracketed by the staircase
-        /// (finer: --set injection.step_pa=100), and reports that μ. Each step's ΔP then hits
-        /// the whole layer at once; --set injection.protocol=ramp raises P^b continuously at the
-        /// mean rate instead, and the P^b at failure is P_c at that loading rate.
-        #[arg(long)]
-        drained: bool,
-        /// Wet until the staircase reaches this level, drained from it on (Pa, kPa, or a
-        /// fraction of σn: 45kPa, 0.45sn): the P_c of the layer as the wet steps left it, to set
-        /// against the fresh packing's (--drained). The JSON's drained_from_pa and
-        /// p_c_drained_at_most_pa report it, and p_c_drained_range_pa if a level was held
-        /// drained before the failure (else the lower bound is unknown).
-        #[arg(long, value_name = "P", conflicts_with = "drained")]
-        drain_from: Option<String>,
-        /// With --drain-from: from that level's hold on, P^b rises on the mean ramp from the
-        /// last wet level instead of by ΔP at once (a sudden drained ΔP can start the runaway
-        /// by itself), so every pressure from the last wet level up to the failure was held
-        /// drained and P^b at failure is the P_c of the layer as the wet steps left it.
-        #[arg(long, requires = "drain_from")]
-        drain_ramp: bool,
-        /// No progress line on stderr (for logs and CI).
-        #[arg(long)]
-        no_progress: bool,
-        /// Where prepared packings are cached (shared with bench dem).
-        #[arg(long, default_value = "target/faultmargin-bench")]
-        cache_dir: PathBuf,
+        #[command(flatten)]
+        args: cli::coupled::SimulateArgs,
     },
     /// Coupled runs at several rates (and --seeds packings per rate), in parallel; with the
     /// spread of P^b_fail per rate and the fig:dilation, fig:Kbeta, fig:theory SVGs.
@@ -1217,39 +1177,7 @@ fn run(cli: Cli) -> Result<(), Error> {
         }
         Command::Plan { scene, args } => cli::plan::run(&load_scene(&scene)?, &args),
         Command::Bench { which } => bench_cmd(which),
-        Command::Simulate {
-            scene,
-            out,
-            json,
-            svg,
-            compression,
-            hold_s,
-            drained,
-            drain_from,
-            drain_ramp,
-            no_progress,
-            cache_dir,
-        } => {
-            let scene = load_scene(&scene)?;
-            let drain_from_pa = drain_from
-                .map(|p| parse_pressure(&p).map(|p| p.to_pa(scene.normal_stress_pa())))
-                .transpose()?;
-            cli::coupled::simulate(
-                &scene,
-                &cli::coupled::SimulateArgs {
-                    out,
-                    json,
-                    svg,
-                    compression,
-                    hold_s,
-                    drained,
-                    drain_from_pa,
-                    drain_ramp,
-                    cache_dir,
-                    no_progress,
-                },
-            )
-        }
+        Command::Simulate { scene, args } => cli::coupled::simulate(&load_scene(&scene)?, &args),
         Command::Sweep {
             scene,
             rates,

@@ -29,6 +29,17 @@ fn opts(dir: &str) -> RunOptions {
     }
 }
 
+/// A short run (3000 DEM steps, a 1 ms compressed hold, the fluid every 5 steps) on the small
+/// layer, with its own packing cache: the set-up the driver tests share.
+fn short_run(dir: &str, extra: &[&str]) -> (Scene, RunOptions) {
+    let mut keys = vec!["coupled.fluid_every_steps=5"];
+    keys.extend_from_slice(extra);
+    let mut o = opts(dir);
+    o.max_steps = Some(3000);
+    o.compressed_hold_s = Some(0.001);
+    (small(&keys), o)
+}
+
 #[test]
 fn pore_pressure_unloads_the_top_wall() {
     let scene = small(&[]);
@@ -50,10 +61,7 @@ fn pore_pressure_unloads_the_top_wall() {
 
 #[test]
 fn a_run_is_identical_on_one_and_two_threads() {
-    let scene = small(&["coupled.fluid_every_steps=5"]);
-    let mut o = opts("threads");
-    o.max_steps = Some(3000);
-    o.compressed_hold_s = Some(0.001);
+    let (scene, o) = short_run("threads", &[]);
     let run = |n: usize| {
         rayon::ThreadPoolBuilder::new()
             .num_threads(n)
@@ -166,10 +174,7 @@ fn a_drained_step_holds_the_pressure_uniform_at_the_boundary_value() {
 
 #[test]
 fn a_run_drained_from_a_level_goes_on_with_the_pressure_uniform_from_that_level() {
-    let scene = small(&["coupled.fluid_every_steps=5"]);
-    let mut o = opts("drain-from");
-    o.max_steps = Some(3000);
-    o.compressed_hold_s = Some(0.001);
+    let (scene, mut o) = short_run("drain-from", &[]);
     o.drain_from_pa = Some(22_000.0);
     let r = coupled::run(&scene, &o).unwrap();
     assert!(!r.drained, "the run started wet");
@@ -197,10 +202,7 @@ fn a_run_drained_from_a_level_goes_on_with_the_pressure_uniform_from_that_level(
 /// injection (no ΔP at once), and a drained ramp holds the pore pressure at that P^b.
 #[test]
 fn a_drained_ramp_raises_the_boundary_pressure_continuously_at_the_mean_rate() {
-    let scene = small(&["coupled.fluid_every_steps=5", "injection.protocol=\"ramp\""]);
-    let mut o = opts("ramp");
-    o.max_steps = Some(3000);
-    o.compressed_hold_s = Some(0.001);
+    let (scene, mut o) = short_run("ramp", &["injection.protocol=\"ramp\""]);
     o.drained = true;
     let csv = std::env::temp_dir().join("faultmargin-coupled-test-ramp.csv");
     o.out_csv = Some(csv.clone());
@@ -228,9 +230,15 @@ fn a_drained_ramp_raises_the_boundary_pressure_continuously_at_the_mean_rate() {
         rising += (pb > p0 + 1.0) as usize;
     }
     assert!(rising > 10, "the ramp rose over {rising} rows:\n{text}");
-    // Not failed: P^b_fail is the last P^b, on the ramp.
+    // Not failed: P^b_fail is the P^b the ramp reached when the run stopped, not a level.
     assert!(!r.failed);
-    assert!((r.p_fail_pa - r.p_fail_ramp_pa).abs() <= 1e-9 * r.p_fail_pa);
+    let reached = p0 + scene.rate_pa_s * (r.simulated_time_s - t_eq) * c;
+    assert!(
+        (r.p_fail_pa - reached).abs() <= 1e-9 * reached,
+        "P^b_fail {} Pa, the ramp reached {reached} Pa",
+        r.p_fail_pa
+    );
+    assert_eq!(r.p_fail_pa, r.p_fail_ramp_pa);
     assert!(r.p_c_drained_range_pa.is_none());
 }
 
@@ -238,10 +246,7 @@ fn a_drained_ramp_raises_the_boundary_pressure_continuously_at_the_mean_rate() {
 /// which there passes the last wet level, so P^b goes on without a jump.
 #[test]
 fn a_drained_continuation_on_the_ramp_goes_on_from_the_last_wet_level_without_a_jump() {
-    let scene = small(&["coupled.fluid_every_steps=5"]);
-    let mut o = opts("drain-ramp");
-    o.max_steps = Some(3000);
-    o.compressed_hold_s = Some(0.001);
+    let (scene, mut o) = short_run("drain-ramp", &[]);
     o.drain_from_pa = Some(22_000.0);
     o.drain_ramp = true;
     let csv = std::env::temp_dir().join("faultmargin-coupled-test-drain-ramp.csv");

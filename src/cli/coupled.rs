@@ -5,6 +5,7 @@ use faultmargin::Error;
 use faultmargin::coupled::{self, RunOptions, RunResult, eq_pfail_pa};
 use faultmargin::plot::{Chart, Curve, HLine, write_svg};
 use faultmargin::scene::{ProtocolKind, Scene};
+use faultmargin::units::parse_pressure;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -291,17 +292,51 @@ fn theory_svg(
     )
 }
 
+/// `faultmargin simulate`'s options (the scene comes separately).
+#[derive(clap::Args, Clone)]
 pub struct SimulateArgs {
+    /// Time series CSV (time, P^b, h, ⟨p⟩, P(L/2), slip), written as the run goes.
+    #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
+    /// One JSON object on stdout (p_fail_pa, failed, simulated_time_s, wall_time_s, steps,
+    /// grains, k_beta_fit, …) instead of the summary.
+    #[arg(long)]
     pub json: bool,
+    /// Write fig:dilation, fig:Kbeta and fig:theory SVGs into this folder.
+    #[arg(long, value_name = "DIR")]
     pub svg: Option<PathBuf>,
+    /// Time-scale compression c ≥ 1 (hold / c, κ × c); overrides [coupled].
+    #[arg(long, value_name = "C")]
     pub compression: Option<f64>,
+    /// Compressed hold per step (s): c = max(1, t_h / HOLD); overrides [coupled].
+    #[arg(long, value_name = "S")]
     pub hold_s: Option<f64>,
+    /// The drained limit: pore pressure held uniform at P^b (no drag, the wall carries
+    /// σn − P^b). It fails at the packing's own P_c = σn − τ/μ, bracketed by the staircase
+    /// (finer: --set injection.step_pa=100), and reports that μ. Each step's ΔP then hits
+    /// the whole layer at once; --set injection.protocol=ramp raises P^b continuously at the
+    /// mean rate instead, and the P^b at failure is P_c at that loading rate.
+    #[arg(long)]
     pub drained: bool,
-    pub drain_from_pa: Option<f64>,
+    /// Wet until the staircase reaches this level, drained from it on (Pa, kPa, or a
+    /// fraction of σn: 45kPa, 0.45sn): the P_c of the layer as the wet steps left it, to set
+    /// against the fresh packing's (--drained). The JSON's drained_from_pa and
+    /// p_c_drained_at_most_pa report it, and p_c_drained_range_pa if a level was held
+    /// drained before the failure (else the lower bound is unknown).
+    #[arg(long, value_name = "P", conflicts_with = "drained")]
+    pub drain_from: Option<String>,
+    /// With --drain-from: from that level's hold on, P^b rises on the mean ramp from the
+    /// last wet level instead of by ΔP at once (a sudden drained ΔP can start the runaway
+    /// by itself), so every pressure from the last wet level up to the failure was held
+    /// drained and P^b at failure is the P_c of the layer as the wet steps left it.
+    #[arg(long, requires = "drain_from")]
     pub drain_ramp: bool,
-    pub cache_dir: PathBuf,
+    /// No progress line on stderr (for logs and CI).
+    #[arg(long)]
     pub no_progress: bool,
+    /// Where prepared packings are cached (shared with bench dem).
+    #[arg(long, default_value = "target/faultmargin-bench")]
+    pub cache_dir: PathBuf,
 }
 
 pub fn simulate(scene: &Scene, a: &SimulateArgs) -> Result<(), Error> {
@@ -313,7 +348,11 @@ pub fn simulate(scene: &Scene, a: &SimulateArgs) -> Result<(), Error> {
         time_compression: a.compression,
         compressed_hold_s: a.hold_s,
         drained: a.drained,
-        drain_from_pa: a.drain_from_pa,
+        drain_from_pa: a
+            .drain_from
+            .as_deref()
+            .map(|p| parse_pressure(p).map(|p| p.to_pa(scene.normal_stress_pa())))
+            .transpose()?,
         drain_ramp: a.drain_ramp,
         ..RunOptions::default()
     };

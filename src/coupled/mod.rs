@@ -625,6 +625,9 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
     // summaries are the same windows of one hold, each labelled by its P^b (see
     // `summarise_hold`). `hold_on_ramp`: whether the hold in progress is on the ramp.
     let ramp = inj.protocol == ProtocolKind::Ramp;
+    // P^b is on the ramp: the protocol's, or a drained continuation's once it has begun.
+    let on_ramp_after =
+        |drained_from: Option<f64>| ramp || (opts.drain_ramp && drained_from.is_some());
     let mut hold_on_ramp = false;
     let n_levels_max = ((p_max - p0) / dp).ceil().max(1.0);
     let every = cfg.sample_every_steps;
@@ -662,7 +665,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         }
         // The mean ramp passes the last level at the start of each hold, so a drained ramp
         // from a level goes on from the wet layer's pressure without a jump.
-        let on_ramp = ramp || (opts.drain_ramp && drained_from.is_some());
+        let on_ramp = on_ramp_after(drained_from);
         hold_on_ramp = on_ramp && level > 0;
         let pb = if on_ramp {
             p0 + scene.rate_pa_s * tau.max(0.0) * c
@@ -801,7 +804,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
     let p_fail_ramp =
         p0 + scene.rate_pa_s * t_fail.map_or((cp.sim.time_s() - t_eq).max(0.0), |t| t) * c;
     // On a ramp the failure pressure is P^b at the moment of failure, not a level.
-    let ended_on_ramp = ramp || (opts.drain_ramp && drained_from.is_some());
+    let ended_on_ramp = on_ramp_after(drained_from);
     let p_fail = if ended_on_ramp {
         p_fail_ramp
     } else {
