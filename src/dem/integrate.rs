@@ -76,6 +76,24 @@ pub struct StageTimers {
     pub gather_s: f64,
 }
 
+/// The stage clock of a step: one clock read per stage boundary (a read is about 35 ns on
+/// this project's VM, and a step of the L = 72 d layer on two threads about 30 µs).
+struct Lap(std::time::Instant);
+
+impl Lap {
+    fn start() -> Lap {
+        Lap(std::time::Instant::now())
+    }
+
+    /// Seconds since the start or the last lap; starts the next lap.
+    fn lap_s(&mut self) -> f64 {
+        let now = std::time::Instant::now();
+        let s = (now - self.0).as_secs_f64();
+        self.0 = now;
+        s
+    }
+}
+
 /// A DEM run: grains, walls, contact law, neighbour list, clock.
 #[derive(Debug, Clone)]
 pub struct Simulation {
@@ -117,6 +135,10 @@ struct WallGrains {
 struct WallRow {
     members: Vec<u32>,
     force_n: Vec<[f64; 2]>,
+    /// `rank[g]`: how many members have an index below g (g = 0..=n), so a window split at
+    /// a grain finds its members' cut with one load: a split is on a region's serial path,
+    /// where a binary search per wall per split cost a few hundred ns a step.
+    rank: Vec<u32>,
 }
 
 impl WallRow {
@@ -134,6 +156,8 @@ impl WallRow {
         Tap {
             members: &self.members,
             force_n: &mut self.force_n,
+            rank: &self.rank,
+            first: 0,
         }
     }
 }
@@ -153,6 +177,14 @@ impl WallGrains {
         }
         for row in [&mut self.top, &mut self.bottom] {
             row.force_n.resize(row.members.len(), [0.0; 2]);
+            row.rank.clear();
+            row.rank.resize(kind.len() + 1, 0);
+            for &m in &row.members {
+                row.rank[m as usize + 1] += 1;
+            }
+            for g in 0..kind.len() {
+                row.rank[g + 1] += row.rank[g];
+            }
         }
     }
 
@@ -172,22 +204,30 @@ impl WallGrains {
 struct Tap<'a> {
     members: &'a [u32],
     force_n: &'a mut [[f64; 2]],
+    /// The row's [`WallRow::rank`], and the rank of this tap's first member in the row.
+    rank: &'a [u32],
+    first: u32,
 }
 
 impl<'a> Tap<'a> {
     /// The members before grain `at` and those from it on.
     fn split(self, at: usize) -> (Tap<'a>, Tap<'a>) {
-        let m = self.members.partition_point(|&i| (i as usize) < at);
+        let cut = self.rank[at];
+        let m = (cut - self.first) as usize;
         let (members_l, members_r) = self.members.split_at(m);
         let (force_l, force_r) = self.force_n.split_at_mut(m);
         (
             Tap {
                 members: members_l,
                 force_n: force_l,
+                rank: self.rank,
+                first: self.first,
             },
             Tap {
                 members: members_r,
                 force_n: force_r,
+                rank: self.rank,
+                first: cut,
             },
         )
     }
@@ -403,7 +443,7 @@ impl Simulation {
         } else {
             Exec::Serial
         };
-        sim.compute_forces(&sim.pass_settings(0.0), None, None, exec)?;
+        sim.compute_forces(&sim.pass_settings(0.0), None, None, exec, &mut Lap::start())?;
         Ok(sim)
     }
 
@@ -511,16 +551,15 @@ impl Simulation {
         kick: Option<&KickSettings>,
         phase_a: Option<RegionOut>,
         exec: Exec,
+        lap: &mut Lap,
     ) -> Result<usize, DemError> {
         let max_frac = self.opts.max_overlap_fraction;
-        let clock = std::time::Instant::now();
         let mut out = self.force_phases(settings, kick, phase_a.is_some(), exec);
         if let Some(a) = phase_a {
             out.any_overlap |= a.any_overlap;
         }
         let (any_overlap, bad_grain) = (out.any_overlap, out.bad_force);
-        self.timers.contacts_s += clock.elapsed().as_secs_f64();
-        let clock = std::time::Instant::now();
+        self.timers.contacts_s += lap.lap_s();
         let g = &self.grains;
         if any_overlap {
             // Some overlap is large enough to look: the first pair past its own limit in list
@@ -560,7 +599,7 @@ impl Simulation {
         // only when asked for (`bottom_force_n`): nothing in the step needs it.
         let top_force = self.walls.top.sum_n();
         let g = &self.grains;
-        self.timers.gather_s += clock.elapsed().as_secs_f64();
+        self.timers.gather_s += lap.lap_s();
         if let Some(w) = &mut self.top {
             w.set_forces(top_force, self.opts.gravity_m_s2);
             if !(w.accel_m_s2[0].is_finite() && w.accel_m_s2[1].is_finite()) {
@@ -967,7 +1006,7 @@ impl Simulation {
         };
         let dt = self.opts.dt_s;
         let h = 0.5 * dt;
-        let clock = std::time::Instant::now();
+        let mut lap = Lap::start();
         let rebuild_d2 = 0.25 * self.opts.skin_m * self.opts.skin_m;
         let wall = self.wall_kick_drift(h, dt);
         let first = self.kick_settings(h, dt, rebuild_d2, wall);
@@ -987,8 +1026,7 @@ impl Simulation {
             self.drop_phase_a();
             return Err(self.non_finite_state(bad));
         }
-        let clock2 = std::time::Instant::now();
-        self.timers.integrate_s += (clock2 - clock).as_secs_f64();
+        self.timers.integrate_s += lap.lap_s();
         // The top wall moves rigidly: its displacement since the last build.
         let d2_wall = self.top.as_ref().map_or(0.0, |w| {
             let dx = w.displacement_m[0] - self.wall_at_build_m[0];
@@ -1005,14 +1043,19 @@ impl Simulation {
             let reorder = every > 0 && self.list.builds.is_multiple_of(every);
             self.rebuild(reorder);
         }
-        self.timers.neighbours_s += clock2.elapsed().as_secs_f64();
+        self.timers.neighbours_s += lap.lap_s();
         // The free grains' second half kick runs inside the force pass (see compute_forces),
         // so its time counts as contacts.
         let second = self.kick_settings(h, 0.0, rebuild_d2, None);
-        let bad = self.compute_forces(&self.pass_settings(dt), Some(&second), phase_a, exec)?;
-        let clock = std::time::Instant::now();
+        let bad = self.compute_forces(
+            &self.pass_settings(dt),
+            Some(&second),
+            phase_a,
+            exec,
+            &mut lap,
+        )?;
         self.wall_kick(h, give_wall_grains);
-        self.timers.integrate_s += clock.elapsed().as_secs_f64();
+        self.timers.integrate_s += lap.lap_s();
         if bad != usize::MAX {
             return Err(self.non_finite_state(bad));
         }

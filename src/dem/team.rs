@@ -37,15 +37,28 @@ struct JobRef {
     run: unsafe fn(*const ()),
 }
 
-/// The shared state of the caller and its helper.
+/// The shared state of the caller and its helper, in two cache lines by writer: what the
+/// caller writes to post a job (`posted`, `job`, `stop`) and what the helper writes when it
+/// takes and ends one (`claimed`, `finished`). In one line, the helper's writes left the line
+/// in its core, so each post began by fetching it back.
 pub struct Team {
+    caller: CallerLine,
+    helper: HelperLine,
+}
+
+#[repr(align(64))]
+struct CallerLine {
     posted: AtomicU64,
-    claimed: AtomicU64,
-    finished: AtomicU64,
     stop: AtomicBool,
     /// Written by the caller only while no job is in flight, read by the helper only after
     /// winning the claim of the job and before publishing `finished`.
     job: UnsafeCell<Option<JobRef>>,
+}
+
+#[repr(align(64))]
+struct HelperLine {
+    claimed: AtomicU64,
+    finished: AtomicU64,
 }
 
 // SAFETY: `job` is accessed by one side at a time, as the protocol in the module documentation
@@ -56,11 +69,15 @@ unsafe impl Sync for Team {}
 impl Default for Team {
     fn default() -> Team {
         Team {
-            posted: AtomicU64::new(0),
-            claimed: AtomicU64::new(0),
-            finished: AtomicU64::new(0),
-            stop: AtomicBool::new(false),
-            job: UnsafeCell::new(None),
+            caller: CallerLine {
+                posted: AtomicU64::new(0),
+                stop: AtomicBool::new(false),
+                job: UnsafeCell::new(None),
+            },
+            helper: HelperLine {
+                claimed: AtomicU64::new(0),
+                finished: AtomicU64::new(0),
+            },
         }
     }
 }
@@ -106,21 +123,21 @@ impl Team {
         let mut seen = 0u64;
         let mut spins = 0u32;
         loop {
-            let p = self.posted.load(Ordering::Acquire);
+            let p = self.caller.posted.load(Ordering::Acquire);
             if p != seen {
                 seen = p;
                 spins = 0;
                 if self.claim(p) {
                     // SAFETY: the caller wrote the job before publishing `p`, and having lost
                     // the claim it does not touch the job until `finished` says `p`.
-                    let job = unsafe { *self.job.get() };
+                    let job = unsafe { *self.caller.job.get() };
                     if let Some(j) = job {
                         // SAFETY: the job is alive until we publish `finished` (see `join`).
                         unsafe { (j.run)(j.data) };
                     }
-                    self.finished.store(p, Ordering::Release);
+                    self.helper.finished.store(p, Ordering::Release);
                 }
-            } else if self.stop.load(Ordering::Acquire) {
+            } else if self.caller.stop.load(Ordering::Acquire) {
                 return;
             } else if spins < SPIN_BEFORE_YIELD {
                 spins += 1;
@@ -133,7 +150,8 @@ impl Team {
 
     /// Claims job `seq` (posted after `seq - 1`): true for exactly one of the two threads.
     fn claim(&self, seq: u64) -> bool {
-        self.claimed
+        self.helper
+            .claimed
             .compare_exchange(seq - 1, seq, Ordering::AcqRel, Ordering::Acquire)
             .is_ok()
     }
@@ -143,12 +161,12 @@ impl Team {
     /// first returns, so a claim seen there is the helper's (elsewhere, e.g. inside the second
     /// half run by the caller, "claimed" does not say who claimed it).
     pub(super) fn helper_runs_posted(&self) -> bool {
-        self.claimed.load(Ordering::Acquire) == self.posted.load(Ordering::Relaxed)
+        self.helper.claimed.load(Ordering::Acquire) == self.caller.posted.load(Ordering::Relaxed)
     }
 
     /// Tells the helper to return from [`Team::serve`] once idle.
     pub fn stop(&self) {
-        self.stop.store(true, Ordering::Release);
+        self.caller.stop.store(true, Ordering::Release);
     }
 
     /// Runs `a` on this thread and `b` on the helper, and returns both results. Call it from one
@@ -163,16 +181,16 @@ impl Team {
             f: UnsafeCell::new(Some(b)),
             result: UnsafeCell::new(None),
         };
-        let seq = self.posted.load(Ordering::Relaxed) + 1;
+        let seq = self.caller.posted.load(Ordering::Relaxed) + 1;
         // SAFETY: no job is in flight (the previous `join` waited for `finished`), so the
         // helper does not read `job` now.
         unsafe {
-            *self.job.get() = Some(JobRef {
+            *self.caller.job.get() = Some(JobRef {
                 data: &job as *const StackJob<B, RB> as *const (),
                 run: run_stack_job::<B, RB>,
             });
         }
-        self.posted.store(seq, Ordering::Release);
+        self.caller.posted.store(seq, Ordering::Release);
         let ra = catch_unwind(AssertUnwindSafe(a));
         if self.claim(seq) {
             // The helper did not take it (asleep or not scheduled): run it here.
@@ -181,7 +199,7 @@ impl Team {
         } else {
             // `job` must outlive the helper's use of it, panic or not: wait before anything
             // else.
-            wait_until(|| self.finished.load(Ordering::Acquire) == seq);
+            wait_until(|| self.helper.finished.load(Ordering::Acquire) == seq);
         }
         let rb = job.result.into_inner();
         match (ra, rb) {
