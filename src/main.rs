@@ -360,7 +360,8 @@ enum BenchCommand {
         /// Timed steps per run.
         #[arg(long, default_value_t = 2000)]
         steps: u64,
-        /// Timed runs per figure (the median is reported).
+        /// Timed runs per figure (the median is reported). The repeats interleave LAMMPS and
+        /// the thread counts, and each ratio is the median of the ratios within a repeat.
         #[arg(long, default_value_t = 3)]
         repeats: usize,
         /// Layer lengths in mean grain diameters.
@@ -1236,7 +1237,7 @@ fn bench_dem_cmd(scene: &Scene, opts: &BenchOptions, json: bool) -> Result<(), E
         return Ok(());
     }
     println!(
-        "DEM bench: dt = {:.4e} s, {} timed steps, median of {} runs",
+        "DEM bench: dt = {:.4e} s, {} timed steps, median of {} interleaved repeats (ratios: median of the ratios within a repeat)",
         report.dt_s, opts.steps, opts.repeats
     );
     for (case, r) in &report.packings {

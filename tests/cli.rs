@@ -134,3 +134,66 @@ fn sweep_writes_an_svg() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn bench_dem_json_gives_a_row_per_thread_count_with_paired_ratios() {
+    let out = faultmargin(&[
+        "bench",
+        "dem",
+        "--json",
+        "--no-lammps",
+        "--lengths-d",
+        "72",
+        "--threads",
+        "1,2",
+        "--repeats",
+        "3",
+        "--steps",
+        "100",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rows: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("one JSON row per line"))
+        .collect();
+    assert_eq!(rows.len(), 2, "{rows:?}");
+    for (row, threads) in rows.iter().zip([1, 2]) {
+        for key in [
+            "case",
+            "threads",
+            "grains",
+            "particle_steps_per_s",
+            "particle_steps_per_s_per_core",
+            "mean_coordination",
+        ] {
+            assert!(row.get(key).is_some(), "missing {key}: {row}");
+        }
+        assert_eq!(row["case"], "L72d");
+        assert_eq!(row["threads"], threads);
+        let rate = row["particle_steps_per_s"].as_f64().expect("a rate");
+        let per_core = row["particle_steps_per_s_per_core"]
+            .as_f64()
+            .expect("a rate");
+        assert!(rate > 0.0 && (per_core - rate / threads as f64).abs() <= 1e-9 * rate);
+        let (lo, hi) = (
+            row["particle_steps_per_s_min"].as_f64().expect("min"),
+            row["particle_steps_per_s_max"].as_f64().expect("max"),
+        );
+        assert!(
+            lo <= rate && rate <= hi,
+            "median {rate} outside [{lo}, {hi}]"
+        );
+    }
+    // Each repeat's one-thread run is its own reference: the paired ratio is exactly 1.
+    assert_eq!(rows[0]["parallel_efficiency"].as_f64(), Some(1.0));
+    let eff = rows[1]["parallel_efficiency"]
+        .as_f64()
+        .expect("an efficiency");
+    assert!(eff > 0.0 && eff.is_finite(), "{eff}");
+    // No peer ran: no ratio to it.
+    assert!(rows[1]["ratio_to_lammps_per_core"].is_null());
+}

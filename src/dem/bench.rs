@@ -5,8 +5,12 @@
 //!
 //! Workload: the prepared layer under σn and τ (force-controlled top wall), i.e. the
 //! pre-stressed state the injection runs spend their time in. Every grain counts as a particle
-//! (walls included, as LAMMPS counts its atoms). Each figure is the median of `repeats` timed
-//! runs of `steps` steps, each from the same state after a short warm-up.
+//! (walls included, as LAMMPS counts its atoms). Each rate is the median of `repeats` timed
+//! runs of `steps` steps, each from the same state after a short warm-up. The repeats
+//! interleave the engines and thread counts (LAMMPS, 1 thread, 2 threads, LAMMPS, ...), and
+//! each ratio (parallel efficiency, × LAMMPS per core) is the median over the repeats of the
+//! ratio of the runs within one repeat, seconds apart, so a host whose speed drifts between
+//! repeats moves both sides of a ratio alike.
 //!
 //! Prepared packings are cached as JSON under the cache folder, keyed by a hash of every DEM
 //! parameter and the length, so repeated benches do not compact again.
@@ -71,11 +75,13 @@ pub struct BenchRow {
     /// Particle-steps per CPU second (median rate / CPU utilisation): the per-core speed with
     /// the time other processes took out.
     pub particle_steps_per_cpu_s: Option<f64>,
-    /// Rate on n threads / (n × rate on 1 thread), for faultmargin rows.
+    /// Rate on n threads / (n × rate on 1 thread) within each repeat, the median over the
+    /// repeats, for faultmargin rows.
     pub parallel_efficiency: Option<f64>,
-    /// faultmargin per core / LAMMPS per core (1 process), wall clock, on faultmargin rows.
+    /// faultmargin per core / LAMMPS per core (1 process), wall clock, within each repeat, the
+    /// median over the repeats, on faultmargin rows.
     pub ratio_to_lammps_per_core: Option<f64>,
-    /// The same ratio per CPU second.
+    /// Median particle-steps per CPU second over LAMMPS's (both medians over the repeats).
     pub ratio_to_lammps_per_cpu_s: Option<f64>,
 }
 
@@ -229,25 +235,53 @@ fn time_run(base: &Simulation, steps: u64, threads: usize) -> Result<(f64, Optio
     })
 }
 
-/// LAMMPS on the same packing; the median rate of `repeats` runs, or why it could not run.
-fn lammps_rate(
-    script: &Path,
-    p: &DemParams,
-    packing: &Packing,
-    data_path: &Path,
+/// The LAMMPS peer on one packing: its data file written, the run's arguments ready.
+struct LammpsPeer<'a> {
+    script: &'a Path,
+    p: &'a DemParams,
+    data_path: &'a Path,
     steps: u64,
-    repeats: usize,
-) -> Result<(f64, f64, f64, Option<f64>), String> {
-    let (_, _, n_top) = packing.grains.counts();
-    // fix aveforce adds this to every top-wall atom: the applied load over the wall.
-    let fx = p.shear_stress_pa * packing.length_m * packing.depth_m / n_top as f64;
-    let fz = -p.normal_stress_pa * packing.length_m * packing.depth_m / n_top as f64;
-    packing
-        .write_lammps_data(data_path, 1.0)
-        .map_err(|e| e.to_string())?;
-    let mut rates = Vec::new();
-    let mut cpus = Vec::new();
-    for _ in 0..repeats.max(1) {
+    fx: f64,
+    fz: f64,
+}
+
+impl<'a> LammpsPeer<'a> {
+    /// Writes the packing as a LAMMPS data file; or why it could not.
+    fn prepare(
+        script: &'a Path,
+        p: &'a DemParams,
+        packing: &Packing,
+        data_path: &'a Path,
+        steps: u64,
+    ) -> Result<LammpsPeer<'a>, String> {
+        let (_, _, n_top) = packing.grains.counts();
+        // fix aveforce adds this to every top-wall atom: the applied load over the wall.
+        let fx = p.shear_stress_pa * packing.length_m * packing.depth_m / n_top as f64;
+        let fz = -p.normal_stress_pa * packing.length_m * packing.depth_m / n_top as f64;
+        packing
+            .write_lammps_data(data_path, 1.0)
+            .map_err(|e| e.to_string())?;
+        Ok(LammpsPeer {
+            script,
+            p,
+            data_path,
+            steps,
+            fx,
+            fz,
+        })
+    }
+
+    /// One timed LAMMPS run: (particle-steps per second, CPU use / 100 if it said), or why it
+    /// failed.
+    fn time_once(&self) -> Result<(f64, Option<f64>), String> {
+        let (script, p, data_path, steps, fx, fz) = (
+            self.script,
+            self.p,
+            self.data_path,
+            self.steps,
+            self.fx,
+            self.fz,
+        );
         let out = std::process::Command::new("bash")
             .arg(script)
             .arg("run")
@@ -284,15 +318,8 @@ fn lammps_rate(
         let rate = v["particle_steps_per_s"]
             .as_f64()
             .ok_or_else(|| format!("no particle_steps_per_s in {line}"))?;
-        rates.push(rate);
-        if let Some(c) = v["cpu_use_percent"].as_f64() {
-            cpus.push(c / 100.0);
-        }
+        Ok((rate, v["cpu_use_percent"].as_f64().map(|c| c / 100.0)))
     }
-    let lo = rates.iter().cloned().fold(f64::INFINITY, f64::min);
-    let hi = rates.iter().cloned().fold(0.0, f64::max);
-    let cpu = (!cpus.is_empty()).then(|| median(cpus));
-    Ok((median(rates), lo, hi, cpu))
 }
 
 /// Whether `lmp` is on the PATH.
@@ -329,50 +356,79 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
         let sim = loaded(&p, &packing)?;
         let z = sim.mean_coordination();
         let n = sim.grains.len();
-        let mut lammps_per_core = None;
-        if let Ok(script) = &lammps {
-            let data = path.with_extension("lammps.data");
-            match lammps_rate(script, &p, &packing, &data, opts.steps, opts.repeats) {
-                Ok((rate, lo, hi, cpu)) => {
-                    lammps_per_core = Some((rate, cpu.map(|c| rate / c)));
-                    rows.push(BenchRow {
-                        engine: "lammps".to_string(),
-                        case: case.clone(),
-                        threads: 1,
-                        grains: n,
-                        steps: opts.steps,
-                        particle_steps_per_s: rate,
-                        particle_steps_per_s_per_core: rate,
-                        particle_steps_per_s_min: lo,
-                        particle_steps_per_s_max: hi,
-                        mean_coordination: z,
-                        cpu_utilisation: cpu,
-                        particle_steps_per_cpu_s: cpu.map(|c| rate / c),
-                        parallel_efficiency: None,
-                        ratio_to_lammps_per_core: None,
-                        ratio_to_lammps_per_cpu_s: None,
-                    });
+        // The repeats interleave the engines and thread counts (LAMMPS, 1 thread, 2 threads,
+        // LAMMPS, ...), and each ratio is the median of the ratios within a repeat: on a shared
+        // machine whose speed drifts over minutes, a ratio of medians taken minutes apart
+        // measures the drift as much as the code.
+        let data = path.with_extension("lammps.data");
+        let mut peer = match &lammps {
+            Ok(script) => LammpsPeer::prepare(script, &p, &packing, &data, opts.steps)
+                .map_err(|e| lammps_note = Some(e))
+                .ok(),
+            Err(_) => None,
+        };
+        let mut lammps_runs: Vec<(f64, Option<f64>)> = Vec::new();
+        let mut runs: Vec<Vec<(f64, Option<f64>)>> = vec![Vec::new(); opts.threads.len()];
+        for _ in 0..opts.repeats.max(1) {
+            if let Some(l) = &peer {
+                match l.time_once() {
+                    Ok(r) => lammps_runs.push(r),
+                    Err(e) => {
+                        // A peer that fails once is not timed again; its rows are left out.
+                        lammps_note = Some(e);
+                        lammps_runs.clear();
+                        peer = None;
+                    }
                 }
-                Err(e) => lammps_note = Some(e),
+            }
+            for (k, &t) in opts.threads.iter().enumerate() {
+                runs[k].push(time_run(&sim, opts.steps, t)?);
             }
         }
-        let mut one_thread = None;
-        for &t in &opts.threads {
-            let mut rates = Vec::new();
-            let mut cpus = Vec::new();
-            for _ in 0..opts.repeats.max(1) {
-                let (rate, cpu) = time_run(&sim, opts.steps, t)?;
-                rates.push(rate);
-                cpus.extend(cpu);
-            }
-            let cpu = (!cpus.is_empty()).then(|| median(cpus));
+        let summary = |r: &[(f64, Option<f64>)]| {
+            let rates: Vec<f64> = r.iter().map(|x| x.0).collect();
+            let cpus: Vec<f64> = r.iter().filter_map(|x| x.1).collect();
             let lo = rates.iter().cloned().fold(f64::INFINITY, f64::min);
             let hi = rates.iter().cloned().fold(0.0, f64::max);
-            let rate = median(rates);
-            if t == 1 {
-                one_thread = Some(rate);
-            }
-            let per_core = rate / t as f64;
+            (
+                median(rates),
+                lo,
+                hi,
+                (!cpus.is_empty()).then(|| median(cpus)),
+            )
+        };
+        // The median over the repeats of a ratio of two runs of the same repeat.
+        let paired =
+            |a: &[(f64, Option<f64>)], b: &[(f64, Option<f64>)], f: &dyn Fn(f64, f64) -> f64| {
+                (!a.is_empty() && a.len() == b.len())
+                    .then(|| median(a.iter().zip(b).map(|(x, y)| f(x.0, y.0)).collect()))
+            };
+        let lammps_ok = !lammps_runs.is_empty();
+        let lammps_cpu_rate = summary(&lammps_runs).3.map(|c| summary(&lammps_runs).0 / c);
+        if lammps_ok {
+            let (rate, lo, hi, cpu) = summary(&lammps_runs);
+            rows.push(BenchRow {
+                engine: "lammps".to_string(),
+                case: case.clone(),
+                threads: 1,
+                grains: n,
+                steps: opts.steps,
+                particle_steps_per_s: rate,
+                particle_steps_per_s_per_core: rate,
+                particle_steps_per_s_min: lo,
+                particle_steps_per_s_max: hi,
+                mean_coordination: z,
+                cpu_utilisation: cpu,
+                particle_steps_per_cpu_s: cpu.map(|c| rate / c),
+                parallel_efficiency: None,
+                ratio_to_lammps_per_core: None,
+                ratio_to_lammps_per_cpu_s: None,
+            });
+        }
+        let one_thread = opts.threads.iter().position(|&t| t == 1);
+        for (k, &t) in opts.threads.iter().enumerate() {
+            let (rate, lo, hi, cpu) = summary(&runs[k]);
+            let tf = t as f64;
             rows.push(BenchRow {
                 engine: "faultmargin".to_string(),
                 case: case.clone(),
@@ -380,15 +436,20 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                 grains: n,
                 steps: opts.steps,
                 particle_steps_per_s: rate,
-                particle_steps_per_s_per_core: per_core,
+                particle_steps_per_s_per_core: rate / tf,
                 particle_steps_per_s_min: lo,
                 particle_steps_per_s_max: hi,
                 mean_coordination: z,
                 cpu_utilisation: cpu,
                 particle_steps_per_cpu_s: cpu.map(|c| rate / c),
-                parallel_efficiency: one_thread.map(|r1| per_core / r1),
-                ratio_to_lammps_per_core: lammps_per_core.map(|l| per_core / l.0),
-                ratio_to_lammps_per_cpu_s: match (lammps_per_core.and_then(|l| l.1), cpu) {
+                parallel_efficiency: one_thread
+                    .and_then(|k1| paired(&runs[k], &runs[k1], &|x, y| x / tf / y)),
+                ratio_to_lammps_per_core: if lammps_ok {
+                    paired(&runs[k], &lammps_runs, &|x, y| x / tf / y)
+                } else {
+                    None
+                },
+                ratio_to_lammps_per_cpu_s: match (lammps_cpu_rate, cpu) {
                     (Some(l), Some(c)) => Some(rate / c / l),
                     _ => None,
                 },
