@@ -274,14 +274,14 @@ impl<'a> LammpsPeer<'a> {
     /// One timed LAMMPS run: (particle-steps per second, CPU use / 100 if it said), or why it
     /// failed.
     fn time_once(&self) -> Result<(f64, Option<f64>), String> {
-        let (script, p, data_path, steps, fx, fz) = (
-            self.script,
-            self.p,
-            self.data_path,
-            self.steps,
-            self.fx,
-            self.fz,
-        );
+        let LammpsPeer {
+            script,
+            p,
+            data_path,
+            steps,
+            fx,
+            fz,
+        } = self;
         let out = std::process::Command::new("bash")
             .arg(script)
             .arg("run")
@@ -404,9 +404,10 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                     .then(|| median(a.iter().zip(b).map(|(x, y)| f(x.0, y.0)).collect()))
             };
         let lammps_ok = !lammps_runs.is_empty();
-        let lammps_cpu_rate = summary(&lammps_runs).3.map(|c| summary(&lammps_runs).0 / c);
+        let (lammps_rate, lammps_lo, lammps_hi, lammps_cpu) = summary(&lammps_runs);
+        let lammps_cpu_rate = lammps_cpu.map(|c| lammps_rate / c);
         if lammps_ok {
-            let (rate, lo, hi, cpu) = summary(&lammps_runs);
+            let (rate, lo, hi, cpu) = (lammps_rate, lammps_lo, lammps_hi, lammps_cpu);
             rows.push(BenchRow {
                 engine: "lammps".to_string(),
                 case: case.clone(),
