@@ -136,8 +136,9 @@ struct WallRow {
     members: Vec<u32>,
     force_n: Vec<[f64; 2]>,
     /// `rank[g]`: how many members have an index below g (g = 0..=n), so a window split at
-    /// a grain finds its members' cut with one load: a split is on a region's serial path,
-    /// where a binary search per wall per split cost a few hundred ns a step.
+    /// a grain finds its members' cut with one load: a split is on a region's serial path
+    /// (a probe timed the two-thread region set-up, splits included, at ≈ 450 ns a step; how
+    /// much of that the binary searches were, and what this saved, is below the bench's noise).
     rank: Vec<u32>,
 }
 

@@ -39,8 +39,9 @@ struct JobRef {
 
 /// The shared state of the caller and its helper, in two cache lines by writer: what the
 /// caller writes to post a job (`posted`, `job`, `stop`) and what the helper writes when it
-/// takes and ends one (`claimed`, `finished`). In one line, the helper's writes left the line
-/// in its core, so each post began by fetching it back.
+/// takes and ends one (`claimed`, `finished`). In one line, the helper's writes leave the line
+/// in its core, so each post must fetch it back first (the reasoning; the gain is below the
+/// bench's noise).
 pub struct Team {
     caller: CallerLine,
     helper: HelperLine,
