@@ -1247,7 +1247,7 @@ fn bench_dem_cmd(scene: &Scene, opts: &BenchOptions, json: bool) -> Result<(), E
         );
     }
     println!(
-        "\n{:<12} {:<6} {:>7} {:>7} {:>12} {:>14} {:>6} {:>9} {:>8} {:>14} {:>9}",
+        "\n{:<12} {:<6} {:>7} {:>7} {:>12} {:>14} {:>6} {:>9} {:>8} {:>14} {:>9} {:>8} {:>9}",
         "engine",
         "case",
         "threads",
@@ -1258,12 +1258,14 @@ fn bench_dem_cmd(scene: &Scene, opts: &BenchOptions, json: bool) -> Result<(), E
         "par.eff.",
         "×LAMMPS",
         "p-steps/CPU-s",
-        "×LAMMPS"
+        "×LAMMPS",
+        "ceiling",
+        "of ceil."
     );
     for r in &report.rows {
         let opt = |v: Option<f64>, f: &dyn Fn(f64) -> String| v.map_or("–".to_string(), f);
         println!(
-            "{:<12} {:<6} {:>7} {:>7} {:>12.4e} {:>14.4e} {:>6.3} {:>9} {:>8} {:>14} {:>9}",
+            "{:<12} {:<6} {:>7} {:>7} {:>12.4e} {:>14.4e} {:>6.3} {:>9} {:>8} {:>14} {:>9} {:>8} {:>9}",
             r.engine,
             r.case,
             r.threads,
@@ -1275,11 +1277,15 @@ fn bench_dem_cmd(scene: &Scene, opts: &BenchOptions, json: bool) -> Result<(), E
             opt(r.ratio_to_lammps_per_core, &|x| format!("{x:.2}")),
             opt(r.particle_steps_per_cpu_s, &|x| format!("{x:.4e}")),
             opt(r.ratio_to_lammps_per_cpu_s, &|x| format!("{x:.2}")),
+            opt(r.host_ceiling, &|x| format!("{:.0} %", 100.0 * x)),
+            opt(r.efficiency_of_ceiling, &|x| format!("{:.0} %", 100.0 * x)),
         );
     }
     println!(
         "(per core = rate / threads, wall clock; per CPU-s = rate / CPU seconds used per wall \
-         second, i.e. with the time other processes took on a shared machine removed)"
+         second, i.e. with the time other processes took on a shared machine removed; \
+         ceiling = the speed each of n one-thread runs keeps when they run at once, the \
+         efficiency this machine allows a perfect split; of ceil. = par. eff. / ceiling)"
     );
     if let Some(note) = &report.lammps_note {
         println!("\nLAMMPS: {note}");

@@ -196,4 +196,13 @@ fn bench_dem_json_gives_a_row_per_thread_count_with_paired_ratios() {
     assert!(eff > 0.0 && eff.is_finite(), "{eff}");
     // No peer ran: no ratio to it.
     assert!(rows[1]["ratio_to_lammps_per_core"].is_null());
+    // Two one-thread copies at once give the two-thread row its machine ceiling; the
+    // one-thread row has none.
+    assert!(rows[0]["host_ceiling"].is_null());
+    let ceiling = rows[1]["host_ceiling"].as_f64().expect("a ceiling");
+    let of_ceiling = rows[1]["efficiency_of_ceiling"]
+        .as_f64()
+        .expect("a share of it");
+    assert!(ceiling > 0.0 && ceiling.is_finite(), "{ceiling}");
+    assert!(of_ceiling > 0.0 && of_ceiling.is_finite(), "{of_ceiling}");
 }

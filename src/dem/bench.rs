@@ -12,6 +12,10 @@
 //! ratio of the runs within one repeat, seconds apart, so a host whose speed drifts between
 //! repeats moves both sides of a ratio alike.
 //!
+//! Each repeat also runs n independent one-thread copies at once for each thread count n > 1
+//! (`host_ceiling`): a core of a shared virtual machine is slower while the other cores are
+//! busy, whatever the code does, so the parallel efficiency is read beside that ceiling.
+//!
 //! Prepared packings are cached as JSON under the cache folder, keyed by a hash of every DEM
 //! parameter and the length, so repeated benches do not compact again.
 
@@ -83,6 +87,14 @@ pub struct BenchRow {
     pub ratio_to_lammps_per_core: Option<f64>,
     /// Median particle-steps per CPU second over LAMMPS's (both medians over the repeats).
     pub ratio_to_lammps_per_cpu_s: Option<f64>,
+    /// On n > 1 threads: the rate of each of n independent one-thread runs at once over one
+    /// run alone, within each repeat, the median over the repeats. What a core keeps of its
+    /// speed when every core is busy (shared caches, power, other tenants of a virtual
+    /// machine): the parallel efficiency this machine allows a perfectly split step.
+    pub host_ceiling: Option<f64>,
+    /// On n > 1 threads: parallel efficiency / host ceiling within each repeat, the median
+    /// over the repeats: how much of the machine's ceiling the n-thread step reaches.
+    pub efficiency_of_ceiling: Option<f64>,
 }
 
 /// The whole bench.
@@ -235,6 +247,73 @@ fn time_run(base: &Simulation, steps: u64, threads: usize) -> Result<(f64, Optio
     })
 }
 
+/// `copies` independent one-thread runs of `steps` steps at once, one per OS thread: the mean
+/// of their particle-steps per second. Each copy goes on stepping after its timed steps until
+/// every copy has finished its own, so each was timed with all cores busy throughout.
+fn time_concurrent(base: &Simulation, steps: u64, copies: usize) -> Result<f64, DemError> {
+    use std::sync::Barrier;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let start = Barrier::new(copies);
+    let timed = AtomicUsize::new(0);
+    let rates: Vec<Result<f64, DemError>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..copies)
+            .map(|_| {
+                scope.spawn(|| {
+                    let rate = time_run_busy(base, steps, &start, &timed, copies);
+                    if rate.is_err() {
+                        // The others must not wait for a copy that stopped.
+                        timed.fetch_add(1, Ordering::SeqCst);
+                    }
+                    rate
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join().unwrap_or_else(|_| {
+                    Err(DemError::Setup("a concurrent bench copy panicked".into()))
+                })
+            })
+            .collect()
+    });
+    let mut sum = 0.0;
+    for r in rates {
+        sum += r?;
+    }
+    Ok(sum / copies as f64)
+}
+
+/// One copy of [`time_concurrent`] on a one-thread pool.
+fn time_run_busy(
+    base: &Simulation,
+    steps: u64,
+    start: &std::sync::Barrier,
+    timed: &std::sync::atomic::AtomicUsize,
+    copies: usize,
+) -> Result<f64, DemError> {
+    use std::sync::atomic::Ordering;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .map_err(|e| DemError::Setup(format!("cannot start a bench thread: {e}")))?;
+    pool.install(|| {
+        let mut sim = base.clone();
+        let warm = sim.run(20);
+        start.wait();
+        warm?;
+        let t = Instant::now();
+        let run = sim.run(steps);
+        let s = t.elapsed().as_secs_f64();
+        timed.fetch_add(1, Ordering::SeqCst);
+        run?;
+        while timed.load(Ordering::SeqCst) < copies {
+            sim.run(10)?;
+        }
+        Ok(sim.grains.len() as f64 * steps as f64 / s)
+    })
+}
+
 /// The LAMMPS peer on one packing: its data file written, the run's arguments ready.
 struct LammpsPeer<'a> {
     script: &'a Path,
@@ -369,6 +448,8 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
         };
         let mut lammps_runs: Vec<(f64, Option<f64>)> = Vec::new();
         let mut runs: Vec<Vec<(f64, Option<f64>)>> = vec![Vec::new(); opts.threads.len()];
+        // Per thread count n > 1: n one-thread runs at once (their mean rate).
+        let mut busy: Vec<Vec<f64>> = vec![Vec::new(); opts.threads.len()];
         for _ in 0..opts.repeats.max(1) {
             if let Some(l) = &peer {
                 match l.time_once() {
@@ -383,6 +464,9 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
             }
             for (k, &t) in opts.threads.iter().enumerate() {
                 runs[k].push(time_run(&sim, opts.steps, t)?);
+                if t > 1 {
+                    busy[k].push(time_concurrent(&sim, opts.steps, t)?);
+                }
             }
         }
         let summary = |r: &[(f64, Option<f64>)]| {
@@ -424,12 +508,32 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                 parallel_efficiency: None,
                 ratio_to_lammps_per_core: None,
                 ratio_to_lammps_per_cpu_s: None,
+                host_ceiling: None,
+                efficiency_of_ceiling: None,
             });
         }
         let one_thread = opts.threads.iter().position(|&t| t == 1);
         for (k, &t) in opts.threads.iter().enumerate() {
             let (rate, lo, hi, cpu) = summary(&runs[k]);
             let tf = t as f64;
+            // Within each repeat: (busy one-thread rate / alone, efficiency / that).
+            let ceilings: Vec<(f64, f64)> = match one_thread {
+                Some(k1) if t > 1 && busy[k].len() == runs[k1].len() => busy[k]
+                    .iter()
+                    .zip(&runs[k1])
+                    .zip(&runs[k])
+                    .map(|((b, alone), par)| (b / alone.0, par.0 / tf / b))
+                    .collect(),
+                _ => Vec::new(),
+            };
+            let (host_ceiling, efficiency_of_ceiling) = if ceilings.is_empty() {
+                (None, None)
+            } else {
+                (
+                    Some(median(ceilings.iter().map(|c| c.0).collect())),
+                    Some(median(ceilings.iter().map(|c| c.1).collect())),
+                )
+            };
             rows.push(BenchRow {
                 engine: "faultmargin".to_string(),
                 case: case.clone(),
@@ -454,6 +558,8 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                     (Some(l), Some(c)) => Some(rate / c / l),
                     _ => None,
                 },
+                host_ceiling,
+                efficiency_of_ceiling,
             });
         }
     }
