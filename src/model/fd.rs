@@ -199,15 +199,17 @@ struct ThetaStep {
 
 /// Work vectors of the Thomas solve, kept across steps so the time loop does not allocate, and
 /// the forward sweep's coefficients of the last (Δt, θ): the matrix depends on nothing else on
-/// one grid, and most steps repeat the previous step's Δt, so its sweep reduces to one chain of
-/// a multiply, a subtract and a divide per cell instead of two (the same operations on the
-/// same numbers, so the same bits).
+/// one grid, and most steps repeat the previous step's Δt. The sweep's pivots are kept as
+/// reciprocals, so its chain from cell to cell is a multiply and a subtract: a divide in the
+/// chain made the sweep two thirds of the planner's fd time (`perf`, the planner's re-check).
 #[derive(Debug, Default)]
 struct Scratch {
     rhs: Vec<f64>,
     c_prime: Vec<f64>,
-    lower: Vec<f64>,
-    denom: Vec<f64>,
+    /// Sub-diagonal over the pivot, l_i / d_i.
+    lower_over_pivot: Vec<f64>,
+    /// 1 / d_i.
+    inv_pivot: Vec<f64>,
     /// (Δt, θ) bits the coefficients were computed for.
     factored_for: Option<(u64, u64)>,
 }
@@ -228,8 +230,8 @@ fn theta_step(u: &mut [f64], faces: &[f64], dx: f64, step: ThetaStep, scratch: &
     let Scratch {
         rhs,
         c_prime,
-        lower,
-        denom,
+        lower_over_pivot,
+        inv_pivot,
         factored_for,
     } = scratch;
     // Right-hand side: the end cells (which see the boundary) apart, so the interior loop has
@@ -268,8 +270,8 @@ fn theta_step(u: &mut [f64], faces: &[f64], dx: f64, step: ThetaStep, scratch: &
     let key = (dt.to_bits(), theta.to_bits());
     if *factored_for != Some(key) || c_prime.len() != n {
         c_prime.clear();
-        lower.clear();
-        denom.clear();
+        lower_over_pivot.clear();
+        inv_pivot.clear();
         let mut prev_c = 0.0;
         for i in 0..n {
             let low = if i == 0 {
@@ -286,14 +288,20 @@ fn theta_step(u: &mut [f64], faces: &[f64], dx: f64, step: ThetaStep, scratch: &
             let d = diag - low * prev_c;
             prev_c = upper / d;
             c_prime.push(prev_c);
-            lower.push(low);
-            denom.push(d);
+            lower_over_pivot.push(low / d);
+            inv_pivot.push(1.0 / d);
         }
         *factored_for = Some(key);
     }
+    // r_i/d_i does not depend on the previous cell, so only the multiply-subtract is in the
+    // chain.
     let mut prev_d = 0.0;
-    for ((r, &low), &d) in rhs.iter_mut().zip(lower.iter()).zip(denom.iter()) {
-        prev_d = (*r - low * prev_d) / d;
+    for ((r, &lod), &inv) in rhs
+        .iter_mut()
+        .zip(lower_over_pivot.iter())
+        .zip(inv_pivot.iter())
+    {
+        prev_d = *r * inv - lod * prev_d;
         *r = prev_d;
     }
     u[n - 1] = rhs[n - 1];
