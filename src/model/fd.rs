@@ -199,17 +199,27 @@ struct ThetaStep {
 
 /// Work vectors of the Thomas solve, kept across steps so the time loop does not allocate, and
 /// the forward sweep's coefficients of the last (Δt, θ): the matrix depends on nothing else on
-/// one grid, and most steps repeat the previous step's Δt. The sweep's pivots are kept as
-/// reciprocals, so its chain from cell to cell is a multiply and a subtract: a divide in the
-/// chain made the sweep two thirds of the planner's fd time (`perf`, the planner's re-check).
+/// one grid, and most steps repeat the previous step's Δt.
+///
+/// Both sweeps are recurrences, so their speed is the latency of one cell's multiply and
+/// subtract times the cells (a divide in that chain made the forward sweep two thirds of the
+/// planner's fd time, `perf` on the planner's re-check). They therefore keep the pivots as
+/// reciprocals and go two cells per link: y_{i+1} = (a_{i+1} − b_{i+1} a_i) + b_{i+1} b_i
+/// y_{i−1}, whose bracket does not depend on the chain (and likewise backwards with c_i); the
+/// products b_{i+1} b_i and c_{i−1} c_i are factors of the matrix, cached here. Every |b|, |c| < 1
+/// (the matrix is diagonally dominant), so the two-cell links are as stable as one-cell ones.
 #[derive(Debug, Default)]
 struct Scratch {
     rhs: Vec<f64>,
     c_prime: Vec<f64>,
-    /// Sub-diagonal over the pivot, l_i / d_i.
+    /// Sub-diagonal over the pivot, b_i = l_i / d_i.
     lower_over_pivot: Vec<f64>,
     /// 1 / d_i.
     inv_pivot: Vec<f64>,
+    /// b_i b_{i−1} (0 at i = 0).
+    lower_pair: Vec<f64>,
+    /// c_i c_{i+1} (0 at the last cell).
+    upper_pair: Vec<f64>,
     /// (Δt, θ) bits the coefficients were computed for.
     factored_for: Option<(u64, u64)>,
 }
@@ -232,6 +242,8 @@ fn theta_step(u: &mut [f64], faces: &[f64], dx: f64, step: ThetaStep, scratch: &
         c_prime,
         lower_over_pivot,
         inv_pivot,
+        lower_pair,
+        upper_pair,
         factored_for,
     } = scratch;
     // Right-hand side: the end cells (which see the boundary) apart, so the interior loop has
@@ -291,22 +303,43 @@ fn theta_step(u: &mut [f64], faces: &[f64], dx: f64, step: ThetaStep, scratch: &
             lower_over_pivot.push(low / d);
             inv_pivot.push(1.0 / d);
         }
+        lower_pair.clear();
+        lower_pair.push(0.0);
+        lower_pair.extend(lower_over_pivot.windows(2).map(|b| b[1] * b[0]));
+        upper_pair.clear();
+        upper_pair.extend(c_prime.windows(2).map(|c| c[0] * c[1]));
+        upper_pair.push(0.0);
         *factored_for = Some(key);
     }
-    // r_i/d_i does not depend on the previous cell, so only the multiply-subtract is in the
-    // chain.
-    let mut prev_d = 0.0;
-    for ((r, &lod), &inv) in rhs
-        .iter_mut()
-        .zip(lower_over_pivot.iter())
-        .zip(inv_pivot.iter())
-    {
-        prev_d = *r * inv - lod * prev_d;
-        *r = prev_d;
+    let (b, inv, bb) = (&lower_over_pivot[..], &inv_pivot[..], &lower_pair[..]);
+    // Forward: y_i = a_i − b_i y_{i−1}, a_i = r_i / d_i, two cells per link (b_0 = 0).
+    let mut prev = 0.0;
+    let mut i = 0;
+    while i + 1 < n {
+        let a0 = rhs[i] * inv[i];
+        let a1 = rhs[i + 1] * inv[i + 1];
+        rhs[i] = a0 - b[i] * prev;
+        prev = (a1 - b[i + 1] * a0) + bb[i + 1] * prev;
+        rhs[i + 1] = prev;
+        i += 2;
     }
-    u[n - 1] = rhs[n - 1];
-    for i in (0..n - 1).rev() {
-        u[i] = rhs[i] - c_prime[i] * u[i + 1];
+    if i < n {
+        rhs[i] = rhs[i] * inv[i] - b[i] * prev;
+    }
+    // Backward: u_i = y_i − c_i u_{i+1}, two cells per link.
+    let (c, cc) = (&c_prime[..], &upper_pair[..]);
+    let mut next = rhs[n - 1];
+    u[n - 1] = next;
+    let mut j = n - 1;
+    while j >= 2 {
+        let (y0, y1) = (rhs[j - 2], rhs[j - 1]);
+        u[j - 1] = y1 - c[j - 1] * next;
+        next = (y0 - c[j - 2] * y1) + cc[j - 2] * next;
+        u[j - 2] = next;
+        j -= 2;
+    }
+    if j == 1 {
+        u[0] = rhs[0] - c[0] * next;
     }
 }
 
@@ -697,6 +730,88 @@ impl FailureModel for FiniteDifference {
                 horizon_s: horizon,
                 reason: "the centre never reached P_c".into(),
             }),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{DMatrix, DVector};
+
+    /// The θ-step of `theta_step` written out as a dense system and solved by LU.
+    fn dense_step(u: &[f64], faces: &[f64], dx: f64, s: &ThetaStep) -> Vec<f64> {
+        let n = u.len();
+        let k = 1.0 / (dx * dx);
+        // A u with the boundary value `b` on both sides.
+        let apply = |v: &[f64], b: f64| -> Vec<f64> {
+            (0..n)
+                .map(|i| {
+                    let left = if i == 0 { b } else { v[i - 1] };
+                    let right = if i + 1 == n { b } else { v[i + 1] };
+                    k * (faces[i + 1] * (right - v[i]) - faces[i] * (v[i] - left))
+                })
+                .collect()
+        };
+        let au = apply(u, s.b_old);
+        // The implicit part's boundary terms: A applied to zero with boundary b_new.
+        let boundary = apply(&vec![0.0; n], s.b_new);
+        let rhs = DVector::from_fn(n, |i, _| {
+            u[i] + (1.0 - s.theta) * s.dt * au[i] - s.dt * s.sink + s.theta * s.dt * boundary[i]
+        });
+        let mut m = DMatrix::<f64>::identity(n, n);
+        for i in 0..n {
+            m[(i, i)] += s.theta * s.dt * k * (faces[i] + faces[i + 1]);
+            if i > 0 {
+                m[(i, i - 1)] -= s.theta * s.dt * k * faces[i];
+            }
+            if i + 1 < n {
+                m[(i, i + 1)] -= s.theta * s.dt * k * faces[i + 1];
+            }
+        }
+        m.lu()
+            .solve(&rhs)
+            .expect("non-singular")
+            .iter()
+            .copied()
+            .collect()
+    }
+
+    /// The two-cells-per-link sweeps solve the same system as a dense LU, for odd and even
+    /// cell counts (their tails differ), both θ, and a second step reusing the cached factors.
+    #[test]
+    fn theta_step_matches_a_dense_solve_for_every_small_cell_count() {
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut next = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for n in 1..=9 {
+            for theta in [0.5, 1.0] {
+                let faces: Vec<f64> = (0..=n).map(|_| 0.2 + 2.0 * next()).collect();
+                let mut u: Vec<f64> = (0..n).map(|_| 1e4 * (1.0 + next())).collect();
+                let dx = 0.1;
+                let mut scratch = Scratch::default();
+                for _ in 0..2 {
+                    let step = ThetaStep {
+                        dt: 0.003,
+                        theta,
+                        b_old: 2.0e4,
+                        b_new: 2.1e4,
+                        sink: 50.0,
+                    };
+                    let want = dense_step(&u, &faces, dx, &step);
+                    theta_step(&mut u, &faces, dx, step, &mut scratch);
+                    for (i, (got, want)) in u.iter().zip(&want).enumerate() {
+                        assert!(
+                            (got - want).abs() <= 1e-12 * want.abs(),
+                            "n {n}, θ {theta}, cell {i}: {got} against {want}"
+                        );
+                    }
+                }
+            }
         }
     }
 }
