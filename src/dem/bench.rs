@@ -13,8 +13,9 @@
 //! repeats moves both sides of a ratio alike.
 //!
 //! Each repeat also runs n independent one-thread copies at once for each thread count n > 1
-//! (`host_ceiling`): a core of a shared virtual machine is slower while the other cores are
-//! busy, whatever the code does, so the parallel efficiency is read beside that ceiling.
+//! (`host_ceiling`, from the slowest copy): a core of a shared virtual machine is slower while
+//! the other cores are busy, whatever the code does, so the parallel efficiency is read beside
+//! that ceiling.
 //!
 //! Prepared packings are cached as JSON under the cache folder, keyed by a hash of every DEM
 //! parameter and the length, so repeated benches do not compact again.
@@ -24,6 +25,7 @@ use super::{DemError, DemParams, Simulation, TopWall};
 use crate::scene::Scene;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::Instant;
 
 /// What to run.
@@ -87,13 +89,17 @@ pub struct BenchRow {
     pub ratio_to_lammps_per_core: Option<f64>,
     /// Median particle-steps per CPU second over LAMMPS's (both medians over the repeats).
     pub ratio_to_lammps_per_cpu_s: Option<f64>,
-    /// On n > 1 threads: the rate of each of n independent one-thread runs at once over one
-    /// run alone, within each repeat, the median over the repeats. What a core keeps of its
-    /// speed when every core is busy (shared caches, power, other tenants of a virtual
-    /// machine): the parallel efficiency this machine allows a perfectly split step.
+    /// On n > 1 threads (at most the machine's cores, and with a one-thread row): the rate of
+    /// the slowest of n independent one-thread runs at once over one run alone, within each
+    /// repeat, the median over the repeats. What a core keeps of its speed while every core
+    /// is busy (shared caches, power, other tenants of a virtual machine): the efficiency
+    /// this machine allows a split step with no hand-overs between cores. The n copies hold n
+    /// times the data of one n-thread run, so on a case whose data outgrows a core's cache
+    /// the ceiling is pessimistic.
     pub host_ceiling: Option<f64>,
     /// On n > 1 threads: parallel efficiency / host ceiling within each repeat, the median
-    /// over the repeats: how much of the machine's ceiling the n-thread step reaches.
+    /// over the repeats (not the ratio of the two medians): how much of the machine's ceiling
+    /// the n-thread step reaches.
     pub efficiency_of_ceiling: Option<f64>,
 }
 
@@ -247,27 +253,29 @@ fn time_run(base: &Simulation, steps: u64, threads: usize) -> Result<(f64, Optio
     })
 }
 
-/// `copies` independent one-thread runs of `steps` steps at once, one per OS thread: the mean
-/// of their particle-steps per second. Each copy goes on stepping after its timed steps until
-/// every copy has finished its own, so each was timed with all cores busy throughout.
+/// `copies` independent one-thread runs of `steps` steps at once, one per OS thread: the
+/// particle-steps per second of the slowest (a split step waits for its slower core every
+/// step). Each copy goes on stepping after its timed steps until every copy has finished its
+/// own, so each was timed with all copies busy throughout. A copy that fails or panics
+/// releases the others (`Arrivals::abort`), so the bench ends with its error, never hangs.
 fn time_concurrent(base: &Simulation, steps: u64, copies: usize) -> Result<f64, DemError> {
-    use std::sync::Barrier;
-    use std::sync::atomic::{AtomicUsize, Ordering};
-    let start = Barrier::new(copies);
-    let timed = AtomicUsize::new(0);
+    let arrivals = Arrivals::default();
     let rates: Vec<Result<f64, DemError>> = std::thread::scope(|scope| {
-        let handles: Vec<_> = (0..copies)
-            .map(|_| {
-                scope.spawn(|| {
-                    let rate = time_run_busy(base, steps, &start, &timed, copies);
-                    if rate.is_err() {
-                        // The others must not wait for a copy that stopped.
-                        timed.fetch_add(1, Ordering::SeqCst);
-                    }
-                    rate
-                })
-            })
-            .collect();
+        let mut handles = Vec::with_capacity(copies);
+        for _ in 0..copies {
+            let spawned = std::thread::Builder::new()
+                .spawn_scoped(scope, || time_run_busy(base, steps, &arrivals, copies));
+            match spawned {
+                Ok(h) => handles.push(h),
+                Err(e) => {
+                    arrivals.abort.store(true, Ordering::SeqCst);
+                    handles.clear();
+                    return vec![Err(DemError::Setup(format!(
+                        "cannot start a bench thread: {e}"
+                    )))];
+                }
+            }
+        }
         handles
             .into_iter()
             .map(|h| {
@@ -277,41 +285,84 @@ fn time_concurrent(base: &Simulation, steps: u64, copies: usize) -> Result<f64, 
             })
             .collect()
     });
-    let mut sum = 0.0;
+    let mut slowest = f64::INFINITY;
     for r in rates {
-        sum += r?;
+        slowest = slowest.min(r?);
     }
-    Ok(sum / copies as f64)
+    Ok(slowest)
+}
+
+/// How far the copies of [`time_concurrent`] are: warmed up, timed, or one of them gone.
+#[derive(Default)]
+struct Arrivals {
+    warm: AtomicUsize,
+    timed: AtomicUsize,
+    abort: AtomicBool,
+}
+
+impl Arrivals {
+    /// Waits until `count` reaches `copies`; false if a copy failed meanwhile.
+    fn wait_for(&self, count: &AtomicUsize, copies: usize) -> bool {
+        while count.load(Ordering::SeqCst) < copies {
+            if self.abort.load(Ordering::SeqCst) {
+                return false;
+            }
+            std::thread::yield_now();
+        }
+        true
+    }
+}
+
+/// Sets `abort` unless disarmed: a copy that returns early or panics releases the others.
+struct AbortOnDrop<'a>(&'a AtomicBool, bool);
+
+impl Drop for AbortOnDrop<'_> {
+    fn drop(&mut self) {
+        if self.1 {
+            self.0.store(true, Ordering::SeqCst);
+        }
+    }
 }
 
 /// One copy of [`time_concurrent`] on a one-thread pool.
 fn time_run_busy(
     base: &Simulation,
     steps: u64,
-    start: &std::sync::Barrier,
-    timed: &std::sync::atomic::AtomicUsize,
+    arrivals: &Arrivals,
     copies: usize,
 ) -> Result<f64, DemError> {
-    use std::sync::atomic::Ordering;
+    let mut guard = AbortOnDrop(&arrivals.abort, true);
+    let released = || DemError::Setup("another concurrent bench copy failed".into());
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()
         .map_err(|e| DemError::Setup(format!("cannot start a bench thread: {e}")))?;
-    pool.install(|| {
+    let rate = pool.install(|| {
         let mut sim = base.clone();
-        let warm = sim.run(20);
-        start.wait();
-        warm?;
+        sim.run(20)?;
+        arrivals.warm.fetch_add(1, Ordering::SeqCst);
+        if !arrivals.wait_for(&arrivals.warm, copies) {
+            return Err(released());
+        }
         let t = Instant::now();
-        let run = sim.run(steps);
+        sim.run(steps)?;
         let s = t.elapsed().as_secs_f64();
-        timed.fetch_add(1, Ordering::SeqCst);
-        run?;
-        while timed.load(Ordering::SeqCst) < copies {
-            sim.run(10)?;
+        arrivals.timed.fetch_add(1, Ordering::SeqCst);
+        // Keep this core busy for the others; a failure now (the layer running away after
+        // its timed steps) only ends the extra load, the timed rate stands.
+        while arrivals.timed.load(Ordering::SeqCst) < copies
+            && !arrivals.abort.load(Ordering::SeqCst)
+        {
+            if sim.run(10).is_err() {
+                break;
+            }
         }
         Ok(sim.grains.len() as f64 * steps as f64 / s)
-    })
+    });
+    if rate.is_ok() {
+        guard.1 = false;
+    }
+    rate
 }
 
 /// The LAMMPS peer on one packing: its data file written, the run's arguments ready.
@@ -448,8 +499,11 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
         };
         let mut lammps_runs: Vec<(f64, Option<f64>)> = Vec::new();
         let mut runs: Vec<Vec<(f64, Option<f64>)>> = vec![Vec::new(); opts.threads.len()];
-        // Per thread count n > 1: n one-thread runs at once (their mean rate).
+        // Per thread count n > 1: n one-thread runs at once (the slowest's rate), where there
+        // is a one-thread run to compare with and a core for each copy.
         let mut busy: Vec<Vec<f64>> = vec![Vec::new(); opts.threads.len()];
+        let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+        let has_one_thread = opts.threads.contains(&1);
         for _ in 0..opts.repeats.max(1) {
             if let Some(l) = &peer {
                 match l.time_once() {
@@ -464,7 +518,7 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
             }
             for (k, &t) in opts.threads.iter().enumerate() {
                 runs[k].push(time_run(&sim, opts.steps, t)?);
-                if t > 1 {
+                if t > 1 && t <= cores && has_one_thread {
                     busy[k].push(time_concurrent(&sim, opts.steps, t)?);
                 }
             }

@@ -206,8 +206,10 @@ struct ThetaStep {
 /// planner's fd time, `perf` on the planner's re-check). They therefore keep the pivots as
 /// reciprocals and go two cells per link: y_{i+1} = (a_{i+1} − b_{i+1} a_i) + b_{i+1} b_i
 /// y_{i−1}, whose bracket does not depend on the chain (and likewise backwards with c_i); the
-/// products b_{i+1} b_i and c_{i−1} c_i are factors of the matrix, cached here. Every |b|, |c| < 1
-/// (the matrix is diagonally dominant), so the two-cell links are as stable as one-cell ones.
+/// products b_{i+1} b_i and c_{i−1} c_i are factors of the matrix, cached here. A two-cell link
+/// is two one-cell links regrouped, the same terms rounded a few ulps differently (|c| < 1 by
+/// the rows' diagonal dominance; b = l/d is not bounded by 1 on a stiff, high-contrast grid,
+/// where the test below checks the sweeps against a dense LU).
 #[derive(Debug, Default)]
 struct Scratch {
     rhs: Vec<f64>,
@@ -778,7 +780,9 @@ mod tests {
     }
 
     /// The two-cells-per-link sweeps solve the same system as a dense LU, for odd and even
-    /// cell counts (their tails differ), both θ, and a second step reusing the cached factors.
+    /// cell counts (their tails differ), both θ, mild and stiff steps (θΔt α/dx² up to 0.3 and
+    /// 200) on faces varying 10× and 10⁴× between neighbours, and four steps on one scratch
+    /// whose Δt changes and returns (the cached factors must follow it).
     #[test]
     fn theta_step_matches_a_dense_solve_for_every_small_cell_count() {
         let mut seed = 0x2545_f491_4f6c_dd1du64;
@@ -788,27 +792,31 @@ mod tests {
             seed ^= seed << 17;
             (seed >> 11) as f64 / (1u64 << 53) as f64
         };
+        let dx = 0.1;
         for n in 1..=9 {
             for theta in [0.5, 1.0] {
-                let faces: Vec<f64> = (0..=n).map(|_| 0.2 + 2.0 * next()).collect();
-                let mut u: Vec<f64> = (0..n).map(|_| 1e4 * (1.0 + next())).collect();
-                let dx = 0.1;
-                let mut scratch = Scratch::default();
-                for _ in 0..2 {
-                    let step = ThetaStep {
-                        dt: 0.003,
-                        theta,
-                        b_old: 2.0e4,
-                        b_new: 2.1e4,
-                        sink: 50.0,
-                    };
-                    let want = dense_step(&u, &faces, dx, &step);
-                    theta_step(&mut u, &faces, dx, step, &mut scratch);
-                    for (i, (got, want)) in u.iter().zip(&want).enumerate() {
-                        assert!(
-                            (got - want).abs() <= 1e-12 * want.abs(),
-                            "n {n}, θ {theta}, cell {i}: {got} against {want}"
-                        );
+                for (dt, contrast_decades) in [(0.003, 1.0), (1.0, 4.0)] {
+                    let faces: Vec<f64> = (0..=n)
+                        .map(|_| 2.0 * 10f64.powf(-contrast_decades * next()))
+                        .collect();
+                    let mut u: Vec<f64> = (0..n).map(|_| 1e4 * (1.0 + next())).collect();
+                    let mut scratch = Scratch::default();
+                    for step_dt in [dt, dt, 0.37 * dt, dt] {
+                        let step = ThetaStep {
+                            dt: step_dt,
+                            theta,
+                            b_old: 2.0e4,
+                            b_new: 2.1e4,
+                            sink: 50.0,
+                        };
+                        let want = dense_step(&u, &faces, dx, &step);
+                        theta_step(&mut u, &faces, dx, step, &mut scratch);
+                        for (i, (got, want)) in u.iter().zip(&want).enumerate() {
+                            assert!(
+                                (got - want).abs() <= 1e-12 * want.abs(),
+                                "n {n}, θ {theta}, Δt {step_dt}, cell {i}: {got} against {want}"
+                            );
+                        }
                     }
                 }
             }
