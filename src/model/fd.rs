@@ -299,11 +299,13 @@ fn theta_step(u: &mut [f64], faces: &[f64], dx: f64, step: ThetaStep, scratch: &
                 -theta * dt * k * faces[i + 1]
             };
             let diag = 1.0 + theta * dt * k * (faces[i] + faces[i + 1]);
-            let d = diag - low * prev_c;
-            prev_c = upper / d;
+            // One divide per cell, as a step whose Δt changes (a measured history's uneven
+            // samples) refactors every step.
+            let inv_d = 1.0 / (diag - low * prev_c);
+            prev_c = upper * inv_d;
             c_prime.push(prev_c);
-            lower_over_pivot.push(low / d);
-            inv_pivot.push(1.0 / d);
+            lower_over_pivot.push(low * inv_d);
+            inv_pivot.push(inv_d);
         }
         lower_pair.clear();
         lower_pair.push(0.0);
