@@ -1284,8 +1284,9 @@ fn bench_dem_cmd(scene: &Scene, opts: &BenchOptions, json: bool) -> Result<(), E
     println!(
         "(per core = rate / threads, wall clock; per CPU-s = rate / CPU seconds used per wall \
          second, i.e. with the time other processes took on a shared machine removed; \
-         ceiling = the speed each of n one-thread runs keeps when they run at once, the \
-         efficiency this machine allows a perfect split; of ceil. = par. eff. / ceiling)"
+         ceiling = the slowest of n one-thread copies run at once, over one copy alone: the \
+         efficiency this machine allows a split with no hand-overs between cores; of ceil. = \
+         par. eff. / ceiling within a repeat, median over the repeats)"
     );
     if let Some(note) = &report.lammps_note {
         println!("\nLAMMPS: {note}");

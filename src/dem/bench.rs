@@ -232,12 +232,17 @@ pub fn thread_cpu_s() -> Option<f64> {
     None
 }
 
-/// (particle-steps per wall-clock second, CPU seconds used / wall seconds).
-fn time_run(base: &Simulation, steps: u64, threads: usize) -> Result<(f64, Option<f64>), DemError> {
-    let pool = rayon::ThreadPoolBuilder::new()
+/// A rayon pool of `threads` threads for one timed run.
+fn pool_of(threads: usize) -> Result<rayon::ThreadPool, DemError> {
+    rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
-        .map_err(|e| DemError::Setup(format!("cannot start {threads} threads: {e}")))?;
+        .map_err(|e| DemError::Setup(format!("cannot start {threads} bench thread(s): {e}")))
+}
+
+/// (particle-steps per wall-clock second, CPU seconds used / wall seconds).
+fn time_run(base: &Simulation, steps: u64, threads: usize) -> Result<(f64, Option<f64>), DemError> {
+    let pool = pool_of(threads)?;
     pool.install(|| {
         let mut sim = base.clone();
         sim.run(20)?;
@@ -333,10 +338,7 @@ fn time_run_busy(
 ) -> Result<f64, DemError> {
     let mut guard = AbortOnDrop(&arrivals.abort, true);
     let released = || DemError::Setup("another concurrent bench copy failed".into());
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .build()
-        .map_err(|e| DemError::Setup(format!("cannot start a bench thread: {e}")))?;
+    let pool = pool_of(1)?;
     let rate = pool.install(|| {
         let mut sim = base.clone();
         sim.run(20)?;
@@ -503,7 +505,7 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
         // is a one-thread run to compare with and a core for each copy.
         let mut busy: Vec<Vec<f64>> = vec![Vec::new(); opts.threads.len()];
         let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
-        let has_one_thread = opts.threads.contains(&1);
+        let one_thread = opts.threads.iter().position(|&t| t == 1);
         for _ in 0..opts.repeats.max(1) {
             if let Some(l) = &peer {
                 match l.time_once() {
@@ -518,7 +520,7 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
             }
             for (k, &t) in opts.threads.iter().enumerate() {
                 runs[k].push(time_run(&sim, opts.steps, t)?);
-                if t > 1 && t <= cores && has_one_thread {
+                if t > 1 && t <= cores && one_thread.is_some() {
                     busy[k].push(time_concurrent(&sim, opts.steps, t)?);
                 }
             }
@@ -566,7 +568,6 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                 efficiency_of_ceiling: None,
             });
         }
-        let one_thread = opts.threads.iter().position(|&t| t == 1);
         for (k, &t) in opts.threads.iter().enumerate() {
             let (rate, lo, hi, cpu) = summary(&runs[k]);
             let tf = t as f64;
