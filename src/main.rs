@@ -1288,6 +1288,20 @@ fn bench_dem_cmd(scene: &Scene, opts: &BenchOptions, json: bool) -> Result<(), E
          efficiency this machine allows a split with no hand-overs between cores; of ceil. = \
          par. eff. / ceiling within a repeat, median over the repeats)"
     );
+    let checked: Vec<String> = report
+        .rows
+        .iter()
+        .filter(|r| r.threads > 1)
+        .filter_map(|r| {
+            r.same_bits_as_one_thread.map(|same| {
+                let verdict = if same { "same bits" } else { "DIFFERENT bits" };
+                format!("{} on {} threads: {verdict}", r.case, r.threads)
+            })
+        })
+        .collect();
+    if !checked.is_empty() {
+        println!("end state against one thread: {}", checked.join("; "));
+    }
     if let Some(note) = &report.lammps_note {
         println!("\nLAMMPS: {note}");
     }

@@ -205,4 +205,9 @@ fn bench_dem_json_gives_a_row_per_thread_count_with_paired_ratios() {
         .expect("a share of it");
     assert!(ceiling > 0.0 && ceiling.is_finite(), "{ceiling}");
     assert!(of_ceiling > 0.0 && of_ceiling.is_finite(), "{of_ceiling}");
+    // Every repeat on each thread count ends in the one-thread runs' state, bit for bit (the
+    // L = 72 d layer has four blocks, so two threads run in lockstep).
+    for row in &rows {
+        assert_eq!(row["same_bits_as_one_thread"], true, "{row}");
+    }
 }

@@ -1,5 +1,6 @@
 //! Packing preparation, save/load, determinism across thread counts, and the dry shear test.
 
+use faultmargin::dem::grains::GrainKind;
 use faultmargin::dem::packing::Packing;
 use faultmargin::dem::{DemParams, Simulation, TopWall, XDrive};
 use faultmargin::scene::{Override, Scene};
@@ -160,7 +161,65 @@ fn many_blocks_seam_and_leftover_pairs_are_bitwise_identical_for_1_2_and_3_threa
             assert_eq!(one.grains, other.grains, "{threads} threads differ from 1");
             assert_eq!(one.top, other.top);
             assert_eq!(one.list.pairs, other.list.pairs);
+            if threads == 2 && pairs_per_block >= 75 {
+                println!(
+                    "  2 threads: {} steps in lockstep",
+                    other.timers.lockstep_steps
+                );
+                assert!(other.timers.lockstep_steps > 0, "the lockstep run must run");
+            }
         }
+    }
+}
+
+/// A run that fails on two threads fails with the error of one thread, whichever stage of the
+/// lockstep run (`integrate/lockstep.rs`) stops it: a NaN velocity (found by the kick, which
+/// stops lockstep after phase A) and a time step far above the stability limit (overlap alarm
+/// and non-finite forces, found after phase B). Both on the 8-block partition, where two
+/// threads run in lockstep.
+#[test]
+fn errors_on_two_threads_are_those_of_one() {
+    let p = params(24.0, 10.0);
+    let loose = Packing::generate(&p, p.length_m, p.thickness_m).unwrap();
+    let prepared = |threads: usize| {
+        pool(threads).install(|| {
+            let mut sim = sheared_loose_layer(&p, &loose);
+            sim.opts.pairs_per_block = 75;
+            sim.run(600).unwrap();
+            sim
+        })
+    };
+    let base = prepared(1);
+    assert_eq!(base.grains, prepared(2).grains);
+    let free = base
+        .grains
+        .kind
+        .iter()
+        .rposition(|k| *k == GrainKind::Free)
+        .unwrap();
+    let cases: [(&str, Box<dyn Fn(&mut Simulation) + Sync>); 2] = [
+        (
+            "NaN velocity",
+            Box::new(move |s: &mut Simulation| s.grains.vx_m_s[free] = f64::NAN),
+        ),
+        (
+            "time step 40 × the limit",
+            Box::new(|s: &mut Simulation| s.opts.dt_s *= 40.0),
+        ),
+    ];
+    for (what, spoil) in &cases {
+        let fail = |threads: usize| {
+            pool(threads).install(|| {
+                let mut sim = base.clone();
+                spoil(&mut sim);
+                let err = sim.run(5000).expect_err("the run must fail");
+                (format!("{err:?}"), sim.timers.lockstep_steps)
+            })
+        };
+        let (one, _) = fail(1);
+        let (two, lockstep) = fail(2);
+        println!("{what}: {one} ({lockstep} steps in lockstep before it)");
+        assert_eq!(one, two, "{what}");
     }
 }
 

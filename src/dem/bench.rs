@@ -101,6 +101,9 @@ pub struct BenchRow {
     /// over the repeats (not the ratio of the two medians): how much of the machine's ceiling
     /// the n-thread step reaches.
     pub efficiency_of_ceiling: Option<f64>,
+    /// faultmargin rows, with a one-thread row: whether every repeat on this thread count
+    /// ended in the same state as the one-thread runs, bit for bit (grains and top wall).
+    pub same_bits_as_one_thread: Option<bool>,
 }
 
 /// The whole bench.
@@ -240,8 +243,13 @@ fn pool_of(threads: usize) -> Result<rayon::ThreadPool, DemError> {
         .map_err(|e| DemError::Setup(format!("cannot start {threads} bench thread(s): {e}")))
 }
 
-/// (particle-steps per wall-clock second, CPU seconds used / wall seconds).
-fn time_run(base: &Simulation, steps: u64, threads: usize) -> Result<(f64, Option<f64>), DemError> {
+/// (particle-steps per wall-clock second, CPU seconds used / wall seconds), and the state
+/// the run ended in.
+fn time_run(
+    base: &Simulation,
+    steps: u64,
+    threads: usize,
+) -> Result<((f64, Option<f64>), Simulation), DemError> {
     let pool = pool_of(threads)?;
     pool.install(|| {
         let mut sim = base.clone();
@@ -254,7 +262,7 @@ fn time_run(base: &Simulation, steps: u64, threads: usize) -> Result<(f64, Optio
             (Some(a), Some(b)) => Some((b - a) / s),
             _ => None,
         };
-        Ok((sim.grains.len() as f64 * steps as f64 / s, cpu))
+        Ok(((sim.grains.len() as f64 * steps as f64 / s, cpu), sim))
     })
 }
 
@@ -454,6 +462,35 @@ impl<'a> LammpsPeer<'a> {
     }
 }
 
+/// Whether two runs ended in the same state, bit for bit: every grain array (f64 compared by
+/// its bits, so a NaN matches itself) and the top wall.
+fn same_state(a: &Simulation, b: &Simulation) -> bool {
+    let bits = |s: &Simulation| {
+        let g = &s.grains;
+        [
+            &g.x_m,
+            &g.z_m,
+            &g.vx_m_s,
+            &g.vz_m_s,
+            &g.rotation_rad,
+            &g.omega_rad_s,
+            &g.fx_n,
+            &g.fz_n,
+            &g.torque_n_m,
+        ]
+        .into_iter()
+        .flat_map(|v| v.iter().map(|x| x.to_bits()))
+        .collect::<Vec<u64>>()
+    };
+    let wall = |s: &Simulation| {
+        s.top.as_ref().map(|w| {
+            [w.v_m_s, w.displacement_m, w.contact_force_n, w.accel_m_s2]
+                .map(|p| p.map(f64::to_bits))
+        })
+    };
+    a.grains.id == b.grains.id && bits(a) == bits(b) && wall(a) == wall(b)
+}
+
 /// Whether `lmp` is on the PATH.
 pub fn lammps_available() -> bool {
     std::process::Command::new("sh")
@@ -506,6 +543,9 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
         let mut busy: Vec<Vec<f64>> = vec![Vec::new(); opts.threads.len()];
         let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
         let one_thread = opts.threads.iter().position(|&t| t == 1);
+        // Per thread count: whether each run ended in the one-thread runs' state (the first
+        // one-thread run's, compared once all are in).
+        let mut ends: Vec<Vec<Simulation>> = vec![Vec::new(); opts.threads.len()];
         for _ in 0..opts.repeats.max(1) {
             if let Some(l) = &peer {
                 match l.time_once() {
@@ -519,7 +559,14 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                 }
             }
             for (k, &t) in opts.threads.iter().enumerate() {
-                runs[k].push(time_run(&sim, opts.steps, t)?);
+                let (rate, end) = time_run(&sim, opts.steps, t)?;
+                runs[k].push(rate);
+                // Keep one end state per thread count, and drop the others once compared.
+                match ends[k].first() {
+                    Some(first) if same_state(first, &end) => {}
+                    Some(_) => ends[k].push(end),
+                    None => ends[k].push(end),
+                }
                 if t > 1 && t <= cores && one_thread.is_some() {
                     busy[k].push(time_concurrent(&sim, opts.steps, t)?);
                 }
@@ -566,6 +613,7 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                 ratio_to_lammps_per_cpu_s: None,
                 host_ceiling: None,
                 efficiency_of_ceiling: None,
+                same_bits_as_one_thread: None,
             });
         }
         for (k, &t) in opts.threads.iter().enumerate() {
@@ -589,6 +637,9 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                     Some(median(ceilings.iter().map(|c| c.1).collect())),
                 )
             };
+            let same_bits_as_one_thread = one_thread.map(|k1| {
+                ends[k].len() == 1 && ends[k1].len() == 1 && same_state(&ends[k][0], &ends[k1][0])
+            });
             rows.push(BenchRow {
                 engine: "faultmargin".to_string(),
                 case: case.clone(),
@@ -615,6 +666,7 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                 },
                 host_ceiling,
                 efficiency_of_ceiling,
+                same_bits_as_one_thread,
             });
         }
     }

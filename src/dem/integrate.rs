@@ -23,6 +23,8 @@ use super::walls::{TopWall, WallSample};
 pub const TEAM_MIN_STEPS: u64 = 64;
 use super::{DemError, PLACEMENT_OVERLAP_FRACTION, stability_limit_s};
 
+mod lockstep;
+
 /// Numerical settings of a run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimulationOptions {
@@ -74,6 +76,8 @@ pub struct StageTimers {
     pub contacts_s: f64,
     /// The wall sums and the force checks (the per-grain finish is in `contacts_s`).
     pub gather_s: f64,
+    /// Steps run in lockstep on the two-thread team (a count; their time is in `contacts_s`).
+    pub lockstep_steps: u64,
 }
 
 /// The stage clock of a step: one clock read per stage boundary (a read is about 35 ns on
@@ -554,13 +558,20 @@ impl Simulation {
         exec: Exec,
         lap: &mut Lap,
     ) -> Result<usize, DemError> {
-        let max_frac = self.opts.max_overlap_fraction;
         let mut out = self.force_phases(settings, kick, phase_a.is_some(), exec);
         if let Some(a) = phase_a {
             out.any_overlap |= a.any_overlap;
         }
-        let (any_overlap, bad_grain) = (out.any_overlap, out.bad_force);
         self.timers.contacts_s += lap.lap_s();
+        self.forces_checked(out, lap)
+    }
+
+    /// The checks after a contact pass whose results (phase A's overlap flag included) are
+    /// `out`, then the wall sums and the top wall's acceleration; returns the first grain whose
+    /// state the fused kick made non-finite (`usize::MAX` if none).
+    fn forces_checked(&mut self, out: RegionOut, lap: &mut Lap) -> Result<usize, DemError> {
+        let max_frac = self.opts.max_overlap_fraction;
+        let (any_overlap, bad_grain) = (out.any_overlap, out.bad_force);
         let g = &self.grains;
         if any_overlap {
             // Some overlap is large enough to look: the first pair past its own limit in list
@@ -966,12 +977,19 @@ impl Simulation {
     fn wall_kick(&mut self, half_dt_s: f64, give_grains: bool) {
         if let Some(w) = &mut self.top {
             w.kick(half_dt_s);
-            if give_grains {
-                let g = &mut self.grains;
-                for &i in &self.walls.top.members {
-                    g.vx_m_s[i as usize] = w.v_m_s[0];
-                    g.vz_m_s[i as usize] = w.v_m_s[1];
-                }
+        }
+        if give_grains {
+            self.give_wall_grains_velocity();
+        }
+    }
+
+    /// The top wall's grains given its velocity.
+    fn give_wall_grains_velocity(&mut self) {
+        if let Some(w) = &self.top {
+            let g = &mut self.grains;
+            for &i in &self.walls.top.members {
+                g.vx_m_s[i as usize] = w.v_m_s[0];
+                g.vz_m_s[i as usize] = w.v_m_s[1];
             }
         }
     }
@@ -1022,12 +1040,28 @@ impl Simulation {
             let (bad, moved) = self.kick_drift(&first, exec);
             (bad, moved, None)
         };
+        self.timers.integrate_s += lap.lap_s();
+        self.step_after_phase_a(exec, bad, moved_free, phase_a, &mut lap, give_wall_grains)
+    }
+
+    /// The rest of a step after its kick and drift (and phase A with `phase_a`), whose first
+    /// non-finite grain was `bad` and whose free grains `moved_free` past the rebuild distance.
+    fn step_after_phase_a(
+        &mut self,
+        exec: Exec,
+        bad: usize,
+        moved_free: bool,
+        phase_a: Option<RegionOut>,
+        lap: &mut Lap,
+        give_wall_grains: bool,
+    ) -> Result<(), DemError> {
+        let h = 0.5 * self.opts.dt_s;
+        let rebuild_d2 = 0.25 * self.opts.skin_m * self.opts.skin_m;
         self.step += 1;
         if bad != usize::MAX {
             self.drop_phase_a();
             return Err(self.non_finite_state(bad));
         }
-        self.timers.integrate_s += lap.lap_s();
         // The top wall moves rigidly: its displacement since the last build.
         let d2_wall = self.top.as_ref().map_or(0.0, |w| {
             let dx = w.displacement_m[0] - self.wall_at_build_m[0];
@@ -1049,13 +1083,25 @@ impl Simulation {
         // so its time counts as contacts.
         let second = self.kick_settings(h, 0.0, rebuild_d2, None);
         let bad = self.compute_forces(
-            &self.pass_settings(dt),
+            &self.pass_settings(self.opts.dt_s),
             Some(&second),
             phase_a,
             exec,
-            &mut lap,
+            lap,
         )?;
-        self.wall_kick(h, give_wall_grains);
+        self.step_end(bad, lap, give_wall_grains)
+    }
+
+    /// The end of a step whose contact pass and fused kick are done and checked: the top
+    /// wall's second half kick, then the error for `bad`, the first grain the kick made
+    /// non-finite (`usize::MAX`: none).
+    fn step_end(
+        &mut self,
+        bad: usize,
+        lap: &mut Lap,
+        give_wall_grains: bool,
+    ) -> Result<(), DemError> {
+        self.wall_kick(0.5 * self.opts.dt_s, give_wall_grains);
         self.timers.integrate_s += lap.lap_s();
         if bad != usize::MAX {
             return Err(self.non_finite_state(bad));
@@ -1071,7 +1117,7 @@ impl Simulation {
 
     /// `steps` steps.
     pub fn run(&mut self, steps: u64) -> Result<(), DemError> {
-        self.run_each(steps, |_, _| {})
+        self.run_each(steps, steps, |_, _| {})
     }
 
     /// `steps` steps, recording the top wall every `every` steps (and after the last).
@@ -1081,23 +1127,23 @@ impl Simulation {
         every: u64,
         out: &mut Vec<WallSample>,
     ) -> Result<(), DemError> {
-        let every = every.max(1);
-        self.run_each(steps, |sim, k| {
-            if (k.is_multiple_of(every) || k == steps)
-                && let Some(s) = sim.wall_sample()
-            {
+        self.run_each(steps, every.max(1), |sim, _| {
+            if let Some(s) = sim.wall_sample() {
                 out.push(s);
             }
         })
     }
 
-    /// `steps` steps, calling `after(self, k)` after step k (from 1).
+    /// `steps` steps, calling `after(self, k)` after step k (from 1) when k is a multiple of
+    /// `every` (≥ 1) and after the last.
     ///
     /// On a pool of exactly two threads and a run of at least [`TEAM_MIN_STEPS`] steps, a
     /// helper thread is kept awake for the run (see `team.rs` for why `rayon::join` alone
-    /// loses most of the second thread on a step of tens of µs); the pool's own second thread
-    /// then only serves the list rebuilds. The helper computes the same units as rayon would,
-    /// so the results are the same bits. Other thread counts use rayon.
+    /// loses most of the second thread on a step of tens of µs), and the steps between two
+    /// calls of `after` run in lockstep on it (`lockstep.rs`: both threads inside one region
+    /// for many steps) wherever the list allows, else one by one on it; the pool's own second
+    /// thread then only serves the list rebuilds. Either way each thread computes the units
+    /// rayon would, so the results are the same bits. Other thread counts use rayon.
     ///
     /// On the team, the top wall's grains are given the wall's end-of-step velocity only after
     /// the last step (the serial write of a row of grains spread over both threads' blocks
@@ -1106,15 +1152,21 @@ impl Simulation {
     fn run_each(
         &mut self,
         steps: u64,
+        every: u64,
         mut after: impl FnMut(&Simulation, u64),
     ) -> Result<(), DemError> {
+        let every = every.max(1);
         if rayon::current_num_threads() == 2 && steps >= TEAM_MIN_STEPS {
             let team = Team::default();
             return std::thread::scope(|scope| {
                 scope.spawn(|| team.serve());
                 let _stop = StopOnDrop(&team);
-                for k in 1..=steps {
-                    self.step_with(Some(&team), k == steps)?;
+                let mut k = 0;
+                while k < steps {
+                    let until = (k / every + 1).saturating_mul(every).min(steps);
+                    while k < until {
+                        k += self.team_steps(&team, until - k, until == steps)?;
+                    }
                     after(self, k);
                 }
                 Ok(())
@@ -1122,9 +1174,46 @@ impl Simulation {
         }
         for k in 1..=steps {
             self.step_with(None, true)?;
-            after(self, k);
+            if k.is_multiple_of(every) || k == steps {
+                after(self, k);
+            }
         }
         Ok(())
+    }
+
+    /// At most `steps` (≥ 1) steps on the team: in lockstep if the list allows, else one;
+    /// returns how many ran. `ends_run`: the last of these steps is the run's last (its wall
+    /// grains get the wall's velocity, see [`Self::wall_kick`]).
+    fn team_steps(&mut self, team: &Team, steps: u64, ends_run: bool) -> Result<u64, DemError> {
+        if !self.lockstep_fits() {
+            self.step_with(Some(team), ends_run && steps == 1)?;
+            return Ok(1);
+        }
+        let mut lap = Lap::start();
+        let (done, stopped) = self.lockstep(team, steps);
+        self.step += done;
+        self.timers.lockstep_steps += done;
+        self.timers.contacts_s += lap.lap_s();
+        let give = ends_run && done + 1 == steps;
+        match stopped {
+            lockstep::Stopped::Done => {
+                if ends_run {
+                    self.give_wall_grains_velocity();
+                }
+                Ok(done)
+            }
+            lockstep::Stopped::AfterPhaseA(a) => {
+                let exec = Exec::Team(team);
+                self.step_after_phase_a(exec, a.bad_state, a.moved, Some(a), &mut lap, give)?;
+                Ok(done + 1)
+            }
+            lockstep::Stopped::AfterForces(out) => {
+                self.step += 1;
+                let bad = self.forces_checked(out, &mut lap)?;
+                self.step_end(bad, &mut lap, give)?;
+                Ok(done + 1)
+            }
+        }
     }
 
     /// Force of the layer on the bottom wall in the last force evaluation (N).
@@ -1812,6 +1901,7 @@ fn wrap_once(x: f64, l: f64) -> f64 {
 }
 
 /// The constants of one kick.
+#[derive(Clone, Copy)]
 struct KickSettings {
     half_dt_s: f64,
     drift_dt_s: f64,

@@ -165,6 +165,15 @@ impl Team {
         self.helper.claimed.load(Ordering::Acquire) == self.caller.posted.load(Ordering::Relaxed)
     }
 
+    /// Waits until the helper has taken the second half of the [`Team::join`] in progress
+    /// (call it only inside that join's first half). A first half that then waits for messages
+    /// from the second must call this first: the caller runs the second half itself only after
+    /// the first returns, so without a helper it would wait for ever. The helper's loop never
+    /// stops claiming while it serves, so this returns once it is scheduled.
+    pub(super) fn wait_for_helper(&self) {
+        wait_until(|| self.helper_runs_posted());
+    }
+
     /// Tells the helper to return from [`Team::serve`] once idle.
     pub fn stop(&self) {
         self.caller.stop.store(true, Ordering::Release);
@@ -321,6 +330,76 @@ impl<T> RelayReceiver<'_, T> {
         // SAFETY: `ready` was set after the sender's last write to the slot (or by a sender
         // that never wrote), and nobody writes it again while the relay is split.
         unsafe { (*self.relay.value.get()).take() }
+    }
+}
+
+/// A one-value mailbox numbered by step, for the lockstep run (`integrate::lockstep`), where
+/// both threads stay inside one [`Team::join`] for many steps and hand each other one message
+/// of each kind per step: message `seq` is the one of step `seq`.
+///
+/// One writer and one reader per post, and the protocol that uses it must guarantee that the
+/// reader has taken message `seq` before the writer sends `seq + 1` (each post's next message
+/// is sent only after a reply that the reader sends after reading this one). `abort` is
+/// shared by both threads: set when either panics, it releases a waiting reader.
+#[repr(align(64))]
+pub struct Post<T: Copy> {
+    seq: AtomicU64,
+    value: UnsafeCell<T>,
+}
+
+// SAFETY: the value is written by one thread and read by the other only in the order that
+// `seq` (Release / Acquire) publishes, as the type's documentation requires of its users.
+unsafe impl<T: Copy + Send> Sync for Post<T> {}
+
+impl<T: Copy> Post<T> {
+    pub fn new(value: T) -> Post<T> {
+        Post {
+            seq: AtomicU64::new(0),
+            value: UnsafeCell::new(value),
+        }
+    }
+
+    /// Publishes `value` as message `seq`.
+    ///
+    /// # Safety
+    /// Only one thread sends on a post, and the reader has already taken message `seq − 1`
+    /// (see the type's documentation).
+    pub unsafe fn send(&self, seq: u64, value: T) {
+        debug_assert_eq!(self.seq.load(Ordering::Relaxed) + 1, seq);
+        // SAFETY: the reader is not reading (it took the last message, the caller says).
+        unsafe { *self.value.get() = value };
+        self.seq.store(seq, Ordering::Release);
+    }
+
+    /// Waits for message `seq`; `None` if `abort` was set first.
+    pub fn recv(&self, seq: u64, abort: &AtomicBool) -> Option<T> {
+        let mut spins = 0u32;
+        while self.seq.load(Ordering::Acquire) < seq {
+            if abort.load(Ordering::Relaxed) {
+                return None;
+            }
+            if spins < SPIN_BEFORE_YIELD {
+                spins += 1;
+                std::hint::spin_loop();
+            } else {
+                std::thread::yield_now();
+            }
+        }
+        // SAFETY: the writer published `seq` after writing it, and does not write again
+        // until this thread has replied (see the type's documentation).
+        Some(unsafe { *self.value.get() })
+    }
+}
+
+/// Sets the flag if dropped while its thread panics, so that the other thread of a lockstep
+/// run, waiting on a [`Post`], is released instead of waiting for ever.
+pub struct AbortOnPanic<'a>(pub &'a AtomicBool);
+
+impl Drop for AbortOnPanic<'_> {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            self.0.store(true, Ordering::Relaxed);
+        }
     }
 }
 
