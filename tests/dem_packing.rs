@@ -174,9 +174,9 @@ fn many_blocks_seam_and_leftover_pairs_are_bitwise_identical_for_1_2_and_3_threa
 
 /// A run that fails on two threads fails with the error of one thread, whichever stage of the
 /// lockstep run (`integrate/lockstep.rs`) stops it: a NaN velocity (found by the kick, which
-/// stops lockstep after phase A) and a time step far above the stability limit (overlap alarm
-/// and non-finite forces, found after phase B). Both on the 8-block partition, where two
-/// threads run in lockstep.
+/// stops lockstep after phase A) and a time step above the stability limit (a runaway overlap,
+/// found by the overlap alarm after phase B). Both on the 6-block partition, where two threads
+/// run in lockstep.
 #[test]
 fn errors_on_two_threads_are_those_of_one() {
     let p = params(24.0, 10.0);
@@ -197,21 +197,19 @@ fn errors_on_two_threads_are_those_of_one() {
         .iter()
         .rposition(|k| *k == GrainKind::Free)
         .unwrap();
-    let cases: [(&str, Box<dyn Fn(&mut Simulation) + Sync>); 2] = [
-        (
-            "NaN velocity",
-            Box::new(move |s: &mut Simulation| s.grains.vx_m_s[free] = f64::NAN),
-        ),
-        (
-            "time step 40 × the limit",
-            Box::new(|s: &mut Simulation| s.opts.dt_s *= 40.0),
-        ),
+    // (what, how it spoils a copy of the layer given the last free grain's index)
+    type Spoil = fn(&mut Simulation, usize);
+    // A time step 1.36 × the two-grain limit: the overlaps grow for a thousand steps, the
+    // two threads in lockstep, until the overlap alarm finds one past its limit.
+    let cases: [(&str, Spoil); 2] = [
+        ("NaN velocity", |s, free| s.grains.vx_m_s[free] = f64::NAN),
+        ("time step 3 × the layer's", |s, _| s.opts.dt_s *= 3.0),
     ];
     for (what, spoil) in &cases {
         let fail = |threads: usize| {
             pool(threads).install(|| {
                 let mut sim = base.clone();
-                spoil(&mut sim);
+                spoil(&mut sim, free);
                 let err = sim.run(5000).expect_err("the run must fail");
                 (format!("{err:?}"), sim.timers.lockstep_steps)
             })
@@ -220,6 +218,12 @@ fn errors_on_two_threads_are_those_of_one() {
         let (two, lockstep) = fail(2);
         println!("{what}: {one} ({lockstep} steps in lockstep before it)");
         assert_eq!(one, two, "{what}");
+        if what.starts_with("time step") {
+            assert!(
+                lockstep > 100,
+                "{lockstep} steps in lockstep before the error"
+            );
+        }
     }
 }
 

@@ -12,6 +12,9 @@
 //! → wall sums and the wall's kick (serial: the sums read the
 //! wall grains' forces as their threads' finish copied them, and the top wall's grains get the
 //! wall's velocity, on the two-thread team only after a run's last step; see `Simulation::run_each`).
+//!
+//! On the two-thread team a run's steps go in lockstep wherever the list allows (`lockstep`:
+//! both threads inside one region for many steps, the same stages and units, the same bits).
 
 use super::contact::{self, BATCH, Batch, ContactLaw, GrainView, History, Pair, PassSettings};
 use super::grains::{GrainKind, Grains};

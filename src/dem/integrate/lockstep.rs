@@ -202,6 +202,8 @@ impl<'a> Shared<'a> {
     ///
     /// # Safety
     /// As [`Self::win`], for pairs.
+    // Mutable slices from a shared `Shared` are its purpose: the exclusivity is the protocol's.
+    #[allow(clippy::mut_from_ref)]
     unsafe fn pairs(&self, lo: usize, hi: usize) -> (&mut [Pair], &mut [History]) {
         assert!(lo <= hi && hi <= self.n_pairs);
         // SAFETY: in bounds, and exclusive by the caller's guarantee.
@@ -411,20 +413,21 @@ fn run_side(
             // SAFETY: as for `region_a`.
             unsafe { posts.lent_back[0].send(k, ()) };
             let (pairs_l, side_l) = unsafe { shared.pairs(0, split_pair) };
-            let mut own = unsafe { shared.win(at(1), at(m2)) };
             {
-                let (view, acc) = own.view_acc();
-                for b in (1..m2 - 1).step_by(2) {
-                    let r = blocks.normal_pairs(b);
-                    o.any_overlap |= scatter_pass(s, &view, &mut pairs_l[r], acc);
+                let mut own = unsafe { shared.win(at(1), at(m2)) };
+                {
+                    let (view, acc) = own.view_acc();
+                    for b in (1..m2 - 1).step_by(2) {
+                        let r = blocks.normal_pairs(b);
+                        o.any_overlap |= scatter_pass(s, &view, &mut pairs_l[r], acc);
+                    }
                 }
+                for e in (0..m2).step_by(2) {
+                    let r = blocks.normal_pairs(e);
+                    contact::commit_history(&mut pairs_l[r.clone()], &side_l[r]);
+                }
+                o = o.finished(own.finish(fin));
             }
-            for e in (0..m2).step_by(2) {
-                let r = blocks.normal_pairs(e);
-                contact::commit_history(&mut pairs_l[r.clone()], &side_l[r]);
-            }
-            o = o.finished(own.finish(fin));
-            drop(own);
             if posts.lent_back[1].recv(k, abort).is_none() {
                 return stop(k - 1, Stopped::Done, top);
             }
@@ -436,31 +439,32 @@ fn run_side(
             // SAFETY (these windows): blocks 2m + 1..B are this thread's; block 0 the caller's
             // lent after its `region_a`, until this thread posts `lent_back`.
             let (pairs_r, side_r) = unsafe { shared.pairs(split_pair, n_pairs) };
-            let mut far = unsafe { shared.win(at(m2 + 1), plan.n) };
             {
-                let mut head = unsafe { shared.win(0, at(1)) };
-                let (vj, acc_j) = far.view_acc();
-                let r = local(blocks.normal_pairs(nb - 1));
-                o.any_overlap |= scatter_pass(s, &vj, &mut pairs_r[r], acc_j);
-                let (vi, acc_i) = head.view_acc();
-                let r = local(blocks.seam_pairs(nb - 1));
-                o.any_overlap |= scatter_seam_pass(s, &vi, &vj, &mut pairs_r[r], acc_i, acc_j);
-            }
-            // SAFETY: as for `region_a`.
-            unsafe { posts.lent_back[1].send(k, ()) };
-            {
-                let (view, acc) = far.view_acc();
-                for b in (m2 + 1..nb - 1).step_by(2) {
-                    let r = local(blocks.normal_pairs(b));
-                    o.any_overlap |= scatter_pass(s, &view, &mut pairs_r[r], acc);
+                let mut far = unsafe { shared.win(at(m2 + 1), plan.n) };
+                {
+                    let mut head = unsafe { shared.win(0, at(1)) };
+                    let (vj, acc_j) = far.view_acc();
+                    let r = local(blocks.normal_pairs(nb - 1));
+                    o.any_overlap |= scatter_pass(s, &vj, &mut pairs_r[r], acc_j);
+                    let (vi, acc_i) = head.view_acc();
+                    let r = local(blocks.seam_pairs(nb - 1));
+                    o.any_overlap |= scatter_seam_pass(s, &vi, &vj, &mut pairs_r[r], acc_i, acc_j);
                 }
+                // SAFETY: as for `region_a`; `head` is gone.
+                unsafe { posts.lent_back[1].send(k, ()) };
+                {
+                    let (view, acc) = far.view_acc();
+                    for b in (m2 + 1..nb - 1).step_by(2) {
+                        let r = local(blocks.normal_pairs(b));
+                        o.any_overlap |= scatter_pass(s, &view, &mut pairs_r[r], acc);
+                    }
+                }
+                for e in (m2..nb).step_by(2) {
+                    let r = local(blocks.normal_pairs(e));
+                    contact::commit_history(&mut pairs_r[r.clone()], &side_r[r]);
+                }
+                o = o.finished(far.finish(fin));
             }
-            for e in (m2..nb).step_by(2) {
-                let r = local(blocks.normal_pairs(e));
-                contact::commit_history(&mut pairs_r[r.clone()], &side_r[r]);
-            }
-            o = o.finished(far.finish(fin));
-            drop(far);
             if posts.lent_back[0].recv(k, abort).is_none() {
                 return stop(k - 1, Stopped::Done, top);
             }
