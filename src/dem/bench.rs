@@ -462,9 +462,16 @@ impl<'a> LammpsPeer<'a> {
     }
 }
 
-/// Whether two runs ended in the same state, bit for bit: every grain array (f64 compared by
-/// its bits, so a NaN matches itself) and the top wall.
+/// Whether two runs ended in the same state, bit for bit: the step, every grain array (f64
+/// compared by its bits, so a NaN matches itself), the contacts' history and the top wall.
 fn same_state(a: &Simulation, b: &Simulation) -> bool {
+    let pairs = |s: &Simulation| {
+        s.list
+            .pairs
+            .iter()
+            .map(|p| (p.i, p.j, p.t_m.to_bits(), p.overlap_m.to_bits()))
+            .collect::<Vec<_>>()
+    };
     let bits = |s: &Simulation| {
         let g = &s.grains;
         [
@@ -488,7 +495,11 @@ fn same_state(a: &Simulation, b: &Simulation) -> bool {
                 .map(|p| p.map(f64::to_bits))
         })
     };
-    a.grains.id == b.grains.id && bits(a) == bits(b) && wall(a) == wall(b)
+    a.step == b.step
+        && a.grains.id == b.grains.id
+        && bits(a) == bits(b)
+        && pairs(a) == pairs(b)
+        && wall(a) == wall(b)
 }
 
 /// Whether `lmp` is on the PATH.

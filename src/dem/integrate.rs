@@ -79,7 +79,8 @@ pub struct StageTimers {
     pub contacts_s: f64,
     /// The wall sums and the force checks (the per-grain finish is in `contacts_s`).
     pub gather_s: f64,
-    /// Steps run in lockstep on the two-thread team (a count; their time is in `contacts_s`).
+    /// Not a time: steps run in lockstep on the two-thread team. Their whole time (kicks,
+    /// contacts, wall sums) is in `contacts_s`.
     pub lockstep_steps: u64,
 }
 
@@ -111,7 +112,7 @@ pub struct Simulation {
     pub list: NeighbourList,
     /// Steps taken.
     pub step: u64,
-    /// Time per stage.
+    /// Time per stage (and the lockstep step count).
     pub timers: StageTimers,
     /// The top wall's displacement at the last list build (m).
     wall_at_build_m: [f64; 2],

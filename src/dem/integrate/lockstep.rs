@@ -34,9 +34,12 @@
 //! each thread makes the windows it owns at each moment; the posts are what order those
 //! moments (Release / Acquire), as the borrows of `force_phases_two`'s relays did there.
 //!
-//! Each post of step k is read before its sender's next one (k + 1): every message of step
-//! k + 1 is sent after the sender has received the other's `region_b` of step k, which the
-//! other sends after it has read every message of step k.
+//! Each post of step k is read before its sender's next one (k + 1): `region_a` and
+//! `lent_back` of k + 1 are sent after the sender has received the other's `region_b` of k,
+//! which the other sends after reading them; `region_b` of k + 1 is sent after the sender has
+//! received the other's `region_a` of k + 1, which the other sends after reading `region_b`
+//! of k. The top wall's row is read by both threads after `region_b`; the phase-A windows of
+//! the next step tap scratch copies of the rows, so no reference into them is alive then.
 
 use std::sync::atomic::AtomicBool;
 
@@ -54,9 +57,9 @@ pub(super) enum Stopped {
     /// The next step stopped after its kick, drift and phase A (the flags merged from both
     /// threads): a list rebuild, or a non-finite state.
     AfterPhaseA(RegionOut),
-    /// The next step stopped after its contact pass and fused kick, before the wall's sums
-    /// (the flags merged, phase A's overlap included): an overlap alarm, or a non-finite
-    /// force or state.
+    /// The next step stopped after its contact pass and fused kick, before the wall's update
+    /// (the flags merged, phase A's overlap included): an overlap alarm, a non-finite force or
+    /// state, or a non-finite wall acceleration from the wall's sum.
     AfterForces(RegionOut),
 }
 
@@ -156,16 +159,49 @@ impl<'a> Shared<'a> {
     /// # Safety
     /// No other live window (on either thread) overlaps `lo..hi` until this one is dropped.
     unsafe fn win(&self, lo: usize, hi: usize) -> Win<'_> {
+        let rows = [self.rows[0].force_n, self.rows[1].force_n];
+        // SAFETY: the caller's guarantee; the rows' entries are the window's grains'.
+        unsafe { self.win_over(lo, hi, rows) }
+    }
+
+    /// The window of grains `lo..hi` whose wall taps point into `scratch` (one vector per
+    /// row, each the row's length) instead of the rows: for phase A, which never writes the
+    /// taps, so that a thread in phase A of step k + 1 holds no reference into the rows while
+    /// the other, still in step k, reads the top row's sum ([`Self::top_force_n`]).
+    ///
+    /// # Safety
+    /// As [`Self::win`].
+    unsafe fn win_scratch<'s>(
+        &'s self,
+        lo: usize,
+        hi: usize,
+        scratch: &'s mut [Vec<[f64; 2]>; 2],
+    ) -> Win<'s> {
+        assert!(
+            scratch[0].len() == self.rows[0].members.len()
+                && scratch[1].len() == self.rows[1].members.len()
+        );
+        let rows = [scratch[0].as_mut_ptr(), scratch[1].as_mut_ptr()];
+        // SAFETY: the caller's guarantee for the grains; `scratch` is this thread's alone.
+        unsafe { self.win_over(lo, hi, rows) }
+    }
+
+    /// The window of grains `lo..hi`, its taps writing the rows' forces at `force_n`.
+    ///
+    /// # Safety
+    /// As [`Self::win`], and `force_n[r]` points to an array as long as row r, valid and
+    /// not otherwise referenced while the window lives.
+    unsafe fn win_over(&self, lo: usize, hi: usize, force_n: [*mut [f64; 2]; 2]) -> Win<'_> {
         assert!(lo <= hi && hi <= self.n);
         let m = hi - lo;
         // SAFETY: in bounds (above), and exclusive by the caller's guarantee.
         let mut_slice = |p: *mut f64| unsafe { std::slice::from_raw_parts_mut(p.add(lo), m) };
-        let tap = |row: &RawRow<'a>| {
+        let tap = |row: &RawRow<'a>, force_n: *mut [f64; 2]| {
             let (c0, c1) = (row.rank[lo] as usize, row.rank[hi] as usize);
             Tap {
                 members: &row.members[c0..c1],
                 // SAFETY: a window's members are its own grains', exclusive as they are.
-                force_n: unsafe { std::slice::from_raw_parts_mut(row.force_n.add(c0), c1 - c0) },
+                force_n: unsafe { std::slice::from_raw_parts_mut(force_n.add(c0), c1 - c0) },
                 rank: row.rank,
                 first: c0 as u32,
             }
@@ -192,8 +228,8 @@ impl<'a> Shared<'a> {
             rz: &self.rz[lo..hi],
             kind: &self.kind[lo..hi],
             taps: Taps {
-                top: tap(&self.rows[0]),
-                bottom: tap(&self.rows[1]),
+                top: tap(&self.rows[0], force_n[0]),
+                bottom: tap(&self.rows[1], force_n[1]),
             },
         }
     }
@@ -218,8 +254,10 @@ impl<'a> Shared<'a> {
     /// The top wall's contact force: its row in member order, as [`super::WallRow::sum_n`].
     ///
     /// # Safety
-    /// Neither thread holds a window now (both have posted `region_b` of this step and not yet
-    /// started the next).
+    /// No thread holds a window over the rows now: both have posted `region_b` of this step
+    /// (so their phase-B windows are gone), and the phase-A windows of the next step tap
+    /// scratch copies ([`Self::win_scratch`]); the next write of the rows (a phase-B finish)
+    /// follows the other's `region_a` of the next step, which comes after this read.
     unsafe fn top_force_n(&self) -> [f64; 2] {
         let row = &self.rows[0];
         let mut s = [0.0; 2];
@@ -260,8 +298,9 @@ struct SideOut {
 }
 
 impl Simulation {
-    /// Whether [`Self::lockstep`] can take the next steps: a list with at least four blocks
-    /// and no leftover pairs, as `force_phases_two` needs.
+    /// Whether [`Self::lockstep`] can take the next steps: a list built for these grains
+    /// (its reference positions), with at least four blocks and no leftover pairs, as
+    /// `force_phases_two` needs.
     pub(super) fn lockstep_fits(&self) -> bool {
         let b = &self.list.blocks;
         let nb = b.count();
@@ -352,6 +391,10 @@ fn run_side(
     let half_units = (nb / 2) / 2;
     let abort = &posts.abort;
     let stop = |done: u64, stopped: Stopped, top: Option<TopWall>| SideOut { done, stopped, top };
+    let mut scratch = [
+        vec![[0.0; 2]; shared.rows[0].members.len()],
+        vec![[0.0; 2]; shared.rows[1].members.len()],
+    ];
     for k in 1..=plan.steps {
         // The wall's first half kick and drift, on each thread's copy.
         let mut kick = plan.first;
@@ -373,8 +416,9 @@ fn run_side(
                 (half_units..nb / 2, at(m2)..plan.n, split_pair..n_pairs)
             };
             // SAFETY: this thread's units, disjoint from the other's; the other thread's last
-            // touch of them (step k − 1's phase B) was before its `region_b` of k − 1.
-            let w = unsafe { shared.win(grains.start, grains.end) };
+            // touch of them (step k − 1's phase B) was before its `region_b` of k − 1. Taps
+            // into `scratch`: see `win_scratch`.
+            let w = unsafe { shared.win_scratch(grains.start, grains.end, &mut scratch) };
             let (p, s) = unsafe { shared.pairs(pair_range.start, pair_range.end) };
             run_units(&geo, job, 0, units, w, p, s, None, Exec::Serial)
         };
@@ -401,8 +445,8 @@ fn run_side(
         let mut o = RegionOut::NONE;
         if me == 0 {
             // Blocks 1..=2m, block 2m lent by the helper for block 2m − 1's pairs.
-            // SAFETY (these windows): blocks 1..2m are this thread's; block 2m the helper's
-            // until this thread posts `lent_back`, which it does only after dropping `near`.
+            // SAFETY (these windows): blocks 1..2m are this thread's; block 2m is lent to it
+            // from the helper's `region_a` until it posts `lent_back`, after dropping `near`.
             let (pairs_l, _) = unsafe { shared.pairs(0, split_pair) };
             {
                 let mut near = unsafe { shared.win(at(1), at(m2 + 1)) };
@@ -473,7 +517,8 @@ fn run_side(
             o = o.finished(lent.finish(fin));
         }
         // 4. Both threads' flags, then the wall's update on each copy.
-        // SAFETY: as for `region_a`.
+        // SAFETY: one sender; the reader took step k − 1's message before posting its
+        // `region_a` of k, which this thread has received (module docs).
         unsafe { posts.region_b[me].send(k, o) };
         let Some(theirs_b) = posts.region_b[other].recv(k, abort) else {
             return stop(k - 1, Stopped::Done, top);
@@ -484,8 +529,9 @@ fn run_side(
             return stop(k - 1, Stopped::AfterForces(out), top);
         }
         if let Some(w) = top.as_mut() {
-            // SAFETY: both threads have posted `region_b` of step k, so neither holds a
-            // window, and neither writes the row before the other's `region_a` of k + 1.
+            // SAFETY: see `top_force_n`: both threads have posted `region_b` of step k, a
+            // phase-A window of k + 1 taps scratch, and neither writes the row before the
+            // other's `region_a` of k + 1.
             let f = unsafe { shared.top_force_n() };
             let mut next = w.clone();
             next.set_forces(f, plan.gravity_m_s2);
