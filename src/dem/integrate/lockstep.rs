@@ -2,13 +2,14 @@
 //! many steps, each doing its half of every stage of every step, and hand each other three
 //! messages per step through [`Post`]s instead of ending a parallel region twice a step.
 //!
-//! Why: on the L = 72 d layer a step is ≈ 25 µs a thread, and each of the two regions per step
-//! of [`Simulation::step_with`] on the team cost ≈ 0.5 µs to wake the helper, ≈ 1–1.5 µs to
-//! see it finish, and the caller's serial code between and around them (the wall's sums and
-//! kicks, the region set-up) ≈ 3 µs a step while the helper idled: about a sixth of the step
-//! (measured with a TSC probe of `Team::join`, session 11). Here each thread computes the
-//! top wall's few scalars itself, from the same sums in the same order (so both hold the same
-//! bits), and waits only where it needs the other's grains.
+//! Why: a TSC probe of `Team::join` (session 11) timed the L = 72 d two-thread step of
+//! [`Simulation::step_with`] at ≈ 56 µs on a slow hour of the host; each of its two regions
+//! cost ≈ 0.5 µs to wake the helper and ≈ 1.1–1.7 µs to see it finish, the helper's halves
+//! ran ≈ 1–1.4 µs longer than the caller's, and the caller's serial code between and around
+//! them (the wall's sums and kicks, the regions' set-up) took ≈ 3 µs a step while the helper
+//! idled: together about a sixth of the step. Here each thread computes the top wall's few
+//! scalars itself, from the same sums in the same order (so both hold the same bits), and
+//! waits only where it needs the other's grains.
 //!
 //! The step is that of `step_with` on the team, to the bit: the same units (the caller owns
 //! blocks 0..2m, the helper 2m..B, 2m as in `run_units`), the same kick, drift and phase A
@@ -27,8 +28,9 @@
 //! 4. Each posts its flags (`region_b`) and waits for the other's; then both read the top
 //!    wall's row (its grains' forces, copied there by both threads' finish) and sum it in
 //!    member order, set the wall's acceleration and give it its second half kick. A step with
-//!    an overlap alarm or a non-finite force or state stops here instead, before the wall's
-//!    update, and the caller ends it on the usual path (`forces_checked`, `step_end`).
+//!    an overlap alarm, a non-finite force or state, or a non-finite wall acceleration stops
+//!    here instead, before the wall's update, and the caller ends it on the usual path
+//!    (`forces_checked`, `step_end`).
 //!
 //! Grain data is reached through [`Shared`], raw pointers to the step's arrays from which
 //! each thread makes the windows it owns at each moment; the posts are what order those
