@@ -968,10 +968,7 @@ impl Simulation {
     /// step's shift for the kick that moves its grains (None without a top wall).
     fn wall_kick_drift(&mut self, half_dt_s: f64, drift_dt_s: f64) -> Option<([f64; 2], [f64; 2])> {
         let w = self.top.as_mut()?;
-        w.kick(half_dt_s);
-        let shift = [drift_dt_s * w.v_m_s[0], drift_dt_s * w.v_m_s[1]];
-        w.displacement_m[0] += shift[0];
-        w.displacement_m[1] += shift[1];
+        let shift = w.kick_drift(half_dt_s, drift_dt_s);
         Some((w.v_m_s, shift))
     }
 
@@ -1067,11 +1064,10 @@ impl Simulation {
             return Err(self.non_finite_state(bad));
         }
         // The top wall moves rigidly: its displacement since the last build.
-        let d2_wall = self.top.as_ref().map_or(0.0, |w| {
-            let dx = w.displacement_m[0] - self.wall_at_build_m[0];
-            let dz = w.displacement_m[1] - self.wall_at_build_m[1];
-            dx * dx + dz * dz
-        });
+        let d2_wall = self
+            .top
+            .as_ref()
+            .map_or(0.0, |w| w.moved_d2_m2(self.wall_at_build_m));
         let mut phase_a = phase_a;
         if moved_free || d2_wall.is_nan() || d2_wall > rebuild_d2 {
             if phase_a.take().is_some() {

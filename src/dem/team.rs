@@ -371,19 +371,16 @@ impl<T: Copy> Post<T> {
         self.seq.store(seq, Ordering::Release);
     }
 
+    /// Whether message `seq` has been sent.
+    fn ready(&self, seq: u64) -> bool {
+        self.seq.load(Ordering::Acquire) >= seq
+    }
+
     /// Waits for message `seq`; `None` if `abort` was set first.
     pub fn recv(&self, seq: u64, abort: &AtomicBool) -> Option<T> {
-        let mut spins = 0u32;
-        while self.seq.load(Ordering::Acquire) < seq {
-            if abort.load(Ordering::Relaxed) {
-                return None;
-            }
-            if spins < SPIN_BEFORE_YIELD {
-                spins += 1;
-                std::hint::spin_loop();
-            } else {
-                std::thread::yield_now();
-            }
+        wait_until(|| self.ready(seq) || abort.load(Ordering::Relaxed));
+        if !self.ready(seq) {
+            return None;
         }
         // SAFETY: the writer published `seq` after writing it, and does not write again
         // until this thread has replied (see the type's documentation).

@@ -76,6 +76,24 @@ impl TopWall {
         self.accel_m_s2 = [ax, az];
     }
 
+    /// The half kick, then the drift over `drift_dt_s`; returns this step's shift (m). One
+    /// function for the team's caller and both threads of a lockstep run, which must agree
+    /// to the bit.
+    pub(crate) fn kick_drift(&mut self, half_dt_s: f64, drift_dt_s: f64) -> [f64; 2] {
+        self.kick(half_dt_s);
+        let shift = [drift_dt_s * self.v_m_s[0], drift_dt_s * self.v_m_s[1]];
+        self.displacement_m[0] += shift[0];
+        self.displacement_m[1] += shift[1];
+        shift
+    }
+
+    /// The squared distance the wall has moved since it was at `at_m` (m²).
+    pub(crate) fn moved_d2_m2(&self, at_m: [f64; 2]) -> f64 {
+        let dx = self.displacement_m[0] - at_m[0];
+        let dz = self.displacement_m[1] - at_m[1];
+        dx * dx + dz * dz
+    }
+
     /// Half kick of the velocity, honouring the x drive.
     pub(crate) fn kick(&mut self, half_dt_s: f64) {
         self.v_m_s[0] = match self.x_drive {

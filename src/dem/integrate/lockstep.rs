@@ -401,10 +401,7 @@ fn run_side(
         // The wall's first half kick and drift, on each thread's copy.
         let mut kick = plan.first;
         if let Some(w) = top.as_mut() {
-            w.kick(plan.half_dt_s);
-            let shift = [plan.dt_s * w.v_m_s[0], plan.dt_s * w.v_m_s[1]];
-            w.displacement_m[0] += shift[0];
-            w.displacement_m[1] += shift[1];
+            let shift = w.kick_drift(plan.half_dt_s, plan.dt_s);
             kick.move_top_wall = true;
             kick.wall_v_m_s = w.v_m_s;
             kick.wall_shift_m = shift;
@@ -432,11 +429,9 @@ fn run_side(
         };
         let a = own_a.merge(theirs_a);
         // 2. A rebuild or a bad state: the caller ends the step on the usual path.
-        let d2_wall = top.as_ref().map_or(0.0, |w| {
-            let dx = w.displacement_m[0] - plan.wall_at_build_m[0];
-            let dz = w.displacement_m[1] - plan.wall_at_build_m[1];
-            dx * dx + dz * dz
-        });
+        let d2_wall = top
+            .as_ref()
+            .map_or(0.0, |w| w.moved_d2_m2(plan.wall_at_build_m));
         if a.bad_state != usize::MAX || a.moved || d2_wall.is_nan() || d2_wall > plan.rebuild_d2_m2
         {
             return stop(k - 1, Stopped::AfterPhaseA(a), top);
