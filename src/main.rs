@@ -1240,6 +1240,10 @@ fn bench_dem_cmd(scene: &Scene, opts: &BenchOptions, json: bool) -> Result<(), E
         "DEM bench: dt = {:.4e} s, {} timed steps, median of {} interleaved repeats (ratios: median of the ratios within a repeat)",
         report.dt_s, opts.steps, opts.repeats
     );
+    println!(
+        "  host: {}, DEM loops {}",
+        report.host_cpu, report.dem_vector_width
+    );
     for (case, r) in &report.packings {
         println!(
             "  packing {case}: thickness {:.4} m, porosity {:.4}, coordination {:.3}, at rest after compaction: {} ({} compaction steps)",

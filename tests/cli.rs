@@ -210,4 +210,13 @@ fn bench_dem_json_gives_a_row_per_thread_count_with_paired_ratios() {
     for row in &rows {
         assert_eq!(row["same_bits_as_one_thread"], true, "{row}");
     }
+    // The host and the DEM loops' vector width, which the speed depends on, are named.
+    for row in &rows {
+        assert!(
+            row["host_cpu"].as_str().is_some_and(|s| !s.is_empty()),
+            "{row}"
+        );
+        let width = row["dem_vector_width"].as_str().expect("a width");
+        assert!(["avx512", "avx2", "scalar"].contains(&width), "{row}");
+    }
 }

@@ -104,12 +104,19 @@ pub struct BenchRow {
     /// faultmargin rows, with a one-thread row: whether every repeat on this thread count
     /// ended in the same state as the one-thread runs, bit for bit (grains and top wall).
     pub same_bits_as_one_thread: Option<bool>,
+    /// The CPU the row ran on (`/proc/cpuinfo`'s model name, family and model), and the vector
+    /// width of the DEM loops there ([`super::integrate::vector_width_name`]).
+    pub host_cpu: String,
+    pub dem_vector_width: &'static str,
 }
 
 /// The whole bench.
 #[derive(Debug, Clone, Serialize)]
 pub struct BenchReport {
     pub dt_s: f64,
+    /// As [`BenchRow::host_cpu`] and [`BenchRow::dem_vector_width`].
+    pub host_cpu: String,
+    pub dem_vector_width: &'static str,
     pub rows: Vec<BenchRow>,
     pub packings: Vec<(String, CompactionReport)>,
     /// Why LAMMPS did not run, if it did not.
@@ -125,6 +132,26 @@ fn median(mut v: Vec<f64>) -> f64 {
         v[n / 2]
     } else {
         0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// The CPU as `/proc/cpuinfo` names it: "model name (family F model M)", or "unknown".
+pub fn host_cpu() -> String {
+    let Ok(text) = std::fs::read_to_string("/proc/cpuinfo") else {
+        return "unknown".into();
+    };
+    let field = |key: &str| {
+        text.lines()
+            .find(|l| l.split(':').next().map(str::trim) == Some(key))
+            .and_then(|l| l.split_once(':'))
+            .map(|(_, v)| v.trim().to_string())
+    };
+    match (field("model name"), field("cpu family"), field("model")) {
+        (Some(name), Some(family), Some(model)) => {
+            format!("{name} (family {family} model {model})")
+        }
+        (Some(name), _, _) => name,
+        _ => "unknown".into(),
     }
 }
 
@@ -516,6 +543,7 @@ pub fn lammps_available() -> bool {
 pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crate::Error> {
     let base = DemParams::from_scene(scene)?;
     let mut rows = Vec::new();
+    let (host, width) = (host_cpu(), super::integrate::vector_width_name());
     let mut packings = Vec::new();
     let lammps = match &opts.lammps_script {
         None => Err("LAMMPS skipped (--no-lammps)".to_string()),
@@ -625,6 +653,8 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                 host_ceiling: None,
                 efficiency_of_ceiling: None,
                 same_bits_as_one_thread: None,
+                host_cpu: host.clone(),
+                dem_vector_width: width,
             });
         }
         for (k, &t) in opts.threads.iter().enumerate() {
@@ -678,11 +708,15 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                 host_ceiling,
                 efficiency_of_ceiling,
                 same_bits_as_one_thread,
+                host_cpu: host.clone(),
+                dem_vector_width: width,
             });
         }
     }
     Ok(BenchReport {
         dt_s: base.dt_s,
+        host_cpu: host,
+        dem_vector_width: width,
         rows,
         packings,
         lammps_note,

@@ -1314,6 +1314,19 @@ enum Width {
 /// The widest form the CPU runs, or a narrower one named by `FAULTMARGIN_DEM_WIDTH` (`scalar`,
 /// `avx2`), which exists to check that every form gives the same bits. Read once.
 #[inline]
+/// The vector width the DEM loops run at on this CPU (`FAULTMARGIN_DEM_WIDTH` may cap it):
+/// "avx512", "avx2" or "scalar". Speed depends on it (on a Zen 1 host without AVX-512 the
+/// one-thread step was ≈ 3× slower than on the AVX-512 hosts), so the bench reports it.
+pub fn vector_width_name() -> &'static str {
+    match width() {
+        Width::Scalar => "scalar",
+        #[cfg(target_arch = "x86_64")]
+        Width::Avx2 => "avx2",
+        #[cfg(target_arch = "x86_64")]
+        Width::Avx512 => "avx512",
+    }
+}
+
 fn width() -> Width {
     static WIDTH: std::sync::OnceLock<Width> = std::sync::OnceLock::new();
     *WIDTH.get_or_init(|| {
