@@ -1311,9 +1311,6 @@ enum Width {
     Avx512,
 }
 
-/// The widest form the CPU runs, or a narrower one named by `FAULTMARGIN_DEM_WIDTH` (`scalar`,
-/// `avx2`), which exists to check that every form gives the same bits. Read once.
-#[inline]
 /// The vector width the DEM loops run at on this CPU (`FAULTMARGIN_DEM_WIDTH` may cap it):
 /// "avx512", "avx2" or "scalar". Speed depends on it (on a Zen 1 host without AVX-512 the
 /// one-thread step was ≈ 3× slower than on the AVX-512 hosts), so the bench reports it.
@@ -1327,6 +1324,9 @@ pub fn vector_width_name() -> &'static str {
     }
 }
 
+/// The widest form the CPU runs, or a narrower one named by `FAULTMARGIN_DEM_WIDTH` (`scalar`,
+/// `avx2`), which exists to check that every form gives the same bits. Read once.
+#[inline]
 fn width() -> Width {
     static WIDTH: std::sync::OnceLock<Width> = std::sync::OnceLock::new();
     *WIDTH.get_or_init(|| {
