@@ -177,8 +177,8 @@ pub struct PassSettings {
 }
 
 /// Evaluates the contact law for up to [`BATCH`] pairs; the forces and the updated history are
-/// left in `out` (the caller writes the history with [`Batch::write_history`], or with
-/// [`Batch::write_history_keeping_old`] where the pass may have to be undone), and `out.any_overlap` says whether an overlap passed
+/// left in `out` (the caller writes the history with [`Batch::write_history`] or holds it back
+/// with [`Batch::defer_history`]), and `out.any_overlap` says whether an overlap passed
 /// `overlap_alarm_m`. Each pair's first grain is read from `gi`, its second from `gj` (the same
 /// window except for the pairs across the periodic seam, see `neighbours::Blocks`).
 ///
@@ -244,7 +244,7 @@ pub fn evaluate_batch(
     out.any_overlap = any;
 }
 
-/// A pair's history as the undo log keeps it: (t, overlap) (m).
+/// A pair's updated history as the pass may hold it back: (t, overlap) (m).
 pub type History = [f64; 2];
 
 impl Batch {
@@ -257,26 +257,18 @@ impl Batch {
         }
     }
 
-    /// Writes the batch's updated history into its pairs, as [`Self::write_history`], and
-    /// the history they held before into `side` (one entry per pair): an undo log, for
-    /// [`restore_history`] if the pass turns out to have run on a list the step does not use.
+    /// Writes the batch's updated history into `side` instead (one entry per pair), to be
+    /// committed later with [`commit_history`] or dropped.
     #[inline(always)]
-    pub fn write_history_keeping_old(&self, pairs: &mut [Pair], side: &mut [History]) {
-        for (k, (p, h)) in pairs
-            .iter_mut()
-            .zip(side.iter_mut())
-            .take(BATCH)
-            .enumerate()
-        {
-            *h = [p.t_m, p.overlap_m];
-            p.t_m = self.t[k];
-            p.overlap_m = self.overlap[k];
+    pub fn defer_history(&self, side: &mut [History]) {
+        for (k, h) in side.iter_mut().take(BATCH).enumerate() {
+            *h = [self.t[k], self.overlap[k]];
         }
     }
 }
 
-/// Puts back the history that [`Batch::write_history_keeping_old`] kept in `side`.
-pub fn restore_history(pairs: &mut [Pair], side: &[History]) {
+/// Writes history held back by [`Batch::defer_history`] into the pairs.
+pub fn commit_history(pairs: &mut [Pair], side: &[History]) {
     for (p, h) in pairs.iter_mut().zip(side) {
         p.t_m = h[0];
         p.overlap_m = h[1];

@@ -122,7 +122,7 @@ pub struct Simulation {
     /// the six read–modify–writes of a pair touch two cache lines, not six. Zero between
     /// passes.
     grain_sums: Vec<[f64; 4]>,
-    /// Scratch of the contact pass: the history phase A's pairs held before it, kept until the
+    /// Scratch of the contact pass: phase A's updated pair history, held back until the
     /// step knows the list is not rebuilt (see [`Simulation::kick_drift_phase_a`]).
     side: Vec<History>,
 }
@@ -640,7 +640,7 @@ impl Simulation {
     /// The phases of the contact pass (see [`Self::compute_forces`]), with the finish (sums to
     /// forces and torques, and the kick if any) fused into phase B when there are no leftover
     /// pairs. With `phase_a_done`, phase A already ran (fused with the kick and drift, see
-    /// [`Self::kick_drift_phase_a`]); its pairs' history is already written.
+    /// [`Self::kick_drift_phase_a`]) and its held-back history is committed in phase B.
     fn force_phases(
         &mut self,
         s: &PassSettings,
@@ -677,11 +677,16 @@ impl Simulation {
         )
         .split(blocks.grain_start[1] as usize);
         let at = blocks.seg[2] as usize;
-        let (_, rp) = pairs.split_at_mut(at);
-        let (_, rs) = side.split_at_mut(at);
-        let head = Head { w: hw };
+        let (hp, rp) = pairs.split_at_mut(at);
+        let (hs, rs) = side.split_at_mut(at);
+        let head = Head {
+            w: hw,
+            pairs: hp,
+            side: hs,
+        };
         let job = Job::PhaseB {
             pass: s,
+            commit: phase_a_done,
             finish: if fused { Some(kick) } else { None },
         };
         out = out.merge(run_units(
@@ -792,7 +797,7 @@ impl Simulation {
         if !phase_a_done {
             out = self.phase_a(s, Exec::Team(team));
         }
-        let (all, pairs, blocks, _) = self.all_parts();
+        let (all, pairs, blocks, side) = self.all_parts();
         let nb = blocks.count();
         // The first block of the helper: the split of `run_units` at unit (B/2)/2.
         let m2 = 2 * ((nb / 2) / 2);
@@ -802,7 +807,9 @@ impl Simulation {
         let (head, rest) = all.split(at(1));
         let (mut near, mut far) = rest.split(at(m2 + 1));
         let (pairs_l, pairs_r) = pairs.split_at_mut(split_pair);
+        let (side_l, side_r) = side.split_at_mut(split_pair);
         let local = |r: std::ops::Range<usize>, at: usize| r.start - at..r.end - at;
+        let commit = phase_a_done;
         let mut block_2m: Relay<Win> = Relay::default();
         let mut block_0: Relay<Win> = Relay::default();
         let (block_2m_tx, block_2m_rx) = block_2m.split();
@@ -822,6 +829,12 @@ impl Simulation {
                     for b in (1..m2 - 1).step_by(2) {
                         let r = blocks.normal_pairs(b);
                         o.any_overlap |= scatter_pass(s, &view, &mut pairs_l[r], acc);
+                    }
+                }
+                if commit {
+                    for e in (0..m2).step_by(2) {
+                        let r = blocks.normal_pairs(e);
+                        contact::commit_history(&mut pairs_l[r.clone()], &side_l[r]);
                     }
                 }
                 o = o.finished(own.finish(kick));
@@ -848,6 +861,12 @@ impl Simulation {
                     for b in (m2 + 1..nb - 1).step_by(2) {
                         let r = local(blocks.normal_pairs(b), split_pair);
                         o.any_overlap |= scatter_pass(s, &view, &mut pairs_r[r], acc);
+                    }
+                }
+                if commit {
+                    for e in (m2..nb).step_by(2) {
+                        let r = local(blocks.normal_pairs(e), split_pair);
+                        contact::commit_history(&mut pairs_r[r.clone()], &side_r[r]);
                     }
                 }
                 o = o.finished(far.finish(kick));
@@ -895,13 +914,10 @@ impl Simulation {
     /// The half kick and drift and phase A in one parallel region: each task kicks and drifts
     /// the grains of blocks 2k and 2k + 1, then adds block 2k's pairs, which touch only those
     /// grains. Phase A must see the list the step will use, and whether the list must be
-    /// rebuilt is known only after every grain has drifted; so the pass writes the pairs'
-    /// updated history and keeps their old one in the side buffer, and a rebuild found
-    /// necessary after the region puts it back and drops the sums ([`Self::drop_phase_a`]:
-    /// the pairs are as before the step; the forces are then computed from scratch on the new
-    /// list). Keeping the old history costs the pass one store per pair, where holding the new
-    /// one back (until session 13) cost a second pass over phase A's pairs to commit it. The
-    /// arithmetic is that of the separate
+    /// rebuilt is known only after every grain has drifted; so the pairs' updated history is
+    /// held back in the side buffer (phase B commits it), and a rebuild found necessary after
+    /// the region just drops it and the sums (the pairs are as before the step; the forces are
+    /// then computed from scratch on the new list). The arithmetic is that of the separate
     /// passes, so the bits are the same.
     fn kick_drift_phase_a(&mut self, k: &KickSettings, s: &PassSettings, exec: Exec) -> RegionOut {
         self.size_scratch();
@@ -1044,9 +1060,7 @@ impl Simulation {
         let rebuild_d2 = 0.25 * self.opts.skin_m * self.opts.skin_m;
         self.step += 1;
         if bad != usize::MAX {
-            if phase_a.is_some() {
-                self.drop_phase_a();
-            }
+            self.drop_phase_a();
             return Err(self.non_finite_state(bad));
         }
         // The top wall moves rigidly: its displacement since the last build.
@@ -1057,7 +1071,7 @@ impl Simulation {
         let mut phase_a = phase_a;
         if moved_free || d2_wall.is_nan() || d2_wall > rebuild_d2 {
             if phase_a.take().is_some() {
-                // Phase A ran on the old list: drop its sums and put its pairs' history back.
+                // Phase A ran on the old list: drop its sums (its history was held back).
                 self.drop_phase_a();
             }
             let every = self.opts.reorder_every_builds;
@@ -1095,16 +1109,10 @@ impl Simulation {
         Ok(())
     }
 
-    /// Undoes a phase A whose list is not used: forgets its sums (they must be zero for the
-    /// next pass) and puts back its pairs' history from the side buffer, so the pairs are as
-    /// they were before the step.
+    /// Forgets the sums of a phase A whose list is not used (they must be zero for the next
+    /// pass); its history was only held back, so the pairs are as they were.
     fn drop_phase_a(&mut self) {
         self.grain_sums.fill([0.0; 4]);
-        let blocks = &self.list.blocks;
-        for e in (0..blocks.count()).step_by(2) {
-            let r = blocks.normal_pairs(e);
-            contact::restore_history(&mut self.list.pairs[r.clone()], &self.side[r]);
-        }
     }
 
     /// `steps` steps.
@@ -1368,7 +1376,7 @@ macro_rules! dispatch_wide {
 }
 
 dispatch_wide!(scatter_pass, scatter_pass_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], acc: &mut [[f64; 4]]) -> bool);
-dispatch_wide!(scatter_undoable_pass, scatter_undoable_pass_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], side: &mut [History], acc: &mut [[f64; 4]]) -> bool);
+dispatch_wide!(scatter_defer_pass, scatter_defer_pass_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], side: &mut [History], acc: &mut [[f64; 4]]) -> bool);
 dispatch_wide!(scatter_seam_pass, scatter_seam_pass_body, (s: &PassSettings, vi: &GrainView, vj: &GrainView, pairs: &mut [Pair], acc_i: &mut [[f64; 4]], acc_j: &mut [[f64; 4]]) -> bool);
 dispatch_wide!(kick_dispatch, kick_body, (s: &KickSettings, drift: bool, offset: usize, a: KickArrays) -> (usize, bool));
 
@@ -1412,10 +1420,9 @@ fn scatter_pass_body(
     scatter::<false>(s, view, pairs, &mut [], acc)
 }
 
-/// As [`scatter_pass_body`], the pairs' history before the pass kept in `side` (one entry per
-/// pair), so that [`Simulation::drop_phase_a`] can undo it.
+/// As [`scatter_pass_body`], the updated history held back in `side` (one entry per pair).
 #[inline(always)]
-fn scatter_undoable_pass_body(
+fn scatter_defer_pass_body(
     s: &PassSettings,
     view: &GrainView,
     pairs: &mut [Pair],
@@ -1426,7 +1433,7 @@ fn scatter_undoable_pass_body(
 }
 
 #[inline(always)]
-fn scatter<const KEEP_OLD: bool>(
+fn scatter<const DEFER: bool>(
     s: &PassSettings,
     view: &GrainView,
     pairs: &mut [Pair],
@@ -1438,8 +1445,8 @@ fn scatter<const KEEP_OLD: bool>(
     let mut any_overlap = false;
     for (c, chunk) in pairs.chunks_mut(BATCH).enumerate() {
         contact::evaluate_batch(s, view, view, chunk, &mut batch);
-        if KEEP_OLD {
-            batch.write_history_keeping_old(chunk, &mut side[c * BATCH..c * BATCH + chunk.len()]);
+        if DEFER {
+            batch.defer_history(&mut side[c * BATCH..c * BATCH + chunk.len()]);
         } else {
             batch.write_history(chunk);
         }
@@ -1661,23 +1668,27 @@ enum Job<'s> {
     KickDrift(&'s KickSettings),
     /// Phase A: the pairs of the unit's even block.
     PhaseA(&'s PassSettings),
-    /// Half kick and drift of the unit's grains, then phase A on them, the pairs' history
-    /// before the pass kept in the side buffer (a rebuild found necessary after the region
-    /// puts it back: [`Simulation::drop_phase_a`]).
+    /// Half kick and drift of the unit's grains, then phase A on them, the pairs' updated
+    /// history held back in the side buffer (a rebuild found necessary after the region drops
+    /// it; phase B commits it otherwise).
     KickDriftPhaseA(&'s KickSettings, &'s PassSettings),
-    /// Phase B: the pairs of the unit's odd block (and the seam pairs, for the last); then,
-    /// with `Some(kick)`, the finish of the unit's grains (their sums are complete then).
+    /// Phase B: the pairs of the unit's odd block (and the seam pairs, for the last); with
+    /// `commit`, the held-back history of the even block after it (block 0 for the last unit);
+    /// then, with `Some(kick)`, the finish of the unit's grains (their sums are complete then).
     PhaseB {
         pass: &'s PassSettings,
+        commit: bool,
         finish: Option<Option<&'s KickSettings>>,
     },
     /// The finish of the unit's grains, after the leftover phase.
     Finish(Option<&'s KickSettings>),
 }
 
-/// Block 0 in phase B, handed to the last unit: its grains (the seam pairs' first grains).
+/// Block 0 in phase B, handed to the last unit: its grains, its pairs and their side buffer.
 struct Head<'a> {
     w: Win<'a>,
+    pairs: &'a mut [Pair],
+    side: &'a mut [History],
 }
 
 /// The results of a region: or-flags and first indices (`usize::MAX`: none), whose
@@ -1830,9 +1841,13 @@ fn leaf(
             let normal = blocks.normal_pairs(2 * k).len();
             let (view, acc) = w.view_acc();
             out.any_overlap =
-                scatter_undoable_pass(s, &view, &mut pairs[..normal], &mut side[..normal], acc);
+                scatter_defer_pass(s, &view, &mut pairs[..normal], &mut side[..normal], acc);
         }
-        Job::PhaseB { pass: s, finish } => {
+        Job::PhaseB {
+            pass: s,
+            commit,
+            finish,
+        } => {
             let b = 2 * k + 1;
             let normal = blocks.normal_pairs(b).len();
             let seam = blocks.seam_pairs(b).len();
@@ -1848,6 +1863,20 @@ fn leaf(
                 let (vi, acc_i) = h.w.view_acc();
                 let (vj, acc_j) = w.view_acc();
                 out.any_overlap |= scatter_seam_pass(s, &vi, &vj, &mut rest[..seam], acc_i, acc_j);
+            }
+            if commit {
+                // The even block after b: the rest of this unit's pairs, or block 0.
+                match head.as_mut() {
+                    None => {
+                        let e = blocks.normal_pairs(b + 1).len();
+                        let from = normal + seam;
+                        contact::commit_history(&mut pairs[from..from + e], &side[from..from + e]);
+                    }
+                    Some(h) => {
+                        let e = blocks.normal_pairs(0).len();
+                        contact::commit_history(&mut h.pairs[..e], &h.side[..e]);
+                    }
+                }
             }
             if let Some(kick) = finish {
                 let (f, st) = w.finish(kick);

@@ -13,7 +13,7 @@
 //!
 //! The step is that of `step_with` on the team, to the bit: the same units (the caller owns
 //! blocks 0..2m, the helper 2m..B, 2m as in `run_units`), the same kick, drift and phase A
-//! (the pairs' old history kept for an undo), the same phase B with the two borrowed blocks of
+//! (history held back), the same phase B with the two borrowed blocks of
 //! [`Simulation::force_phases_two`], the same finish. Per step k, in order:
 //!
 //! 1. both: the top wall's half kick and drift; kick, drift and phase A of their own units;
@@ -48,7 +48,7 @@ use std::sync::atomic::AtomicBool;
 use super::super::team::{AbortOnPanic, Post, Team};
 use super::{
     Blocks, Exec, GrainKind, Grains, History, Job, KickSettings, Pair, PassSettings, RegionOut,
-    Simulation, Tap, Taps, TopWall, Units, WallGrains, Win, run_units, scatter_pass,
+    Simulation, Tap, Taps, TopWall, Units, WallGrains, Win, contact, run_units, scatter_pass,
     scatter_seam_pass,
 };
 
@@ -453,7 +453,7 @@ fn run_side(
             }
             // SAFETY: as for `region_a`.
             unsafe { posts.lent_back[0].send(k, ()) };
-            let (pairs_l, _) = unsafe { shared.pairs(0, split_pair) };
+            let (pairs_l, side_l) = unsafe { shared.pairs(0, split_pair) };
             {
                 let mut own = unsafe { shared.win(at(1), at(m2)) };
                 {
@@ -462,6 +462,10 @@ fn run_side(
                         let r = blocks.normal_pairs(b);
                         o.any_overlap |= scatter_pass(s, &view, &mut pairs_l[r], acc);
                     }
+                }
+                for e in (0..m2).step_by(2) {
+                    let r = blocks.normal_pairs(e);
+                    contact::commit_history(&mut pairs_l[r.clone()], &side_l[r]);
                 }
                 o = o.finished(own.finish(fin));
             }
@@ -475,7 +479,7 @@ fn run_side(
             let local = |r: std::ops::Range<usize>| r.start - split_pair..r.end - split_pair;
             // SAFETY (these windows): blocks 2m + 1..B are this thread's; block 0 the caller's
             // lent after its `region_a`, until this thread posts `lent_back`.
-            let (pairs_r, _) = unsafe { shared.pairs(split_pair, n_pairs) };
+            let (pairs_r, side_r) = unsafe { shared.pairs(split_pair, n_pairs) };
             {
                 let mut far = unsafe { shared.win(at(m2 + 1), plan.n) };
                 {
@@ -495,6 +499,10 @@ fn run_side(
                         let r = local(blocks.normal_pairs(b));
                         o.any_overlap |= scatter_pass(s, &view, &mut pairs_r[r], acc);
                     }
+                }
+                for e in (m2..nb).step_by(2) {
+                    let r = local(blocks.normal_pairs(e));
+                    contact::commit_history(&mut pairs_r[r.clone()], &side_r[r]);
                 }
                 o = o.finished(far.finish(fin));
             }
