@@ -349,8 +349,9 @@ enum BenchCommand {
     },
     /// DEM speed: particle-steps per second per core on the prepared L = 72 d and L = 384 d
     /// layers (thickness from the scene) on 1 and 2 threads, with the mean coordination number,
-    /// and the same packing through LAMMPS (benches/peers/lammps.sh) when `lmp` is installed.
-    /// Prepared packings are cached under --cache-dir.
+    /// and the same packing through LAMMPS (benches/peers/lammps.sh) when `lmp` is installed,
+    /// on one process and on as many MPI processes as threads (with `mpirun`). Prepared
+    /// packings are cached under --cache-dir.
     Dem {
         #[command(flatten)]
         scene: SceneArgs,
@@ -1251,7 +1252,7 @@ fn bench_dem_cmd(scene: &Scene, opts: &BenchOptions, json: bool) -> Result<(), E
         );
     }
     println!(
-        "\n{:<12} {:<6} {:>7} {:>7} {:>12} {:>14} {:>6} {:>9} {:>8} {:>14} {:>9} {:>8} {:>9}",
+        "\n{:<12} {:<6} {:>7} {:>7} {:>12} {:>14} {:>6} {:>9} {:>8} {:>8} {:>14} {:>9} {:>8} {:>9}",
         "engine",
         "case",
         "threads",
@@ -1261,6 +1262,7 @@ fn bench_dem_cmd(scene: &Scene, opts: &BenchOptions, json: bool) -> Result<(), E
         "Z",
         "par.eff.",
         "×LAMMPS",
+        "×L(n)",
         "p-steps/CPU-s",
         "×LAMMPS",
         "ceiling",
@@ -1269,7 +1271,7 @@ fn bench_dem_cmd(scene: &Scene, opts: &BenchOptions, json: bool) -> Result<(), E
     for r in &report.rows {
         let opt = |v: Option<f64>, f: &dyn Fn(f64) -> String| v.map_or("–".to_string(), f);
         println!(
-            "{:<12} {:<6} {:>7} {:>7} {:>12.4e} {:>14.4e} {:>6.3} {:>9} {:>8} {:>14} {:>9} {:>8} {:>9}",
+            "{:<12} {:<6} {:>7} {:>7} {:>12.4e} {:>14.4e} {:>6.3} {:>9} {:>8} {:>8} {:>14} {:>9} {:>8} {:>9}",
             r.engine,
             r.case,
             r.threads,
@@ -1279,6 +1281,7 @@ fn bench_dem_cmd(scene: &Scene, opts: &BenchOptions, json: bool) -> Result<(), E
             r.mean_coordination,
             opt(r.parallel_efficiency, &|e| format!("{:.0} %", 100.0 * e)),
             opt(r.ratio_to_lammps_per_core, &|x| format!("{x:.2}")),
+            opt(r.ratio_to_lammps_same_count, &|x| format!("{x:.2}")),
             opt(r.particle_steps_per_cpu_s, &|x| format!("{x:.4e}")),
             opt(r.ratio_to_lammps_per_cpu_s, &|x| format!("{x:.2}")),
             opt(r.host_ceiling, &|x| format!("{:.0} %", 100.0 * x)),
@@ -1286,7 +1289,9 @@ fn bench_dem_cmd(scene: &Scene, opts: &BenchOptions, json: bool) -> Result<(), E
         );
     }
     println!(
-        "(per core = rate / threads, wall clock; per CPU-s = rate / CPU seconds used per wall \
+        "(per core = rate / threads (LAMMPS: MPI processes), wall clock; ×LAMMPS = per core over \
+         LAMMPS's on one process; ×L(n) = rate over LAMMPS's on as many processes as threads, \
+         i.e. on the same cores; per CPU-s = rate / CPU seconds used per wall \
          second, i.e. with the time other processes took on a shared machine removed; \
          ceiling = the slowest of n one-thread copies run at once, over one copy alone: the \
          efficiency this machine allows a split with no hand-overs between cores; of ceil. = \

@@ -9,6 +9,19 @@ fn faultmargin(args: &[&str]) -> std::process::Output {
         .expect("binary runs")
 }
 
+/// The rows of a successful `--json` run that prints one JSON object per line.
+fn json_rows(out: &std::process::Output) -> Vec<serde_json::Value> {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("one JSON row per line"))
+        .collect()
+}
+
 fn json(args: &[&str]) -> serde_json::Value {
     let out = faultmargin(args);
     assert!(
@@ -135,31 +148,30 @@ fn sweep_writes_an_svg() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// The bench tests share the packing cache (`target/faultmargin-bench`): one at a time, so
+/// that none reads a packing another is still writing.
+static BENCH_CACHE: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// A short bench of the L = 72 d layer on one and two threads, as JSON rows.
+const BENCH_ARGS: [&str; 11] = [
+    "bench",
+    "dem",
+    "--json",
+    "--lengths-d",
+    "72",
+    "--threads",
+    "1,2",
+    "--repeats",
+    "3",
+    "--steps",
+    "100",
+];
+
 #[test]
 fn bench_dem_json_gives_a_row_per_thread_count_with_paired_ratios() {
-    let out = faultmargin(&[
-        "bench",
-        "dem",
-        "--json",
-        "--no-lammps",
-        "--lengths-d",
-        "72",
-        "--threads",
-        "1,2",
-        "--repeats",
-        "3",
-        "--steps",
-        "100",
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let rows: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .map(|l| serde_json::from_str(l).expect("one JSON row per line"))
-        .collect();
+    let _cache = BENCH_CACHE.lock().unwrap_or_else(|e| e.into_inner());
+    let out = faultmargin(&[&BENCH_ARGS[..], &["--no-lammps"]].concat());
+    let rows = json_rows(&out);
     assert_eq!(rows.len(), 2, "{rows:?}");
     for (row, threads) in rows.iter().zip([1, 2]) {
         for key in [
@@ -196,6 +208,7 @@ fn bench_dem_json_gives_a_row_per_thread_count_with_paired_ratios() {
     assert!(eff > 0.0 && eff.is_finite(), "{eff}");
     // No peer ran: no ratio to it.
     assert!(rows[1]["ratio_to_lammps_per_core"].is_null());
+    assert!(rows[1]["ratio_to_lammps_same_count"].is_null());
     // Two one-thread copies at once give the two-thread row its machine ceiling; the
     // one-thread row has none.
     assert!(rows[0]["host_ceiling"].is_null());
@@ -219,4 +232,105 @@ fn bench_dem_json_gives_a_row_per_thread_count_with_paired_ratios() {
         let width = row["dem_vector_width"].as_str().expect("a width");
         assert!(["avx512", "avx2", "scalar"].contains(&width), "{row}");
     }
+}
+
+/// A stand-in `lmp` for [`bench_dem_times_the_lammps_peer_on_one_and_on_n_processes`]: it
+/// reads the steps and the data file from the input the peer script writes, and logs, as
+/// LAMMPS does, a loop time of 1 µs per atom-step on one process and 1/(0.8 n) of that on n
+/// (`LAMMPS_PROCS`, which the bench sets): a parallel efficiency of exactly 0.8.
+const STUB_LMP: &str = r#"#!/usr/bin/env bash
+set -eu
+while [ $# -gt 0 ]; do
+    case $1 in -in) in=$2; shift 2 ;; -log) log=$2; shift 2 ;; *) shift ;; esac
+done
+steps=$(awk '$1 == "run" { s = $2 } END { print s }' "$in")
+data=$(awk '$1 == "read_data" { print $2 }' "$in")
+atoms=$(awk '$2 == "atoms" { print $1; exit }' "$data")
+procs=${LAMMPS_PROCS:-1}
+t=$(awk -v n="$atoms" -v s="$steps" -v p="$procs" \
+    'BEGIN { f = (p == 1) ? 1 : 0.8 * p; printf "%.12g", n * s * 1e-6 / f }')
+{
+    echo "Step Atoms KinEng v_mtot"
+    echo "0 $atoms 0 2.5"
+    echo "Loop time of $t on $procs procs for $steps steps with $atoms atoms"
+    echo "99.0% CPU use with $procs MPI tasks x 1 OpenMP threads"
+} > "$log"
+"#;
+
+/// A stand-in `mpirun`: drops its options up to `-np N` and runs the rest.
+const STUB_MPIRUN: &str = r#"#!/usr/bin/env bash
+while [ $# -gt 0 ] && [ "$1" != -np ]; do shift; done
+shift 2
+exec "$@"
+"#;
+
+#[test]
+fn bench_dem_times_the_lammps_peer_on_one_and_on_n_processes() {
+    use std::os::unix::fs::PermissionsExt;
+    let bin = std::env::temp_dir().join(format!("faultmargin-stub-peer-{}", std::process::id()));
+    std::fs::create_dir_all(&bin).expect("a temp folder");
+    for (name, text) in [("lmp", STUB_LMP), ("mpirun", STUB_MPIRUN)] {
+        let path = bin.join(name);
+        std::fs::write(&path, text).expect("stub written");
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o755)).expect("chmod");
+    }
+    let path = format!(
+        "{}:{}",
+        bin.display(),
+        std::env::var("PATH").unwrap_or_default()
+    );
+    let _cache = BENCH_CACHE.lock().unwrap_or_else(|e| e.into_inner());
+    let out = Command::new(env!("CARGO_BIN_EXE_faultmargin"))
+        .args(BENCH_ARGS)
+        .env("PATH", path)
+        .output()
+        .expect("binary runs");
+    std::fs::remove_dir_all(&bin).ok();
+    let rows = json_rows(&out);
+    let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+    let row = |engine: &str, threads: u64| {
+        rows.iter()
+            .find(|r| r["engine"] == engine && r["threads"] == threads)
+            .unwrap_or_else(|| panic!("no {engine} row on {threads}: {rows:?}"))
+    };
+    let f = |r: &serde_json::Value, key: &str| {
+        r[key].as_f64().unwrap_or_else(|| panic!("no {key} in {r}"))
+    };
+    // `row[key]` within the script's six printed digits of `want`.
+    let check = |r: &serde_json::Value, key: &str, want: f64| {
+        let got = f(r, key);
+        assert!(
+            (got - want).abs() <= 1e-5 * want.abs(),
+            "{key} {got} ≠ {want}: {r}"
+        );
+    };
+    // The stub's 1 µs per atom-step: 1e6 particle-steps/s on one process.
+    let l1 = row("lammps", 1);
+    check(l1, "particle_steps_per_s", 1e6);
+    assert!(l1["parallel_efficiency"].is_null(), "{l1}");
+    let fm1 = row("faultmargin", 1);
+    let fm1_rate = f(fm1, "particle_steps_per_s");
+    check(fm1, "ratio_to_lammps_per_core", fm1_rate / 1e6);
+    check(fm1, "ratio_to_lammps_same_count", fm1_rate / 1e6);
+    if cores < 2 {
+        // Two processes would share a core: no LAMMPS row on two.
+        assert!(
+            !rows
+                .iter()
+                .any(|r| r["engine"] == "lammps" && r["threads"] == 2)
+        );
+        return;
+    }
+    let l2 = row("lammps", 2);
+    check(l2, "particle_steps_per_s", 1.6e6);
+    check(l2, "particle_steps_per_s_per_core", 0.8e6);
+    check(l2, "parallel_efficiency", 0.8);
+    // "% CPU use" is per process: two processes at 99 % use 1.98 CPU-s per second.
+    check(l2, "cpu_utilisation", 1.98);
+    // The peer's rate is the same in every repeat, so the median of the paired ratios is the
+    // median rate over it.
+    let fm2 = row("faultmargin", 2);
+    let fm2_rate = f(fm2, "particle_steps_per_s");
+    check(fm2, "ratio_to_lammps_same_count", fm2_rate / 1.6e6);
+    check(fm2, "ratio_to_lammps_per_core", fm2_rate / 2.0 / 1e6);
 }

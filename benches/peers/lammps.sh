@@ -3,13 +3,16 @@
 # through Debian's LAMMPS (`lmp`, pair_style gran/hooke/history, 2D).
 #
 #   benches/peers/lammps.sh install
-#       apt-get install -y lammps (as root), unless `lmp` is already on the PATH.
+#       apt-get install -y lammps openmpi-bin (as root), unless `lmp` and `mpirun` are already
+#       on the PATH.
 #   benches/peers/lammps.sh run DATA STEPS KN KT GAMMA_N MU DT SKIN FX_ATOM FY_ATOM
 #       Runs STEPS steps of the packing in the LAMMPS data file DATA (written by the bench:
 #       types 1 = free, 2 = bottom wall, 3 = top wall) on one process and prints one JSON line
 #       {"engine":"lammps","atoms":N,"steps":S,"loop_time_s":T,"particle_steps_per_s":R,...}.
 #       LAMMPS_NEWTON=on runs it with `newton on` (default off; on one process the two were
-#       measured within 2 % of each other on both bench packings).
+#       measured within 2 % of each other on both bench packings). LAMMPS_PROCS=N (default 1)
+#       runs it on N MPI processes (`mpirun -np N`, one per core, LAMMPS's own spatial
+#       decomposition): the peer of faultmargin on N threads.
 #
 # The model, matched to faultmargin's:
 #   gran/hooke/history KN KT GAMMA_N 0 MU 0: normal force kn δ − m_eff γn v_n (not clipped),
@@ -23,11 +26,11 @@ set -euo pipefail
 
 case "${1:-}" in
 install)
-    if command -v lmp >/dev/null 2>&1; then
-        echo "lmp already installed: $(command -v lmp)"
+    if command -v lmp >/dev/null 2>&1 && command -v mpirun >/dev/null 2>&1; then
+        echo "lmp and mpirun already installed: $(command -v lmp), $(command -v mpirun)"
     else
         apt-get update
-        DEBIAN_FRONTEND=noninteractive apt-get install -y lammps
+        DEBIAN_FRONTEND=noninteractive apt-get install -y lammps openmpi-bin
     fi
     ;;
 run)
@@ -65,7 +68,14 @@ thermo          $steps
 run             20
 run             $steps
 LMP
-    (cd "$dir" && lmp -in in.gran -log log.lammps -screen none) || {
+    procs=${LAMMPS_PROCS:-1}
+    launch=()
+    if [ "$procs" != 1 ]; then
+        # Open MPI refuses root without the flag (CI and these VMs run as root); one process
+        # per core, as the faultmargin threads it is compared with.
+        launch=(mpirun --allow-run-as-root --bind-to core -np "$procs")
+    fi
+    (cd "$dir" && "${launch[@]}" lmp -in in.gran -log log.lammps -screen none) || {
         tail -5 "$dir/log.lammps" >&2
         exit 1
     }

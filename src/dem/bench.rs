@@ -1,13 +1,17 @@
 //! `faultmargin bench dem`: DEM speed in particle-steps per second per core, on the prepared
 //! L = 72 d and L = 384 d layers (thickness from the scene), on 1 and 2 threads, with the
 //! LAMMPS peer (`benches/peers/lammps.sh`, Debian's `lmp`, `pair_style gran/hooke/history`,
-//! 2D) run on the same packing in the same run when `lmp` is installed.
+//! 2D) run on the same packing in the same run when `lmp` is installed: on one process, and on
+//! n MPI processes beside faultmargin's n threads (when `mpirun` is there and n fits the
+//! cores), so that each code's parallel efficiency is measured on the same cores at the same
+//! time.
 //!
 //! Workload: the prepared layer under σn and τ (force-controlled top wall), i.e. the
 //! pre-stressed state the injection runs spend their time in. Every grain counts as a particle
 //! (walls included, as LAMMPS counts its atoms). Each rate is the median of `repeats` timed
 //! runs of `steps` steps, each from the same state after a short warm-up. The repeats
-//! interleave the engines and thread counts (LAMMPS, 1 thread, 2 threads, LAMMPS, ...), and
+//! interleave the engines and thread counts (LAMMPS on 1 and 2 processes, faultmargin on 1
+//! and 2 threads, LAMMPS, ...), and
 //! each ratio (parallel efficiency, × LAMMPS per core) is the median over the repeats of the
 //! ratio of the runs within one repeat, seconds apart, so a host whose speed drifts between
 //! repeats moves both sides of a ratio alike.
@@ -81,12 +85,16 @@ pub struct BenchRow {
     /// Particle-steps per CPU second (median rate / CPU utilisation): the per-core speed with
     /// the time other processes took out.
     pub particle_steps_per_cpu_s: Option<f64>,
-    /// Rate on n threads / (n × rate on 1 thread) within each repeat, the median over the
-    /// repeats, for faultmargin rows.
+    /// Rate on n threads (LAMMPS: processes) / (n × rate on 1) within each repeat, the median
+    /// over the repeats.
     pub parallel_efficiency: Option<f64>,
     /// faultmargin per core / LAMMPS per core (1 process), wall clock, within each repeat, the
     /// median over the repeats, on faultmargin rows.
     pub ratio_to_lammps_per_core: Option<f64>,
+    /// faultmargin on n threads / LAMMPS on n MPI processes (the same cores), wall clock,
+    /// within each repeat, the median over the repeats, on faultmargin rows; for n = 1 the
+    /// same as [`Self::ratio_to_lammps_per_core`]. None where LAMMPS did not run on n.
+    pub ratio_to_lammps_same_count: Option<f64>,
     /// Median particle-steps per CPU second over LAMMPS's (both medians over the repeats).
     pub ratio_to_lammps_per_cpu_s: Option<f64>,
     /// On n > 1 threads (at most the machine's cores, and with a one-thread row): the rate of
@@ -438,9 +446,9 @@ impl<'a> LammpsPeer<'a> {
         })
     }
 
-    /// One timed LAMMPS run: (particle-steps per second, CPU use / 100 if it said), or why it
-    /// failed.
-    fn time_once(&self) -> Result<(f64, Option<f64>), String> {
+    /// One timed LAMMPS run on `procs` MPI processes: (particle-steps per second, CPU use /
+    /// 100 if it said), or why it failed.
+    fn time_once(&self, procs: usize) -> Result<(f64, Option<f64>), String> {
         let LammpsPeer {
             script,
             p,
@@ -450,6 +458,7 @@ impl<'a> LammpsPeer<'a> {
             fz,
         } = self;
         let out = std::process::Command::new("bash")
+            .env("LAMMPS_PROCS", procs.to_string())
             .arg(script)
             .arg("run")
             .arg(data_path)
@@ -531,9 +540,14 @@ fn same_state(a: &Simulation, b: &Simulation) -> bool {
 
 /// Whether `lmp` is on the PATH.
 pub fn lammps_available() -> bool {
+    on_path("lmp")
+}
+
+/// Whether `program` is on the PATH.
+fn on_path(program: &str) -> bool {
     std::process::Command::new("sh")
         .arg("-c")
-        .arg("command -v lmp")
+        .arg(format!("command -v {program}"))
         .output()
         .map(|o| o.status.success())
         .unwrap_or(false)
@@ -575,24 +589,32 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                 .ok(),
             Err(_) => None,
         };
-        let mut lammps_runs: Vec<(f64, Option<f64>)> = Vec::new();
+        // Per thread count n: LAMMPS on n MPI processes, where n fits the cores (and mpirun is
+        // there for n > 1): the peer on the same cores as faultmargin's n threads.
+        let mut lammps_runs: Vec<Vec<(f64, Option<f64>)>> = vec![Vec::new(); opts.threads.len()];
         let mut runs: Vec<Vec<(f64, Option<f64>)>> = vec![Vec::new(); opts.threads.len()];
         // Per thread count n > 1: n one-thread runs at once (the slowest's rate), where there
         // is a one-thread run to compare with and a core for each copy.
         let mut busy: Vec<Vec<f64>> = vec![Vec::new(); opts.threads.len()];
         let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
         let one_thread = opts.threads.iter().position(|&t| t == 1);
+        let mpirun = on_path("mpirun");
+        let lammps_on = |t: usize| t == 1 || (t <= cores && mpirun);
         // Per thread count: whether each run ended in the one-thread runs' state (the first
         // one-thread run's, compared once all are in).
         let mut ends: Vec<Vec<Simulation>> = vec![Vec::new(); opts.threads.len()];
         for _ in 0..opts.repeats.max(1) {
-            if let Some(l) = &peer {
-                match l.time_once() {
-                    Ok(r) => lammps_runs.push(r),
+            for (k, &t) in opts.threads.iter().enumerate() {
+                let Some(l) = &peer else { break };
+                if !lammps_on(t) {
+                    continue;
+                }
+                match l.time_once(t) {
+                    Ok(r) => lammps_runs[k].push(r),
                     Err(e) => {
                         // A peer that fails once is not timed again; its rows are left out.
-                        lammps_note = Some(e);
-                        lammps_runs.clear();
+                        lammps_note = Some(format!("on {t} process(es): {e}"));
+                        lammps_runs.iter_mut().for_each(Vec::clear);
                         peer = None;
                     }
                 }
@@ -629,26 +651,36 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                 (!a.is_empty() && a.len() == b.len())
                     .then(|| median(a.iter().zip(b).map(|(x, y)| f(x.0, y.0)).collect()))
             };
-        let lammps_ok = !lammps_runs.is_empty();
-        let (lammps_rate, lammps_lo, lammps_hi, lammps_cpu) = summary(&lammps_runs);
+        // The one-process LAMMPS runs: the per-core reference of every faultmargin row.
+        let lammps_one: &[(f64, Option<f64>)] = one_thread.map_or(&[], |k1| &lammps_runs[k1]);
+        let lammps_ok = !lammps_one.is_empty();
+        let (lammps_rate, _, _, lammps_cpu) = summary(lammps_one);
         let lammps_cpu_rate = lammps_cpu.map(|c| lammps_rate / c);
-        if lammps_ok {
-            let (rate, lo, hi, cpu) = (lammps_rate, lammps_lo, lammps_hi, lammps_cpu);
+        for (k, &t) in opts.threads.iter().enumerate() {
+            if lammps_runs[k].is_empty() {
+                continue;
+            }
+            let (rate, lo, hi, cpu) = summary(&lammps_runs[k]);
+            let tf = t as f64;
             rows.push(BenchRow {
                 engine: "lammps".to_string(),
                 case: case.clone(),
-                threads: 1,
+                threads: t,
                 grains: n,
                 steps: opts.steps,
                 particle_steps_per_s: rate,
-                particle_steps_per_s_per_core: rate,
+                particle_steps_per_s_per_core: rate / tf,
                 particle_steps_per_s_min: lo,
                 particle_steps_per_s_max: hi,
                 mean_coordination: z,
-                cpu_utilisation: cpu,
-                particle_steps_per_cpu_s: cpu.map(|c| rate / c),
-                parallel_efficiency: None,
+                // LAMMPS's "% CPU use" is per process.
+                cpu_utilisation: cpu.map(|c| c * tf),
+                particle_steps_per_cpu_s: cpu.map(|c| rate / (c * tf)),
+                parallel_efficiency: (lammps_ok && t > 1)
+                    .then(|| paired(&lammps_runs[k], lammps_one, &|x, y| x / tf / y))
+                    .flatten(),
                 ratio_to_lammps_per_core: None,
+                ratio_to_lammps_same_count: None,
                 ratio_to_lammps_per_cpu_s: None,
                 host_ceiling: None,
                 efficiency_of_ceiling: None,
@@ -697,10 +729,11 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                 parallel_efficiency: one_thread
                     .and_then(|k1| paired(&runs[k], &runs[k1], &|x, y| x / tf / y)),
                 ratio_to_lammps_per_core: if lammps_ok {
-                    paired(&runs[k], &lammps_runs, &|x, y| x / tf / y)
+                    paired(&runs[k], lammps_one, &|x, y| x / tf / y)
                 } else {
                     None
                 },
+                ratio_to_lammps_same_count: paired(&runs[k], &lammps_runs[k], &|x, y| x / y),
                 ratio_to_lammps_per_cpu_s: match (lammps_cpu_rate, cpu) {
                     (Some(l), Some(c)) => Some(rate / c / l),
                     _ => None,
