@@ -368,8 +368,9 @@ enum BenchCommand {
         /// Layer lengths in mean grain diameters.
         #[arg(long, value_delimiter = ',', default_value = "72,384")]
         lengths_d: Vec<f64>,
-        /// Thread counts.
-        #[arg(long, value_delimiter = ',', default_value = "1,2")]
+        /// Thread counts (each at least 1; LAMMPS runs on as many MPI processes).
+        #[arg(long, value_delimiter = ',', default_value = "1,2",
+              value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
         threads: Vec<usize>,
         /// Do not run the LAMMPS peer.
         #[arg(long)]
@@ -1234,6 +1235,9 @@ fn bench_dem_cmd(scene: &Scene, opts: &BenchOptions, json: bool) -> Result<(), E
                 "{}",
                 serde_json::to_string(row).expect("plain data serialises")
             );
+        }
+        if let Some(note) = &report.lammps_note {
+            eprintln!("LAMMPS: {note}");
         }
         return Ok(());
     }

@@ -234,21 +234,30 @@ fn bench_dem_json_gives_a_row_per_thread_count_with_paired_ratios() {
     }
 }
 
-/// A stand-in `lmp` for [`bench_dem_times_the_lammps_peer_on_one_and_on_n_processes`]: it
-/// reads the steps and the data file from the input the peer script writes, and logs, as
-/// LAMMPS does, a loop time of 1 µs per atom-step on one process and 1/(0.8 n) of that on n
-/// (`LAMMPS_PROCS`, which the bench sets): a parallel efficiency of exactly 0.8.
+/// A stand-in `lmp` for the bench tests below. It reads the steps and the data file from the
+/// input the peer script writes, and logs, as LAMMPS does, a loop time of 1 µs per atom-step
+/// on one process and 1/(0.8 n) of that on n (`STUB_NP`, which only the stub `mpirun` sets):
+/// a parallel efficiency of exactly 0.8. The r-th run on a count (r = 0, 1, ...) is 1 + r/4
+/// times faster, so that only runs paired within their repeat give 0.8. It fails on
+/// `STUB_FAIL_NP` processes.
 const STUB_LMP: &str = r#"#!/usr/bin/env bash
 set -eu
 while [ $# -gt 0 ]; do
     case $1 in -in) in=$2; shift 2 ;; -log) log=$2; shift 2 ;; *) shift ;; esac
 done
+procs=${STUB_NP:-1}
+if [ "$procs" = "${STUB_FAIL_NP:-0}" ]; then
+    echo "ERROR: stub lmp: no run on $procs processes" > "$log"
+    exit 1
+fi
 steps=$(awk '$1 == "run" { s = $2 } END { print s }' "$in")
 data=$(awk '$1 == "read_data" { print $2 }' "$in")
 atoms=$(awk '$2 == "atoms" { print $1; exit }' "$data")
-procs=${LAMMPS_PROCS:-1}
-t=$(awk -v n="$atoms" -v s="$steps" -v p="$procs" \
-    'BEGIN { f = (p == 1) ? 1 : 0.8 * p; printf "%.12g", n * s * 1e-6 / f }')
+count="$STUB_DIR/runs_on_$procs"
+r=$(cat "$count" 2>/dev/null || echo 0)
+echo $((r + 1)) > "$count"
+t=$(awk -v n="$atoms" -v s="$steps" -v p="$procs" -v r="$r" \
+    'BEGIN { f = ((p == 1) ? 1 : 0.8 * p) * (1 + r / 4); printf "%.12g", n * s * 1e-6 / f }')
 {
     echo "Step Atoms KinEng v_mtot"
     echo "0 $atoms 0 2.5"
@@ -257,80 +266,145 @@ t=$(awk -v n="$atoms" -v s="$steps" -v p="$procs" \
 } > "$log"
 "#;
 
-/// A stand-in `mpirun`: drops its options up to `-np N` and runs the rest.
+/// A stand-in `mpirun`: passes `-np N` on as `STUB_NP` and runs the command after it.
 const STUB_MPIRUN: &str = r#"#!/usr/bin/env bash
 while [ $# -gt 0 ] && [ "$1" != -np ]; do shift; done
+export STUB_NP=$2
 shift 2
 exec "$@"
 "#;
 
-#[test]
-fn bench_dem_times_the_lammps_peer_on_one_and_on_n_processes() {
+/// `faultmargin bench dem --json` (L = 72 d, 1 and 2 threads, 100 steps, `repeats` repeats)
+/// with the stub `lmp` and `mpirun` first on the PATH and `env` set: the rows, and stderr.
+fn bench_with_stub_peer(repeats: &str, env: &[(&str, &str)]) -> (Vec<serde_json::Value>, String) {
     use std::os::unix::fs::PermissionsExt;
-    let bin = std::env::temp_dir().join(format!("faultmargin-stub-peer-{}", std::process::id()));
-    std::fs::create_dir_all(&bin).expect("a temp folder");
+    let dir = std::env::temp_dir().join(format!(
+        "faultmargin-stub-peer-{}-{repeats}-{}",
+        std::process::id(),
+        env.len()
+    ));
+    std::fs::remove_dir_all(&dir).ok();
+    std::fs::create_dir_all(&dir).expect("a temp folder");
     for (name, text) in [("lmp", STUB_LMP), ("mpirun", STUB_MPIRUN)] {
-        let path = bin.join(name);
+        let path = dir.join(name);
         std::fs::write(&path, text).expect("stub written");
         std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o755)).expect("chmod");
     }
     let path = format!(
         "{}:{}",
-        bin.display(),
+        dir.display(),
         std::env::var("PATH").unwrap_or_default()
     );
+    let mut args = BENCH_ARGS.to_vec();
+    let at = args
+        .iter()
+        .position(|&a| a == "--repeats")
+        .expect("repeats")
+        + 1;
+    args[at] = repeats;
     let _cache = BENCH_CACHE.lock().unwrap_or_else(|e| e.into_inner());
     let out = Command::new(env!("CARGO_BIN_EXE_faultmargin"))
-        .args(BENCH_ARGS)
+        .args(&args)
         .env("PATH", path)
+        .env("STUB_DIR", &dir)
+        .envs(env.iter().copied())
         .output()
         .expect("binary runs");
-    std::fs::remove_dir_all(&bin).ok();
+    std::fs::remove_dir_all(&dir).ok();
     let rows = json_rows(&out);
+    (rows, String::from_utf8_lossy(&out.stderr).into_owned())
+}
+
+/// The row of `engine` on `threads` threads or processes, if any.
+fn bench_row<'a>(
+    rows: &'a [serde_json::Value],
+    engine: &str,
+    threads: u64,
+) -> Option<&'a serde_json::Value> {
+    rows.iter()
+        .find(|r| r["engine"] == engine && r["threads"] == threads)
+}
+
+/// `row[key]` as a number.
+fn num(row: &serde_json::Value, key: &str) -> f64 {
+    row[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no {key} in {row}"))
+}
+
+/// `row[key]` within the peer script's six printed digits of `want`.
+fn check(row: &serde_json::Value, key: &str, want: f64) {
+    let got = num(row, key);
+    assert!(
+        (got - want).abs() <= 1e-5 * want.abs(),
+        "{key} {got} ≠ {want}: {row}"
+    );
+}
+
+#[test]
+fn bench_dem_times_the_lammps_peer_on_one_and_on_n_processes() {
+    let (rows, stderr) = bench_with_stub_peer("4", &[]);
     let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
     let row = |engine: &str, threads: u64| {
-        rows.iter()
-            .find(|r| r["engine"] == engine && r["threads"] == threads)
+        bench_row(&rows, engine, threads)
             .unwrap_or_else(|| panic!("no {engine} row on {threads}: {rows:?}"))
     };
-    let f = |r: &serde_json::Value, key: &str| {
-        r[key].as_f64().unwrap_or_else(|| panic!("no {key} in {r}"))
-    };
-    // `row[key]` within the script's six printed digits of `want`.
-    let check = |r: &serde_json::Value, key: &str, want: f64| {
-        let got = f(r, key);
-        assert!(
-            (got - want).abs() <= 1e-5 * want.abs(),
-            "{key} {got} ≠ {want}: {r}"
-        );
-    };
-    // The stub's 1 µs per atom-step: 1e6 particle-steps/s on one process.
+    // One process: 1e6 particle-steps/s × (1, 1.25, 1.5, 1.75) over the four repeats.
     let l1 = row("lammps", 1);
-    check(l1, "particle_steps_per_s", 1e6);
+    check(l1, "particle_steps_per_s", 1.375e6);
+    check(l1, "particle_steps_per_s_min", 1e6);
+    check(l1, "particle_steps_per_s_max", 1.75e6);
     assert!(l1["parallel_efficiency"].is_null(), "{l1}");
     let fm1 = row("faultmargin", 1);
-    let fm1_rate = f(fm1, "particle_steps_per_s");
-    check(fm1, "ratio_to_lammps_per_core", fm1_rate / 1e6);
-    check(fm1, "ratio_to_lammps_same_count", fm1_rate / 1e6);
+    let (lo, hi) = (
+        num(fm1, "particle_steps_per_s_min"),
+        num(fm1, "particle_steps_per_s_max"),
+    );
+    let ratio = num(fm1, "ratio_to_lammps_per_core");
+    assert!(lo / 1.75e6 <= ratio && ratio <= hi / 1e6, "{fm1}");
+    check(fm1, "ratio_to_lammps_same_count", ratio);
     if cores < 2 {
-        // Two processes would share a core: no LAMMPS row on two.
-        assert!(
-            !rows
-                .iter()
-                .any(|r| r["engine"] == "lammps" && r["threads"] == 2)
-        );
+        // Two processes would share a core: no LAMMPS row on two, and the reason said.
+        assert!(bench_row(&rows, "lammps", 2).is_none(), "{rows:?}");
+        assert!(stderr.contains("not run on 2 processes"), "{stderr}");
         return;
     }
     let l2 = row("lammps", 2);
-    check(l2, "particle_steps_per_s", 1.6e6);
-    check(l2, "particle_steps_per_s_per_core", 0.8e6);
+    check(l2, "particle_steps_per_s", 2.2e6);
+    check(l2, "particle_steps_per_s_per_core", 1.1e6);
+    // 0.8 in every repeat: paired any other way (the last repeat's two-process run with the
+    // first's one-process run, ...) the median moves off it.
     check(l2, "parallel_efficiency", 0.8);
     // "% CPU use" is per process: two processes at 99 % use 1.98 CPU-s per second.
     check(l2, "cpu_utilisation", 1.98);
-    // The peer's rate is the same in every repeat, so the median of the paired ratios is the
-    // median rate over it.
+    check(l2, "particle_steps_per_cpu_s", 2.2e6 / 1.98);
     let fm2 = row("faultmargin", 2);
-    let fm2_rate = f(fm2, "particle_steps_per_s");
-    check(fm2, "ratio_to_lammps_same_count", fm2_rate / 1.6e6);
-    check(fm2, "ratio_to_lammps_per_core", fm2_rate / 2.0 / 1e6);
+    let (lo, hi) = (
+        num(fm2, "particle_steps_per_s_min"),
+        num(fm2, "particle_steps_per_s_max"),
+    );
+    let same = num(fm2, "ratio_to_lammps_same_count");
+    assert!(lo / 2.8e6 <= same && same <= hi / 1.6e6, "{fm2}");
+    let per_core = num(fm2, "ratio_to_lammps_per_core");
+    assert!(
+        lo / 2.0 / 1.75e6 <= per_core && per_core <= hi / 2.0 / 1e6,
+        "{fm2}"
+    );
+}
+
+#[test]
+fn bench_dem_keeps_the_one_process_peer_when_the_two_process_run_fails() {
+    if std::thread::available_parallelism().map_or(1, |c| c.get()) < 2 {
+        return;
+    }
+    let (rows, stderr) = bench_with_stub_peer("2", &[("STUB_FAIL_NP", "2")]);
+    assert!(bench_row(&rows, "lammps", 1).is_some(), "{rows:?}");
+    assert!(bench_row(&rows, "lammps", 2).is_none(), "{rows:?}");
+    let fm2 = bench_row(&rows, "faultmargin", 2).expect("a two-thread row");
+    assert!(fm2["ratio_to_lammps_per_core"].as_f64().is_some(), "{fm2}");
+    assert!(fm2["ratio_to_lammps_same_count"].is_null(), "{fm2}");
+    assert!(
+        stderr.contains("LAMMPS: L72d on 2 process(es)") && stderr.contains("no run on 2"),
+        "{stderr}"
+    );
 }

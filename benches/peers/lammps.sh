@@ -7,12 +7,14 @@
 #       on the PATH.
 #   benches/peers/lammps.sh run DATA STEPS KN KT GAMMA_N MU DT SKIN FX_ATOM FY_ATOM
 #       Runs STEPS steps of the packing in the LAMMPS data file DATA (written by the bench:
-#       types 1 = free, 2 = bottom wall, 3 = top wall) on one process and prints one JSON line
-#       {"engine":"lammps","atoms":N,"steps":S,"loop_time_s":T,"particle_steps_per_s":R,...}.
+#       types 1 = free, 2 = bottom wall, 3 = top wall) and prints one JSON line
+#       {"engine":"lammps","atoms":N,"steps":S,"loop_time_s":T,"particle_steps_per_s":R,
+#       "mpi_tasks":P,...} (P from LAMMPS's "% CPU use with P MPI tasks" line).
 #       LAMMPS_NEWTON=on runs it with `newton on` (default off; on one process the two were
 #       measured within 2 % of each other on both bench packings). LAMMPS_PROCS=N (default 1)
-#       runs it on N MPI processes (`mpirun -np N`, one per core, LAMMPS's own spatial
-#       decomposition): the peer of faultmargin on N threads.
+#       runs it on N MPI processes (`mpirun -np N --bind-to core`, LAMMPS's own spatial
+#       decomposition; Open MPI's default binding for two processes, stated for the record):
+#       the peer of faultmargin on N threads (which are not pinned).
 #
 # The model, matched to faultmargin's:
 #   gran/hooke/history KN KT GAMMA_N 0 MU 0: normal force kn δ − m_eff γn v_n (not clipped),
@@ -71,20 +73,24 @@ LMP
     procs=${LAMMPS_PROCS:-1}
     launch=()
     if [ "$procs" != 1 ]; then
-        # Open MPI refuses root without the flag (CI and these VMs run as root); one process
-        # per core, as the faultmargin threads it is compared with.
+        # Open MPI refuses root without the flag (CI and these VMs run as root).
         launch=(mpirun --allow-run-as-root --bind-to core -np "$procs")
     fi
-    (cd "$dir" && "${launch[@]}" lmp -in in.gran -log log.lammps -screen none) || {
+    # ${launch[@]+...}: an empty array under `set -u` is an error before bash 4.4.
+    (cd "$dir" && ${launch[@]+"${launch[@]}"} lmp -in in.gran -log log.lammps -screen none) || {
         tail -5 "$dir/log.lammps" >&2
         exit 1
     }
     # "Loop time of T on P procs for S steps with N atoms" of the timed (second) run.
     line=$(grep "^Loop time of" "$dir/log.lammps" | tail -1)
-    cpu=$(grep "% CPU use with" "$dir/log.lammps" | tail -1 | awk '{sub("%","",$1); print $1}')
+    # "98.6% CPU use with 2 MPI tasks x 1 OpenMP threads": the mean per task, and the tasks
+    # (absent from the log: null, not a failed run).
+    cpu_line=$(grep "% CPU use with" "$dir/log.lammps" | tail -1 || true)
+    cpu=$(echo "$cpu_line" | awk '{sub("%","",$1); print $1}')
+    tasks=$(echo "$cpu_line" | awk '{print $5}')
     mass=$(awk '/Step +Atoms +KinEng +v_mtot/{getline; m=$4} END{print m}' "$dir/log.lammps")
-    echo "$line" | awk -v mass="$mass" -v cpu="${cpu:-null}" '{t=$4; p=$6; s=$9; n=$12;
-        printf "{\"engine\":\"lammps\",\"atoms\":%d,\"steps\":%d,\"procs\":%d,\"loop_time_s\":%.6g,\"particle_steps_per_s\":%.6g,\"cpu_use_percent\":%s,\"total_mass_kg\":%s}\n", n, s, p, t, n*s/t, cpu, mass}'
+    echo "$line" | awk -v mass="$mass" -v cpu="${cpu:-null}" -v tasks="${tasks:-null}" '{t=$4; p=$6; s=$9; n=$12;
+        printf "{\"engine\":\"lammps\",\"atoms\":%d,\"steps\":%d,\"procs\":%d,\"mpi_tasks\":%s,\"loop_time_s\":%.6g,\"particle_steps_per_s\":%.6g,\"cpu_use_percent\":%s,\"total_mass_kg\":%s}\n", n, s, p, tasks, t, n*s/t, cpu, mass}'
     ;;
 *)
     echo "usage: $0 install | run DATA STEPS KN KT GAMMA_N MU DT SKIN FX_ATOM FY_ATOM" >&2

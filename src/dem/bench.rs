@@ -3,8 +3,8 @@
 //! LAMMPS peer (`benches/peers/lammps.sh`, Debian's `lmp`, `pair_style gran/hooke/history`,
 //! 2D) run on the same packing in the same run when `lmp` is installed: on one process, and on
 //! n MPI processes beside faultmargin's n threads (when `mpirun` is there and n fits the
-//! cores), so that each code's parallel efficiency is measured on the same cores at the same
-//! time.
+//! cores), so that each code's parallel efficiency is measured on as many cores, seconds apart
+//! in the same repeat (LAMMPS's processes bound to cores, faultmargin's threads not pinned).
 //!
 //! Workload: the prepared layer under σn and τ (force-controlled top wall), i.e. the
 //! pre-stressed state the injection runs spend their time in. Every grain counts as a particle
@@ -80,7 +80,8 @@ pub struct BenchRow {
     pub particle_steps_per_s_max: f64,
     pub mean_coordination: f64,
     /// CPU seconds per wall second during the timed runs (median): below the thread count
-    /// when the machine is shared. LAMMPS: its own "% CPU use" / 100.
+    /// when the machine is shared. LAMMPS: its own "% CPU use" (a mean per process) / 100 ×
+    /// the processes.
     pub cpu_utilisation: Option<f64>,
     /// Particle-steps per CPU second (median rate / CPU utilisation): the per-core speed with
     /// the time other processes took out.
@@ -494,6 +495,22 @@ impl<'a> LammpsPeer<'a> {
         let rate = v["particle_steps_per_s"]
             .as_f64()
             .ok_or_else(|| format!("no particle_steps_per_s in {line}"))?;
+        // `mpirun -np N` of a serial `lmp`, or of one built for another MPI, runs N separate
+        // one-process copies: refuse the run rather than record it as N processes.
+        match v["mpi_tasks"].as_u64() {
+            Some(n) if n == procs as u64 => {}
+            Some(n) => {
+                return Err(format!(
+                    "asked for {procs} MPI processes, LAMMPS ran on {n} (is `lmp` built for the MPI that `mpirun` starts?)"
+                ));
+            }
+            None if procs > 1 => {
+                return Err(format!(
+                    "LAMMPS's log does not say how many MPI processes ran (asked for {procs})"
+                ));
+            }
+            None => {}
+        }
         Ok((rate, v["cpu_use_percent"].as_f64().map(|c| c / 100.0)))
     }
 }
@@ -568,7 +585,7 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
         ),
         Some(s) => Ok(s.clone()),
     };
-    let mut lammps_note = lammps.as_ref().err().cloned();
+    let mut lammps_notes: Vec<String> = lammps.as_ref().err().cloned().into_iter().collect();
     for &ld in &opts.lengths_d {
         let mut p = base.clone();
         p.length_m = ld * p.mean_diameter_m;
@@ -578,19 +595,19 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
         let sim = loaded(&p, &packing)?;
         let z = sim.mean_coordination();
         let n = sim.grains.len();
-        // The repeats interleave the engines and thread counts (LAMMPS, 1 thread, 2 threads,
-        // LAMMPS, ...), and each ratio is the median of the ratios within a repeat: on a shared
-        // machine whose speed drifts over minutes, a ratio of medians taken minutes apart
-        // measures the drift as much as the code.
+        // The repeats interleave the engines and counts (LAMMPS on 1 and 2 processes,
+        // faultmargin on 1 and 2 threads, LAMMPS, ...), and each ratio is the median of the
+        // ratios within a repeat: on a shared machine whose speed drifts over minutes, a ratio
+        // of medians taken minutes apart measures the drift as much as the code.
         let data = path.with_extension("lammps.data");
-        let mut peer = match &lammps {
+        let peer = match &lammps {
             Ok(script) => LammpsPeer::prepare(script, &p, &packing, &data, opts.steps)
-                .map_err(|e| lammps_note = Some(e))
+                .map_err(|e| lammps_notes.push(format!("{case}: {e}")))
                 .ok(),
             Err(_) => None,
         };
         // Per thread count n: LAMMPS on n MPI processes, where n fits the cores (and mpirun is
-        // there for n > 1): the peer on the same cores as faultmargin's n threads.
+        // there for n > 1): the peer on as many cores as faultmargin's n threads.
         let mut lammps_runs: Vec<Vec<(f64, Option<f64>)>> = vec![Vec::new(); opts.threads.len()];
         let mut runs: Vec<Vec<(f64, Option<f64>)>> = vec![Vec::new(); opts.threads.len()];
         // Per thread count n > 1: n one-thread runs at once (the slowest's rate), where there
@@ -599,23 +616,51 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
         let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
         let one_thread = opts.threads.iter().position(|&t| t == 1);
         let mpirun = on_path("mpirun");
-        let lammps_on = |t: usize| t == 1 || (t <= cores && mpirun);
+        // Why LAMMPS is not run on t processes, if it is not.
+        let skip = |t: usize| {
+            if t > 1 && t > cores {
+                Some(format!(
+                    "not run on {t} processes: more than the {cores} cores"
+                ))
+            } else if t > 1 && !mpirun {
+                Some(format!(
+                    "not run on {t} processes: no `mpirun` on the PATH (benches/peers/lammps.sh install)"
+                ))
+            } else {
+                None
+            }
+        };
+        let mut lammps_off: Vec<bool> = opts.threads.iter().map(|&t| skip(t).is_some()).collect();
+        if peer.is_some() {
+            lammps_notes.extend(
+                opts.threads
+                    .iter()
+                    .filter_map(|&t| skip(t))
+                    .map(|w| format!("{case}: {w}")),
+            );
+            if one_thread.is_none() {
+                lammps_notes.push(format!(
+                    "{case}: no one-thread row (--threads 1,...), so no ratio to LAMMPS on one process"
+                ));
+            }
+        }
         // Per thread count: whether each run ended in the one-thread runs' state (the first
         // one-thread run's, compared once all are in).
         let mut ends: Vec<Vec<Simulation>> = vec![Vec::new(); opts.threads.len()];
         for _ in 0..opts.repeats.max(1) {
             for (k, &t) in opts.threads.iter().enumerate() {
                 let Some(l) = &peer else { break };
-                if !lammps_on(t) {
+                if lammps_off[k] {
                     continue;
                 }
                 match l.time_once(t) {
                     Ok(r) => lammps_runs[k].push(r),
                     Err(e) => {
-                        // A peer that fails once is not timed again; its rows are left out.
-                        lammps_note = Some(format!("on {t} process(es): {e}"));
-                        lammps_runs.iter_mut().for_each(Vec::clear);
-                        peer = None;
+                        // A count that fails once is not timed again and its row is left out;
+                        // the other counts go on (one run per repeat, so they stay paired).
+                        lammps_notes.push(format!("{case} on {t} process(es): {e}"));
+                        lammps_runs[k].clear();
+                        lammps_off[k] = true;
                     }
                 }
             }
@@ -752,6 +797,6 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
         dem_vector_width: width,
         rows,
         packings,
-        lammps_note,
+        lammps_note: (!lammps_notes.is_empty()).then(|| lammps_notes.join("; ")),
     })
 }
