@@ -332,6 +332,14 @@ fn num(row: &serde_json::Value, key: &str) -> f64 {
         .unwrap_or_else(|| panic!("no {key} in {row}"))
 }
 
+/// The slowest and fastest repeat's rate of a row.
+fn rate_range(row: &serde_json::Value) -> (f64, f64) {
+    (
+        num(row, "particle_steps_per_s_min"),
+        num(row, "particle_steps_per_s_max"),
+    )
+}
+
 /// `row[key]` within the peer script's six printed digits of `want`.
 fn check(row: &serde_json::Value, key: &str, want: f64) {
     let got = num(row, key);
@@ -356,10 +364,7 @@ fn bench_dem_times_the_lammps_peer_on_one_and_on_n_processes() {
     check(l1, "particle_steps_per_s_max", 1.75e6);
     assert!(l1["parallel_efficiency"].is_null(), "{l1}");
     let fm1 = row("faultmargin", 1);
-    let (lo, hi) = (
-        num(fm1, "particle_steps_per_s_min"),
-        num(fm1, "particle_steps_per_s_max"),
-    );
+    let (lo, hi) = rate_range(fm1);
     let ratio = num(fm1, "ratio_to_lammps_per_core");
     assert!(lo / 1.75e6 <= ratio && ratio <= hi / 1e6, "{fm1}");
     check(fm1, "ratio_to_lammps_same_count", ratio);
@@ -379,10 +384,7 @@ fn bench_dem_times_the_lammps_peer_on_one_and_on_n_processes() {
     check(l2, "cpu_utilisation", 1.98);
     check(l2, "particle_steps_per_cpu_s", 2.2e6 / 1.98);
     let fm2 = row("faultmargin", 2);
-    let (lo, hi) = (
-        num(fm2, "particle_steps_per_s_min"),
-        num(fm2, "particle_steps_per_s_max"),
-    );
+    let (lo, hi) = rate_range(fm2);
     let same = num(fm2, "ratio_to_lammps_same_count");
     assert!(lo / 2.8e6 <= same && same <= hi / 1.6e6, "{fm2}");
     let per_core = num(fm2, "ratio_to_lammps_per_core");

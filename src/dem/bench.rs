@@ -11,10 +11,9 @@
 //! (walls included, as LAMMPS counts its atoms). Each rate is the median of `repeats` timed
 //! runs of `steps` steps, each from the same state after a short warm-up. The repeats
 //! interleave the engines and thread counts (LAMMPS on 1 and 2 processes, faultmargin on 1
-//! and 2 threads, LAMMPS, ...), and
-//! each ratio (parallel efficiency, × LAMMPS per core) is the median over the repeats of the
-//! ratio of the runs within one repeat, seconds apart, so a host whose speed drifts between
-//! repeats moves both sides of a ratio alike.
+//! and 2 threads, LAMMPS, ...), and each ratio (parallel efficiency, × LAMMPS per core) is the
+//! median over the repeats of the ratio of the runs within one repeat, seconds apart, so a
+//! host whose speed drifts between repeats moves both sides of a ratio alike.
 //!
 //! Each repeat also runs n independent one-thread copies at once for each thread count n > 1
 //! (`host_ceiling`, from the slowest copy): a core of a shared virtual machine is slower while
@@ -92,7 +91,7 @@ pub struct BenchRow {
     /// faultmargin per core / LAMMPS per core (1 process), wall clock, within each repeat, the
     /// median over the repeats, on faultmargin rows.
     pub ratio_to_lammps_per_core: Option<f64>,
-    /// faultmargin on n threads / LAMMPS on n MPI processes (the same cores), wall clock,
+    /// faultmargin on n threads / LAMMPS on n MPI processes (as many cores), wall clock,
     /// within each repeat, the median over the repeats, on faultmargin rows; for n = 1 the
     /// same as [`Self::ratio_to_lammps_per_core`]. None where LAMMPS did not run on n.
     pub ratio_to_lammps_same_count: Option<f64>,
