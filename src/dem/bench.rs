@@ -629,14 +629,10 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                 None
             }
         };
-        let mut lammps_off: Vec<bool> = opts.threads.iter().map(|&t| skip(t).is_some()).collect();
+        let skips: Vec<Option<String>> = opts.threads.iter().map(|&t| skip(t)).collect();
+        let mut lammps_off: Vec<bool> = skips.iter().map(Option::is_some).collect();
         if peer.is_some() {
-            lammps_notes.extend(
-                opts.threads
-                    .iter()
-                    .filter_map(|&t| skip(t))
-                    .map(|w| format!("{case}: {w}")),
-            );
+            lammps_notes.extend(skips.iter().flatten().map(|w| format!("{case}: {w}")));
             if one_thread.is_none() {
                 lammps_notes.push(format!(
                     "{case}: no one-thread row (--threads 1,...), so no ratio to LAMMPS on one process"
@@ -697,7 +693,6 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
             };
         // The one-process LAMMPS runs: the per-core reference of every faultmargin row.
         let lammps_one: &[(f64, Option<f64>)] = one_thread.map_or(&[], |k1| &lammps_runs[k1]);
-        let lammps_ok = !lammps_one.is_empty();
         let (lammps_rate, _, _, lammps_cpu) = summary(lammps_one);
         let lammps_cpu_rate = lammps_cpu.map(|c| lammps_rate / c);
         for (k, &t) in opts.threads.iter().enumerate() {
@@ -720,7 +715,8 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                 // LAMMPS's "% CPU use" is per process.
                 cpu_utilisation: cpu.map(|c| c * tf),
                 particle_steps_per_cpu_s: cpu.map(|c| rate / (c * tf)),
-                parallel_efficiency: (lammps_ok && t > 1)
+                // `paired` is None without one-process runs to pair with.
+                parallel_efficiency: (t > 1)
                     .then(|| paired(&lammps_runs[k], lammps_one, &|x, y| x / tf / y))
                     .flatten(),
                 ratio_to_lammps_per_core: None,
@@ -772,11 +768,7 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                 particle_steps_per_cpu_s: cpu.map(|c| rate / c),
                 parallel_efficiency: one_thread
                     .and_then(|k1| paired(&runs[k], &runs[k1], &|x, y| x / tf / y)),
-                ratio_to_lammps_per_core: if lammps_ok {
-                    paired(&runs[k], lammps_one, &|x, y| x / tf / y)
-                } else {
-                    None
-                },
+                ratio_to_lammps_per_core: paired(&runs[k], lammps_one, &|x, y| x / tf / y),
                 ratio_to_lammps_same_count: paired(&runs[k], &lammps_runs[k], &|x, y| x / y),
                 ratio_to_lammps_per_cpu_s: match (lammps_cpu_rate, cpu) {
                     (Some(l), Some(c)) => Some(rate / c / l),
