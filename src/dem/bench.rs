@@ -4,7 +4,8 @@
 //! 2D) run on the same packing in the same run when `lmp` is installed: on one process, and on
 //! n MPI processes beside faultmargin's n threads (when `mpirun` is there and n fits the
 //! cores), so that each code's parallel efficiency is measured on as many cores, seconds apart
-//! in the same repeat (LAMMPS's processes bound to cores, faultmargin's threads not pinned).
+//! in the same repeat (LAMMPS's processes bound to cores, faultmargin's two threads pinned to
+//! two CPUs, see `team::Pinning`).
 //!
 //! Workload: the prepared layer under σn and τ (force-controlled top wall), i.e. the
 //! pre-stressed state the injection runs spend their time in. Every grain counts as a particle

@@ -19,7 +19,7 @@
 use super::contact::{self, BATCH, Batch, ContactLaw, GrainView, History, Pair, PassSettings};
 use super::grains::{GrainKind, Grains};
 use super::neighbours::{Blocks, NeighbourList, min_image};
-use super::team::{Relay, StopOnDrop, Team};
+use super::team::{Pinning, Relay, StopOnDrop, Team, pin_this_thread};
 use super::walls::{TopWall, WallSample};
 
 /// The shortest run that starts a helper thread (starting one costs tens of µs).
@@ -1143,7 +1143,9 @@ impl Simulation {
     /// calls of `after` run in lockstep on it (`lockstep.rs`: both threads inside one region
     /// for many steps) wherever the list allows, else one by one on it; the pool's own second
     /// thread then only serves the list rebuilds. Either way each thread computes the units
-    /// rayon would, so the results are the same bits. Other thread counts use rayon.
+    /// rayon would, so the results are the same bits. Other thread counts use rayon. The two
+    /// threads of the team are pinned to two CPUs for the run ([`Pinning`]; the caller gets its
+    /// CPU set back after it).
     ///
     /// On the team, the top wall's grains are given the wall's end-of-step velocity only after
     /// the last step (the serial write of a row of grains spread over both threads' blocks
@@ -1158,8 +1160,15 @@ impl Simulation {
         let every = every.max(1);
         if rayon::current_num_threads() == 2 && steps >= TEAM_MIN_STEPS {
             let team = Team::default();
+            let pinning = Pinning::new();
+            let helper_cpu = pinning.as_ref().map(|p| p.helper_cpu);
             return std::thread::scope(|scope| {
-                scope.spawn(|| team.serve());
+                scope.spawn(|| {
+                    if let Some(c) = helper_cpu {
+                        pin_this_thread(c);
+                    }
+                    team.serve()
+                });
                 let _stop = StopOnDrop(&team);
                 let mut k = 0;
                 while k < steps {

@@ -220,6 +220,104 @@ impl Team {
     }
 }
 
+/// The calling thread pinned to one CPU of the set it may run on, and a second CPU of that set
+/// (not an SMT sibling of the first where the set has another) for the helper; dropping it
+/// gives the calling thread its set back.
+///
+/// Why: the lockstep run splits each step's work between the two threads once, by the pair
+/// list, and each thread's half lives in its core's cache; a thread the OS moves to the other
+/// core (or both swapped) finds its half in the wrong cache. Alternated with unpinned runs on
+/// this project's two-vCPU VMs it raised the median two-thread efficiency at L = 72 d (README,
+/// "Session 15"). `FAULTMARGIN_DEM_PIN=0` turns it off.
+pub struct Pinning {
+    saved: libc::cpu_set_t,
+    /// The CPU the helper pins itself to ([`pin_this_thread`]).
+    pub helper_cpu: usize,
+}
+
+impl Pinning {
+    /// `None` where the calling thread may run on fewer than two CPUs, where
+    /// `FAULTMARGIN_DEM_PIN=0`, or where the OS refuses (the run then goes on unpinned).
+    pub fn new() -> Option<Pinning> {
+        if std::env::var("FAULTMARGIN_DEM_PIN").is_ok_and(|v| v.trim() == "0") {
+            return None;
+        }
+        let size = std::mem::size_of::<libc::cpu_set_t>();
+        // SAFETY: `cpu_set_t` is plain bits, valid zeroed; the call writes only into it.
+        let mut saved: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+        // SAFETY: as above; 0 is the calling thread.
+        if unsafe { libc::sched_getaffinity(0, size, &mut saved) } != 0 {
+            return None;
+        }
+        let allowed: Vec<usize> = (0..libc::CPU_SETSIZE as usize)
+            // SAFETY: `c` is below CPU_SETSIZE, the set's size in bits.
+            .filter(|&c| unsafe { libc::CPU_ISSET(c, &saved) })
+            .collect();
+        // SAFETY: no arguments; returns the CPU this thread runs on now, or −1.
+        let now = unsafe { libc::sched_getcpu() };
+        let mine = usize::try_from(now)
+            .ok()
+            .filter(|c| allowed.contains(c))
+            .or_else(|| allowed.first().copied())?;
+        let siblings = std::fs::read_to_string(format!(
+            "/sys/devices/system/cpu/cpu{mine}/topology/thread_siblings_list"
+        ))
+        .ok()
+        .and_then(|s| parse_cpu_list(&s))
+        .unwrap_or_default();
+        let others = allowed.iter().copied().filter(|&c| c != mine);
+        let helper_cpu = others
+            .clone()
+            .find(|c| !siblings.contains(c))
+            .or_else(|| others.clone().next())?;
+        if !pin_this_thread(mine) {
+            return None;
+        }
+        Some(Pinning { saved, helper_cpu })
+    }
+}
+
+impl Drop for Pinning {
+    fn drop(&mut self) {
+        // SAFETY: restores the set read in `new`. A refusal leaves the thread on one CPU,
+        // which costs speed, not correctness; nothing better can be done in a drop.
+        unsafe {
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &self.saved);
+        }
+    }
+}
+
+/// Pins the calling thread to `cpu`; false if the OS refuses (or `cpu` is out of range).
+pub fn pin_this_thread(cpu: usize) -> bool {
+    if cpu >= libc::CPU_SETSIZE as usize {
+        return false;
+    }
+    // SAFETY: `cpu_set_t` is plain bits; `cpu` is in range (above); 0 is the calling thread.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu, &mut set);
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+    }
+}
+
+/// A Linux CPU list (`0-3,8,10-11`, as in `thread_siblings_list`); `None` if malformed.
+fn parse_cpu_list(s: &str) -> Option<Vec<usize>> {
+    let mut cpus = Vec::new();
+    for part in s.trim().split(',').filter(|p| !p.is_empty()) {
+        match part.split_once('-') {
+            Some((lo, hi)) => {
+                let (lo, hi): (usize, usize) = (lo.parse().ok()?, hi.parse().ok()?);
+                if hi < lo {
+                    return None;
+                }
+                cpus.extend(lo..=hi);
+            }
+            None => cpus.push(part.parse().ok()?),
+        }
+    }
+    Some(cpus)
+}
+
 /// Sets [`Team::stop`] when dropped, so a panicking caller does not leave the helper spinning.
 pub struct StopOnDrop<'t>(pub &'t Team);
 
@@ -412,6 +510,58 @@ mod tests {
             let _stop = StopOnDrop(&team);
             f(&team)
         })
+    }
+
+    #[test]
+    fn cpu_lists_parse_as_linux_writes_them() {
+        assert_eq!(parse_cpu_list("0\n"), Some(vec![0]));
+        assert_eq!(parse_cpu_list("0,8"), Some(vec![0, 8]));
+        assert_eq!(
+            parse_cpu_list("0-2,8,10-11"),
+            Some(vec![0, 1, 2, 8, 10, 11])
+        );
+        assert_eq!(parse_cpu_list("3-1"), None);
+        assert_eq!(parse_cpu_list("a"), None);
+    }
+
+    /// The CPUs the calling thread may run on.
+    fn allowed_cpus() -> Vec<usize> {
+        // SAFETY: as in `Pinning::new`.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            assert_eq!(
+                libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set),
+                0
+            );
+            (0..libc::CPU_SETSIZE as usize)
+                .filter(|&c| libc::CPU_ISSET(c, &set))
+                .collect()
+        }
+    }
+
+    #[test]
+    fn pinning_holds_the_thread_on_one_cpu_and_gives_its_set_back() {
+        // On a thread of its own: the test harness's threads must keep their sets.
+        std::thread::spawn(|| {
+            let before = allowed_cpus();
+            match Pinning::new() {
+                Some(p) => {
+                    let during = allowed_cpus();
+                    assert_eq!(during.len(), 1, "pinned to {during:?}");
+                    assert!(before.contains(&during[0]) && before.contains(&p.helper_cpu));
+                    assert_ne!(during[0], p.helper_cpu);
+                    drop(p);
+                    assert_eq!(allowed_cpus(), before);
+                }
+                // Only where there is nothing to pin to, or it is turned off.
+                None => assert!(
+                    before.len() < 2
+                        || std::env::var("FAULTMARGIN_DEM_PIN").is_ok_and(|v| v.trim() == "0")
+                ),
+            }
+        })
+        .join()
+        .unwrap();
     }
 
     #[test]
