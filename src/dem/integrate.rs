@@ -19,7 +19,7 @@
 use super::contact::{self, BATCH, Batch, ContactLaw, GrainView, History, Pair, PassSettings};
 use super::grains::{GrainKind, Grains};
 use super::neighbours::{Blocks, NeighbourList, min_image};
-use super::team::{Pinning, Relay, StopOnDrop, Team, pin_this_thread};
+use super::team::{Pinning, Relay, StopOnDrop, Team};
 use super::walls::{TopWall, WallSample};
 
 /// The shortest run that starts a helper thread (starting one costs tens of µs).
@@ -1144,8 +1144,8 @@ impl Simulation {
     /// for many steps) wherever the list allows, else one by one on it; the pool's own second
     /// thread then only serves the list rebuilds. Either way each thread computes the units
     /// rayon would, so the results are the same bits. Other thread counts use rayon. The two
-    /// threads of the team are pinned to two CPUs for the run ([`Pinning`]; the caller gets its
-    /// CPU set back after it).
+    /// threads of the team are pinned to two CPUs for the run where [`Pinning`] says so (the
+    /// caller gets its CPU set back after it, on every path out).
     ///
     /// On the team, the top wall's grains are given the wall's end-of-step velocity only after
     /// the last step (the serial write of a row of grains spread over both threads' blocks
@@ -1161,11 +1161,11 @@ impl Simulation {
         if rayon::current_num_threads() == 2 && steps >= TEAM_MIN_STEPS {
             let team = Team::default();
             let pinning = Pinning::new();
-            let helper_cpu = pinning.as_ref().map(|p| p.helper_cpu);
+            let helper_pin = pinning.as_ref().map(Pinning::helper);
             return std::thread::scope(|scope| {
                 scope.spawn(|| {
-                    if let Some(c) = helper_cpu {
-                        pin_this_thread(c);
+                    if let Some(p) = helper_pin {
+                        p.apply();
                     }
                     team.serve()
                 });
@@ -2129,6 +2129,28 @@ mod tests {
         assert_eq!(serial.grains, team_run.grains);
         assert_eq!(serial.top, team_run.top);
         assert_eq!(serial.list.pairs, team_run.list.pairs);
+    }
+
+    /// A two-thread run long enough for the team leaves the calling thread (a rayon worker) on
+    /// the CPUs it had, whether the run pinned it or not, and gives one thread's bits.
+    #[test]
+    fn a_team_run_gives_the_calling_thread_its_cpus_back() {
+        let mut one = sheared_small_layer(100);
+        let mut two = one.clone();
+        let pool = |n| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build()
+                .expect("a pool")
+        };
+        pool(1).install(|| one.run(200)).expect("one thread");
+        let (before, after) = pool(2).install(|| {
+            let before = crate::dem::team::thread_cpus();
+            two.run(200).expect("two threads");
+            (before, crate::dem::team::thread_cpus())
+        });
+        assert_eq!(before, after);
+        assert_eq!(one.grains, two.grains);
     }
 
     /// The drift's wrap against `rem_euclid` on the whole range a drift can reach: every bit

@@ -221,86 +221,209 @@ impl Team {
 }
 
 /// The calling thread pinned to one CPU of the set it may run on, and a second CPU of that set
-/// (not an SMT sibling of the first where the set has another) for the helper; dropping it
-/// gives the calling thread its set back.
+/// (not an SMT sibling of the first where sysfs lists the siblings and the set has another)
+/// for the helper; dropping it gives the calling thread its set back.
 ///
 /// Why: the lockstep run splits each step's work between the two threads once, by the pair
 /// list, and each thread's half lives in its core's cache; a thread the OS moves to the other
-/// core (or both swapped) finds its half in the wrong cache. Alternated with unpinned runs on
-/// this project's two-vCPU VMs it raised the median two-thread efficiency at L = 72 d (README,
-/// "Session 15"). `FAULTMARGIN_DEM_PIN=0` turns it off.
+/// core (or both swapped) finds its half in the wrong cache. LAMMPS's processes, the bench's
+/// peer, are bound to cores the same way. The gain measured on this project's two-vCPU VMs is
+/// within their noise (README, "Session 15").
+///
+/// When: by default only where the set is exactly two CPUs, so the two threads have the
+/// machine's CPUs to themselves and there is no placement for the OS to choose better; on a
+/// larger set (where several runs would pile onto the same pair) only with
+/// `FAULTMARGIN_DEM_PIN=1`; never with `FAULTMARGIN_DEM_PIN=0`. Linux only.
 pub struct Pinning {
+    #[cfg(target_os = "linux")]
     saved: libc::cpu_set_t,
-    /// The CPU the helper pins itself to ([`pin_this_thread`]).
-    pub helper_cpu: usize,
+    helper: HelperPin,
+    /// Dropped on the thread it pinned: the restore is that thread's.
+    _not_send: std::marker::PhantomData<*const ()>,
 }
 
+/// Where the helper pins itself, and the set it falls back to if the OS refuses: it is spawned
+/// after the caller is pinned, so it starts on the caller's one CPU.
+#[derive(Clone, Copy)]
+pub struct HelperPin {
+    #[cfg(target_os = "linux")]
+    cpu: usize,
+    #[cfg(target_os = "linux")]
+    fallback: libc::cpu_set_t,
+}
+
+/// What `FAULTMARGIN_DEM_PIN` asks for: `Some(true)` for 1, `Some(false)` for 0, else `None`
+/// (the default: pin on a set of exactly two CPUs).
+fn pin_requested() -> Option<bool> {
+    match std::env::var("FAULTMARGIN_DEM_PIN").ok()?.trim() {
+        "1" => Some(true),
+        "0" => Some(false),
+        _ => None,
+    }
+}
+
+/// The caller's CPU and the helper's from the allowed set (ascending), the CPU the caller runs
+/// on now (if known) and that CPU's SMT siblings: the caller stays where it is, the helper
+/// takes the first other CPU that is not a sibling, else the first other CPU.
+#[cfg_attr(not(target_os = "linux"), allow(dead_code))]
+fn choose_cpus(
+    allowed: &[usize],
+    now: Option<usize>,
+    siblings: &[usize],
+) -> Option<(usize, usize)> {
+    let mine = now
+        .filter(|c| allowed.contains(c))
+        .or_else(|| allowed.first().copied())?;
+    let mut others = allowed.iter().copied().filter(|&c| c != mine);
+    let helper = others
+        .clone()
+        .find(|c| !siblings.contains(c))
+        .or_else(|| others.next())?;
+    Some((mine, helper))
+}
+
+#[cfg(target_os = "linux")]
 impl Pinning {
-    /// `None` where the calling thread may run on fewer than two CPUs, where
-    /// `FAULTMARGIN_DEM_PIN=0`, or where the OS refuses (the run then goes on unpinned).
+    /// `None` where pinning is not asked for (see the type's docs), where the calling thread
+    /// may run on fewer than two CPUs, or where the OS refuses: the run then goes on unpinned.
     pub fn new() -> Option<Pinning> {
-        if std::env::var("FAULTMARGIN_DEM_PIN").is_ok_and(|v| v.trim() == "0") {
+        let saved = thread_cpu_set()?;
+        let allowed = cpus_of(&saved);
+        let asked = pin_requested();
+        if asked == Some(false) || (asked.is_none() && allowed.len() != 2) {
             return None;
         }
-        let size = std::mem::size_of::<libc::cpu_set_t>();
-        // SAFETY: `cpu_set_t` is plain bits, valid zeroed; the call writes only into it.
-        let mut saved: libc::cpu_set_t = unsafe { std::mem::zeroed() };
-        // SAFETY: as above; 0 is the calling thread.
-        if unsafe { libc::sched_getaffinity(0, size, &mut saved) } != 0 {
-            return None;
-        }
-        let allowed: Vec<usize> = (0..libc::CPU_SETSIZE as usize)
-            // SAFETY: `c` is below CPU_SETSIZE, the set's size in bits.
-            .filter(|&c| unsafe { libc::CPU_ISSET(c, &saved) })
-            .collect();
         // SAFETY: no arguments; returns the CPU this thread runs on now, or −1.
-        let now = unsafe { libc::sched_getcpu() };
-        let mine = usize::try_from(now)
-            .ok()
-            .filter(|c| allowed.contains(c))
-            .or_else(|| allowed.first().copied())?;
-        let siblings = std::fs::read_to_string(format!(
-            "/sys/devices/system/cpu/cpu{mine}/topology/thread_siblings_list"
-        ))
-        .ok()
-        .and_then(|s| parse_cpu_list(&s))
-        .unwrap_or_default();
-        let others = allowed.iter().copied().filter(|&c| c != mine);
-        let helper_cpu = others
-            .clone()
-            .find(|c| !siblings.contains(c))
-            .or_else(|| others.clone().next())?;
+        let now = usize::try_from(unsafe { libc::sched_getcpu() }).ok();
+        let siblings = now
+            .and_then(|c| {
+                std::fs::read_to_string(format!(
+                    "/sys/devices/system/cpu/cpu{c}/topology/thread_siblings_list"
+                ))
+                .ok()
+            })
+            .and_then(|s| parse_cpu_list(&s))
+            .unwrap_or_default();
+        let (mine, helper_cpu) = choose_cpus(&allowed, now, &siblings)?;
         if !pin_this_thread(mine) {
             return None;
         }
-        Some(Pinning { saved, helper_cpu })
+        Some(Pinning {
+            saved,
+            helper: HelperPin {
+                cpu: helper_cpu,
+                fallback: saved,
+            },
+            _not_send: std::marker::PhantomData,
+        })
+    }
+
+    /// Where the helper pins itself ([`HelperPin::apply`] on the helper's thread).
+    pub fn helper(&self) -> HelperPin {
+        self.helper
     }
 }
 
-impl Drop for Pinning {
-    fn drop(&mut self) {
-        // SAFETY: restores the set read in `new`. A refusal leaves the thread on one CPU,
-        // which costs speed, not correctness; nothing better can be done in a drop.
-        unsafe {
-            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &self.saved);
+#[cfg(not(target_os = "linux"))]
+impl Pinning {
+    /// Never pinned off Linux.
+    pub fn new() -> Option<Pinning> {
+        None
+    }
+
+    pub fn helper(&self) -> HelperPin {
+        self.helper
+    }
+}
+
+#[cfg(target_os = "linux")]
+impl HelperPin {
+    /// Pins the calling thread (the helper) to its CPU, or gives it the caller's whole set
+    /// back if the OS refuses: two spinning threads left on one CPU would take turns through
+    /// `yield_now` at every wait, far slower than no pinning.
+    pub fn apply(&self) {
+        if !pin_this_thread(self.cpu) {
+            set_thread_cpus(&self.fallback);
         }
     }
 }
 
+#[cfg(not(target_os = "linux"))]
+impl HelperPin {
+    pub fn apply(&self) {}
+}
+
+#[cfg(target_os = "linux")]
+impl Drop for Pinning {
+    fn drop(&mut self) {
+        // A refused restore would leave this thread (a rayon worker, say) on one CPU for the
+        // rest of the process; then ask for every CPU, which the kernel cuts to the allowed.
+        if !set_thread_cpus(&self.saved) {
+            // SAFETY: `cpu_set_t` is plain bits; all ones is a valid set.
+            let all: libc::cpu_set_t = unsafe { std::mem::transmute([u8::MAX; CPU_SET_BYTES]) };
+            set_thread_cpus(&all);
+        }
+    }
+}
+
+#[cfg(target_os = "linux")]
+const CPU_SET_BYTES: usize = std::mem::size_of::<libc::cpu_set_t>();
+
+/// The calling thread's CPU set, or `None` if the OS does not say.
+#[cfg(target_os = "linux")]
+fn thread_cpu_set() -> Option<libc::cpu_set_t> {
+    // SAFETY: `cpu_set_t` is plain bits, valid zeroed; the call writes only into it, and 0 is
+    // the calling thread.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        (libc::sched_getaffinity(0, CPU_SET_BYTES, &mut set) == 0).then_some(set)
+    }
+}
+
+/// The CPUs in `set`, ascending.
+#[cfg(target_os = "linux")]
+fn cpus_of(set: &libc::cpu_set_t) -> Vec<usize> {
+    (0..libc::CPU_SETSIZE as usize)
+        // SAFETY: `c` is below CPU_SETSIZE, the set's size in bits.
+        .filter(|&c| unsafe { libc::CPU_ISSET(c, set) })
+        .collect()
+}
+
+/// Gives the calling thread `set`; false if the OS refuses.
+#[cfg(target_os = "linux")]
+fn set_thread_cpus(set: &libc::cpu_set_t) -> bool {
+    // SAFETY: a valid set of the size passed; 0 is the calling thread.
+    unsafe { libc::sched_setaffinity(0, CPU_SET_BYTES, set) == 0 }
+}
+
 /// Pins the calling thread to `cpu`; false if the OS refuses (or `cpu` is out of range).
-pub fn pin_this_thread(cpu: usize) -> bool {
+#[cfg(target_os = "linux")]
+#[must_use]
+fn pin_this_thread(cpu: usize) -> bool {
     if cpu >= libc::CPU_SETSIZE as usize {
         return false;
     }
-    // SAFETY: `cpu_set_t` is plain bits; `cpu` is in range (above); 0 is the calling thread.
-    unsafe {
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        libc::CPU_SET(cpu, &mut set);
-        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+    // SAFETY: `cpu_set_t` is plain bits, valid zeroed; `cpu` is in range (above).
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    // SAFETY: as above.
+    unsafe { libc::CPU_SET(cpu, &mut set) };
+    set_thread_cpus(&set)
+}
+
+/// The CPUs the calling thread may run on (Linux; `None` elsewhere or if the OS does not say).
+pub fn thread_cpus() -> Option<Vec<usize>> {
+    #[cfg(target_os = "linux")]
+    {
+        thread_cpu_set().map(|s| cpus_of(&s))
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        None
     }
 }
 
 /// A Linux CPU list (`0-3,8,10-11`, as in `thread_siblings_list`); `None` if malformed.
+#[cfg_attr(not(target_os = "linux"), allow(dead_code))]
 fn parse_cpu_list(s: &str) -> Option<Vec<usize>> {
     let mut cpus = Vec::new();
     for part in s.trim().split(',').filter(|p| !p.is_empty()) {
@@ -524,44 +647,52 @@ mod tests {
         assert_eq!(parse_cpu_list("a"), None);
     }
 
-    /// The CPUs the calling thread may run on.
-    fn allowed_cpus() -> Vec<usize> {
-        // SAFETY: as in `Pinning::new`.
-        unsafe {
-            let mut set: libc::cpu_set_t = std::mem::zeroed();
-            assert_eq!(
-                libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set),
-                0
-            );
-            (0..libc::CPU_SETSIZE as usize)
-                .filter(|&c| libc::CPU_ISSET(c, &set))
-                .collect()
-        }
+    #[test]
+    fn the_helper_takes_another_cpu_and_not_a_sibling_where_there_is_one() {
+        // The caller stays where it runs.
+        assert_eq!(choose_cpus(&[0, 1], Some(1), &[1]), Some((1, 0)));
+        assert_eq!(choose_cpus(&[0, 1], Some(0), &[0]), Some((0, 1)));
+        // CPU 1 is 0's SMT sibling: the helper skips it.
+        assert_eq!(choose_cpus(&[0, 1, 2, 3], Some(0), &[0, 1]), Some((0, 2)));
+        // Only siblings left: take one rather than none.
+        assert_eq!(choose_cpus(&[4, 5], Some(4), &[4, 5]), Some((4, 5)));
+        // Running outside the set (or unknown): the caller takes the set's first CPU.
+        assert_eq!(choose_cpus(&[2, 3], Some(7), &[]), Some((2, 3)));
+        assert_eq!(choose_cpus(&[2, 3], None, &[]), Some((2, 3)));
+        assert_eq!(choose_cpus(&[2], Some(2), &[]), None);
+        assert_eq!(choose_cpus(&[], None, &[]), None);
     }
 
+    #[cfg(target_os = "linux")]
     #[test]
     fn pinning_holds_the_thread_on_one_cpu_and_gives_its_set_back() {
         // On a thread of its own: the test harness's threads must keep their sets.
         std::thread::spawn(|| {
-            let before = allowed_cpus();
+            let before = thread_cpus().expect("the OS tells a thread its CPUs");
             match Pinning::new() {
                 Some(p) => {
-                    let during = allowed_cpus();
+                    let during = thread_cpus().expect("the CPUs");
                     assert_eq!(during.len(), 1, "pinned to {during:?}");
-                    assert!(before.contains(&during[0]) && before.contains(&p.helper_cpu));
-                    assert_ne!(during[0], p.helper_cpu);
+                    assert!(before.contains(&during[0]) && before.contains(&p.helper().cpu));
+                    assert_ne!(during[0], p.helper().cpu);
                     drop(p);
-                    assert_eq!(allowed_cpus(), before);
+                    assert_eq!(thread_cpus().expect("the CPUs"), before);
                 }
-                // Only where there is nothing to pin to, or it is turned off.
-                None => assert!(
-                    before.len() < 2
-                        || std::env::var("FAULTMARGIN_DEM_PIN").is_ok_and(|v| v.trim() == "0")
-                ),
+                None => {
+                    let asked = pin_requested();
+                    let refused = before.len() >= 2 && !pin_this_thread(before[0]);
+                    assert!(
+                        asked == Some(false)
+                            || before.len() < 2
+                            || (asked.is_none() && before.len() != 2)
+                            || refused,
+                        "not pinned on {before:?} with FAULTMARGIN_DEM_PIN {asked:?}"
+                    );
+                }
             }
         })
         .join()
-        .unwrap();
+        .expect("the pinning thread");
     }
 
     #[test]
