@@ -254,6 +254,7 @@ pub struct HelperPin {
 
 /// What `FAULTMARGIN_DEM_PIN` asks for: `Some(true)` for 1, `Some(false)` for 0, else `None`
 /// (the default: pin on a set of exactly two CPUs).
+#[cfg_attr(not(target_os = "linux"), allow(dead_code))]
 fn pin_requested() -> Option<bool> {
     match std::env::var("FAULTMARGIN_DEM_PIN").ok()?.trim() {
         "1" => Some(true),
