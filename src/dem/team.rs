@@ -296,7 +296,10 @@ impl Pinning {
         }
         // SAFETY: no arguments; returns the CPU this thread runs on now, or −1.
         let now = usize::try_from(unsafe { libc::sched_getcpu() }).ok();
+        // Only a choice among several other CPUs needs the siblings (the default, two CPUs,
+        // has one other): skip the sysfs read on a run's set-up otherwise.
         let siblings = now
+            .filter(|_| allowed.len() > 2)
             .and_then(|c| {
                 std::fs::read_to_string(format!(
                     "/sys/devices/system/cpu/cpu{c}/topology/thread_siblings_list"
@@ -318,11 +321,6 @@ impl Pinning {
             _not_send: std::marker::PhantomData,
         })
     }
-
-    /// Where the helper pins itself ([`HelperPin::apply`] on the helper's thread).
-    pub fn helper(&self) -> HelperPin {
-        self.helper
-    }
 }
 
 #[cfg(not(target_os = "linux"))]
@@ -331,7 +329,10 @@ impl Pinning {
     pub fn new() -> Option<Pinning> {
         None
     }
+}
 
+impl Pinning {
+    /// Where the helper pins itself ([`HelperPin::apply`] on the helper's thread).
     pub fn helper(&self) -> HelperPin {
         self.helper
     }
