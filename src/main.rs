@@ -100,11 +100,26 @@ enum Command {
         /// Also run each packing drained (pore pressure uniform at P^b; the same staircase at the
         /// slowest rate): it fails at the packing's P_c = σn − τ/μ, and the table bounds each
         /// rate by eq:pfail with that μ (Kβ = 1 and 0.05), within the staircase's resolution ΔP.
+        /// (`faultmargin calibrate` on the --json rows gives the effective μ of every rate at once.)
         #[arg(long)]
         calibrate_mu: bool,
         /// Where prepared packings are cached (shared with bench dem).
         #[arg(long, default_value = "target/faultmargin-bench")]
         cache_dir: PathBuf,
+    },
+    /// The effective P_c (μ) and Kβ of eq:pfail from coupled runs already made: per packing
+    /// and compression, the range of P_c = σn − τ/μ for which eq:pfail's band (Kβ 0.05 … 1)
+    /// holds every rate at once (or how far apart the rates' demands are when none does), the
+    /// least-squares Kβ, and the packing's drained P_c where a drained run is among the rows.
+    ///
+    ///   faultmargin calibrate --scene configs/paper_L72.toml docs/coupled_L72_c1_seed2.jsonl
+    ///
+    /// (--rate is not used: each row carries its own.)
+    Calibrate {
+        #[command(flatten)]
+        scene: SceneArgs,
+        #[command(flatten)]
+        args: cli::calibrate::CalibrateArgs,
     },
     /// Failure boundary pressure P^b_fail and failure time t_s, with each rung's error bound.
     ///
@@ -1206,6 +1221,9 @@ fn run(cli: Cli) -> Result<(), Error> {
                 calibrate_mu,
             },
         ),
+        Command::Calibrate { scene, args } => {
+            cli::calibrate::calibrate(&load_scene(&scene)?, &args)
+        }
         Command::Scene { scene } => {
             scene_cmd(&load_scene(&scene)?);
             Ok(())

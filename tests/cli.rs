@@ -410,3 +410,131 @@ fn bench_dem_keeps_the_one_process_peer_when_the_two_process_run_fails() {
         "{stderr}"
     );
 }
+
+/// The rows of one committed coupled-run file (`docs/`), as the binary wrote them.
+fn docs_rows(name: &str) -> Vec<serde_json::Value> {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("docs")
+        .join(name);
+    std::fs::read_to_string(path)
+        .expect("committed run file")
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("JSON row"))
+        .collect()
+}
+
+#[test]
+fn calibrate_gives_the_p_c_range_the_rows_imply() {
+    let file = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/docs/coupled_L72_c1_seed2.jsonl"
+    );
+    let dir = std::env::temp_dir().join(format!("faultmargin-cal-{}", std::process::id()));
+    let out = faultmargin(&[
+        "calibrate",
+        "--scene",
+        concat!(env!("CARGO_MANIFEST_DIR"), "/configs/paper_L72.toml"),
+        file,
+        "--json",
+        "--svg",
+        dir.to_str().unwrap(),
+    ]);
+    let groups = json_rows(&out);
+    assert_eq!(groups.len(), 1, "one packing, one compression");
+    let g = &groups[0];
+    // From the rows by another route than the binary's: each run's own eq:pfail lag at Kβ = 1
+    // is 2g, so the band's ends are P − 21 g (Kβ = 0.05) and P − 2 g (Kβ = 1).
+    let rows = docs_rows("coupled_L72_c1_seed2.jsonl");
+    let wet: Vec<&serde_json::Value> = rows
+        .iter()
+        .filter(|r| r["drained"] == false && r["failed"] == true)
+        .collect();
+    assert_eq!(wet.len(), 4);
+    let g_of = |r: &serde_json::Value| {
+        0.5 * (r["eq_pfail_kbeta_1_pa"].as_f64().unwrap() - r["p_c_pa"].as_f64().unwrap())
+    };
+    let p_of = |r: &serde_json::Value| r["p_fail_ramp_pa"].as_f64().unwrap();
+    let lo = wet
+        .iter()
+        .map(|r| p_of(r) - 21.0 * g_of(r))
+        .fold(f64::NEG_INFINITY, f64::max);
+    let hi = wet
+        .iter()
+        .map(|r| p_of(r) - 2.0 * g_of(r))
+        .fold(f64::INFINITY, f64::min);
+    let range = &g["p_c_range_pa"];
+    assert!(
+        (range[0].as_f64().unwrap() - lo).abs() < 1e-9 * lo,
+        "{range} vs {lo}"
+    );
+    assert!(
+        (range[1].as_f64().unwrap() - hi).abs() < 1e-9 * hi,
+        "{range} vs {hi}"
+    );
+    assert_eq!(g["consistent"], lo <= hi);
+    // μ = τ/(σn − P_c) at each end, with the scene's σn = 100 kPa and τ = 22 kPa.
+    let mu_lo = g["friction_range"][0].as_f64().unwrap();
+    assert!((mu_lo - 2.2e4 / (1e5 - lo)).abs() < 1e-12);
+    // The drained ramp of the same packing and compression is shown as the measured P_c.
+    let ramp = rows
+        .iter()
+        .find(|r| r["drained"] == true && r["protocol"] == "ramp")
+        .expect("a drained ramp row");
+    assert_eq!(g["drained"][0]["protocol"], "ramp");
+    assert_eq!(g["drained"][0]["p_c_pa"][0], ramp["p_fail_pa"]);
+    let svg = std::fs::read_to_string(dir.join("fig_effective_seed2_c1.svg")).expect("svg");
+    assert!(svg.starts_with("<svg") && svg.contains("polyline"));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn calibrate_names_the_bad_row_the_wrong_scene_and_the_missing_rates() {
+    let scene = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/paper_L72.toml");
+    let rows = docs_rows("coupled_L72_c1_seed2.jsonl");
+    let dir = std::env::temp_dir().join(format!("faultmargin-calbad-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let write = |name: &str, lines: &[String]| {
+        let p = dir.join(name);
+        std::fs::write(&p, lines.join("\n")).unwrap();
+        p.to_str().unwrap().to_string()
+    };
+    let stderr = |out: &std::process::Output| String::from_utf8_lossy(&out.stderr).to_string();
+
+    let garbage = write(
+        "garbage.jsonl",
+        &[rows[0].to_string(), "{\"p_fail_pa\": 1".into()],
+    );
+    let out = faultmargin(&["calibrate", "--scene", scene, &garbage]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("garbage.jsonl, line 2"),
+        "{}",
+        stderr(&out)
+    );
+
+    // The rows were run with τ = 22 kPa; a scene with another τ has another P_c.
+    let all = write(
+        "all.jsonl",
+        &rows.iter().map(|r| r.to_string()).collect::<Vec<_>>(),
+    );
+    let out = faultmargin(&[
+        "calibrate",
+        "--scene",
+        scene,
+        "--set",
+        "fault.shear_stress_pa=2.5e4",
+        &all,
+    ]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains("P_c = σn − τ/μ"), "{}", stderr(&out));
+
+    let one_rate = write("one.jsonl", &[rows[0].to_string()]);
+    let out = faultmargin(&["calibrate", "--scene", scene, &one_rate]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("two or more rates"),
+        "{}",
+        stderr(&out)
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

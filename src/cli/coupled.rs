@@ -225,6 +225,20 @@ fn dilation_svgs(dir: &Path, sigma_n_pa: f64, runs: &[RunResult]) -> Result<(), 
     Ok(())
 }
 
+/// An `eq:pfail` line over `rates_pa_s` (x in kPa/min, y in kPa) for [P_c (Pa), L (m),
+/// α (m²/s), Kβ].
+pub fn eq_pfail_curve(label: String, rates_pa_s: &[f64], [p_c, l, alpha, kb]: [f64; 4]) -> Curve {
+    Curve {
+        label,
+        points: rates_pa_s
+            .iter()
+            .map(|&r| (r * 0.06, eq_pfail_pa(p_c, l, r, alpha, kb) / 1e3))
+            .collect(),
+        markers: vec![],
+        markers_only: false,
+    }
+}
+
 /// fig:theory: simulations as symbols, eq:pfail lines for the fitted and bounding Kβ.
 fn theory_svg(
     dir: &Path,
@@ -254,17 +268,15 @@ fn theory_svg(
     }
     let mut curves: Vec<Curve> = lines
         .iter()
-        .map(|&(kb, p_c)| Curve {
-            label: format!(
-                "eq:pfail Kβ = {kb:.3}, P_c {:.2} kPa ({p_c_label})",
-                p_c / 1e3
-            ),
-            points: rates
-                .iter()
-                .map(|&r| (r * 0.06, eq_pfail_pa(p_c, l, r, alpha, kb) / 1e3))
-                .collect(),
-            markers: vec![],
-            markers_only: false,
+        .map(|&(kb, p_c)| {
+            eq_pfail_curve(
+                format!(
+                    "eq:pfail Kβ = {kb:.3}, P_c {:.2} kPa ({p_c_label})",
+                    p_c / 1e3
+                ),
+                &rates,
+                [p_c, l, alpha, kb],
+            )
         })
         .collect();
     curves.push(Curve {

@@ -2,6 +2,7 @@
 //! arguments into library calls and prints the answer (text with units, or JSON).
 
 pub mod bench;
+pub mod calibrate;
 pub mod coupled;
 pub mod forecast;
 pub mod plan;

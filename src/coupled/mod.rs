@@ -55,6 +55,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 use thiserror::Error;
 
+pub mod effective;
+
 /// What went wrong in a coupled run.
 #[derive(Debug, Error)]
 pub enum CoupledError {
@@ -276,7 +278,7 @@ pub fn fit_exponential(t: &[f64], y: &[f64]) -> Option<f64> {
 }
 
 /// Least-squares slope and intercept.
-fn linear_fit(x: &[f64], y: &[f64]) -> Option<(f64, f64)> {
+pub(crate) fn linear_fit(x: &[f64], y: &[f64]) -> Option<(f64, f64)> {
     let n = x.len();
     if n < 2 {
         return None;
