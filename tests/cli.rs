@@ -480,9 +480,10 @@ fn calibrate_gives_the_p_c_range_the_rows_imply() {
         .iter()
         .find(|r| r["drained"] == true && r["protocol"] == "ramp")
         .expect("a drained ramp row");
-    assert_eq!(g["drained"][0]["protocol"], "ramp");
+    assert_eq!(g["drained"][0]["kind"], "ramp");
     assert_eq!(g["drained"][0]["p_c_pa"][0], ramp["p_fail_pa"]);
-    let svg = std::fs::read_to_string(dir.join("fig_effective_seed2_c1.svg")).expect("svg");
+    let svg =
+        std::fs::read_to_string(dir.join("fig_effective_seed2_c1_alpha0.596.svg")).expect("svg");
     assert!(svg.starts_with("<svg") && svg.contains("polyline"));
     std::fs::remove_dir_all(&dir).ok();
 }

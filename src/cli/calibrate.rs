@@ -5,7 +5,7 @@
 
 use super::coupled::eq_pfail_curve;
 use faultmargin::Error;
-use faultmargin::coupled::effective::{self, EffectiveFit, RateFailure};
+use faultmargin::coupled::effective::{self, RateFailure};
 use faultmargin::coupled::eq_pfail_pa;
 use faultmargin::plot::{Chart, Curve, HLine, write_svg};
 use faultmargin::scene::{ProtocolKind, Scene};
@@ -16,9 +16,10 @@ use std::path::{Path, PathBuf};
 #[derive(clap::Args, Clone)]
 pub struct CalibrateArgs {
     /// JSON-lines files of coupled runs (`simulate --json`, `sweep --json`), e.g.
-    /// docs/coupled_L72_c1_seed2.jsonl. Wet runs are grouped by packing seed and compression
-    /// c; drained runs (`--drained`, a drained ramp above all) of the same packing and c are
-    /// shown beside the group as its measured P_c.
+    /// docs/coupled_L72_c1_seed2.jsonl. Wet runs are grouped by packing seed, compression c and
+    /// α (runs with another κ have another lag); drained runs (`--drained`, a drained ramp above
+    /// all) and drained continuations (`--drain-from`) of the same packing and c are shown
+    /// beside the group as its measured P_c. μ = τ/(σn − P_c) takes σn and τ from the scene.
     #[arg(required = true, value_name = "RUNS.jsonl")]
     pub runs: Vec<PathBuf>,
     /// The band's Kβ bounds, low and high (the paper's 0.05 and 1).
@@ -51,25 +52,56 @@ struct Row {
     eq_pfail_kbeta_1_pa: f64,
     drained: bool,
     drained_from_pa: Option<f64>,
+    #[serde(default)]
+    drain_ramp: bool,
     p_c_drained_range_pa: Option<[f64; 2]>,
+    p_c_drained_at_most_pa: Option<f64>,
+    /// Where the row came from: "FILE, line N".
+    #[serde(skip)]
+    at: String,
 }
 
-/// A drained measurement of the group's packing.
+impl Row {
+    fn is_wet_failure(&self) -> bool {
+        !self.drained && self.drained_from_pa.is_none() && self.failed && !self.interrupted
+    }
+
+    /// Rows of one packing under one compression: the drained measurements of a group.
+    fn same_packing_and_c(&self, seed: u64, c: f64) -> bool {
+        self.packing_seed == seed && self.time_compression.to_bits() == c.to_bits()
+    }
+}
+
+/// A drained measurement of the group's packing: of the fresh packing (`drained` runs), or of
+/// the layer a wet run's holds made (a drained continuation, an upper bound).
 #[derive(Debug, Clone, Serialize)]
 struct Drained {
-    /// "ramp" (P^b at failure is P_c) or "staircase" (P_c in the bracket).
-    protocol: &'static str,
+    /// "ramp" (P^b at failure is P_c), "staircase" (P_c in the bracket), or "continuation on
+    /// the ramp" / "continuation by a sudden ΔP" (P_c of the wet-injected layer ≤ `p_c_pa[1]`).
+    kind: &'static str,
     p_c_pa: [f64; 2],
     friction: [Option<f64>; 2],
+    /// A continuation's wet run: its rate and the level it went on drained from.
+    wet_rate_kpa_min: Option<f64>,
+    drained_from_pa: Option<f64>,
 }
 
-/// One packing at one compression.
+/// One wet run of a group, against the band from the group's reference P_c (the middle of the
+/// consistent range, else the least-squares P_c).
+#[derive(Debug, Clone, Serialize)]
+struct RunLine {
+    rate_kpa_min: f64,
+    p_fail_ramp_pa: f64,
+    band_pa: [f64; 2],
+    k_beta_at_reference: Option<f64>,
+}
+
+/// One packing at one compression and one diffusivity.
 #[derive(Debug, Clone, Serialize)]
 struct Group {
     packing_seed: u64,
     time_compression: f64,
-    rates_kpa_min: Vec<f64>,
-    p_fail_ramp_pa: Vec<f64>,
+    diffusivity_m2_s: f64,
     k_beta_bounds: [f64; 2],
     consistent: bool,
     p_c_range_pa: [f64; 2],
@@ -78,6 +110,8 @@ struct Group {
     p_c_fit_pa: f64,
     k_beta_fit: Option<f64>,
     rms_residual_pa: f64,
+    p_c_reference_pa: f64,
+    runs: Vec<RunLine>,
     drained: Vec<Drained>,
 }
 
@@ -90,22 +124,27 @@ fn read_rows(path: &Path) -> Result<Vec<Row>, Error> {
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
         .map(|(i, l)| {
-            serde_json::from_str::<Row>(l).map_err(|e| Error::Input {
-                path: format!("{}, line {}", path.display(), i + 1),
-                message: format!(
-                    "not a coupled run's JSON row ({e}); give rows of `faultmargin simulate \
-                     --json` or `sweep --json`"
-                ),
-            })
+            let at = format!("{}, line {}", path.display(), i + 1);
+            match serde_json::from_str::<Row>(l) {
+                Ok(row) => Ok(Row { at, ..row }),
+                Err(e) => Err(Error::Input {
+                    path: at,
+                    message: format!(
+                        "not a coupled run's JSON row ({e}); give rows of `faultmargin \
+                         simulate --json` or `sweep --json`"
+                    ),
+                }),
+            }
         })
         .collect()
 }
 
-/// The row's lag must be the scene's: a row of another scene (or other --set) would be judged
-/// against the wrong σn, τ or L.
-fn check_row_against_scene(scene: &Scene, row: &Row, at: &str) -> Result<(), Error> {
+/// The row's P_c and lag must be the scene's: a row of another scene (or other --set) would be
+/// judged against the wrong σn, τ or L. (μ is τ/(σn − P_c) with the scene's σn and τ: the rows
+/// do not carry them.)
+fn check_row_against_scene(scene: &Scene, row: &Row) -> Result<(), Error> {
     let mismatch = |what: &str, row_v: f64, scene_v: f64| Error::Input {
-        path: at.to_string(),
+        path: row.at.clone(),
         message: format!(
             "the run's {what} is {row_v} but --scene gives {scene_v} (run scene \"{}\"): pass \
              the scene file and the --set overrides the run was made with",
@@ -130,28 +169,145 @@ fn check_row_against_scene(scene: &Scene, row: &Row, at: &str) -> Result<(), Err
 }
 
 pub fn calibrate(scene: &Scene, a: &CalibrateArgs) -> Result<(), Error> {
-    let bounds = [a.k_beta[0], a.k_beta[1]];
+    let &[kb_lo, kb_hi] = a.k_beta.as_slice() else {
+        return Err(Error::Input {
+            path: "--k-beta".into(),
+            message: format!(
+                "give it once, with two values (LOW HIGH), not {:?}",
+                a.k_beta
+            ),
+        });
+    };
     let mut rows = Vec::new();
     for path in &a.runs {
-        for (i, r) in read_rows(path)?.into_iter().enumerate() {
-            check_row_against_scene(scene, &r, &format!("{}, row {}", path.display(), i + 1))?;
+        for r in read_rows(path)? {
+            check_row_against_scene(scene, &r)?;
             rows.push(r);
         }
     }
     let (sn, tau) = (scene.normal_stress_pa(), scene.file.fault.shear_stress_pa);
     let friction = |p_c: f64| effective::friction_for(sn, tau, p_c);
-    // Wet runs proper, failed and not stopped: the ones eq:pfail predicts.
-    let wet: Vec<&Row> = rows
-        .iter()
-        .filter(|r| !r.drained && r.drained_from_pa.is_none() && r.failed && !r.interrupted)
-        .collect();
-    let mut keys: Vec<(u64, f64)> = wet
-        .iter()
-        .map(|r| (r.packing_seed, r.time_compression))
-        .collect();
-    keys.sort_by(|x, y| x.0.cmp(&y.0).then(x.1.total_cmp(&y.1)));
-    keys.dedup();
-    if keys.is_empty() {
+    // Wet runs proper, failed and not stopped: the ones eq:pfail predicts. A group is one
+    // packing at one compression and one α (runs with another κ have another lag).
+    let mut wet: Vec<&Row> = rows.iter().filter(|r| r.is_wet_failure()).collect();
+    wet.sort_by(|x, y| {
+        (x.packing_seed.cmp(&y.packing_seed))
+            .then(x.time_compression.total_cmp(&y.time_compression))
+            .then(x.diffusivity_m2_s.total_cmp(&y.diffusivity_m2_s))
+            .then(x.rate_pa_s.total_cmp(&y.rate_pa_s))
+    });
+    let key = |r: &Row| {
+        (
+            r.packing_seed,
+            r.time_compression.to_bits(),
+            r.diffusivity_m2_s.to_bits(),
+        )
+    };
+    let mut groups = Vec::new();
+    let mut used = vec![false; rows.len()];
+    for mine in wet.chunk_by(|x, y| key(x) == key(y)) {
+        let (seed, c, alpha) = (
+            mine[0].packing_seed,
+            mine[0].time_compression,
+            mine[0].diffusivity_m2_s,
+        );
+        let failures = mine
+            .iter()
+            .map(|r| RateFailure::new(r.rate_pa_s, r.p_fail_ramp_pa, scene.length_m(), alpha))
+            .collect::<Result<Vec<_>, _>>()
+            .and_then(|runs| effective::fit(&runs, [kb_lo, kb_hi]).map(|f| (runs, f)));
+        let (failures, fit) = failures.map_err(|e| Error::Input {
+            path: format!("the wet runs of packing seed {seed} at c = {c}, α = {alpha} m²/s"),
+            message: e.to_string(),
+        })?;
+        let mut drained = Vec::new();
+        for (i, r) in rows.iter().enumerate() {
+            if !r.failed || r.interrupted || !r.same_packing_and_c(seed, c) {
+                continue;
+            }
+            let d = if r.drained && r.drained_from_pa.is_none() {
+                match (r.protocol, r.p_c_drained_range_pa) {
+                    (Some(ProtocolKind::Ramp), _) => Some(Drained {
+                        kind: "ramp",
+                        p_c_pa: [r.p_fail_pa; 2],
+                        friction: [friction(r.p_fail_pa); 2],
+                        wet_rate_kpa_min: None,
+                        drained_from_pa: None,
+                    }),
+                    (_, Some([lo, hi])) => Some(Drained {
+                        kind: "staircase",
+                        p_c_pa: [lo, hi],
+                        friction: [friction(lo), friction(hi)],
+                        wet_rate_kpa_min: None,
+                        drained_from_pa: None,
+                    }),
+                    _ => None,
+                }
+            } else if let (Some(from), Some(at_most)) =
+                (r.drained_from_pa, r.p_c_drained_at_most_pa)
+            {
+                Some(Drained {
+                    kind: if r.drain_ramp {
+                        "continuation on the ramp"
+                    } else {
+                        "continuation by a sudden ΔP"
+                    },
+                    p_c_pa: [f64::NEG_INFINITY, at_most],
+                    friction: [None, friction(at_most)],
+                    wet_rate_kpa_min: Some(r.rate_pa_s * 0.06),
+                    drained_from_pa: Some(from),
+                })
+            } else {
+                None
+            };
+            if let Some(d) = d {
+                used[i] = true;
+                drained.push(d);
+            }
+        }
+        for r in mine {
+            if let Some(i) = rows.iter().position(|x| std::ptr::eq(x, *r)) {
+                used[i] = true;
+            }
+        }
+        let consistent = fit.consistent();
+        let [lo, hi] = fit.p_c_range_pa;
+        let p_c_ref = if consistent {
+            0.5 * (lo + hi)
+        } else {
+            fit.p_c_fit_pa
+        };
+        let l = scene.length_m();
+        groups.push(Group {
+            packing_seed: seed,
+            time_compression: c,
+            diffusivity_m2_s: alpha,
+            k_beta_bounds: fit.k_beta_bounds,
+            consistent,
+            p_c_range_pa: fit.p_c_range_pa,
+            // μ rises with P_c: the range's ends map to the μ range's ends.
+            friction_range: [friction(lo), friction(hi)],
+            gap_pa: fit.gap_pa(),
+            p_c_fit_pa: fit.p_c_fit_pa,
+            k_beta_fit: fit.k_beta_fit,
+            rms_residual_pa: fit.rms_residual_pa,
+            p_c_reference_pa: p_c_ref,
+            runs: failures
+                .iter()
+                .map(|f| RunLine {
+                    rate_kpa_min: f.rate_pa_s * 0.06,
+                    p_fail_ramp_pa: f.p_fail_pa,
+                    band_pa: [
+                        eq_pfail_pa(p_c_ref, l, f.rate_pa_s, alpha, kb_hi),
+                        eq_pfail_pa(p_c_ref, l, f.rate_pa_s, alpha, kb_lo),
+                    ],
+                    k_beta_at_reference: f.k_beta_at(p_c_ref),
+                })
+                .collect(),
+            drained,
+        });
+    }
+    if groups.is_empty() {
         return Err(Error::Input {
             path: a
                 .runs
@@ -164,56 +320,19 @@ pub fn calibrate(scene: &Scene, a: &CalibrateArgs) -> Result<(), Error> {
                 .into(),
         });
     }
-    let mut wet = wet;
-    wet.sort_by(|x, y| x.rate_pa_s.total_cmp(&y.rate_pa_s));
-    let mut groups = Vec::new();
-    for (seed, c) in keys {
-        let mut mine: Vec<&Row> = wet
-            .iter()
-            .copied()
-            .filter(|r| r.packing_seed == seed && r.time_compression == c)
-            .collect();
-        mine.sort_by(|x, y| x.rate_pa_s.total_cmp(&y.rate_pa_s));
-        let fit = mine
-            .iter()
-            .map(|r| {
-                RateFailure::new(
-                    r.rate_pa_s,
-                    r.p_fail_ramp_pa,
-                    scene.length_m(),
-                    r.diffusivity_m2_s,
-                )
-            })
-            .collect::<Result<Vec<_>, _>>()
-            .and_then(|runs| effective::fit(&runs, bounds))
-            .map_err(|e| Error::Input {
-                path: format!("the wet runs of packing seed {seed} at c = {c}"),
-                message: e.to_string(),
-            })?;
-        let drained = rows
-            .iter()
-            .filter(|r| {
-                r.drained
-                    && r.failed
-                    && r.drained_from_pa.is_none()
-                    && r.packing_seed == seed
-                    && r.time_compression == c
-            })
-            .filter_map(|r| match (r.protocol, r.p_c_drained_range_pa) {
-                (Some(ProtocolKind::Ramp), _) => Some(Drained {
-                    protocol: "ramp",
-                    p_c_pa: [r.p_fail_pa; 2],
-                    friction: [friction(r.p_fail_pa); 2],
-                }),
-                (_, Some([lo, hi])) => Some(Drained {
-                    protocol: "staircase",
-                    p_c_pa: [lo, hi],
-                    friction: [friction(lo), friction(hi)],
-                }),
-                _ => None,
-            })
-            .collect();
-        groups.push(group(seed, c, &mine, &fit, drained, &friction));
+    let unused: Vec<&str> = rows
+        .iter()
+        .zip(&used)
+        .filter(|(_, u)| !**u)
+        .map(|(r, _)| r.at.as_str())
+        .collect();
+    if !unused.is_empty() {
+        eprintln!(
+            "calibrate: {} row(s) not used (not failed, interrupted, or a drained run with no \
+             wet runs of its packing and compression): {}",
+            unused.len(),
+            unused.join("; ")
+        );
     }
     if let Some(dir) = &a.svg {
         std::fs::create_dir_all(dir).map_err(|e| Error::Output {
@@ -221,7 +340,7 @@ pub fn calibrate(scene: &Scene, a: &CalibrateArgs) -> Result<(), Error> {
             message: e.to_string(),
         })?;
         for g in &groups {
-            effective_svg(dir, scene, &wet, g)?;
+            effective_svg(dir, scene, g)?;
         }
     }
     if a.json {
@@ -233,41 +352,15 @@ pub fn calibrate(scene: &Scene, a: &CalibrateArgs) -> Result<(), Error> {
         }
         return Ok(());
     }
-    print_text(scene, &wet, &groups);
+    print_text(scene, &groups);
     Ok(())
-}
-
-fn group(
-    seed: u64,
-    c: f64,
-    mine: &[&Row],
-    fit: &EffectiveFit,
-    drained: Vec<Drained>,
-    friction: &dyn Fn(f64) -> Option<f64>,
-) -> Group {
-    Group {
-        packing_seed: seed,
-        time_compression: c,
-        rates_kpa_min: mine.iter().map(|r| r.rate_pa_s * 0.06).collect(),
-        p_fail_ramp_pa: mine.iter().map(|r| r.p_fail_ramp_pa).collect(),
-        k_beta_bounds: fit.k_beta_bounds,
-        consistent: fit.consistent(),
-        p_c_range_pa: fit.p_c_range_pa,
-        // μ rises with P_c: the range's ends map to the μ range's ends.
-        friction_range: [friction(fit.p_c_range_pa[0]), friction(fit.p_c_range_pa[1])],
-        gap_pa: fit.gap_pa(),
-        p_c_fit_pa: fit.p_c_fit_pa,
-        k_beta_fit: fit.k_beta_fit,
-        rms_residual_pa: fit.rms_residual_pa,
-        drained,
-    }
 }
 
 fn fmt_mu(mu: Option<f64>) -> String {
     mu.map_or("–".into(), |m| format!("{m:.4}"))
 }
 
-fn print_text(scene: &Scene, wet: &[&Row], groups: &[Group]) {
+fn print_text(scene: &Scene, groups: &[Group]) {
     println!(
         "effective eq:pfail of scene \"{}\": σn {:.2} kPa, τ {:.2} kPa, L {:.3} m; the scene's \
          μ = {:.3} gives P_c = {:.2} kPa",
@@ -281,13 +374,14 @@ fn print_text(scene: &Scene, wet: &[&Row], groups: &[Group]) {
     for g in groups {
         let [kb_lo, kb_hi] = g.k_beta_bounds;
         println!(
-            "\npacking seed {}, c = {}: {} wet run(s) at {} kPa/min",
+            "\npacking seed {}, c = {}, α = {:.4} m²/s: {} wet run(s) at {} kPa/min",
             g.packing_seed,
             g.time_compression,
-            g.rates_kpa_min.len(),
-            g.rates_kpa_min
+            g.diffusivity_m2_s,
+            g.runs.len(),
+            g.runs
                 .iter()
-                .map(|r| format!("{r:.0}"))
+                .map(|r| format!("{:.0}", r.rate_kpa_min))
                 .collect::<Vec<_>>()
                 .join(", ")
         );
@@ -322,29 +416,45 @@ fn print_text(scene: &Scene, wet: &[&Row], groups: &[Group]) {
         );
         for d in &g.drained {
             let [d_lo, d_hi] = d.p_c_pa;
-            let measured = if d.protocol == "ramp" {
-                format!("P_c {:.2} kPa (μ {})", d_hi / 1e3, fmt_mu(d.friction[1]))
-            } else {
-                format!(
-                    "P_c in ({:.2}, {:.2}] kPa (μ in ({}, {}])",
-                    d_lo / 1e3,
-                    d_hi / 1e3,
-                    fmt_mu(d.friction[0]),
-                    fmt_mu(d.friction[1])
-                )
+            let (what, measured) = match d.kind {
+                "ramp" => (
+                    "drained ramp, fresh packing".to_string(),
+                    format!("P_c {:.2} kPa (μ {})", d_hi / 1e3, fmt_mu(d.friction[1])),
+                ),
+                "staircase" => (
+                    "drained staircase, fresh packing".to_string(),
+                    format!(
+                        "P_c in ({:.2}, {:.2}] kPa (μ in ({}, {}])",
+                        d_lo / 1e3,
+                        d_hi / 1e3,
+                        fmt_mu(d.friction[0]),
+                        fmt_mu(d.friction[1])
+                    ),
+                ),
+                kind => (
+                    format!(
+                        "the {:.0} kPa/min run wet below {:.2} kPa, then a drained {kind}",
+                        d.wet_rate_kpa_min.unwrap_or(f64::NAN),
+                        d.drained_from_pa.unwrap_or(f64::NAN) / 1e3
+                    ),
+                    format!(
+                        "P_c of the wet-injected layer ≤ {:.2} kPa (μ ≤ {})",
+                        d_hi / 1e3,
+                        fmt_mu(d.friction[1])
+                    ),
+                ),
             };
-            let against = if g.consistent {
+            let against = if g.consistent && d_lo.is_finite() {
                 format!(
-                    "the effective P_c is {:+.2} … {:+.2} kPa from it",
+                    "; the effective P_c is {:+.2} … {:+.2} kPa from it",
                     (lo - d_hi) / 1e3,
                     (hi - d_lo) / 1e3
                 )
             } else {
                 String::new()
             };
-            println!("  drained {} (measured): {measured}; {against}", d.protocol);
+            println!("  {what} (measured): {measured}{against}");
         }
-        let p_c_mid = 0.5 * (lo + hi);
         println!(
             "  {:>12}  {:>11}  {:>32}  {:>22}",
             "rate kPa/min",
@@ -356,61 +466,26 @@ fn print_text(scene: &Scene, wet: &[&Row], groups: &[Group]) {
             },
             "Kβ there (–)"
         );
-        let p_c_ref = if g.consistent { p_c_mid } else { g.p_c_fit_pa };
-        for r in wet.iter().filter(|r| {
-            r.packing_seed == g.packing_seed && r.time_compression == g.time_compression
-        }) {
-            let band_lo = eq_pfail_pa(
-                p_c_ref,
-                scene.length_m(),
-                r.rate_pa_s,
-                r.diffusivity_m2_s,
-                kb_hi,
-            );
-            let band_hi = eq_pfail_pa(
-                p_c_ref,
-                scene.length_m(),
-                r.rate_pa_s,
-                r.diffusivity_m2_s,
-                kb_lo,
-            );
-            let k_there = RateFailure::new(
-                r.rate_pa_s,
-                r.p_fail_ramp_pa,
-                scene.length_m(),
-                r.diffusivity_m2_s,
-            )
-            .ok()
-            .and_then(|f| f.k_beta_at(p_c_ref));
+        for r in &g.runs {
             println!(
                 "  {:>12.0}  {:>11.2}  {:>15.2} – {:<14.2}  {:>22}",
-                r.rate_pa_s * 0.06,
+                r.rate_kpa_min,
                 r.p_fail_ramp_pa / 1e3,
-                band_lo / 1e3,
-                band_hi / 1e3,
-                k_there.map_or("– (at or below P_c + g)".into(), |k| format!("{k:.3}"))
+                r.band_pa[0] / 1e3,
+                r.band_pa[1] / 1e3,
+                r.k_beta_at_reference
+                    .map_or("– (at or below P_c + g)".into(), |k| format!("{k:.3}"))
             );
         }
     }
 }
 
-fn effective_svg(dir: &Path, scene: &Scene, wet: &[&Row], g: &Group) -> Result<(), Error> {
+fn effective_svg(dir: &Path, scene: &Scene, g: &Group) -> Result<(), Error> {
     let l = scene.length_m();
-    let mine: Vec<&&Row> = wet
-        .iter()
-        .filter(|r| r.packing_seed == g.packing_seed && r.time_compression == g.time_compression)
-        .collect();
-    let Some(first) = mine.first() else {
-        return Ok(());
-    };
-    let alpha = first.diffusivity_m2_s;
-    let p_c = if g.consistent {
-        0.5 * (g.p_c_range_pa[0] + g.p_c_range_pa[1])
-    } else {
-        g.p_c_fit_pa
-    };
+    let alpha = g.diffusivity_m2_s;
+    let p_c = g.p_c_reference_pa;
     let [kb_lo, kb_hi] = g.k_beta_bounds;
-    let top_kpa_min = g.rates_kpa_min.iter().copied().fold(0.0, f64::max) * 1.1;
+    let top_kpa_min = g.runs.iter().map(|r| r.rate_kpa_min).fold(0.0, f64::max) * 1.1;
     let rates: Vec<f64> = (0..=60)
         .map(|k| top_kpa_min * k as f64 / 60.0 / 0.06)
         .collect();
@@ -433,9 +508,10 @@ fn effective_svg(dir: &Path, scene: &Scene, wet: &[&Row], g: &Group) -> Result<(
     curves.push(Curve {
         label: "coupled surrogate, ramp-eq P^b_fail".into(),
         points: vec![],
-        markers: mine
+        markers: g
+            .runs
             .iter()
-            .map(|r| (r.rate_pa_s * 0.06, r.p_fail_ramp_pa / 1e3))
+            .map(|r| (r.rate_kpa_min, r.p_fail_ramp_pa / 1e3))
             .collect(),
         markers_only: true,
     });
@@ -443,26 +519,30 @@ fn effective_svg(dir: &Path, scene: &Scene, wet: &[&Row], g: &Group) -> Result<(
         .drained
         .iter()
         .map(|d| HLine {
-            label: if d.protocol == "ramp" {
-                format!("drained ramp P_c {:.2} kPa (measured)", d.p_c_pa[1] / 1e3)
-            } else {
-                format!(
+            label: match d.kind {
+                "ramp" => format!("drained ramp P_c {:.2} kPa (measured)", d.p_c_pa[1] / 1e3),
+                "staircase" => format!(
                     "drained staircase P_c ≤ {:.2} kPa (measured)",
                     d.p_c_pa[1] / 1e3
-                )
+                ),
+                kind => format!(
+                    "drained {kind} after {:.0} kPa/min wet: P_c ≤ {:.2} kPa",
+                    d.wet_rate_kpa_min.unwrap_or(f64::NAN),
+                    d.p_c_pa[1] / 1e3
+                ),
             },
             y: d.p_c_pa[1] / 1e3,
         })
         .collect();
     write_svg(
         &dir.join(format!(
-            "fig_effective_seed{}_c{}.svg",
-            g.packing_seed, g.time_compression
+            "fig_effective_seed{}_c{}_alpha{:.3}.svg",
+            g.packing_seed, g.time_compression, g.diffusivity_m2_s
         )),
         &Chart {
             title: format!(
-                "effective eq:pfail, packing seed {}, c = {}",
-                g.packing_seed, g.time_compression
+                "effective eq:pfail, packing seed {}, c = {}, α = {:.3} m²/s",
+                g.packing_seed, g.time_compression, g.diffusivity_m2_s
             ),
             x_label: "rate (kPa/min)".into(),
             y_label: "P^b_fail (kPa)".into(),

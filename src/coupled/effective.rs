@@ -11,8 +11,10 @@
 //! so one P_c holds every rate of a packing iff the largest lower end is at most the smallest
 //! upper end. That interval (or, where it is empty, its gap: how far the rate dependence is
 //! outside what the band allows) is the test; it is not a fit that can always be made, because
-//! the ends move with g, i.e. with the rate: a rise too steep between two rates, or a fall,
-//! leaves it empty. Beside it, the least-squares line P = P_c + s g gives a fitted
+//! the ends move with g, i.e. with the rate: between two rates it allows a change
+//! P₂ − P₁ only within [(1 + 1/Kβ_hi) g₂ − (1 + 1/Kβ_lo) g₁, (1 + 1/Kβ_lo) g₂ − (1 + 1/Kβ_hi) g₁],
+//! so a rise too steep, or a fall of more than (1 + 1/Kβ_lo) g₁ − (1 + 1/Kβ_hi) g₂, leaves it
+//! empty (a loose test where the band is wide, as the paper's bounds are). Beside it, the least-squares line P = P_c + s g gives a fitted
 //! Kβ = 1/(s − 1) (where s > 1) and the residual, which says how far the runs are from a
 //! straight line in the rate (the paper: "sub-linear").
 //!
@@ -86,6 +88,11 @@ pub enum EffectiveError {
     TooFewRates { rates: usize },
     #[error("effective eq:pfail fit: Kβ bounds [{lo}, {hi}] must be finite, positive and ordered")]
     BadBounds { lo: f64, hi: f64 },
+    #[error(
+        "effective eq:pfail fit: every run has the same lag L² Ṗ/(8α), so no line in it can be \
+         fitted; give runs of one α at two or more rates"
+    )]
+    SameLag,
 }
 
 /// The effective `eq:pfail` of one packing's runs.
@@ -139,8 +146,7 @@ pub fn fit(runs: &[RateFailure], k_beta_bounds: [f64; 2]) -> Result<EffectiveFit
         .fold(f64::INFINITY, f64::min);
     let g: Vec<f64> = runs.iter().map(|r| r.lag_unit_pa).collect();
     let p: Vec<f64> = runs.iter().map(|r| r.p_fail_pa).collect();
-    let (slope, p_c_fit_pa) =
-        super::linear_fit(&g, &p).ok_or(EffectiveError::TooFewRates { rates: 1 })?;
+    let (slope, p_c_fit_pa) = super::linear_fit(&g, &p).ok_or(EffectiveError::SameLag)?;
     let rms_residual_pa = (g
         .iter()
         .zip(&p)
