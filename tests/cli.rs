@@ -481,7 +481,7 @@ fn calibrate_gives_the_p_c_range_the_rows_imply() {
         .find(|r| r["drained"] == true && r["protocol"] == "ramp")
         .expect("a drained ramp row");
     assert_eq!(g["drained"][0]["kind"], "ramp");
-    assert_eq!(g["drained"][0]["p_c_pa"][0], ramp["p_fail_pa"]);
+    assert_eq!(g["drained"][0]["p_c_pa"], ramp["p_fail_pa"]);
     let svg =
         std::fs::read_to_string(dir.join("fig_effective_seed2_c1_alpha0.596.svg")).expect("svg");
     assert!(svg.starts_with("<svg") && svg.contains("polyline"));
@@ -499,18 +499,21 @@ fn calibrate_names_the_bad_row_the_wrong_scene_and_the_missing_rates() {
         std::fs::write(&p, lines.join("\n")).unwrap();
         p.to_str().unwrap().to_string()
     };
-    let stderr = |out: &std::process::Output| String::from_utf8_lossy(&out.stderr).to_string();
+    // A refused run: exit 2 and a message naming what is wrong.
+    let refused = |args: &[&str], names: &str| {
+        let out = faultmargin(args);
+        let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(stderr.contains(names), "{args:?}: {stderr}");
+    };
 
     let garbage = write(
         "garbage.jsonl",
         &[rows[0].to_string(), "{\"p_fail_pa\": 1".into()],
     );
-    let out = faultmargin(&["calibrate", "--scene", scene, &garbage]);
-    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
-    assert!(
-        stderr(&out).contains("garbage.jsonl, line 2"),
-        "{}",
-        stderr(&out)
+    refused(
+        &["calibrate", "--scene", scene, &garbage],
+        "garbage.jsonl, line 2",
     );
 
     // The rows were run with τ = 22 kPa; a scene with another τ has another P_c.
@@ -518,24 +521,22 @@ fn calibrate_names_the_bad_row_the_wrong_scene_and_the_missing_rates() {
         "all.jsonl",
         &rows.iter().map(|r| r.to_string()).collect::<Vec<_>>(),
     );
-    let out = faultmargin(&[
-        "calibrate",
-        "--scene",
-        scene,
-        "--set",
-        "fault.shear_stress_pa=2.5e4",
-        &all,
-    ]);
-    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
-    assert!(stderr(&out).contains("P_c = σn − τ/μ"), "{}", stderr(&out));
+    refused(
+        &[
+            "calibrate",
+            "--scene",
+            scene,
+            "--set",
+            "fault.shear_stress_pa=2.5e4",
+            &all,
+        ],
+        "P_c = σn − τ/μ",
+    );
 
     let one_rate = write("one.jsonl", &[rows[0].to_string()]);
-    let out = faultmargin(&["calibrate", "--scene", scene, &one_rate]);
-    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
-    assert!(
-        stderr(&out).contains("two or more rates"),
-        "{}",
-        stderr(&out)
+    refused(
+        &["calibrate", "--scene", scene, &one_rate],
+        "two or more rates",
     );
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -75,15 +75,35 @@ impl Row {
 /// A drained measurement of the group's packing: of the fresh packing (`drained` runs), or of
 /// the layer a wet run's holds made (a drained continuation, an upper bound).
 #[derive(Debug, Clone, Serialize)]
-struct Drained {
-    /// "ramp" (P^b at failure is P_c), "staircase" (P_c in the bracket), or "continuation on
-    /// the ramp" / "continuation by a sudden ΔP" (P_c of the wet-injected layer ≤ `p_c_pa[1]`).
-    kind: &'static str,
-    p_c_pa: [f64; 2],
-    friction: [Option<f64>; 2],
-    /// A continuation's wet run: its rate and the level it went on drained from.
-    wet_rate_kpa_min: Option<f64>,
-    drained_from_pa: Option<f64>,
+#[serde(tag = "kind", rename_all = "snake_case")]
+enum Drained {
+    /// A drained ramp: P^b at failure is P_c.
+    Ramp { p_c_pa: f64, friction: Option<f64> },
+    /// A drained staircase: P_c in (lower, upper].
+    Staircase {
+        p_c_pa: [f64; 2],
+        friction: [Option<f64>; 2],
+    },
+    /// A wet run gone on drained from a level (`--drain-from`): the P_c of the layer its wet
+    /// holds made is at most `p_c_at_most_pa`.
+    Continuation {
+        on_ramp: bool,
+        wet_rate_kpa_min: f64,
+        drained_from_pa: f64,
+        p_c_at_most_pa: f64,
+        friction_at_most: Option<f64>,
+    },
+}
+
+impl Drained {
+    /// The fresh packing's P_c bracket (a ramp's is one point); None for a continuation.
+    fn fresh_range_pa(&self) -> Option<[f64; 2]> {
+        match *self {
+            Drained::Ramp { p_c_pa, .. } => Some([p_c_pa; 2]),
+            Drained::Staircase { p_c_pa, .. } => Some(p_c_pa),
+            Drained::Continuation { .. } => None,
+        }
+    }
 }
 
 /// One wet run of a group, against the band from the group's reference P_c (the middle of the
@@ -204,7 +224,8 @@ pub fn calibrate(scene: &Scene, a: &CalibrateArgs) -> Result<(), Error> {
         )
     };
     let mut groups = Vec::new();
-    let mut used = vec![false; rows.len()];
+    // Every wet failure lands in a group; a drained row is used where it is shown.
+    let mut used: Vec<bool> = rows.iter().map(Row::is_wet_failure).collect();
     for mine in wet.chunk_by(|x, y| key(x) == key(y)) {
         let (seed, c, alpha) = (
             mine[0].packing_seed,
@@ -227,35 +248,25 @@ pub fn calibrate(scene: &Scene, a: &CalibrateArgs) -> Result<(), Error> {
             }
             let d = if r.drained && r.drained_from_pa.is_none() {
                 match (r.protocol, r.p_c_drained_range_pa) {
-                    (Some(ProtocolKind::Ramp), _) => Some(Drained {
-                        kind: "ramp",
-                        p_c_pa: [r.p_fail_pa; 2],
-                        friction: [friction(r.p_fail_pa); 2],
-                        wet_rate_kpa_min: None,
-                        drained_from_pa: None,
+                    (Some(ProtocolKind::Ramp), _) => Some(Drained::Ramp {
+                        p_c_pa: r.p_fail_pa,
+                        friction: friction(r.p_fail_pa),
                     }),
-                    (_, Some([lo, hi])) => Some(Drained {
-                        kind: "staircase",
+                    (_, Some([lo, hi])) => Some(Drained::Staircase {
                         p_c_pa: [lo, hi],
                         friction: [friction(lo), friction(hi)],
-                        wet_rate_kpa_min: None,
-                        drained_from_pa: None,
                     }),
                     _ => None,
                 }
             } else if let (Some(from), Some(at_most)) =
                 (r.drained_from_pa, r.p_c_drained_at_most_pa)
             {
-                Some(Drained {
-                    kind: if r.drain_ramp {
-                        "continuation on the ramp"
-                    } else {
-                        "continuation by a sudden ΔP"
-                    },
-                    p_c_pa: [f64::NEG_INFINITY, at_most],
-                    friction: [None, friction(at_most)],
-                    wet_rate_kpa_min: Some(r.rate_pa_s * 0.06),
-                    drained_from_pa: Some(from),
+                Some(Drained::Continuation {
+                    on_ramp: r.drain_ramp,
+                    wet_rate_kpa_min: r.rate_pa_s * 0.06,
+                    drained_from_pa: from,
+                    p_c_at_most_pa: at_most,
+                    friction_at_most: friction(at_most),
                 })
             } else {
                 None
@@ -263,11 +274,6 @@ pub fn calibrate(scene: &Scene, a: &CalibrateArgs) -> Result<(), Error> {
             if let Some(d) = d {
                 used[i] = true;
                 drained.push(d);
-            }
-        }
-        for r in mine {
-            if let Some(i) = rows.iter().position(|x| std::ptr::eq(x, *r)) {
-                used[i] = true;
             }
         }
         let consistent = fit.consistent();
@@ -415,43 +421,51 @@ fn print_text(scene: &Scene, groups: &[Group]) {
             g.rms_residual_pa / 1e3
         );
         for d in &g.drained {
-            let [d_lo, d_hi] = d.p_c_pa;
-            let (what, measured) = match d.kind {
-                "ramp" => (
+            let (what, measured) = match d {
+                Drained::Ramp { p_c_pa, friction } => (
                     "drained ramp, fresh packing".to_string(),
-                    format!("P_c {:.2} kPa (μ {})", d_hi / 1e3, fmt_mu(d.friction[1])),
+                    format!("P_c {:.2} kPa (μ {})", p_c_pa / 1e3, fmt_mu(*friction)),
                 ),
-                "staircase" => (
+                Drained::Staircase { p_c_pa, friction } => (
                     "drained staircase, fresh packing".to_string(),
                     format!(
                         "P_c in ({:.2}, {:.2}] kPa (μ in ({}, {}])",
-                        d_lo / 1e3,
-                        d_hi / 1e3,
-                        fmt_mu(d.friction[0]),
-                        fmt_mu(d.friction[1])
+                        p_c_pa[0] / 1e3,
+                        p_c_pa[1] / 1e3,
+                        fmt_mu(friction[0]),
+                        fmt_mu(friction[1])
                     ),
                 ),
-                kind => (
+                Drained::Continuation {
+                    on_ramp,
+                    wet_rate_kpa_min,
+                    drained_from_pa,
+                    p_c_at_most_pa,
+                    friction_at_most,
+                } => (
                     format!(
-                        "the {:.0} kPa/min run wet below {:.2} kPa, then a drained {kind}",
-                        d.wet_rate_kpa_min.unwrap_or(f64::NAN),
-                        d.drained_from_pa.unwrap_or(f64::NAN) / 1e3
+                        "the {wet_rate_kpa_min:.0} kPa/min run wet below {:.2} kPa, then drained {}",
+                        drained_from_pa / 1e3,
+                        if *on_ramp {
+                            "on the ramp"
+                        } else {
+                            "by a sudden ΔP"
+                        }
                     ),
                     format!(
                         "P_c of the wet-injected layer ≤ {:.2} kPa (μ ≤ {})",
-                        d_hi / 1e3,
-                        fmt_mu(d.friction[1])
+                        p_c_at_most_pa / 1e3,
+                        fmt_mu(*friction_at_most)
                     ),
                 ),
             };
-            let against = if g.consistent && d_lo.is_finite() {
-                format!(
+            let against = match d.fresh_range_pa() {
+                Some([d_lo, d_hi]) if g.consistent => format!(
                     "; the effective P_c is {:+.2} … {:+.2} kPa from it",
                     (lo - d_hi) / 1e3,
                     (hi - d_lo) / 1e3
-                )
-            } else {
-                String::new()
+                ),
+                _ => String::new(),
             };
             println!("  {what} (measured): {measured}{against}");
         }
@@ -518,20 +532,29 @@ fn effective_svg(dir: &Path, scene: &Scene, g: &Group) -> Result<(), Error> {
     let hlines = g
         .drained
         .iter()
-        .map(|d| HLine {
-            label: match d.kind {
-                "ramp" => format!("drained ramp P_c {:.2} kPa (measured)", d.p_c_pa[1] / 1e3),
-                "staircase" => format!(
-                    "drained staircase P_c ≤ {:.2} kPa (measured)",
-                    d.p_c_pa[1] / 1e3
-                ),
-                kind => format!(
-                    "drained {kind} after {:.0} kPa/min wet: P_c ≤ {:.2} kPa",
-                    d.wet_rate_kpa_min.unwrap_or(f64::NAN),
-                    d.p_c_pa[1] / 1e3
-                ),
+        .map(|d| match d {
+            Drained::Ramp { p_c_pa, .. } => HLine {
+                label: format!("drained ramp P_c {:.2} kPa (measured)", p_c_pa / 1e3),
+                y: p_c_pa / 1e3,
             },
-            y: d.p_c_pa[1] / 1e3,
+            Drained::Staircase { p_c_pa, .. } => HLine {
+                label: format!(
+                    "drained staircase P_c ≤ {:.2} kPa (measured)",
+                    p_c_pa[1] / 1e3
+                ),
+                y: p_c_pa[1] / 1e3,
+            },
+            Drained::Continuation {
+                wet_rate_kpa_min,
+                p_c_at_most_pa,
+                ..
+            } => HLine {
+                label: format!(
+                    "drained after {wet_rate_kpa_min:.0} kPa/min wet: P_c ≤ {:.2} kPa",
+                    p_c_at_most_pa / 1e3
+                ),
+                y: p_c_at_most_pa / 1e3,
+            },
         })
         .collect();
     write_svg(
