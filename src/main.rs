@@ -1333,6 +1333,23 @@ fn bench_dem_cmd(scene: &Scene, opts: &BenchOptions, json: bool) -> Result<(), E
     if !checked.is_empty() {
         println!("end state against one thread: {}", checked.join("; "));
     }
+    for r in &report.rows {
+        if let (Some(effs), Some(trips)) =
+            (&r.repeat_parallel_efficiency, &r.repeat_core_round_trip_ns)
+        {
+            let each: Vec<String> = effs
+                .iter()
+                .zip(trips)
+                .map(|(e, t)| format!("{:.0} % at {t:.0} ns", 100.0 * e))
+                .collect();
+            println!(
+                "{} on {} threads, each repeat's efficiency at the round trip of a cache line between its two CPUs: {}",
+                r.case,
+                r.threads,
+                each.join(", ")
+            );
+        }
+    }
     if let Some(note) = &report.lammps_note {
         println!("\nLAMMPS: {note}");
     }

@@ -218,6 +218,31 @@ fn bench_dem_json_gives_a_row_per_thread_count_with_paired_ratios() {
         .expect("a share of it");
     assert!(ceiling > 0.0 && ceiling.is_finite(), "{ceiling}");
     assert!(of_ceiling > 0.0 && of_ceiling.is_finite(), "{of_ceiling}");
+    // Each repeat's efficiency, whose median is the row's; on two threads each repeat's round
+    // trip between the two CPUs (CI and this project's machines have two), whose median is
+    // the row's. The one-thread row has neither.
+    assert!(rows[0]["repeat_parallel_efficiency"].is_null());
+    assert!(rows[0]["core_round_trip_ns"].is_null());
+    let effs: Vec<f64> = rows[1]["repeat_parallel_efficiency"]
+        .as_array()
+        .expect("each repeat's efficiency")
+        .iter()
+        .map(|e| e.as_f64().expect("a number"))
+        .collect();
+    assert_eq!(effs.len(), 3, "{effs:?}");
+    let mut sorted = effs.clone();
+    sorted.sort_by(f64::total_cmp);
+    assert_eq!(Some(sorted[1]), rows[1]["parallel_efficiency"].as_f64());
+    if std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2) {
+        let trips = rows[1]["repeat_core_round_trip_ns"]
+            .as_array()
+            .expect("each repeat's round trip");
+        assert_eq!(trips.len(), 3, "{trips:?}");
+        let ns = rows[1]["core_round_trip_ns"]
+            .as_f64()
+            .expect("a round trip");
+        assert!(ns > 0.0 && ns < 1e9, "{ns} ns");
+    }
     // Every repeat on each thread count ends in the one-thread runs' state, bit for bit (the
     // L = 72 d layer has four blocks, so two threads run in lockstep).
     for row in &rows {

@@ -25,7 +25,11 @@
 //! parameter and the length, so repeated benches do not compact again.
 
 use super::packing::{CompactionReport, Packing};
+use super::team::core_round_trip_ns;
 use super::{DemError, DemParams, Simulation, TopWall};
+
+/// Round trips per measurement of the cores' round trip (about a millisecond in all).
+const ROUND_TRIPS: usize = 2000;
 use crate::scene::Scene;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -110,6 +114,16 @@ pub struct BenchRow {
     /// over the repeats (not the ratio of the two medians): how much of the machine's ceiling
     /// the n-thread step reaches.
     pub efficiency_of_ceiling: Option<f64>,
+    /// faultmargin rows on 2 threads: the round trip of a cache line between the two CPUs
+    /// the team pins to ([`super::team::core_round_trip_ns`]), measured just before and just
+    /// after each repeat's run (their mean), the median over the repeats (ns). A split step
+    /// hands strips of grains across every step, so its efficiency moves with this.
+    pub core_round_trip_ns: Option<f64>,
+    /// faultmargin rows on n > 1 threads, with a one-thread row: each repeat's parallel
+    /// efficiency, in repeat order (`parallel_efficiency` is their median).
+    pub repeat_parallel_efficiency: Option<Vec<f64>>,
+    /// faultmargin rows on 2 threads: each repeat's round trip (ns), in repeat order.
+    pub repeat_core_round_trip_ns: Option<Vec<f64>>,
     /// faultmargin rows, with a one-thread row: whether every repeat on this thread count
     /// ended in the same state as the one-thread runs, bit for bit (grains and top wall).
     pub same_bits_as_one_thread: Option<bool>,
@@ -643,6 +657,8 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
         // Per thread count: whether each run ended in the one-thread runs' state (the first
         // one-thread run's, compared once all are in).
         let mut ends: Vec<Vec<Simulation>> = vec![Vec::new(); opts.threads.len()];
+        // Per thread count (2 only): each repeat's core round trip, ns.
+        let mut trips: Vec<Vec<f64>> = vec![Vec::new(); opts.threads.len()];
         for _ in 0..opts.repeats.max(1) {
             for (k, &t) in opts.threads.iter().enumerate() {
                 let Some(l) = &peer else { break };
@@ -661,8 +677,13 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                 }
             }
             for (k, &t) in opts.threads.iter().enumerate() {
+                let trip_before = (t == 2).then(|| core_round_trip_ns(ROUND_TRIPS)).flatten();
                 let (rate, end) = time_run(&sim, opts.steps, t)?;
                 runs[k].push(rate);
+                let trip_after = (t == 2).then(|| core_round_trip_ns(ROUND_TRIPS)).flatten();
+                if let (Some(a), Some(b)) = (trip_before, trip_after) {
+                    trips[k].push(0.5 * (a + b));
+                }
                 // Keep one end state per thread count, and drop the others once compared.
                 match ends[k].first() {
                     Some(first) if same_state(first, &end) => {}
@@ -725,6 +746,9 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                 ratio_to_lammps_per_cpu_s: None,
                 host_ceiling: None,
                 efficiency_of_ceiling: None,
+                core_round_trip_ns: None,
+                repeat_parallel_efficiency: None,
+                repeat_core_round_trip_ns: None,
                 same_bits_as_one_thread: None,
                 host_cpu: host.clone(),
                 dem_vector_width: width,
@@ -751,6 +775,17 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                     Some(median(ceilings.iter().map(|c| c.1).collect())),
                 )
             };
+            let repeat_parallel_efficiency: Option<Vec<f64>> = one_thread
+                .filter(|&k1| t > 1 && runs[k1].len() == runs[k].len())
+                .map(|k1| {
+                    runs[k]
+                        .iter()
+                        .zip(&runs[k1])
+                        .map(|(x, y)| x.0 / tf / y.0)
+                        .collect()
+                });
+            let repeat_core_round_trip_ns =
+                (trips[k].len() == runs[k].len() && !trips[k].is_empty()).then(|| trips[k].clone());
             let same_bits_as_one_thread = one_thread.map(|k1| {
                 ends[k].len() == 1 && ends[k1].len() == 1 && same_state(&ends[k][0], &ends[k1][0])
             });
@@ -777,6 +812,9 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                 },
                 host_ceiling,
                 efficiency_of_ceiling,
+                core_round_trip_ns: repeat_core_round_trip_ns.clone().map(median),
+                repeat_parallel_efficiency,
+                repeat_core_round_trip_ns,
                 same_bits_as_one_thread,
                 host_cpu: host.clone(),
                 dem_vector_width: width,

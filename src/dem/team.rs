@@ -424,6 +424,73 @@ pub fn thread_cpus() -> Option<Vec<usize>> {
     }
 }
 
+/// The median time for one cache line to go from one CPU to another and back (ns), between
+/// the first two CPUs the calling thread may run on (the pair a two-thread team pins to when
+/// the set is exactly two CPUs), from `trips` round trips of a counter that two pinned threads
+/// bump in turn. `None` off Linux, with fewer than two CPUs, or if the OS will not pin.
+///
+/// Why the bench measures it: on this project's virtual machines the host moves the two
+/// vCPUs between cores that share a cache and cores that do not, minute to minute, and a
+/// two-thread DEM step hands a strip of grains across at each of its two block boundaries
+/// every step: the round trip sets what those strips cost (README, "Session 17").
+pub fn core_round_trip_ns(trips: usize) -> Option<f64> {
+    #[cfg(target_os = "linux")]
+    {
+        let cpus = thread_cpus()?;
+        let (a, b) = (*cpus.first()?, *cpus.get(1)?);
+        let ball = PaddedCounter::default();
+        let refused = AtomicBool::new(false);
+        let mut trips_ns: Vec<f64> = Vec::with_capacity(trips);
+        let give_up = |k: u64| {
+            wait_until(|| ball.0.load(Ordering::Acquire) >= k || refused.load(Ordering::Acquire));
+            !refused.load(Ordering::Acquire)
+        };
+        std::thread::scope(|scope| {
+            scope.spawn(|| {
+                if !pin_this_thread(b) {
+                    refused.store(true, Ordering::Release);
+                    return;
+                }
+                for k in 0..trips as u64 {
+                    if !give_up(2 * k + 1) {
+                        return;
+                    }
+                    ball.0.store(2 * k + 2, Ordering::Release);
+                }
+            });
+            scope.spawn(|| {
+                if !pin_this_thread(a) {
+                    refused.store(true, Ordering::Release);
+                    return;
+                }
+                for k in 0..trips as u64 {
+                    let t = std::time::Instant::now();
+                    ball.0.store(2 * k + 1, Ordering::Release);
+                    if !give_up(2 * k + 2) {
+                        return;
+                    }
+                    trips_ns.push(t.elapsed().as_nanos() as f64);
+                }
+            });
+        });
+        if refused.load(Ordering::Acquire) || trips_ns.is_empty() {
+            return None;
+        }
+        trips_ns.sort_by(f64::total_cmp);
+        Some(trips_ns[trips_ns.len() / 2])
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        let _ = trips;
+        None
+    }
+}
+
+/// A counter alone in its cache line.
+#[repr(align(64))]
+#[derive(Default)]
+struct PaddedCounter(AtomicU64);
+
 /// A Linux CPU list (`0-3,8,10-11`, as in `thread_siblings_list`); `None` if malformed.
 #[cfg_attr(not(target_os = "linux"), allow(dead_code))]
 fn parse_cpu_list(s: &str) -> Option<Vec<usize>> {
@@ -635,6 +702,24 @@ mod tests {
             let _stop = StopOnDrop(&team);
             f(&team)
         })
+    }
+
+    /// Two CPUs: a finite, positive round trip (under a second: a counter bumped in turn);
+    /// one CPU (this thread confined to it for the call): none, rather than two spinning
+    /// threads taking turns on one core.
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn the_round_trip_needs_two_cpus_and_is_a_time() {
+        let Some(cpus) = thread_cpus() else { return };
+        if cpus.len() >= 2 {
+            let ns = core_round_trip_ns(200).expect("two CPUs allowed");
+            assert!(ns.is_finite() && ns > 0.0 && ns < 1e9, "{ns} ns");
+        }
+        let saved = thread_cpu_set().expect("this thread's set");
+        assert!(pin_this_thread(cpus[0]));
+        let one = core_round_trip_ns(200);
+        assert!(set_thread_cpus(&saved));
+        assert_eq!(one, None);
     }
 
     #[test]
