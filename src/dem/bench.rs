@@ -114,8 +114,9 @@ pub struct BenchRow {
     /// over the repeats (not the ratio of the two medians): how much of the machine's ceiling
     /// the n-thread step reaches.
     pub efficiency_of_ceiling: Option<f64>,
-    /// faultmargin rows on 2 threads: the round trip of a cache line between the two CPUs
-    /// the team pins to ([`super::team::core_round_trip_ns`]), measured just before and just
+    /// faultmargin rows on 2 threads: the round trip of a cache line between the first two
+    /// CPUs this process may run on (on a two-CPU machine, the two the team pins to;
+    /// [`super::team::core_round_trip_ns`]), measured just before and just
     /// after each repeat's run (their mean), the median over the repeats (ns). A split step
     /// hands strips of grains across every step, so its efficiency moves with this.
     pub core_round_trip_ns: Option<f64>,
