@@ -1334,20 +1334,31 @@ fn bench_dem_cmd(scene: &Scene, opts: &BenchOptions, json: bool) -> Result<(), E
         println!("end state against one thread: {}", checked.join("; "));
     }
     for r in &report.rows {
-        if let (Some(effs), Some(trips)) =
-            (&r.repeat_parallel_efficiency, &r.repeat_core_round_trip_ns)
-        {
-            let each: Vec<String> = effs
-                .iter()
-                .zip(trips)
-                .map(|(e, t)| format!("{:.0} % at {t:.0} ns", 100.0 * e))
-                .collect();
-            println!(
-                "{} on {} threads, each repeat's efficiency at the round trip of a cache line between its two CPUs: {}",
-                r.case,
-                r.threads,
-                each.join(", ")
-            );
+        match (&r.repeat_parallel_efficiency, &r.repeat_core_round_trip_ns) {
+            (Some(effs), Some(trips)) => {
+                let each: Vec<String> = effs
+                    .iter()
+                    .zip(trips)
+                    .map(|(e, t)| format!("{:.0} % at {t:.0} ns", 100.0 * e))
+                    .collect();
+                println!(
+                    "{} on {} threads, each repeat's efficiency at the round trip of a cache line between its two CPUs: {}",
+                    r.case,
+                    r.threads,
+                    each.join(", ")
+                );
+            }
+            // No one-thread row to take an efficiency against (`--threads 2`).
+            (None, Some(trips)) => {
+                let each: Vec<String> = trips.iter().map(|t| format!("{t:.0} ns")).collect();
+                println!(
+                    "{} on {} threads, each repeat's round trip of a cache line between its two CPUs: {}",
+                    r.case,
+                    r.threads,
+                    each.join(", ")
+                );
+            }
+            _ => {}
         }
     }
     if let Some(note) = &report.lammps_note {

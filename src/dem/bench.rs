@@ -27,14 +27,14 @@
 use super::packing::{CompactionReport, Packing};
 use super::team::core_round_trip_ns;
 use super::{DemError, DemParams, Simulation, TopWall};
-
-/// Round trips per measurement of the cores' round trip (about a millisecond in all).
-const ROUND_TRIPS: usize = 2000;
 use crate::scene::Scene;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::Instant;
+
+/// Round trips per measurement of the cores' round trip (about a millisecond in all).
+const ROUND_TRIPS: usize = 2000;
 
 /// What to run.
 #[derive(Debug, Clone)]
