@@ -21,6 +21,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
 use faultmargin::dem::packing::Packing;
+use faultmargin::dem::team::core_round_trip_ns;
 use faultmargin::dem::{DemParams, Simulation, TopWall};
 use faultmargin::scene::Scene;
 
@@ -179,35 +180,6 @@ fn engine(packing: &Packing, p: &DemParams, steps: u64, threads: usize) -> f64 {
     sim.grains.len() as f64 * steps as f64 / t.elapsed().as_secs_f64()
 }
 
-/// The median round trip of one cache line between CPUs 0 and 1 (ns): each thread, pinned,
-/// answers the other's counter with its own, 2 000 times.
-fn round_trip_ns() -> f64 {
-    const TRIPS: u64 = 2000;
-    let ball = AtomicU64::new(0);
-    let mut trips_ns = Vec::with_capacity(TRIPS as usize);
-    std::thread::scope(|s| {
-        s.spawn(|| {
-            pin(1);
-            for k in 0..TRIPS {
-                wait_for(&ball, 2 * k + 1);
-                ball.store(2 * k + 2, Ordering::Release);
-            }
-        });
-        // On a thread of its own, so that the caller's CPU set stays whole for the engine's
-        // pools (whose threads inherit it).
-        s.spawn(|| {
-            pin(0);
-            for k in 0..TRIPS {
-                let t = Instant::now();
-                ball.store(2 * k + 1, Ordering::Release);
-                wait_for(&ball, 2 * k + 2);
-                trips_ns.push(t.elapsed().as_nanos() as f64);
-            }
-        });
-    });
-    median(trips_ns)
-}
-
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
@@ -255,7 +227,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let ce = c[0].min(c[1]) / mean_alone;
         free_eff.push(fe);
         coupled_eff.push(ce);
-        let rtt_ns = round_trip_ns();
+        // Between the first two CPUs this process may run on (0 and 1 on a two-CPU machine).
+        let rtt_ns = core_round_trip_ns(2000).unwrap_or(f64::NAN);
         let mut line = format!("; round trip {rtt_ns:.0} ns");
         if !strip.is_empty() {
             line += &format!("; two barriers, reading 0,{:?} grains: ", strip_grains);
