@@ -1,23 +1,17 @@
 //! Stage timings of the bench workload: `cargo run --release --example dem_probe -- PACKING.json [STEPS [THREADS]]`.
+use faultmargin::dem::DemParams;
 use faultmargin::dem::packing::Packing;
-use faultmargin::dem::{DemParams, TopWall};
 use faultmargin::scene::Scene;
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let packing = Packing::load(std::path::Path::new(&args[0]))?;
     let steps: u64 = args.get(1).map_or(Ok(3000), |s| s.parse())?;
     let p = DemParams::from_scene(&Scene::builtin_default())?;
-    let top = TopWall::from_stresses(
-        p.normal_stress_pa,
-        p.shear_stress_pa,
-        packing.length_m,
-        packing.depth_m,
-    );
     let threads: usize = args.get(2).map_or(Ok(1), |s| s.parse())?;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()?;
-    let mut sim = packing.simulation(&p, p.law, top, 0.0)?;
+    let mut sim = packing.under_stress(&p)?;
     let cpu0 = faultmargin::dem::bench::process_cpu_s();
     let t = std::time::Instant::now();
     pool.install(|| sim.run(steps))?;

@@ -22,7 +22,7 @@ use std::time::Instant;
 
 use faultmargin::dem::packing::Packing;
 use faultmargin::dem::team::core_round_trip_ns;
-use faultmargin::dem::{DemParams, Simulation, TopWall};
+use faultmargin::dem::{DemParams, Simulation};
 use faultmargin::scene::Scene;
 
 fn pin(cpu: usize) {
@@ -45,15 +45,7 @@ fn pinned_pool(cpu: usize) -> rayon::ThreadPool {
 }
 
 fn simulation(packing: &Packing, p: &DemParams) -> Simulation {
-    let top = TopWall::from_stresses(
-        p.normal_stress_pa,
-        p.shear_stress_pa,
-        packing.length_m,
-        packing.depth_m,
-    );
-    packing
-        .simulation(p, p.law, top, 0.0)
-        .expect("packing loads")
+    packing.under_stress(p).expect("packing loads")
 }
 
 /// How two copies run at once.

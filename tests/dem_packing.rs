@@ -36,13 +36,7 @@ fn pool(n: usize) -> rayon::ThreadPool {
 }
 
 fn loaded(p: &DemParams, packing: &Packing) -> Simulation {
-    let top = TopWall::from_stresses(
-        p.normal_stress_pa,
-        p.shear_stress_pa,
-        packing.length_m,
-        packing.depth_m,
-    );
-    packing.simulation(p, p.law, top, 0.0).unwrap()
+    packing.under_stress(p).unwrap()
 }
 
 #[test]

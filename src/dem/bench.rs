@@ -26,7 +26,7 @@
 
 use super::packing::{CompactionReport, Packing};
 use super::team::core_round_trip_ns;
-use super::{DemError, DemParams, Simulation, TopWall};
+use super::{DemError, DemParams, Simulation};
 use crate::scene::Scene;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -210,7 +210,7 @@ pub fn prepared(
     let report_path = path.with_extension("report.json");
     if path.exists() {
         let packing = Packing::load(&path)?;
-        let sim = loaded(p, &packing)?;
+        let sim = packing.under_stress(p)?;
         // The compaction report saved with the packing, if any.
         let saved: Option<serde_json::Value> = std::fs::read_to_string(&report_path)
             .ok()
@@ -241,17 +241,6 @@ pub fn prepared(
         std::fs::write(&report_path, text).ok();
     }
     Ok((packing, report, path))
-}
-
-/// The bench workload: the layer under σn and τ.
-fn loaded(p: &DemParams, packing: &Packing) -> Result<Simulation, DemError> {
-    let top = TopWall::from_stresses(
-        p.normal_stress_pa,
-        p.shear_stress_pa,
-        packing.length_m,
-        packing.depth_m,
-    );
-    packing.simulation(p, p.law, top, 0.0)
 }
 
 /// CPU time (user + system) of this process so far, all threads, exited ones included (s),
@@ -607,7 +596,7 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
         let case = format!("L{ld:.0}d");
         let (packing, report, path) = prepared(&p, &opts.cache_dir, opts.compaction_steps)?;
         packings.push((case.clone(), report));
-        let sim = loaded(&p, &packing)?;
+        let sim = packing.under_stress(&p)?;
         let z = sim.mean_coordination();
         let n = sim.grains.len();
         // The repeats interleave the engines and counts (LAMMPS on 1 and 2 processes,
@@ -776,8 +765,9 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                     Some(median(ceilings.iter().map(|c| c.1).collect())),
                 )
             };
-            let repeat_parallel_efficiency: Option<Vec<f64>> = one_thread
-                .filter(|&k1| t > 1 && runs[k1].len() == runs[k].len())
+            // Each repeat's efficiency against its own one-thread run; the row's is their median.
+            let repeat_efficiency: Option<Vec<f64>> = one_thread
+                .filter(|&k1| !runs[k].is_empty() && runs[k1].len() == runs[k].len())
                 .map(|k1| {
                     runs[k]
                         .iter()
@@ -803,8 +793,7 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                 mean_coordination: z,
                 cpu_utilisation: cpu,
                 particle_steps_per_cpu_s: cpu.map(|c| rate / c),
-                parallel_efficiency: one_thread
-                    .and_then(|k1| paired(&runs[k], &runs[k1], &|x, y| x / tf / y)),
+                parallel_efficiency: repeat_efficiency.clone().map(median),
                 ratio_to_lammps_per_core: paired(&runs[k], lammps_one, &|x, y| x / tf / y),
                 ratio_to_lammps_same_count: paired(&runs[k], &lammps_runs[k], &|x, y| x / y),
                 ratio_to_lammps_per_cpu_s: match (lammps_cpu_rate, cpu) {
@@ -814,7 +803,7 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                 host_ceiling,
                 efficiency_of_ceiling,
                 core_round_trip_ns: repeat_core_round_trip_ns.clone().map(median),
-                repeat_parallel_efficiency,
+                repeat_parallel_efficiency: repeat_efficiency.filter(|_| t > 1),
                 repeat_core_round_trip_ns,
                 same_bits_as_one_thread,
                 host_cpu: host.clone(),

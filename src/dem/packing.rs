@@ -233,6 +233,20 @@ impl Packing {
         Simulation::new_with_history(self.grains.clone(), law, Some(top), opts, &self.history)
     }
 
+    /// A simulation of this packing under the scene's stresses: the top wall pressed by σn and
+    /// pulled by τ over the layer's length and depth (force-controlled), the scene's law, no
+    /// background damping. The pre-stressed state the bench times and the coupled runs start
+    /// from.
+    pub fn under_stress(&self, p: &DemParams) -> Result<Simulation, DemError> {
+        let top = TopWall::from_stresses(
+            p.normal_stress_pa,
+            p.shear_stress_pa,
+            self.length_m,
+            self.depth_m,
+        );
+        self.simulation(p, p.law, top, 0.0)
+    }
+
     /// The packing of a simulation's current state (forces are not state: they are zeroed and
     /// recomputed when a simulation starts from the packing).
     pub fn from_simulation(sim: &Simulation, depth_m: f64, density_kg_m3: f64) -> Packing {
