@@ -125,6 +125,8 @@ pub struct Simulation {
     /// Scratch of the contact pass: phase A's updated pair history, held back until the
     /// step knows the list is not rebuilt (see [`Simulation::kick_drift_phase_a`]).
     side: Vec<History>,
+    /// Scratch of the two-thread lockstep: what it writes in place, for a replay.
+    checkpoint: lockstep::Checkpoint,
 }
 
 /// The grains glued into the two walls, each wall's row with its grains' last forces.
@@ -419,6 +421,7 @@ impl Simulation {
             stability_limit_s: limit,
             grain_sums: Vec::new(),
             side: Vec::new(),
+            checkpoint: lockstep::Checkpoint::default(),
         };
         if let Some(l) = sim.opts.period_m {
             let cutoff = sim.list.cutoff_m(&sim.grains);
@@ -1199,7 +1202,10 @@ impl Simulation {
             return Ok(1);
         }
         let mut lap = Lap::start();
-        let (done, stopped) = self.lockstep(team, steps);
+        let Some((done, stopped)) = self.lockstep(team, steps) else {
+            self.step_with(Some(team), ends_run && steps == 1)?;
+            return Ok(1);
+        };
         self.step += done;
         self.timers.lockstep_steps += done;
         self.timers.contacts_s += lap.lap_s();
@@ -1211,16 +1217,18 @@ impl Simulation {
                 }
                 Ok(done)
             }
-            lockstep::Stopped::AfterPhaseA(a) => {
+            lockstep::Stopped::AfterKickDrift(a) => {
                 let exec = Exec::Team(team);
-                self.step_after_phase_a(exec, a.bad_state, a.moved, Some(a), &mut lap, give)?;
+                self.step_after_phase_a(exec, a.bad_state, a.moved, None, &mut lap, give)?;
                 Ok(done + 1)
             }
-            lockstep::Stopped::AfterForces(out) => {
-                self.step += 1;
-                let bad = self.forces_checked(out, &mut lap)?;
-                self.step_end(bad, &mut lap, give)?;
-                Ok(done + 1)
+            lockstep::Stopped::Replay { steps: replay } => {
+                // The state is as before the lockstep run: the same steps one by one meet
+                // its error with the one-step path's state.
+                for k in 1..=replay {
+                    self.step_with(Some(team), ends_run && k == steps)?;
+                }
+                Ok(replay)
             }
         }
     }
@@ -1387,6 +1395,7 @@ macro_rules! dispatch_wide {
 dispatch_wide!(scatter_pass, scatter_pass_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], acc: &mut [[f64; 4]]) -> bool);
 dispatch_wide!(scatter_defer_pass, scatter_defer_pass_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], side: &mut [History], acc: &mut [[f64; 4]]) -> bool);
 dispatch_wide!(scatter_seam_pass, scatter_seam_pass_body, (s: &PassSettings, vi: &GrainView, vj: &GrainView, pairs: &mut [Pair], acc_i: &mut [[f64; 4]], acc_j: &mut [[f64; 4]]) -> bool);
+dispatch_wide!(scatter_owned, scatter_owned_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], lo: usize, acc: &mut [[f64; 4]]) -> bool);
 dispatch_wide!(kick_dispatch, kick_body, (s: &KickSettings, drift: bool, offset: usize, a: KickArrays) -> (usize, bool));
 
 /// [`kick_block`] with the drift chosen at run time.
@@ -1468,6 +1477,43 @@ fn scatter<const DEFER: bool>(
             let (fx, fz, ft) = (batch.fx_n[k], batch.fz_n[k], batch.ft_n[k]);
             add_to_first(&mut acc[i], [fx, fz, ft]);
             add_to_second(&mut acc[j], [fx, fz, ft]);
+        }
+    }
+    any_overlap
+}
+
+/// The contact pass over `pairs` (in list order) of one thread of the lockstep, whose grains
+/// are `lo..lo + acc.len()` (their sums in `acc`), for pairs that may reach into the other
+/// thread's grains: each pair's terms go only to those of its grains that are this thread's
+/// (the other thread adds the rest, from its own copy of the pair). `view` holds every grain
+/// the pairs read (from index 0).
+#[inline(always)]
+fn scatter_owned_body(
+    s: &PassSettings,
+    view: &GrainView,
+    pairs: &mut [Pair],
+    lo: usize,
+    acc: &mut [[f64; 4]],
+) -> bool {
+    let mut batch = Batch::default();
+    let mut any_overlap = false;
+    let m = acc.len();
+    for chunk in pairs.chunks_mut(BATCH) {
+        contact::evaluate_batch(s, view, view, chunk, &mut batch);
+        batch.write_history(chunk);
+        any_overlap |= batch.any_overlap;
+        for (k, p) in chunk.iter().enumerate() {
+            let f = [batch.fx_n[k], batch.fz_n[k], batch.ft_n[k]];
+            let (i, j) = (
+                (p.i as usize).wrapping_sub(lo),
+                (p.j as usize).wrapping_sub(lo),
+            );
+            if i < m {
+                add_to_first(&mut acc[i], f);
+            }
+            if j < m {
+                add_to_second(&mut acc[j], f);
+            }
         }
     }
     any_overlap

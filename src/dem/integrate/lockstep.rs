@@ -1,80 +1,239 @@
 //! The lockstep run of the two-thread team: both threads stay inside one [`Team::join`] for
-//! many steps, each doing its half of every stage of every step, and hand each other three
-//! messages per step through [`Post`]s instead of ending a parallel region twice a step.
+//! many steps, each doing its half of every stage of every step, and meet once a step.
 //!
-//! Why: a TSC probe of `Team::join` (session 11) timed the L = 72 d two-thread step of
-//! [`Simulation::step_with`] at ≈ 56 µs on a slow hour of the host; each of its two regions
-//! cost ≈ 0.5 µs to wake the helper and ≈ 1.1–1.7 µs to see it finish, the helper's halves
-//! ran ≈ 1–1.4 µs longer than the caller's, and the caller's serial code between and around
-//! them (the wall's sums and kicks, the regions' set-up) took ≈ 3 µs a step while the helper
-//! idled: together about a sixth of the step. Here each thread computes the top wall's few
-//! scalars itself, from the same sums in the same order (so both hold the same bits), and
-//! waits only where it needs the other's grains.
+//! Why one meeting: the previous lockstep (sessions 11–17) met three times a step (after the
+//! kick and phase A, to hand a borrowed seam block back, after phase B) and shared the seam
+//! blocks' grains and sums between the cores, about 150 cache lines a step at L = 72 d. On
+//! this project's two-vCPU hosts a lockstep of two threads that share nothing, meeting once a
+//! step, kept 84–93 % of a thread's speed while the engine's split kept 59–75 % in the same
+//! minutes, and a few dozen lines crossing a step cost several points
+//! (`examples/lockstep_null_probe.rs`, README "Session 17"). So here the threads share as
+//! little as a split of the layer into two x-strips can: the grains at the two boundaries,
+//! one way each, once a step, and the top wall's row.
 //!
-//! The step is that of `step_with` on the team, to the bit: the same units (the caller owns
-//! blocks 0..2m, the helper 2m..B, 2m as in `run_units`), the same kick, drift and phase A
-//! (history held back), the same phase B with the two borrowed blocks of
-//! [`Simulation::force_phases_two`], the same finish. Per step k, in order:
+//! **Who owns what.** The caller owns blocks 0..2m and the helper 2m..B (2m as in
+//! `run_units`), with their grains' sums, forces and state and their blocks' pairs. Two pair
+//! lists reach into the other thread's grains: block 2m − 1's pairs whose second grain is in
+//! block 2m (the caller's pairs), and block B − 1's seam pairs, whose first grains are in
+//! block 0 (the helper's pairs). Each thread evaluates its own pairs and *also* a private copy of
+//! those of the other thread's pairs that reach into its grains, and adds each pair's terms
+//! only to its own grains. The law is the same arithmetic on the same inputs, so both copies
+//! of a pair hold the same force and history to the bit, and every grain's sum receives the
+//! same terms in the same order as on one thread (phase A's, then its one phase-B block's in
+//! list order): the bits of every other thread count.
 //!
-//! 1. both: the top wall's half kick and drift; kick, drift and phase A of their own units;
-//!    then each posts its region's flags (`region_a`) and waits for the other's. After that
-//!    exchange the caller may touch block 2m (the helper's) and the helper block 0.
-//! 2. If a grain moved past the rebuild distance, the wall did, or a state is not finite, both
-//!    stop here; the caller ends the step on the usual path (`step_after_phase_a`).
-//! 3. Phase B and the finish as in `force_phases_two`: the caller, after adding block 2m − 1's
-//!    pairs, posts `lent_back` (block 2m is the helper's again); the helper, after block
-//!    B − 1's seam pairs, posts its `lent_back` (block 0 is the caller's again). Each waits
-//!    for the other's before finishing that block.
-//! 4. Each posts its flags (`region_b`) and waits for the other's; then both read the top
-//!    wall's row (its grains' forces, copied there by both threads' finish) and sum it in
-//!    member order, set the wall's acceleration and give it its second half kick. A step with
-//!    an overlap alarm, a non-finite force or state, or a non-finite wall acceleration stops
-//!    here instead, before the wall's update, and the caller ends it on the usual path
-//!    (`forces_checked`, `step_end`).
+//! **What crosses.** Each thread reads grain state from a private full-length copy
+//! ([`Mirror`]): its own grains, which it integrates there, and the other thread's *strip*
+//! (the grains its boundary pairs read), which the other thread posts once a step into a
+//! mailbox ([`Mail`]) and this thread copies in. The mailbox and the meeting's posts are
+//! double-buffered by the parity of the meeting, so a thread never writes a slot the other
+//! may still be reading: it writes a parity's slot again only after the other has answered
+//! the meeting in between, which it does after its reads. The grains' canonical arrays are
+//! written back from the mirrors when the run stops.
 //!
-//! Grain data is reached through [`Shared`], raw pointers to the step's arrays from which
-//! each thread makes the windows it owns at each moment; the posts are what order those
-//! moments (Release / Acquire), as the borrows of `force_phases_two`'s relays did there.
+//! **The top wall** couples the two halves every step: its shift of step k + 1 needs the sum
+//! of its grains' forces of step k, in member order (the caller's members first). The caller
+//! posts its members' partial sum with its flags, the helper its members' forces in its
+//! mailbox; after the meeting both finish the same sum from the caller's partial, set the
+//! wall's acceleration, kick and drift it, and only then move the top wall's grains: each its
+//! own, and its copy of the other's strip ones, by the same shift (the mailbox carries their
+//! positions before the shift).
 //!
-//! Each post of step k is read before its sender's next one (k + 1): `region_a` and
-//! `lent_back` of k + 1 are sent after the sender has received the other's `region_b` of k,
-//! which the other sends after reading them; `region_b` of k + 1 is sent after the sender has
-//! received the other's `region_a` of k + 1, which the other sends after reading `region_b`
-//! of k. The top wall's row is read by both threads after `region_b`; the phase-A windows of
-//! the next step tap scratch copies of the rows, so no reference into them is alive then.
+//! **A step**, for each thread, from the meeting of step k on: (1) finish the top wall's step
+//! k − 1 and kick and drift it for step k; move the top wall's grains; copy the other's strip
+//! in. (2) The contact pass of step k over its pairs and copies, the finish of its grains
+//! (forces, torques, wall rows) and the second half kick of step k. (3) The first half kick
+//! and drift of step k + 1 of its free grains, its strip into the mailbox, and the meeting of
+//! step k + 1 with both threads' flags. Before the first step, a prologue kicks and drifts
+//! step 1 and meets.
+//!
+//! **Stopping.** A meeting whose flags ask for a list rebuild (a grain or the wall moved past
+//! the rebuild distance) or show a non-finite state after the prologue's kick stops both
+//! threads there, after the kick and drift of the step that needs it: the caller ends that
+//! step on the usual path (`step_after_phase_a`). A meeting whose flags show an overlap past
+//! its limit, a non-finite force, a non-finite state in the kicks, or a non-finite wall
+//! acceleration, is an error of step k, but each thread has by then kicked and drifted its
+//! own grains for step k + 1. So the run is replayed instead ([`Stopped::Replay`]): the
+//! caller restores the state it saved before the run ([`Checkpoint`]: what the run writes in
+//! place) and steps again on the one-step path, which meets the same error at the same step
+//! with the same state. Replays happen only on the way to an error.
 
+use std::cell::UnsafeCell;
 use std::sync::atomic::AtomicBool;
 
 use super::super::team::{AbortOnPanic, Post, Team};
 use super::{
-    Blocks, Exec, GrainKind, Grains, History, Job, KickSettings, Pair, PassSettings, RegionOut,
-    Simulation, Tap, Taps, TopWall, Units, WallGrains, Win, contact, run_units, scatter_pass,
-    scatter_seam_pass,
+    Blocks, GrainKind, GrainView, Grains, KickArrays, KickSettings, Pair, PassSettings, RegionOut,
+    Simulation, Tap, Taps, TopWall, WallGrains, Win, kick_dispatch, scatter_owned, scatter_pass,
+    wrap_once,
 };
 
 /// Where a lockstep run stopped.
 pub(super) enum Stopped {
     /// Every step asked for ran to its end.
     Done,
-    /// The next step stopped after its kick, drift and phase A (the flags merged from both
-    /// threads): a list rebuild, or a non-finite state.
-    AfterPhaseA(RegionOut),
-    /// The next step stopped after its contact pass and fused kick, before the wall's update
-    /// (the flags merged, phase A's overlap included): an overlap alarm, a non-finite force or
-    /// state, or a non-finite wall acceleration from the wall's sum.
-    AfterForces(RegionOut),
+    /// The next step stopped after its kick and drift (flags merged from both threads): a
+    /// list rebuild, or a non-finite state.
+    AfterKickDrift(RegionOut),
+    /// One of the next `steps` steps (counted from the run's start) fails; the state is not
+    /// the one-thread state: restore the [`Checkpoint`] and run them on the one-step path.
+    Replay { steps: u64 },
 }
 
-/// The posts of one lockstep run: one of each kind per thread (index 0 the caller's).
+/// What a lockstep run writes in place (the rest of the state it writes only when it stops,
+/// from the mirrors): enough to restore the state before the run for a replay.
+#[derive(Debug, Clone, Default)]
+pub(super) struct Checkpoint {
+    rotation_rad: Vec<f64>,
+    fx_n: Vec<f64>,
+    fz_n: Vec<f64>,
+    torque_n_m: Vec<f64>,
+    pairs: Vec<Pair>,
+    top_row_n: Vec<[f64; 2]>,
+    bottom_row_n: Vec<[f64; 2]>,
+}
+
+impl Checkpoint {
+    fn save(&mut self, g: &Grains, pairs: &[Pair], walls: &WallGrains) {
+        let keep = |to: &mut Vec<f64>, from: &[f64]| {
+            to.clear();
+            to.extend_from_slice(from);
+        };
+        keep(&mut self.rotation_rad, &g.rotation_rad);
+        keep(&mut self.fx_n, &g.fx_n);
+        keep(&mut self.fz_n, &g.fz_n);
+        keep(&mut self.torque_n_m, &g.torque_n_m);
+        self.pairs.clear();
+        self.pairs.extend_from_slice(pairs);
+        self.top_row_n.clear();
+        self.top_row_n.extend_from_slice(&walls.top.force_n);
+        self.bottom_row_n.clear();
+        self.bottom_row_n.extend_from_slice(&walls.bottom.force_n);
+    }
+
+    fn restore(&self, g: &mut Grains, pairs: &mut [Pair], walls: &mut WallGrains) {
+        g.rotation_rad.copy_from_slice(&self.rotation_rad);
+        g.fx_n.copy_from_slice(&self.fx_n);
+        g.fz_n.copy_from_slice(&self.fz_n);
+        g.torque_n_m.copy_from_slice(&self.torque_n_m);
+        pairs.copy_from_slice(&self.pairs);
+        walls.top.force_n.copy_from_slice(&self.top_row_n);
+        walls.bottom.force_n.copy_from_slice(&self.bottom_row_n);
+    }
+}
+
+/// A thread's full-length copy of the grain state the contact law reads: its own grains (which
+/// it integrates here) and its copy of the other thread's strip; the rest is stale.
+struct Mirror {
+    x: Vec<f64>,
+    z: Vec<f64>,
+    vx: Vec<f64>,
+    vz: Vec<f64>,
+    om: Vec<f64>,
+}
+
+impl Mirror {
+    fn of(g: &Grains) -> Mirror {
+        Mirror {
+            x: g.x_m.clone(),
+            z: g.z_m.clone(),
+            vx: g.vx_m_s.clone(),
+            vz: g.vz_m_s.clone(),
+            om: g.omega_rad_s.clone(),
+        }
+    }
+
+    fn view<'a>(&'a self, radius_m: &'a [f64]) -> GrainView<'a> {
+        GrainView {
+            lo: 0,
+            x_m: &self.x,
+            z_m: &self.z,
+            vx_m_s: &self.vx,
+            vz_m_s: &self.vz,
+            omega_rad_s: &self.om,
+            radius_m,
+        }
+    }
+}
+
+/// One grain of a strip in the mailbox: x, z, vx, vz, ω.
+type StripGrain = [f64; 5];
+
+/// The mailboxes: per meeting parity and per sender, the sender's strip and (the helper's)
+/// top-wall members' forces. Written by the sender before it posts the meeting of that
+/// parity, read by the other after receiving it (module docs).
+struct Mail {
+    strip: [[UnsafeCell<Vec<StripGrain>>; 2]; 2],
+    row: [UnsafeCell<Vec<[f64; 2]>>; 2],
+}
+
+// SAFETY: each slot has one writer, and writes and reads of a slot are ordered by the posts of
+// the meetings (Release / Acquire) as the module docs say.
+unsafe impl Sync for Mail {}
+
+impl Mail {
+    fn new(strip_len: [usize; 2], row_len: usize) -> Mail {
+        let strip = |s: usize| UnsafeCell::new(vec![[0.0; 5]; strip_len[s]]);
+        let row = || UnsafeCell::new(vec![[0.0; 2]; row_len]);
+        Mail {
+            strip: [[strip(0), strip(1)], [strip(0), strip(1)]],
+            row: [row(), row()],
+        }
+    }
+
+    /// The sender's slot of `parity`.
+    ///
+    /// # Safety
+    /// Called by `sender` only, before it posts the meeting of this parity and after it has
+    /// received the other's answer to the previous meeting of this parity.
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn write(&self, parity: usize, sender: usize) -> (&mut [StripGrain], &mut [[f64; 2]]) {
+        // SAFETY: the caller's guarantee: the reader is done with this slot.
+        unsafe {
+            (
+                &mut *self.strip[parity][sender].get(),
+                &mut *self.row[parity].get(),
+            )
+        }
+    }
+
+    /// The other's slot of `parity`.
+    ///
+    /// # Safety
+    /// Called by the thread that is not `sender`, after receiving `sender`'s post of this
+    /// parity's current meeting and before answering the next meeting.
+    unsafe fn read(&self, parity: usize, sender: usize) -> (&[StripGrain], &[[f64; 2]]) {
+        // SAFETY: the caller's guarantee: the writer is done with this slot.
+        unsafe { (&*self.strip[parity][sender].get(), &*self.row[parity].get()) }
+    }
+}
+
+/// One thread's message at a meeting.
+#[derive(Clone, Copy)]
+struct Flags {
+    out: RegionOut,
+    /// A pair of this thread's passes is past its own overlap limit.
+    overlap_past_limit: bool,
+    /// The caller's top-wall members' force sum in member order (the helper: unused).
+    partial_top_n: [f64; 2],
+}
+
+impl Flags {
+    const NONE: Flags = Flags {
+        out: RegionOut::NONE,
+        overlap_past_limit: false,
+        partial_top_n: [0.0; 2],
+    };
+}
+
+/// The meetings' posts, double-buffered by parity (index: parity, then sender).
 struct Posts {
-    region_a: [Post<RegionOut>; 2],
-    lent_back: [Post<()>; 2],
-    region_b: [Post<RegionOut>; 2],
+    meet: [[Post<Flags>; 2]; 2],
     abort: AtomicBool,
 }
 
-/// Raw access to the arrays a step writes, shared by both threads of a lockstep run; each
-/// makes from it only the windows the protocol of the module gives it at that moment.
+/// Raw access to the arrays both threads of a lockstep run write in place, each only its own
+/// grains' entries (and pairs); the reads of the other thread's grains go through the mirrors.
 struct Shared<'a> {
     n: usize,
     x: *mut f64,
@@ -97,7 +256,6 @@ struct Shared<'a> {
     kind: &'a [GrainKind],
     pairs: *mut Pair,
     n_pairs: usize,
-    side: *mut History,
     rows: [RawRow<'a>; 2],
     _borrow: std::marker::PhantomData<&'a mut ()>,
 }
@@ -110,7 +268,7 @@ struct RawRow<'a> {
 }
 
 // SAFETY: the pointers come from exclusive borrows held for the whole run (`_borrow`), and the
-// two threads touch disjoint parts of them at any moment, ordered by the posts (module docs).
+// two threads touch disjoint parts of them (each its own grains and pairs).
 unsafe impl Sync for Shared<'_> {}
 
 impl<'a> Shared<'a> {
@@ -118,7 +276,6 @@ impl<'a> Shared<'a> {
         g: &'a mut Grains,
         acc: &'a mut [[f64; 4]],
         pairs: &'a mut [Pair],
-        side: &'a mut [History],
         (rx, rz): (&'a [f64], &'a [f64]),
         walls: &'a mut WallGrains,
     ) -> Shared<'a> {
@@ -150,60 +307,26 @@ impl<'a> Shared<'a> {
             kind: &g.kind,
             n_pairs: pairs.len(),
             pairs: pairs.as_mut_ptr(),
-            side: side.as_mut_ptr(),
             rows: [row(top), row(bottom)],
             _borrow: std::marker::PhantomData,
         }
     }
 
-    /// The window of grains `lo..hi`.
+    /// The window of grains `lo..hi` of the canonical arrays.
     ///
     /// # Safety
     /// No other live window (on either thread) overlaps `lo..hi` until this one is dropped.
     unsafe fn win(&self, lo: usize, hi: usize) -> Win<'_> {
-        let rows = [self.rows[0].force_n, self.rows[1].force_n];
-        // SAFETY: the caller's guarantee; the rows' entries are the window's grains'.
-        unsafe { self.win_over(lo, hi, rows) }
-    }
-
-    /// The window of grains `lo..hi` whose wall taps point into `scratch` (one vector per
-    /// row, each the row's length) instead of the rows: for phase A, which never writes the
-    /// taps, so that a thread in phase A of step k + 1 holds no reference into the rows while
-    /// the other, still in step k, reads the top row's sum ([`Self::top_force_n`]).
-    ///
-    /// # Safety
-    /// As [`Self::win`].
-    unsafe fn win_scratch<'s>(
-        &'s self,
-        lo: usize,
-        hi: usize,
-        scratch: &'s mut [Vec<[f64; 2]>; 2],
-    ) -> Win<'s> {
-        assert!(
-            scratch[0].len() == self.rows[0].members.len()
-                && scratch[1].len() == self.rows[1].members.len()
-        );
-        let rows = [scratch[0].as_mut_ptr(), scratch[1].as_mut_ptr()];
-        // SAFETY: the caller's guarantee for the grains; `scratch` is this thread's alone.
-        unsafe { self.win_over(lo, hi, rows) }
-    }
-
-    /// The window of grains `lo..hi`, its taps writing the rows' forces at `force_n`.
-    ///
-    /// # Safety
-    /// As [`Self::win`], and `force_n[r]` points to an array as long as row r, valid and
-    /// not otherwise referenced while the window lives.
-    unsafe fn win_over(&self, lo: usize, hi: usize, force_n: [*mut [f64; 2]; 2]) -> Win<'_> {
         assert!(lo <= hi && hi <= self.n);
         let m = hi - lo;
         // SAFETY: in bounds (above), and exclusive by the caller's guarantee.
         let mut_slice = |p: *mut f64| unsafe { std::slice::from_raw_parts_mut(p.add(lo), m) };
-        let tap = |row: &RawRow<'a>, force_n: *mut [f64; 2]| {
+        let tap = |row: &RawRow<'a>| {
             let (c0, c1) = (row.rank[lo] as usize, row.rank[hi] as usize);
             Tap {
                 members: &row.members[c0..c1],
                 // SAFETY: a window's members are its own grains', exclusive as they are.
-                force_n: unsafe { std::slice::from_raw_parts_mut(force_n.add(c0), c1 - c0) },
+                force_n: unsafe { std::slice::from_raw_parts_mut(row.force_n.add(c0), c1 - c0) },
                 rank: row.rank,
                 first: c0 as u32,
             }
@@ -230,79 +353,146 @@ impl<'a> Shared<'a> {
             rz: &self.rz[lo..hi],
             kind: &self.kind[lo..hi],
             taps: Taps {
-                top: tap(&self.rows[0], force_n[0]),
-                bottom: tap(&self.rows[1], force_n[1]),
+                top: tap(&self.rows[0]),
+                bottom: tap(&self.rows[1]),
             },
         }
     }
 
-    /// Pairs `lo..hi` and their side buffer.
+    /// Pairs `lo..hi`.
     ///
     /// # Safety
     /// As [`Self::win`], for pairs.
-    // Mutable slices from a shared `Shared` are its purpose: the exclusivity is the protocol's.
     #[allow(clippy::mut_from_ref)]
-    unsafe fn pairs(&self, lo: usize, hi: usize) -> (&mut [Pair], &mut [History]) {
+    unsafe fn pairs(&self, lo: usize, hi: usize) -> &mut [Pair] {
         assert!(lo <= hi && hi <= self.n_pairs);
         // SAFETY: in bounds, and exclusive by the caller's guarantee.
-        unsafe {
-            (
-                std::slice::from_raw_parts_mut(self.pairs.add(lo), hi - lo),
-                std::slice::from_raw_parts_mut(self.side.add(lo), hi - lo),
-            )
-        }
+        unsafe { std::slice::from_raw_parts_mut(self.pairs.add(lo), hi - lo) }
     }
 
-    /// The top wall's contact force: its row in member order, as [`super::WallRow::sum_n`].
+    /// The top row's forces of members `c0..c1`.
     ///
     /// # Safety
-    /// No thread holds a window over the rows now: both have posted `region_b` of this step
-    /// (so their phase-B windows are gone), and the phase-A windows of the next step tap
-    /// scratch copies ([`Self::win_scratch`]); the next write of the rows (a phase-B finish)
-    /// follows the other's `region_a` of the next step, which comes after this read.
-    unsafe fn top_force_n(&self) -> [f64; 2] {
-        let row = &self.rows[0];
-        let mut s = [0.0; 2];
-        for k in 0..row.members.len() {
-            // SAFETY: in bounds; no thread writes the row now (the caller's guarantee).
-            let f = unsafe { *row.force_n.add(k) };
-            s[0] += f[0];
-            s[1] += f[1];
-        }
-        s
+    /// Those members are the calling thread's grains' and no window of it is alive.
+    unsafe fn top_row(&self, c0: usize, c1: usize) -> &[[f64; 2]] {
+        assert!(c0 <= c1 && c1 <= self.rows[0].members.len());
+        // SAFETY: in bounds; only this thread writes these entries (its finish), not now.
+        unsafe { std::slice::from_raw_parts(self.rows[0].force_n.add(c0), c1 - c0) }
     }
 }
 
-/// What one thread of a lockstep run needs besides the grain data.
+/// One thread's share of a lockstep run.
+struct Side {
+    /// Its grains.
+    lo: usize,
+    hi: usize,
+    /// Its blocks.
+    blocks: std::ops::Range<usize>,
+    /// Its pairs (indices into the list).
+    pairs: std::ops::Range<usize>,
+    /// Its private copies of the other thread's pairs that reach into its grains.
+    copies: Vec<Pair>,
+    /// The other thread's grains its passes read (ascending), copied in from the mailbox.
+    reads: Vec<u32>,
+    /// Its grains the other thread reads (the other's `reads`), posted in the mailbox.
+    sends: Vec<u32>,
+    /// Its top-wall members (a range of the row).
+    top_members: std::ops::Range<usize>,
+}
+
+/// What both threads of a lockstep run need besides the grain data.
 struct Plan<'p> {
     blocks: &'p Blocks,
-    n: usize,
     /// First block of the helper (2m).
     m2: usize,
     pass: PassSettings,
     /// The first kick of a step, without the wall's velocity and shift.
     first: KickSettings,
-    /// The second (fused) kick of a step.
+    /// The second kick of a step.
     second: KickSettings,
     half_dt_s: f64,
     dt_s: f64,
     rebuild_d2_m2: f64,
     gravity_m_s2: [f64; 2],
     wall_at_build_m: [f64; 2],
+    max_overlap_fraction: f64,
+    period_m: Option<f64>,
     steps: u64,
 }
 
-/// One thread's result: the steps it completed, where it stopped, and its copy of the wall.
+/// One thread's result: the steps it completed, where it stopped, its copy of the wall, and
+/// its mirror (its own grains' state, for the canonical arrays).
 struct SideOut {
     done: u64,
     stopped: Stopped,
     top: Option<TopWall>,
 }
 
+/// The two threads' shares, from the list: who owns which grains and pairs, which pairs each
+/// evaluates for the other too, and which grains cross. `None` if a pair reaches where the
+/// partition of `neighbours::Blocks` says none does.
+fn sides(blocks: &Blocks, m2: usize, pairs: &[Pair], walls: &WallGrains) -> Option<[Side; 2]> {
+    let nb = blocks.count();
+    let at = |b: usize| blocks.grain_start[b] as usize;
+    let n = at(nb);
+    let split_grain = at(m2);
+    let split_pair = blocks.seg[2 * m2] as usize;
+    // The caller's block 2m − 1 pairs that reach into block 2m, and the helper's seam pairs.
+    let reach: Vec<Pair> = pairs[blocks.normal_pairs(m2 - 1)]
+        .iter()
+        .filter(|p| p.j as usize >= split_grain)
+        .copied()
+        .collect();
+    let seam: Vec<Pair> = pairs[blocks.seam_pairs(nb - 1)].to_vec();
+    let in_range = |g: u32, r: std::ops::Range<usize>| r.contains(&(g as usize));
+    let ok = reach
+        .iter()
+        .all(|p| in_range(p.i, at(m2 - 1)..split_grain) && in_range(p.j, split_grain..at(m2 + 1)))
+        && seam
+            .iter()
+            .all(|p| in_range(p.i, 0..at(1)) && in_range(p.j, at(nb - 1)..n));
+    if !ok {
+        return None;
+    }
+    let sorted = |mut v: Vec<u32>| {
+        v.sort_unstable();
+        v.dedup();
+        v
+    };
+    // The caller reads the helper's grains of both lists: `reach`'s second grains, `seam`'s
+    // second grains (a seam pair's first grain is in block 0).
+    let caller_reads = sorted(reach.iter().chain(&seam).map(|p| p.j).collect());
+    let helper_reads = sorted(reach.iter().chain(&seam).map(|p| p.i).collect());
+    let rank = &walls.top.rank;
+    let split_member = rank[split_grain] as usize;
+    let members = walls.top.members.len();
+    Some([
+        Side {
+            lo: 0,
+            hi: split_grain,
+            blocks: 0..m2,
+            pairs: 0..split_pair,
+            copies: seam,
+            sends: helper_reads.clone(),
+            reads: caller_reads.clone(),
+            top_members: 0..split_member,
+        },
+        Side {
+            lo: split_grain,
+            hi: n,
+            blocks: m2..nb,
+            pairs: split_pair..pairs.len(),
+            copies: reach,
+            sends: caller_reads,
+            reads: helper_reads,
+            top_members: split_member..members,
+        },
+    ])
+}
+
 impl Simulation {
     /// Whether [`Self::lockstep`] can take the next steps: a list built for these grains
-    /// (its reference positions), with at least four blocks and no leftover pairs, as
-    /// `force_phases_two` needs.
+    /// (its reference positions), with at least four blocks and no leftover pairs.
     pub(super) fn lockstep_fits(&self) -> bool {
         let b = &self.list.blocks;
         let nb = b.count();
@@ -312,232 +502,406 @@ impl Simulation {
     }
 
     /// Up to `steps` steps in lockstep on the team (module docs): returns the steps completed
-    /// and where it stopped; a stopped step is left for the caller to end (see [`Stopped`]).
-    /// Call only inside the team's run (its helper serving) and when [`Self::lockstep_fits`].
-    pub(super) fn lockstep(&mut self, team: &Team, steps: u64) -> (u64, Stopped) {
+    /// and where it stopped; a stopped step is left for the caller (see [`Stopped`]). Call only
+    /// inside the team's run (its helper serving) and when [`Self::lockstep_fits`]; `None`
+    /// (nothing done) if the list's pairs do not allow it after all.
+    pub(super) fn lockstep(&mut self, team: &Team, steps: u64) -> Option<(u64, Stopped)> {
         self.size_scratch();
+        let nb = self.list.blocks.count();
+        let m2 = 2 * ((nb / 2) / 2);
+        let [side0, side1] = sides(&self.list.blocks, m2, &self.list.pairs, &self.walls)?;
+        self.checkpoint
+            .save(&self.grains, &self.list.pairs, &self.walls);
         let dt = self.opts.dt_s;
         let h = 0.5 * dt;
         let rebuild_d2 = 0.25 * self.opts.skin_m * self.opts.skin_m;
-        let pass = self.pass_settings(dt);
+        let plan_pass = self.pass_settings(dt);
         let first = self.kick_settings(h, dt, rebuild_d2, None);
         let second = self.kick_settings(h, 0.0, rebuild_d2, None);
-        let gravity = self.opts.gravity_m_s2;
-        let wall_at_build = self.wall_at_build_m;
         let top = self.top.clone();
+        let mut mirrors = [Mirror::of(&self.grains), Mirror::of(&self.grains)];
+        let mail = Mail::new(
+            [side0.sends.len(), side1.sends.len()],
+            side1.top_members.len(),
+        );
         let (pairs, blocks, rx, rz) = self.list.parts();
-        let nb = blocks.count();
         let plan = Plan {
             blocks,
-            n: self.grains.len(),
-            m2: 2 * ((nb / 2) / 2),
-            pass,
+            m2,
+            pass: plan_pass,
             first,
             second,
             half_dt_s: h,
             dt_s: dt,
             rebuild_d2_m2: rebuild_d2,
-            gravity_m_s2: gravity,
-            wall_at_build_m: wall_at_build,
+            gravity_m_s2: self.opts.gravity_m_s2,
+            wall_at_build_m: self.wall_at_build_m,
+            max_overlap_fraction: self.opts.max_overlap_fraction,
+            period_m: self.opts.period_m,
             steps,
         };
         let shared = Shared::new(
             &mut self.grains,
             &mut self.grain_sums,
             pairs,
-            &mut self.side,
             (rx, rz),
             &mut self.walls,
         );
         let posts = Posts {
-            region_a: [Post::new(RegionOut::NONE), Post::new(RegionOut::NONE)],
-            lent_back: [Post::new(()), Post::new(())],
-            region_b: [Post::new(RegionOut::NONE), Post::new(RegionOut::NONE)],
+            meet: [
+                [Post::new(Flags::NONE), Post::new(Flags::NONE)],
+                [Post::new(Flags::NONE), Post::new(Flags::NONE)],
+            ],
             abort: AtomicBool::new(false),
         };
         let helper_top = top.clone();
+        let [m0, m1] = &mut mirrors;
+        let (mut side0, mut side1) = (side0, side1);
         let (caller, helper) = team.join(
             || {
                 let _abort = AbortOnPanic(&posts.abort);
                 team.wait_for_helper();
-                run_side(0, &plan, &shared, &posts, top)
+                run_side(0, &plan, &shared, &posts, &mail, &mut side0, m0, top)
             },
             || {
                 let _abort = AbortOnPanic(&posts.abort);
-                run_side(1, &plan, &shared, &posts, helper_top)
+                run_side(1, &plan, &shared, &posts, &mail, &mut side1, m1, helper_top)
             },
         );
         debug_assert_eq!(caller.done, helper.done);
+        if let Stopped::Replay { .. } = caller.stopped {
+            // The canonical arrays were written in place; the checkpoint restores them.
+            let (pairs, _, _, _) = self.list.parts();
+            self.checkpoint
+                .restore(&mut self.grains, pairs, &mut self.walls);
+            self.grain_sums.fill([0.0; 4]);
+            return Some((0, caller.stopped));
+        }
         debug_assert_eq!(caller.top, helper.top);
+        // The mirrors' own grains into the canonical arrays.
+        let g = &mut self.grains;
+        for (m, s) in [(&mirrors[0], &side0), (&mirrors[1], &side1)] {
+            let r = s.lo..s.hi;
+            g.x_m[r.clone()].copy_from_slice(&m.x[r.clone()]);
+            g.z_m[r.clone()].copy_from_slice(&m.z[r.clone()]);
+            g.vx_m_s[r.clone()].copy_from_slice(&m.vx[r.clone()]);
+            g.vz_m_s[r.clone()].copy_from_slice(&m.vz[r.clone()]);
+            g.omega_rad_s[r.clone()].copy_from_slice(&m.om[r]);
+        }
         self.top = caller.top;
-        (caller.done, caller.stopped)
+        Some((caller.done, caller.stopped))
     }
 }
 
+/// The meeting numbered `q` (from 1): posts `mine`, returns the other's (None: the other
+/// panicked).
+fn meet(posts: &Posts, me: usize, q: u64, mine: Flags) -> Option<Flags> {
+    let parity = (q % 2) as usize;
+    // Each parity's posts carry every other meeting: message (q + 1) / 2 on them.
+    let seq = q.div_ceil(2);
+    // SAFETY: one sender per post; the reader took this post's previous message (meeting
+    // q − 2) before answering meeting q − 1, which this thread has received.
+    unsafe { posts.meet[parity][me].send(seq, mine) };
+    posts.meet[parity][1 - me].recv(seq, &posts.abort)
+}
+
+/// The kick `k` of this thread's free grains in its mirror (the top wall's grains too if `k`
+/// moves them): the first non-finite grain, and whether one moved past the rebuild distance.
+fn kick_mirror(
+    k: &KickSettings,
+    drift: bool,
+    side: &Side,
+    shared: &Shared,
+    m: &mut Mirror,
+) -> (usize, bool) {
+    let (lo, hi) = (side.lo, side.hi);
+    let len = hi - lo;
+    // SAFETY: this thread's grains; its finish (which writes fx, fz, tq) is over, and the other
+    // thread never touches them.
+    let (rot, fx, fz, tq) = unsafe {
+        (
+            std::slice::from_raw_parts_mut(shared.rot.add(lo), len),
+            std::slice::from_raw_parts(shared.fx.add(lo), len),
+            std::slice::from_raw_parts(shared.fz.add(lo), len),
+            std::slice::from_raw_parts(shared.tq.add(lo), len),
+        )
+    };
+    let a = KickArrays {
+        x: &mut m.x[lo..hi],
+        z: &mut m.z[lo..hi],
+        vx: &mut m.vx[lo..hi],
+        vz: &mut m.vz[lo..hi],
+        rot,
+        om: &mut m.om[lo..hi],
+        fx,
+        fz,
+        tq,
+        im: &shared.im[lo..hi],
+        ii: &shared.ii[lo..hi],
+        kind: &shared.kind[lo..hi],
+        rx: &shared.rx[lo..hi],
+        rz: &shared.rz[lo..hi],
+    };
+    kick_dispatch(k, drift, lo, a)
+}
+
+/// This thread's strip, from its mirror, into the mailbox slot of meeting `q`; the helper's
+/// top-wall members' forces too.
+fn post_strip(me: usize, q: u64, side: &Side, shared: &Shared, mail: &Mail, m: &Mirror) {
+    // SAFETY: this thread is the sender, before meeting q and after the other's answer to
+    // meeting q − 1, which came after its reads of this slot (meeting q − 2's).
+    let (strip, row) = unsafe { mail.write((q % 2) as usize, me) };
+    for (s, &g) in strip.iter_mut().zip(&side.sends) {
+        let g = g as usize;
+        *s = [m.x[g], m.z[g], m.vx[g], m.vz[g], m.om[g]];
+    }
+    if me == 1 {
+        // SAFETY: the helper's own members; its finish is over.
+        let own = unsafe { shared.top_row(side.top_members.start, side.top_members.end) };
+        row.copy_from_slice(own);
+    }
+}
+
+/// Copies the other thread's strip of meeting `q` into the mirror; its top-wall grains moved
+/// by `wall` (velocity and shift) when given, as their owner moves them.
+fn take_strip(
+    me: usize,
+    q: u64,
+    side: &Side,
+    shared: &Shared,
+    mail: &Mail,
+    m: &mut Mirror,
+    wall: Option<&WallMove>,
+) {
+    // SAFETY: the other thread posted meeting q after writing this slot, this thread has
+    // received it, and answers meeting q + 1 only after these reads.
+    let (strip, _) = unsafe { mail.read((q % 2) as usize, 1 - me) };
+    for (s, &g) in strip.iter().zip(&side.reads) {
+        let g = g as usize;
+        [m.x[g], m.z[g], m.vx[g], m.vz[g], m.om[g]] = *s;
+        if let Some(w) = wall
+            && shared.kind[g] == GrainKind::TopWall
+        {
+            w.apply(m, g);
+        }
+    }
+}
+
+/// One step's rigid move of the top wall's grains: its velocity and shift.
+struct WallMove {
+    v_m_s: [f64; 2],
+    shift_m: [f64; 2],
+    period_m: Option<f64>,
+}
+
+impl WallMove {
+    /// Moves top-wall grain `g` of the mirror: the arithmetic of `kick_block`'s.
+    #[inline]
+    fn apply(&self, m: &mut Mirror, g: usize) {
+        let x = m.x[g] + self.shift_m[0];
+        m.x[g] = match self.period_m {
+            Some(l) => wrap_once(x, l),
+            None => x,
+        };
+        m.z[g] += self.shift_m[1];
+        m.vx[g] = self.v_m_s[0];
+        m.vz[g] = self.v_m_s[1];
+    }
+}
+
+/// Whether a pair of `pairs` is past its own overlap limit (the check `forces_checked` makes
+/// after an alarm).
+fn past_limit(pairs: &[Pair], r: &[f64], fraction: f64) -> bool {
+    pairs
+        .iter()
+        .any(|p| p.overlap_m > fraction * r[p.i as usize].min(r[p.j as usize]))
+}
+
 /// One thread's steps of a lockstep run; `me`: 0 the caller, 1 the helper.
+#[allow(clippy::too_many_arguments)]
 fn run_side(
     me: usize,
     plan: &Plan,
     shared: &Shared,
     posts: &Posts,
+    mail: &Mail,
+    side: &mut Side,
+    m: &mut Mirror,
     mut top: Option<TopWall>,
 ) -> SideOut {
-    let other = 1 - me;
     let blocks = plan.blocks;
     let nb = blocks.count();
     let m2 = plan.m2;
-    let at = |b: usize| blocks.grain_start[b] as usize;
-    let geo = Units { blocks, n: plan.n };
-    let split_pair = blocks.seg[2 * m2] as usize;
-    let n_pairs = shared.n_pairs;
-    let half_units = (nb / 2) / 2;
-    let abort = &posts.abort;
+    let (lo, hi) = (side.lo, side.hi);
     let stop = |done: u64, stopped: Stopped, top: Option<TopWall>| SideOut { done, stopped, top };
-    let mut scratch = [
-        vec![[0.0; 2]; shared.rows[0].members.len()],
-        vec![[0.0; 2]; shared.rows[1].members.len()],
-    ];
-    for k in 1..=plan.steps {
-        // The wall's first half kick and drift, on each thread's copy.
-        let mut kick = plan.first;
-        if let Some(w) = top.as_mut() {
-            let shift = w.kick_drift(plan.half_dt_s, plan.dt_s);
-            kick.move_top_wall = true;
-            kick.wall_v_m_s = w.v_m_s;
-            kick.wall_shift_m = shift;
-        }
-        // 1. Kick, drift and phase A of this thread's units.
-        let job = Job::KickDriftPhaseA(&kick, &plan.pass);
-        let own_a = {
-            let (units, grains, pair_range) = if me == 0 {
-                (0..half_units, 0..at(m2), 0..split_pair)
-            } else {
-                (half_units..nb / 2, at(m2)..plan.n, split_pair..n_pairs)
-            };
-            // SAFETY: this thread's units, disjoint from the other's; the other thread's last
-            // touch of them (step k − 1's phase B) was before its `region_b` of k − 1. Taps
-            // into `scratch`: see `win_scratch`.
-            let w = unsafe { shared.win_scratch(grains.start, grains.end, &mut scratch) };
-            let (p, s) = unsafe { shared.pairs(pair_range.start, pair_range.end) };
-            run_units(&geo, job, 0, units, w, p, s, None, Exec::Serial)
-        };
-        // SAFETY: each post has one sender, and the reader took step k − 1's message before
-        // posting its `region_b` of k − 1, which this thread has received.
-        unsafe { posts.region_a[me].send(k, own_a) };
-        let Some(theirs_a) = posts.region_a[other].recv(k, abort) else {
-            return stop(k - 1, Stopped::Done, top);
-        };
-        let a = own_a.merge(theirs_a);
-        // 2. A rebuild or a bad state: the caller ends the step on the usual path.
-        let d2_wall = top
+    let s = &plan.pass;
+    let wall_moved = |top: &Option<TopWall>| {
+        let d2 = top
             .as_ref()
             .map_or(0.0, |w| w.moved_d2_m2(plan.wall_at_build_m));
-        if a.bad_state != usize::MAX || a.moved || d2_wall.is_nan() || d2_wall > plan.rebuild_d2_m2
-        {
-            return stop(k - 1, Stopped::AfterPhaseA(a), top);
-        }
-        // 3. Phase B and the finish (as `force_phases_two`).
-        let s = &plan.pass;
-        let fin = Some(&plan.second);
+        d2.is_nan() || d2 > plan.rebuild_d2_m2
+    };
+
+    // Prologue: the first step's kick and drift, as on the one-step path (the wall's shift is
+    // known: the caller ended the previous step).
+    let mut kick = plan.first;
+    if let Some(w) = top.as_mut() {
+        let shift = w.kick_drift(plan.half_dt_s, plan.dt_s);
+        kick.move_top_wall = true;
+        kick.wall_v_m_s = w.v_m_s;
+        kick.wall_shift_m = shift;
+    }
+    let (bad, moved) = kick_mirror(&kick, true, side, shared, m);
+    let mut q = 1;
+    post_strip(me, q, side, shared, mail, m);
+    let mine = Flags {
+        out: RegionOut {
+            bad_state: bad,
+            moved,
+            ..RegionOut::NONE
+        },
+        ..Flags::NONE
+    };
+    let Some(theirs) = meet(posts, me, q, mine) else {
+        return stop(0, Stopped::Done, top);
+    };
+    let a = mine.out.merge(theirs.out);
+    if a.bad_state != usize::MAX || a.moved || wall_moved(&top) {
+        return stop(0, Stopped::AfterKickDrift(a), top);
+    }
+    take_strip(me, q, side, shared, mail, m, None);
+
+    for k in 1..=plan.steps {
+        // The contact pass of step k: phase A (even blocks), then phase B (odd blocks and the
+        // pairs that reach into the other's grains), as each grain's sum must receive them.
         let mut o = RegionOut::NONE;
-        if me == 0 {
-            // Blocks 1..=2m, block 2m lent by the helper for block 2m − 1's pairs.
-            // SAFETY (these windows): blocks 1..2m are this thread's; block 2m is lent to it
-            // from the helper's `region_a` until it posts `lent_back`, after dropping `near`.
-            let (pairs_l, _) = unsafe { shared.pairs(0, split_pair) };
-            {
-                let mut near = unsafe { shared.win(at(1), at(m2 + 1)) };
-                let (view, acc) = near.view_acc();
-                let r = blocks.normal_pairs(m2 - 1);
-                o.any_overlap |= scatter_pass(s, &view, &mut pairs_l[r], acc);
+        {
+            let view = m.view(shared.r);
+            // SAFETY: this thread's sums and pairs; the other never touches them.
+            let mut own = unsafe { shared.win(lo, hi) };
+            let pairs = unsafe { shared.pairs(side.pairs.start, side.pairs.end) };
+            let local =
+                |r: std::ops::Range<usize>| r.start - side.pairs.start..r.end - side.pairs.start;
+            let from = view.from(lo);
+            for b in side.blocks.clone().step_by(2) {
+                let r = local(blocks.normal_pairs(b));
+                o.any_overlap |= scatter_pass(s, &from, &mut pairs[r], own.acc);
             }
-            // SAFETY: as for `region_a`.
-            unsafe { posts.lent_back[0].send(k, ()) };
-            let (pairs_l, side_l) = unsafe { shared.pairs(0, split_pair) };
-            {
-                let mut own = unsafe { shared.win(at(1), at(m2)) };
-                {
-                    let (view, acc) = own.view_acc();
-                    for b in (1..m2 - 1).step_by(2) {
-                        let r = blocks.normal_pairs(b);
-                        o.any_overlap |= scatter_pass(s, &view, &mut pairs_l[r], acc);
-                    }
-                }
-                for e in (0..m2).step_by(2) {
-                    let r = blocks.normal_pairs(e);
-                    contact::commit_history(&mut pairs_l[r.clone()], &side_l[r]);
-                }
-                o = o.finished(own.finish(fin));
+            if me == 1 {
+                o.any_overlap |= scatter_owned(s, &view, &mut side.copies, lo, own.acc);
             }
-            if posts.lent_back[1].recv(k, abort).is_none() {
-                return stop(k - 1, Stopped::Done, top);
-            }
-            // SAFETY: block 0 is this thread's again (the helper's `lent_back`).
-            let mut head = unsafe { shared.win(0, at(1)) };
-            o = o.finished(head.finish(fin));
-        } else {
-            let local = |r: std::ops::Range<usize>| r.start - split_pair..r.end - split_pair;
-            // SAFETY (these windows): blocks 2m + 1..B are this thread's; block 0 the caller's
-            // lent after its `region_a`, until this thread posts `lent_back`.
-            let (pairs_r, side_r) = unsafe { shared.pairs(split_pair, n_pairs) };
-            {
-                let mut far = unsafe { shared.win(at(m2 + 1), plan.n) };
-                {
-                    let mut head = unsafe { shared.win(0, at(1)) };
-                    let (vj, acc_j) = far.view_acc();
-                    let r = local(blocks.normal_pairs(nb - 1));
-                    o.any_overlap |= scatter_pass(s, &vj, &mut pairs_r[r], acc_j);
-                    let (vi, acc_i) = head.view_acc();
-                    let r = local(blocks.seam_pairs(nb - 1));
-                    o.any_overlap |= scatter_seam_pass(s, &vi, &vj, &mut pairs_r[r], acc_i, acc_j);
+            for b in side.blocks.clone().skip(1).step_by(2) {
+                let r = local(blocks.normal_pairs(b));
+                if me == 0 && b == m2 - 1 {
+                    o.any_overlap |= scatter_owned(s, &view, &mut pairs[r], lo, own.acc);
+                } else {
+                    o.any_overlap |= scatter_pass(s, &from, &mut pairs[r], own.acc);
                 }
-                // SAFETY: as for `region_a`; `head` is gone.
-                unsafe { posts.lent_back[1].send(k, ()) };
-                {
-                    let (view, acc) = far.view_acc();
-                    for b in (m2 + 1..nb - 1).step_by(2) {
-                        let r = local(blocks.normal_pairs(b));
-                        o.any_overlap |= scatter_pass(s, &view, &mut pairs_r[r], acc);
-                    }
-                }
-                for e in (m2..nb).step_by(2) {
-                    let r = local(blocks.normal_pairs(e));
-                    contact::commit_history(&mut pairs_r[r.clone()], &side_r[r]);
-                }
-                o = o.finished(far.finish(fin));
             }
-            if posts.lent_back[0].recv(k, abort).is_none() {
-                return stop(k - 1, Stopped::Done, top);
+            if me == 1 {
+                let r = local(blocks.seam_pairs(nb - 1));
+                o.any_overlap |= scatter_owned(s, &view, &mut pairs[r], lo, own.acc);
+            } else {
+                o.any_overlap |= scatter_owned(s, &view, &mut side.copies, lo, own.acc);
             }
-            // SAFETY: block 2m is this thread's again (the caller's `lent_back`).
-            let mut lent = unsafe { shared.win(at(m2), at(m2 + 1)) };
-            o = o.finished(lent.finish(fin));
+            o = o.finished(own.finish(None));
         }
-        // 4. Both threads' flags, then the wall's update on each copy.
-        // SAFETY: one sender; the reader took step k − 1's message before posting its
-        // `region_a` of k, which this thread has received (module docs).
-        unsafe { posts.region_b[me].send(k, o) };
-        let Some(theirs_b) = posts.region_b[other].recv(k, abort) else {
+        let mut overlap_past_limit = false;
+        if o.any_overlap {
+            // SAFETY: as above; no other reference to these pairs is alive now.
+            let pairs = unsafe { shared.pairs(side.pairs.start, side.pairs.end) };
+            let f = plan.max_overlap_fraction;
+            overlap_past_limit =
+                past_limit(pairs, shared.r, f) || past_limit(&side.copies, shared.r, f);
+        }
+        // The second half kick of step k; then, unless it is the last, the first half kick and
+        // drift of step k + 1 of the free grains (the wall's grains wait for its shift).
+        let (bad2, _) = kick_mirror(&plan.second, false, side, shared, m);
+        o.bad_state = o.bad_state.min(bad2);
+        let last = k == plan.steps;
+        if !last {
+            let (bad1, moved) = kick_mirror(&plan.first, true, side, shared, m);
+            o.bad_state = o.bad_state.min(bad1);
+            o.moved = moved;
+        }
+        q += 1;
+        post_strip(me, q, side, shared, mail, m);
+        let mut partial = [0.0; 2];
+        if me == 0 {
+            // SAFETY: the caller's own members; its finish is over.
+            for f in unsafe { shared.top_row(side.top_members.start, side.top_members.end) } {
+                partial[0] += f[0];
+                partial[1] += f[1];
+            }
+        }
+        let mine = Flags {
+            out: o,
+            overlap_past_limit,
+            partial_top_n: partial,
+        };
+        let Some(theirs) = meet(posts, me, q, mine) else {
             return stop(k - 1, Stopped::Done, top);
         };
-        let mut out = o.merge(theirs_b);
-        out.any_overlap |= a.any_overlap;
-        if out.any_overlap || out.bad_force != usize::MAX || out.bad_state != usize::MAX {
-            return stop(k - 1, Stopped::AfterForces(out), top);
+        let out = mine.out.merge(theirs.out);
+        let replay = Stopped::Replay {
+            steps: if last { k } else { k + 1 },
+        };
+        if mine.overlap_past_limit
+            || theirs.overlap_past_limit
+            || out.bad_force != usize::MAX
+            || out.bad_state != usize::MAX
+        {
+            return stop(k - 1, replay, top);
         }
+        // The top wall's step k: its grains' forces in member order, from the caller's partial
+        // sum on through the helper's members.
+        let mut wall = None;
         if let Some(w) = top.as_mut() {
-            // SAFETY: see `top_force_n`: both threads have posted `region_b` of step k, a
-            // phase-A window of k + 1 taps scratch, and neither writes the row before the
-            // other's `region_a` of k + 1.
-            let f = unsafe { shared.top_force_n() };
-            let mut next = w.clone();
-            next.set_forces(f, plan.gravity_m_s2);
-            if !(next.accel_m_s2[0].is_finite() && next.accel_m_s2[1].is_finite()) {
-                return stop(k - 1, Stopped::AfterForces(out), top);
+            let mut f = if me == 0 {
+                partial
+            } else {
+                theirs.partial_top_n
+            };
+            let row: &[[f64; 2]] = if me == 0 {
+                // SAFETY: the helper wrote its slot of meeting q before posting it, and this
+                // thread has received that post.
+                unsafe { mail.read((q % 2) as usize, 1) }.1
+            } else {
+                // SAFETY: the helper's own members; its finish is over.
+                unsafe { shared.top_row(side.top_members.start, side.top_members.end) }
+            };
+            for e in row {
+                f[0] += e[0];
+                f[1] += e[1];
             }
-            next.kick(plan.half_dt_s);
-            *w = next;
+            w.set_forces(f, plan.gravity_m_s2);
+            if !(w.accel_m_s2[0].is_finite() && w.accel_m_s2[1].is_finite()) {
+                return stop(k - 1, replay, top);
+            }
+            w.kick(plan.half_dt_s);
+            if last {
+                break;
+            }
+            let shift = w.kick_drift(plan.half_dt_s, plan.dt_s);
+            wall = Some(WallMove {
+                v_m_s: w.v_m_s,
+                shift_m: shift,
+                period_m: plan.period_m,
+            });
         }
+        if last {
+            break;
+        }
+        // Step k + 1's move of this thread's top-wall grains.
+        if let Some(w) = &wall {
+            for &g in &shared.rows[0].members[side.top_members.clone()] {
+                w.apply(m, g as usize);
+            }
+        }
+        if out.moved || wall_moved(&top) {
+            return stop(k, Stopped::AfterKickDrift(out), top);
+        }
+        take_strip(me, q, side, shared, mail, m, wall.as_ref());
     }
     stop(plan.steps, Stopped::Done, top)
 }
