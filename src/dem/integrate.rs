@@ -127,6 +127,8 @@ pub struct Simulation {
     side: Vec<History>,
     /// Scratch of the two-thread lockstep: what it writes in place, for a replay.
     checkpoint: lockstep::Checkpoint,
+    /// The two-thread lockstep's split of the grains, kept across its runs.
+    split: lockstep::Split,
 }
 
 /// The grains glued into the two walls, each wall's row with its grains' last forces.
@@ -422,6 +424,7 @@ impl Simulation {
             grain_sums: Vec::new(),
             side: Vec::new(),
             checkpoint: lockstep::Checkpoint::default(),
+            split: lockstep::Split::default(),
         };
         if let Some(l) = sim.opts.period_m {
             let cutoff = sim.list.cutoff_m(&sim.grains);
@@ -1202,7 +1205,8 @@ impl Simulation {
             return Ok(1);
         }
         let mut lap = Lap::start();
-        let Some((done, stopped)) = self.lockstep(team, steps) else {
+        let Some((done, stopped)) = self.lockstep(team, steps.min(lockstep::LOCKSTEP_RUN_STEPS))
+        else {
             self.step_with(Some(team), ends_run && steps == 1)?;
             return Ok(1);
         };
@@ -1212,7 +1216,7 @@ impl Simulation {
         let give = ends_run && done + 1 == steps;
         match stopped {
             lockstep::Stopped::Done => {
-                if ends_run {
+                if ends_run && done == steps {
                     self.give_wall_grains_velocity();
                 }
                 Ok(done)
@@ -2197,6 +2201,51 @@ mod tests {
         });
         assert_eq!(before, after);
         assert_eq!(one.grains, two.grains);
+    }
+
+    /// The lockstep's split of the grains between its two threads may be anywhere, inside a
+    /// block or at its edge, down to one grain on a side: the bits are one thread's.
+    #[test]
+    fn any_split_of_the_lockstep_gives_the_bits_of_one_thread() {
+        let pool = |n| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build()
+                .expect("a pool")
+        };
+        let mut base = sheared_small_layer(75);
+        // Compacted a little first, and the list built again with its small blocks.
+        pool(1).install(|| base.run(400)).expect("one thread");
+        base.rebuild(false);
+        let mut one = base.clone();
+        pool(1).install(|| one.run(600)).expect("one thread");
+        let n = base.grains.len();
+        let b = &base.list.blocks;
+        let nb = b.count();
+        assert!(nb >= 4, "{nb} blocks");
+        let at = |k: usize| b.grain_start[k] as usize;
+        for c in [
+            1,
+            at(1) - 1,
+            at(1),
+            at(1) + 3,
+            n / 2,
+            at(nb - 1),
+            at(nb - 1) + 1,
+            n - 1,
+        ] {
+            let mut two = base.clone();
+            two.split.forced = Some(c);
+            pool(2).install(|| two.run(600)).expect("two threads");
+            assert!(
+                two.timers.lockstep_steps > 300,
+                "split at {c}: {} steps in lockstep",
+                two.timers.lockstep_steps
+            );
+            assert_eq!(one.grains, two.grains, "split at {c} of {n}");
+            assert_eq!(one.top, two.top, "split at {c} of {n}");
+            assert_eq!(one.list.pairs, two.list.pairs, "split at {c} of {n}");
+        }
     }
 
     /// The drift's wrap against `rem_euclid` on the whole range a drift can reach: every bit

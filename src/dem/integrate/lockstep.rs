@@ -381,16 +381,26 @@ impl<'a> Shared<'a> {
     }
 }
 
+/// One pass of a thread's contact pass: a run of pairs in list order, either its own (in the
+/// list) or its copies of the other's, and whether every pair of it has both grains in the
+/// thread's range (the plain pass) or some reach out (the pass that adds to own grains only).
+#[derive(Debug, Clone)]
+struct Task {
+    own: bool,
+    pairs: std::ops::Range<usize>,
+    both_grains_own: bool,
+}
+
 /// One thread's share of a lockstep run.
 struct Side {
     /// Its grains.
     lo: usize,
     hi: usize,
-    /// Its blocks.
-    blocks: std::ops::Range<usize>,
-    /// Its pairs (indices into the list).
+    /// The pairs whose records it writes (indices into the list).
     pairs: std::ops::Range<usize>,
-    /// Its private copies of the other thread's pairs that reach into its grains.
+    /// Its contact pass: phase A's blocks, then phase B's, each block's pairs in list order.
+    tasks: Vec<Task>,
+    /// Its private copies of the other thread's pairs that touch its grains, in list order.
     copies: Vec<Pair>,
     /// The other thread's grains its passes read (ascending), copied in from the mailbox.
     reads: Vec<u32>,
@@ -398,13 +408,214 @@ struct Side {
     sends: Vec<u32>,
     /// Its top-wall members (a range of the row).
     top_members: std::ops::Range<usize>,
+    /// Seconds it worked (the run less its waits at the meetings).
+    busy_s: f64,
+}
+
+/// The two threads' shares for the split at grain `c` (the caller's grains `0..c`), from the
+/// list: who writes which pair records, which pairs each evaluates for the other too, the
+/// order of each one's contact pass, and which grains cross. `None` unless `0 < c < n`.
+///
+/// Any `c` gives the same bits: a grain's sum receives its terms in the order of the phases,
+/// the blocks and the list (`compute_forces`), whichever thread adds them, and each thread runs
+/// every pair that touches its grains in that order. So the split can follow the load.
+fn sides(blocks: &Blocks, c: usize, pairs: &[Pair], walls: &WallGrains) -> Option<[Side; 2]> {
+    let nb = blocks.count();
+    let n = blocks.grain_start[nb] as usize;
+    if c == 0 || c >= n {
+        return None;
+    }
+    // The caller writes the records before the first pair of the list whose first grain is
+    // past the split and that lies in a normal block segment after the caller's last...:
+    // with rows in grain order, the records of the caller's pairs form the list's prefix up
+    // to the first pair of c's block with its first grain from c on (the seam pairs, at the
+    // end, are the helper's).
+    let bc = (0..nb)
+        .find(|&b| (blocks.grain_start[b + 1] as usize) > c)
+        .unwrap_or(nb - 1);
+    let seg = blocks.normal_pairs(bc);
+    let split_pair = seg.start + pairs[seg.clone()].partition_point(|p| (p.i as usize) < c);
+    let owner = |k: usize| usize::from(k >= split_pair);
+    let range = [0..c, c..n];
+    let touches = |s: usize, p: &Pair| {
+        range[s].contains(&(p.i as usize)) || range[s].contains(&(p.j as usize))
+    };
+    let both_in = |s: usize, p: &Pair| {
+        range[s].contains(&(p.i as usize)) && range[s].contains(&(p.j as usize))
+    };
+    let mut out: [Side; 2] = std::array::from_fn(|s| Side {
+        lo: range[s].start,
+        hi: range[s].end,
+        pairs: if s == 0 {
+            0..split_pair
+        } else {
+            split_pair..pairs.len()
+        },
+        tasks: Vec::new(),
+        copies: Vec::new(),
+        reads: Vec::new(),
+        sends: Vec::new(),
+        top_members: 0..0,
+        busy_s: 0.0,
+    });
+    for (s, side) in out.iter_mut().enumerate() {
+        for phase in 0..2 {
+            for b in (phase..nb).step_by(2) {
+                for seg in [blocks.normal_pairs(b), blocks.seam_pairs(b)] {
+                    // Each segment's part before the ownership cut, then after it: list order.
+                    let cut = split_pair.clamp(seg.start, seg.end);
+                    for part in [seg.start..cut, cut..seg.end] {
+                        if part.is_empty() {
+                            continue;
+                        }
+                        if owner(part.start) == s {
+                            let all_own = pairs[part.clone()].iter().all(|p| both_in(s, p));
+                            side.tasks.push(Task {
+                                own: true,
+                                pairs: part,
+                                both_grains_own: all_own,
+                            });
+                        } else {
+                            let from = side.copies.len();
+                            side.copies
+                                .extend(pairs[part].iter().filter(|p| touches(s, p)));
+                            if side.copies.len() > from {
+                                side.tasks.push(Task {
+                                    own: false,
+                                    pairs: from..side.copies.len(),
+                                    both_grains_own: false,
+                                });
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    // Each thread reads the other's grains of the pairs it evaluates.
+    for s in 0..2 {
+        let other = 1 - s;
+        let side = &out[s];
+        let own_pairs = side
+            .tasks
+            .iter()
+            .filter(|t| t.own)
+            .flat_map(|t| &pairs[t.pairs.clone()]);
+        let mut reads: Vec<u32> = own_pairs
+            .chain(&side.copies)
+            .flat_map(|p| [p.i, p.j])
+            .filter(|&g| range[other].contains(&(g as usize)))
+            .collect();
+        reads.sort_unstable();
+        reads.dedup();
+        out[other].sends.clone_from(&reads);
+        out[s].reads = reads;
+    }
+    let split_member = walls.top.rank[c] as usize;
+    out[0].top_members = 0..split_member;
+    out[1].top_members = split_member..walls.top.members.len();
+    Some(out)
+}
+
+/// The split of a lockstep run between the two threads, kept from one run to the next: the
+/// caller's grains `0..c`, and each thread's time per unit of the cost model, measured.
+#[derive(Debug, Clone, Default)]
+pub(super) struct Split {
+    /// The caller's last grain + 1 (0: not chosen yet for these grains).
+    c: usize,
+    /// For the grain count `c` was chosen for.
+    n: usize,
+    /// Seconds per cost unit of each thread, smoothed over the runs (0: not measured).
+    s_per_unit: [f64; 2],
+    /// A split forced for tests (any split gives the same bits).
+    #[cfg(test)]
+    pub(super) forced: Option<usize>,
+}
+
+/// Relative cost of a grain (kicks, finish) against a pair evaluation in the contact pass,
+/// from the one-thread profile (`examples/dem_probe.rs`: ≈ 3.7 ns a grain-step integrating,
+/// ≈ 7.7 ns a pair in the contact pass, L = 72 d).
+const GRAIN_COST_IN_PAIRS: f64 = 0.5;
+
+/// A lockstep run of fewer steps keeps the split's measurement out: its fixed costs weigh.
+const SPLIT_MEASURE_MIN_STEPS: u64 = 200;
+
+/// Steps of one lockstep run at most, so that the split can follow the two CPUs' speeds.
+pub(super) const LOCKSTEP_RUN_STEPS: u64 = 500;
+
+impl Split {
+    /// Each thread's cost (in pair evaluations) for the split at every grain c = 0..=n.
+    fn costs(pairs: &[Pair], n: usize) -> Vec<[f64; 2]> {
+        // A pair is evaluated by the caller if a grain is below c, by the helper if one is at
+        // or above c.
+        let mut low = vec![0u32; n + 1];
+        let mut high = vec![0u32; n + 1];
+        for p in pairs {
+            let (a, b) = (p.i.min(p.j) as usize, p.i.max(p.j) as usize);
+            low[a] += 1;
+            high[b] += 1;
+        }
+        let total_high: u32 = high.iter().sum();
+        let mut out = Vec::with_capacity(n + 1);
+        let (mut below_low, mut below_high) = (0u32, 0u32);
+        for c in 0..=n {
+            let caller = c as f64 * GRAIN_COST_IN_PAIRS + below_low as f64;
+            let helper = (n - c) as f64 * GRAIN_COST_IN_PAIRS + (total_high - below_high) as f64;
+            out.push([caller, helper]);
+            if c < n {
+                below_low += low[c];
+                below_high += high[c];
+            }
+        }
+        out
+    }
+
+    /// The split for the next run: the one that balances the two threads' predicted times.
+    fn choose(&mut self, pairs: &[Pair], n: usize) -> usize {
+        #[cfg(test)]
+        if let Some(c) = self.forced {
+            return c;
+        }
+        let costs = Split::costs(pairs, n);
+        let [u0, u1] = if self.s_per_unit[0] > 0.0 && self.s_per_unit[1] > 0.0 {
+            self.s_per_unit
+        } else {
+            [1.0, 1.0]
+        };
+        let predicted = |c: usize| (u0 * costs[c][0]).max(u1 * costs[c][1]);
+        let best = (1..n).min_by(|&a, &b| predicted(a).total_cmp(&predicted(b)));
+        let best = best.unwrap_or(n / 2);
+        // Move only for a predicted gain of more than half a per cent: a split costs nothing
+        // to change, but each run's measurement is noisy.
+        if self.n == n && self.c > 0 && self.c < n && predicted(best) > 0.995 * predicted(self.c) {
+            return self.c;
+        }
+        self.c = best;
+        self.n = n;
+        best
+    }
+
+    /// A run of `steps` steps with the split at `c`, each thread busy `busy_s`.
+    fn measured(&mut self, pairs: &[Pair], n: usize, c: usize, steps: u64, busy_s: [f64; 2]) {
+        if steps < SPLIT_MEASURE_MIN_STEPS || n != self.n {
+            return;
+        }
+        let cost = Split::costs(pairs, n)[c];
+        for s in 0..2 {
+            if cost[s] > 0.0 && busy_s[s] > 0.0 {
+                let u = busy_s[s] / (cost[s] * steps as f64);
+                self.s_per_unit[s] = if self.s_per_unit[s] > 0.0 {
+                    0.5 * (self.s_per_unit[s] + u)
+                } else {
+                    u
+                };
+            }
+        }
+    }
 }
 
 /// What both threads of a lockstep run need besides the grain data.
-struct Plan<'p> {
-    blocks: &'p Blocks,
-    /// First block of the helper (2m).
-    m2: usize,
+struct Plan {
     pass: PassSettings,
     /// The first kick of a step, without the wall's velocity and shift.
     first: KickSettings,
@@ -420,74 +631,11 @@ struct Plan<'p> {
     steps: u64,
 }
 
-/// One thread's result: the steps it completed, where it stopped, its copy of the wall, and
-/// its mirror (its own grains' state, for the canonical arrays).
+/// One thread's result: the steps it completed, where it stopped, and its copy of the wall.
 struct SideOut {
     done: u64,
     stopped: Stopped,
     top: Option<TopWall>,
-}
-
-/// The two threads' shares, from the list: who owns which grains and pairs, which pairs each
-/// evaluates for the other too, and which grains cross. `None` if a pair reaches where the
-/// partition of `neighbours::Blocks` says none does.
-fn sides(blocks: &Blocks, m2: usize, pairs: &[Pair], walls: &WallGrains) -> Option<[Side; 2]> {
-    let nb = blocks.count();
-    let at = |b: usize| blocks.grain_start[b] as usize;
-    let n = at(nb);
-    let split_grain = at(m2);
-    let split_pair = blocks.seg[2 * m2] as usize;
-    // The caller's block 2m − 1 pairs that reach into block 2m, and the helper's seam pairs.
-    let reach: Vec<Pair> = pairs[blocks.normal_pairs(m2 - 1)]
-        .iter()
-        .filter(|p| p.j as usize >= split_grain)
-        .copied()
-        .collect();
-    let seam: Vec<Pair> = pairs[blocks.seam_pairs(nb - 1)].to_vec();
-    let in_range = |g: u32, r: std::ops::Range<usize>| r.contains(&(g as usize));
-    let ok = reach
-        .iter()
-        .all(|p| in_range(p.i, at(m2 - 1)..split_grain) && in_range(p.j, split_grain..at(m2 + 1)))
-        && seam
-            .iter()
-            .all(|p| in_range(p.i, 0..at(1)) && in_range(p.j, at(nb - 1)..n));
-    if !ok {
-        return None;
-    }
-    let sorted = |mut v: Vec<u32>| {
-        v.sort_unstable();
-        v.dedup();
-        v
-    };
-    // The caller reads the helper's grains of both lists: `reach`'s second grains, `seam`'s
-    // second grains (a seam pair's first grain is in block 0).
-    let caller_reads = sorted(reach.iter().chain(&seam).map(|p| p.j).collect());
-    let helper_reads = sorted(reach.iter().chain(&seam).map(|p| p.i).collect());
-    let rank = &walls.top.rank;
-    let split_member = rank[split_grain] as usize;
-    let members = walls.top.members.len();
-    Some([
-        Side {
-            lo: 0,
-            hi: split_grain,
-            blocks: 0..m2,
-            pairs: 0..split_pair,
-            copies: seam,
-            sends: helper_reads.clone(),
-            reads: caller_reads.clone(),
-            top_members: 0..split_member,
-        },
-        Side {
-            lo: split_grain,
-            hi: n,
-            blocks: m2..nb,
-            pairs: split_pair..pairs.len(),
-            copies: reach,
-            sends: caller_reads,
-            reads: helper_reads,
-            top_members: split_member..members,
-        },
-    ])
 }
 
 impl Simulation {
@@ -507,9 +655,9 @@ impl Simulation {
     /// (nothing done) if the list's pairs do not allow it after all.
     pub(super) fn lockstep(&mut self, team: &Team, steps: u64) -> Option<(u64, Stopped)> {
         self.size_scratch();
-        let nb = self.list.blocks.count();
-        let m2 = 2 * ((nb / 2) / 2);
-        let [side0, side1] = sides(&self.list.blocks, m2, &self.list.pairs, &self.walls)?;
+        let n = self.grains.len();
+        let c = self.split.choose(&self.list.pairs, n);
+        let [side0, side1] = sides(&self.list.blocks, c, &self.list.pairs, &self.walls)?;
         self.checkpoint
             .save(&self.grains, &self.list.pairs, &self.walls);
         let dt = self.opts.dt_s;
@@ -524,10 +672,8 @@ impl Simulation {
             [side0.sends.len(), side1.sends.len()],
             side1.top_members.len(),
         );
-        let (pairs, blocks, rx, rz) = self.list.parts();
+        let (pairs, _, rx, rz) = self.list.parts();
         let plan = Plan {
-            blocks,
-            m2,
             pass: plan_pass,
             first,
             second,
@@ -569,6 +715,9 @@ impl Simulation {
             },
         );
         debug_assert_eq!(caller.done, helper.done);
+        let busy_s = [side0.busy_s, side1.busy_s];
+        self.split
+            .measured(&self.list.pairs, n, c, caller.done, busy_s);
         if let Stopped::Replay { .. } = caller.stopped {
             // The canonical arrays were written in place; the checkpoint restores them.
             let (pairs, _, _, _) = self.list.parts();
@@ -729,10 +878,8 @@ fn run_side(
     m: &mut Mirror,
     mut top: Option<TopWall>,
 ) -> SideOut {
-    let blocks = plan.blocks;
-    let nb = blocks.count();
-    let m2 = plan.m2;
     let (lo, hi) = (side.lo, side.hi);
+    let mut since = std::time::Instant::now();
     let stop = |done: u64, stopped: Stopped, top: Option<TopWall>| SideOut { done, stopped, top };
     let s = &plan.pass;
     let wall_moved = |top: &Option<TopWall>| {
@@ -762,9 +909,11 @@ fn run_side(
         },
         ..Flags::NONE
     };
+    side.busy_s += since.elapsed().as_secs_f64();
     let Some(theirs) = meet(posts, me, q, mine) else {
         return stop(0, Stopped::Done, top);
     };
+    since = std::time::Instant::now();
     let a = mine.out.merge(theirs.out);
     if a.bad_state != usize::MAX || a.moved || wall_moved(&top) {
         return stop(0, Stopped::AfterKickDrift(a), top);
@@ -781,28 +930,18 @@ fn run_side(
             let mut own = unsafe { shared.win(lo, hi) };
             let pairs = unsafe { shared.pairs(side.pairs.start, side.pairs.end) };
             let local =
-                |r: std::ops::Range<usize>| r.start - side.pairs.start..r.end - side.pairs.start;
+                |r: &std::ops::Range<usize>| r.start - side.pairs.start..r.end - side.pairs.start;
             let from = view.from(lo);
-            for b in side.blocks.clone().step_by(2) {
-                let r = local(blocks.normal_pairs(b));
-                o.any_overlap |= scatter_pass(s, &from, &mut pairs[r], own.acc);
-            }
-            if me == 1 {
-                o.any_overlap |= scatter_owned(s, &view, &mut side.copies, lo, own.acc);
-            }
-            for b in side.blocks.clone().skip(1).step_by(2) {
-                let r = local(blocks.normal_pairs(b));
-                if me == 0 && b == m2 - 1 {
-                    o.any_overlap |= scatter_owned(s, &view, &mut pairs[r], lo, own.acc);
-                } else {
-                    o.any_overlap |= scatter_pass(s, &from, &mut pairs[r], own.acc);
-                }
-            }
-            if me == 1 {
-                let r = local(blocks.seam_pairs(nb - 1));
-                o.any_overlap |= scatter_owned(s, &view, &mut pairs[r], lo, own.acc);
-            } else {
-                o.any_overlap |= scatter_owned(s, &view, &mut side.copies, lo, own.acc);
+            for t in &side.tasks {
+                o.any_overlap |= match (t.own, t.both_grains_own) {
+                    (true, true) => scatter_pass(s, &from, &mut pairs[local(&t.pairs)], own.acc),
+                    (true, false) => {
+                        scatter_owned(s, &view, &mut pairs[local(&t.pairs)], lo, own.acc)
+                    }
+                    (false, _) => {
+                        scatter_owned(s, &view, &mut side.copies[t.pairs.clone()], lo, own.acc)
+                    }
+                };
             }
             o = o.finished(own.finish(None));
         }
@@ -839,9 +978,11 @@ fn run_side(
             overlap_past_limit,
             partial_top_n: partial,
         };
+        side.busy_s += since.elapsed().as_secs_f64();
         let Some(theirs) = meet(posts, me, q, mine) else {
             return stop(k - 1, Stopped::Done, top);
         };
+        since = std::time::Instant::now();
         let out = mine.out.merge(theirs.out);
         let replay = Stopped::Replay {
             steps: if last { k } else { k + 1 },
