@@ -404,6 +404,10 @@ struct Side {
     copies: Vec<Pair>,
     /// The other thread's grains its passes read (ascending), copied in from the mailbox.
     reads: Vec<u32>,
+    /// The other thread's top-wall grains its passes read: not posted (a wall's grains move
+    /// rigidly with it, so this thread moves its copies itself, with the same arithmetic; the
+    /// bottom wall's never move).
+    reads_top: Vec<u32>,
     /// Its grains the other thread reads (the other's `reads`), posted in the mailbox.
     sends: Vec<u32>,
     /// Its top-wall members (a range of the row).
@@ -419,7 +423,13 @@ struct Side {
 /// Any `c` gives the same bits: a grain's sum receives its terms in the order of the phases,
 /// the blocks and the list (`compute_forces`), whichever thread adds them, and each thread runs
 /// every pair that touches its grains in that order. So the split can follow the load.
-fn sides(blocks: &Blocks, c: usize, pairs: &[Pair], walls: &WallGrains) -> Option<[Side; 2]> {
+fn sides(
+    blocks: &Blocks,
+    c: usize,
+    pairs: &[Pair],
+    walls: &WallGrains,
+    kind: &[GrainKind],
+) -> Option<[Side; 2]> {
     let nb = blocks.count();
     let n = blocks.grain_start[nb] as usize;
     if c == 0 || c >= n {
@@ -454,6 +464,7 @@ fn sides(blocks: &Blocks, c: usize, pairs: &[Pair], walls: &WallGrains) -> Optio
         tasks: Vec::new(),
         copies: Vec::new(),
         reads: Vec::new(),
+        reads_top: Vec::new(),
         sends: Vec::new(),
         top_members: 0..0,
         busy_s: 0.0,
@@ -508,8 +519,15 @@ fn sides(blocks: &Blocks, c: usize, pairs: &[Pair], walls: &WallGrains) -> Optio
             .collect();
         reads.sort_unstable();
         reads.dedup();
-        out[other].sends.clone_from(&reads);
-        out[s].reads = reads;
+        let (free, walls): (Vec<u32>, Vec<u32>) = reads
+            .into_iter()
+            .partition(|&g| kind[g as usize] == GrainKind::Free);
+        out[s].reads_top = walls
+            .into_iter()
+            .filter(|&g| kind[g as usize] == GrainKind::TopWall)
+            .collect();
+        out[other].sends.clone_from(&free);
+        out[s].reads = free;
     }
     let split_member = walls.top.rank[c] as usize;
     out[0].top_members = 0..split_member;
@@ -657,7 +675,13 @@ impl Simulation {
         self.size_scratch();
         let n = self.grains.len();
         let c = self.split.choose(&self.list.pairs, n);
-        let [side0, side1] = sides(&self.list.blocks, c, &self.list.pairs, &self.walls)?;
+        let [side0, side1] = sides(
+            &self.list.blocks,
+            c,
+            &self.list.pairs,
+            &self.walls,
+            &self.grains.kind,
+        )?;
         self.checkpoint
             .save(&self.grains, &self.list.pairs, &self.walls);
         let dt = self.opts.dt_s;
@@ -811,13 +835,12 @@ fn post_strip(me: usize, q: u64, side: &Side, shared: &Shared, mail: &Mail, m: &
     }
 }
 
-/// Copies the other thread's strip of meeting `q` into the mirror; its top-wall grains moved
-/// by `wall` (velocity and shift) when given, as their owner moves them.
+/// Copies the other thread's strip of meeting `q` into the mirror, and moves the mirror's copies
+/// of the other's top-wall grains by `wall`, as their owner moves them.
 fn take_strip(
     me: usize,
     q: u64,
     side: &Side,
-    shared: &Shared,
     mail: &Mail,
     m: &mut Mirror,
     wall: Option<&WallMove>,
@@ -828,10 +851,10 @@ fn take_strip(
     for (s, &g) in strip.iter().zip(&side.reads) {
         let g = g as usize;
         [m.x[g], m.z[g], m.vx[g], m.vz[g], m.om[g]] = *s;
-        if let Some(w) = wall
-            && shared.kind[g] == GrainKind::TopWall
-        {
-            w.apply(m, g);
+    }
+    if let Some(w) = wall {
+        for &g in &side.reads_top {
+            w.apply(m, g as usize);
         }
     }
 }
@@ -892,11 +915,17 @@ fn run_side(
     // Prologue: the first step's kick and drift, as on the one-step path (the wall's shift is
     // known: the caller ended the previous step).
     let mut kick = plan.first;
+    let mut prologue_wall = None;
     if let Some(w) = top.as_mut() {
         let shift = w.kick_drift(plan.half_dt_s, plan.dt_s);
         kick.move_top_wall = true;
         kick.wall_v_m_s = w.v_m_s;
         kick.wall_shift_m = shift;
+        prologue_wall = Some(WallMove {
+            v_m_s: w.v_m_s,
+            shift_m: shift,
+            period_m: plan.period_m,
+        });
     }
     let (bad, moved) = kick_mirror(&kick, true, side, shared, m);
     let mut q = 1;
@@ -918,7 +947,7 @@ fn run_side(
     if a.bad_state != usize::MAX || a.moved || wall_moved(&top) {
         return stop(0, Stopped::AfterKickDrift(a), top);
     }
-    take_strip(me, q, side, shared, mail, m, None);
+    take_strip(me, q, side, mail, m, prologue_wall.as_ref());
 
     for k in 1..=plan.steps {
         // The contact pass of step k: phase A (even blocks), then phase B (odd blocks and the
@@ -1042,7 +1071,7 @@ fn run_side(
         if out.moved || wall_moved(&top) {
             return stop(k, Stopped::AfterKickDrift(out), top);
         }
-        take_strip(me, q, side, shared, mail, m, wall.as_ref());
+        take_strip(me, q, side, mail, m, wall.as_ref());
     }
     stop(plan.steps, Stopped::Done, top)
 }
