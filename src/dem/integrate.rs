@@ -14,7 +14,9 @@
 //! wall's velocity, on the two-thread team only after a run's last step; see `Simulation::run_each`).
 //!
 //! On the two-thread team a run's steps go in lockstep wherever the list allows (`lockstep`:
-//! both threads inside one region for many steps, the same stages and units, the same bits).
+//! both threads inside one region for many steps, meeting once a step, the grains split between
+//! them where their measured speeds balance; each grain's sum gets its terms in the same order,
+//! so the same bits).
 
 use super::contact::{self, BATCH, Batch, ContactLaw, GrainView, History, Pair, PassSettings};
 use super::grains::{GrainKind, Grains};
@@ -1147,7 +1149,7 @@ impl Simulation {
     /// helper thread is kept awake for the run (see `team.rs` for why `rayon::join` alone
     /// loses most of the second thread on a step of tens of µs), and the steps between two
     /// calls of `after` run in lockstep on it (`lockstep.rs`: both threads inside one region
-    /// for many steps) wherever the list allows, else one by one on it; the pool's own second
+    /// for many steps, meeting once a step) wherever the list allows, else one by one on it; the pool's own second
     /// thread then only serves the list rebuilds. Either way each thread computes the units
     /// rayon would, so the results are the same bits. Other thread counts use rayon. The two
     /// threads of the team are pinned to two CPUs for the run where [`Pinning`] says so (the

@@ -11,16 +11,25 @@
 //! little as a split of the layer into two x-strips can: the grains at the two boundaries,
 //! one way each, once a step, and the top wall's row.
 //!
-//! **Who owns what.** The caller owns blocks 0..2m and the helper 2m..B (2m as in
-//! `run_units`), with their grains' sums, forces and state and their blocks' pairs. Two pair
-//! lists reach into the other thread's grains: block 2m − 1's pairs whose second grain is in
-//! block 2m (the caller's pairs), and block B − 1's seam pairs, whose first grains are in
-//! block 0 (the helper's pairs). Each thread evaluates its own pairs and *also* a private copy of
-//! those of the other thread's pairs that reach into its grains, and adds each pair's terms
-//! only to its own grains. The law is the same arithmetic on the same inputs, so both copies
-//! of a pair hold the same force and history to the bit, and every grain's sum receives the
-//! same terms in the same order as on one thread (phase A's, then its one phase-B block's in
-//! list order): the bits of every other thread count.
+//! **Who owns what.** The caller owns grains `0..c` and the helper `c..n`, with their sums,
+//! forces and state; `c` may be any grain, inside a block or at its edge ([`Split`] chooses
+//! it, see below). The pair list is cut where it meets `c`: the caller takes the list up to the
+//! first pair of `c`'s block whose first grain is at or past `c`, the helper the rest (the
+//! periodic seam's pairs included). Pairs whose grains lie on both sides are evaluated by *both*
+//! threads (each has a private copy of those of the other's pairs that reach into its grains),
+//! and each adds a pair's terms only to its own grains. The law is the same arithmetic on the
+//! same inputs, so both copies of a pair hold the same force and history to the bit, and every
+//! grain's sum receives the same terms in the same order as on one thread (the phases, the
+//! blocks and the list, `compute_forces`): so the bits of every other thread count, whatever
+//! `c` is, and the split can follow the load.
+//!
+//! **The split follows the load.** The blocks (so the bits) are fixed by the pair list; only
+//! `c` moves. Each run of at most [`LOCKSTEP_RUN_STEPS`] steps times each thread's work (the
+//! step less its wait at the meeting), and [`Split::choose`] puts `c` where a cost model (a
+//! thread's pairs plus [`GRAIN_COST_IN_PAIRS`] per grain, scaled by that thread's measured
+//! seconds per unit) gives both threads the same time. Why: on this project's virtual
+//! machines the two vCPUs run at speeds that differ by 5–50 % for minutes at a time (README
+//! "Session 16"), and a lockstep waits for the slower one every step.
 //!
 //! **What crosses.** Each thread reads grain state from a private full-length copy
 //! ([`Mirror`]): its own grains, which it integrates there, and the other thread's *strip*
@@ -36,8 +45,9 @@
 //! posts its members' partial sum with its flags, the helper its members' forces in its
 //! mailbox; after the meeting both finish the same sum from the caller's partial, set the
 //! wall's acceleration, kick and drift it, and only then move the top wall's grains: each its
-//! own, and its copy of the other's strip ones, by the same shift (the mailbox carries their
-//! positions before the shift).
+//! own, and its copies of those of the other's that its pairs read, by the same shift and with
+//! the same arithmetic (so the wall's grains never travel in the mailbox; the bottom wall's
+//! never move).
 //!
 //! **A step**, for each thread, from the meeting of step k on: (1) finish the top wall's step
 //! k − 1 and kick and drift it for step k; move the top wall's grains; copy the other's strip
