@@ -1677,6 +1677,7 @@ impl<'a> Win<'a> {
             kind: self.kind,
             rx: self.rx,
             rz: self.rz,
+            top: self.taps.top.members,
         }
     }
 
@@ -2010,6 +2011,8 @@ struct KickArrays<'a> {
     kind: &'a [GrainKind],
     rx: &'a [f64],
     rz: &'a [f64],
+    /// The block's top-wall grains (ascending absolute indices), which `move_top_wall` moves.
+    top: &'a [u32],
 }
 
 /// Half kick (and with `DRIFT` the drift) of the free grains of one block whose first grain has
@@ -2056,44 +2059,18 @@ fn kick_block<const DRIFT: bool>(s: &KickSettings, offset: usize, a: KickArrays)
     let mut nonfinite = false;
     for k in 0..n {
         let free = kind[k] == GrainKind::Free;
-        let top = DRIFT & s.move_top_wall & (kind[k] == GrainKind::TopWall);
         let nvx = vx[k] + h * (fx[k] * im[k] + s.gx - gamma * vx[k]);
         let nvz = vz[k] + h * (fz[k] * im[k] + s.gz - gamma * vz[k]);
         let nom = om[k] + h * (tq[k] * ii[k] - gamma * om[k]);
-        vx[k] = if free {
-            nvx
-        } else if top {
-            wvx
-        } else {
-            vx[k]
-        };
-        vz[k] = if free {
-            nvz
-        } else if top {
-            wvz
-        } else {
-            vz[k]
-        };
+        vx[k] = if free { nvx } else { vx[k] };
+        vz[k] = if free { nvz } else { vz[k] };
         om[k] = if free { nom } else { om[k] };
         if DRIFT {
             let nx = wrap(x[k] + s.drift_dt_s * nvx);
             let nz = z[k] + s.drift_dt_s * nvz;
             let nrot = rot[k] + s.drift_dt_s * nom;
-            let (tx, tz) = (wrap(x[k] + wdx), z[k] + wdz);
-            x[k] = if free {
-                nx
-            } else if top {
-                tx
-            } else {
-                x[k]
-            };
-            z[k] = if free {
-                nz
-            } else if top {
-                tz
-            } else {
-                z[k]
-            };
+            x[k] = if free { nx } else { x[k] };
+            z[k] = if free { nz } else { z[k] };
             rot[k] = if free { nrot } else { rot[k] };
             let dx = if periodic {
                 min_image(nx - rx[k], Some(l))
@@ -2106,6 +2083,17 @@ fn kick_block<const DRIFT: bool>(s: &KickSettings, offset: usize, a: KickArrays)
         }
         let p = (x[k] * 0.0 + z[k] * 0.0) + (vx[k] * 0.0 + vz[k] * 0.0) + om[k] * 0.0;
         nonfinite |= free & p.is_nan();
+    }
+    // The top wall's grains in a loop of their own: a third select per array in the loop above
+    // cost more (on AVX2, 1.5 of its 7.7 ns per grain) than visiting the row's few grains.
+    if DRIFT && s.move_top_wall {
+        for &g in a.top {
+            let k = g as usize - offset;
+            vx[k] = wvx;
+            vz[k] = wvz;
+            x[k] = wrap(x[k] + wdx);
+            z[k] += wdz;
+        }
     }
     let mut bad = usize::MAX;
     if nonfinite {

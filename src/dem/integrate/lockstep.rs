@@ -809,6 +809,7 @@ fn kick_mirror(
             std::slice::from_raw_parts(shared.tq.add(lo), len),
         )
     };
+    let top = &shared.rows[0];
     let a = KickArrays {
         x: &mut m.x[lo..hi],
         z: &mut m.z[lo..hi],
@@ -824,6 +825,7 @@ fn kick_mirror(
         kind: &shared.kind[lo..hi],
         rx: &shared.rx[lo..hi],
         rz: &shared.rz[lo..hi],
+        top: &top.members[top.rank[lo] as usize..top.rank[hi] as usize],
     };
     kick_dispatch(k, drift, lo, a)
 }
