@@ -2021,8 +2021,8 @@ struct KickArrays<'a> {
 /// and whether a free grain moved more than the rebuild distance since the last build (a NaN
 /// displacement counts: it means "rebuild", and the finite check reports it).
 ///
-/// Without branches on the grain: the other wall grains are written back unchanged (selects instead of
-/// `continue`), and finiteness is tested once per block through x·0 (NaN exactly when x is not
+/// Without branches on the grain: the wall grains are written back unchanged (selects instead of
+/// `continue`; the top wall's are moved after the loop, over the block's members), and finiteness is tested once per block through x·0 (NaN exactly when x is not
 /// finite), the offender looked up again only when there is one. The block's results are
 /// or-reductions, not a running sum or maximum, so the compiler can evaluate several grains per
 /// instruction. Every arithmetic expression is the one of the branching form.
@@ -2085,7 +2085,7 @@ fn kick_block<const DRIFT: bool>(s: &KickSettings, offset: usize, a: KickArrays)
         nonfinite |= free & p.is_nan();
     }
     // The top wall's grains in a loop of their own: a third select per array in the loop above
-    // cost more (on AVX2, 1.5 of its 7.7 ns per grain) than visiting the row's few grains.
+    // cost more (on AVX2, 1.5 of its 7.7 ns per grain) than visiting the block's few members.
     if DRIFT && s.move_top_wall {
         for &g in a.top {
             let k = g as usize - offset;

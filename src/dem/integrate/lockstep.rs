@@ -33,7 +33,7 @@
 //!
 //! **What crosses.** Each thread reads grain state from a private full-length copy
 //! ([`Mirror`]): its own grains, which it integrates there, and the other thread's *strip*
-//! (the grains its boundary pairs read), which the other thread posts once a step into a
+//! (the free grains its boundary pairs read), which the other thread posts once a step into a
 //! mailbox ([`Mail`]) and this thread copies in. The mailbox and the meeting's posts are
 //! double-buffered by the parity of the meeting, so a thread never writes a slot the other
 //! may still be reading: it writes a parity's slot again only after the other has answered
@@ -412,7 +412,7 @@ struct Side {
     tasks: Vec<Task>,
     /// Its private copies of the other thread's pairs that touch its grains, in list order.
     copies: Vec<Pair>,
-    /// The other thread's grains its passes read (ascending), copied in from the mailbox.
+    /// The other thread's free grains its passes read (ascending), copied in from the mailbox.
     reads: Vec<u32>,
     /// The other thread's top-wall grains its passes read: not posted (a wall's grains move
     /// rigidly with it, so this thread moves its copies itself, with the same arithmetic; the
@@ -529,10 +529,10 @@ fn sides(
             .collect();
         reads.sort_unstable();
         reads.dedup();
-        let (free, walls): (Vec<u32>, Vec<u32>) = reads
+        let (free, wall_grains): (Vec<u32>, Vec<u32>) = reads
             .into_iter()
             .partition(|&g| kind[g as usize] == GrainKind::Free);
-        out[s].reads_top = walls
+        out[s].reads_top = wall_grains
             .into_iter()
             .filter(|&g| kind[g as usize] == GrainKind::TopWall)
             .collect();
