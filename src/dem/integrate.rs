@@ -948,16 +948,15 @@ impl Simulation {
         }
     }
 
-    /// The settings of a kick; `wall`: the top wall's velocity and shift this step, for a
-    /// kick with drift that moves the wall's grains (see [`KickSettings`]).
+    /// The settings of a kick; `top_wall`: the top wall's move this step, for a kick with
+    /// drift that moves the wall's grains (see [`KickSettings`]).
     fn kick_settings(
         &self,
         half_dt_s: f64,
         drift_dt_s: f64,
         rebuild_d2_m2: f64,
-        wall: Option<([f64; 2], [f64; 2])>,
+        top_wall: Option<WallMove>,
     ) -> KickSettings {
-        let (wall_v_m_s, wall_shift_m) = wall.unwrap_or_default();
         KickSettings {
             half_dt_s,
             drift_dt_s,
@@ -966,18 +965,20 @@ impl Simulation {
             gz: self.opts.gravity_m_s2[1],
             gamma: self.opts.background_damping_1_s,
             period: self.opts.period_m,
-            move_top_wall: wall.is_some(),
-            wall_v_m_s,
-            wall_shift_m,
+            top_wall,
         }
     }
 
-    /// The top wall's half kick and its drift over `drift_dt_s`; returns its velocity and this
-    /// step's shift for the kick that moves its grains (None without a top wall).
-    fn wall_kick_drift(&mut self, half_dt_s: f64, drift_dt_s: f64) -> Option<([f64; 2], [f64; 2])> {
+    /// The top wall's half kick and its drift over `drift_dt_s`; returns this step's move of
+    /// its grains for the kick that moves them (None without a top wall).
+    fn wall_kick_drift(&mut self, half_dt_s: f64, drift_dt_s: f64) -> Option<WallMove> {
         let w = self.top.as_mut()?;
-        let shift = w.kick_drift(half_dt_s, drift_dt_s);
-        Some((w.v_m_s, shift))
+        let shift_m = w.kick_drift(half_dt_s, drift_dt_s);
+        Some(WallMove {
+            v_m_s: w.v_m_s,
+            shift_m,
+            period_m: self.opts.period_m,
+        })
     }
 
     /// The top wall's second half kick; with `give_grains`, its grains given its velocity.
@@ -1149,8 +1150,8 @@ impl Simulation {
     /// helper thread is kept awake for the run (see `team.rs` for why `rayon::join` alone
     /// loses most of the second thread on a step of tens of µs), and the steps between two
     /// calls of `after` run in lockstep on it (`lockstep.rs`: both threads inside one region
-    /// for many steps, meeting once a step) wherever the list allows, else one by one on it; the pool's own second
-    /// thread then only serves the list rebuilds. Either way each thread computes the units
+    /// for many steps, meeting once a step) wherever the list allows, else one by one on it;
+    /// the pool's own second thread then only serves the list rebuilds. Either way each thread computes the units
     /// rayon would, so the results are the same bits. Other thread counts use rayon. The two
     /// threads of the team are pinned to two CPUs for the run where [`Pinning`] says so (the
     /// caller gets its CPU set back after it, on every path out).
@@ -1988,11 +1989,33 @@ struct KickSettings {
     period: Option<f64>,
     /// With `DRIFT`, the top wall's grains are moved rigidly with the wall by the thread that
     /// owns their block (not serially by the caller: a serial loop over a row of wall grains
-    /// spread over every block moved their cache lines between the cores every step):
-    /// velocity set to `wall_v_m_s`, position shifted by `wall_shift_m` (x wrapped).
-    move_top_wall: bool,
-    wall_v_m_s: [f64; 2],
-    wall_shift_m: [f64; 2],
+    /// spread over every block moved their cache lines between the cores every step).
+    top_wall: Option<WallMove>,
+}
+
+/// One step's rigid move of the top wall's grains: the wall's velocity, and its shift.
+#[derive(Clone, Copy)]
+struct WallMove {
+    v_m_s: [f64; 2],
+    shift_m: [f64; 2],
+    period_m: Option<f64>,
+}
+
+impl WallMove {
+    /// Moves one top-wall grain (its position, x wrapped into the period, and velocity). The
+    /// kick and the lockstep's copies of the other thread's wall grains both move them here,
+    /// so both hold the same bits.
+    #[inline(always)]
+    fn apply(&self, x: &mut f64, z: &mut f64, vx: &mut f64, vz: &mut f64) {
+        let nx = *x + self.shift_m[0];
+        *x = match self.period_m {
+            Some(l) => wrap_once(nx, l),
+            None => nx,
+        };
+        *z += self.shift_m[1];
+        *vx = self.v_m_s[0];
+        *vz = self.v_m_s[1];
+    }
 }
 
 /// The grain arrays one kick reads and writes (a contiguous block of grains).
@@ -2011,19 +2034,20 @@ struct KickArrays<'a> {
     kind: &'a [GrainKind],
     rx: &'a [f64],
     rz: &'a [f64],
-    /// The block's top-wall grains (ascending absolute indices), which `move_top_wall` moves.
+    /// The block's top-wall grains (ascending absolute indices), which `top_wall` moves.
     top: &'a [u32],
 }
 
 /// Half kick (and with `DRIFT` the drift) of the free grains of one block whose first grain has
-/// index `offset`, and with `DRIFT` and `move_top_wall` the rigid move of its top-wall grains
+/// index `offset`, and with `DRIFT` and `top_wall` the rigid move of its top-wall grains
 /// (see [`KickSettings`]): returns the index of the first grain whose state became non-finite
 /// and whether a free grain moved more than the rebuild distance since the last build (a NaN
 /// displacement counts: it means "rebuild", and the finite check reports it).
 ///
-/// Without branches on the grain: the wall grains are written back unchanged (selects instead of
-/// `continue`; the top wall's are moved after the loop, over the block's members), and finiteness is tested once per block through x·0 (NaN exactly when x is not
-/// finite), the offender looked up again only when there is one. The block's results are
+/// Without branches on the grain: the wall grains are written back unchanged (selects instead
+/// of `continue`; the top wall's are moved after the loop, over the block's members), and
+/// finiteness is tested once per block through x·0 (NaN exactly when x is not finite), the
+/// offender looked up again only when there is one. The block's results are
 /// or-reductions, not a running sum or maximum, so the compiler can evaluate several grains per
 /// instruction. Every arithmetic expression is the one of the branching form.
 #[inline(always)]
@@ -2053,8 +2077,6 @@ fn kick_block<const DRIFT: bool>(s: &KickSettings, offset: usize, a: KickArrays)
         None => (false, 0.0),
     };
     let wrap = |x: f64| if periodic { wrap_once(x, l) } else { x };
-    let [wvx, wvz] = s.wall_v_m_s;
-    let [wdx, wdz] = s.wall_shift_m;
     let mut moved = false;
     let mut nonfinite = false;
     for k in 0..n {
@@ -2086,13 +2108,10 @@ fn kick_block<const DRIFT: bool>(s: &KickSettings, offset: usize, a: KickArrays)
     }
     // The top wall's grains in a loop of their own: a third select per array in the loop above
     // cost more (on AVX2, 1.5 of its 7.7 ns per grain) than visiting the block's few members.
-    if DRIFT && s.move_top_wall {
+    if DRIFT && let Some(w) = &s.top_wall {
         for &g in a.top {
             let k = g as usize - offset;
-            vx[k] = wvx;
-            vz[k] = wvz;
-            x[k] = wrap(x[k] + wdx);
-            z[k] += wdz;
+            w.apply(&mut x[k], &mut z[k], &mut vx[k], &mut vz[k]);
         }
     }
     let mut bad = usize::MAX;

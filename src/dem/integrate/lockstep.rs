@@ -74,8 +74,8 @@ use std::sync::atomic::AtomicBool;
 use super::super::team::{AbortOnPanic, Post, Team};
 use super::{
     Blocks, GrainKind, GrainView, Grains, KickArrays, KickSettings, Pair, PassSettings, RegionOut,
-    Simulation, Tap, Taps, TopWall, WallGrains, Win, kick_dispatch, scatter_owned, scatter_pass,
-    wrap_once,
+    Simulation, Tap, Taps, TopWall, WallGrains, WallMove, Win, kick_dispatch, scatter_owned,
+    scatter_pass,
 };
 
 /// Where a lockstep run stopped.
@@ -866,30 +866,20 @@ fn take_strip(
     }
     if let Some(w) = wall {
         for &g in &side.reads_top {
-            w.apply(m, g as usize);
+            m.move_with_wall(w, g as usize);
         }
     }
 }
 
-/// One step's rigid move of the top wall's grains: its velocity and shift.
-struct WallMove {
-    v_m_s: [f64; 2],
-    shift_m: [f64; 2],
-    period_m: Option<f64>,
-}
-
-impl WallMove {
-    /// Moves top-wall grain `g` of the mirror: the arithmetic of `kick_block`'s.
-    #[inline]
-    fn apply(&self, m: &mut Mirror, g: usize) {
-        let x = m.x[g] + self.shift_m[0];
-        m.x[g] = match self.period_m {
-            Some(l) => wrap_once(x, l),
-            None => x,
-        };
-        m.z[g] += self.shift_m[1];
-        m.vx[g] = self.v_m_s[0];
-        m.vz[g] = self.v_m_s[1];
+impl Mirror {
+    /// Moves the mirror's top-wall grain `g` by `w`, as `kick_block` moves its own.
+    fn move_with_wall(&mut self, w: &WallMove, g: usize) {
+        w.apply(
+            &mut self.x[g],
+            &mut self.z[g],
+            &mut self.vx[g],
+            &mut self.vz[g],
+        );
     }
 }
 
@@ -927,15 +917,11 @@ fn run_side(
     // Prologue: the first step's kick and drift, as on the one-step path (the wall's shift is
     // known: the caller ended the previous step).
     let mut kick = plan.first;
-    let mut prologue_wall = None;
     if let Some(w) = top.as_mut() {
-        let shift = w.kick_drift(plan.half_dt_s, plan.dt_s);
-        kick.move_top_wall = true;
-        kick.wall_v_m_s = w.v_m_s;
-        kick.wall_shift_m = shift;
-        prologue_wall = Some(WallMove {
+        let shift_m = w.kick_drift(plan.half_dt_s, plan.dt_s);
+        kick.top_wall = Some(WallMove {
             v_m_s: w.v_m_s,
-            shift_m: shift,
+            shift_m,
             period_m: plan.period_m,
         });
     }
@@ -959,7 +945,7 @@ fn run_side(
     if a.bad_state != usize::MAX || a.moved || wall_moved(&top) {
         return stop(0, Stopped::AfterKickDrift(a), top);
     }
-    take_strip(me, q, side, mail, m, prologue_wall.as_ref());
+    take_strip(me, q, side, mail, m, kick.top_wall.as_ref());
 
     for k in 1..=plan.steps {
         // The contact pass of step k: phase A (even blocks), then phase B (odd blocks and the
@@ -1077,7 +1063,7 @@ fn run_side(
         // Step k + 1's move of this thread's top-wall grains.
         if let Some(w) = &wall {
             for &g in &shared.rows[0].members[side.top_members.clone()] {
-                w.apply(m, g as usize);
+                m.move_with_wall(w, g as usize);
             }
         }
         if out.moved || wall_moved(&top) {
