@@ -207,7 +207,7 @@ pub fn evaluate_batch(
         // never a wrong grain.
         let i = (p.i as usize).wrapping_sub(loi);
         let j = (p.j as usize).wrapping_sub(loj);
-        out.dx[k] = super::neighbours::min_image(xj[j] - xi[i], s.period_m);
+        out.dx[k] = xj[j] - xi[i];
         out.dz[k] = zj[j] - zi[i];
         out.dvx[k] = vxj[j] - vxi[i];
         out.dvz[k] = vzj[j] - vzi[i];
@@ -217,14 +217,28 @@ pub fn evaluate_batch(
         out.m_eff[k] = p.m_eff_kg;
         out.t[k] = p.t_m;
     }
+    // The minimum image here on plain arrays, as selects, rather than in the indexed loop above,
+    // where its two compares were branches on every pair (with the bits of `min_image`).
+    let (l, half_l) = match s.period_m {
+        Some(l) => (l, 0.5 * l),
+        None => (0.0, f64::INFINITY),
+    };
     let mut any = false;
     for k in 0..n {
+        let dx = out.dx[k];
+        let dx = if dx > half_l {
+            dx - l
+        } else if dx < -half_l {
+            dx + l
+        } else {
+            dx
+        };
         let f = law(
             &s.law,
             s.inv_kt,
             s.dt_s,
             LawInput {
-                dx_m: out.dx[k],
+                dx_m: dx,
                 dz_m: out.dz[k],
                 dvx_m_s: out.dvx[k],
                 dvz_m_s: out.dvz[k],

@@ -2018,6 +2018,24 @@ impl WallMove {
     }
 }
 
+/// All ones for a free grain, else zero: the mask of [`pick`].
+#[inline(always)]
+fn free_mask(free: bool) -> u64 {
+    0u64.wrapping_sub(u64::from(free))
+}
+
+/// `a` where `mask` is all ones, `b` where it is zero, by bits.
+///
+/// Why not `if`: an `if` whose other arm is the value already in the array is compiled (on
+/// AVX2) into a masked store, which is slow on AMD's cores and from which a later load of the
+/// same entry cannot be forwarded. The kick read its new state back for the finiteness test
+/// and stalled there: on the Zen 3 host of session 20 the step was ≈ 10 % faster (L = 72 d, one
+/// thread) once the kick stored its results whole and tested the values in registers.
+#[inline(always)]
+fn pick(mask: u64, a: f64, b: f64) -> f64 {
+    f64::from_bits((a.to_bits() & mask) | (b.to_bits() & !mask))
+}
+
 /// The grain arrays one kick reads and writes (a contiguous block of grains).
 struct KickArrays<'a> {
     x: &'a mut [f64],
@@ -2080,20 +2098,29 @@ fn kick_block<const DRIFT: bool>(s: &KickSettings, offset: usize, a: KickArrays)
     let mut moved = false;
     let mut nonfinite = false;
     for k in 0..n {
-        let free = kind[k] == GrainKind::Free;
-        let nvx = vx[k] + h * (fx[k] * im[k] + s.gx - gamma * vx[k]);
-        let nvz = vz[k] + h * (fz[k] * im[k] + s.gz - gamma * vz[k]);
-        let nom = om[k] + h * (tq[k] * ii[k] - gamma * om[k]);
-        vx[k] = if free { nvx } else { vx[k] };
-        vz[k] = if free { nvz } else { vz[k] };
-        om[k] = if free { nom } else { om[k] };
+        let keep = free_mask(kind[k] == GrainKind::Free);
+        let free = keep != 0;
+        let (x0, z0, vx0, vz0, om0) = (x[k], z[k], vx[k], vz[k], om[k]);
+        let nvx = vx0 + h * (fx[k] * im[k] + s.gx - gamma * vx0);
+        let nvz = vz0 + h * (fz[k] * im[k] + s.gz - gamma * vz0);
+        let nom = om0 + h * (tq[k] * ii[k] - gamma * om0);
+        let (vx1, vz1, om1) = (
+            pick(keep, nvx, vx0),
+            pick(keep, nvz, vz0),
+            pick(keep, nom, om0),
+        );
+        vx[k] = vx1;
+        vz[k] = vz1;
+        om[k] = om1;
+        let (mut x1, mut z1) = (x0, z0);
         if DRIFT {
-            let nx = wrap(x[k] + s.drift_dt_s * nvx);
-            let nz = z[k] + s.drift_dt_s * nvz;
+            let nx = wrap(x0 + s.drift_dt_s * nvx);
+            let nz = z0 + s.drift_dt_s * nvz;
             let nrot = rot[k] + s.drift_dt_s * nom;
-            x[k] = if free { nx } else { x[k] };
-            z[k] = if free { nz } else { z[k] };
-            rot[k] = if free { nrot } else { rot[k] };
+            (x1, z1) = (pick(keep, nx, x0), pick(keep, nz, z0));
+            x[k] = x1;
+            z[k] = z1;
+            rot[k] = pick(keep, nrot, rot[k]);
             let dx = if periodic {
                 min_image(nx - rx[k], Some(l))
             } else {
@@ -2103,7 +2130,8 @@ fn kick_block<const DRIFT: bool>(s: &KickSettings, offset: usize, a: KickArrays)
             let d2 = dx * dx + dz * dz;
             moved |= free & (d2 > s.rebuild_d2_m2 || d2.is_nan());
         }
-        let p = (x[k] * 0.0 + z[k] * 0.0) + (vx[k] * 0.0 + vz[k] * 0.0) + om[k] * 0.0;
+        // From the values in registers, not read back from the arrays (see `pick`).
+        let p = (x1 * 0.0 + z1 * 0.0) + (vx1 * 0.0 + vz1 * 0.0) + om1 * 0.0;
         nonfinite |= free & p.is_nan();
     }
     // The top wall's grains in a loop of their own: a third select per array in the loop above
