@@ -138,6 +138,9 @@ pub struct Batch {
     m_eff: [f64; BATCH],
     t: [f64; BATCH],
     overlap: [f64; BATCH],
+    // The pairs' geometry, from the first of the law's two loops.
+    d: [f64; BATCH],
+    inv_d: [f64; BATCH],
 }
 
 impl Default for Batch {
@@ -156,6 +159,8 @@ impl Default for Batch {
             m_eff: [0.0; BATCH],
             t: [0.0; BATCH],
             overlap: [0.0; BATCH],
+            d: [0.0; BATCH],
+            inv_d: [0.0; BATCH],
         }
     }
 }
@@ -223,7 +228,9 @@ pub fn evaluate_batch(
         Some(l) => (l, 0.5 * l),
         None => (0.0, f64::INFINITY),
     };
-    let mut any = false;
+    // The law in two loops: the separation's square root and reciprocal first, a short loop
+    // the compiler overlaps across iterations, then the rest, whose chain without them is short.
+    // One loop of the whole law was bound by that chain's latency.
     for k in 0..n {
         let dx = out.dx[k];
         let dx = if dx > half_l {
@@ -233,12 +240,19 @@ pub fn evaluate_batch(
         } else {
             dx
         };
-        let f = law(
+        out.dx[k] = dx;
+        let (d, inv_d) = separation(dx, out.dz[k]);
+        out.d[k] = d;
+        out.inv_d[k] = inv_d;
+    }
+    let mut any = false;
+    for k in 0..n {
+        let f = law_at(
             &s.law,
             s.inv_kt,
             s.dt_s,
             LawInput {
-                dx_m: dx,
+                dx_m: out.dx[k],
                 dz_m: out.dz[k],
                 dvx_m_s: out.dvx[k],
                 dvz_m_s: out.dvz[k],
@@ -247,6 +261,7 @@ pub fn evaluate_batch(
                 m_eff_kg: out.m_eff[k],
                 t_m: out.t[k],
             },
+            (out.d[k], out.inv_d[k]),
         );
         out.fx_n[k] = f.fx_n;
         out.fz_n[k] = f.fz_n;
@@ -322,11 +337,28 @@ pub struct LawOutput {
 /// the discarded division is finite.
 #[inline(always)]
 pub fn law(law: &ContactLaw, inv_kt: f64, dt_s: f64, p: LawInput) -> LawOutput {
+    law_at(law, inv_kt, dt_s, p, separation(p.dx_m, p.dz_m))
+}
+
+/// The distance d = |(dx, dz)| between two centres and 1/d.
+#[inline(always)]
+fn separation(dx_m: f64, dz_m: f64) -> (f64, f64) {
+    let d = (dx_m * dx_m + dz_m * dz_m).sqrt();
+    (d, 1.0 / d)
+}
+
+/// [`law`] given the pair's [`separation`].
+#[inline(always)]
+fn law_at(
+    law: &ContactLaw,
+    inv_kt: f64,
+    dt_s: f64,
+    p: LawInput,
+    (d, inv): (f64, f64),
+) -> LawOutput {
     let rsum = p.rsum_m;
     let d2 = p.dx_m * p.dx_m + p.dz_m * p.dz_m;
     let touching = d2 < rsum * rsum;
-    let d = d2.sqrt();
-    let inv = 1.0 / d;
     let nx = p.dx_m * inv;
     let nz = p.dz_m * inv;
     let overlap = rsum - d;
