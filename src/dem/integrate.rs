@@ -2029,8 +2029,9 @@ fn free_mask(free: bool) -> u64 {
 /// Why not `if`: an `if` whose other arm is the value already in the array is compiled (on
 /// AVX2) into a masked store, which is slow on AMD's cores and from which a later load of the
 /// same entry cannot be forwarded. The kick read its new state back for the finiteness test
-/// and stalled there: on the Zen 3 host of session 20 the step was ≈ 10 % faster (L = 72 d, one
-/// thread) once the kick stored its results whole and tested the values in registers.
+/// and stalled there: on the Zen 3 host of session 20 the one-thread L = 72 d step took 0.91 of
+/// the time (6 of 6 interleaved pairs) once that test used the values in registers, and
+/// storing whole took about 4 % more off the kick's own time.
 #[inline(always)]
 fn pick(mask: u64, a: f64, b: f64) -> f64 {
     f64::from_bits((a.to_bits() & mask) | (b.to_bits() & !mask))
@@ -2062,8 +2063,8 @@ struct KickArrays<'a> {
 /// and whether a free grain moved more than the rebuild distance since the last build (a NaN
 /// displacement counts: it means "rebuild", and the finite check reports it).
 ///
-/// Without branches on the grain: the wall grains are written back unchanged (selects instead
-/// of `continue`; the top wall's are moved after the loop, over the block's members), and
+/// Without branches on the grain: the wall grains are written back unchanged (bit selects,
+/// [`pick`], instead of `continue`; the top wall's are moved after the loop, over the block's members), and
 /// finiteness is tested once per block through x·0 (NaN exactly when x is not finite), the
 /// offender looked up again only when there is one. The block's results are
 /// or-reductions, not a running sum or maximum, so the compiler can evaluate several grains per
