@@ -138,7 +138,8 @@ pub struct Batch {
     m_eff: [f64; BATCH],
     t: [f64; BATCH],
     overlap: [f64; BATCH],
-    // The pairs' geometry, from the first of the law's two loops.
+    // The pairs' geometry, from the first of the law's two loops: d², d and 1/d.
+    d2: [f64; BATCH],
     d: [f64; BATCH],
     inv_d: [f64; BATCH],
 }
@@ -159,6 +160,7 @@ impl Default for Batch {
             m_eff: [0.0; BATCH],
             t: [0.0; BATCH],
             overlap: [0.0; BATCH],
+            d2: [0.0; BATCH],
             d: [0.0; BATCH],
             inv_d: [0.0; BATCH],
         }
@@ -187,11 +189,13 @@ pub struct PassSettings {
 /// `overlap_alarm_m`. Each pair's first grain is read from `gi`, its second from `gj` (the same
 /// window except for the pairs across the periodic seam, see `neighbours::Blocks`).
 ///
-/// In three passes, for speed: the indexed loads of the grain state first, then the law on
-/// plain arrays (no indexing, no branches, so the compiler evaluates several pairs per
-/// instruction and the long sqrt–divide chain of one pair overlaps the others'), then the
-/// history written back. One pair at a time the loop is bound by that chain's latency. Every
-/// expression is the one of the single-pair law, so the results are the same to the bit.
+/// In passes, for speed: the indexed loads of the grain state first, then the law on plain
+/// arrays (no indexing, no branches, so the compiler evaluates several pairs per instruction),
+/// in two loops: the minimum image and the separation's sqrt and reciprocal, then the rest, so
+/// that the long sqrt–divide chain of one pair overlaps the others'. One pair at a time, or the
+/// whole law in one loop, is bound by that chain's latency. The history is written back by the
+/// caller. Every expression is the one of the single-pair law, so the results are the same to
+/// the bit.
 #[inline(always)]
 pub fn evaluate_batch(
     s: &PassSettings,
@@ -241,7 +245,8 @@ pub fn evaluate_batch(
             dx
         };
         out.dx[k] = dx;
-        let (d, inv_d) = separation(dx, out.dz[k]);
+        let (d2, d, inv_d) = separation(dx, out.dz[k]);
+        out.d2[k] = d2;
         out.d[k] = d;
         out.inv_d[k] = inv_d;
     }
@@ -261,7 +266,7 @@ pub fn evaluate_batch(
                 m_eff_kg: out.m_eff[k],
                 t_m: out.t[k],
             },
-            (out.d[k], out.inv_d[k]),
+            (out.d2[k], out.d[k], out.inv_d[k]),
         );
         out.fx_n[k] = f.fx_n;
         out.fz_n[k] = f.fz_n;
@@ -340,11 +345,12 @@ pub fn law(law: &ContactLaw, inv_kt: f64, dt_s: f64, p: LawInput) -> LawOutput {
     law_at(law, inv_kt, dt_s, p, separation(p.dx_m, p.dz_m))
 }
 
-/// The distance d = |(dx, dz)| between two centres and 1/d.
+/// The squared distance d² between two centres (dx, dz) apart, d and 1/d.
 #[inline(always)]
-fn separation(dx_m: f64, dz_m: f64) -> (f64, f64) {
-    let d = (dx_m * dx_m + dz_m * dz_m).sqrt();
-    (d, 1.0 / d)
+fn separation(dx_m: f64, dz_m: f64) -> (f64, f64, f64) {
+    let d2 = dx_m * dx_m + dz_m * dz_m;
+    let d = d2.sqrt();
+    (d2, d, 1.0 / d)
 }
 
 /// [`law`] given the pair's [`separation`].
@@ -354,10 +360,9 @@ fn law_at(
     inv_kt: f64,
     dt_s: f64,
     p: LawInput,
-    (d, inv): (f64, f64),
+    (d2, d, inv): (f64, f64, f64),
 ) -> LawOutput {
     let rsum = p.rsum_m;
-    let d2 = p.dx_m * p.dx_m + p.dz_m * p.dz_m;
     let touching = d2 < rsum * rsum;
     let nx = p.dx_m * inv;
     let nz = p.dz_m * inv;
