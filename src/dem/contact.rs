@@ -226,8 +226,9 @@ pub fn evaluate_batch(
         out.m_eff[k] = p.m_eff_kg;
         out.t[k] = p.t_m;
     }
-    // The minimum image here on plain arrays, as selects, rather than in the indexed loop above,
-    // where its two compares were branches on every pair (with the bits of `min_image`).
+    // The minimum image here on plain arrays, which the compiler turns into selects, rather than
+    // in the indexed loop above, where its two compares were branches on every pair (with the
+    // bits of `min_image`).
     let (l, half_l) = match s.period_m {
         Some(l) => (l, 0.5 * l),
         None => (0.0, f64::INFINITY),
@@ -252,7 +253,7 @@ pub fn evaluate_batch(
     }
     let mut any = false;
     for k in 0..n {
-        let f = law_at(
+        let f = law(
             &s.law,
             s.inv_kt,
             s.dt_s,
@@ -334,28 +335,25 @@ pub struct LawOutput {
     pub overlap_m: f64,
 }
 
-/// The contact law of one pair (see the module documentation).
+/// The squared distance d² between two centres (dx, dz) apart, d and 1/d: what [`law`] needs
+/// of the pair's geometry.
+#[inline(always)]
+pub fn separation(dx_m: f64, dz_m: f64) -> (f64, f64, f64) {
+    let d2 = dx_m * dx_m + dz_m * dz_m;
+    let d = d2.sqrt();
+    (d2, d, 1.0 / d)
+}
+
+/// The contact law of one pair (see the module documentation), given its [`separation`]
+/// (computed apart so that a batch can take all its pairs' square roots in a loop of their
+/// own, see [`evaluate_batch`]).
 ///
 /// Written without branches: whether a candidate pair touches changes from pair to pair in no
 /// pattern a branch predictor can learn (about half of the list touches), so both outcomes are
 /// computed and the result selected. On a pair that does not touch d² ≥ (r_i + r_j)² > 0, so
 /// the discarded division is finite.
 #[inline(always)]
-pub fn law(law: &ContactLaw, inv_kt: f64, dt_s: f64, p: LawInput) -> LawOutput {
-    law_at(law, inv_kt, dt_s, p, separation(p.dx_m, p.dz_m))
-}
-
-/// The squared distance d² between two centres (dx, dz) apart, d and 1/d.
-#[inline(always)]
-fn separation(dx_m: f64, dz_m: f64) -> (f64, f64, f64) {
-    let d2 = dx_m * dx_m + dz_m * dz_m;
-    let d = d2.sqrt();
-    (d2, d, 1.0 / d)
-}
-
-/// [`law`] given the pair's [`separation`].
-#[inline(always)]
-fn law_at(
+pub fn law(
     law: &ContactLaw,
     inv_kt: f64,
     dt_s: f64,

@@ -2064,8 +2064,8 @@ struct KickArrays<'a> {
 /// displacement counts: it means "rebuild", and the finite check reports it).
 ///
 /// Without branches on the grain: the wall grains are written back unchanged (bit selects,
-/// [`pick`], instead of `continue`; the top wall's are moved after the loop, over the block's members), and
-/// finiteness is tested once per block through x·0 (NaN exactly when x is not finite), the
+/// [`pick`], instead of `continue`; the top wall's are moved after the loop, over the block's
+/// members), and finiteness is tested once per block through x·0 (NaN exactly when x is not finite), the
 /// offender looked up again only when there is one. The block's results are
 /// or-reductions, not a running sum or maximum, so the compiler can evaluate several grains per
 /// instruction. Every arithmetic expression is the one of the branching form.
@@ -2099,16 +2099,16 @@ fn kick_block<const DRIFT: bool>(s: &KickSettings, offset: usize, a: KickArrays)
     let mut moved = false;
     let mut nonfinite = false;
     for k in 0..n {
-        let keep = free_mask(kind[k] == GrainKind::Free);
-        let free = keep != 0;
+        let take_new = free_mask(kind[k] == GrainKind::Free);
+        let free = take_new != 0;
         let (x0, z0, vx0, vz0, om0) = (x[k], z[k], vx[k], vz[k], om[k]);
         let nvx = vx0 + h * (fx[k] * im[k] + s.gx - gamma * vx0);
         let nvz = vz0 + h * (fz[k] * im[k] + s.gz - gamma * vz0);
         let nom = om0 + h * (tq[k] * ii[k] - gamma * om0);
         let (vx1, vz1, om1) = (
-            pick(keep, nvx, vx0),
-            pick(keep, nvz, vz0),
-            pick(keep, nom, om0),
+            pick(take_new, nvx, vx0),
+            pick(take_new, nvz, vz0),
+            pick(take_new, nom, om0),
         );
         vx[k] = vx1;
         vz[k] = vz1;
@@ -2118,10 +2118,10 @@ fn kick_block<const DRIFT: bool>(s: &KickSettings, offset: usize, a: KickArrays)
             let nx = wrap(x0 + s.drift_dt_s * nvx);
             let nz = z0 + s.drift_dt_s * nvz;
             let nrot = rot[k] + s.drift_dt_s * nom;
-            (x1, z1) = (pick(keep, nx, x0), pick(keep, nz, z0));
+            (x1, z1) = (pick(take_new, nx, x0), pick(take_new, nz, z0));
             x[k] = x1;
             z[k] = z1;
-            rot[k] = pick(keep, nrot, rot[k]);
+            rot[k] = pick(take_new, nrot, rot[k]);
             let dx = if periodic {
                 min_image(nx - rx[k], Some(l))
             } else {
