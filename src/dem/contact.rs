@@ -8,6 +8,8 @@
 //! and capped so that |k_t t| ≤ μ_g |F_n| (t is reset to the cap while sliding). The force on j
 //! is −F; the torque is r_i n̂ × F on i and r_j n̂ × F on j. See `mod.rs` for how k_n is read.
 
+use super::neighbours::{image_period, min_image_in};
+
 /// Contact-law coefficients, SI.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ContactLaw {
@@ -227,24 +229,13 @@ pub fn evaluate_batch(
         out.t[k] = p.t_m;
     }
     // The minimum image here on plain arrays, which the compiler turns into selects, rather than
-    // in the indexed loop above, where its two compares were branches on every pair (with the
-    // bits of `min_image`).
-    let (l, half_l) = match s.period_m {
-        Some(l) => (l, 0.5 * l),
-        None => (0.0, f64::INFINITY),
-    };
+    // in the indexed loop above, where its two compares were branches on every pair.
+    let (l, half_l) = image_period(s.period_m);
     // The law in two loops: the separation's square root and reciprocal first, a short loop
     // the compiler overlaps across iterations, then the rest, whose chain without them is short.
     // One loop of the whole law was bound by that chain's latency.
     for k in 0..n {
-        let dx = out.dx[k];
-        let dx = if dx > half_l {
-            dx - l
-        } else if dx < -half_l {
-            dx + l
-        } else {
-            dx
-        };
+        let dx = min_image_in(out.dx[k], l, half_l);
         out.dx[k] = dx;
         let (d2, d, inv_d) = separation(dx, out.dz[k]);
         out.d2[k] = d2;
@@ -338,7 +329,7 @@ pub struct LawOutput {
 /// The squared distance d² between two centres (dx, dz) apart, d and 1/d: what [`law`] needs
 /// of the pair's geometry.
 #[inline(always)]
-pub fn separation(dx_m: f64, dz_m: f64) -> (f64, f64, f64) {
+fn separation(dx_m: f64, dz_m: f64) -> (f64, f64, f64) {
     let d2 = dx_m * dx_m + dz_m * dz_m;
     let d = d2.sqrt();
     (d2, d, 1.0 / d)
@@ -353,7 +344,7 @@ pub fn separation(dx_m: f64, dz_m: f64) -> (f64, f64, f64) {
 /// computed and the result selected. On a pair that does not touch d² ≥ (r_i + r_j)² > 0, so
 /// the discarded division is finite.
 #[inline(always)]
-pub fn law(
+fn law(
     law: &ContactLaw,
     inv_kt: f64,
     dt_s: f64,

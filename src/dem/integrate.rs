@@ -972,13 +972,9 @@ impl Simulation {
     /// The top wall's half kick and its drift over `drift_dt_s`; returns this step's move of
     /// its grains for the kick that moves them (None without a top wall).
     fn wall_kick_drift(&mut self, half_dt_s: f64, drift_dt_s: f64) -> Option<WallMove> {
+        let period_m = self.opts.period_m;
         let w = self.top.as_mut()?;
-        let shift_m = w.kick_drift(half_dt_s, drift_dt_s);
-        Some(WallMove {
-            v_m_s: w.v_m_s,
-            shift_m,
-            period_m: self.opts.period_m,
-        })
+        Some(WallMove::kick_drift(w, half_dt_s, drift_dt_s, period_m))
     }
 
     /// The top wall's second half kick; with `give_grains`, its grains given its velocity.
@@ -1151,10 +1147,10 @@ impl Simulation {
     /// loses most of the second thread on a step of tens of µs), and the steps between two
     /// calls of `after` run in lockstep on it (`lockstep.rs`: both threads inside one region
     /// for many steps, meeting once a step) wherever the list allows, else one by one on it;
-    /// the pool's own second thread then only serves the list rebuilds. Either way each thread computes the units
-    /// rayon would, so the results are the same bits. Other thread counts use rayon. The two
-    /// threads of the team are pinned to two CPUs for the run where [`Pinning`] says so (the
-    /// caller gets its CPU set back after it, on every path out).
+    /// the pool's own second thread then only serves the list rebuilds. Either way each thread
+    /// computes the units rayon would, so the results are the same bits. Other thread counts
+    /// use rayon. The two threads of the team are pinned to two CPUs for the run where
+    /// [`Pinning`] says so (the caller gets its CPU set back after it, on every path out).
     ///
     /// On the team, the top wall's grains are given the wall's end-of-step velocity only after
     /// the last step (the serial write of a row of grains spread over both threads' blocks
@@ -2002,6 +1998,22 @@ struct WallMove {
 }
 
 impl WallMove {
+    /// The wall `w`'s half kick and drift over `drift_dt_s`, and the move of its grains that
+    /// follows (x wrapped into `period_m`).
+    fn kick_drift(
+        w: &mut TopWall,
+        half_dt_s: f64,
+        drift_dt_s: f64,
+        period_m: Option<f64>,
+    ) -> WallMove {
+        let shift_m = w.kick_drift(half_dt_s, drift_dt_s);
+        WallMove {
+            v_m_s: w.v_m_s,
+            shift_m,
+            period_m,
+        }
+    }
+
     /// Moves one top-wall grain (its position, x wrapped into the period, and velocity). The
     /// kick and the lockstep's copies of the other thread's wall grains both move them here,
     /// so both hold the same bits.
@@ -2065,8 +2077,8 @@ struct KickArrays<'a> {
 ///
 /// Without branches on the grain: the wall grains are written back unchanged (bit selects,
 /// [`pick`], instead of `continue`; the top wall's are moved after the loop, over the block's
-/// members), and finiteness is tested once per block through x·0 (NaN exactly when x is not finite), the
-/// offender looked up again only when there is one. The block's results are
+/// members), and finiteness is tested once per block through x·0 (NaN exactly when x is not
+/// finite), the offender looked up again only when there is one. The block's results are
 /// or-reductions, not a running sum or maximum, so the compiler can evaluate several grains per
 /// instruction. Every arithmetic expression is the one of the branching form.
 #[inline(always)]

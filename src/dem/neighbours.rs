@@ -100,17 +100,30 @@ impl Grid {
 /// x_j − x_i reduced to the minimum image.
 #[inline(always)]
 pub fn min_image(dx: f64, period_m: Option<f64>) -> f64 {
+    let (l, half_l) = image_period(period_m);
+    min_image_in(dx, l, half_l)
+}
+
+/// The period and half period [`min_image_in`] takes for `period_m` (no period: a half period
+/// no separation exceeds, so nothing is shifted).
+#[inline(always)]
+pub fn image_period(period_m: Option<f64>) -> (f64, f64) {
     match period_m {
-        Some(l) => {
-            if dx > 0.5 * l {
-                dx - l
-            } else if dx < -0.5 * l {
-                dx + l
-            } else {
-                dx
-            }
-        }
-        None => dx,
+        Some(l) => (l, 0.5 * l),
+        None => (0.0, f64::INFINITY),
+    }
+}
+
+/// [`min_image`] with the period already unpacked by [`image_period`], for loops that should not
+/// branch on the `Option` per element (the compiler then turns the compares into selects).
+#[inline(always)]
+pub fn min_image_in(dx: f64, l: f64, half_l: f64) -> f64 {
+    if dx > half_l {
+        dx - l
+    } else if dx < -half_l {
+        dx + l
+    } else {
+        dx
     }
 }
 

@@ -918,12 +918,12 @@ fn run_side(
     // known: the caller ended the previous step).
     let mut kick = plan.first;
     if let Some(w) = top.as_mut() {
-        let shift_m = w.kick_drift(plan.half_dt_s, plan.dt_s);
-        kick.top_wall = Some(WallMove {
-            v_m_s: w.v_m_s,
-            shift_m,
-            period_m: plan.period_m,
-        });
+        kick.top_wall = Some(WallMove::kick_drift(
+            w,
+            plan.half_dt_s,
+            plan.dt_s,
+            plan.period_m,
+        ));
     }
     let (bad, moved) = kick_mirror(&kick, true, side, shared, m);
     let mut q = 1;
@@ -1050,12 +1050,12 @@ fn run_side(
             if last {
                 break;
             }
-            let shift = w.kick_drift(plan.half_dt_s, plan.dt_s);
-            wall = Some(WallMove {
-                v_m_s: w.v_m_s,
-                shift_m: shift,
-                period_m: plan.period_m,
-            });
+            wall = Some(WallMove::kick_drift(
+                w,
+                plan.half_dt_s,
+                plan.dt_s,
+                plan.period_m,
+            ));
         }
         if last {
             break;
