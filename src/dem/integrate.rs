@@ -1399,15 +1399,28 @@ dispatch_wide!(scatter_pass, scatter_pass_body, (s: &PassSettings, view: &GrainV
 dispatch_wide!(scatter_defer_pass, scatter_defer_pass_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], side: &mut [History], acc: &mut [[f64; 4]]) -> bool);
 dispatch_wide!(scatter_seam_pass, scatter_seam_pass_body, (s: &PassSettings, vi: &GrainView, vj: &GrainView, pairs: &mut [Pair], acc_i: &mut [[f64; 4]], acc_j: &mut [[f64; 4]]) -> bool);
 dispatch_wide!(scatter_owned, scatter_owned_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], lo: usize, acc: &mut [[f64; 4]]) -> bool);
-dispatch_wide!(kick_dispatch, kick_body, (s: &KickSettings, drift: bool, offset: usize, a: KickArrays) -> (usize, bool));
+dispatch_wide!(kick_dispatch, kick_body, (s: &KickSettings, kind: Kick, offset: usize, a: KickArrays) -> (usize, bool));
 
-/// [`kick_block`] with the drift chosen at run time.
+/// What one pass of [`kick_block`] over a block of grains does.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Kick {
+    /// A half kick.
+    Half,
+    /// A half kick and the drift.
+    HalfDrift,
+    /// Two half kicks with the same forces, then the drift: the second half kick of a step and
+    /// the first of the next, as the two-thread lockstep runs them (nothing reads the state
+    /// between them there).
+    TwoHalvesDrift,
+}
+
+/// [`kick_block`] for the [`Kick`] chosen at run time.
 #[inline(always)]
-fn kick_body(s: &KickSettings, drift: bool, offset: usize, a: KickArrays) -> (usize, bool) {
-    if drift {
-        kick_block::<true>(s, offset, a)
-    } else {
-        kick_block::<false>(s, offset, a)
+fn kick_body(s: &KickSettings, kind: Kick, offset: usize, a: KickArrays) -> (usize, bool) {
+    match kind {
+        Kick::Half => kick_block::<false, false>(s, offset, a),
+        Kick::HalfDrift => kick_block::<true, false>(s, offset, a),
+        Kick::TwoHalvesDrift => kick_block::<true, true>(s, offset, a),
     }
 }
 
@@ -1713,7 +1726,7 @@ impl<'a> Win<'a> {
         }
         acc.fill([0.0; 4]);
         let bad_state = match kick {
-            Some(k) => kick_dispatch(k, false, self.lo, self.kick_arrays()).0,
+            Some(k) => kick_dispatch(k, Kick::Half, self.lo, self.kick_arrays()).0,
             None => usize::MAX,
         };
         (first_bad, bad_state)
@@ -1884,7 +1897,7 @@ fn leaf(
     let blocks = geo.blocks;
     match job {
         Job::KickDrift(s) => {
-            let (bad, moved) = kick_dispatch(s, true, w.lo, w.kick_arrays());
+            let (bad, moved) = kick_dispatch(s, Kick::HalfDrift, w.lo, w.kick_arrays());
             out.bad_state = bad;
             out.moved = moved;
         }
@@ -1894,7 +1907,7 @@ fn leaf(
             out.any_overlap = scatter_pass(s, &view, &mut pairs[..normal], acc);
         }
         Job::KickDriftPhaseA(ks, s) => {
-            let (bad, moved) = kick_dispatch(ks, true, w.lo, w.kick_arrays());
+            let (bad, moved) = kick_dispatch(ks, Kick::HalfDrift, w.lo, w.kick_arrays());
             out.bad_state = bad;
             out.moved = moved;
             let normal = blocks.normal_pairs(2 * k).len();
@@ -2081,8 +2094,18 @@ struct KickArrays<'a> {
 /// finite), the offender looked up again only when there is one. The block's results are
 /// or-reductions, not a running sum or maximum, so the compiler can evaluate several grains per
 /// instruction. Every arithmetic expression is the one of the branching form.
+///
+/// With `TWICE`, the velocities take a first half kick with the same constants before the one
+/// the drift uses, each the arithmetic of a half kick of its own (so the bits of two passes).
+/// A free grain's state that is not finite after the first stays so after the second (a NaN
+/// or infinite velocity or position does not become finite by a kick or a drift), so one test
+/// at the end finds what two passes' tests would.
 #[inline(always)]
-fn kick_block<const DRIFT: bool>(s: &KickSettings, offset: usize, a: KickArrays) -> (usize, bool) {
+fn kick_block<const DRIFT: bool, const TWICE: bool>(
+    s: &KickSettings,
+    offset: usize,
+    a: KickArrays,
+) -> (usize, bool) {
     let n = a.x.len();
     let (x, z, vx, vz, rot, om) = (
         &mut a.x[..n],
@@ -2114,9 +2137,14 @@ fn kick_block<const DRIFT: bool>(s: &KickSettings, offset: usize, a: KickArrays)
         let take_new = free_mask(kind[k] == GrainKind::Free);
         let free = take_new != 0;
         let (x0, z0, vx0, vz0, om0) = (x[k], z[k], vx[k], vz[k], om[k]);
-        let nvx = vx0 + h * (fx[k] * im[k] + s.gx - gamma * vx0);
-        let nvz = vz0 + h * (fz[k] * im[k] + s.gz - gamma * vz0);
-        let nom = om0 + h * (tq[k] * ii[k] - gamma * om0);
+        let mut nvx = vx0 + h * (fx[k] * im[k] + s.gx - gamma * vx0);
+        let mut nvz = vz0 + h * (fz[k] * im[k] + s.gz - gamma * vz0);
+        let mut nom = om0 + h * (tq[k] * ii[k] - gamma * om0);
+        if TWICE {
+            nvx = nvx + h * (fx[k] * im[k] + s.gx - gamma * nvx);
+            nvz = nvz + h * (fz[k] * im[k] + s.gz - gamma * nvz);
+            nom = nom + h * (tq[k] * ii[k] - gamma * nom);
+        }
         let (vx1, vz1, om1) = (
             pick(take_new, nvx, vx0),
             pick(take_new, nvz, vz0),

@@ -73,9 +73,9 @@ use std::sync::atomic::AtomicBool;
 
 use super::super::team::{AbortOnPanic, Post, Team};
 use super::{
-    Blocks, GrainKind, GrainView, Grains, KickArrays, KickSettings, Pair, PassSettings, RegionOut,
-    Simulation, Tap, Taps, TopWall, WallGrains, WallMove, Win, kick_dispatch, scatter_owned,
-    scatter_pass,
+    Blocks, GrainKind, GrainView, Grains, Kick, KickArrays, KickSettings, Pair, PassSettings,
+    RegionOut, Simulation, Tap, Taps, TopWall, WallGrains, WallMove, Win, kick_dispatch,
+    scatter_owned, scatter_pass,
 };
 
 /// Where a lockstep run stopped.
@@ -645,9 +645,11 @@ impl Split {
 /// What both threads of a lockstep run need besides the grain data.
 struct Plan {
     pass: PassSettings,
-    /// The first kick of a step, without the wall's velocity and shift.
+    /// The first kick of a step, without the wall's velocity and shift; with
+    /// [`Kick::TwoHalvesDrift`] also the previous step's second kick, whose constants are the
+    /// same but for the drift.
     first: KickSettings,
-    /// The second kick of a step.
+    /// The second kick of the run's last step (the others' run with the next step's first).
     second: KickSettings,
     half_dt_s: f64,
     dt_s: f64,
@@ -792,7 +794,7 @@ fn meet(posts: &Posts, me: usize, q: u64, mine: Flags) -> Option<Flags> {
 /// moves them): the first non-finite grain, and whether one moved past the rebuild distance.
 fn kick_mirror(
     k: &KickSettings,
-    drift: bool,
+    kind: Kick,
     side: &Side,
     shared: &Shared,
     m: &mut Mirror,
@@ -827,7 +829,7 @@ fn kick_mirror(
         rz: &shared.rz[lo..hi],
         top: &top.members[top.rank[lo] as usize..top.rank[hi] as usize],
     };
-    kick_dispatch(k, drift, lo, a)
+    kick_dispatch(k, kind, lo, a)
 }
 
 /// This thread's strip, from its mirror, into the mailbox slot of meeting `q`; the helper's
@@ -925,7 +927,7 @@ fn run_side(
             plan.period_m,
         ));
     }
-    let (bad, moved) = kick_mirror(&kick, true, side, shared, m);
+    let (bad, moved) = kick_mirror(&kick, Kick::HalfDrift, side, shared, m);
     let mut q = 1;
     post_strip(me, q, side, shared, mail, m);
     let mine = Flags {
@@ -981,15 +983,16 @@ fn run_side(
                 past_limit(pairs, shared.r, f) || past_limit(&side.copies, shared.r, f);
         }
         // The second half kick of step k; then, unless it is the last, the first half kick and
-        // drift of step k + 1 of the free grains (the wall's grains wait for its shift).
-        let (bad2, _) = kick_mirror(&plan.second, false, side, shared, m);
-        o.bad_state = o.bad_state.min(bad2);
+        // drift of step k + 1 of the free grains (the wall's grains wait for its shift), in
+        // the same pass over the grains.
         let last = k == plan.steps;
-        if !last {
-            let (bad1, moved) = kick_mirror(&plan.first, true, side, shared, m);
-            o.bad_state = o.bad_state.min(bad1);
-            o.moved = moved;
-        }
+        let (bad, moved) = if last {
+            kick_mirror(&plan.second, Kick::Half, side, shared, m)
+        } else {
+            kick_mirror(&plan.first, Kick::TwoHalvesDrift, side, shared, m)
+        };
+        o.bad_state = o.bad_state.min(bad);
+        o.moved = moved;
         q += 1;
         post_strip(me, q, side, shared, mail, m);
         let mut partial = [0.0; 2];
