@@ -1399,7 +1399,7 @@ dispatch_wide!(scatter_pass, scatter_pass_body, (s: &PassSettings, view: &GrainV
 dispatch_wide!(scatter_defer_pass, scatter_defer_pass_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], side: &mut [History], acc: &mut [[f64; 4]]) -> bool);
 dispatch_wide!(scatter_seam_pass, scatter_seam_pass_body, (s: &PassSettings, vi: &GrainView, vj: &GrainView, pairs: &mut [Pair], acc_i: &mut [[f64; 4]], acc_j: &mut [[f64; 4]]) -> bool);
 dispatch_wide!(scatter_owned, scatter_owned_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], lo: usize, acc: &mut [[f64; 4]]) -> bool);
-dispatch_wide!(kick_dispatch, kick_body, (s: &KickSettings, kind: Kick, offset: usize, a: KickArrays) -> (usize, bool));
+dispatch_wide!(kick_dispatch, kick_body, (s: &KickSettings, kind: Kick, offset: usize, a: KickArrays, sums: Option<Sums>) -> KickOut);
 
 /// What one pass of [`kick_block`] over a block of grains does.
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
@@ -1414,13 +1414,22 @@ enum Kick {
     TwoHalvesDrift,
 }
 
-/// [`kick_block`] for the [`Kick`] chosen at run time.
+/// [`kick_block`] for the [`Kick`] chosen at run time, finishing `sums` first if given.
 #[inline(always)]
-fn kick_body(s: &KickSettings, kind: Kick, offset: usize, a: KickArrays) -> (usize, bool) {
-    match kind {
-        Kick::Half => kick_block::<false, false>(s, offset, a),
-        Kick::HalfDrift => kick_block::<true, false>(s, offset, a),
-        Kick::TwoHalvesDrift => kick_block::<true, true>(s, offset, a),
+fn kick_body(
+    s: &KickSettings,
+    kind: Kick,
+    offset: usize,
+    a: KickArrays,
+    sums: Option<Sums>,
+) -> KickOut {
+    match (kind, sums) {
+        (Kick::Half, None) => kick_block::<false, false, false>(s, offset, a, Sums::none()),
+        (Kick::HalfDrift, None) => kick_block::<true, false, false>(s, offset, a, Sums::none()),
+        (Kick::TwoHalvesDrift, None) => kick_block::<true, true, false>(s, offset, a, Sums::none()),
+        (Kick::Half, Some(f)) => kick_block::<false, false, true>(s, offset, a, f),
+        (Kick::HalfDrift, Some(f)) => kick_block::<true, false, true>(s, offset, a, f),
+        (Kick::TwoHalvesDrift, Some(f)) => kick_block::<true, true, true>(s, offset, a, f),
     }
 }
 
@@ -1692,9 +1701,14 @@ impl<'a> Win<'a> {
     }
 
     /// The finished sums of this window into forces (plus the external force) and torques,
-    /// the sums reset to zero; then the half kick `kick`, if any. Returns the first grain whose
-    /// force or torque is not finite, and the first whose state the kick made non-finite.
+    /// the sums reset to zero; with `kick`, its half kick in the same pass
+    /// ([`Self::finish_kick`]). Returns the first grain whose force or torque is not finite,
+    /// and the first whose state the kick made non-finite.
     fn finish(&mut self, kick: Option<&KickSettings>) -> (usize, usize) {
+        if let Some(k) = kick {
+            let o = self.finish_kick(k, Kick::Half, None);
+            return (o.bad_force, o.bad_state);
+        }
         let n = self.x.len();
         let (acc, r, ext_x, ext_z) = (
             &mut self.acc[..n],
@@ -1705,31 +1719,61 @@ impl<'a> Win<'a> {
         let (fx, fz, tq) = (&mut self.fx[..n], &mut self.fz[..n], &mut self.tq[..n]);
         let mut bad_force = false;
         for k in 0..n {
-            let [sx, sz, sc, _] = acc[k];
-            let t = r[k] * sc;
-            // x·0 is NaN exactly when x is not finite: one or-flag, no branch per grain.
-            bad_force |= ((sx * 0.0 + sz * 0.0) + t * 0.0).is_nan();
-            fx[k] = sx + ext_x[k];
-            fz[k] = sz + ext_z[k];
-            tq[k] = t;
+            let (f, bad) = finish_grain(acc[k], r[k], ext_x[k], ext_z[k]);
+            bad_force |= bad;
+            (fx[k], fz[k], tq[k]) = (f[0], f[1], f[2]);
         }
         self.taps.top.copy(self.lo, fx, fz);
         self.taps.bottom.copy(self.lo, fx, fz);
         let mut first_bad = usize::MAX;
         if bad_force {
-            first_bad = (0..n)
-                .find(|&k| {
-                    let [sx, sz, sc, _] = acc[k];
-                    !(sx.is_finite() && sz.is_finite() && (r[k] * sc).is_finite())
-                })
-                .map_or(usize::MAX, |k| self.lo + k);
+            first_bad = first_bad_sum(acc, r).map_or(usize::MAX, |k| self.lo + k);
         }
         acc.fill([0.0; 4]);
-        let bad_state = match kick {
-            Some(k) => kick_dispatch(k, Kick::Half, self.lo, self.kick_arrays()).0,
-            None => usize::MAX,
+        (first_bad, usize::MAX)
+    }
+
+    /// [`Self::finish`] and the kick `kind` of `k` in one pass over the grains; the kick moves
+    /// `state` (a lockstep thread's mirror of these grains) if given, else this window's.
+    fn finish_kick(&mut self, k: &KickSettings, kind: Kick, state: Option<State<'_>>) -> KickOut {
+        let lo = self.lo;
+        let (x, z, vx, vz, om) = match state {
+            Some(s) => (s.x, s.z, s.vx, s.vz, s.om),
+            None => (
+                &mut *self.x,
+                &mut *self.z,
+                &mut *self.vx,
+                &mut *self.vz,
+                &mut *self.om,
+            ),
         };
-        (first_bad, bad_state)
+        let a = KickArrays {
+            x,
+            z,
+            vx,
+            vz,
+            rot: self.rot,
+            om,
+            fx: self.fx,
+            fz: self.fz,
+            tq: self.tq,
+            im: self.im,
+            ii: self.ii,
+            kind: self.kind,
+            rx: self.rx,
+            rz: self.rz,
+            top: self.taps.top.members,
+        };
+        let sums = Sums {
+            acc: self.acc,
+            r: self.r,
+            ext_x: self.ext_x,
+            ext_z: self.ext_z,
+        };
+        let o = kick_dispatch(k, kind, lo, a, Some(sums));
+        self.taps.top.copy(lo, self.fx, self.fz);
+        self.taps.bottom.copy(lo, self.fx, self.fz);
+        o
     }
 }
 
@@ -1897,7 +1941,11 @@ fn leaf(
     let blocks = geo.blocks;
     match job {
         Job::KickDrift(s) => {
-            let (bad, moved) = kick_dispatch(s, Kick::HalfDrift, w.lo, w.kick_arrays());
+            let KickOut {
+                bad_state: bad,
+                moved,
+                ..
+            } = kick_dispatch(s, Kick::HalfDrift, w.lo, w.kick_arrays(), None);
             out.bad_state = bad;
             out.moved = moved;
         }
@@ -1907,7 +1955,11 @@ fn leaf(
             out.any_overlap = scatter_pass(s, &view, &mut pairs[..normal], acc);
         }
         Job::KickDriftPhaseA(ks, s) => {
-            let (bad, moved) = kick_dispatch(ks, Kick::HalfDrift, w.lo, w.kick_arrays());
+            let KickOut {
+                bad_state: bad,
+                moved,
+                ..
+            } = kick_dispatch(ks, Kick::HalfDrift, w.lo, w.kick_arrays(), None);
             out.bad_state = bad;
             out.moved = moved;
             let normal = blocks.normal_pairs(2 * k).len();
@@ -2070,9 +2122,10 @@ struct KickArrays<'a> {
     vz: &'a mut [f64],
     rot: &'a mut [f64],
     om: &'a mut [f64],
-    fx: &'a [f64],
-    fz: &'a [f64],
-    tq: &'a [f64],
+    /// Read by the kick; written first by a kick that finishes [`Sums`].
+    fx: &'a mut [f64],
+    fz: &'a mut [f64],
+    tq: &'a mut [f64],
     im: &'a [f64],
     ii: &'a [f64],
     kind: &'a [GrainKind],
@@ -2082,11 +2135,70 @@ struct KickArrays<'a> {
     top: &'a [u32],
 }
 
+/// One grain's finished sums `[Σfx, Σfz, Σ(tangential force), _]`: its force (plus the
+/// external force `ext`) and torque, and whether one of them is not finite (x·0 is NaN exactly
+/// when x is not finite: one or-flag, no branch per grain).
+#[inline(always)]
+fn finish_grain(sum: [f64; 4], r: f64, ext_x: f64, ext_z: f64) -> ([f64; 3], bool) {
+    let [sx, sz, sc, _] = sum;
+    let t = r * sc;
+    let bad = ((sx * 0.0 + sz * 0.0) + t * 0.0).is_nan();
+    ([sx + ext_x, sz + ext_z, t], bad)
+}
+
+/// The first grain whose finished sums are not finite (what [`finish_grain`] flags).
+fn first_bad_sum(acc: &[[f64; 4]], r: &[f64]) -> Option<usize> {
+    (0..acc.len()).find(|&k| {
+        let [sx, sz, sc, _] = acc[k];
+        !(sx.is_finite() && sz.is_finite() && (r[k] * sc).is_finite())
+    })
+}
+
+/// The positions and velocities a kick moves, when they are not its window's own.
+struct State<'a> {
+    x: &'a mut [f64],
+    z: &'a mut [f64],
+    vx: &'a mut [f64],
+    vz: &'a mut [f64],
+    om: &'a mut [f64],
+}
+
+/// A block's complete contact sums, which a kick that finishes them turns into its forces and
+/// torques (plus the external force), as [`Win::finish`] does, and resets to zero.
+struct Sums<'a> {
+    acc: &'a mut [[f64; 4]],
+    r: &'a [f64],
+    ext_x: &'a [f64],
+    ext_z: &'a [f64],
+}
+
+impl Sums<'_> {
+    /// For a kick that finishes nothing.
+    fn none() -> Sums<'static> {
+        Sums {
+            acc: &mut [],
+            r: &[],
+            ext_x: &[],
+            ext_z: &[],
+        }
+    }
+}
+
+/// What one kick found: the first grain whose force or torque was not finite (a kick that
+/// finished its sums; `usize::MAX`: none), the first whose state became non-finite, and whether
+/// a free grain moved past the rebuild distance.
+#[derive(Clone, Copy)]
+struct KickOut {
+    bad_force: usize,
+    bad_state: usize,
+    moved: bool,
+}
+
 /// Half kick (and with `DRIFT` the drift) of the free grains of one block whose first grain has
 /// index `offset`, and with `DRIFT` and `top_wall` the rigid move of its top-wall grains
-/// (see [`KickSettings`]): returns the index of the first grain whose state became non-finite
-/// and whether a free grain moved more than the rebuild distance since the last build (a NaN
-/// displacement counts: it means "rebuild", and the finite check reports it).
+/// (see [`KickSettings`]): returns the first grain whose state became non-finite and whether a
+/// free grain moved more than the rebuild distance since the last build (a NaN displacement
+/// counts: it means "rebuild", and the finite check reports it), in a [`KickOut`].
 ///
 /// Without branches on the grain: the wall grains are written back unchanged (bit selects,
 /// [`pick`], instead of `continue`; the top wall's are moved after the loop, over the block's
@@ -2100,12 +2212,18 @@ struct KickArrays<'a> {
 /// A free grain's state that is not finite after the first stays so after the second (a NaN
 /// or infinite velocity or position does not become finite by a kick or a drift), so one test
 /// at the end finds what two passes' tests would.
+///
+/// With `FINISH`, each grain's forces and torque are first made from its `sums`
+/// ([`finish_grain`]) and stored, and the sums reset to zero after the loop, as
+/// [`Win::finish`] does in a pass of its own (which cost, with the memory set, about 6 % of a
+/// one-thread L = 72 d step on the Zen 3 host of session 21, against 4 % fused).
 #[inline(always)]
-fn kick_block<const DRIFT: bool, const TWICE: bool>(
+fn kick_block<const DRIFT: bool, const TWICE: bool, const FINISH: bool>(
     s: &KickSettings,
     offset: usize,
     a: KickArrays,
-) -> (usize, bool) {
+    sums: Sums,
+) -> KickOut {
     let n = a.x.len();
     let (x, z, vx, vz, rot, om) = (
         &mut a.x[..n],
@@ -2115,16 +2233,15 @@ fn kick_block<const DRIFT: bool, const TWICE: bool>(
         &mut a.rot[..n],
         &mut a.om[..n],
     );
-    let (fx, fz, tq, im, ii, kind, rx, rz) = (
-        &a.fx[..n],
-        &a.fz[..n],
-        &a.tq[..n],
-        &a.im[..n],
-        &a.ii[..n],
-        &a.kind[..n],
-        &a.rx[..n],
-        &a.rz[..n],
+    let (fx, fz, tq) = (&mut a.fx[..n], &mut a.fz[..n], &mut a.tq[..n]);
+    let m = if FINISH { n } else { 0 };
+    let (acc, r, ext_x, ext_z) = (
+        &mut sums.acc[..m],
+        &sums.r[..m],
+        &sums.ext_x[..m],
+        &sums.ext_z[..m],
     );
+    let (im, ii, kind, rx, rz) = (&a.im[..n], &a.ii[..n], &a.kind[..n], &a.rx[..n], &a.rz[..n]);
     let (h, gamma) = (s.half_dt_s, s.gamma);
     let (periodic, l) = match s.period {
         Some(l) => (true, l),
@@ -2133,17 +2250,26 @@ fn kick_block<const DRIFT: bool, const TWICE: bool>(
     let wrap = |x: f64| if periodic { wrap_once(x, l) } else { x };
     let mut moved = false;
     let mut nonfinite = false;
+    let mut bad_sum = false;
     for k in 0..n {
+        let (fxk, fzk, tqk) = if FINISH {
+            let (f, bad) = finish_grain(acc[k], r[k], ext_x[k], ext_z[k]);
+            bad_sum |= bad;
+            (fx[k], fz[k], tq[k]) = (f[0], f[1], f[2]);
+            (f[0], f[1], f[2])
+        } else {
+            (fx[k], fz[k], tq[k])
+        };
         let take_new = free_mask(kind[k] == GrainKind::Free);
         let free = take_new != 0;
         let (x0, z0, vx0, vz0, om0) = (x[k], z[k], vx[k], vz[k], om[k]);
-        let mut nvx = vx0 + h * (fx[k] * im[k] + s.gx - gamma * vx0);
-        let mut nvz = vz0 + h * (fz[k] * im[k] + s.gz - gamma * vz0);
-        let mut nom = om0 + h * (tq[k] * ii[k] - gamma * om0);
+        let mut nvx = vx0 + h * (fxk * im[k] + s.gx - gamma * vx0);
+        let mut nvz = vz0 + h * (fzk * im[k] + s.gz - gamma * vz0);
+        let mut nom = om0 + h * (tqk * ii[k] - gamma * om0);
         if TWICE {
-            nvx = nvx + h * (fx[k] * im[k] + s.gx - gamma * nvx);
-            nvz = nvz + h * (fz[k] * im[k] + s.gz - gamma * nvz);
-            nom = nom + h * (tq[k] * ii[k] - gamma * nom);
+            nvx = nvx + h * (fxk * im[k] + s.gx - gamma * nvx);
+            nvz = nvz + h * (fzk * im[k] + s.gz - gamma * nvz);
+            nom = nom + h * (tqk * ii[k] - gamma * nom);
         }
         let (vx1, vz1, om1) = (
             pick(take_new, nvx, vx0),
@@ -2196,7 +2322,18 @@ fn kick_block<const DRIFT: bool, const TWICE: bool>(
             })
             .map_or(usize::MAX, |k| offset + k);
     }
-    (bad, moved)
+    let mut bad_force = usize::MAX;
+    if FINISH {
+        if bad_sum {
+            bad_force = first_bad_sum(acc, r).map_or(usize::MAX, |k| offset + k);
+        }
+        acc.fill([0.0; 4]);
+    }
+    KickOut {
+        bad_force,
+        bad_state: bad,
+        moved,
+    }
 }
 
 #[cfg(test)]

@@ -74,7 +74,7 @@ use std::sync::atomic::AtomicBool;
 use super::super::team::{AbortOnPanic, Post, Team};
 use super::{
     Blocks, GrainKind, GrainView, Grains, Kick, KickArrays, KickSettings, Pair, PassSettings,
-    RegionOut, Simulation, Tap, Taps, TopWall, WallGrains, WallMove, Win, kick_dispatch,
+    RegionOut, Simulation, State, Tap, Taps, TopWall, WallGrains, WallMove, Win, kick_dispatch,
     scatter_owned, scatter_pass,
 };
 
@@ -150,6 +150,17 @@ impl Mirror {
             vx: g.vx_m_s.clone(),
             vz: g.vz_m_s.clone(),
             om: g.omega_rad_s.clone(),
+        }
+    }
+
+    /// Grains `lo..hi`'s positions and velocities, for a kick.
+    fn state(&mut self, lo: usize, hi: usize) -> State<'_> {
+        State {
+            x: &mut self.x[lo..hi],
+            z: &mut self.z[lo..hi],
+            vx: &mut self.vx[lo..hi],
+            vz: &mut self.vz[lo..hi],
+            om: &mut self.om[lo..hi],
         }
     }
 
@@ -806,9 +817,9 @@ fn kick_mirror(
     let (rot, fx, fz, tq) = unsafe {
         (
             std::slice::from_raw_parts_mut(shared.rot.add(lo), len),
-            std::slice::from_raw_parts(shared.fx.add(lo), len),
-            std::slice::from_raw_parts(shared.fz.add(lo), len),
-            std::slice::from_raw_parts(shared.tq.add(lo), len),
+            std::slice::from_raw_parts_mut(shared.fx.add(lo), len),
+            std::slice::from_raw_parts_mut(shared.fz.add(lo), len),
+            std::slice::from_raw_parts_mut(shared.tq.add(lo), len),
         )
     };
     let top = &shared.rows[0];
@@ -829,7 +840,8 @@ fn kick_mirror(
         rz: &shared.rz[lo..hi],
         top: &top.members[top.rank[lo] as usize..top.rank[hi] as usize],
     };
-    kick_dispatch(k, kind, lo, a)
+    let o = kick_dispatch(k, kind, lo, a, None);
+    (o.bad_state, o.moved)
 }
 
 /// This thread's strip, from its mirror, into the mailbox slot of meeting `q`; the helper's
@@ -972,7 +984,17 @@ fn run_side(
                     }
                 };
             }
-            o = o.finished(own.finish(None));
+            // The finish of its grains, the second half kick of step k and, unless it is the
+            // last, the first half kick and drift of step k + 1 of the free grains (the wall's
+            // grains wait for its shift), in one pass over the grains.
+            let (kick, kind) = if k == plan.steps {
+                (&plan.second, Kick::Half)
+            } else {
+                (&plan.first, Kick::TwoHalvesDrift)
+            };
+            let out = own.finish_kick(kick, kind, Some(m.state(lo, hi)));
+            o = o.finished((out.bad_force, out.bad_state));
+            o.moved = out.moved;
         }
         let mut overlap_past_limit = false;
         if o.any_overlap {
@@ -982,17 +1004,7 @@ fn run_side(
             overlap_past_limit =
                 past_limit(pairs, shared.r, f) || past_limit(&side.copies, shared.r, f);
         }
-        // The second half kick of step k; then, unless it is the last, the first half kick and
-        // drift of step k + 1 of the free grains (the wall's grains wait for its shift), in
-        // the same pass over the grains.
         let last = k == plan.steps;
-        let (bad, moved) = if last {
-            kick_mirror(&plan.second, Kick::Half, side, shared, m)
-        } else {
-            kick_mirror(&plan.first, Kick::TwoHalvesDrift, side, shared, m)
-        };
-        o.bad_state = o.bad_state.min(bad);
-        o.moved = moved;
         q += 1;
         post_strip(me, q, side, shared, mail, m);
         let mut partial = [0.0; 2];
