@@ -26,9 +26,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!(
         "{} grains, {} pairs ({:.2}/grain), {} builds: {:.3e} p-steps/s, {:.3e} p-steps/CPU-s",
         n,
-        sim.list.pairs.len(),
-        sim.list.pairs.len() as f64 / n,
-        sim.list.builds,
+        sim.list().pairs.len(),
+        sim.list().pairs.len() as f64 / n,
+        sim.list().builds,
         n * steps as f64 / s,
         n * steps as f64 / cpu
     );

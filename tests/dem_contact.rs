@@ -41,7 +41,7 @@ fn collide(law: ContactLaw, r1: f64, r2: f64, steps_per_collision: f64) -> (f64,
     );
     let v_before = sim.grains.vx_m_s[b] - sim.grains.vx_m_s[a];
     // Contact start and end: the zero crossings of the overlap, linearly interpolated.
-    let overlap = |sim: &Simulation| sim.list.pairs.first().map_or(-1.0, |p| p.overlap_m);
+    let overlap = |sim: &Simulation| sim.list().pairs.first().map_or(-1.0, |p| p.overlap_m);
     let (mut start, mut end) = (None, None);
     let mut prev = overlap(&sim);
     for _ in 0..(20.0 * steps_per_collision) as u64 {
@@ -235,9 +235,9 @@ fn linear_momentum_is_conserved_to_round_off() {
     let err = (p[0] - p0[0]).hypot(p[1] - p0[1]) / scale;
     println!(
         "momentum drift over 20000 steps ({} list builds): {err:.2e} of Σ m|v|",
-        sim.list.builds
+        sim.list().builds
     );
-    assert!(sim.list.builds > 2, "the test must cross list rebuilds");
+    assert!(sim.list().builds > 2, "the test must cross list rebuilds");
     assert!(err < 1e-12, "momentum drift {err}");
 }
 

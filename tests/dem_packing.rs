@@ -88,12 +88,12 @@ fn results_are_bitwise_identical_for_1_2_and_3_threads() {
         })
     };
     let one = run(1);
-    assert!(one.list.builds > 3, "the run must rebuild the list");
+    assert!(one.list().builds > 3, "the run must rebuild the list");
     for threads in [2, 3] {
         let other = run(threads);
         assert_eq!(one.grains, other.grains, "{threads} threads differ from 1");
         assert_eq!(one.top, other.top);
-        assert_eq!(one.list.pairs, other.list.pairs);
+        assert_eq!(one.list().pairs, other.list().pairs);
     }
 }
 
@@ -118,9 +118,9 @@ fn many_blocks_seam_and_leftover_pairs_are_bitwise_identical_for_1_2_and_3_threa
                 let mut seen = (0usize, 0usize, 0usize, 0usize, 0usize);
                 for _ in 0..30 {
                     sim.run(100).unwrap();
-                    let b = &sim.list.blocks;
+                    let b = &sim.list().blocks;
                     let nb = b.count();
-                    let leftover = b.leftover(sim.list.pairs.len());
+                    let leftover = b.leftover(sim.list().pairs.len());
                     seen.0 = seen.0.max(nb);
                     seen.1 = seen.1.max(b.seam_pairs(nb - 1).len());
                     seen.2 = seen.2.max(leftover);
@@ -154,7 +154,7 @@ fn many_blocks_seam_and_leftover_pairs_are_bitwise_identical_for_1_2_and_3_threa
             let (other, _) = run(threads);
             assert_eq!(one.grains, other.grains, "{threads} threads differ from 1");
             assert_eq!(one.top, other.top);
-            assert_eq!(one.list.pairs, other.list.pairs);
+            assert_eq!(one.list().pairs, other.list().pairs);
             if threads == 2 && pairs_per_block >= 75 {
                 println!(
                     "  2 threads: {} steps in lockstep",

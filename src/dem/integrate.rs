@@ -111,7 +111,9 @@ pub struct Simulation {
     pub law: ContactLaw,
     pub opts: SimulationOptions,
     pub top: Option<TopWall>,
-    pub list: NeighbourList,
+    /// Read outside through [`Simulation::list`]: only a rebuild changes it (and counts the
+    /// build), which the lockstep's kept shares rely on.
+    pub(crate) list: NeighbourList,
     /// Steps taken.
     pub step: u64,
     /// Time per stage (and the lockstep step count).
@@ -462,6 +464,11 @@ impl Simulation {
         };
         sim.compute_forces(&sim.pass_settings(0.0), None, None, exec, &mut Lap::start())?;
         Ok(sim)
+    }
+
+    /// The neighbour list: the pairs with their contact history, and its blocks.
+    pub fn list(&self) -> &NeighbourList {
+        &self.list
     }
 
     /// The two-grain stability limit of this run (s).

@@ -134,6 +134,7 @@ impl Checkpoint {
 
 /// A thread's full-length copy of the grain state the contact law reads: its own grains (which
 /// it integrates here) and its copy of the other thread's strip; the rest is stale.
+#[derive(Debug, Clone, Default)]
 struct Mirror {
     x: Vec<f64>,
     z: Vec<f64>,
@@ -143,14 +144,13 @@ struct Mirror {
 }
 
 impl Mirror {
-    fn of(g: &Grains) -> Mirror {
-        Mirror {
-            x: g.x_m.clone(),
-            z: g.z_m.clone(),
-            vx: g.vx_m_s.clone(),
-            vz: g.vz_m_s.clone(),
-            om: g.omega_rad_s.clone(),
-        }
+    /// Made a copy of `g`'s state again, in the arrays it already has.
+    fn copy_of(&mut self, g: &Grains) {
+        self.x.clone_from(&g.x_m);
+        self.z.clone_from(&g.z_m);
+        self.vx.clone_from(&g.vx_m_s);
+        self.vz.clone_from(&g.vz_m_s);
+        self.om.clone_from(&g.omega_rad_s);
     }
 
     /// Grains `lo..hi`'s positions and velocities, for a kick.
@@ -413,6 +413,7 @@ struct Task {
 }
 
 /// One thread's share of a lockstep run.
+#[derive(Debug, Clone)]
 struct Side {
     /// Its grains.
     lo: usize,
@@ -423,6 +424,8 @@ struct Side {
     tasks: Vec<Task>,
     /// Its private copies of the other thread's pairs that touch its grains, in list order.
     copies: Vec<Pair>,
+    /// The list index of each copy, to refresh them from the list before a run.
+    copy_of: Vec<u32>,
     /// The other thread's free grains its passes read (ascending), copied in from the mailbox.
     reads: Vec<u32>,
     /// The other thread's top-wall grains its passes read: not posted (a wall's grains move
@@ -484,6 +487,7 @@ fn sides(
         },
         tasks: Vec::new(),
         copies: Vec::new(),
+        copy_of: Vec::new(),
         reads: Vec::new(),
         reads_top: Vec::new(),
         sends: Vec::new(),
@@ -509,8 +513,10 @@ fn sides(
                             });
                         } else {
                             let from = side.copies.len();
-                            side.copies
-                                .extend(pairs[part].iter().filter(|p| touches(s, p)));
+                            for k in part.filter(|&k| touches(s, &pairs[k])) {
+                                side.copies.push(pairs[k]);
+                                side.copy_of.push(k as u32);
+                            }
                             if side.copies.len() > from {
                                 side.tasks.push(Task {
                                     own: false,
@@ -566,6 +572,14 @@ pub(super) struct Split {
     n: usize,
     /// Seconds per cost unit of each thread, smoothed over the runs (0: not measured).
     s_per_unit: [f64; 2],
+    /// The cost model's table ([`Split::costs`]) for the list of the build it was made for.
+    costs: Option<(u64, Vec<[f64; 2]>)>,
+    /// The two threads' shares ([`sides`]) of the last run, for its list's build and split:
+    /// both stay as they are until the list is rebuilt or the split moves, and making them
+    /// took more than half of a run's set-up (≈ 130 of 160 µs a run at L = 72 d, session 21).
+    sides: Option<(u64, usize, [Side; 2])>,
+    /// The threads' mirrors, kept for their arrays.
+    mirrors: [Mirror; 2],
     /// A split forced for tests (any split gives the same bits).
     #[cfg(test)]
     pub(super) forced: Option<usize>,
@@ -609,25 +623,68 @@ impl Split {
         out
     }
 
+    /// [`Split::costs`] for the list of build `build`, made once per build.
+    fn costs_for(&mut self, pairs: &[Pair], n: usize, build: u64) -> &[[f64; 2]] {
+        if !matches!(&self.costs, Some((b, t)) if *b == build && t.len() == n + 1) {
+            self.costs = Some((build, Split::costs(pairs, n)));
+        }
+        match &self.costs {
+            Some((_, t)) => t,
+            None => &[],
+        }
+    }
+
+    /// The two threads' shares for the split at `c` of the list of build `build`: those of
+    /// the last run if they were made for the same, with its copies of the other's pairs
+    /// refreshed from the list; else new ones.
+    fn take_sides(
+        &mut self,
+        build: u64,
+        c: usize,
+        list: (&Blocks, &[Pair]),
+        walls: &WallGrains,
+        kind: &[GrainKind],
+    ) -> Option<[Side; 2]> {
+        let (blocks, pairs) = list;
+        match self.sides.take() {
+            Some((b, kept_c, mut kept)) if b == build && kept_c == c => {
+                for side in &mut kept {
+                    for (copy, &k) in side.copies.iter_mut().zip(&side.copy_of) {
+                        *copy = pairs[k as usize];
+                    }
+                    side.busy_s = 0.0;
+                }
+                Some(kept)
+            }
+            _ => sides(blocks, c, pairs, walls, kind),
+        }
+    }
+
+    /// Keeps a run's shares for the next run.
+    fn keep_sides(&mut self, build: u64, c: usize, sides: [Side; 2]) {
+        self.sides = Some((build, c, sides));
+    }
+
     /// The split for the next run: the one that balances the two threads' predicted times.
-    fn choose(&mut self, pairs: &[Pair], n: usize) -> usize {
+    fn choose(&mut self, pairs: &[Pair], n: usize, build: u64) -> usize {
         #[cfg(test)]
         if let Some(c) = self.forced {
             return c;
         }
-        let costs = Split::costs(pairs, n);
-        let [u0, u1] = if self.s_per_unit[0] > 0.0 && self.s_per_unit[1] > 0.0 {
-            self.s_per_unit
+        let (c_now, n_now, [u0, u1]) = (self.c, self.n, self.s_per_unit);
+        let costs = self.costs_for(pairs, n, build);
+        let [u0, u1] = if u0 > 0.0 && u1 > 0.0 {
+            [u0, u1]
         } else {
             [1.0, 1.0]
         };
         let predicted = |c: usize| (u0 * costs[c][0]).max(u1 * costs[c][1]);
         let best = (1..n).min_by(|&a, &b| predicted(a).total_cmp(&predicted(b)));
         let best = best.unwrap_or(n / 2);
-        // Move only for a predicted gain of more than half a per cent: a split costs nothing
-        // to change, but each run's measurement is noisy.
-        if self.n == n && self.c > 0 && self.c < n && predicted(best) > 0.995 * predicted(self.c) {
-            return self.c;
+        // Move only for a predicted gain of more than half a per cent: each run's measurement
+        // is noisy, and a split that moves makes the threads' shares anew.
+        if n_now == n && c_now > 0 && c_now < n && predicted(best) > 0.995 * predicted(c_now) {
+            return c_now;
         }
         self.c = best;
         self.n = n;
@@ -635,11 +692,12 @@ impl Split {
     }
 
     /// A run of `steps` steps with the split at `c`, each thread busy `busy_s`.
-    fn measured(&mut self, pairs: &[Pair], n: usize, c: usize, steps: u64, busy_s: [f64; 2]) {
+    fn measured(&mut self, list: (&[Pair], u64), n: usize, c: usize, steps: u64, busy_s: [f64; 2]) {
         if steps < SPLIT_MEASURE_MIN_STEPS || n != self.n {
             return;
         }
-        let cost = Split::costs(pairs, n)[c];
+        let (pairs, build) = list;
+        let cost = self.costs_for(pairs, n, build)[c];
         for s in 0..2 {
             if cost[s] > 0.0 && busy_s[s] > 0.0 {
                 let u = busy_s[s] / (cost[s] * steps as f64);
@@ -697,11 +755,12 @@ impl Simulation {
     pub(super) fn lockstep(&mut self, team: &Team, steps: u64) -> Option<(u64, Stopped)> {
         self.size_scratch();
         let n = self.grains.len();
-        let c = self.split.choose(&self.list.pairs, n);
-        let [side0, side1] = sides(
-            &self.list.blocks,
+        let build = self.list.builds;
+        let c = self.split.choose(&self.list.pairs, n, build);
+        let [side0, side1] = self.split.take_sides(
+            build,
             c,
-            &self.list.pairs,
+            (&self.list.blocks, &self.list.pairs),
             &self.walls,
             &self.grains.kind,
         )?;
@@ -714,7 +773,10 @@ impl Simulation {
         let first = self.kick_settings(h, dt, rebuild_d2, None);
         let second = self.kick_settings(h, 0.0, rebuild_d2, None);
         let top = self.top.clone();
-        let mut mirrors = [Mirror::of(&self.grains), Mirror::of(&self.grains)];
+        let mut mirrors = std::mem::take(&mut self.split.mirrors);
+        for m in &mut mirrors {
+            m.copy_of(&self.grains);
+        }
         let mail = Mail::new(
             [side0.sends.len(), side1.sends.len()],
             side1.top_members.len(),
@@ -764,13 +826,14 @@ impl Simulation {
         debug_assert_eq!(caller.done, helper.done);
         let busy_s = [side0.busy_s, side1.busy_s];
         self.split
-            .measured(&self.list.pairs, n, c, caller.done, busy_s);
+            .measured((&self.list.pairs, build), n, c, caller.done, busy_s);
         if let Stopped::Replay { .. } = caller.stopped {
             // The canonical arrays were written in place; the checkpoint restores them.
             let (pairs, _, _, _) = self.list.parts();
             self.checkpoint
                 .restore(&mut self.grains, pairs, &mut self.walls);
             self.grain_sums.fill([0.0; 4]);
+            self.split.keep_sides(build, c, [side0, side1]);
             return Some((0, caller.stopped));
         }
         debug_assert_eq!(caller.top, helper.top);
@@ -785,6 +848,8 @@ impl Simulation {
             g.omega_rad_s[r.clone()].copy_from_slice(&m.om[r]);
         }
         self.top = caller.top;
+        self.split.keep_sides(build, c, [side0, side1]);
+        self.split.mirrors = mirrors;
         Some((caller.done, caller.stopped))
     }
 }
