@@ -51,11 +51,13 @@
 //!
 //! **A step**, for each thread, from the meeting of step k on: (1) finish the top wall's step
 //! k − 1 and kick and drift it for step k; move the top wall's grains; copy the other's strip
-//! in. (2) The contact pass of step k over its pairs and copies, the finish of its grains
-//! (forces, torques, wall rows) and the second half kick of step k. (3) The first half kick
-//! and drift of step k + 1 of its free grains, its strip into the mailbox, and the meeting of
-//! step k + 1 with both threads' flags. Before the first step, a prologue kicks and drifts
-//! step 1 and meets.
+//! in. (2) The contact pass of step k over its pairs and copies. (3) In one pass over its
+//! grains, their finish (forces, torques, wall rows), the second half kick of step k and the
+//! first half kick and drift of step k + 1 of its free grains (nothing reads the state in
+//! between; one pass took about 5.5 µs a step of a thread's 780 L = 72 d grains where the
+//! finish and the two kicks had taken 7–8 µs, session 21). (4) Its strip into the mailbox,
+//! and the meeting of step k + 1 with both threads' flags. Before the first step, a prologue
+//! kicks and drifts step 1 and meets.
 //!
 //! **Stopping.** A meeting whose flags ask for a list rebuild (a grain or the wall moved past
 //! the rebuild distance) or show a non-finite state after the prologue's kick stops both
@@ -718,7 +720,8 @@ struct Plan {
     /// [`Kick::TwoHalvesDrift`] also the previous step's second kick, whose constants are the
     /// same but for the drift.
     first: KickSettings,
-    /// The second kick of the run's last step (the others' run with the next step's first).
+    /// The second kick of the run's last step (every other step's runs with the next step's
+    /// first).
     second: KickSettings,
     half_dt_s: f64,
     dt_s: f64,
@@ -867,7 +870,8 @@ fn meet(posts: &Posts, me: usize, q: u64, mine: Flags) -> Option<Flags> {
 }
 
 /// The kick `k` of this thread's free grains in its mirror (the top wall's grains too if `k`
-/// moves them): the first non-finite grain, and whether one moved past the rebuild distance.
+/// moves them), without a finish (the prologue's): the first non-finite grain, and whether one
+/// moved past the rebuild distance.
 fn kick_mirror(
     k: &KickSettings,
     kind: Kick,
