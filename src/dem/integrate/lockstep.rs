@@ -71,7 +71,7 @@
 //! with the same state. Replays happen only on the way to an error.
 
 use std::cell::UnsafeCell;
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use super::super::team::{AbortOnPanic, Post, Team};
 use super::{
@@ -598,6 +598,14 @@ const SPLIT_MEASURE_MIN_STEPS: u64 = 200;
 /// Steps of one lockstep run at most, so that the split can follow the two CPUs' speeds.
 pub(super) const LOCKSTEP_RUN_STEPS: u64 = 500;
 
+/// The helper's seconds per cost unit over the caller's in the last measured run of any
+/// simulation of this process (`f64` bits; 0: none yet), which a simulation's first run starts
+/// from instead of equal speeds. Why: the two CPUs' speeds are the machine's, not a
+/// simulation's, and a first run split as if they were equal waited for the slower one every
+/// step (a thread idle a third of a 500-step L = 72 d run, session 21), which a process that
+/// runs simulation after simulation (the bench's repeats, a planner's forecasts) paid each time.
+static LAST_SPEED_RATIO: AtomicU64 = AtomicU64::new(0);
+
 impl Split {
     /// Each thread's cost (in pair evaluations) for the split at every grain c = 0..=n.
     fn costs(pairs: &[Pair], n: usize) -> Vec<[f64; 2]> {
@@ -678,7 +686,15 @@ impl Split {
         let [u0, u1] = if u0 > 0.0 && u1 > 0.0 {
             [u0, u1]
         } else {
-            [1.0, 1.0]
+            let ratio = f64::from_bits(LAST_SPEED_RATIO.load(Ordering::Relaxed));
+            [
+                1.0,
+                if ratio.is_finite() && ratio > 0.0 {
+                    ratio
+                } else {
+                    1.0
+                },
+            ]
         };
         let predicted = |c: usize| (u0 * costs[c][0]).max(u1 * costs[c][1]);
         let best = (1..n).min_by(|&a, &b| predicted(a).total_cmp(&predicted(b)));
@@ -709,6 +725,10 @@ impl Split {
                     u
                 };
             }
+        }
+        let [u0, u1] = self.s_per_unit;
+        if u0 > 0.0 && u1 > 0.0 {
+            LAST_SPEED_RATIO.store((u1 / u0).to_bits(), Ordering::Relaxed);
         }
     }
 }
