@@ -577,8 +577,9 @@ pub(super) struct Split {
     /// The cost model's table ([`Split::costs`]) for the list of the build it was made for.
     costs: Option<(u64, Vec<[f64; 2]>)>,
     /// The two threads' shares ([`sides`]) of the last run, for its list's build and split:
-    /// both stay as they are until the list is rebuilt or the split moves, and making them
-    /// took more than half of a run's set-up (≈ 130 of 160 µs a run at L = 72 d, session 21).
+    /// both stay as they are until the list is rebuilt or the split moves (making them took
+    /// about 35 µs at L = 72 d and 165–220 µs at L = 384 d, of a run's 150–200 µs and 0.6–1 ms
+    /// of set-up, session 21).
     sides: Option<(u64, usize, [Side; 2])>,
     /// The threads' mirrors, kept for their arrays.
     mirrors: [Mirror; 2],
