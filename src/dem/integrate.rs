@@ -111,8 +111,9 @@ pub struct Simulation {
     pub law: ContactLaw,
     pub opts: SimulationOptions,
     pub top: Option<TopWall>,
-    /// Read outside through [`Simulation::list`]: only a rebuild changes it (and counts the
-    /// build), which the lockstep's kept shares rely on.
+    /// Read outside through [`Simulation::list`]: only a rebuild changes its pairs' set and
+    /// order (and counts the build), which the lockstep's kept shares rely on; their history
+    /// changes every step.
     pub(crate) list: NeighbourList,
     /// Steps taken.
     pub step: u64,
@@ -2170,8 +2171,9 @@ struct State<'a> {
     om: &'a mut [f64],
 }
 
-/// A block's complete contact sums, which a kick that finishes them turns into its forces and
-/// torques (plus the external force), as [`Win::finish`] does, and resets to zero.
+/// The complete contact sums of a kick's grains, which a kick that finishes them turns into
+/// their forces and torques (plus the external force), as [`Win::finish`] does, and resets to
+/// zero.
 struct Sums<'a> {
     acc: &'a mut [[f64; 4]],
     r: &'a [f64],
@@ -2222,8 +2224,9 @@ struct KickOut {
 ///
 /// With `FINISH`, each grain's forces and torque are first made from its `sums`
 /// ([`finish_grain`]) and stored, and the sums reset to zero after the loop, as
-/// [`Win::finish`] does in a pass of its own (which cost, with the memory set, about 6 % of a
-/// one-thread L = 72 d step on the Zen 3 host of session 21, against 4 % fused).
+/// [`Win::finish`] without a kick does in a pass of its own (a pass that cost, with the memory
+/// set, about 6 % of a one-thread L = 72 d step on the Zen 3 host of session 21, against 4 %
+/// fused).
 #[inline(always)]
 fn kick_block<const DRIFT: bool, const TWICE: bool, const FINISH: bool>(
     s: &KickSettings,

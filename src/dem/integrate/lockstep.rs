@@ -52,11 +52,12 @@
 //! **A step**, for each thread, from the meeting of step k on: (1) finish the top wall's step
 //! k − 1 and kick and drift it for step k; move the top wall's grains; copy the other's strip
 //! in. (2) The contact pass of step k over its pairs and copies. (3) In one pass over its
-//! grains, their finish (forces, torques, wall rows), the second half kick of step k and the
-//! first half kick and drift of step k + 1 of its free grains (nothing reads the state in
-//! between; one pass took about 5.5 µs a step of a thread's 780 L = 72 d grains where the
-//! finish and the two kicks had taken 7–8 µs, session 21). (4) Its strip into the mailbox,
-//! and the meeting of step k + 1 with both threads' flags. Before the first step, a prologue
+//! grains, their finish (forces, torques, wall rows), the second half kick of step k and,
+//! unless it is the run's last step, the first half kick and drift of step k + 1 of its free
+//! grains (nothing reads the state in between; one pass took about 5.5 µs a step of a thread's
+//! 780 L = 72 d grains where the finish and the two kicks had taken 7–8 µs, session 21); then,
+//! after an overlap alarm, the exact check of its pairs. (4) Its strip into the mailbox, and
+//! the meeting of step k + 1 with both threads' flags. Before the first step, a prologue
 //! kicks and drifts step 1 and meets.
 //!
 //! **Stopping.** A meeting whose flags ask for a list rebuild (a grain or the wall moved past
@@ -146,7 +147,7 @@ struct Mirror {
 }
 
 impl Mirror {
-    /// Made a copy of `g`'s state again, in the arrays it already has.
+    /// Makes a copy of `g`'s state again, in the arrays it already has.
     fn copy_of(&mut self, g: &Grains) {
         self.x.clone_from(&g.x_m);
         self.z.clone_from(&g.z_m);
@@ -577,9 +578,10 @@ pub(super) struct Split {
     /// The cost model's table ([`Split::costs`]) for the list of the build it was made for.
     costs: Option<(u64, Vec<[f64; 2]>)>,
     /// The two threads' shares ([`sides`]) of the last run, for its list's build and split:
-    /// both stay as they are until the list is rebuilt or the split moves (making them took
-    /// about 35 µs at L = 72 d and 165–220 µs at L = 384 d, of a run's 150–200 µs and 0.6–1 ms
-    /// of set-up, session 21).
+    /// both stay as they are until the list is rebuilt or the split moves (they read the
+    /// grains' kinds and the walls' rows too, which only a rebuild with reordering changes;
+    /// making them took about 35 µs at L = 72 d and 165–220 µs at L = 384 d, of a run's
+    /// 150–200 µs and 0.6–1 ms of set-up, session 21).
     sides: Option<(u64, usize, [Side; 2])>,
     /// The threads' mirrors, kept for their arrays.
     mirrors: [Mirror; 2],
@@ -599,9 +601,9 @@ const SPLIT_MEASURE_MIN_STEPS: u64 = 200;
 /// Steps of one lockstep run at most, so that the split can follow the two CPUs' speeds.
 pub(super) const LOCKSTEP_RUN_STEPS: u64 = 500;
 
-/// The helper's seconds per cost unit over the caller's in the last measured run of any
-/// simulation of this process (`f64` bits; 0: none yet), which a simulation's first run starts
-/// from instead of equal speeds. Why: the two CPUs' speeds are the machine's, not a
+/// The helper's seconds per cost unit over the caller's (the smoothed ones of [`Split`]) after
+/// the last measured run of any simulation of this process (`f64` bits; 0: none yet), which a
+/// simulation's runs start from, instead of equal speeds, until both of its own are measured. Why: the two CPUs' speeds are the machine's, not a
 /// simulation's, and a first run split as if they were equal waited for the slower one every
 /// step (a thread idle a third of a 500-step L = 72 d run, session 21), which a process that
 /// runs simulation after simulation (the bench's repeats, a planner's forecasts) paid each time.
@@ -858,6 +860,7 @@ impl Simulation {
                 .restore(&mut self.grains, pairs, &mut self.walls);
             self.grain_sums.fill([0.0; 4]);
             self.split.keep_sides(build, c, [side0, side1]);
+            self.split.mirrors = mirrors;
             return Some((0, caller.stopped));
         }
         debug_assert_eq!(caller.top, helper.top);
@@ -902,8 +905,8 @@ fn kick_mirror(
 ) -> (usize, bool) {
     let (lo, hi) = (side.lo, side.hi);
     let len = hi - lo;
-    // SAFETY: this thread's grains; its finish (which writes fx, fz, tq) is over, and the other
-    // thread never touches them.
+    // SAFETY: this thread's grains, which the other thread never touches; no window of them is
+    // alive (the prologue runs before the first contact pass). fx, fz and tq are only read.
     let (rot, fx, fz, tq) = unsafe {
         (
             std::slice::from_raw_parts_mut(shared.rot.add(lo), len),
