@@ -1688,14 +1688,27 @@ impl<'a> Win<'a> {
         )
     }
 
-    fn kick_arrays(&mut self) -> KickArrays<'_> {
-        KickArrays {
-            x: self.x,
-            z: self.z,
-            vx: self.vx,
-            vz: self.vz,
+    /// What a kick of this window reads and writes, moving `state` (a lockstep thread's mirror
+    /// of these grains) if given, else this window's own; and the window's sums, for a kick that
+    /// finishes them.
+    fn kick_parts<'s>(&'s mut self, state: Option<State<'s>>) -> (KickArrays<'s>, Sums<'s>) {
+        let (x, z, vx, vz, om) = match state {
+            Some(s) => (s.x, s.z, s.vx, s.vz, s.om),
+            None => (
+                &mut *self.x,
+                &mut *self.z,
+                &mut *self.vx,
+                &mut *self.vz,
+                &mut *self.om,
+            ),
+        };
+        let a = KickArrays {
+            x,
+            z,
+            vx,
+            vz,
             rot: self.rot,
-            om: self.om,
+            om,
             fx: self.fx,
             fz: self.fz,
             tq: self.tq,
@@ -1705,7 +1718,14 @@ impl<'a> Win<'a> {
             rx: self.rx,
             rz: self.rz,
             top: self.taps.top.members,
-        }
+        };
+        let sums = Sums {
+            acc: self.acc,
+            r: self.r,
+            ext_x: self.ext_x,
+            ext_z: self.ext_z,
+        };
+        (a, sums)
     }
 
     /// The finished sums of this window into forces (plus the external force) and torques,
@@ -1745,39 +1765,7 @@ impl<'a> Win<'a> {
     /// `state` (a lockstep thread's mirror of these grains) if given, else this window's.
     fn finish_kick(&mut self, k: &KickSettings, kind: Kick, state: Option<State<'_>>) -> KickOut {
         let lo = self.lo;
-        let (x, z, vx, vz, om) = match state {
-            Some(s) => (s.x, s.z, s.vx, s.vz, s.om),
-            None => (
-                &mut *self.x,
-                &mut *self.z,
-                &mut *self.vx,
-                &mut *self.vz,
-                &mut *self.om,
-            ),
-        };
-        let a = KickArrays {
-            x,
-            z,
-            vx,
-            vz,
-            rot: self.rot,
-            om,
-            fx: self.fx,
-            fz: self.fz,
-            tq: self.tq,
-            im: self.im,
-            ii: self.ii,
-            kind: self.kind,
-            rx: self.rx,
-            rz: self.rz,
-            top: self.taps.top.members,
-        };
-        let sums = Sums {
-            acc: self.acc,
-            r: self.r,
-            ext_x: self.ext_x,
-            ext_z: self.ext_z,
-        };
+        let (a, sums) = self.kick_parts(state);
         let o = kick_dispatch(k, kind, lo, a, Some(sums));
         self.taps.top.copy(lo, self.fx, self.fz);
         self.taps.bottom.copy(lo, self.fx, self.fz);
@@ -1953,7 +1941,7 @@ fn leaf(
                 bad_state: bad,
                 moved,
                 ..
-            } = kick_dispatch(s, Kick::HalfDrift, w.lo, w.kick_arrays(), None);
+            } = kick_dispatch(s, Kick::HalfDrift, w.lo, w.kick_parts(None).0, None);
             out.bad_state = bad;
             out.moved = moved;
         }
@@ -1967,7 +1955,7 @@ fn leaf(
                 bad_state: bad,
                 moved,
                 ..
-            } = kick_dispatch(ks, Kick::HalfDrift, w.lo, w.kick_arrays(), None);
+            } = kick_dispatch(ks, Kick::HalfDrift, w.lo, w.kick_parts(None).0, None);
             out.bad_state = bad;
             out.moved = moved;
             let normal = blocks.normal_pairs(2 * k).len();

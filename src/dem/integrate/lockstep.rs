@@ -76,9 +76,9 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use super::super::team::{AbortOnPanic, Post, Team};
 use super::{
-    Blocks, GrainKind, GrainView, Grains, Kick, KickArrays, KickSettings, Pair, PassSettings,
-    RegionOut, Simulation, State, Tap, Taps, TopWall, WallGrains, WallMove, Win, kick_dispatch,
-    scatter_owned, scatter_pass,
+    Blocks, GrainKind, GrainView, Grains, Kick, KickSettings, Pair, PassSettings, RegionOut,
+    Simulation, State, Tap, Taps, TopWall, WallGrains, WallMove, Win, kick_dispatch, scatter_owned,
+    scatter_pass,
 };
 
 /// Where a lockstep run stopped.
@@ -904,35 +904,10 @@ fn kick_mirror(
     m: &mut Mirror,
 ) -> (usize, bool) {
     let (lo, hi) = (side.lo, side.hi);
-    let len = hi - lo;
-    // SAFETY: this thread's grains, which the other thread never touches; no window of them is
-    // alive (the prologue runs before the first contact pass). fx, fz and tq are only read.
-    let (rot, fx, fz, tq) = unsafe {
-        (
-            std::slice::from_raw_parts_mut(shared.rot.add(lo), len),
-            std::slice::from_raw_parts_mut(shared.fx.add(lo), len),
-            std::slice::from_raw_parts_mut(shared.fz.add(lo), len),
-            std::slice::from_raw_parts_mut(shared.tq.add(lo), len),
-        )
-    };
-    let top = &shared.rows[0];
-    let a = KickArrays {
-        x: &mut m.x[lo..hi],
-        z: &mut m.z[lo..hi],
-        vx: &mut m.vx[lo..hi],
-        vz: &mut m.vz[lo..hi],
-        rot,
-        om: &mut m.om[lo..hi],
-        fx,
-        fz,
-        tq,
-        im: &shared.im[lo..hi],
-        ii: &shared.ii[lo..hi],
-        kind: &shared.kind[lo..hi],
-        rx: &shared.rx[lo..hi],
-        rz: &shared.rz[lo..hi],
-        top: &top.members[top.rank[lo] as usize..top.rank[hi] as usize],
-    };
+    // SAFETY: this thread's grains, which the other thread never touches, and no other window
+    // of them is alive (the prologue runs before the first contact pass).
+    let mut own = unsafe { shared.win(lo, hi) };
+    let (a, _) = own.kick_parts(Some(m.state(lo, hi)));
     let o = kick_dispatch(k, kind, lo, a, None);
     (o.bad_state, o.moved)
 }
