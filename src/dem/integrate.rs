@@ -1692,23 +1692,16 @@ impl<'a> Win<'a> {
     /// of these grains) if given, else this window's own; and the window's sums, for a kick that
     /// finishes them.
     fn kick_parts<'s>(&'s mut self, state: Option<State<'s>>) -> (KickArrays<'s>, Sums<'s>) {
-        let (x, z, vx, vz, om) = match state {
-            Some(s) => (s.x, s.z, s.vx, s.vz, s.om),
-            None => (
-                &mut *self.x,
-                &mut *self.z,
-                &mut *self.vx,
-                &mut *self.vz,
-                &mut *self.om,
-            ),
-        };
+        let state = state.unwrap_or(State {
+            x: self.x,
+            z: self.z,
+            vx: self.vx,
+            vz: self.vz,
+            om: self.om,
+        });
         let a = KickArrays {
-            x,
-            z,
-            vx,
-            vz,
+            state,
             rot: self.rot,
-            om,
             fx: self.fx,
             fz: self.fz,
             tq: self.tq,
@@ -2112,12 +2105,8 @@ fn pick(mask: u64, a: f64, b: f64) -> f64 {
 
 /// The grain arrays one kick reads and writes (a contiguous block of grains).
 struct KickArrays<'a> {
-    x: &'a mut [f64],
-    z: &'a mut [f64],
-    vx: &'a mut [f64],
-    vz: &'a mut [f64],
+    state: State<'a>,
     rot: &'a mut [f64],
-    om: &'a mut [f64],
     /// Read by the kick; written first by a kick that finishes [`Sums`].
     fx: &'a mut [f64],
     fz: &'a mut [f64],
@@ -2150,7 +2139,8 @@ fn first_bad_sum(acc: &[[f64; 4]], r: &[f64]) -> Option<usize> {
     })
 }
 
-/// The positions and velocities a kick moves, when they are not its window's own.
+/// The positions and velocities a kick moves (a lockstep thread's mirror of its grains, or a
+/// window's own).
 struct State<'a> {
     x: &'a mut [f64],
     z: &'a mut [f64],
@@ -2222,14 +2212,15 @@ fn kick_block<const DRIFT: bool, const TWICE: bool, const FINISH: bool>(
     a: KickArrays,
     sums: Sums,
 ) -> KickOut {
-    let n = a.x.len();
+    let n = a.state.x.len();
+    let st = a.state;
     let (x, z, vx, vz, rot, om) = (
-        &mut a.x[..n],
-        &mut a.z[..n],
-        &mut a.vx[..n],
-        &mut a.vz[..n],
+        &mut st.x[..n],
+        &mut st.z[..n],
+        &mut st.vx[..n],
+        &mut st.vz[..n],
         &mut a.rot[..n],
-        &mut a.om[..n],
+        &mut st.om[..n],
     );
     let (fx, fz, tq) = (&mut a.fx[..n], &mut a.fz[..n], &mut a.tq[..n]);
     let m = if FINISH { n } else { 0 };
