@@ -436,10 +436,11 @@ fn bench_dem_keeps_the_one_process_peer_when_the_two_process_run_fails() {
     );
 }
 
-/// The rows of one committed coupled-run file (`docs/`), as the binary wrote them.
+/// The rows of one committed coupled-run file (`tests/data/`), as the binary wrote them.
 fn docs_rows(name: &str) -> Vec<serde_json::Value> {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("docs")
+        .join("tests")
+        .join("data")
         .join(name);
     std::fs::read_to_string(path)
         .expect("committed run file")
@@ -452,7 +453,7 @@ fn docs_rows(name: &str) -> Vec<serde_json::Value> {
 fn calibrate_gives_the_p_c_range_the_rows_imply() {
     let file = concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/docs/coupled_L72_c1_seed2.jsonl"
+        "/tests/data/coupled_L72_c1_seed2.jsonl"
     );
     let dir = std::env::temp_dir().join(format!("faultmargin-cal-{}", std::process::id()));
     let out = faultmargin(&[
