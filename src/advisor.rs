@@ -33,6 +33,17 @@ pub enum AdvisorError {
     Protocol(#[from] crate::protocol::ProtocolError),
 }
 
+impl AdvisorError {
+    /// Each wrapped error answers for itself.
+    pub fn is_input_error(&self) -> bool {
+        match self {
+            AdvisorError::Msg(e) => e.is_input_error(),
+            AdvisorError::Forecast(e) => e.is_input_error(),
+            AdvisorError::Protocol(e) => e.is_input_error(),
+        }
+    }
+}
+
 /// How the advisor screens samples and how often it decides. `configs/node.toml` holds these.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

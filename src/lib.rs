@@ -17,7 +17,8 @@
 //! - [`advisor`]: the decision loop shared by the live node and replay;
 //! - [`audit`]: the MCAP audit log;
 //! - [`bench`]: speed-against-error and other benchmarks;
-//! - [`ros`]: the live ROS 2 node (`faultmargin node`), its settings and benchmarks.
+//! - `ros` (with the default `ros` feature): the live ROS 2 node (`faultmargin node`), its
+//!   settings and benchmarks; everything that needs DDS is behind that feature.
 
 pub mod advisor;
 pub mod audit;
@@ -31,6 +32,7 @@ pub mod msgs;
 pub mod planner;
 pub mod plot;
 pub mod protocol;
+#[cfg(feature = "ros")]
 pub mod ros;
 pub mod scene;
 pub mod units;
@@ -58,8 +60,10 @@ pub enum Error {
     Msg(#[from] msgs::MsgError),
     #[error(transparent)]
     Audit(#[from] audit::AuditError),
+    #[cfg(feature = "ros")]
     #[error(transparent)]
     NodeSettings(#[from] ros::settings::SettingsError),
+    #[cfg(feature = "ros")]
     #[error(transparent)]
     Node(#[from] ros::node::NodeError),
     #[error("cannot read {path}: {message}")]
@@ -75,33 +79,34 @@ pub enum Error {
 }
 
 impl Error {
-    /// 2 for bad input (scene, units, DEM input), 1 for a model that could not answer, a DEM
-    /// run that failed, or an output error.
-    pub fn exit_code(&self) -> i32 {
+    /// Whether the user can fix this by changing what they gave (a file, a flag, a value).
+    pub fn is_input_error(&self) -> bool {
         match self {
-            Error::Scene(_)
-            | Error::Units(_)
-            | Error::Protocol(_)
-            | Error::Input { .. }
-            | Error::NodeSettings(_)
-            | Error::Forecast(forecast::ForecastError::Setting { .. })
-            | Error::Plan(planner::PlanError::Envelope(_))
-            | Error::Plan(planner::PlanError::Setting { .. })
-            | Error::Plan(planner::PlanError::Protocol(_)) => 2,
-            Error::Plan(_) => 1,
-            Error::Dem(e) if e.is_input_error() => 2,
-            Error::Dem(_) => 1,
-            Error::Fluid(fluid::FluidError::NonFinite { .. }) => 1,
-            Error::Fluid(_) => 2,
-            Error::Coupled(e) if e.is_input_error() => 2,
-            Error::Coupled(_) => 1,
-            Error::Model(_)
-            | Error::Forecast(_)
-            | Error::Output { .. }
-            | Error::Msg(_)
-            | Error::Advisor(_)
-            | Error::Audit(_)
-            | Error::Node(_) => 1,
+            Error::Scene(e) => e.is_input_error(),
+            Error::Units(e) => e.is_input_error(),
+            Error::Model(e) => e.is_input_error(),
+            Error::Advisor(e) => e.is_input_error(),
+            Error::Forecast(e) => e.is_input_error(),
+            Error::Protocol(e) => e.is_input_error(),
+            Error::Plan(e) => e.is_input_error(),
+            Error::Msg(e) => e.is_input_error(),
+            Error::Audit(e) => e.is_input_error(),
+            #[cfg(feature = "ros")]
+            Error::NodeSettings(e) => e.is_input_error(),
+            #[cfg(feature = "ros")]
+            Error::Node(e) => e.is_input_error(),
+            Error::Input { .. } => true,
+            Error::Dem(e) => e.is_input_error(),
+            Error::Fluid(e) => e.is_input_error(),
+            Error::Coupled(e) => e.is_input_error(),
+            Error::Output { .. } => false,
         }
+    }
+
+    /// The process exit code: 2 for bad input, 1 for a failure at run time (a model that could
+    /// not answer, a DEM run that failed, an audit log that failed verification, an output
+    /// that could not be written).
+    pub fn exit_code(&self) -> u8 {
+        if self.is_input_error() { 2 } else { 1 }
     }
 }

@@ -35,6 +35,13 @@ pub enum MsgError {
     },
 }
 
+impl MsgError {
+    /// A message that cannot be encoded or decoded is a failure at run time.
+    pub fn is_input_error(&self) -> bool {
+        false
+    }
+}
+
 /// `builtin_interfaces/msg/Time`.
 #[derive(
     Debug, Clone, Copy, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize,

@@ -43,6 +43,13 @@ pub enum ProtocolError {
     Schedule(String),
 }
 
+impl ProtocolError {
+    /// A history or schedule the user gave that cannot be used.
+    pub fn is_input_error(&self) -> bool {
+        true
+    }
+}
+
 /// A measured boundary-pressure series: strictly increasing times (s), excess pressures (Pa).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct MeasuredHistory {

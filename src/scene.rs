@@ -52,6 +52,13 @@ pub enum SceneError {
     FailsAtInitialPressure { p0_pa: f64, p_c_pa: f64 },
 }
 
+impl SceneError {
+    /// Every scene error is in what the user gave: the file, a `--set`, a value.
+    pub fn is_input_error(&self) -> bool {
+        true
+    }
+}
+
 /// `[fault]`: geometry and stress state of the gouge layer.
 #[derive(Debug, Clone, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]

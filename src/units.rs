@@ -18,6 +18,13 @@ pub enum UnitError {
     },
 }
 
+impl UnitError {
+    /// A quantity the user typed that cannot be read.
+    pub fn is_input_error(&self) -> bool {
+        true
+    }
+}
+
 fn examples(what: &str) -> &'static str {
     if what == "rate" {
         "`3333` (Pa/s), `40kPa/min`, `0.5 kPa/s`, `2 MPa/h`"

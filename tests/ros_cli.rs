@@ -1,5 +1,6 @@
 //! `faultmargin node` front: bad settings exit 2 naming the field before any DDS entity exists;
 //! an audit log that cannot be opened exits 1 saying so (never advises silently without it).
+#![cfg(feature = "ros")]
 
 use std::process::Command;
 

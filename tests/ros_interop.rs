@@ -10,6 +10,7 @@
 //! rejected ones included, and its stale holds, re-issued at their logged stamps) must reproduce
 //! every decision payload byte for byte. Isolated in a network namespace when `ip netns` works
 //! (root), on loopback otherwise. Fails loudly, never skips, without the Python peer.
+#![cfg(feature = "ros")]
 
 mod common;
 

@@ -94,6 +94,14 @@ pub enum AuditError {
     Write { path: String, message: String },
 }
 
+impl AuditError {
+    /// A log that cannot be read, is corrupt or fails verification is a failure at run time
+    /// (exit 1 names the bad record), not bad usage.
+    pub fn is_input_error(&self) -> bool {
+        false
+    }
+}
+
 /// What identifies a run in its log's metadata.
 #[derive(Debug, Clone)]
 pub struct RunInfo {

@@ -3,7 +3,8 @@
 //! packing's drained P_c where a drained run is among the rows. The model is
 //! [`faultmargin::coupled::effective`]; this file reads rows, groups them and prints.
 
-use super::coupled::eq_pfail_curve;
+use super::simulate::eq_pfail_curve;
+use super::{SceneArgs, output};
 use faultmargin::Error;
 use faultmargin::coupled::effective::{self, RateFailure};
 use faultmargin::coupled::eq_pfail_pa;
@@ -12,9 +13,18 @@ use faultmargin::scene::{ProtocolKind, Scene};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// `faultmargin calibrate`'s options (the scene comes separately).
+/// The effective P_c (μ) and Kβ of eq:pfail from coupled runs already made: per packing
+/// and compression, the range of P_c = σn − τ/μ for which eq:pfail's band (Kβ 0.05 … 1)
+/// holds every rate at once (or how far apart the rates' demands are when none does), the
+/// least-squares Kβ, and the packing's drained P_c where a drained run is among the rows.
+///
+///   faultmargin calibrate --scene configs/paper_L72.toml docs/coupled_L72_c1_seed2.jsonl
+///
+/// (--rate is not used: each row carries its own.)
 #[derive(clap::Args, Clone)]
 pub struct CalibrateArgs {
+    #[command(flatten)]
+    pub scene: SceneArgs,
     /// JSON-lines files of coupled runs (`simulate --json`, `sweep --json`), e.g.
     /// docs/coupled_L72_c1_seed2.jsonl. Wet runs are grouped by packing seed, compression c and
     /// α (runs with another κ have another lag); drained runs (`--drained`, a drained ramp above
@@ -188,7 +198,8 @@ fn check_row_against_scene(scene: &Scene, row: &Row) -> Result<(), Error> {
     Ok(())
 }
 
-pub fn calibrate(scene: &Scene, a: &CalibrateArgs) -> Result<(), Error> {
+pub fn run(a: &CalibrateArgs) -> Result<(), Error> {
+    let scene = &a.scene.load()?;
     let &[kb_lo, kb_hi] = a.k_beta.as_slice() else {
         return Err(Error::Input {
             path: "--k-beta".into(),
@@ -351,10 +362,7 @@ pub fn calibrate(scene: &Scene, a: &CalibrateArgs) -> Result<(), Error> {
     }
     if a.json {
         for g in &groups {
-            println!(
-                "{}",
-                serde_json::to_string(g).expect("plain data serialises")
-            );
+            output::json_line(g)?;
         }
         return Ok(());
     }

@@ -1,16 +1,62 @@
 //! `faultmargin forecast`: the margin now, over a horizon, and after shut-in.
 
+use super::{SceneArgs, output, read_input as read};
 use faultmargin::Error;
 use faultmargin::forecast::{Forecast, ForecastRequest, forecast};
 use faultmargin::protocol::{MeasuredHistory, Schedule};
 use faultmargin::scene::Scene;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-fn read(path: &Path) -> Result<String, Error> {
-    std::fs::read_to_string(path).map_err(|e| Error::Input {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    })
+/// Forecast the failure margin from a measured history and a proposed schedule.
+///
+/// "Now" is the last sample of --history (time_s,pressure_pa CSV; absolute or excess as
+/// the scene's injection.measured_pressure says, or name the column absolute_pressure_pa /
+/// excess_pressure_pa). After now P^b follows --schedule (CSV time_s,pressure_pa: seconds
+/// after now, excess Pa held from then), or else the scene's protocol at the scene's rate
+/// (or --rate). Without --history the scene's equilibrated start is now.
+///
+/// Prints the margin P_c − min P now and over the horizon, when and at which P^b the fault
+/// fails, whether holding P^b from now on (shut-in) fails it, the fraction of the layer above
+/// P_c, the rung that answered (the cheapest whose error bound meets --tolerance-pa), its
+/// error bound and the compute time.
+#[derive(clap::Args)]
+pub struct ForecastArgs {
+    #[command(flatten)]
+    pub scene: SceneArgs,
+    /// Measured boundary pressure so far, CSV with header time_s,pressure_pa.
+    #[arg(long, value_name = "FILE.csv")]
+    history: Option<PathBuf>,
+    /// Proposed schedule after now, CSV time_s,pressure_pa (s after now, excess Pa).
+    #[arg(long, value_name = "FILE.csv", conflicts_with = "rate")]
+    schedule: Option<PathBuf>,
+    /// How far ahead to look (s).
+    #[arg(long, default_value_t = 600.0, value_name = "S")]
+    horizon_s: f64,
+    /// Error the answer may carry (Pa): the ladder climbs until the bound meets it.
+    #[arg(long, default_value_t = 10.0, value_name = "PA")]
+    tolerance_pa: f64,
+    /// Print one JSON object (keys margin_pa, t_fail_s, p_fail_pa, shut_in_fails, model,
+    /// error_bound_pa, compute_time_s, …) instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(a: &ForecastArgs) -> Result<(), Error> {
+    let scene = a.scene.load()?;
+    let request = request(
+        &scene,
+        a.history.as_deref(),
+        a.schedule.as_deref(),
+        a.horizon_s,
+        a.tolerance_pa,
+    )?;
+    let f = forecast(&scene, &request)?;
+    if a.json {
+        output::json(&f)
+    } else {
+        print_text(&scene, &f);
+        Ok(())
+    }
 }
 
 /// Reads a measured history CSV, converted as the scene says (absolute or excess).
@@ -24,7 +70,7 @@ pub fn read_history(scene: &Scene, path: &Path) -> Result<MeasuredHistory, Error
 }
 
 /// Reads the history and schedule files and builds the request.
-pub fn request(
+fn request(
     scene: &Scene,
     history: Option<&Path>,
     schedule: Option<&Path>,
@@ -58,21 +104,6 @@ fn opt_s(v: Option<f64>) -> String {
 fn opt_pa(v: Option<f64>) -> String {
     v.map(|p| format!("{p:.1} Pa"))
         .unwrap_or_else(|| "none".into())
-}
-
-/// Runs the forecast and prints it.
-pub fn run(scene: &Scene, request: &ForecastRequest, json: bool) -> Result<(), Error> {
-    let f = forecast(scene, request)?;
-    if json {
-        let text = serde_json::to_string_pretty(&f).map_err(|e| Error::Output {
-            path: "stdout".into(),
-            message: e.to_string(),
-        })?;
-        println!("{text}");
-    } else {
-        print_text(scene, &f);
-    }
-    Ok(())
 }
 
 fn print_text(scene: &Scene, f: &Forecast) {

@@ -1,6 +1,8 @@
 //! `faultmargin plan`: a stepwise schedule to a target under the envelope, as a table with units,
 //! JSON, and an SVG of the planned P^b(t), the least (centre) pressure, P_c and the margin.
 
+use super::SceneArgs;
+use super::output::{self, Align, Table};
 use faultmargin::Error;
 use faultmargin::planner::verify::{MarginPoint, margin_curve};
 use faultmargin::planner::{Constraints, Plan, StepSizes, plan};
@@ -10,36 +12,54 @@ use faultmargin::units::{parse_pressure, parse_rate_pa_s};
 use serde::Serialize;
 use std::path::PathBuf;
 
-/// What the command line gave (strings with units, parsed here).
+/// Plan a stepwise schedule to a target boundary pressure under a safety envelope.
+///
+/// From now (the last sample of --history, or the scene's equilibrated start) to --target
+/// (default 0.3 σn), never above --max-pressure (default: the target), never faster than
+/// --max-rate (default: the scene's rate), in steps the pump makes (--step-sizes LIST, or
+/// --min-step/--max-step; default 0.1–1 × the scene's step) held --min-hold-s to
+/// --max-hold-s apart, keeping --min-margin (default 0.005 σn) and --margin-bounds × the
+/// judge's error bound. The final level must be safe to hold forever unless
+/// --allow-transient (then a cyclic injection–withdrawal visit of the target is compared).
+/// When the target cannot be reached safely it says so and plans to the highest safe level.
+/// Prints the plan as a table (or --json), and --svg writes planned P^b(t), the centre
+/// pressure, P_c and the margin.
 #[derive(clap::Args, Clone)]
 pub struct PlanArgs {
+    #[command(flatten)]
+    pub scene: SceneArgs,
     /// Measured boundary pressure so far, CSV with header time_s,pressure_pa.
     #[arg(long, value_name = "FILE.csv")]
     pub history: Option<PathBuf>,
     /// Target boundary pressure (excess): Pa, 30kPa, or 0.3sn.
-    #[arg(long, value_name = "P", default_value = "0.3sn")]
+    #[arg(
+        long,
+        value_name = "P",
+        default_value = "0.3sn",
+        allow_hyphen_values = true
+    )]
     pub target: String,
     /// Maximum boundary pressure (excess); default: the target.
-    #[arg(long, value_name = "P")]
+    #[arg(long, value_name = "P", allow_hyphen_values = true)]
     pub max_pressure: Option<String>,
     /// Maximum raise rate (step over the time since the previous step): 40kPa/min, Pa/s.
-    #[arg(long, value_name = "RATE")]
+    #[arg(long, value_name = "RATE", allow_hyphen_values = true)]
     pub max_rate: Option<String>,
     /// Margin to keep at all times: Pa, 0.5kPa, 0.005sn.
-    #[arg(long, value_name = "P")]
+    #[arg(long, value_name = "P", allow_hyphen_values = true)]
     pub min_margin: Option<String>,
     /// … and at least this many times the judge's error bound.
     #[arg(long, value_name = "X")]
     pub margin_bounds: Option<f64>,
     /// The pump's allowed step sizes, e.g. 250,500,1000 (Pa or with units; overrides
     /// --min-step/--max-step).
-    #[arg(long, value_name = "LIST")]
+    #[arg(long, value_name = "LIST", allow_hyphen_values = true)]
     pub step_sizes: Option<String>,
     /// Smallest pressure step the pump can make (Pa or with units, e.g. 250 or 0.25kPa).
-    #[arg(long, value_name = "P")]
+    #[arg(long, value_name = "P", allow_hyphen_values = true)]
     pub min_step: Option<String>,
     /// Largest pressure step (Pa or with units).
-    #[arg(long, value_name = "P")]
+    #[arg(long, value_name = "P", allow_hyphen_values = true)]
     pub max_step: Option<String>,
     /// Shortest time between steps (s).
     #[arg(long, value_name = "S")]
@@ -109,7 +129,8 @@ struct PlanJson<'a> {
 }
 
 /// Plans, prints, and writes the plot.
-pub fn run(scene: &Scene, a: &PlanArgs) -> Result<(), Error> {
+pub fn run(a: &PlanArgs) -> Result<(), Error> {
+    let scene = &a.scene.load()?;
     let history = match &a.history {
         Some(path) => Some(super::forecast::read_history(scene, path)?),
         None => None,
@@ -126,15 +147,10 @@ pub fn run(scene: &Scene, a: &PlanArgs) -> Result<(), Error> {
         }
     }
     if a.json {
-        let text = serde_json::to_string_pretty(&PlanJson {
+        output::json(&PlanJson {
             plan: &plan,
             margin_curve: curve,
-        })
-        .map_err(|e| Error::Output {
-            path: "stdout".into(),
-            message: e.to_string(),
         })?;
-        println!("{text}");
     } else {
         print_text(scene, &plan, &curve);
     }
@@ -174,10 +190,15 @@ fn print_text(scene: &Scene, plan: &Plan, curve: &[MarginPoint]) {
         plan.highest_safe_pa
     );
     println!();
-    println!(
-        "| step | time after now (s) | ΔP (Pa) | P^b (Pa) | P^b (σn) | hold (s) | fd min margin in hold (Pa) |"
-    );
-    println!("|---:|---:|---:|---:|---:|---:|---:|");
+    let mut table = Table::new(&[
+        ("step", Align::Right),
+        ("time after now (s)", Align::Right),
+        ("ΔP (Pa)", Align::Right),
+        ("P^b (Pa)", Align::Right),
+        ("P^b (σn)", Align::Right),
+        ("hold (s)", Align::Right),
+        ("fd min margin in hold (Pa)", Align::Right),
+    ]);
     let times = &plan.schedule.step_times_s;
     let levels = &plan.schedule.step_pressures_pa;
     let end = curve.last().map(|m| m.t_s).unwrap_or(0.0);
@@ -187,26 +208,32 @@ fn print_text(scene: &Scene, plan: &Plan, curve: &[MarginPoint]) {
         let hold = next
             .map(|n| format!("{:.3}", n - t))
             .unwrap_or("held".into());
-        println!(
-            "| {} | {:.3} | {:+.1} | {:.1} | {:.4} | {} | {:.1} |",
-            k + 1,
-            t,
-            p - prev,
-            p,
-            p / scene.normal_stress_pa(),
+        table.row(vec![
+            (k + 1).to_string(),
+            format!("{t:.3}"),
+            format!("{:+.1}", p - prev),
+            format!("{p:.1}"),
+            format!("{:.4}", p / scene.normal_stress_pa()),
             hold,
-            min_margin_between(curve, t, next.unwrap_or(end + 1.0))
-        );
+            format!(
+                "{:.1}",
+                min_margin_between(curve, t, next.unwrap_or(end + 1.0))
+            ),
+        ]);
         prev = p;
     }
     if times.is_empty() {
-        println!(
-            "| – | – | 0 | {:.1} | {:.4} | held | {:.1} |",
-            plan.now_pa,
-            plan.now_pa / scene.normal_stress_pa(),
-            min_margin_between(curve, 0.0, end + 1.0)
-        );
+        table.row(vec![
+            "–".into(),
+            "–".into(),
+            "0".into(),
+            format!("{:.1}", plan.now_pa),
+            format!("{:.4}", plan.now_pa / scene.normal_stress_pa()),
+            "held".into(),
+            format!("{:.1}", min_margin_between(curve, 0.0, end + 1.0)),
+        ]);
     }
+    table.print_markdown();
     println!();
     let fd_min = curve
         .iter()
@@ -240,20 +267,28 @@ fn print_text(scene: &Scene, plan: &Plan, curve: &[MarginPoint]) {
             .unwrap_or_default()
     );
     println!("  candidates compared:");
+    let mut candidates = Table::new(&[
+        ("strategy", Align::Left),
+        ("safe", Align::Left),
+        ("final (Pa)", Align::Right),
+        ("peak (Pa)", Align::Right),
+        ("time (s)", Align::Right),
+        ("margin ≥ (Pa)", Align::Right),
+        ("judged by", Align::Left),
+    ])
+    .indent(4);
     for p in &plan.proposals {
-        println!(
-            "    {:<28} {:<5} final {:>9.1} Pa  peak {:>9.1} Pa  time {:>9}  margin ≥ {:>8.1} Pa  by {}",
-            p.strategy.name(),
-            if p.safe { "safe" } else { "NO" },
-            p.final_pa,
-            p.peak_pa,
-            p.time_to_target_s
-                .map(|t| format!("{t:.2} s"))
-                .unwrap_or("–".into()),
-            p.min_margin_pa,
-            p.judged_by
-        );
+        candidates.row(vec![
+            p.strategy.name().to_string(),
+            if p.safe { "safe" } else { "NO" }.to_string(),
+            format!("{:.1}", p.final_pa),
+            format!("{:.1}", p.peak_pa),
+            output::opt(p.time_to_target_s, |t| format!("{t:.2}")),
+            format!("{:.1}", p.min_margin_pa),
+            p.judged_by.clone(),
+        ]);
     }
+    candidates.print();
     println!("  planned in {:.3} ms", plan.compute_time_s * 1e3);
     println!("  why: {}", plan.reason);
 }

@@ -75,7 +75,7 @@ impl CoupledError {
         match self {
             CoupledError::MissingInput(_) => true,
             CoupledError::Dem(e) => e.is_input_error(),
-            CoupledError::Fluid(e) => !matches!(e, crate::fluid::FluidError::NonFinite { .. }),
+            CoupledError::Fluid(e) => e.is_input_error(),
             CoupledError::Output { .. } => false,
         }
     }

@@ -76,6 +76,13 @@ pub enum FluidError {
     Setup(String),
 }
 
+impl FluidError {
+    /// Parameters and setup are what the user gave; a non-finite pressure is a run that failed.
+    pub fn is_input_error(&self) -> bool {
+        !matches!(self, FluidError::NonFinite { .. })
+    }
+}
+
 /// The fluid's material parameters (SI).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FluidParams {

@@ -79,6 +79,18 @@ pub enum ForecastError {
     },
 }
 
+impl ForecastError {
+    /// A setting out of range is bad input; a model that could not answer or a forecast that
+    /// did not converge is a failure at run time.
+    pub fn is_input_error(&self) -> bool {
+        match self {
+            ForecastError::Setting { .. } => true,
+            ForecastError::Model(e) => e.is_input_error(),
+            ForecastError::NotConverged { .. } => false,
+        }
+    }
+}
+
 /// What to forecast.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ForecastRequest {

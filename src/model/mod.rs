@@ -53,6 +53,13 @@ pub enum ModelError {
     NonFinite { rung: &'static str, what: String },
 }
 
+impl ModelError {
+    /// A rung that could not answer is a failure at run time, not bad input.
+    pub fn is_input_error(&self) -> bool {
+        false
+    }
+}
+
 /// Which rung answered.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]

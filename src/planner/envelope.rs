@@ -30,6 +30,13 @@ pub enum EnvelopeError {
     Violation { index: usize, message: String },
 }
 
+impl EnvelopeError {
+    /// An envelope setting or a schedule that breaks the envelope: both are what the user gave.
+    pub fn is_input_error(&self) -> bool {
+        true
+    }
+}
+
 /// The pump's step sizes.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(rename_all = "snake_case")]

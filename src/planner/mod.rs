@@ -56,6 +56,18 @@ pub enum PlanError {
     Protocol(#[from] ProtocolError),
 }
 
+impl PlanError {
+    /// The envelope, the settings and the history are what the user gave; a forecast that failed
+    /// inside the planner answers for itself.
+    pub fn is_input_error(&self) -> bool {
+        match self {
+            PlanError::Envelope(e) => e.is_input_error(),
+            PlanError::Setting { .. } | PlanError::Protocol(_) => true,
+            PlanError::Forecast(e) => e.is_input_error(),
+        }
+    }
+}
+
 /// What the operator asks for and allows.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Constraints {

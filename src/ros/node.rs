@@ -44,6 +44,14 @@ pub enum NodeError {
     Audit { path: String, source: AuditError },
 }
 
+impl NodeError {
+    /// A bad domain id is bad input; DDS entities or an audit log that cannot be created are
+    /// failures at run time.
+    pub fn is_input_error(&self) -> bool {
+        matches!(self, NodeError::Domain(_))
+    }
+}
+
 /// What the node is run with.
 #[derive(Debug, Clone)]
 pub struct NodeConfig {

@@ -29,6 +29,13 @@ pub enum SettingsError {
     OverrideThroughValue { key: String, segment: String },
 }
 
+impl SettingsError {
+    /// Every node-settings error is in the file or a `--set` the user gave.
+    pub fn is_input_error(&self) -> bool {
+        true
+    }
+}
+
 /// Where the node lives on the ROS graph and what it calls its topics.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

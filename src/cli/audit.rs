@@ -1,13 +1,11 @@
-//! The clap front of the audit log: `audit verify|recover|show`, `replay`, `bench audit`, and the
-//! hidden `audit crash-writer` the crash test kills. The work is in `faultmargin::audit`.
+//! `faultmargin audit verify|recover|show`, `bench audit`, and the hidden `audit crash-writer`
+//! the crash test kills. The work is in `faultmargin::audit`.
 
-use clap::{Args, Subcommand, ValueEnum};
+use super::output;
+use clap::{Subcommand, ValueEnum};
 use faultmargin::Error;
 use faultmargin::advisor::{Advisor, AdvisorSettings};
-use faultmargin::audit::replay::ReplayConfig;
-use faultmargin::audit::{
-    self, AuditError, AuditOptions, AuditWriter, Compression, FsyncPolicy, RunInfo,
-};
+use faultmargin::audit::{self, AuditOptions, AuditWriter, Compression, FsyncPolicy, RunInfo};
 use faultmargin::scene::Scene;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -69,35 +67,6 @@ impl From<CompressionArg> for Compression {
     }
 }
 
-#[derive(Args)]
-pub struct ReplayArgs {
-    /// A rosbag2 recording: a bag directory (metadata.yaml + .mcap) or a bare .mcap.
-    recording: PathBuf,
-    /// Topic of sensor_msgs/msg/FluidPressure (default: the recording's only such topic).
-    #[arg(long)]
-    topic: Option<String>,
-    /// Scene file (TOML); it is attached to the log.
-    #[arg(long, value_name = "FILE")]
-    scene: PathBuf,
-    /// Advisor settings (TOML: decision_period_s, max_jump_rate_pa_s, horizon_s, tolerance_pa;
-    /// top level or under [advisor]). Default: the built-in settings.
-    #[arg(long, value_name = "FILE")]
-    settings: Option<PathBuf>,
-    /// The audit log to write.
-    #[arg(long, value_name = "FILE")]
-    out: PathBuf,
-    /// Run id in the log's metadata (default: "replay of RECORDING").
-    #[arg(long)]
-    run_id: Option<String>,
-    /// fdatasync after every decision, as the live node does. By default a replay flushes per
-    /// decision (same file layout) and fsyncs once at the end: it can simply be rerun.
-    #[arg(long)]
-    fsync_every_decision: bool,
-    /// The replay's summary (decisions, verdict per decision) as JSON on stdout.
-    #[arg(long)]
-    json: bool,
-}
-
 #[derive(Subcommand)]
 pub enum BenchCommand {
     /// Decisions logged per second (per-decision flush) and replay samples per second.
@@ -114,19 +83,12 @@ pub enum BenchCommand {
     },
 }
 
-fn json_out<T: serde::Serialize>(value: &T) {
-    println!(
-        "{}",
-        serde_json::to_string_pretty(value).expect("plain data serialises")
-    );
-}
-
-pub fn audit(command: AuditCommand) -> Result<(), Error> {
+pub fn run(command: AuditCommand) -> Result<(), Error> {
     match command {
         AuditCommand::Verify { file, json } => {
             let r = audit::verify::verify_file(&file)?;
             if json {
-                json_out(&r);
+                output::json(&r)?;
             } else {
                 let counts: Vec<String> = r
                     .messages
@@ -183,7 +145,7 @@ pub fn audit(command: AuditCommand) -> Result<(), Error> {
         AuditCommand::Show { file, json } => {
             let s = audit::show::summarize(&file)?;
             if json {
-                json_out(&s);
+                output::json(&s)?;
             } else {
                 print!("{}", audit::show::render(&s));
             }
@@ -235,89 +197,6 @@ fn crash_writer(out: &Path, samples: usize, interval_us: u64, no_fsync: bool) ->
     Ok(())
 }
 
-fn load_settings(path: &Path) -> Result<AdvisorSettings, Error> {
-    let p = path.display().to_string();
-    let bad = |message: String| {
-        Error::Audit(AuditError::Recording {
-            path: p.clone(),
-            message,
-        })
-    };
-    let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
-    let value: toml::Table = toml::from_str(&text).map_err(|e| bad(e.to_string()))?;
-    let table = match value.get("advisor") {
-        Some(toml::Value::Table(t)) => t.clone(),
-        _ => value,
-    };
-    table
-        .try_into()
-        .map_err(|e: toml::de::Error| bad(format!("advisor settings: {e}")))
-}
-
-pub fn replay(args: ReplayArgs) -> Result<(), Error> {
-    let scene_toml = std::fs::read_to_string(&args.scene).map_err(|e| {
-        Error::Scene(faultmargin::scene::SceneError::Io {
-            path: args.scene.display().to_string(),
-            source: e,
-        })
-    })?;
-    let scene = Scene::from_path(&args.scene, &[])?;
-    let settings = match &args.settings {
-        Some(p) => load_settings(p)?,
-        None => AdvisorSettings::default(),
-    };
-    let started = std::time::Instant::now();
-    let report = audit::replay::replay(
-        &args.recording,
-        args.topic.as_deref(),
-        &args.out,
-        ReplayConfig {
-            scene,
-            scene_toml,
-            settings,
-            options: AuditOptions {
-                fsync: if args.fsync_every_decision {
-                    FsyncPolicy::EveryDecision
-                } else {
-                    FsyncPolicy::Never
-                },
-                ..AuditOptions::default()
-            },
-            run_id: args.run_id.as_deref(),
-        },
-    )?;
-    let seconds = started.elapsed().as_secs_f64();
-    if args.json {
-        json_out(&report);
-    } else {
-        let rejected: Vec<String> = report
-            .rejected
-            .iter()
-            .map(|(k, n)| format!("{n} {k}"))
-            .collect();
-        println!(
-            "replayed {} samples from {} ({} accepted, rejected: {}) → {} decisions{} in {} ({:.3} s)",
-            report.samples,
-            report.topic,
-            report.accepted,
-            if rejected.is_empty() {
-                "none".to_string()
-            } else {
-                rejected.join(", ")
-            },
-            report.decisions,
-            if report.silences > 0 {
-                format!(" ({} stale holds re-issued from the log)", report.silences)
-            } else {
-                String::new()
-            },
-            args.out.display(),
-            seconds
-        );
-    }
-    Ok(())
-}
-
 pub fn bench(command: BenchCommand) -> Result<(), Error> {
     match command {
         BenchCommand::Audit { json, scale, dir } => {
@@ -328,7 +207,7 @@ pub fn bench(command: BenchCommand) -> Result<(), Error> {
             let _ = std::fs::remove_dir_all(&dir);
             let b = result?;
             if json {
-                json_out(&b);
+                output::json(&b)?;
             } else {
                 print!("{}", audit::bench::render(&b));
             }
