@@ -565,3 +565,174 @@ fn calibrate_names_the_bad_row_the_wrong_scene_and_the_missing_rates() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// The subcommand names a `--help` lists (clap's "Commands:" block), without `help`.
+fn subcommands(path: &[&str]) -> Vec<String> {
+    let mut args = path.to_vec();
+    args.push("--help");
+    let out = faultmargin(&args);
+    assert_eq!(out.status.code(), Some(0), "{args:?}");
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .skip_while(|l| !l.starts_with("Commands:"))
+        .skip(1)
+        .take_while(|l| !l.trim().is_empty())
+        .filter(|l| l.starts_with("  ") && !l.starts_with("   "))
+        .filter_map(|l| l.split_whitespace().next().map(str::to_string))
+        .filter(|name| name != "help")
+        .collect()
+}
+
+#[test]
+fn every_subcommand_has_help_and_the_top_help_states_the_exit_codes() {
+    let top = faultmargin(&["--help"]);
+    let text = String::from_utf8_lossy(&top.stdout);
+    for needle in [
+        "Exit codes:",
+        "0  success",
+        "1  runtime failure",
+        "2  bad usage",
+    ] {
+        assert!(text.contains(needle), "--help lacks {needle:?}: {text}");
+    }
+    let names = subcommands(&[]);
+    for expected in [
+        "pfail", "profile", "forecast", "plan", "scene", "replay", "bench",
+    ] {
+        assert!(
+            names.iter().any(|n| n == expected),
+            "{expected} not in {names:?}"
+        );
+    }
+    assert_eq!(names.iter().any(|n| n == "node"), cfg!(feature = "ros"));
+    // Building each subcommand's parser runs clap's consistency checks on it.
+    for name in &names {
+        for sub in subcommands(&[name]) {
+            assert_eq!(
+                faultmargin(&[name, &sub, "--help"]).status.code(),
+                Some(0),
+                "{name} {sub} --help"
+            );
+        }
+    }
+}
+
+#[test]
+fn exit_codes_are_0_on_success_1_on_a_runtime_failure_and_2_on_bad_usage_or_input() {
+    let code = |args: &[&str]| {
+        let out = faultmargin(args);
+        let err = String::from_utf8_lossy(&out.stderr).to_string();
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+        (out.status.code(), err)
+    };
+    assert_eq!(code(&["pfail", "--model", "closed-form"]).0, Some(0));
+    // Usage: clap's own errors.
+    for args in [
+        vec!["no-such-subcommand"],
+        vec!["pfail", "--no-such-flag"],
+        vec!["profile"],
+    ] {
+        assert_eq!(code(&args).0, Some(2), "{args:?}");
+    }
+    // Input: parsed, then refused by the library.
+    assert_eq!(code(&["scene", "--set", "fault.friction=abc"]).0, Some(2));
+    // Run time: the input is well formed, the model cannot answer (the ramp has not started at
+    // a boundary pressure below P0), and an audit log that is not one fails verification.
+    let (c, err) = code(&["profile", "--boundary-pressure", "0"]);
+    assert_eq!(c, Some(1), "{err}");
+    assert!(err.contains("below the initial pressure"), "{err}");
+    let not_a_log = std::env::temp_dir().join(format!("fm-not-a-log-{}.mcap", std::process::id()));
+    std::fs::write(&not_a_log, b"not an MCAP file").unwrap();
+    let (c, err) = code(&["audit", "verify", not_a_log.to_str().unwrap()]);
+    let _ = std::fs::remove_file(&not_a_log);
+    assert_eq!(c, Some(1), "{err}");
+    assert!(err.contains("not an MCAP file"), "{err}");
+}
+
+#[test]
+fn negative_numbers_reach_the_library_as_values() {
+    // Each is refused by the library's own check, which names the field: the value was parsed,
+    // not taken for a flag (clap alone would say "unexpected argument '-5'").
+    for (args, needle) in [
+        (
+            vec!["plan", "--target", "0.25sn", "--min-margin", "-5"],
+            "min_margin_pa = -5",
+        ),
+        (
+            vec!["plan", "--target", "0.25sn", "--min-margin", "-5kPa"],
+            "min_margin_pa = -5000",
+        ),
+        (vec!["forecast", "--horizon-s", "-5"], "horizon_s = -5"),
+    ] {
+        let out = faultmargin(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
+    // A negative pressure with a unit reaches the model, which says the ramp has not started.
+    let out = faultmargin(&["profile", "--boundary-pressure", "-0.1sn"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("-10000 Pa is below the initial pressure"),
+        "{err}"
+    );
+}
+
+#[test]
+fn replay_takes_the_built_in_scene_and_set_overrides() {
+    let dir = std::env::temp_dir().join(format!("fm-cli-replay-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = |name: &str| dir.join(name).to_str().unwrap().to_string();
+    let source = path("source.mcap");
+    // A log of synthetic samples on the built-in scene; its last line names the last decision.
+    let out = faultmargin(&[
+        "audit",
+        "crash-writer",
+        &source,
+        "--samples",
+        "120",
+        "--no-fsync",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+    let written = stdout
+        .lines()
+        .last()
+        .and_then(|l| l.split_whitespace().last());
+    // The last decision's digest of a verified replay with these overrides.
+    let replay = |name: &str, sets: &[&str]| {
+        let log = path(name);
+        let mut args = vec!["replay", source.as_str(), "--out", log.as_str()];
+        for s in sets {
+            args.extend(["--set", s]);
+        }
+        let out = faultmargin(&args);
+        assert!(
+            out.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        json(&["audit", "verify", &log, "--json"])["last_decision_sha256"].clone()
+    };
+    // No --scene: the built-in scene and the default settings give the writer's decisions.
+    let plain = replay("plain.mcap", &[]);
+    assert_eq!(plain.as_str(), written, "{stdout}");
+    assert_ne!(replay("horizon.mcap", &["advisor.horizon_s=300"]), plain);
+    assert_ne!(replay("friction.mcap", &["fault.friction=0.5"]), plain);
+    // A bad advisor key or value is bad input, named.
+    for (set, needle) in [
+        ("advisor.horizn_s=3", "horizn_s"),
+        ("advisor.horizon_s=-3", "horizon_s = -3"),
+    ] {
+        let out = faultmargin(&["replay", &source, "--out", &path("x.mcap"), "--set", set]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{set}: {err}");
+        assert!(err.contains(needle), "{set}: {err}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,5 +1,6 @@
-//! `faultmargin node` front: bad settings exit 2 naming the field before any DDS entity exists;
-//! an audit log that cannot be opened exits 1 saying so (never advises silently without it).
+//! `faultmargin node` front: bad settings or a bad domain exit 2 naming the field before any DDS
+//! entity exists; an audit log that cannot be opened exits 1 saying so (never advises silently
+//! without it).
 #![cfg(feature = "ros")]
 
 use std::process::Command;
@@ -31,9 +32,9 @@ fn unknown_and_invalid_node_settings_name_the_field() {
 }
 
 #[test]
-fn a_bad_domain_is_refused() {
+fn a_bad_domain_is_refused_as_bad_input() {
     let (code, err) = node(&["--domain", "500"]);
-    assert_eq!(code, 1, "{err}");
+    assert_eq!(code, 2, "{err}");
     assert!(err.contains("500"), "{err}");
 }
 

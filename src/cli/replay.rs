@@ -46,7 +46,9 @@ pub struct ReplayArgs {
 
 /// The advisor settings: the file (or the defaults), then the `advisor.` overrides, checked.
 fn load_settings(path: Option<&Path>, overrides: &[Override]) -> Result<AdvisorSettings, Error> {
-    let origin = path.map_or("--set advisor.*".to_string(), |p| p.display().to_string());
+    let origin = path.map_or("the advisor settings (--set advisor.*)".to_string(), |p| {
+        p.display().to_string()
+    });
     let bad = |message: String| Error::Input {
         path: origin.clone(),
         message,
