@@ -3,8 +3,9 @@
 //! packing's drained P_c where a drained run is among the rows. The model is
 //! [`faultmargin::coupled::effective`]; this file reads rows, groups them and prints.
 
+use super::SceneArgs;
+use super::output::{self, Align, Table};
 use super::simulate::eq_pfail_curve;
-use super::{SceneArgs, output};
 use faultmargin::Error;
 use faultmargin::coupled::effective::{self, RateFailure};
 use faultmargin::coupled::eq_pfail_pa;
@@ -477,28 +478,30 @@ fn print_text(scene: &Scene, groups: &[Group]) {
             };
             println!("  {what} (measured): {measured}{against}");
         }
-        println!(
-            "  {:>12}  {:>11}  {:>32}  {:>22}",
-            "rate kPa/min",
-            "ramp-eq kPa",
-            if g.consistent {
-                "band from the mid P_c, kPa"
-            } else {
-                "band from the fitted P_c, kPa"
-            },
-            "Kβ there (–)"
-        );
+        let mut table = Table::new(&[
+            ("rate (kPa/min)", Align::Right),
+            ("ramp-eq (kPa)", Align::Right),
+            (
+                if g.consistent {
+                    "band from the mid P_c (kPa)"
+                } else {
+                    "band from the fitted P_c (kPa)"
+                },
+                Align::Right,
+            ),
+            ("Kβ there (–)", Align::Right),
+        ])
+        .indent(2);
         for r in &g.runs {
-            println!(
-                "  {:>12.0}  {:>11.2}  {:>15.2} – {:<14.2}  {:>22}",
-                r.rate_kpa_min,
-                r.p_fail_ramp_pa / 1e3,
-                r.band_pa[0] / 1e3,
-                r.band_pa[1] / 1e3,
+            table.row(vec![
+                format!("{:.0}", r.rate_kpa_min),
+                format!("{:.2}", r.p_fail_ramp_pa / 1e3),
+                format!("{:.2} – {:.2}", r.band_pa[0] / 1e3, r.band_pa[1] / 1e3),
                 r.k_beta_at_reference
-                    .map_or("– (at or below P_c + g)".into(), |k| format!("{k:.3}"))
-            );
+                    .map_or("– (at or below P_c + g)".into(), |k| format!("{k:.3}")),
+            ]);
         }
+        table.print();
     }
 }
 

@@ -78,7 +78,7 @@ pub struct SceneArgs {
     #[arg(long, value_name = "FILE")]
     pub scene: Option<PathBuf>,
     /// Override a scene key, repeatable: --set fault.friction=0.3 --set packing.k_beta=0.2
-    #[arg(long = "set", value_name = "KEY=VALUE", allow_hyphen_values = true)]
+    #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
     /// Mean injection rate ΔP/t_h: Pa/s, or with units: 40kPa/min, 0.5kPa/s. Overrides the scene.
     #[arg(long, value_name = "RATE", allow_hyphen_values = true)]
