@@ -3,7 +3,9 @@
 //! packing's drained P_c where a drained run is among the rows. The model is
 //! [`faultmargin::coupled::effective`]; this file reads rows, groups them and prints.
 
-use super::coupled::eq_pfail_curve;
+use super::SceneArgs;
+use super::output::{self, Align, Table};
+use super::simulate::eq_pfail_curve;
 use faultmargin::Error;
 use faultmargin::coupled::effective::{self, RateFailure};
 use faultmargin::coupled::eq_pfail_pa;
@@ -12,9 +14,18 @@ use faultmargin::scene::{ProtocolKind, Scene};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// `faultmargin calibrate`'s options (the scene comes separately).
+/// The effective P_c (μ) and Kβ of eq:pfail from coupled runs already made: per packing
+/// and compression, the range of P_c = σn − τ/μ for which eq:pfail's band (Kβ 0.05 … 1)
+/// holds every rate at once (or how far apart the rates' demands are when none does), the
+/// least-squares Kβ, and the packing's drained P_c where a drained run is among the rows.
+///
+///   faultmargin calibrate --scene configs/paper_L72.toml docs/coupled_L72_c1_seed2.jsonl
+///
+/// (--rate is not used: each row carries its own.)
 #[derive(clap::Args, Clone)]
 pub struct CalibrateArgs {
+    #[command(flatten)]
+    pub scene: SceneArgs,
     /// JSON-lines files of coupled runs (`simulate --json`, `sweep --json`), e.g.
     /// docs/coupled_L72_c1_seed2.jsonl. Wet runs are grouped by packing seed, compression c and
     /// α (runs with another κ have another lag); drained runs (`--drained`, a drained ramp above
@@ -188,7 +199,8 @@ fn check_row_against_scene(scene: &Scene, row: &Row) -> Result<(), Error> {
     Ok(())
 }
 
-pub fn calibrate(scene: &Scene, a: &CalibrateArgs) -> Result<(), Error> {
+pub fn run(a: &CalibrateArgs) -> Result<(), Error> {
+    let scene = &a.scene.load()?;
     let &[kb_lo, kb_hi] = a.k_beta.as_slice() else {
         return Err(Error::Input {
             path: "--k-beta".into(),
@@ -351,10 +363,7 @@ pub fn calibrate(scene: &Scene, a: &CalibrateArgs) -> Result<(), Error> {
     }
     if a.json {
         for g in &groups {
-            println!(
-                "{}",
-                serde_json::to_string(g).expect("plain data serialises")
-            );
+            output::json_line(g)?;
         }
         return Ok(());
     }
@@ -469,28 +478,30 @@ fn print_text(scene: &Scene, groups: &[Group]) {
             };
             println!("  {what} (measured): {measured}{against}");
         }
-        println!(
-            "  {:>12}  {:>11}  {:>32}  {:>22}",
-            "rate kPa/min",
-            "ramp-eq kPa",
-            if g.consistent {
-                "band from the mid P_c, kPa"
-            } else {
-                "band from the fitted P_c, kPa"
-            },
-            "Kβ there (–)"
-        );
+        let mut table = Table::new(&[
+            ("rate (kPa/min)", Align::Right),
+            ("ramp-eq (kPa)", Align::Right),
+            (
+                if g.consistent {
+                    "band from the mid P_c (kPa)"
+                } else {
+                    "band from the fitted P_c (kPa)"
+                },
+                Align::Right,
+            ),
+            ("Kβ there (–)", Align::Right),
+        ])
+        .indent(2);
         for r in &g.runs {
-            println!(
-                "  {:>12.0}  {:>11.2}  {:>15.2} – {:<14.2}  {:>22}",
-                r.rate_kpa_min,
-                r.p_fail_ramp_pa / 1e3,
-                r.band_pa[0] / 1e3,
-                r.band_pa[1] / 1e3,
+            table.row(vec![
+                format!("{:.0}", r.rate_kpa_min),
+                format!("{:.2}", r.p_fail_ramp_pa / 1e3),
+                format!("{:.2} – {:.2}", r.band_pa[0] / 1e3, r.band_pa[1] / 1e3),
                 r.k_beta_at_reference
-                    .map_or("– (at or below P_c + g)".into(), |k| format!("{k:.3}"))
-            );
+                    .map_or("– (at or below P_c + g)".into(), |k| format!("{k:.3}")),
+            ]);
         }
+        table.print();
     }
 }
 
