@@ -2,8 +2,8 @@
 """The time compression's error on P^b_fail: wet runs of one compression against another, paired
 by packing seed and rate (ramp equivalents, kPa), with the steps, CPU and wall ratios.
 
-    python3 scripts/compression_error.py docs/coupled_L72_c15_sweep.jsonl -- \
-        docs/coupled_L72_c1.jsonl docs/coupled_L72_c1_seed2.jsonl docs/coupled_L72_c1_seed3.jsonl
+    python3 scripts/compression_error.py RUNS_L72_c15_sweep.jsonl -- \
+        RUNS_L72_c1.jsonl RUNS_L72_c1_seed2.jsonl RUNS_L72_c1_seed3.jsonl
 
 Files before `--`: the compressed runs; after: the reference runs (`simulate --json` rows).
 """

@@ -3,7 +3,7 @@
 <p>_eq at the end of each completed hold, from the JSON rows `faultmargin simulate --json` or
 `faultmargin sweep --json` writes (one object per line; drained runs skipped).
 
-    python3 scripts/hold_deficit.py docs/coupled_L72_c15_sweep.jsonl [LAST_HOLDS]
+    python3 scripts/hold_deficit.py RUNS_L72_c15_sweep.jsonl [LAST_HOLDS]
 
 For each wet run: the largest deficit over its completed holds and over the last LAST_HOLDS
 (default 4) completed holds before the failing one, in Pa. A deficit of ~0 means the layer held

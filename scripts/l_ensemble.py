@@ -4,8 +4,8 @@ mean, standard error and median of the wet runs' ramp-equivalent P^b_fail, of th
 P_c (the top of the drained staircase's bracket), of the excess P^b_fail - P_c, and how many runs
 lie inside eq:pfail's Kbeta 1 ... 0.05 band with P_c anywhere in the bracket. All in kPa.
 
-    python3 scripts/l_ensemble.py docs/coupled_L72_tau022_c15_200_seeds.jsonl \
-        docs/coupled_L192_tau022_c15_seeds.jsonl docs/coupled_L384_tau022_c15_seeds.jsonl
+    python3 scripts/l_ensemble.py RUNS_L72_tau022_c15_200_seeds.jsonl \
+        RUNS_L192_tau022_c15_seeds.jsonl RUNS_L384_tau022_c15_seeds.jsonl
 
 Each file: rows of `faultmargin sweep --calibrate-mu --json` (a wet and a drained run per packing).
 """

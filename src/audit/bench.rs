@@ -111,7 +111,7 @@ pub fn bench_write(
     })
 }
 
-/// Every figure; `scale` = 1 for the README numbers, smaller for a quick run.
+/// Every figure; `scale` = 1 for the published record (docs/runs/…-bench-audit), smaller for a quick run.
 pub fn run(dir: &Path, scale: f64) -> Result<AuditBench, crate::Error> {
     std::fs::create_dir_all(dir).map_err(|e| crate::Error::Output {
         path: dir.display().to_string(),

@@ -74,7 +74,7 @@ pub enum BenchCommand {
         /// One JSON row per figure instead of the table.
         #[arg(long)]
         json: bool,
-        /// Fraction of the full workload (1 = the README figures).
+        /// Fraction of the full workload (1 = the full workload of the published record).
         #[arg(long, default_value_t = 1.0)]
         scale: f64,
         /// Where to write the benchmark's files (default: a directory under the system temp).

@@ -19,7 +19,7 @@ use std::path::{Path, PathBuf};
 /// holds every rate at once (or how far apart the rates' demands are when none does), the
 /// least-squares Kβ, and the packing's drained P_c where a drained run is among the rows.
 ///
-///   faultmargin calibrate --scene configs/paper_L72.toml docs/coupled_L72_c1_seed2.jsonl
+///   faultmargin calibrate --scene configs/paper_L72.toml tests/data/coupled_L72_c1_seed2.jsonl
 ///
 /// (--rate is not used: each row carries its own.)
 #[derive(clap::Args, Clone)]
@@ -27,7 +27,7 @@ pub struct CalibrateArgs {
     #[command(flatten)]
     pub scene: SceneArgs,
     /// JSON-lines files of coupled runs (`simulate --json`, `sweep --json`), e.g.
-    /// docs/coupled_L72_c1_seed2.jsonl. Wet runs are grouped by packing seed, compression c and
+    /// tests/data/coupled_L72_c1_seed2.jsonl. Wet runs are grouped by packing seed, compression c and
     /// α (runs with another κ have another lag); drained runs (`--drained`, a drained ramp above
     /// all) and drained continuations (`--drain-from`) of the same packing and c are shown
     /// beside the group as its measured P_c. μ = τ/(σn − P_c) takes σn and τ from the scene.
