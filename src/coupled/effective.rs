@@ -18,7 +18,8 @@
 //! Kβ = 1/(s − 1) (where s > 1) and the residual, which says how far the runs are from a
 //! straight line in the rate (the paper: "sub-linear").
 //!
-//! Against a packing's *measured* drained P_c the same band is stricter (`scripts/pfail_band.py`); the difference between the two P_c is what the wet history adds.
+//! Against a packing's *measured* drained P_c the same band is stricter
+//! (`scripts/pfail_band.py`); the difference between the two P_c is what the wet history adds.
 
 use thiserror::Error;
 
