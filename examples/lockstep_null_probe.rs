@@ -21,7 +21,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
 use faultmargin::dem::packing::Packing;
-use faultmargin::dem::team::core_round_trip_ns;
+use faultmargin::dem::schedule::team::core_round_trip_ns;
 use faultmargin::dem::{DemParams, Simulation};
 use faultmargin::scene::Scene;
 

@@ -25,7 +25,7 @@
 //! parameter and the length, so repeated benches do not compact again.
 
 use super::packing::{CompactionReport, Packing};
-use super::team::core_round_trip_ns;
+use super::schedule::team::core_round_trip_ns;
 use super::{DemError, DemParams, Simulation};
 use crate::scene::Scene;
 use serde::Serialize;
@@ -116,7 +116,7 @@ pub struct BenchRow {
     pub efficiency_of_ceiling: Option<f64>,
     /// faultmargin rows on 2 threads: the round trip of a cache line between the first two
     /// CPUs this process may run on (on a two-CPU machine, the two the team pins to;
-    /// [`super::team::core_round_trip_ns`]), measured just before and just
+    /// [`super::schedule::team::core_round_trip_ns`]), measured just before and just
     /// after each repeat's run (their mean), the median over the repeats (ns). A split step
     /// hands strips of grains across every step, so its efficiency moves with this.
     pub core_round_trip_ns: Option<f64>,
@@ -129,7 +129,7 @@ pub struct BenchRow {
     /// ended in the same state as the one-thread runs, bit for bit (grains and top wall).
     pub same_bits_as_one_thread: Option<bool>,
     /// The CPU the row ran on (`/proc/cpuinfo`'s model name, family and model), and the vector
-    /// width of the DEM loops there ([`super::integrate::vector_width_name`]).
+    /// width of the DEM loops there ([`super::kernel::vector_width_name`]).
     pub host_cpu: String,
     pub dem_vector_width: &'static str,
 }
@@ -578,7 +578,7 @@ fn on_path(program: &str) -> bool {
 pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crate::Error> {
     let base = DemParams::from_scene(scene)?;
     let mut rows = Vec::new();
-    let (host, width) = (host_cpu(), super::integrate::vector_width_name());
+    let (host, width) = (host_cpu(), super::kernel::vector_width_name());
     let mut packings = Vec::new();
     let lammps = match &opts.lammps_script {
         None => Err("LAMMPS skipped (--no-lammps)".to_string()),

@@ -6,10 +6,11 @@ use super::{DemError, sphere_mass_kg};
 use serde::{Deserialize, Serialize};
 
 /// What a grain belongs to.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum GrainKind {
     /// A mobile grain of the gouge layer.
+    #[default]
     Free,
     /// Glued into the fixed bottom wall.
     BottomWall,
@@ -17,32 +18,245 @@ pub enum GrainKind {
     TopWall,
 }
 
-/// All grains, one array per quantity. Angles and angular velocities are counter-clockwise in
-/// the (x, z) plane.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct Grains {
-    /// Stable identity (survives reordering; names grains in errors and files).
-    pub id: Vec<u32>,
-    pub kind: Vec<GrainKind>,
-    pub x_m: Vec<f64>,
-    pub z_m: Vec<f64>,
-    pub vx_m_s: Vec<f64>,
-    pub vz_m_s: Vec<f64>,
-    pub rotation_rad: Vec<f64>,
-    pub omega_rad_s: Vec<f64>,
-    pub radius_m: Vec<f64>,
-    pub mass_kg: Vec<f64>,
-    pub inv_mass_1_kg: Vec<f64>,
-    pub inv_inertia_1_kg_m2: Vec<f64>,
-    /// Sum of contact forces and torques of the last force evaluation.
-    pub fx_n: Vec<f64>,
-    pub fz_n: Vec<f64>,
-    pub torque_n_m: Vec<f64>,
-    /// External (non-contact) force on each grain, added when the contact sums are turned into
-    /// forces (N): the fluid drag of the coupled surrogate. Zero unless a caller sets it; reordered with the grains.
-    pub ext_fx_n: Vec<f64>,
-    pub ext_fz_n: Vec<f64>,
+/// Declares the per-grain fields once and generates from that one list everything that holds
+/// or borrows them: [`Grains`] (one `Vec` per field) with its `push` defaults and `permute`, and
+/// the crate's views of a contiguous run of grains that the kernels and schedules use:
+///
+/// - `state` (f64 only): what a kick moves and the contact law reads. Borrowed as [`State`];
+///   each thread of the two-thread lockstep keeps a private full-length [`Mirror`] of it and
+///   posts its boundary grains' values as one [`StripGrain`] each.
+/// - `written`: written in place by a step (forces, rotation). Borrowed mutably in [`Rest`];
+///   the lockstep's [`Written`] keeps a copy for a replay.
+/// - `read`: read but never written by a step. Borrowed shared in [`Rest`].
+/// - `cold`: held and reordered with the grains, never borrowed by a step.
+///
+/// Each field is `name => short: Type`; the short name is what the kernels call its slice.
+macro_rules! declare_grains {
+    (
+        state { $($(#[$sm:meta])* $s:ident => $ss:ident : f64,)* }
+        written { $($(#[$wm:meta])* $w:ident => $ws:ident : $wt:ty,)* }
+        read { $($(#[$rm:meta])* $r:ident => $rs:ident : $rt:ty,)* }
+        cold { $($(#[$cm:meta])* $c:ident : $ct:ty,)* }
+    ) => {
+        /// All grains, one array per quantity. Angles and angular velocities are
+        /// counter-clockwise in the (x, z) plane.
+        #[derive(Debug, Clone, Default, PartialEq)]
+        pub struct Grains {
+            $($(#[$cm])* pub $c: Vec<$ct>,)*
+            $($(#[$sm])* pub $s: Vec<f64>,)*
+            $($(#[$wm])* pub $w: Vec<$wt>,)*
+            $($(#[$rm])* pub $r: Vec<$rt>,)*
+        }
+
+        impl Grains {
+            /// One more grain, every field at its default (zero, free).
+            fn push_default(&mut self) {
+                $(self.$c.push(Default::default());)*
+                $(self.$s.push(0.0);)*
+                $(self.$w.push(Default::default());)*
+                $(self.$r.push(Default::default());)*
+            }
+
+            /// Reorders every array so that new index k holds old index `order[k]`.
+            pub fn permute(&mut self, order: &[u32]) {
+                fn apply<T: Copy>(v: &mut Vec<T>, order: &[u32]) {
+                    let new: Vec<T> = order.iter().map(|&o| v[o as usize]).collect();
+                    *v = new;
+                }
+                $(apply(&mut self.$c, order);)*
+                $(apply(&mut self.$s, order);)*
+                $(apply(&mut self.$w, order);)*
+                $(apply(&mut self.$r, order);)*
+            }
+
+            /// The state, written and read slices of every grain.
+            pub(crate) fn slices(&mut self) -> (State<'_>, Rest<'_>) {
+                (
+                    State { $($ss: &mut self.$s,)* },
+                    Rest { $($ws: &mut self.$w,)* $($rs: &self.$r,)* },
+                )
+            }
+        }
+
+        /// The `state` fields of a run of grains (see [`declare_grains`]): a window's own, or a
+        /// lockstep thread's mirror of them.
+        pub(crate) struct State<'a> {
+            $(pub $ss: &'a mut [f64],)*
+        }
+
+        impl<'a> State<'a> {
+            /// The grains before local index `m`, and those from it on.
+            pub fn split_at(self, m: usize) -> (State<'a>, State<'a>) {
+                $(let $ss = self.$ss.split_at_mut(m);)*
+                (State { $($ss: $ss.0,)* }, State { $($ss: $ss.1,)* })
+            }
+
+            pub fn reborrow(&mut self) -> State<'_> {
+                State { $($ss: &mut *self.$ss,)* }
+            }
+        }
+
+        /// The `written` and `read` fields of a run of grains (see [`declare_grains`]).
+        pub(crate) struct Rest<'a> {
+            $(pub $ws: &'a mut [$wt],)*
+            $(pub $rs: &'a [$rt],)*
+        }
+
+        impl<'a> Rest<'a> {
+            /// The grains before local index `m`, and those from it on.
+            pub fn split_at(self, m: usize) -> (Rest<'a>, Rest<'a>) {
+                $(let $ws = self.$ws.split_at_mut(m);)*
+                $(let $rs = self.$rs.split_at(m);)*
+                (
+                    Rest { $($ws: $ws.0,)* $($rs: $rs.0,)* },
+                    Rest { $($ws: $ws.1,)* $($rs: $rs.1,)* },
+                )
+            }
+
+            pub fn reborrow(&mut self) -> Rest<'_> {
+                Rest { $($ws: &mut *self.$ws,)* $($rs: self.$rs,)* }
+            }
+        }
+
+        /// One grain's `state` fields, in declaration order: what crosses between the lockstep's
+        /// threads for each grain of a strip.
+        pub(crate) type StripGrain = [f64; STATE_FIELDS];
+
+        /// How many `state` fields there are.
+        pub(crate) const STATE_FIELDS: usize = [$(stringify!($s),)*].len();
+
+        /// A full-length private copy of the `state` fields (a lockstep thread's mirror).
+        #[derive(Debug, Clone, Default)]
+        pub(crate) struct Mirror {
+            $(pub $ss: Vec<f64>,)*
+        }
+
+        impl Mirror {
+            /// Makes a copy of `g`'s state again, in the arrays it already has.
+            pub fn copy_of(&mut self, g: &Grains) {
+                $(self.$ss.clone_from(&g.$s);)*
+            }
+
+            /// Grains `lo..hi`'s state, for a kick.
+            pub fn state(&mut self, lo: usize, hi: usize) -> State<'_> {
+                State { $($ss: &mut self.$ss[lo..hi],)* }
+            }
+
+            /// Grain `g`'s state.
+            #[inline(always)]
+            pub fn get(&self, g: usize) -> StripGrain {
+                [$(self.$ss[g],)*]
+            }
+
+            /// Sets grain `g`'s state.
+            #[inline(always)]
+            pub fn set(&mut self, g: usize, v: StripGrain) {
+                [$(self.$ss[g],)*] = v;
+            }
+
+            /// Grains `range`'s state into `g`'s arrays.
+            pub fn write_back(&self, g: &mut Grains, range: std::ops::Range<usize>) {
+                $(g.$s[range.clone()].copy_from_slice(&self.$ss[range.clone()]);)*
+            }
+        }
+
+        /// A copy of the `written` fields, to restore them.
+        #[derive(Debug, Clone, Default)]
+        pub(crate) struct Written {
+            $($ws: Vec<$wt>,)*
+        }
+
+        impl Written {
+            pub fn save(&mut self, g: &Grains) {
+                $(self.$ws.clear(); self.$ws.extend_from_slice(&g.$w);)*
+            }
+
+            pub fn restore(&self, g: &mut Grains) {
+                $(g.$w.copy_from_slice(&self.$ws);)*
+            }
+        }
+
+        /// Raw pointers to the `state` and `written` arrays of every grain and shared borrows
+        /// of the `read` ones, for schedules whose threads each write their own grains of the
+        /// same arrays for longer than one scoped borrow.
+        pub(crate) struct GrainPtrs<'a> {
+            n: usize,
+            $($ss: *mut f64,)*
+            $($ws: *mut $wt,)*
+            $(pub $rs: &'a [$rt],)*
+            _borrow: std::marker::PhantomData<&'a mut ()>,
+        }
+
+        impl<'a> GrainPtrs<'a> {
+            pub fn new(g: &'a mut Grains) -> GrainPtrs<'a> {
+                GrainPtrs {
+                    n: g.len(),
+                    $($ss: g.$s.as_mut_ptr(),)*
+                    $($ws: g.$w.as_mut_ptr(),)*
+                    $($rs: &g.$r,)*
+                    _borrow: std::marker::PhantomData,
+                }
+            }
+
+            /// Grains `lo..hi`'s slices.
+            ///
+            /// # Safety
+            /// No other live slices (on any thread) of these arrays overlap `lo..hi` while these
+            /// are alive.
+            pub unsafe fn slices(&self, lo: usize, hi: usize) -> (State<'_>, Rest<'_>) {
+                assert!(lo <= hi && hi <= self.n);
+                let m = hi - lo;
+                // SAFETY: in bounds (above), and exclusive by the caller's guarantee.
+                unsafe {
+                    (
+                        State { $($ss: std::slice::from_raw_parts_mut(self.$ss.add(lo), m),)* },
+                        Rest {
+                            $($ws: std::slice::from_raw_parts_mut(self.$ws.add(lo), m),)*
+                            $($rs: &self.$rs[lo..hi],)*
+                        },
+                    )
+                }
+            }
+        }
+    };
 }
+
+declare_grains! {
+    state {
+        x_m => x: f64,
+        z_m => z: f64,
+        vx_m_s => vx: f64,
+        vz_m_s => vz: f64,
+        omega_rad_s => om: f64,
+    }
+    written {
+        rotation_rad => rot: f64,
+        /// Sum of contact forces and torques of the last force evaluation.
+        fx_n => fx: f64,
+        fz_n => fz: f64,
+        torque_n_m => tq: f64,
+    }
+    read {
+        radius_m => r: f64,
+        inv_mass_1_kg => im: f64,
+        inv_inertia_1_kg_m2 => ii: f64,
+        /// External (non-contact) force on each grain, added when the contact sums are turned
+        /// into forces (N): the fluid drag of the coupled surrogate. Zero unless a caller sets
+        /// it; reordered with the grains.
+        ext_fx_n => ext_x: f64,
+        ext_fz_n => ext_z: f64,
+        kind => kind: GrainKind,
+    }
+    cold {
+        /// Stable identity (survives reordering; names grains in errors and files).
+        id: u32,
+        mass_kg: f64,
+    }
+}
+
+// GrainPtrs holds pointers from an exclusive borrow held for its life; the threads that share
+// it write disjoint grains (the callers of `slices` guarantee it).
+unsafe impl Sync for GrainPtrs<'_> {}
 
 impl Grains {
     pub fn new() -> Grains {
@@ -83,23 +297,16 @@ impl Grains {
     ) {
         let m = sphere_mass_kg(density_kg_m3, radius_m);
         let inertia = 0.4 * m * radius_m * radius_m;
-        self.id.push(id);
-        self.kind.push(kind);
-        self.x_m.push(x_m);
-        self.z_m.push(z_m);
-        self.vx_m_s.push(0.0);
-        self.vz_m_s.push(0.0);
-        self.rotation_rad.push(0.0);
-        self.omega_rad_s.push(0.0);
-        self.radius_m.push(radius_m);
-        self.mass_kg.push(m);
-        self.inv_mass_1_kg.push(1.0 / m);
-        self.inv_inertia_1_kg_m2.push(1.0 / inertia);
-        self.fx_n.push(0.0);
-        self.fz_n.push(0.0);
-        self.torque_n_m.push(0.0);
-        self.ext_fx_n.push(0.0);
-        self.ext_fz_n.push(0.0);
+        self.push_default();
+        let k = self.len() - 1;
+        self.id[k] = id;
+        self.kind[k] = kind;
+        self.x_m[k] = x_m;
+        self.z_m[k] = z_m;
+        self.radius_m[k] = radius_m;
+        self.mass_kg[k] = m;
+        self.inv_mass_1_kg[k] = 1.0 / m;
+        self.inv_inertia_1_kg_m2[k] = 1.0 / inertia;
     }
 
     /// The current index of the grain with this id.
@@ -150,31 +357,6 @@ impl Grains {
             }
         }
         Ok(())
-    }
-
-    /// Reorders every array so that new index k holds old index `order[k]`.
-    pub fn permute(&mut self, order: &[u32]) {
-        fn apply<T: Copy>(v: &mut Vec<T>, order: &[u32]) {
-            let new: Vec<T> = order.iter().map(|&o| v[o as usize]).collect();
-            *v = new;
-        }
-        apply(&mut self.id, order);
-        apply(&mut self.kind, order);
-        apply(&mut self.x_m, order);
-        apply(&mut self.z_m, order);
-        apply(&mut self.vx_m_s, order);
-        apply(&mut self.vz_m_s, order);
-        apply(&mut self.rotation_rad, order);
-        apply(&mut self.omega_rad_s, order);
-        apply(&mut self.radius_m, order);
-        apply(&mut self.mass_kg, order);
-        apply(&mut self.inv_mass_1_kg, order);
-        apply(&mut self.inv_inertia_1_kg_m2, order);
-        apply(&mut self.fx_n, order);
-        apply(&mut self.fz_n, order);
-        apply(&mut self.torque_n_m, order);
-        apply(&mut self.ext_fx_n, order);
-        apply(&mut self.ext_fz_n, order);
     }
 
     /// Kinetic energy, translational plus rotational, of the free grains (J).

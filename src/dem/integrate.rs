@@ -18,17 +18,18 @@
 //! them where their measured speeds balance; each grain's sum gets its terms in the same order,
 //! so the same bits).
 
-use super::contact::{self, BATCH, Batch, ContactLaw, GrainView, History, Pair, PassSettings};
-use super::grains::{GrainKind, Grains};
+use super::grains::{GrainKind, Grains, Rest, State};
+use super::kernel::contact::{self, ContactLaw, GrainView, History, Pair, PassSettings};
+use super::kernel::kick::{
+    Kick, KickArrays, KickOut, KickSettings, Sums, WallMove, finish_grain, first_bad_sum,
+    kick_dispatch,
+};
+use super::kernel::scatter::{scatter_pass, scatter_seam_pass};
 use super::neighbours::{Blocks, NeighbourList, min_image};
-use super::team::{Pinning, Relay, StopOnDrop, Team};
+use super::schedule::team::{Pinning, Relay, StopOnDrop, Team};
+use super::schedule::{Exec, Head, Job, RegionOut, Schedule, Units, lockstep, run_units};
 use super::walls::{TopWall, WallSample};
-
-/// The shortest run that starts a helper thread (starting one costs tens of µs).
-pub const TEAM_MIN_STEPS: u64 = 64;
 use super::{DemError, PLACEMENT_OVERLAP_FRACTION, stability_limit_s};
-
-mod lockstep;
 
 /// Numerical settings of a run.
 #[derive(Debug, Clone, PartialEq)]
@@ -88,15 +89,15 @@ pub struct StageTimers {
 
 /// The stage clock of a step: one clock read per stage boundary (a read is about 35 ns on
 /// this project's VM, and a step of the L = 72 d layer on two threads about 30 µs).
-struct Lap(std::time::Instant);
+pub(crate) struct Lap(std::time::Instant);
 
 impl Lap {
-    fn start() -> Lap {
+    pub(crate) fn start() -> Lap {
         Lap(std::time::Instant::now())
     }
 
     /// Seconds since the start or the last lap; starts the next lap.
-    fn lap_s(&mut self) -> f64 {
+    pub(crate) fn lap_s(&mut self) -> f64 {
         let now = std::time::Instant::now();
         let s = (now - self.0).as_secs_f64();
         self.0 = now;
@@ -120,27 +121,29 @@ pub struct Simulation {
     /// Time per stage (and the lockstep step count).
     pub timers: StageTimers,
     /// The top wall's displacement at the last list build (m).
-    wall_at_build_m: [f64; 2],
-    walls: WallGrains,
-    stability_limit_s: f64,
+    pub(crate) wall_at_build_m: [f64; 2],
+    pub(crate) walls: WallGrains,
+    pub(crate) stability_limit_s: f64,
     /// Scratch of the contact pass: per grain (fx, fz, tangential force, 0), side by side so
     /// the six read–modify–writes of a pair touch two cache lines, not six. Zero between
     /// passes.
-    grain_sums: Vec<[f64; 4]>,
+    pub(crate) grain_sums: Vec<[f64; 4]>,
     /// Scratch of the contact pass: phase A's updated pair history, held back until the
     /// step knows the list is not rebuilt (see [`Simulation::kick_drift_phase_a`]).
-    side: Vec<History>,
+    pub(crate) side: Vec<History>,
     /// Scratch of the two-thread lockstep: what it writes in place, for a replay.
-    checkpoint: lockstep::Checkpoint,
+    pub(crate) checkpoint: lockstep::Checkpoint,
     /// The two-thread lockstep's split of the grains, kept across its runs.
-    split: lockstep::Split,
+    pub(crate) split: lockstep::Split,
+    /// The schedule every run takes, if not the one [`Schedule::select`] picks.
+    pub(crate) forced_schedule: Option<Schedule>,
 }
 
 /// The grains glued into the two walls, each wall's row with its grains' last forces.
 #[derive(Debug, Clone, Default)]
-struct WallGrains {
-    top: WallRow,
-    bottom: WallRow,
+pub(crate) struct WallGrains {
+    pub(crate) top: WallRow,
+    pub(crate) bottom: WallRow,
 }
 
 /// The grains glued into one wall (ascending indices) and their last forces, copied there by
@@ -149,19 +152,19 @@ struct WallGrains {
 /// serial sum moved to its core every step). The copies are summed in member order, so the sum
 /// is that of the grains' own forces.
 #[derive(Debug, Clone, Default)]
-struct WallRow {
-    members: Vec<u32>,
-    force_n: Vec<[f64; 2]>,
+pub(crate) struct WallRow {
+    pub(crate) members: Vec<u32>,
+    pub(crate) force_n: Vec<[f64; 2]>,
     /// `rank[g]`: how many members have an index below g (g = 0..=n), so a window split at
     /// a grain finds its members' cut with one load: a split is on a region's serial path
     /// (a probe timed the two-thread region set-up, splits included, at ≈ 450 ns a step; how
     /// much of that the binary searches were, and what this saved, is below the bench's noise).
-    rank: Vec<u32>,
+    pub(crate) rank: Vec<u32>,
 }
 
 impl WallRow {
     /// The wall's contact force: its grains' forces in member order (N).
-    fn sum_n(&self) -> [f64; 2] {
+    pub(crate) fn sum_n(&self) -> [f64; 2] {
         let mut s = [0.0; 2];
         for f in &self.force_n {
             s[0] += f[0];
@@ -170,7 +173,7 @@ impl WallRow {
         s
     }
 
-    fn tap(&mut self) -> Tap<'_> {
+    pub(crate) fn tap(&mut self) -> Tap<'_> {
         Tap {
             members: &self.members,
             force_n: &mut self.force_n,
@@ -182,7 +185,7 @@ impl WallRow {
 
 impl WallGrains {
     /// The members of each wall from the grains' kinds, and a force slot per member.
-    fn collect(&mut self, kind: &[GrainKind]) {
+    pub(crate) fn collect(&mut self, kind: &[GrainKind]) {
         for row in [&mut self.top, &mut self.bottom] {
             row.members.clear();
         }
@@ -206,11 +209,11 @@ impl WallGrains {
         }
     }
 
-    fn is_empty(&self) -> bool {
+    pub(crate) fn is_empty(&self) -> bool {
         self.top.members.is_empty() && self.bottom.members.is_empty()
     }
 
-    fn taps(&mut self) -> Taps<'_> {
+    pub(crate) fn taps(&mut self) -> Taps<'_> {
         Taps {
             top: self.top.tap(),
             bottom: self.bottom.tap(),
@@ -219,17 +222,17 @@ impl WallGrains {
 }
 
 /// One wall's grains in a window and the slots its finish copies their forces into.
-struct Tap<'a> {
-    members: &'a [u32],
-    force_n: &'a mut [[f64; 2]],
+pub(crate) struct Tap<'a> {
+    pub(crate) members: &'a [u32],
+    pub(crate) force_n: &'a mut [[f64; 2]],
     /// The row's [`WallRow::rank`], and the rank of this tap's first member in the row.
-    rank: &'a [u32],
-    first: u32,
+    pub(crate) rank: &'a [u32],
+    pub(crate) first: u32,
 }
 
 impl<'a> Tap<'a> {
     /// The members before grain `at` and those from it on.
-    fn split(self, at: usize) -> (Tap<'a>, Tap<'a>) {
+    pub(crate) fn split(self, at: usize) -> (Tap<'a>, Tap<'a>) {
         let cut = self.rank[at];
         let m = (cut - self.first) as usize;
         let (members_l, members_r) = self.members.split_at(m);
@@ -251,7 +254,7 @@ impl<'a> Tap<'a> {
     }
 
     /// The members' forces from the window's `fx`, `fz`, whose first grain is `lo`.
-    fn copy(&mut self, lo: usize, fx: &[f64], fz: &[f64]) {
+    pub(crate) fn copy(&mut self, lo: usize, fx: &[f64], fz: &[f64]) {
         for (f, &i) in self.force_n.iter_mut().zip(self.members) {
             *f = [fx[i as usize - lo], fz[i as usize - lo]];
         }
@@ -259,13 +262,13 @@ impl<'a> Tap<'a> {
 }
 
 /// Both walls' taps of a window.
-struct Taps<'a> {
-    top: Tap<'a>,
-    bottom: Tap<'a>,
+pub(crate) struct Taps<'a> {
+    pub(crate) top: Tap<'a>,
+    pub(crate) bottom: Tap<'a>,
 }
 
 impl<'a> Taps<'a> {
-    fn split(self, at: usize) -> (Taps<'a>, Taps<'a>) {
+    pub(crate) fn split(self, at: usize) -> (Taps<'a>, Taps<'a>) {
         let (top_l, top_r) = self.top.split(at);
         let (bottom_l, bottom_r) = self.bottom.split(at);
         (
@@ -281,7 +284,7 @@ impl<'a> Taps<'a> {
     }
 }
 
-fn check_finite(field: &'static str, value: f64, allowed: &str) -> Result<(), DemError> {
+pub(crate) fn check_finite(field: &'static str, value: f64, allowed: &str) -> Result<(), DemError> {
     if value.is_finite() {
         Ok(())
     } else {
@@ -293,7 +296,7 @@ fn check_finite(field: &'static str, value: f64, allowed: &str) -> Result<(), De
     }
 }
 
-fn check_positive(field: &'static str, value: f64) -> Result<(), DemError> {
+pub(crate) fn check_positive(field: &'static str, value: f64) -> Result<(), DemError> {
     if value.is_finite() && value > 0.0 {
         Ok(())
     } else {
@@ -305,7 +308,7 @@ fn check_positive(field: &'static str, value: f64) -> Result<(), DemError> {
     }
 }
 
-fn check_non_negative(field: &'static str, value: f64) -> Result<(), DemError> {
+pub(crate) fn check_non_negative(field: &'static str, value: f64) -> Result<(), DemError> {
     if value.is_finite() && value >= 0.0 {
         Ok(())
     } else {
@@ -430,6 +433,7 @@ impl Simulation {
             side: Vec::new(),
             checkpoint: lockstep::Checkpoint::default(),
             split: lockstep::Split::default(),
+            forced_schedule: None,
         };
         if let Some(l) = sim.opts.period_m {
             let cutoff = sim.list.cutoff_m(&sim.grains);
@@ -458,10 +462,9 @@ impl Simulation {
         }
         sim.check_placement()?;
         // Initial forces: no tangential increment (dt 0) so a restart does not slip.
-        let exec = if rayon::current_num_threads() > 1 {
-            Exec::Rayon
-        } else {
-            Exec::Serial
+        let exec = match sim.schedule(1) {
+            Schedule::Serial => Exec::Serial,
+            _ => Exec::Rayon,
         };
         sim.compute_forces(&sim.pass_settings(0.0), None, None, exec, &mut Lap::start())?;
         Ok(sim)
@@ -482,7 +485,7 @@ impl Simulation {
         self.step as f64 * self.opts.dt_s
     }
 
-    fn check_placement(&self) -> Result<(), DemError> {
+    pub(crate) fn check_placement(&self) -> Result<(), DemError> {
         let g = &self.grains;
         for p in &self.list.pairs {
             let (i, j) = (p.i as usize, p.j as usize);
@@ -504,7 +507,7 @@ impl Simulation {
         Ok(())
     }
 
-    fn rebuild(&mut self, reorder: bool) {
+    pub(crate) fn rebuild(&mut self, reorder: bool) {
         if reorder {
             let order = self.list.cell_order(&self.grains, self.opts.period_m);
             self.grains.permute(&order);
@@ -519,7 +522,7 @@ impl Simulation {
         }
     }
 
-    fn likely_cause(&self) -> String {
+    pub(crate) fn likely_cause(&self) -> String {
         let ratio = self.opts.dt_s / self.stability_limit_s;
         let base = format!(
             "the time step dt = {:.3e} s is {:.2} of the two-grain stability limit {:.3e} s \
@@ -570,7 +573,7 @@ impl Simulation {
     /// So the final kick happens before the
     /// force checks below; a step that fails them returns an error with the kick applied (the
     /// run is stopped either way).
-    fn compute_forces(
+    pub(crate) fn compute_forces(
         &mut self,
         settings: &PassSettings,
         kick: Option<&KickSettings>,
@@ -589,7 +592,11 @@ impl Simulation {
     /// The checks after a contact pass whose results (phase A's overlap flag included) are
     /// `out`, then the wall sums and the top wall's acceleration; returns the first grain whose
     /// state the fused kick made non-finite (`usize::MAX` if none).
-    fn forces_checked(&mut self, out: RegionOut, lap: &mut Lap) -> Result<usize, DemError> {
+    pub(crate) fn forces_checked(
+        &mut self,
+        out: RegionOut,
+        lap: &mut Lap,
+    ) -> Result<usize, DemError> {
         let max_frac = self.opts.max_overlap_fraction;
         let (any_overlap, bad_grain) = (out.any_overlap, out.bad_force);
         let g = &self.grains;
@@ -657,7 +664,7 @@ impl Simulation {
     /// forces and torques, and the kick if any) fused into phase B when there are no leftover
     /// pairs. With `phase_a_done`, phase A already ran (fused with the kick and drift, see
     /// [`Self::kick_drift_phase_a`]) and its held-back history is committed in phase B.
-    fn force_phases(
+    pub(crate) fn force_phases(
         &mut self,
         s: &PassSettings,
         kick: Option<&KickSettings>,
@@ -743,13 +750,13 @@ impl Simulation {
     }
 
     /// Phase A on its own (when it was not fused with the kick and drift): the even blocks.
-    fn phase_a(&mut self, s: &PassSettings, exec: Exec) -> RegionOut {
+    pub(crate) fn phase_a(&mut self, s: &PassSettings, exec: Exec) -> RegionOut {
         self.run_all_units(Job::PhaseA(s), exec)
     }
 
     /// The window of all grains, and the pairs, their blocks and their side buffer, borrowed
     /// apart for one region.
-    fn all_parts(&mut self) -> (Win<'_>, &mut [Pair], &Blocks, &mut [History]) {
+    pub(crate) fn all_parts(&mut self) -> (Win<'_>, &mut [Pair], &Blocks, &mut [History]) {
         let (pairs, blocks, rx, rz) = self.list.parts();
         let all = Win::new(
             &mut self.grains,
@@ -762,7 +769,7 @@ impl Simulation {
     }
 
     /// One region of `job` over every unit (the even-block phase's units: all grains).
-    fn run_all_units(&mut self, job: Job, exec: Exec) -> RegionOut {
+    pub(crate) fn run_all_units(&mut self, job: Job, exec: Exec) -> RegionOut {
         let n = self.grains.len();
         let (all, pairs, blocks, side) = self.all_parts();
         let units = 0..blocks.count() / 2;
@@ -802,7 +809,7 @@ impl Simulation {
     /// helper that has not taken its half yet may be asleep, and the caller cannot run it
     /// before its own half ends). A caller that gets no block 0 in its half finishes it after
     /// the join.
-    fn force_phases_two(
+    pub(crate) fn force_phases_two(
         &mut self,
         s: &PassSettings,
         kick: Option<&KickSettings>,
@@ -904,7 +911,7 @@ impl Simulation {
 
     /// The per-grain sums and the side buffer sized to the grains and pairs. The finish leaves
     /// every sum at zero, so the sums are re-made only when the grain count changes.
-    fn size_scratch(&mut self) {
+    pub(crate) fn size_scratch(&mut self) {
         let n = self.grains.len();
         if self.grain_sums.len() != n {
             self.grain_sums = vec![[0.0; 4]; n];
@@ -916,7 +923,7 @@ impl Simulation {
     /// the first grain whose state became non-finite and whether a free grain's squared
     /// displacement since the last list build exceeds the rebuild distance (or is NaN; true if
     /// there is no list yet).
-    fn kick_drift(&mut self, k: &KickSettings, exec: Exec) -> (usize, bool) {
+    pub(crate) fn kick_drift(&mut self, k: &KickSettings, exec: Exec) -> (usize, bool) {
         self.size_scratch();
         let n = self.grains.len();
         if self.list.reference_positions().0.len() != n || self.list.blocks.count() == 0 {
@@ -935,13 +942,18 @@ impl Simulation {
     /// the region just drops it and the sums (the pairs are as before the step; the forces are
     /// then computed from scratch on the new list). The arithmetic is that of the separate
     /// passes, so the bits are the same.
-    fn kick_drift_phase_a(&mut self, k: &KickSettings, s: &PassSettings, exec: Exec) -> RegionOut {
+    pub(crate) fn kick_drift_phase_a(
+        &mut self,
+        k: &KickSettings,
+        s: &PassSettings,
+        exec: Exec,
+    ) -> RegionOut {
         self.size_scratch();
         self.run_all_units(Job::KickDriftPhaseA(k, s), exec)
     }
 
     /// The settings of the contact pass for a history increment over `dt_hist_s`.
-    fn pass_settings(&self, dt_hist_s: f64) -> PassSettings {
+    pub(crate) fn pass_settings(&self, dt_hist_s: f64) -> PassSettings {
         let law = self.law;
         PassSettings {
             law,
@@ -958,7 +970,7 @@ impl Simulation {
 
     /// The settings of a kick; `top_wall`: the top wall's move this step, for a kick with
     /// drift that moves the wall's grains (see [`KickSettings`]).
-    fn kick_settings(
+    pub(crate) fn kick_settings(
         &self,
         half_dt_s: f64,
         drift_dt_s: f64,
@@ -979,7 +991,7 @@ impl Simulation {
 
     /// The top wall's half kick and its drift over `drift_dt_s`; returns this step's move of
     /// its grains for the kick that moves them (None without a top wall).
-    fn wall_kick_drift(&mut self, half_dt_s: f64, drift_dt_s: f64) -> Option<WallMove> {
+    pub(crate) fn wall_kick_drift(&mut self, half_dt_s: f64, drift_dt_s: f64) -> Option<WallMove> {
         let period_m = self.opts.period_m;
         let w = self.top.as_mut()?;
         Some(WallMove::kick_drift(w, half_dt_s, drift_dt_s, period_m))
@@ -988,7 +1000,7 @@ impl Simulation {
     /// The top wall's second half kick; with `give_grains`, its grains given its velocity.
     /// Without, they keep the velocity of the step's first half kick, which the next step's
     /// kick region overwrites before anything reads it (see [`Self::run_each`]).
-    fn wall_kick(&mut self, half_dt_s: f64, give_grains: bool) {
+    pub(crate) fn wall_kick(&mut self, half_dt_s: f64, give_grains: bool) {
         if let Some(w) = &mut self.top {
             w.kick(half_dt_s);
         }
@@ -998,7 +1010,7 @@ impl Simulation {
     }
 
     /// The top wall's grains given its velocity.
-    fn give_wall_grains_velocity(&mut self) {
+    pub(crate) fn give_wall_grains_velocity(&mut self) {
         if let Some(w) = &self.top {
             let g = &mut self.grains;
             for &i in &self.walls.top.members {
@@ -1008,7 +1020,7 @@ impl Simulation {
         }
     }
 
-    fn non_finite_state(&self, index: usize) -> DemError {
+    pub(crate) fn non_finite_state(&self, index: usize) -> DemError {
         DemError::NonFinite {
             step: self.step,
             time_s: self.time_s(),
@@ -1026,17 +1038,28 @@ impl Simulation {
     /// first (serially, a few scalars); its grains move with it inside the kick region, each by
     /// the thread of its block and before phase A reads them.
     pub fn step(&mut self) -> Result<(), DemError> {
-        self.step_with(None, true)
+        let exec = match self.schedule(1) {
+            Schedule::Serial => Exec::Serial,
+            _ => Exec::Rayon,
+        };
+        self.step_with(exec, true)
     }
 
-    /// [`Self::step`], with the helper thread of a run if there is one.
-    /// `give_wall_grains`: see [`Self::wall_kick`].
-    fn step_with(&mut self, team: Option<&Team>, give_wall_grains: bool) -> Result<(), DemError> {
-        let exec = match team {
-            Some(t) => Exec::Team(t),
-            None if rayon::current_num_threads() > 1 => Exec::Rayon,
-            None => Exec::Serial,
-        };
+    /// The schedule a run of `steps` steps takes: the one [`Simulation::force_schedule`] set,
+    /// else the one [`Schedule::select`] picks for the current rayon pool.
+    pub fn schedule(&self, steps: u64) -> Schedule {
+        self.forced_schedule
+            .unwrap_or_else(|| Schedule::select(rayon::current_num_threads(), steps))
+    }
+
+    /// Runs every later step on `schedule` (None: the one [`Schedule::select`] picks). Speed
+    /// only: every schedule gives the same bits.
+    pub fn force_schedule(&mut self, schedule: Option<Schedule>) {
+        self.forced_schedule = schedule;
+    }
+
+    /// [`Self::step`] on `exec`. `give_wall_grains`: see [`Self::wall_kick`].
+    pub(crate) fn step_with(&mut self, exec: Exec, give_wall_grains: bool) -> Result<(), DemError> {
         let dt = self.opts.dt_s;
         let h = 0.5 * dt;
         let mut lap = Lap::start();
@@ -1060,7 +1083,7 @@ impl Simulation {
 
     /// The rest of a step after its kick and drift (and phase A with `phase_a`), whose first
     /// non-finite grain was `bad` and whose free grains `moved_free` past the rebuild distance.
-    fn step_after_phase_a(
+    pub(crate) fn step_after_phase_a(
         &mut self,
         exec: Exec,
         bad: usize,
@@ -1108,7 +1131,7 @@ impl Simulation {
     /// The end of a step whose contact pass and fused kick are done and checked: the top
     /// wall's second half kick, then the error for `bad`, the first grain the kick made
     /// non-finite (`usize::MAX`: none).
-    fn step_end(
+    pub(crate) fn step_end(
         &mut self,
         bad: usize,
         lap: &mut Lap,
@@ -1124,7 +1147,7 @@ impl Simulation {
 
     /// Forgets the sums of a phase A whose list is not used (they must be zero for the next
     /// pass); its history was only held back, so the pairs are as they were.
-    fn drop_phase_a(&mut self) {
+    pub(crate) fn drop_phase_a(&mut self) {
         self.grain_sums.fill([0.0; 4]);
     }
 
@@ -1164,14 +1187,16 @@ impl Simulation {
     /// the last step (the serial write of a row of grains spread over both threads' blocks
     /// moved their cache lines every step, and the next kick overwrites it unread): `after`
     /// must read the wall's velocity from `top`, as `wall_sample` does, not from its grains.
-    fn run_each(
+    pub(crate) fn run_each(
         &mut self,
         steps: u64,
         every: u64,
         mut after: impl FnMut(&Simulation, u64),
     ) -> Result<(), DemError> {
         let every = every.max(1);
-        if rayon::current_num_threads() == 2 && steps >= TEAM_MIN_STEPS {
+        let schedule = self.schedule(steps);
+        if let Schedule::Team | Schedule::Lockstep = schedule {
+            let lockstep = schedule == Schedule::Lockstep;
             let team = Team::default();
             let pinning = Pinning::new();
             let helper_pin = pinning.as_ref().map(Pinning::helper);
@@ -1187,15 +1212,19 @@ impl Simulation {
                 while k < steps {
                     let until = (k / every + 1).saturating_mul(every).min(steps);
                     while k < until {
-                        k += self.team_steps(&team, until - k, until == steps)?;
+                        k += self.team_steps(&team, until - k, until == steps, lockstep)?;
                     }
                     after(self, k);
                 }
                 Ok(())
             });
         }
+        let exec = match schedule {
+            Schedule::Serial => Exec::Serial,
+            _ => Exec::Rayon,
+        };
         for k in 1..=steps {
-            self.step_with(None, true)?;
+            self.step_with(exec, true)?;
             if k.is_multiple_of(every) || k == steps {
                 after(self, k);
             }
@@ -1206,15 +1235,22 @@ impl Simulation {
     /// At most `steps` (≥ 1) steps on the team: in lockstep if the list allows, else one;
     /// returns how many ran. `ends_run`: the last of these steps is the run's last (its wall
     /// grains get the wall's velocity, see [`Self::wall_kick`]).
-    fn team_steps(&mut self, team: &Team, steps: u64, ends_run: bool) -> Result<u64, DemError> {
-        if !self.lockstep_fits() {
-            self.step_with(Some(team), ends_run && steps == 1)?;
+    pub(crate) fn team_steps(
+        &mut self,
+        team: &Team,
+        steps: u64,
+        ends_run: bool,
+        lockstep: bool,
+    ) -> Result<u64, DemError> {
+        let exec = Exec::Team(team);
+        if !(lockstep && self.lockstep_fits()) {
+            self.step_with(exec, ends_run && steps == 1)?;
             return Ok(1);
         }
         let mut lap = Lap::start();
         let Some((done, stopped)) = self.lockstep(team, steps.min(lockstep::LOCKSTEP_RUN_STEPS))
         else {
-            self.step_with(Some(team), ends_run && steps == 1)?;
+            self.step_with(exec, ends_run && steps == 1)?;
             return Ok(1);
         };
         self.step += done;
@@ -1229,7 +1265,6 @@ impl Simulation {
                 Ok(done)
             }
             lockstep::Stopped::AfterKickDrift(a) => {
-                let exec = Exec::Team(team);
                 self.step_after_phase_a(exec, a.bad_state, a.moved, None, &mut lap, give)?;
                 Ok(done + 1)
             }
@@ -1237,7 +1272,7 @@ impl Simulation {
                 // The state is as before the lockstep run: the same steps one by one meet
                 // its error with the one-step path's state.
                 for k in 1..=replay {
-                    self.step_with(Some(team), ends_run && k == steps)?;
+                    self.step_with(exec, ends_run && k == steps)?;
                 }
                 Ok(replay)
             }
@@ -1323,366 +1358,91 @@ impl Simulation {
     }
 }
 
-/// Which vector width the CPU gives the contact and kick loops. The law's loop over a batch
-/// only pays off in vector registers of 4 or 8 doubles (with 2, the compiler's cost model keeps
-/// it scalar), so those loops are compiled three times and the widest the CPU has is run
-/// (8 doubles measured about 10 % faster than 4 on this project's machine). Neither form fuses
-/// a·b + c into one rounding (Rust never contracts floating-point expressions, even where the
-/// CPU has FMA), and vector sqrt and division round as the scalar ones, so every form gives the
-/// same bits.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Width {
-    Scalar,
-    #[cfg(target_arch = "x86_64")]
-    Avx2,
-    #[cfg(target_arch = "x86_64")]
-    Avx512,
-}
-
-/// The vector width the DEM loops run at on this CPU (`FAULTMARGIN_DEM_WIDTH` may cap it):
-/// "avx512", "avx2" or "scalar". Speed depends on it (on a Zen 1 host without AVX-512 the
-/// one-thread step was ≈ 3× slower than on the AVX-512 hosts), so the bench reports it.
-pub fn vector_width_name() -> &'static str {
-    match width() {
-        Width::Scalar => "scalar",
-        #[cfg(target_arch = "x86_64")]
-        Width::Avx2 => "avx2",
-        #[cfg(target_arch = "x86_64")]
-        Width::Avx512 => "avx512",
-    }
-}
-
-/// The widest form the CPU runs, or a narrower one named by `FAULTMARGIN_DEM_WIDTH` (`scalar`,
-/// `avx2`), which exists to check that every form gives the same bits. Read once.
-#[inline]
-fn width() -> Width {
-    static WIDTH: std::sync::OnceLock<Width> = std::sync::OnceLock::new();
-    *WIDTH.get_or_init(|| {
-        let cap = std::env::var("FAULTMARGIN_DEM_WIDTH").unwrap_or_default();
-        if cap == "scalar" {
-            return Width::Scalar;
-        }
-        #[cfg(target_arch = "x86_64")]
-        {
-            if cap != "avx2" && std::arch::is_x86_feature_detected!("avx512f") {
-                return Width::Avx512;
-            }
-            if std::arch::is_x86_feature_detected!("avx2") {
-                return Width::Avx2;
-            }
-        }
-        Width::Scalar
-    })
-}
-
-/// Defines `$name`, which runs `$body` (an `#[inline(always)]` function with the same
-/// arguments) compiled for the widest vector unit the CPU has (see [`Width`]).
-macro_rules! dispatch_wide {
-    ($name:ident, $body:ident, ($($arg:ident: $ty:ty),*) -> $ret:ty) => {
-        fn $name($($arg: $ty),*) -> $ret {
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx2")]
-                fn avx2($($arg: $ty),*) -> $ret {
-                    $body($($arg),*)
-                }
-                #[target_feature(enable = "avx512f")]
-                fn avx512($($arg: $ty),*) -> $ret {
-                    $body($($arg),*)
-                }
-                match width() {
-                    // SAFETY: the CPU has the feature, detected at run time by `width`.
-                    Width::Avx512 => return unsafe { avx512($($arg),*) },
-                    // SAFETY: as above.
-                    Width::Avx2 => return unsafe { avx2($($arg),*) },
-                    Width::Scalar => {}
-                }
-            }
-            $body($($arg),*)
-        }
-    };
-}
-
-dispatch_wide!(scatter_pass, scatter_pass_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], acc: &mut [[f64; 4]]) -> bool);
-dispatch_wide!(scatter_defer_pass, scatter_defer_pass_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], side: &mut [History], acc: &mut [[f64; 4]]) -> bool);
-dispatch_wide!(scatter_seam_pass, scatter_seam_pass_body, (s: &PassSettings, vi: &GrainView, vj: &GrainView, pairs: &mut [Pair], acc_i: &mut [[f64; 4]], acc_j: &mut [[f64; 4]]) -> bool);
-dispatch_wide!(scatter_owned, scatter_owned_body, (s: &PassSettings, view: &GrainView, pairs: &mut [Pair], lo: usize, acc: &mut [[f64; 4]]) -> bool);
-dispatch_wide!(kick_dispatch, kick_body, (s: &KickSettings, kind: Kick, offset: usize, a: KickArrays, sums: Option<Sums>) -> KickOut);
-
-/// What one pass of [`kick_block`] over a block of grains does.
-#[derive(Clone, Copy, PartialEq, Eq, Debug)]
-enum Kick {
-    /// A half kick.
-    Half,
-    /// A half kick and the drift.
-    HalfDrift,
-    /// Two half kicks with the same forces, then the drift: the second half kick of a step and
-    /// the first of the next, as the two-thread lockstep runs them (nothing reads the state
-    /// between them there).
-    TwoHalvesDrift,
-}
-
-/// [`kick_block`] for the [`Kick`] chosen at run time, finishing `sums` first if given.
-#[inline(always)]
-fn kick_body(
-    s: &KickSettings,
-    kind: Kick,
-    offset: usize,
-    a: KickArrays,
-    sums: Option<Sums>,
-) -> KickOut {
-    match (kind, sums) {
-        (Kick::Half, None) => kick_block::<false, false, false>(s, offset, a, Sums::none()),
-        (Kick::HalfDrift, None) => kick_block::<true, false, false>(s, offset, a, Sums::none()),
-        (Kick::TwoHalvesDrift, None) => kick_block::<true, true, false>(s, offset, a, Sums::none()),
-        (Kick::Half, Some(f)) => kick_block::<false, false, true>(s, offset, a, f),
-        (Kick::HalfDrift, Some(f)) => kick_block::<true, false, true>(s, offset, a, f),
-        (Kick::TwoHalvesDrift, Some(f)) => kick_block::<true, true, true>(s, offset, a, f),
-    }
-}
-
-/// A pair's force (fx, fz) and tangential force ft added to the sums of its first grain …
-#[inline(always)]
-fn add_to_first(sum: &mut [f64; 4], f: [f64; 3]) {
-    sum[0] += f[0];
-    sum[1] += f[1];
-    sum[2] += f[2];
-}
-
-/// … and to its second grain: the reaction (−fx, −fz); ft enters both grains' torque with the
-/// same sign (each is later scaled by its own radius).
-#[inline(always)]
-fn add_to_second(sum: &mut [f64; 4], f: [f64; 3]) {
-    sum[0] -= f[0];
-    sum[1] -= f[1];
-    sum[2] += f[2];
-}
-
-/// The contact pass over `pairs` (in list order), each pair's force added to both of its
-/// grains at once. `acc` holds the sums of the grains of `view`'s window (grain k at
-/// `k - view.lo`). Returns whether an overlap passed the quarantine alarm.
-#[inline(always)]
-fn scatter_pass_body(
-    s: &PassSettings,
-    view: &GrainView,
-    pairs: &mut [Pair],
-    acc: &mut [[f64; 4]],
-) -> bool {
-    scatter::<false>(s, view, pairs, &mut [], acc)
-}
-
-/// As [`scatter_pass_body`], the updated history held back in `side` (one entry per pair).
-#[inline(always)]
-fn scatter_defer_pass_body(
-    s: &PassSettings,
-    view: &GrainView,
-    pairs: &mut [Pair],
-    side: &mut [History],
-    acc: &mut [[f64; 4]],
-) -> bool {
-    scatter::<true>(s, view, pairs, side, acc)
-}
-
-#[inline(always)]
-fn scatter<const DEFER: bool>(
-    s: &PassSettings,
-    view: &GrainView,
-    pairs: &mut [Pair],
-    side: &mut [History],
-    acc: &mut [[f64; 4]],
-) -> bool {
-    let mut batch = Batch::default();
-    let lo = view.lo;
-    let mut any_overlap = false;
-    for (c, chunk) in pairs.chunks_mut(BATCH).enumerate() {
-        contact::evaluate_batch(s, view, view, chunk, &mut batch);
-        if DEFER {
-            batch.defer_history(&mut side[c * BATCH..c * BATCH + chunk.len()]);
-        } else {
-            batch.write_history(chunk);
-        }
-        any_overlap |= batch.any_overlap;
-        for (k, p) in chunk.iter().enumerate() {
-            let (i, j) = (
-                (p.i as usize).wrapping_sub(lo),
-                (p.j as usize).wrapping_sub(lo),
-            );
-            let (fx, fz, ft) = (batch.fx_n[k], batch.fz_n[k], batch.ft_n[k]);
-            add_to_first(&mut acc[i], [fx, fz, ft]);
-            add_to_second(&mut acc[j], [fx, fz, ft]);
-        }
-    }
-    any_overlap
-}
-
-/// The contact pass over `pairs` (in list order) of one thread of the lockstep, whose grains
-/// are `lo..lo + acc.len()` (their sums in `acc`), for pairs that may reach into the other
-/// thread's grains: each pair's terms go only to those of its grains that are this thread's
-/// (the other thread adds the rest, from its own copy of the pair). `view` holds every grain
-/// the pairs read (from index 0).
-#[inline(always)]
-fn scatter_owned_body(
-    s: &PassSettings,
-    view: &GrainView,
-    pairs: &mut [Pair],
-    lo: usize,
-    acc: &mut [[f64; 4]],
-) -> bool {
-    let mut batch = Batch::default();
-    let mut any_overlap = false;
-    let m = acc.len();
-    for chunk in pairs.chunks_mut(BATCH) {
-        contact::evaluate_batch(s, view, view, chunk, &mut batch);
-        batch.write_history(chunk);
-        any_overlap |= batch.any_overlap;
-        for (k, p) in chunk.iter().enumerate() {
-            let f = [batch.fx_n[k], batch.fz_n[k], batch.ft_n[k]];
-            let (i, j) = (
-                (p.i as usize).wrapping_sub(lo),
-                (p.j as usize).wrapping_sub(lo),
-            );
-            if i < m {
-                add_to_first(&mut acc[i], f);
-            }
-            if j < m {
-                add_to_second(&mut acc[j], f);
-            }
-        }
-    }
-    any_overlap
-}
-
-/// As [`scatter_pass_body`] for pairs whose first grain is in window `vi` (sums `acc_i`) and
-/// second in window `vj` (sums `acc_j`): the pairs across the periodic seam.
-#[inline(always)]
-fn scatter_seam_pass_body(
-    s: &PassSettings,
-    vi: &GrainView,
-    vj: &GrainView,
-    pairs: &mut [Pair],
-    acc_i: &mut [[f64; 4]],
-    acc_j: &mut [[f64; 4]],
-) -> bool {
-    seam_pairs(s, vi, vj, pairs, acc_j, |p, f| {
-        add_to_first(&mut acc_i[(p.i as usize).wrapping_sub(vi.lo)], f);
-    })
-}
-
-/// The seam pairs' loop: each pair's terms go to its second grain's sum in `acc_j` (window
-/// `vj`) and, through `first`, wherever the caller keeps its first grain's.
-#[inline(always)]
-fn seam_pairs(
-    s: &PassSettings,
-    vi: &GrainView,
-    vj: &GrainView,
-    pairs: &mut [Pair],
-    acc_j: &mut [[f64; 4]],
-    mut first: impl FnMut(&Pair, [f64; 3]),
-) -> bool {
-    let mut batch = Batch::default();
-    let mut any_overlap = false;
-    for chunk in pairs.chunks_mut(BATCH) {
-        contact::evaluate_batch(s, vi, vj, chunk, &mut batch);
-        batch.write_history(chunk);
-        any_overlap |= batch.any_overlap;
-        for (k, p) in chunk.iter().enumerate() {
-            let f = [batch.fx_n[k], batch.fz_n[k], batch.ft_n[k]];
-            first(p, f);
-            add_to_second(&mut acc_j[(p.j as usize).wrapping_sub(vj.lo)], f);
-        }
-    }
-    any_overlap
-}
-
 /// Mutable windows of every grain array a step writes (and the read-only ones it needs), over
 /// the consecutive grains `lo..lo + x.len()`. A region splits one window covering all grains
 /// into disjoint windows, one per task, so the tasks share no mutable data (plain safe Rust,
 /// no locks).
-struct Win<'a> {
-    lo: usize,
-    x: &'a mut [f64],
-    z: &'a mut [f64],
-    vx: &'a mut [f64],
-    vz: &'a mut [f64],
-    rot: &'a mut [f64],
-    om: &'a mut [f64],
-    fx: &'a mut [f64],
-    fz: &'a mut [f64],
-    tq: &'a mut [f64],
+pub(crate) struct Win<'a> {
+    pub(crate) lo: usize,
+    /// What a kick moves and the contact law reads.
+    pub(crate) st: State<'a>,
+    /// The rest of the grain arrays a step writes in place or reads.
+    pub(crate) g: Rest<'a>,
     /// Per grain (fx, fz, tangential force, 0) of the contact pass, zero between passes.
-    acc: &'a mut [[f64; 4]],
-    r: &'a [f64],
-    im: &'a [f64],
-    ii: &'a [f64],
-    ext_x: &'a [f64],
-    ext_z: &'a [f64],
-    rx: &'a [f64],
-    rz: &'a [f64],
-    kind: &'a [GrainKind],
-    taps: Taps<'a>,
+    pub(crate) acc: &'a mut [[f64; 4]],
+    pub(crate) rx: &'a [f64],
+    pub(crate) rz: &'a [f64],
+    pub(crate) taps: Taps<'a>,
 }
 
 impl<'a> Win<'a> {
     /// The window of all grains. `rx`, `rz`: the positions at the last list build.
-    fn new(
+    pub(crate) fn new(
         g: &'a mut Grains,
         acc: &'a mut [[f64; 4]],
         rx: &'a [f64],
         rz: &'a [f64],
         walls: &'a mut WallGrains,
     ) -> Win<'a> {
+        let (st, g) = g.slices();
         Win {
             lo: 0,
-            x: &mut g.x_m,
-            z: &mut g.z_m,
-            vx: &mut g.vx_m_s,
-            vz: &mut g.vz_m_s,
-            rot: &mut g.rotation_rad,
-            om: &mut g.omega_rad_s,
-            fx: &mut g.fx_n,
-            fz: &mut g.fz_n,
-            tq: &mut g.torque_n_m,
+            st,
+            g,
             acc,
-            r: &g.radius_m,
-            im: &g.inv_mass_1_kg,
-            ii: &g.inv_inertia_1_kg_m2,
-            ext_x: &g.ext_fx_n,
-            ext_z: &g.ext_fz_n,
             rx,
             rz,
-            kind: &g.kind,
             taps: walls.taps(),
         }
     }
 
     /// Splits into the grains before `at` (an absolute index) and from `at` on.
-    fn split(self, at: usize) -> (Win<'a>, Win<'a>) {
+    pub(crate) fn split(self, at: usize) -> (Win<'a>, Win<'a>) {
         let m = at - self.lo;
-        macro_rules! cut {
-            ($($f:ident),*; $($r:ident),*) => {{
-                $(let $f = self.$f.split_at_mut(m);)*
-                $(let $r = self.$r.split_at(m);)*
-                let taps = self.taps.split(at);
-                (
-                    Win { lo: self.lo, $($f: $f.0,)* $($r: $r.0,)* taps: taps.0 },
-                    Win { lo: at, $($f: $f.1,)* $($r: $r.1,)* taps: taps.1 },
-                )
-            }};
-        }
-        cut!(x, z, vx, vz, rot, om, fx, fz, tq, acc; r, im, ii, ext_x, ext_z, rx, rz, kind)
+        let st = self.st.split_at(m);
+        let g = self.g.split_at(m);
+        let acc = self.acc.split_at_mut(m);
+        let rx = self.rx.split_at(m);
+        let rz = self.rz.split_at(m);
+        let taps = self.taps.split(at);
+        (
+            Win {
+                lo: self.lo,
+                st: st.0,
+                g: g.0,
+                acc: acc.0,
+                rx: rx.0,
+                rz: rz.0,
+                taps: taps.0,
+            },
+            Win {
+                lo: at,
+                st: st.1,
+                g: g.1,
+                acc: acc.1,
+                rx: rx.1,
+                rz: rz.1,
+                taps: taps.1,
+            },
+        )
+    }
+
+    /// Grains in the window.
+    pub(crate) fn len(&self) -> usize {
+        self.st.x.len()
     }
 
     /// What the contact law reads, and the sums, of this window.
-    fn view_acc(&mut self) -> (GrainView<'_>, &mut [[f64; 4]]) {
+    pub(crate) fn view_acc(&mut self) -> (GrainView<'_>, &mut [[f64; 4]]) {
         (
             GrainView {
                 lo: self.lo,
-                x_m: self.x,
-                z_m: self.z,
-                vx_m_s: self.vx,
-                vz_m_s: self.vz,
-                omega_rad_s: self.om,
-                radius_m: self.r,
+                x_m: self.st.x,
+                z_m: self.st.z,
+                vx_m_s: self.st.vx,
+                vz_m_s: self.st.vz,
+                omega_rad_s: self.st.om,
+                radius_m: self.g.r,
             },
             self.acc,
         )
@@ -1691,32 +1451,23 @@ impl<'a> Win<'a> {
     /// What a kick of this window reads and writes, moving `state` (a lockstep thread's mirror
     /// of these grains) if given, else this window's own; and the window's sums, for a kick that
     /// finishes them.
-    fn kick_parts<'s>(&'s mut self, state: Option<State<'s>>) -> (KickArrays<'s>, Sums<'s>) {
-        let state = state.unwrap_or(State {
-            x: self.x,
-            z: self.z,
-            vx: self.vx,
-            vz: self.vz,
-            om: self.om,
-        });
+    pub(crate) fn kick_parts<'s>(
+        &'s mut self,
+        state: Option<State<'s>>,
+    ) -> (KickArrays<'s>, Sums<'s>) {
+        let state = state.unwrap_or(self.st.reborrow());
+        let sums = Sums {
+            acc: self.acc,
+            r: self.g.r,
+            ext_x: self.g.ext_x,
+            ext_z: self.g.ext_z,
+        };
         let a = KickArrays {
             state,
-            rot: self.rot,
-            fx: self.fx,
-            fz: self.fz,
-            tq: self.tq,
-            im: self.im,
-            ii: self.ii,
-            kind: self.kind,
+            g: self.g.reborrow(),
             rx: self.rx,
             rz: self.rz,
             top: self.taps.top.members,
-        };
-        let sums = Sums {
-            acc: self.acc,
-            r: self.r,
-            ext_x: self.ext_x,
-            ext_z: self.ext_z,
         };
         (a, sums)
     }
@@ -1725,19 +1476,15 @@ impl<'a> Win<'a> {
     /// the sums reset to zero; with `kick`, its half kick in the same pass
     /// ([`Self::finish_kick`]). Returns the first grain whose force or torque is not finite,
     /// and the first whose state the kick made non-finite.
-    fn finish(&mut self, kick: Option<&KickSettings>) -> (usize, usize) {
+    pub(crate) fn finish(&mut self, kick: Option<&KickSettings>) -> (usize, usize) {
         if let Some(k) = kick {
             let o = self.finish_kick(k, Kick::Half, None);
             return (o.bad_force, o.bad_state);
         }
-        let n = self.x.len();
-        let (acc, r, ext_x, ext_z) = (
-            &mut self.acc[..n],
-            &self.r[..n],
-            &self.ext_x[..n],
-            &self.ext_z[..n],
-        );
-        let (fx, fz, tq) = (&mut self.fx[..n], &mut self.fz[..n], &mut self.tq[..n]);
+        let n = self.len();
+        let g = &mut self.g;
+        let (acc, r, ext_x, ext_z) = (&mut self.acc[..n], &g.r[..n], &g.ext_x[..n], &g.ext_z[..n]);
+        let (fx, fz, tq) = (&mut g.fx[..n], &mut g.fz[..n], &mut g.tq[..n]);
         let mut bad_force = false;
         for k in 0..n {
             let (f, bad) = finish_grain(acc[k], r[k], ext_x[k], ext_z[k]);
@@ -1756,579 +1503,25 @@ impl<'a> Win<'a> {
 
     /// [`Self::finish`] and the kick `kind` of `k` in one pass over the grains; the kick moves
     /// `state` (a lockstep thread's mirror of these grains) if given, else this window's.
-    fn finish_kick(&mut self, k: &KickSettings, kind: Kick, state: Option<State<'_>>) -> KickOut {
+    pub(crate) fn finish_kick(
+        &mut self,
+        k: &KickSettings,
+        kind: Kick,
+        state: Option<State<'_>>,
+    ) -> KickOut {
         let lo = self.lo;
         let (a, sums) = self.kick_parts(state);
         let o = kick_dispatch(k, kind, lo, a, Some(sums));
-        self.taps.top.copy(lo, self.fx, self.fz);
-        self.taps.bottom.copy(lo, self.fx, self.fz);
+        self.taps.top.copy(lo, self.g.fx, self.g.fz);
+        self.taps.bottom.copy(lo, self.g.fx, self.g.fz);
         o
-    }
-}
-
-/// What one task of a parallel region does with its unit (see [`Units`]).
-#[derive(Clone, Copy)]
-enum Job<'s> {
-    /// Half kick and drift of the unit's grains.
-    KickDrift(&'s KickSettings),
-    /// Phase A: the pairs of the unit's even block.
-    PhaseA(&'s PassSettings),
-    /// Half kick and drift of the unit's grains, then phase A on them, the pairs' updated
-    /// history held back in the side buffer (a rebuild found necessary after the region drops
-    /// it; phase B commits it otherwise).
-    KickDriftPhaseA(&'s KickSettings, &'s PassSettings),
-    /// Phase B: the pairs of the unit's odd block (and the seam pairs, for the last); with
-    /// `commit`, the held-back history of the even block after it (block 0 for the last unit);
-    /// then, with `Some(kick)`, the finish of the unit's grains (their sums are complete then).
-    PhaseB {
-        pass: &'s PassSettings,
-        commit: bool,
-        finish: Option<Option<&'s KickSettings>>,
-    },
-    /// The finish of the unit's grains, after the leftover phase.
-    Finish(Option<&'s KickSettings>),
-}
-
-/// Block 0 in phase B, handed to the last unit: its grains, its pairs and their side buffer.
-struct Head<'a> {
-    w: Win<'a>,
-    pairs: &'a mut [Pair],
-    side: &'a mut [History],
-}
-
-/// The results of a region: or-flags and first indices (`usize::MAX`: none), whose
-/// reductions do not depend on how the region was split.
-#[derive(Debug, Clone, Copy)]
-struct RegionOut {
-    any_overlap: bool,
-    bad_force: usize,
-    bad_state: usize,
-    moved: bool,
-}
-
-impl RegionOut {
-    const NONE: RegionOut = RegionOut {
-        any_overlap: false,
-        bad_force: usize::MAX,
-        bad_state: usize::MAX,
-        moved: false,
-    };
-
-    /// With the (first bad force, first bad state) of a finish.
-    fn finished(self, (bad_force, bad_state): (usize, usize)) -> RegionOut {
-        RegionOut {
-            bad_force: self.bad_force.min(bad_force),
-            bad_state: self.bad_state.min(bad_state),
-            ..self
-        }
-    }
-
-    fn merge(self, o: RegionOut) -> RegionOut {
-        RegionOut {
-            any_overlap: self.any_overlap | o.any_overlap,
-            bad_force: self.bad_force.min(o.bad_force),
-            bad_state: self.bad_state.min(o.bad_state),
-            moved: self.moved | o.moved,
-        }
-    }
-}
-
-/// The units of a region: in phase 0 (A, and the per-grain passes) unit k is blocks 2k and
-/// 2k + 1; in phase 1 (B) it is blocks 2k + 1 and 2k + 2, the last one block B − 1 and (as the
-/// separate "head" window) block 0.
-struct Units<'b> {
-    blocks: &'b Blocks,
-    n: usize,
-}
-
-impl Units<'_> {
-    /// First grain of unit k of `phase` (k = B/2: the end).
-    fn grain(&self, phase: usize, k: usize) -> usize {
-        let nb = self.blocks.count();
-        if k == nb / 2 {
-            self.n
-        } else {
-            self.blocks.grain_start[2 * k + phase] as usize
-        }
-    }
-
-    /// First pair of unit k of `phase` (k = B/2: the start of the leftovers).
-    fn pair(&self, phase: usize, k: usize) -> usize {
-        let nb = self.blocks.count();
-        if k == nb / 2 {
-            self.blocks.seg[2 * nb] as usize
-        } else {
-            self.blocks.seg[2 * (2 * k + phase)] as usize
-        }
-    }
-}
-
-/// How a region's units are run.
-#[derive(Clone, Copy)]
-enum Exec<'t> {
-    /// One after the other on this thread.
-    Serial,
-    /// Split in halves with `rayon::join`, recursively.
-    Rayon,
-    /// Split once: the first half on this thread, the second on the run's helper thread.
-    Team(&'t Team),
-}
-
-/// Runs `job` on units `units` of `phase`, given their grains `w`, pairs `pairs` and the
-/// pairs' side buffer `side`, split in halves at unit boundaries (see [`Exec`]). The head
-/// (phase B) goes with the last unit. How it is split changes who computes a unit, never what
-/// a unit computes: the units of a region touch disjoint grains and pairs.
-#[allow(clippy::too_many_arguments)]
-fn run_units(
-    geo: &Units,
-    job: Job,
-    phase: usize,
-    units: std::ops::Range<usize>,
-    w: Win,
-    pairs: &mut [Pair],
-    side: &mut [History],
-    head: Option<Head>,
-    exec: Exec,
-) -> RegionOut {
-    if units.len() <= 1 {
-        return leaf(geo, job, units.start, w, pairs, side, head);
-    }
-    let mid = units.start + units.len() / 2;
-    let (wl, wr) = w.split(geo.grain(phase, mid));
-    let at = geo.pair(phase, mid) - geo.pair(phase, units.start);
-    let (pl, pr) = pairs.split_at_mut(at);
-    let (sl, sr) = side.split_at_mut(at);
-    let (left, right) = (units.start..mid, mid..units.end);
-    let (a, b) = match exec {
-        Exec::Rayon => rayon::join(
-            || run_units(geo, job, phase, left, wl, pl, sl, None, exec),
-            || run_units(geo, job, phase, right, wr, pr, sr, head, exec),
-        ),
-        Exec::Team(team) => team.join(
-            || run_units(geo, job, phase, left, wl, pl, sl, None, Exec::Serial),
-            || run_units(geo, job, phase, right, wr, pr, sr, head, Exec::Serial),
-        ),
-        Exec::Serial => (
-            run_units(geo, job, phase, left, wl, pl, sl, None, exec),
-            run_units(geo, job, phase, right, wr, pr, sr, head, exec),
-        ),
-    };
-    a.merge(b)
-}
-
-/// One unit's task (see [`Job`]).
-fn leaf(
-    geo: &Units,
-    job: Job,
-    k: usize,
-    mut w: Win,
-    pairs: &mut [Pair],
-    side: &mut [History],
-    head: Option<Head>,
-) -> RegionOut {
-    let mut out = RegionOut::NONE;
-    let blocks = geo.blocks;
-    match job {
-        Job::KickDrift(s) => {
-            let KickOut {
-                bad_state: bad,
-                moved,
-                ..
-            } = kick_dispatch(s, Kick::HalfDrift, w.lo, w.kick_parts(None).0, None);
-            out.bad_state = bad;
-            out.moved = moved;
-        }
-        Job::PhaseA(s) => {
-            let normal = blocks.normal_pairs(2 * k).len();
-            let (view, acc) = w.view_acc();
-            out.any_overlap = scatter_pass(s, &view, &mut pairs[..normal], acc);
-        }
-        Job::KickDriftPhaseA(ks, s) => {
-            let KickOut {
-                bad_state: bad,
-                moved,
-                ..
-            } = kick_dispatch(ks, Kick::HalfDrift, w.lo, w.kick_parts(None).0, None);
-            out.bad_state = bad;
-            out.moved = moved;
-            let normal = blocks.normal_pairs(2 * k).len();
-            let (view, acc) = w.view_acc();
-            out.any_overlap =
-                scatter_defer_pass(s, &view, &mut pairs[..normal], &mut side[..normal], acc);
-        }
-        Job::PhaseB {
-            pass: s,
-            commit,
-            finish,
-        } => {
-            let b = 2 * k + 1;
-            let normal = blocks.normal_pairs(b).len();
-            let seam = blocks.seam_pairs(b).len();
-            let (normal_pairs, rest) = pairs.split_at_mut(normal);
-            {
-                let (view, acc) = w.view_acc();
-                out.any_overlap = scatter_pass(s, &view, normal_pairs, acc);
-            }
-            let mut head = head;
-            if let Some(h) = head.as_mut()
-                && seam > 0
-            {
-                let (vi, acc_i) = h.w.view_acc();
-                let (vj, acc_j) = w.view_acc();
-                out.any_overlap |= scatter_seam_pass(s, &vi, &vj, &mut rest[..seam], acc_i, acc_j);
-            }
-            if commit {
-                // The even block after b: the rest of this unit's pairs, or block 0.
-                match head.as_mut() {
-                    None => {
-                        let e = blocks.normal_pairs(b + 1).len();
-                        let from = normal + seam;
-                        contact::commit_history(&mut pairs[from..from + e], &side[from..from + e]);
-                    }
-                    Some(h) => {
-                        let e = blocks.normal_pairs(0).len();
-                        contact::commit_history(&mut h.pairs[..e], &h.side[..e]);
-                    }
-                }
-            }
-            if let Some(kick) = finish {
-                let (f, st) = w.finish(kick);
-                out.bad_force = f;
-                out.bad_state = st;
-                if let Some(h) = head.as_mut() {
-                    let (f, st) = h.w.finish(kick);
-                    out.bad_force = out.bad_force.min(f);
-                    out.bad_state = out.bad_state.min(st);
-                }
-            }
-        }
-        Job::Finish(kick) => {
-            let (f, st) = w.finish(kick);
-            out.bad_force = f;
-            out.bad_state = st;
-        }
-    }
-    out
-}
-
-/// x moved back into [0, l) by one period, for x in (−l, 2l) (a drift of less than a period
-/// from a wrapped position). There it gives the bits of `x.rem_euclid(l)`, which the top wall's
-/// grains were once wrapped with: for x ≥ l both compute x − l (exact by Sterbenz), for x < 0
-/// both compute x + l, and otherwise both return x (`tests::wrap_once_is_rem_euclid`).
-#[inline(always)]
-fn wrap_once(x: f64, l: f64) -> f64 {
-    if x >= l {
-        x - l
-    } else if x < 0.0 {
-        x + l
-    } else {
-        x
-    }
-}
-
-/// The constants of one kick.
-#[derive(Clone, Copy)]
-struct KickSettings {
-    half_dt_s: f64,
-    drift_dt_s: f64,
-    /// A squared displacement since the last build above this asks for a rebuild (m²).
-    rebuild_d2_m2: f64,
-    gx: f64,
-    gz: f64,
-    gamma: f64,
-    period: Option<f64>,
-    /// With `DRIFT`, the top wall's grains are moved rigidly with the wall by the thread that
-    /// owns their block (not serially by the caller: a serial loop over a row of wall grains
-    /// spread over every block moved their cache lines between the cores every step).
-    top_wall: Option<WallMove>,
-}
-
-/// One step's rigid move of the top wall's grains: the wall's velocity, and its shift.
-#[derive(Clone, Copy)]
-struct WallMove {
-    v_m_s: [f64; 2],
-    shift_m: [f64; 2],
-    period_m: Option<f64>,
-}
-
-impl WallMove {
-    /// The wall `w`'s half kick and drift over `drift_dt_s`, and the move of its grains that
-    /// follows (x wrapped into `period_m`).
-    fn kick_drift(
-        w: &mut TopWall,
-        half_dt_s: f64,
-        drift_dt_s: f64,
-        period_m: Option<f64>,
-    ) -> WallMove {
-        let shift_m = w.kick_drift(half_dt_s, drift_dt_s);
-        WallMove {
-            v_m_s: w.v_m_s,
-            shift_m,
-            period_m,
-        }
-    }
-
-    /// Moves one top-wall grain (its position, x wrapped into the period, and velocity). The
-    /// kick and the lockstep's copies of the other thread's wall grains both move them here,
-    /// so both hold the same bits.
-    #[inline(always)]
-    fn apply(&self, x: &mut f64, z: &mut f64, vx: &mut f64, vz: &mut f64) {
-        let nx = *x + self.shift_m[0];
-        *x = match self.period_m {
-            Some(l) => wrap_once(nx, l),
-            None => nx,
-        };
-        *z += self.shift_m[1];
-        *vx = self.v_m_s[0];
-        *vz = self.v_m_s[1];
-    }
-}
-
-/// All ones for a free grain, else zero: the mask of [`pick`].
-#[inline(always)]
-fn free_mask(free: bool) -> u64 {
-    0u64.wrapping_sub(u64::from(free))
-}
-
-/// `a` where `mask` is all ones, `b` where it is zero, by bits.
-///
-/// Why not `if`: an `if` whose other arm is the value already in the array is compiled (on
-/// AVX2) into a masked store, which is slow on AMD's cores and from which a later load of the
-/// same entry cannot be forwarded. The kick read its new state back for the finiteness test
-/// and stalled there: on the Zen 3 host of session 20 the one-thread L = 72 d step took 0.91 of
-/// the time (6 of 6 interleaved pairs) once that test used the values in registers, and
-/// storing whole took about 4 % more off the kick's own time.
-#[inline(always)]
-fn pick(mask: u64, a: f64, b: f64) -> f64 {
-    f64::from_bits((a.to_bits() & mask) | (b.to_bits() & !mask))
-}
-
-/// The grain arrays one kick reads and writes (a contiguous block of grains).
-struct KickArrays<'a> {
-    state: State<'a>,
-    rot: &'a mut [f64],
-    /// Read by the kick; written first by a kick that finishes [`Sums`].
-    fx: &'a mut [f64],
-    fz: &'a mut [f64],
-    tq: &'a mut [f64],
-    im: &'a [f64],
-    ii: &'a [f64],
-    kind: &'a [GrainKind],
-    rx: &'a [f64],
-    rz: &'a [f64],
-    /// The block's top-wall grains (ascending absolute indices), which `top_wall` moves.
-    top: &'a [u32],
-}
-
-/// One grain's finished sums `[Σfx, Σfz, Σ(tangential force), _]`: its force (plus the
-/// external force `ext`) and torque, and whether one of them is not finite (x·0 is NaN exactly
-/// when x is not finite: one or-flag, no branch per grain).
-#[inline(always)]
-fn finish_grain(sum: [f64; 4], r: f64, ext_x: f64, ext_z: f64) -> ([f64; 3], bool) {
-    let [sx, sz, sc, _] = sum;
-    let t = r * sc;
-    let bad = ((sx * 0.0 + sz * 0.0) + t * 0.0).is_nan();
-    ([sx + ext_x, sz + ext_z, t], bad)
-}
-
-/// The first grain whose finished sums are not finite (what [`finish_grain`] flags).
-fn first_bad_sum(acc: &[[f64; 4]], r: &[f64]) -> Option<usize> {
-    (0..acc.len()).find(|&k| {
-        let [sx, sz, sc, _] = acc[k];
-        !(sx.is_finite() && sz.is_finite() && (r[k] * sc).is_finite())
-    })
-}
-
-/// The positions and velocities a kick moves (a lockstep thread's mirror of its grains, or a
-/// window's own).
-struct State<'a> {
-    x: &'a mut [f64],
-    z: &'a mut [f64],
-    vx: &'a mut [f64],
-    vz: &'a mut [f64],
-    om: &'a mut [f64],
-}
-
-/// The complete contact sums of a kick's grains, which a kick that finishes them turns into
-/// their forces and torques (plus the external force), as [`Win::finish`] does, and resets to
-/// zero.
-struct Sums<'a> {
-    acc: &'a mut [[f64; 4]],
-    r: &'a [f64],
-    ext_x: &'a [f64],
-    ext_z: &'a [f64],
-}
-
-impl Sums<'_> {
-    /// For a kick that finishes nothing.
-    fn none() -> Sums<'static> {
-        Sums {
-            acc: &mut [],
-            r: &[],
-            ext_x: &[],
-            ext_z: &[],
-        }
-    }
-}
-
-/// What one kick found: the first grain whose force or torque was not finite (a kick that
-/// finished its sums; `usize::MAX`: none), the first whose state became non-finite, and whether
-/// a free grain moved past the rebuild distance.
-#[derive(Clone, Copy)]
-struct KickOut {
-    bad_force: usize,
-    bad_state: usize,
-    moved: bool,
-}
-
-/// Half kick (and with `DRIFT` the drift) of the free grains of one block whose first grain has
-/// index `offset`, and with `DRIFT` and `top_wall` the rigid move of its top-wall grains
-/// (see [`KickSettings`]): returns the first grain whose state became non-finite and whether a
-/// free grain moved more than the rebuild distance since the last build (a NaN displacement
-/// counts: it means "rebuild", and the finite check reports it), in a [`KickOut`].
-///
-/// Without branches on the grain: the wall grains are written back unchanged (bit selects,
-/// [`pick`], instead of `continue`; the top wall's are moved after the loop, over the block's
-/// members), and finiteness is tested once per block through x·0 (NaN exactly when x is not
-/// finite), the offender looked up again only when there is one. The block's results are
-/// or-reductions, not a running sum or maximum, so the compiler can evaluate several grains per
-/// instruction. Every arithmetic expression is the one of the branching form.
-///
-/// With `TWICE`, the velocities take a first half kick with the same constants before the one
-/// the drift uses, each the arithmetic of a half kick of its own (so the bits of two passes).
-/// A free grain's state that is not finite after the first stays so after the second (a NaN
-/// or infinite velocity or position does not become finite by a kick or a drift), so one test
-/// at the end finds what two passes' tests would.
-///
-/// With `FINISH`, each grain's forces and torque are first made from its `sums`
-/// ([`finish_grain`]) and stored, and the sums reset to zero after the loop, as
-/// [`Win::finish`] without a kick does in a pass of its own (a pass that cost, with the memory
-/// set, about 6 % of a one-thread L = 72 d step on the Zen 3 host of session 21, against 4 %
-/// fused).
-#[inline(always)]
-fn kick_block<const DRIFT: bool, const TWICE: bool, const FINISH: bool>(
-    s: &KickSettings,
-    offset: usize,
-    a: KickArrays,
-    sums: Sums,
-) -> KickOut {
-    let n = a.state.x.len();
-    let st = a.state;
-    let (x, z, vx, vz, rot, om) = (
-        &mut st.x[..n],
-        &mut st.z[..n],
-        &mut st.vx[..n],
-        &mut st.vz[..n],
-        &mut a.rot[..n],
-        &mut st.om[..n],
-    );
-    let (fx, fz, tq) = (&mut a.fx[..n], &mut a.fz[..n], &mut a.tq[..n]);
-    let m = if FINISH { n } else { 0 };
-    let (acc, r, ext_x, ext_z) = (
-        &mut sums.acc[..m],
-        &sums.r[..m],
-        &sums.ext_x[..m],
-        &sums.ext_z[..m],
-    );
-    let (im, ii, kind, rx, rz) = (&a.im[..n], &a.ii[..n], &a.kind[..n], &a.rx[..n], &a.rz[..n]);
-    let (h, gamma) = (s.half_dt_s, s.gamma);
-    let (periodic, l) = match s.period {
-        Some(l) => (true, l),
-        None => (false, 0.0),
-    };
-    let wrap = |x: f64| if periodic { wrap_once(x, l) } else { x };
-    let mut moved = false;
-    let mut nonfinite = false;
-    let mut bad_sum = false;
-    for k in 0..n {
-        let (fxk, fzk, tqk) = if FINISH {
-            let (f, bad) = finish_grain(acc[k], r[k], ext_x[k], ext_z[k]);
-            bad_sum |= bad;
-            (fx[k], fz[k], tq[k]) = (f[0], f[1], f[2]);
-            (f[0], f[1], f[2])
-        } else {
-            (fx[k], fz[k], tq[k])
-        };
-        let take_new = free_mask(kind[k] == GrainKind::Free);
-        let free = take_new != 0;
-        let (x0, z0, vx0, vz0, om0) = (x[k], z[k], vx[k], vz[k], om[k]);
-        let mut nvx = vx0 + h * (fxk * im[k] + s.gx - gamma * vx0);
-        let mut nvz = vz0 + h * (fzk * im[k] + s.gz - gamma * vz0);
-        let mut nom = om0 + h * (tqk * ii[k] - gamma * om0);
-        if TWICE {
-            nvx = nvx + h * (fxk * im[k] + s.gx - gamma * nvx);
-            nvz = nvz + h * (fzk * im[k] + s.gz - gamma * nvz);
-            nom = nom + h * (tqk * ii[k] - gamma * nom);
-        }
-        let (vx1, vz1, om1) = (
-            pick(take_new, nvx, vx0),
-            pick(take_new, nvz, vz0),
-            pick(take_new, nom, om0),
-        );
-        vx[k] = vx1;
-        vz[k] = vz1;
-        om[k] = om1;
-        let (mut x1, mut z1) = (x0, z0);
-        if DRIFT {
-            let nx = wrap(x0 + s.drift_dt_s * nvx);
-            let nz = z0 + s.drift_dt_s * nvz;
-            let nrot = rot[k] + s.drift_dt_s * nom;
-            (x1, z1) = (pick(take_new, nx, x0), pick(take_new, nz, z0));
-            x[k] = x1;
-            z[k] = z1;
-            rot[k] = pick(take_new, nrot, rot[k]);
-            let dx = if periodic {
-                min_image(nx - rx[k], Some(l))
-            } else {
-                nx - rx[k]
-            };
-            let dz = nz - rz[k];
-            let d2 = dx * dx + dz * dz;
-            moved |= free & (d2 > s.rebuild_d2_m2 || d2.is_nan());
-        }
-        // From the values in registers, not read back from the arrays (see `pick`).
-        let p = (x1 * 0.0 + z1 * 0.0) + (vx1 * 0.0 + vz1 * 0.0) + om1 * 0.0;
-        nonfinite |= free & p.is_nan();
-    }
-    // The top wall's grains in a loop of their own: a third select per array in the loop above
-    // cost more (on AVX2, 1.5 of its 7.7 ns per grain) than visiting the block's few members.
-    if DRIFT && let Some(w) = &s.top_wall {
-        for &g in a.top {
-            let k = g as usize - offset;
-            w.apply(&mut x[k], &mut z[k], &mut vx[k], &mut vz[k]);
-        }
-    }
-    let mut bad = usize::MAX;
-    if nonfinite {
-        bad = (0..n)
-            .find(|&k| {
-                kind[k] == GrainKind::Free
-                    && !(x[k].is_finite()
-                        && z[k].is_finite()
-                        && vx[k].is_finite()
-                        && vz[k].is_finite()
-                        && om[k].is_finite())
-            })
-            .map_or(usize::MAX, |k| offset + k);
-    }
-    let mut bad_force = usize::MAX;
-    if FINISH {
-        if bad_sum {
-            bad_force = first_bad_sum(acc, r).map_or(usize::MAX, |k| offset + k);
-        }
-        acc.fill([0.0; 4]);
-    }
-    KickOut {
-        bad_force,
-        bad_state: bad,
-        moved,
     }
 }
 
 #[cfg(test)]
 mod tests {
-    use super::wrap_once;
-    use super::{Simulation, Team};
+    use super::{Exec, Simulation, Team};
+    use crate::dem::kernel::kick::wrap_once;
 
     /// The loose 24 d × 10 d layer of the paper scene's grains under σn and a shear force of
     /// 0.3 σn, its contact pass split into blocks of about `pairs_per_block` pairs.
@@ -2374,7 +1567,9 @@ mod tests {
             let b = &team_run.list.blocks;
             let nb = b.count();
             team_steps += usize::from(nb >= 4 && b.leftover(team_run.list.pairs.len()) == 0);
-            team_run.step_with(Some(&team), true).expect("team step");
+            team_run
+                .step_with(Exec::Team(&team), true)
+                .expect("team step");
         }
         assert!(
             team_steps > 500,
@@ -2399,9 +1594,9 @@ mod tests {
         };
         pool(1).install(|| one.run(200)).expect("one thread");
         let (before, after) = pool(2).install(|| {
-            let before = crate::dem::team::thread_cpus();
+            let before = crate::dem::schedule::team::thread_cpus();
             two.run(200).expect("two threads");
-            (before, crate::dem::team::thread_cpus())
+            (before, crate::dem::schedule::team::thread_cpus())
         });
         assert_eq!(before, after);
         assert_eq!(one.grains, two.grains);

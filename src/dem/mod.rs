@@ -64,17 +64,18 @@
 //! Run a simulation inside `ThreadPool::install` to pick the count.
 
 pub mod bench;
-pub mod contact;
 pub mod grains;
 pub mod integrate;
+pub mod kernel;
 pub mod neighbours;
 pub mod packing;
-pub mod team;
+pub mod schedule;
 pub mod walls;
 
-pub use contact::ContactLaw;
 pub use grains::{GrainKind, Grains};
 pub use integrate::{Simulation, SimulationOptions};
+pub use kernel::contact::{self, ContactLaw};
+pub use schedule::Schedule;
 pub use walls::{TopWall, XDrive};
 
 use crate::scene::Scene;

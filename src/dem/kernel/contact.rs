@@ -8,7 +8,7 @@
 //! and capped so that |k_t t| ≤ μ_g |F_n| (t is reset to the cap while sliding). The force on j
 //! is −F; the torque is r_i n̂ × F on i and r_j n̂ × F on j. See `mod.rs` for how k_n is read.
 
-use super::neighbours::{image_period, min_image_in};
+use crate::dem::neighbours::{image_period, min_image_in};
 
 /// Contact-law coefficients, SI.
 #[derive(Debug, Clone, Copy, PartialEq)]

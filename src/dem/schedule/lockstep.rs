@@ -74,15 +74,17 @@
 use std::cell::UnsafeCell;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
-use super::super::team::{AbortOnPanic, Post, Team};
-use super::{
-    Blocks, GrainKind, GrainView, Grains, Kick, KickSettings, Pair, PassSettings, RegionOut,
-    Simulation, State, Tap, Taps, TopWall, WallGrains, WallMove, Win, kick_dispatch, scatter_owned,
-    scatter_pass,
-};
+use super::team::{AbortOnPanic, Post, Team};
+use super::{Blocks, RegionOut};
+use crate::dem::grains::{GrainKind, GrainPtrs, Grains, Mirror, STATE_FIELDS, StripGrain, Written};
+use crate::dem::integrate::{Simulation, Tap, Taps, WallGrains, WallRow, Win};
+use crate::dem::kernel::contact::{GrainView, Pair, PassSettings};
+use crate::dem::kernel::kick::{Kick, KickSettings, WallMove, kick_dispatch};
+use crate::dem::kernel::scatter::{scatter_owned, scatter_pass};
+use crate::dem::walls::TopWall;
 
 /// Where a lockstep run stopped.
-pub(super) enum Stopped {
+pub(crate) enum Stopped {
     /// Every step asked for ran to its end.
     Done,
     /// The next step stopped after its kick and drift (flags merged from both threads): a
@@ -96,11 +98,8 @@ pub(super) enum Stopped {
 /// What a lockstep run writes in place (the rest of the state it writes only when it stops,
 /// from the mirrors): enough to restore the state before the run for a replay.
 #[derive(Debug, Clone, Default)]
-pub(super) struct Checkpoint {
-    rotation_rad: Vec<f64>,
-    fx_n: Vec<f64>,
-    fz_n: Vec<f64>,
-    torque_n_m: Vec<f64>,
+pub(crate) struct Checkpoint {
+    grains: Written,
     pairs: Vec<Pair>,
     top_row_n: Vec<[f64; 2]>,
     bottom_row_n: Vec<[f64; 2]>,
@@ -108,14 +107,7 @@ pub(super) struct Checkpoint {
 
 impl Checkpoint {
     fn save(&mut self, g: &Grains, pairs: &[Pair], walls: &WallGrains) {
-        let keep = |to: &mut Vec<f64>, from: &[f64]| {
-            to.clear();
-            to.extend_from_slice(from);
-        };
-        keep(&mut self.rotation_rad, &g.rotation_rad);
-        keep(&mut self.fx_n, &g.fx_n);
-        keep(&mut self.fz_n, &g.fz_n);
-        keep(&mut self.torque_n_m, &g.torque_n_m);
+        self.grains.save(g);
         self.pairs.clear();
         self.pairs.extend_from_slice(pairs);
         self.top_row_n.clear();
@@ -125,48 +117,14 @@ impl Checkpoint {
     }
 
     fn restore(&self, g: &mut Grains, pairs: &mut [Pair], walls: &mut WallGrains) {
-        g.rotation_rad.copy_from_slice(&self.rotation_rad);
-        g.fx_n.copy_from_slice(&self.fx_n);
-        g.fz_n.copy_from_slice(&self.fz_n);
-        g.torque_n_m.copy_from_slice(&self.torque_n_m);
+        self.grains.restore(g);
         pairs.copy_from_slice(&self.pairs);
         walls.top.force_n.copy_from_slice(&self.top_row_n);
         walls.bottom.force_n.copy_from_slice(&self.bottom_row_n);
     }
 }
 
-/// A thread's full-length copy of the grain state the contact law reads: its own grains (which
-/// it integrates here) and its copy of the other thread's strip; the rest is stale.
-#[derive(Debug, Clone, Default)]
-struct Mirror {
-    x: Vec<f64>,
-    z: Vec<f64>,
-    vx: Vec<f64>,
-    vz: Vec<f64>,
-    om: Vec<f64>,
-}
-
 impl Mirror {
-    /// Makes a copy of `g`'s state again, in the arrays it already has.
-    fn copy_of(&mut self, g: &Grains) {
-        self.x.clone_from(&g.x_m);
-        self.z.clone_from(&g.z_m);
-        self.vx.clone_from(&g.vx_m_s);
-        self.vz.clone_from(&g.vz_m_s);
-        self.om.clone_from(&g.omega_rad_s);
-    }
-
-    /// Grains `lo..hi`'s positions and velocities, for a kick.
-    fn state(&mut self, lo: usize, hi: usize) -> State<'_> {
-        State {
-            x: &mut self.x[lo..hi],
-            z: &mut self.z[lo..hi],
-            vx: &mut self.vx[lo..hi],
-            vz: &mut self.vz[lo..hi],
-            om: &mut self.om[lo..hi],
-        }
-    }
-
     fn view<'a>(&'a self, radius_m: &'a [f64]) -> GrainView<'a> {
         GrainView {
             lo: 0,
@@ -179,9 +137,6 @@ impl Mirror {
         }
     }
 }
-
-/// One grain of a strip in the mailbox: x, z, vx, vz, ω.
-type StripGrain = [f64; 5];
 
 /// The mailboxes: per meeting parity and per sender, the sender's strip and (the helper's)
 /// top-wall members' forces. Written by the sender before it posts the meeting of that
@@ -197,7 +152,7 @@ unsafe impl Sync for Mail {}
 
 impl Mail {
     fn new(strip_len: [usize; 2], row_len: usize) -> Mail {
-        let strip = |s: usize| UnsafeCell::new(vec![[0.0; 5]; strip_len[s]]);
+        let strip = |s: usize| UnsafeCell::new(vec![[0.0; STATE_FIELDS]; strip_len[s]]);
         let row = || UnsafeCell::new(vec![[0.0; 2]; row_len]);
         Mail {
             strip: [[strip(0), strip(1)], [strip(0), strip(1)]],
@@ -259,39 +214,23 @@ struct Posts {
 /// Raw access to the arrays both threads of a lockstep run write in place, each only its own
 /// grains' entries (and pairs); the reads of the other thread's grains go through the mirrors.
 struct Shared<'a> {
-    n: usize,
-    x: *mut f64,
-    z: *mut f64,
-    vx: *mut f64,
-    vz: *mut f64,
-    rot: *mut f64,
-    om: *mut f64,
-    fx: *mut f64,
-    fz: *mut f64,
-    tq: *mut f64,
+    grains: GrainPtrs<'a>,
     acc: *mut [f64; 4],
-    r: &'a [f64],
-    im: &'a [f64],
-    ii: &'a [f64],
-    ext_x: &'a [f64],
-    ext_z: &'a [f64],
     rx: &'a [f64],
     rz: &'a [f64],
-    kind: &'a [GrainKind],
     pairs: *mut Pair,
     n_pairs: usize,
     rows: [RawRow<'a>; 2],
-    _borrow: std::marker::PhantomData<&'a mut ()>,
 }
 
-/// One wall's row ([`super::WallRow`]) with its forces behind a raw pointer.
+/// One wall's row ([`WallRow`]) with its forces behind a raw pointer.
 struct RawRow<'a> {
     members: &'a [u32],
     rank: &'a [u32],
     force_n: *mut [f64; 2],
 }
 
-// SAFETY: the pointers come from exclusive borrows held for the whole run (`_borrow`), and the
+// SAFETY: the pointers come from exclusive borrows held for the whole run (`'a`), and the
 // two threads touch disjoint parts of them (each its own grains and pairs).
 unsafe impl Sync for Shared<'_> {}
 
@@ -303,36 +242,20 @@ impl<'a> Shared<'a> {
         (rx, rz): (&'a [f64], &'a [f64]),
         walls: &'a mut WallGrains,
     ) -> Shared<'a> {
-        let row = |w: &'a mut super::WallRow| RawRow {
+        let row = |w: &'a mut WallRow| RawRow {
             members: &w.members,
             rank: &w.rank,
             force_n: w.force_n.as_mut_ptr(),
         };
         let WallGrains { top, bottom } = walls;
         Shared {
-            n: g.x_m.len(),
-            x: g.x_m.as_mut_ptr(),
-            z: g.z_m.as_mut_ptr(),
-            vx: g.vx_m_s.as_mut_ptr(),
-            vz: g.vz_m_s.as_mut_ptr(),
-            rot: g.rotation_rad.as_mut_ptr(),
-            om: g.omega_rad_s.as_mut_ptr(),
-            fx: g.fx_n.as_mut_ptr(),
-            fz: g.fz_n.as_mut_ptr(),
-            tq: g.torque_n_m.as_mut_ptr(),
+            grains: GrainPtrs::new(g),
             acc: acc.as_mut_ptr(),
-            r: &g.radius_m,
-            im: &g.inv_mass_1_kg,
-            ii: &g.inv_inertia_1_kg_m2,
-            ext_x: &g.ext_fx_n,
-            ext_z: &g.ext_fz_n,
             rx,
             rz,
-            kind: &g.kind,
             n_pairs: pairs.len(),
             pairs: pairs.as_mut_ptr(),
             rows: [row(top), row(bottom)],
-            _borrow: std::marker::PhantomData,
         }
     }
 
@@ -341,10 +264,8 @@ impl<'a> Shared<'a> {
     /// # Safety
     /// No other live window (on either thread) overlaps `lo..hi` until this one is dropped.
     unsafe fn win(&self, lo: usize, hi: usize) -> Win<'_> {
-        assert!(lo <= hi && hi <= self.n);
-        let m = hi - lo;
-        // SAFETY: in bounds (above), and exclusive by the caller's guarantee.
-        let mut_slice = |p: *mut f64| unsafe { std::slice::from_raw_parts_mut(p.add(lo), m) };
+        // SAFETY: exclusive by the caller's guarantee; `slices` checks the bounds.
+        let (st, g) = unsafe { self.grains.slices(lo, hi) };
         let tap = |row: &RawRow<'a>| {
             let (c0, c1) = (row.rank[lo] as usize, row.rank[hi] as usize);
             Tap {
@@ -357,25 +278,12 @@ impl<'a> Shared<'a> {
         };
         Win {
             lo,
-            x: mut_slice(self.x),
-            z: mut_slice(self.z),
-            vx: mut_slice(self.vx),
-            vz: mut_slice(self.vz),
-            rot: mut_slice(self.rot),
-            om: mut_slice(self.om),
-            fx: mut_slice(self.fx),
-            fz: mut_slice(self.fz),
-            tq: mut_slice(self.tq),
-            // SAFETY: as the grain arrays.
-            acc: unsafe { std::slice::from_raw_parts_mut(self.acc.add(lo), m) },
-            r: &self.r[lo..hi],
-            im: &self.im[lo..hi],
-            ii: &self.ii[lo..hi],
-            ext_x: &self.ext_x[lo..hi],
-            ext_z: &self.ext_z[lo..hi],
+            st,
+            g,
+            // SAFETY: as the grain arrays (the same length, checked by `slices`).
+            acc: unsafe { std::slice::from_raw_parts_mut(self.acc.add(lo), hi - lo) },
             rx: &self.rx[lo..hi],
             rz: &self.rz[lo..hi],
-            kind: &self.kind[lo..hi],
             taps: Taps {
                 top: tap(&self.rows[0]),
                 bottom: tap(&self.rows[1]),
@@ -568,7 +476,7 @@ fn sides(
 /// The split of a lockstep run between the two threads, kept from one run to the next: the
 /// caller's grains `0..c`, and each thread's time per unit of the cost model, measured.
 #[derive(Debug, Clone, Default)]
-pub(super) struct Split {
+pub(crate) struct Split {
     /// The caller's last grain + 1 (0: not chosen yet for these grains).
     c: usize,
     /// For the grain count `c` was chosen for.
@@ -587,7 +495,7 @@ pub(super) struct Split {
     mirrors: [Mirror; 2],
     /// A split forced for tests (any split gives the same bits).
     #[cfg(test)]
-    pub(super) forced: Option<usize>,
+    pub(crate) forced: Option<usize>,
 }
 
 /// Relative cost of a grain (kicks, finish) against a pair evaluation in the contact pass,
@@ -599,7 +507,7 @@ const GRAIN_COST_IN_PAIRS: f64 = 0.5;
 const SPLIT_MEASURE_MIN_STEPS: u64 = 200;
 
 /// Steps of one lockstep run at most, so that the split can follow the two CPUs' speeds.
-pub(super) const LOCKSTEP_RUN_STEPS: u64 = 500;
+pub(crate) const LOCKSTEP_RUN_STEPS: u64 = 500;
 
 /// The helper's seconds per cost unit over the caller's (the smoothed ones of [`Split`]) after
 /// the last measured run of any simulation of this process (`f64` bits; 0: none yet), which a
@@ -766,7 +674,7 @@ struct SideOut {
 impl Simulation {
     /// Whether [`Self::lockstep`] can take the next steps: a list built for these grains
     /// (its reference positions), with at least four blocks and no leftover pairs.
-    pub(super) fn lockstep_fits(&self) -> bool {
+    pub(crate) fn lockstep_fits(&self) -> bool {
         let b = &self.list.blocks;
         let nb = b.count();
         nb >= 4
@@ -778,7 +686,7 @@ impl Simulation {
     /// and where it stopped; a stopped step is left for the caller (see [`Stopped`]). Call only
     /// inside the team's run (its helper serving) and when [`Self::lockstep_fits`]; `None`
     /// (nothing done) if the list's pairs do not allow it after all.
-    pub(super) fn lockstep(&mut self, team: &Team, steps: u64) -> Option<(u64, Stopped)> {
+    pub(crate) fn lockstep(&mut self, team: &Team, steps: u64) -> Option<(u64, Stopped)> {
         self.size_scratch();
         let n = self.grains.len();
         let build = self.list.builds;
@@ -867,12 +775,7 @@ impl Simulation {
         // The mirrors' own grains into the canonical arrays.
         let g = &mut self.grains;
         for (m, s) in [(&mirrors[0], &side0), (&mirrors[1], &side1)] {
-            let r = s.lo..s.hi;
-            g.x_m[r.clone()].copy_from_slice(&m.x[r.clone()]);
-            g.z_m[r.clone()].copy_from_slice(&m.z[r.clone()]);
-            g.vx_m_s[r.clone()].copy_from_slice(&m.vx[r.clone()]);
-            g.vz_m_s[r.clone()].copy_from_slice(&m.vz[r.clone()]);
-            g.omega_rad_s[r.clone()].copy_from_slice(&m.om[r]);
+            m.write_back(g, s.lo..s.hi);
         }
         self.top = caller.top;
         self.split.keep_sides(build, c, [side0, side1]);
@@ -920,7 +823,7 @@ fn post_strip(me: usize, q: u64, side: &Side, shared: &Shared, mail: &Mail, m: &
     let (strip, row) = unsafe { mail.write((q % 2) as usize, me) };
     for (s, &g) in strip.iter_mut().zip(&side.sends) {
         let g = g as usize;
-        *s = [m.x[g], m.z[g], m.vx[g], m.vz[g], m.om[g]];
+        *s = m.get(g);
     }
     if me == 1 {
         // SAFETY: the helper's own members; its finish is over.
@@ -944,7 +847,7 @@ fn take_strip(
     let (strip, _) = unsafe { mail.read((q % 2) as usize, 1 - me) };
     for (s, &g) in strip.iter().zip(&side.reads) {
         let g = g as usize;
-        [m.x[g], m.z[g], m.vx[g], m.vz[g], m.om[g]] = *s;
+        m.set(g, *s);
     }
     if let Some(w) = wall {
         for &g in &side.reads_top {
@@ -1034,7 +937,7 @@ fn run_side(
         // pairs that reach into the other's grains), as each grain's sum must receive them.
         let mut o = RegionOut::NONE;
         {
-            let view = m.view(shared.r);
+            let view = m.view(shared.grains.r);
             // SAFETY: this thread's sums and pairs; the other never touches them.
             let mut own = unsafe { shared.win(lo, hi) };
             let pairs = unsafe { shared.pairs(side.pairs.start, side.pairs.end) };
@@ -1069,8 +972,8 @@ fn run_side(
             // SAFETY: as above; no other reference to these pairs is alive now.
             let pairs = unsafe { shared.pairs(side.pairs.start, side.pairs.end) };
             let f = plan.max_overlap_fraction;
-            overlap_past_limit =
-                past_limit(pairs, shared.r, f) || past_limit(&side.copies, shared.r, f);
+            overlap_past_limit = past_limit(pairs, shared.grains.r, f)
+                || past_limit(&side.copies, shared.grains.r, f);
         }
         let last = k == plan.steps;
         q += 1;

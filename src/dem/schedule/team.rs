@@ -161,7 +161,7 @@ impl Team {
     /// only inside that join's first half: the caller claims the second half only after its
     /// first returns, so a claim seen there is the helper's (elsewhere, e.g. inside the second
     /// half run by the caller, "claimed" does not say who claimed it).
-    pub(super) fn helper_runs_posted(&self) -> bool {
+    pub(crate) fn helper_runs_posted(&self) -> bool {
         self.helper.claimed.load(Ordering::Acquire) == self.caller.posted.load(Ordering::Relaxed)
     }
 
@@ -170,7 +170,7 @@ impl Team {
     /// from the second must call this first: the caller runs the second half itself only after
     /// the first returns, so without a helper it would wait for ever. The helper's loop never
     /// stops claiming while it serves, so this returns once it is scheduled.
-    pub(super) fn wait_for_helper(&self) {
+    pub(crate) fn wait_for_helper(&self) {
         wait_until(|| self.helper_runs_posted());
     }
 
