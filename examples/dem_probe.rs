@@ -1,6 +1,9 @@
-//! Stage timings of the bench workload: `cargo run --release --example dem_probe -- PACKING.json [STEPS [THREADS]]`.
-use faultmargin::dem::DemParams;
+//! Stage timings and the end state's hash of the bench workload:
+//! `cargo run --release --example dem_probe -- PACKING.json [STEPS [THREADS [SCHEDULE]]]`,
+//! SCHEDULE one of serial, blocks, team, lockstep (default: the one `Schedule::select` picks).
+//! `faultmargin bench dem` prepares the packing (under its `--cache-dir`).
 use faultmargin::dem::packing::Packing;
+use faultmargin::dem::{DemParams, Schedule};
 use faultmargin::scene::Scene;
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -12,6 +15,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .num_threads(threads)
         .build()?;
     let mut sim = packing.under_stress(&p)?;
+    if let Some(name) = args.get(3) {
+        let schedule = Schedule::ALL
+            .into_iter()
+            .find(|s| s.name() == name)
+            .ok_or_else(|| format!("unknown schedule {name}: serial, blocks, team or lockstep"))?;
+        sim.force_schedule(Some(schedule));
+    }
+    let schedule = pool.install(|| sim.schedule(steps));
     let cpu0 = faultmargin::dem::bench::process_cpu_s();
     let t = std::time::Instant::now();
     pool.install(|| sim.run(steps))?;
@@ -50,6 +61,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
     }
     println!("state hash {h:016x}");
+    println!(
+        "schedule {}, full state hash {:016x}, {} steps in lockstep",
+        schedule.name(),
+        sim.state_hash(),
+        sim.timers.lockstep_steps
+    );
     let per = |x: f64| 1e9 * x / (n * steps as f64);
     let tm = sim.timers;
     println!(

@@ -1,15 +1,28 @@
 //! The contact law and the integrator against exact results: two-grain normal collision
 //! (restitution and duration), a block on a slope (sticks below, slides above tan θ = μ_g, at
 //! the exact acceleration), the tangential spring reaching the Coulomb cap, momentum
-//! conservation, and energy conservation without damping or friction.
+//! conservation, and energy conservation without damping or friction; each scenario on every
+//! schedule and thread count, with the same bits on each.
 
 use faultmargin::dem::packing::Rng;
+use faultmargin::dem::schedule::check::over_every_schedule;
 use faultmargin::dem::{
     ContactLaw, GrainKind, Grains, Simulation, SimulationOptions, TopWall, XDrive,
 };
 
 const RHO: f64 = 2640.0;
 const R: f64 = 0.005;
+
+/// `scenario` run on a copy of `start` under every schedule on every thread count of the
+/// check (`dem::schedule::check`): every run must end in the same state with the same result;
+/// returns that result and end state.
+fn on_every_schedule<T: PartialEq + std::fmt::Debug + Send>(
+    start: &Simulation,
+    scenario: impl Fn(&mut Simulation) -> T + Sync,
+) -> (T, Simulation) {
+    let c = over_every_schedule(start, scenario).unwrap_or_else(|e| panic!("{e}"));
+    (c.result, c.end)
+}
 
 fn paper_law() -> ContactLaw {
     ContactLaw {
@@ -34,33 +47,36 @@ fn collide(law: ContactLaw, r1: f64, r2: f64, steps_per_collision: f64) -> (f64,
     let t_exact = law.contact_duration_s(m_eff);
     let e_exact = law.restitution(m_eff);
     let dt = t_exact / steps_per_collision;
-    let mut sim = Simulation::new(g, law, None, SimulationOptions::new(dt, 0.1 * r1)).unwrap();
-    let (a, b) = (
-        sim.grains.index_of(0).unwrap(),
-        sim.grains.index_of(1).unwrap(),
-    );
-    let v_before = sim.grains.vx_m_s[b] - sim.grains.vx_m_s[a];
-    // Contact start and end: the zero crossings of the overlap, linearly interpolated.
-    let overlap = |sim: &Simulation| sim.list().pairs.first().map_or(-1.0, |p| p.overlap_m);
-    let (mut start, mut end) = (None, None);
-    let mut prev = overlap(&sim);
-    for _ in 0..(20.0 * steps_per_collision) as u64 {
-        sim.step().unwrap();
-        let now = overlap(&sim);
-        let crossing = sim.time_s() - dt * now / (now - prev);
-        if now > 0.0 && prev <= 0.0 {
-            start = Some(crossing);
+    let start = Simulation::new(g, law, None, SimulationOptions::new(dt, 0.1 * r1)).unwrap();
+    let (e, duration) = on_every_schedule(&start, |sim| {
+        let (a, b) = (
+            sim.grains.index_of(0).unwrap(),
+            sim.grains.index_of(1).unwrap(),
+        );
+        let v_before = sim.grains.vx_m_s[b] - sim.grains.vx_m_s[a];
+        // Contact start and end: the zero crossings of the overlap, linearly interpolated.
+        let overlap = |sim: &Simulation| sim.list().pairs.first().map_or(-1.0, |p| p.overlap_m);
+        let (mut start, mut end) = (None, None);
+        let mut prev = overlap(sim);
+        for _ in 0..(20.0 * steps_per_collision) as u64 {
+            sim.step().unwrap();
+            let now = overlap(sim);
+            let crossing = sim.time_s() - dt * now / (now - prev);
+            if now > 0.0 && prev <= 0.0 {
+                start = Some(crossing);
+            }
+            if now <= 0.0 && prev > 0.0 {
+                end = Some(crossing);
+                break;
+            }
+            prev = now;
         }
-        if now <= 0.0 && prev > 0.0 {
-            end = Some(crossing);
-            break;
-        }
-        prev = now;
-    }
-    let (start, end) = (start.unwrap(), end.expect("the grains separate"));
-    let v_after = sim.grains.vx_m_s[b] - sim.grains.vx_m_s[a];
-    let duration = end - start;
-    (-v_after / v_before, duration, e_exact, t_exact)
+        let (start, end) = (start.unwrap(), end.expect("the grains separate"));
+        let v_after = sim.grains.vx_m_s[b] - sim.grains.vx_m_s[a];
+        (-v_after / v_before, end - start)
+    })
+    .0;
+    (e, duration, e_exact, t_exact)
 }
 
 #[test]
@@ -119,11 +135,14 @@ fn block_on_slope(tan_theta: f64, time_s: f64) -> (f64, f64, f64, f64) {
     let mut opts = SimulationOptions::new(2e-7, 0.1 * R);
     opts.gravity_m_s2 = gravity;
     let top = TopWall::new(0.0, XDrive::Force { force_n: 0.0 });
-    let mut sim = Simulation::new(g, law, Some(top), opts).unwrap();
-    let half = (0.5 * time_s / sim.opts.dt_s).round() as u64;
-    sim.run(half).unwrap();
-    let v_half = sim.top.as_ref().unwrap().v_m_s[0];
-    sim.run(half).unwrap();
+    let start = Simulation::new(g, law, Some(top), opts).unwrap();
+    let half = (0.5 * time_s / start.opts.dt_s).round() as u64;
+    let (v_half, sim) = on_every_schedule(&start, |sim| {
+        sim.run(half).unwrap();
+        let v_half = sim.top.as_ref().unwrap().v_m_s[0];
+        sim.run(half).unwrap();
+        v_half
+    });
     let w = sim.top.as_ref().unwrap();
     let a_exact = g0 * (theta.sin() - law.friction * theta.cos());
     (w.displacement_m[0], v_half, w.v_m_s[0], a_exact)
@@ -175,27 +194,30 @@ fn tangential_spring_grows_as_kt_u_then_holds_at_the_coulomb_cap() {
     let v = 1e-4;
     let dt = 1e-7;
     let top = TopWall::new(normal_force, XDrive::Velocity { v_m_s: v });
-    let mut sim = Simulation::new(g, law, Some(top), SimulationOptions::new(dt, 0.1 * R)).unwrap();
+    let start = Simulation::new(g, law, Some(top), SimulationOptions::new(dt, 0.1 * R)).unwrap();
     let u_cap = law.friction * normal_force / law.tangential_stiffness_n_m;
     let steps_to_cap = (u_cap / (v * dt)) as u64;
-    let mut max_rel_elastic: f64 = 0.0;
-    let mut max_rel_cap: f64 = 0.0;
-    for _ in 0..3 * steps_to_cap {
-        sim.step().unwrap();
-        let w = sim.top.as_ref().unwrap();
-        let u = w.displacement_m[0];
-        let [fx, fz] = w.contact_force_n;
-        let ft = -fx; // the layer resists the wall's motion
-        if u < 0.9 * u_cap {
-            let expected = law.tangential_stiffness_n_m * u;
-            if u > 0.05 * u_cap {
-                max_rel_elastic = max_rel_elastic.max(((ft - expected) / expected).abs());
+    let ((max_rel_elastic, max_rel_cap), _) = on_every_schedule(&start, |sim| {
+        let mut max_rel_elastic: f64 = 0.0;
+        let mut max_rel_cap: f64 = 0.0;
+        for _ in 0..3 * steps_to_cap {
+            sim.step().unwrap();
+            let w = sim.top.as_ref().unwrap();
+            let u = w.displacement_m[0];
+            let [fx, fz] = w.contact_force_n;
+            let ft = -fx; // the layer resists the wall's motion
+            if u < 0.9 * u_cap {
+                let expected = law.tangential_stiffness_n_m * u;
+                if u > 0.05 * u_cap {
+                    max_rel_elastic = max_rel_elastic.max(((ft - expected) / expected).abs());
+                }
+            } else if u > 1.1 * u_cap {
+                let cap = law.friction * fz.abs();
+                max_rel_cap = max_rel_cap.max(((ft.hypot(0.0) - cap) / cap).abs());
             }
-        } else if u > 1.1 * u_cap {
-            let cap = law.friction * fz.abs();
-            max_rel_cap = max_rel_cap.max(((ft.hypot(0.0) - cap) / cap).abs());
         }
-    }
+        (max_rel_elastic, max_rel_cap)
+    });
     println!(
         "tangential force: elastic branch k_t u within {max_rel_elastic:.2e}, sliding branch \
          μ_g |F_n| within {max_rel_cap:.2e} (cap reached at u = {u_cap:.3e} m)"
@@ -225,12 +247,13 @@ fn cluster(n_side: usize, law: ContactLaw) -> Simulation {
 
 #[test]
 fn linear_momentum_is_conserved_to_round_off() {
-    let mut sim = cluster(12, paper_law());
-    let p0 = sim.grains.momentum_kg_m_s();
-    let scale: f64 = (0..sim.grains.len())
-        .map(|i| sim.grains.mass_kg[i] * sim.grains.vx_m_s[i].hypot(sim.grains.vz_m_s[i]))
+    let start = cluster(12, paper_law());
+    let p0 = start.grains.momentum_kg_m_s();
+    let scale: f64 = (0..start.grains.len())
+        .map(|i| start.grains.mass_kg[i] * start.grains.vx_m_s[i].hypot(start.grains.vz_m_s[i]))
         .sum();
-    sim.run(20_000).unwrap();
+    let (done, sim) = on_every_schedule(&start, |sim| sim.run(20_000));
+    done.unwrap();
     let p = sim.grains.momentum_kg_m_s();
     let err = (p[0] - p0[0]).hypot(p[1] - p0[1]) / scale;
     println!(
@@ -251,16 +274,19 @@ fn energy_is_conserved_without_damping_or_friction() {
     };
     // dt: 1/40 and 1/8 of the collision, and the paper's (≈ 1/3).
     for (dt, bound) in [(2e-7, 5e-4), (1e-6, 1e-2), (2.66e-6, 5e-2)] {
-        let mut sim = cluster(12, law);
-        sim.opts.dt_s = dt;
-        let e0 = sim.kinetic_energy_j() + sim.elastic_energy_j();
-        let mut worst: f64 = 0.0;
+        let mut start = cluster(12, law);
+        start.opts.dt_s = dt;
+        let e0 = start.kinetic_energy_j() + start.elastic_energy_j();
         let steps = (0.004 / dt) as u64;
-        for _ in 0..steps {
-            sim.step().unwrap();
-            let e = sim.kinetic_energy_j() + sim.elastic_energy_j();
-            worst = worst.max(((e - e0) / e0).abs());
-        }
+        let (worst, sim) = on_every_schedule(&start, |sim| {
+            let mut worst: f64 = 0.0;
+            for _ in 0..steps {
+                sim.step().unwrap();
+                let e = sim.kinetic_energy_j() + sim.elastic_energy_j();
+                worst = worst.max(((e - e0) / e0).abs());
+            }
+            worst
+        });
         let e = sim.kinetic_energy_j() + sim.elastic_energy_j();
         println!(
             "dt = {dt:.1e} s (collision {:.2e} s): max relative energy drift {worst:.2e}, final \

@@ -1,8 +1,10 @@
-//! Packing preparation, save/load, determinism across thread counts, and the dry shear test.
+//! Packing preparation, save/load, determinism over every schedule and thread count, and the
+//! dry shear test.
 
 use faultmargin::dem::grains::GrainKind;
 use faultmargin::dem::packing::Packing;
-use faultmargin::dem::{DemParams, Simulation, TopWall, XDrive};
+use faultmargin::dem::schedule::check::{Checked, over_every_schedule};
+use faultmargin::dem::{DemParams, Schedule, Simulation, TopWall, XDrive};
 use faultmargin::scene::{Override, Scene};
 
 fn params(length_d: f64, thickness_d: f64) -> DemParams {
@@ -28,11 +30,23 @@ fn small_packing() -> (DemParams, Packing) {
     (p, packed)
 }
 
-fn pool(n: usize) -> rayon::ThreadPool {
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(n)
-        .build()
-        .unwrap()
+/// `scenario` run on a copy of `start` under every schedule on every thread count of the
+/// check (`dem::schedule::check`): every run must end in the same state with the same result.
+fn on_every_schedule<T: PartialEq + std::fmt::Debug + Send>(
+    start: &Simulation,
+    scenario: impl Fn(&mut Simulation) -> T + Sync,
+) -> Checked<T> {
+    over_every_schedule(start, scenario).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// Steps the two-thread lockstep ran in the check's forced-lockstep runs (the fewest of them).
+fn fewest_lockstep_steps<T>(c: &Checked<T>) -> u64 {
+    c.runs
+        .iter()
+        .filter(|r| r.schedule == Some(Schedule::Lockstep))
+        .map(|r| r.lockstep_steps)
+        .min()
+        .unwrap_or(0)
 }
 
 fn loaded(p: &DemParams, packing: &Packing) -> Simulation {
@@ -55,11 +69,11 @@ fn compacted_layer_is_dense_and_survives_save_and_load_bitwise() {
     let back = Packing::load(&path).unwrap();
     assert_eq!(back, packed, "save/load must round-trip exactly");
     // Two runs from the same file agree bit for bit.
-    let mut a = loaded(&p, &back);
+    let a = on_every_schedule(&loaded(&p, &back), |s| s.run(300));
     let mut b = loaded(&p, &Packing::load(&path).unwrap());
-    a.run(300).unwrap();
     b.run(300).unwrap();
-    assert_eq!(a.grains, b.grains);
+    a.result.unwrap();
+    assert_eq!(a.end.grains, b.grains);
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -76,67 +90,55 @@ fn sheared_loose_layer(p: &DemParams, loose: &Packing) -> Simulation {
 }
 
 #[test]
-fn results_are_bitwise_identical_for_1_2_and_3_threads() {
+fn results_are_bitwise_identical_over_every_schedule_and_thread_count() {
     let p = params(24.0, 10.0);
     // The loose layer compacting: many collisions, list rebuilds and reorderings.
     let loose = Packing::generate(&p, p.length_m, p.thickness_m).unwrap();
-    let run = |threads: usize| {
-        pool(threads).install(|| {
-            let mut sim = sheared_loose_layer(&p, &loose);
-            sim.run(3000).unwrap();
-            sim
-        })
-    };
-    let one = run(1);
-    assert!(one.list().builds > 3, "the run must rebuild the list");
-    for threads in [2, 3] {
-        let other = run(threads);
-        assert_eq!(one.grains, other.grains, "{threads} threads differ from 1");
-        assert_eq!(one.top, other.top);
-        assert_eq!(one.list().pairs, other.list().pairs);
-    }
+    let c = on_every_schedule(&sheared_loose_layer(&p, &loose), |s| s.run(3000));
+    c.result.as_ref().unwrap();
+    assert!(c.end.list().builds > 3, "the run must rebuild the list");
 }
 
 /// The contact pass's block partition on a system small enough to have 2 blocks by default,
 /// forced to many small blocks: seam pairs (across the periodic x), leftover pairs (longer than
-/// a block) and the phases on 1, 2 and 3 threads must still give the same bits.
+/// a block) and the phases must still give the same bits on every schedule and thread count.
 #[test]
-fn many_blocks_seam_and_leftover_pairs_are_bitwise_identical_for_1_2_and_3_threads() {
+fn many_blocks_seam_and_leftover_pairs_are_bitwise_identical_over_every_schedule() {
     let p = params(24.0, 10.0);
     let loose = Packing::generate(&p, p.length_m, p.thickness_m).unwrap();
     // 8 and 40: many blocks, leftover pairs (the three-phase path); 75 and 100: 8 or 6 blocks
     // without leftovers, where two threads take the path that keeps each block on the thread
     // that kicked it (blocks split 4 + 4 and 2 + 4).
     for pairs_per_block in [8, 40, 75, 100] {
-        let run = |threads: usize| {
-            pool(threads).install(|| {
-                let mut sim = sheared_loose_layer(&p, &loose);
-                sim.opts.pairs_per_block = pairs_per_block;
-                // (blocks, seam pairs, leftover pairs, checkpoints with ≥ 4 blocks and no
-                // leftover, those of them with B % 4 = 2, where the two threads' ranges differ
-                // in size) seen at the checkpoints.
-                let mut seen = (0usize, 0usize, 0usize, 0usize, 0usize);
-                for _ in 0..30 {
-                    sim.run(100).unwrap();
-                    let b = &sim.list().blocks;
-                    let nb = b.count();
-                    let leftover = b.leftover(sim.list().pairs.len());
-                    seen.0 = seen.0.max(nb);
-                    seen.1 = seen.1.max(b.seam_pairs(nb - 1).len());
-                    seen.2 = seen.2.max(leftover);
-                    seen.3 += usize::from(nb >= 4 && leftover == 0);
-                    seen.4 += usize::from(nb >= 6 && nb % 4 == 2 && leftover == 0);
-                }
-                (sim, seen)
-            })
-        };
-        let (one, seen) = run(1);
+        let mut start = sheared_loose_layer(&p, &loose);
+        start.opts.pairs_per_block = pairs_per_block;
+        let c = on_every_schedule(&start, |sim| {
+            // (blocks, seam pairs, leftover pairs, checkpoints with ≥ 4 blocks and no
+            // leftover, those of them with B % 4 = 2, where the two threads' ranges differ
+            // in size) seen at the checkpoints.
+            let mut seen = (0usize, 0usize, 0usize, 0usize, 0usize);
+            for _ in 0..30 {
+                sim.run(100)?;
+                let b = &sim.list().blocks;
+                let nb = b.count();
+                let leftover = b.leftover(sim.list().pairs.len());
+                seen.0 = seen.0.max(nb);
+                seen.1 = seen.1.max(b.seam_pairs(nb - 1).len());
+                seen.2 = seen.2.max(leftover);
+                seen.3 += usize::from(nb >= 4 && leftover == 0);
+                seen.4 += usize::from(nb >= 6 && nb % 4 == 2 && leftover == 0);
+            }
+            Ok::<_, faultmargin::dem::DemError>(seen)
+        });
+        let seen = c.result.clone().unwrap();
         println!(
             "{pairs_per_block} pairs per block: (blocks, seam, leftover) up to {:?}, \
-             {} of 30 checkpoints with ≥ 4 blocks and no leftover ({} with B % 4 = 2)",
+             {} of 30 checkpoints with ≥ 4 blocks and no leftover ({} with B % 4 = 2), \
+             {} steps in lockstep",
             (seen.0, seen.1, seen.2),
             seen.3,
-            seen.4
+            seen.4,
+            fewest_lockstep_steps(&c)
         );
         let fewest = if pairs_per_block >= 100 { 4 } else { 6 };
         assert!(seen.0 >= fewest, "several blocks: {seen:?}");
@@ -146,45 +148,28 @@ fn many_blocks_seam_and_leftover_pairs_are_bitwise_identical_for_1_2_and_3_threa
         }
         if pairs_per_block >= 75 {
             assert!(seen.3 > 0, "the owner-computes path must run: {seen:?}");
+            assert!(fewest_lockstep_steps(&c) > 0, "the lockstep must run");
         }
         if pairs_per_block == 75 {
             assert!(seen.4 > 0, "an uneven split (B % 4 = 2) must run: {seen:?}");
         }
-        for threads in [2, 3] {
-            let (other, _) = run(threads);
-            assert_eq!(one.grains, other.grains, "{threads} threads differ from 1");
-            assert_eq!(one.top, other.top);
-            assert_eq!(one.list().pairs, other.list().pairs);
-            if threads == 2 && pairs_per_block >= 75 {
-                println!(
-                    "  2 threads: {} steps in lockstep",
-                    other.timers.lockstep_steps
-                );
-                assert!(other.timers.lockstep_steps > 0, "the lockstep run must run");
-            }
-        }
     }
 }
 
-/// A run that fails on two threads fails with the error of one thread, whichever stage of the
-/// lockstep run (`integrate/lockstep.rs`) stops it: a NaN velocity (found by the kick, which
-/// stops lockstep after phase A) and a time step above the stability limit (a runaway overlap,
-/// found by the overlap alarm after phase B). Both on the 6-block partition, where two threads
-/// run in lockstep.
+/// A failing run fails with the same error and state on every schedule and thread count,
+/// whichever stage of the lockstep run (`schedule/lockstep.rs`) stops it: a NaN velocity
+/// (found by the kick, which stops the lockstep after phase A) and a time step above the
+/// stability limit (a runaway overlap, found by the overlap alarm after phase B). Both on the
+/// 6-block partition, where two threads run in lockstep.
 #[test]
-fn errors_on_two_threads_are_those_of_one() {
+fn errors_are_the_same_on_every_schedule() {
     let p = params(24.0, 10.0);
     let loose = Packing::generate(&p, p.length_m, p.thickness_m).unwrap();
-    let prepared = |threads: usize| {
-        pool(threads).install(|| {
-            let mut sim = sheared_loose_layer(&p, &loose);
-            sim.opts.pairs_per_block = 75;
-            sim.run(600).unwrap();
-            sim
-        })
-    };
-    let base = prepared(1);
-    assert_eq!(base.grains, prepared(2).grains);
+    let mut start = sheared_loose_layer(&p, &loose);
+    start.opts.pairs_per_block = 75;
+    let prepared = on_every_schedule(&start, |s| s.run(600));
+    prepared.result.unwrap();
+    let base = prepared.end;
     let free = base
         .grains
         .kind
@@ -193,25 +178,19 @@ fn errors_on_two_threads_are_those_of_one() {
         .unwrap();
     // (what, how it spoils a copy of the layer given the last free grain's index)
     type Spoil = fn(&mut Simulation, usize);
-    // A time step 1.36 × the two-grain limit: the overlaps grow for a thousand steps, the
-    // two threads in lockstep, until the overlap alarm finds one past its limit.
+    // A time step 3 × the layer's: the overlaps grow for a thousand steps, the two threads in
+    // lockstep, until the overlap alarm finds one past its limit.
     let cases: [(&str, Spoil); 2] = [
         ("NaN velocity", |s, free| s.grains.vx_m_s[free] = f64::NAN),
         ("time step 3 × the layer's", |s, _| s.opts.dt_s *= 3.0),
     ];
     for (what, spoil) in &cases {
-        let fail = |threads: usize| {
-            pool(threads).install(|| {
-                let mut sim = base.clone();
-                spoil(&mut sim, free);
-                let err = sim.run(5000).expect_err("the run must fail");
-                (format!("{err:?}"), sim.timers.lockstep_steps)
-            })
-        };
-        let (one, _) = fail(1);
-        let (two, lockstep) = fail(2);
-        println!("{what}: {one} ({lockstep} steps in lockstep before it)");
-        assert_eq!(one, two, "{what}");
+        let mut spoiled = base.clone();
+        spoil(&mut spoiled, free);
+        let c = on_every_schedule(&spoiled, |s| s.run(5000));
+        let err = c.result.as_ref().expect_err("the run must fail");
+        let lockstep = fewest_lockstep_steps(&c);
+        println!("{what}: {err:?} ({lockstep} steps in lockstep before it)");
         if what.starts_with("time step") {
             assert!(
                 lockstep > 100,

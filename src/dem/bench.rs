@@ -1,18 +1,19 @@
 //! `faultmargin bench dem`: DEM speed in particle-steps per second per core, on the prepared
-//! L = 72 d and L = 384 d layers (thickness from the scene), on 1 and 2 threads, with the
+//! L = 72 d and L = 384 d layers (thickness from the scene), on 1, 2 and all-core thread counts
+//! by default ([`default_thread_counts`]; each count's schedule from `Schedule::select`), with the
 //! LAMMPS peer (`benches/peers/lammps.sh`, Debian's `lmp`, `pair_style gran/hooke/history`,
 //! 2D) run on the same packing in the same run when `lmp` is installed: on one process, and on
 //! n MPI processes beside faultmargin's n threads (when `mpirun` is there and n fits the
 //! cores), so that each code's parallel efficiency is measured on as many cores, seconds apart
-//! in the same repeat (LAMMPS's processes bound to cores, faultmargin's two threads pinned to
-//! two CPUs, see `team::Pinning`).
+//! in the same repeat (LAMMPS's processes bound to cores; faultmargin's two-thread team pinned
+//! to two CPUs, see `schedule::team::Pinning`).
 //!
 //! Workload: the prepared layer under σn and τ (force-controlled top wall), i.e. the
 //! pre-stressed state the injection runs spend their time in. Every grain counts as a particle
 //! (walls included, as LAMMPS counts its atoms). Each rate is the median of `repeats` timed
 //! runs of `steps` steps, each from the same state after a short warm-up. The repeats
-//! interleave the engines and thread counts (LAMMPS on 1 and 2 processes, faultmargin on 1
-//! and 2 threads, LAMMPS, ...), and each ratio (parallel efficiency, × LAMMPS per core) is the
+//! interleave the engines and thread counts (LAMMPS on each process count, faultmargin on each
+//! thread count, LAMMPS, ...), and each ratio (parallel efficiency, × LAMMPS per core) is the
 //! median over the repeats of the ratio of the runs within one repeat, seconds apart, so a
 //! host whose speed drifts between repeats moves both sides of a ratio alike.
 //!
@@ -56,7 +57,7 @@ impl Default for BenchOptions {
     fn default() -> BenchOptions {
         BenchOptions {
             lengths_d: vec![72.0, 384.0],
-            threads: vec![1, 2],
+            threads: default_thread_counts(),
             steps: 2000,
             repeats: 3,
             cache_dir: PathBuf::from("target/faultmargin-bench"),
@@ -64,6 +65,24 @@ impl Default for BenchOptions {
             compaction_steps: 150_000,
         }
     }
+}
+
+/// The thread counts the bench runs by default: 1, 2 and every core this process may use
+/// (`available_parallelism`), without repeats (so [1, 2] on two cores).
+pub fn default_thread_counts() -> Vec<usize> {
+    let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+    distinct_thread_counts(&[1, 2, cores])
+}
+
+/// `threads` in their order without repeats and without 0: one row per count.
+pub fn distinct_thread_counts(threads: &[usize]) -> Vec<usize> {
+    let mut out: Vec<usize> = Vec::with_capacity(threads.len());
+    for &t in threads {
+        if t > 0 && !out.contains(&t) {
+            out.push(t);
+        }
+    }
+    out
 }
 
 /// One case × engine × thread count.
@@ -575,7 +594,17 @@ fn on_path(program: &str) -> bool {
 }
 
 /// Runs the bench for the scene's grains and thickness at each length in `opts.lengths_d`.
+///
+/// One row per engine, case and distinct count of `opts.threads` (see
+/// [`distinct_thread_counts`]); each multi-thread row says whether its runs ended in the
+/// one-thread runs' state (`same_bits_as_one_thread`), on any count, more threads than cores
+/// included.
 pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crate::Error> {
+    let threads = distinct_thread_counts(&opts.threads);
+    let opts = &BenchOptions {
+        threads,
+        ..opts.clone()
+    };
     let base = DemParams::from_scene(scene)?;
     let mut rows = Vec::new();
     let (host, width) = (host_cpu(), super::kernel::vector_width_name());
@@ -599,8 +628,8 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
         let sim = packing.under_stress(&p)?;
         let z = sim.mean_coordination();
         let n = sim.grains.len();
-        // The repeats interleave the engines and counts (LAMMPS on 1 and 2 processes,
-        // faultmargin on 1 and 2 threads, LAMMPS, ...), and each ratio is the median of the
+        // The repeats interleave the engines and counts (LAMMPS on each process count,
+        // faultmargin on each thread count, LAMMPS, ...), and each ratio is the median of the
         // ratios within a repeat: on a shared machine whose speed drifts over minutes, a ratio
         // of medians taken minutes apart measures the drift as much as the code.
         let data = path.with_extension("lammps.data");
@@ -819,4 +848,19 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
         packings,
         lammps_note: (!lammps_notes.is_empty()).then(|| lammps_notes.join("; ")),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{default_thread_counts, distinct_thread_counts};
+
+    #[test]
+    fn thread_counts_are_distinct_in_order_and_include_every_core() {
+        assert_eq!(distinct_thread_counts(&[1, 2, 2]), vec![1, 2]);
+        assert_eq!(distinct_thread_counts(&[4, 0, 1, 4, 2]), vec![4, 1, 2]);
+        let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+        let d = default_thread_counts();
+        assert_eq!(&d[..2], &[1, 2]);
+        assert!(d.contains(&cores), "{d:?} on {cores} cores");
+    }
 }

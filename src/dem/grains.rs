@@ -69,6 +69,15 @@ macro_rules! declare_grains {
                 $(apply(&mut self.$r, order);)*
             }
 
+            /// Feeds the bits of every field of every grain to `f`, field after field in
+            /// declaration order: what [`super::integrate::Simulation::state_hash`] hashes.
+            pub fn for_each_bits(&self, mut f: impl FnMut(u64)) {
+                $(self.$c.iter().for_each(|v| f(v.bits()));)*
+                $(self.$s.iter().for_each(|v| f(v.bits()));)*
+                $(self.$w.iter().for_each(|v| f(v.bits()));)*
+                $(self.$r.iter().for_each(|v| f(v.bits()));)*
+            }
+
             /// The state, written and read slices of every grain.
             pub(crate) fn slices(&mut self) -> (State<'_>, Rest<'_>) {
                 (
@@ -251,6 +260,29 @@ declare_grains! {
         /// Stable identity (survives reordering; names grains in errors and files).
         id: u32,
         mass_kg: f64,
+    }
+}
+
+/// A per-grain field's value as 64 bits, for the state hash.
+trait Bits {
+    fn bits(&self) -> u64;
+}
+
+impl Bits for f64 {
+    fn bits(&self) -> u64 {
+        self.to_bits()
+    }
+}
+
+impl Bits for u32 {
+    fn bits(&self) -> u64 {
+        u64::from(*self)
+    }
+}
+
+impl Bits for GrainKind {
+    fn bits(&self) -> u64 {
+        *self as u64
     }
 }
 

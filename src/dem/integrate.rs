@@ -1,22 +1,19 @@
-//! The simulation: velocity Verlet for translation and rotation of the free grains and for the
-//! rigid top wall, the force evaluation (per contact, added to both grains in block-coloured
-//! phases whose order does not depend on the thread count), and the quarantine that stops a
-//! step producing non-finite numbers or runaway overlaps.
+//! The simulation: one velocity-Verlet step of the free grains and the rigid top wall, in the
+//! order of its stages, the walls' rows of grains, the quarantine that stops a step producing
+//! non-finite numbers or runaway overlaps, and the windows (`Win`) of grain arrays the
+//! schedules hand their tasks. The arithmetic is in `kernel/`, how the work is spread over
+//! threads in `schedule/`; a run asks [`Simulation::schedule`] which schedule it takes.
 //!
 //! One step: half kick and drift (positions at n+1, velocities at n+½; one parallel region) →
 //! neighbour list rebuilt if a grain moved more than half the skin (grains reordered by cell
 //! every few builds) → contact forces from positions at n+1 and velocities at n+½, phase A then
-//! phase B, the second half kick fused into phase B (with the kick region, two parallel regions
-//! per step when the list is not rebuilt, three when it is: see `Simulation::compute_forces`, and
-//! `Simulation::force_phases_two` for the two-thread team, which keeps each block on one core)
-//! → wall sums and the wall's kick (serial: the sums read the
-//! wall grains' forces as their threads' finish copied them, and the top wall's grains get the
-//! wall's velocity, on the two-thread team only after a run's last step; see `Simulation::run_each`).
-//!
-//! On the two-thread team a run's steps go in lockstep wherever the list allows (`lockstep`:
-//! both threads inside one region for many steps, meeting once a step, the grains split between
-//! them where their measured speeds balance; each grain's sum gets its terms in the same order,
-//! so the same bits).
+//! phase B, the second half kick fused into phase B (with the kick region, two parallel
+//! regions per step when the list is not rebuilt, three when it is: see
+//! `Simulation::compute_forces`, and `Simulation::force_phases_two` for the two-thread team,
+//! which keeps each block on one core) → wall sums and the wall's kick (serial: the sums read
+//! the wall grains' forces as their threads' finish copied them, and the top wall's grains get
+//! the wall's velocity, on the two-thread team only after a run's last step; see
+//! `Simulation::run_each`).
 
 use super::grains::{GrainKind, Grains, Rest, State};
 use super::kernel::contact::{self, ContactLaw, GrainView, History, Pair, PassSettings};
@@ -156,9 +153,7 @@ pub(crate) struct WallRow {
     pub(crate) members: Vec<u32>,
     pub(crate) force_n: Vec<[f64; 2]>,
     /// `rank[g]`: how many members have an index below g (g = 0..=n), so a window split at
-    /// a grain finds its members' cut with one load: a split is on a region's serial path
-    /// (a probe timed the two-thread region set-up, splits included, at ≈ 450 ns a step; how
-    /// much of that the binary searches were, and what this saved, is below the bench's noise).
+    /// a grain finds its members' cut with one load (a split is on a region's serial path).
     pub(crate) rank: Vec<u32>,
 }
 
@@ -1173,15 +1168,15 @@ impl Simulation {
     /// `steps` steps, calling `after(self, k)` after step k (from 1) when k is a multiple of
     /// `every` (≥ 1) and after the last.
     ///
-    /// On a pool of exactly two threads and a run of at least [`TEAM_MIN_STEPS`] steps, a
-    /// helper thread is kept awake for the run (see `team.rs` for why `rayon::join` alone
-    /// loses most of the second thread on a step of tens of µs), and the steps between two
-    /// calls of `after` run in lockstep on it (`lockstep.rs`: both threads inside one region
-    /// for many steps, meeting once a step) wherever the list allows, else one by one on it;
-    /// the pool's own second thread then only serves the list rebuilds. Either way each thread
-    /// computes the units rayon would, so the results are the same bits. Other thread counts
-    /// use rayon. The two threads of the team are pinned to two CPUs for the run where
-    /// [`Pinning`] says so (the caller gets its CPU set back after it, on every path out).
+    /// The schedule is [`Self::schedule`]'s. On the two-thread team ([`Schedule::Team`],
+    /// [`Schedule::Lockstep`]) a helper thread is kept awake for the run (see `team.rs` for why
+    /// `rayon::join` alone loses most of the second thread on a step of tens of µs); with the
+    /// lockstep, the steps between two calls of `after` run in lockstep on it (`lockstep.rs`:
+    /// both threads inside one region for many steps, meeting once a step) wherever the list
+    /// allows, else one by one on it; the pool's own threads then only serve the list
+    /// rebuilds. Every schedule computes the same units, so the results are the same bits. The
+    /// two threads of the team are pinned to two CPUs for the run where [`Pinning`] says so
+    /// (the caller gets its CPU set back after it, on every path out).
     ///
     /// On the team, the top wall's grains are given the wall's end-of-step velocity only after
     /// the last step (the serial write of a row of grains spread over both threads' blocks
@@ -1277,6 +1272,28 @@ impl Simulation {
                 Ok(replay)
             }
         }
+    }
+
+    /// An FNV-1a hash of the bits of every per-grain field, the top wall's state and every
+    /// pair's history: equal for two runs exactly when they hold the same state (barring a
+    /// collision), whatever schedule, thread count or vector width ran them.
+    pub fn state_hash(&self) -> u64 {
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        let mut eat = |bits: u64| h = (h ^ bits).wrapping_mul(0x0100_0000_01b3);
+        eat(self.step);
+        self.grains.for_each_bits(&mut eat);
+        if let Some(w) = &self.top {
+            for v in [w.displacement_m, w.v_m_s, w.contact_force_n, w.accel_m_s2] {
+                eat(v[0].to_bits());
+                eat(v[1].to_bits());
+            }
+        }
+        for p in &self.list.pairs {
+            eat(u64::from(p.i) << 32 | u64::from(p.j));
+            eat(p.t_m.to_bits());
+            eat(p.overlap_m.to_bits());
+        }
+        h
     }
 
     /// Force of the layer on the bottom wall in the last force evaluation (N).

@@ -3,15 +3,16 @@
 //! This module owns the grains and their dynamics, and nothing else (the fluid and the coupled
 //! step live elsewhere). One file per stage, each stage's state passed explicitly:
 //!
-//! | stage | file | what |
+//! | part | file | what |
 //! |---|---|---|
-//! | state | `grains.rs` | structure-of-arrays grain state, kinds (free, bottom wall, top wall) |
-//! | contact law | `contact.rs` | spring–dashpot normal force, tangential spring with history, Coulomb cap |
-//! | neighbours | `neighbours.rs` | cell list sorted by cell, half Verlet list with skin, contact history transfer |
+//! | state | `grains.rs` | the per-grain fields, declared once (`declare_grains!`): the structure of arrays and every view of it the step uses; kinds (free, bottom wall, top wall) |
+//! | kernels | `kernel/` | contact law (`kernel/contact.rs`), contact passes (`kernel/scatter.rs`), kicks and drift (`kernel/kick.rs`), vector width |
+//! | schedules | `schedule/` | how a step's work is spread over threads (serial, blocks, team, lockstep), chosen in one place ([`Schedule::select`]); the every-schedule check the tests use (`schedule/check.rs`) |
+//! | neighbours | `neighbours.rs` | cell list sorted by cell, half Verlet list with skin, contact history transfer, the block partition |
 //! | walls | `walls.rs` | fixed bottom wall, rigid force- or velocity-driven top wall |
-//! | integrator | `integrate.rs` | velocity Verlet for translation and rotation, quarantine |
+//! | simulation | `integrate.rs` | velocity Verlet for translation and rotation, stage by stage; quarantine |
 //! | packing | `packing.rs` | generate, compact under σn, relax, save/load (JSON), LAMMPS export |
-//! | benchmark | `bench.rs` | particle-steps per second per core, the LAMMPS peer |
+//! | benchmark | `bench.rs` | particle-steps per second per core on 1, 2 and all cores, the LAMMPS peer |
 //!
 //! # Model and the readings it takes (each a scene key in `[grains]`)
 //! - Grains are 2D disks that carry the **mass and moment of inertia of spheres** of the same
@@ -54,14 +55,15 @@
 //! grains placed overlapping by more than [`PLACEMENT_OVERLAP_FRACTION`] of the smaller radius.
 //!
 //! # Determinism
-//! Results are bitwise identical for any rayon thread count: forces are computed per contact
-//! (each contact owns its history) and added to both grains of the contact at once, in phases
-//! over a partition of the grains into blocks fixed by the neighbour list alone (never by the
-//! thread count), so that every grain receives its terms in one fixed sequence
-//! (`neighbours::Blocks`); the only parallel reductions are "or" and "first index". They are
-//! also the same for every vector width the contact and kick loops are compiled for (no
-//! contraction).
-//! Run a simulation inside `ThreadPool::install` to pick the count.
+//! Results are bitwise identical for any rayon thread count and any [`Schedule`]: forces are
+//! computed per contact (each contact owns its history) and added to both grains of the
+//! contact at once, in phases over a partition of the grains into blocks fixed by the neighbour
+//! list alone (never by the thread count), so that every grain receives its terms in one fixed
+//! sequence (`neighbours::Blocks`); the only parallel reductions are "or" and "first index".
+//! They are also the same for every vector width the contact and kick loops are compiled for
+//! (no contraction). Run a simulation inside `ThreadPool::install` to pick the count;
+//! `tests/dem_*.rs` check every scenario on every schedule and on 1 to 4 threads
+//! (`schedule::check`).
 
 pub mod bench;
 pub mod grains;

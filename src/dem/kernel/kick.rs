@@ -127,9 +127,8 @@ pub(crate) fn free_mask(free: bool) -> u64 {
 /// Why not `if`: an `if` whose other arm is the value already in the array is compiled (on
 /// AVX2) into a masked store, which is slow on AMD's cores and from which a later load of the
 /// same entry cannot be forwarded. The kick read its new state back for the finiteness test
-/// and stalled there: on the Zen 3 host of session 20 the one-thread L = 72 d step took 0.91 of
-/// the time (6 of 6 interleaved pairs) once that test used the values in registers, and
-/// storing whole took about 4 % more off the kick's own time.
+/// and stalled there; the test therefore uses the values in registers, and whole stores keep
+/// the store-to-load forwarding.
 #[inline(always)]
 pub(crate) fn pick(mask: u64, a: f64, b: f64) -> f64 {
     f64::from_bits((a.to_bits() & mask) | (b.to_bits() & !mask))
@@ -218,9 +217,8 @@ pub(crate) struct KickOut {
 ///
 /// With `FINISH`, each grain's forces and torque are first made from its `sums`
 /// ([`finish_grain`]) and stored, and the sums reset to zero after the loop, as
-/// [`Win::finish`] without a kick does in a pass of its own (a pass that cost, with the memory
-/// set, about 6 % of a one-thread L = 72 d step on the Zen 3 host of session 21, against 4 %
-/// fused).
+/// `Win::finish` without a kick does in a pass of its own (fused, the grains' arrays are read
+/// once instead of twice).
 #[inline(always)]
 pub(crate) fn kick_block<const DRIFT: bool, const TWICE: bool, const FINISH: bool>(
     s: &KickSettings,

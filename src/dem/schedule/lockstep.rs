@@ -1,15 +1,12 @@
 //! The lockstep run of the two-thread team: both threads stay inside one [`Team::join`] for
 //! many steps, each doing its half of every stage of every step, and meet once a step.
 //!
-//! Why one meeting: the previous lockstep (sessions 11–17) met three times a step (after the
-//! kick and phase A, to hand a borrowed seam block back, after phase B) and shared the seam
-//! blocks' grains and sums between the cores, about 150 cache lines a step at L = 72 d. On
-//! this project's two-vCPU hosts a lockstep of two threads that share nothing, meeting once a
-//! step, kept 84–93 % of a thread's speed while the engine's split kept 59–75 % in the same
-//! minutes, and a few dozen lines crossing a step cost several points
-//! (`examples/lockstep_null_probe.rs`, README "Session 17"). So here the threads share as
-//! little as a split of the layer into two x-strips can: the grains at the two boundaries,
-//! one way each, once a step, and the top wall's row.
+//! Why one meeting: every meeting and every cache line that crosses between the cores costs a
+//! step of tens of µs a visible share of its time (`examples/lockstep_null_probe.rs` measures
+//! a lockstep of two threads that share nothing against one that moves a strip of lines
+//! across each step). So here the threads share as little as a split of the layer into two
+//! x-strips can: the grains at the two boundaries, one way each, once a step, and the top
+//! wall's row.
 //!
 //! **Who owns what.** The caller owns grains `0..c` and the helper `c..n`, with their sums,
 //! forces and state; `c` may be any grain, inside a block or at its edge ([`Split`] chooses
@@ -27,9 +24,9 @@
 //! `c` moves. Each run of at most [`LOCKSTEP_RUN_STEPS`] steps times each thread's work (the
 //! step less its wait at the meeting), and [`Split::choose`] puts `c` where a cost model (a
 //! thread's pairs plus [`GRAIN_COST_IN_PAIRS`] per grain, scaled by that thread's measured
-//! seconds per unit) gives both threads the same time. Why: on this project's virtual
-//! machines the two vCPUs run at speeds that differ by 5–50 % for minutes at a time (README
-//! "Session 16"), and a lockstep waits for the slower one every step.
+//! seconds per unit) gives both threads the same time. Why: on shared virtual machines two
+//! vCPUs may run at speeds that differ for minutes at a time, and a lockstep waits for the
+//! slower one every step.
 //!
 //! **What crosses.** Each thread reads grain state from a private full-length copy
 //! ([`Mirror`]): its own grains, which it integrates there, and the other thread's *strip*
@@ -54,9 +51,8 @@
 //! in. (2) The contact pass of step k over its pairs and copies. (3) In one pass over its
 //! grains, their finish (forces, torques, wall rows), the second half kick of step k and,
 //! unless it is the run's last step, the first half kick and drift of step k + 1 of its free
-//! grains (nothing reads the state in between; one pass took about 5.5 µs a step of a thread's
-//! 780 L = 72 d grains where the finish and the two kicks had taken 7–8 µs, session 21); then,
-//! after an overlap alarm, the exact check of its pairs. (4) Its strip into the mailbox, and
+//! grains (nothing reads the state in between, so one pass over the arrays serves all three);
+//! then, after an overlap alarm, the exact check of its pairs. (4) Its strip into the mailbox, and
 //! the meeting of step k + 1 with both threads' flags. Before the first step, a prologue
 //! kicks and drifts step 1 and meets.
 //!
@@ -488,8 +484,7 @@ pub(crate) struct Split {
     /// The two threads' shares ([`sides`]) of the last run, for its list's build and split:
     /// both stay as they are until the list is rebuilt or the split moves (they read the
     /// grains' kinds and the walls' rows too, which only a rebuild with reordering changes;
-    /// making them took about 35 µs at L = 72 d and 165–220 µs at L = 384 d, of a run's
-    /// 150–200 µs and 0.6–1 ms of set-up, session 21).
+    /// making them is most of a run's set-up).
     sides: Option<(u64, usize, [Side; 2])>,
     /// The threads' mirrors, kept for their arrays.
     mirrors: [Mirror; 2],
@@ -499,8 +494,8 @@ pub(crate) struct Split {
 }
 
 /// Relative cost of a grain (kicks, finish) against a pair evaluation in the contact pass,
-/// from the one-thread profile (`examples/dem_probe.rs`: ≈ 3.7 ns a grain-step integrating,
-/// ≈ 7.7 ns a pair in the contact pass, L = 72 d).
+/// from the one-thread stage profile of `examples/dem_probe.rs` (integrate and contacts per
+/// grain-step, pairs per grain).
 const GRAIN_COST_IN_PAIRS: f64 = 0.5;
 
 /// A lockstep run of fewer steps keeps the split's measurement out: its fixed costs weigh.
@@ -511,10 +506,10 @@ pub(crate) const LOCKSTEP_RUN_STEPS: u64 = 500;
 
 /// The helper's seconds per cost unit over the caller's (the smoothed ones of [`Split`]) after
 /// the last measured run of any simulation of this process (`f64` bits; 0: none yet), which a
-/// simulation's runs start from, instead of equal speeds, until both of its own are measured. Why: the two CPUs' speeds are the machine's, not a
-/// simulation's, and a first run split as if they were equal waited for the slower one every
-/// step (a thread idle a third of a 500-step L = 72 d run, session 21), which a process that
-/// runs simulation after simulation (the bench's repeats, a planner's forecasts) paid each time.
+/// simulation's runs start from, instead of equal speeds, until both of its own are measured.
+/// Why: the two CPUs' speeds are the machine's, not a simulation's, and a first run split as if
+/// they were equal waits for the slower one every step, which a process that runs simulation
+/// after simulation (the bench's repeats, a planner's forecasts) would pay each time.
 static LAST_SPEED_RATIO: AtomicU64 = AtomicU64::new(0);
 
 impl Split {

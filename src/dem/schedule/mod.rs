@@ -19,6 +19,7 @@ use super::kernel::scatter::{scatter_defer_pass, scatter_pass, scatter_seam_pass
 use super::neighbours::Blocks;
 use team::Team;
 
+pub mod check;
 pub(crate) mod lockstep;
 pub mod team;
 

@@ -227,8 +227,7 @@ impl Team {
 /// Why: the lockstep run splits each step's work between the two threads once, by the pair
 /// list, and each thread's half lives in its core's cache; a thread the OS moves to the other
 /// core (or both swapped) finds its half in the wrong cache. LAMMPS's processes, the bench's
-/// peer, are bound to cores the same way. The gain measured on this project's two-vCPU VMs is
-/// within their noise (README, "Session 15").
+/// peer, are bound to cores the same way.
 ///
 /// When: by default only where the set is exactly two CPUs, so the two threads have the
 /// machine's CPUs to themselves and there is no placement for the OS to choose better; on a
@@ -432,7 +431,7 @@ pub fn thread_cpus() -> Option<Vec<usize>> {
 /// Why the bench measures it: on this project's virtual machines the host moves the two
 /// vCPUs between cores that share a cache and cores that do not, minute to minute, and a
 /// two-thread DEM step hands a strip of grains across at each of its two block boundaries
-/// every step: the round trip sets what those strips cost (README, "Session 17").
+/// every step: the round trip sets what those strips cost.
 pub fn core_round_trip_ns(trips: usize) -> Option<f64> {
     #[cfg(target_os = "linux")]
     {
