@@ -4,25 +4,16 @@
 //! conservation, and energy conservation without damping or friction; each scenario on every
 //! schedule and thread count, with the same bits on each.
 
+mod dem_common;
+use dem_common::every_schedule;
+
 use faultmargin::dem::packing::Rng;
-use faultmargin::dem::schedule::check::over_every_schedule;
 use faultmargin::dem::{
     ContactLaw, GrainKind, Grains, Simulation, SimulationOptions, TopWall, XDrive,
 };
 
 const RHO: f64 = 2640.0;
 const R: f64 = 0.005;
-
-/// `scenario` run on a copy of `start` under every schedule on every thread count of the
-/// check (`dem::schedule::check`): every run must end in the same state with the same result;
-/// returns that result and end state.
-fn on_every_schedule<T: PartialEq + std::fmt::Debug + Send>(
-    start: &Simulation,
-    scenario: impl Fn(&mut Simulation) -> T + Sync,
-) -> (T, Simulation) {
-    let c = over_every_schedule(start, scenario).unwrap_or_else(|e| panic!("{e}"));
-    (c.result, c.end)
-}
 
 fn paper_law() -> ContactLaw {
     ContactLaw {
@@ -48,7 +39,7 @@ fn collide(law: ContactLaw, r1: f64, r2: f64, steps_per_collision: f64) -> (f64,
     let e_exact = law.restitution(m_eff);
     let dt = t_exact / steps_per_collision;
     let start = Simulation::new(g, law, None, SimulationOptions::new(dt, 0.1 * r1)).unwrap();
-    let (e, duration) = on_every_schedule(&start, |sim| {
+    let (e, duration) = every_schedule(&start, |sim| {
         let (a, b) = (
             sim.grains.index_of(0).unwrap(),
             sim.grains.index_of(1).unwrap(),
@@ -137,7 +128,7 @@ fn block_on_slope(tan_theta: f64, time_s: f64) -> (f64, f64, f64, f64) {
     let top = TopWall::new(0.0, XDrive::Force { force_n: 0.0 });
     let start = Simulation::new(g, law, Some(top), opts).unwrap();
     let half = (0.5 * time_s / start.opts.dt_s).round() as u64;
-    let (v_half, sim) = on_every_schedule(&start, |sim| {
+    let (v_half, sim) = every_schedule(&start, |sim| {
         sim.run(half).unwrap();
         let v_half = sim.top.as_ref().unwrap().v_m_s[0];
         sim.run(half).unwrap();
@@ -197,7 +188,7 @@ fn tangential_spring_grows_as_kt_u_then_holds_at_the_coulomb_cap() {
     let start = Simulation::new(g, law, Some(top), SimulationOptions::new(dt, 0.1 * R)).unwrap();
     let u_cap = law.friction * normal_force / law.tangential_stiffness_n_m;
     let steps_to_cap = (u_cap / (v * dt)) as u64;
-    let ((max_rel_elastic, max_rel_cap), _) = on_every_schedule(&start, |sim| {
+    let ((max_rel_elastic, max_rel_cap), _) = every_schedule(&start, |sim| {
         let mut max_rel_elastic: f64 = 0.0;
         let mut max_rel_cap: f64 = 0.0;
         for _ in 0..3 * steps_to_cap {
@@ -252,7 +243,7 @@ fn linear_momentum_is_conserved_to_round_off() {
     let scale: f64 = (0..start.grains.len())
         .map(|i| start.grains.mass_kg[i] * start.grains.vx_m_s[i].hypot(start.grains.vz_m_s[i]))
         .sum();
-    let (done, sim) = on_every_schedule(&start, |sim| sim.run(20_000));
+    let (done, sim) = every_schedule(&start, |sim| sim.run(20_000));
     done.unwrap();
     let p = sim.grains.momentum_kg_m_s();
     let err = (p[0] - p0[0]).hypot(p[1] - p0[1]) / scale;
@@ -278,7 +269,7 @@ fn energy_is_conserved_without_damping_or_friction() {
         start.opts.dt_s = dt;
         let e0 = start.kinetic_energy_j() + start.elastic_energy_j();
         let steps = (0.004 / dt) as u64;
-        let (worst, sim) = on_every_schedule(&start, |sim| {
+        let (worst, sim) = every_schedule(&start, |sim| {
             let mut worst: f64 = 0.0;
             for _ in 0..steps {
                 sim.step().unwrap();

@@ -1,9 +1,11 @@
 //! Bad input and failing runs give a clear, typed error (naming grain, step and likely cause),
 //! never garbage; a failing run fails with the same error on every schedule and thread count.
 
+mod dem_common;
+use dem_common::every_schedule;
+
 use faultmargin::Error;
 use faultmargin::dem::packing::Packing;
-use faultmargin::dem::schedule::check::over_every_schedule;
 use faultmargin::dem::{
     ContactLaw, DemError, DemParams, GrainKind, Grains, Simulation, SimulationOptions, TopWall,
 };
@@ -11,17 +13,6 @@ use faultmargin::scene::{Override, Scene, SceneError};
 
 const RHO: f64 = 2640.0;
 const R: f64 = 0.005;
-
-/// `scenario` run on a copy of `start` under every schedule on every thread count of the
-/// check (`dem::schedule::check`): every run must end in the same state with the same result;
-/// returns that result and end state.
-fn on_every_schedule<T: PartialEq + std::fmt::Debug + Send>(
-    start: &Simulation,
-    scenario: impl Fn(&mut Simulation) -> T + Sync,
-) -> (T, Simulation) {
-    let c = over_every_schedule(start, scenario).unwrap_or_else(|e| panic!("{e}"));
-    (c.result, c.end)
-}
 
 fn law() -> ContactLaw {
     ContactLaw {
@@ -168,7 +159,7 @@ fn a_step_that_produces_nan_stops_the_run_naming_grain_and_step() {
     sim.run(10).unwrap();
     let i = sim.grains.index_of(1).unwrap();
     sim.grains.vz_m_s[i] = f64::NAN;
-    let err = on_every_schedule(&sim, |s| s.step()).0.unwrap_err();
+    let err = every_schedule(&sim, |s| s.step()).0.unwrap_err();
     let msg = err.to_string();
     println!("{msg}");
     assert!(
@@ -196,7 +187,7 @@ fn a_runaway_overlap_stops_the_run_naming_the_pair() {
         SimulationOptions::new(1e-8, 1e-3),
     )
     .unwrap();
-    let err = on_every_schedule(&sim, |s| s.run(100_000)).0.unwrap_err();
+    let err = every_schedule(&sim, |s| s.run(100_000)).0.unwrap_err();
     println!("{err}");
     match &err {
         DemError::RunawayOverlap {

@@ -1,10 +1,12 @@
 //! Packing preparation, save/load, determinism over every schedule and thread count, and the
 //! dry shear test.
 
+mod dem_common;
+use dem_common::{fewest_lockstep_steps, on_every_schedule};
+
 use faultmargin::dem::grains::GrainKind;
 use faultmargin::dem::packing::Packing;
-use faultmargin::dem::schedule::check::{Checked, over_every_schedule};
-use faultmargin::dem::{DemParams, Schedule, Simulation, TopWall, XDrive};
+use faultmargin::dem::{DemParams, Simulation, TopWall, XDrive};
 use faultmargin::scene::{Override, Scene};
 
 fn params(length_d: f64, thickness_d: f64) -> DemParams {
@@ -28,25 +30,6 @@ fn small_packing() -> (DemParams, Packing) {
     println!("compaction: {report:?}");
     assert!(report.settled, "{report:?}");
     (p, packed)
-}
-
-/// `scenario` run on a copy of `start` under every schedule on every thread count of the
-/// check (`dem::schedule::check`): every run must end in the same state with the same result.
-fn on_every_schedule<T: PartialEq + std::fmt::Debug + Send>(
-    start: &Simulation,
-    scenario: impl Fn(&mut Simulation) -> T + Sync,
-) -> Checked<T> {
-    over_every_schedule(start, scenario).unwrap_or_else(|e| panic!("{e}"))
-}
-
-/// Steps the two-thread lockstep ran in the check's forced-lockstep runs (the fewest of them).
-fn fewest_lockstep_steps<T>(c: &Checked<T>) -> u64 {
-    c.runs
-        .iter()
-        .filter(|r| r.schedule == Some(Schedule::Lockstep))
-        .map(|r| r.lockstep_steps)
-        .min()
-        .unwrap_or(0)
 }
 
 fn loaded(p: &DemParams, packing: &Packing) -> Simulation {
