@@ -457,10 +457,7 @@ impl Simulation {
         }
         sim.check_placement()?;
         // Initial forces: no tangential increment (dt 0) so a restart does not slip.
-        let exec = match sim.schedule(1) {
-            Schedule::Serial => Exec::Serial,
-            _ => Exec::Rayon,
-        };
+        let exec = sim.schedule(1).step_exec();
         sim.compute_forces(&sim.pass_settings(0.0), None, None, exec, &mut Lap::start())?;
         Ok(sim)
     }
@@ -1033,10 +1030,7 @@ impl Simulation {
     /// first (serially, a few scalars); its grains move with it inside the kick region, each by
     /// the thread of its block and before phase A reads them.
     pub fn step(&mut self) -> Result<(), DemError> {
-        let exec = match self.schedule(1) {
-            Schedule::Serial => Exec::Serial,
-            _ => Exec::Rayon,
-        };
+        let exec = self.schedule(1).step_exec();
         self.step_with(exec, true)
     }
 
@@ -1214,10 +1208,7 @@ impl Simulation {
                 Ok(())
             });
         }
-        let exec = match schedule {
-            Schedule::Serial => Exec::Serial,
-            _ => Exec::Rayon,
-        };
+        let exec = schedule.step_exec();
         for k in 1..=steps {
             self.step_with(exec, true)?;
             if k.is_multiple_of(every) || k == steps {

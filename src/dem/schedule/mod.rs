@@ -62,6 +62,15 @@ impl Schedule {
         }
     }
 
+    /// How a step of this schedule runs its regions without the team (whose helper only a
+    /// run starts): on the calling thread for [`Schedule::Serial`], with rayon otherwise.
+    pub(crate) fn step_exec(self) -> Exec<'static> {
+        match self {
+            Schedule::Serial => Exec::Serial,
+            _ => Exec::Rayon,
+        }
+    }
+
     /// The name used in reports: "serial", "blocks", "team", "lockstep".
     pub fn name(self) -> &'static str {
         match self {
