@@ -1,4 +1,4 @@
-//! A second thread kept awake for the length of one [`super::Simulation::run`], so the
+//! A second thread kept awake for the length of one [`crate::dem::Simulation::run`], so the
 //! parallel regions of a DEM step (two without a list rebuild) each cost a microsecond or two
 //! of synchronisation, and one-value hand-overs ([`Relay`]) between the two halves of a region,
 //! which let a thread pass the other a block it has finished with without ending the region.
@@ -530,7 +530,7 @@ impl Drop for StopOnDrop<'_> {
 /// anything. And the caller's half (the first closure of `join`) must not wait unconditionally:
 /// the helper may not have taken the second half yet, and the caller runs it only after its
 /// own half returns. The caller therefore waits with [`RelayReceiver::recv_while`] and
-/// [`Team::helper_runs_posted`], and takes the value after the join if it gave up; the helper's
+/// `Team::helper_runs_posted`, and takes the value after the join if it gave up; the helper's
 /// half may use [`RelayReceiver::recv`], since the caller's half is running or already done.
 pub struct Relay<T> {
     ready: AtomicBool,
