@@ -1655,9 +1655,9 @@ mod tests {
         }
     }
 
-    /// The drift's wrap against `rem_euclid` on the whole range a drift can reach: every bit
-    /// the same (the top wall's grains were wrapped with `rem_euclid` before they moved in the
-    /// kick region), including the ends of the period and values one ulp either side.
+    /// The drift's wrap against `rem_euclid` (which wraps the positions a simulation is given)
+    /// on the whole range a drift can reach: every bit the same, including the ends of the
+    /// period and values one ulp either side.
     #[test]
     fn wrap_once_is_rem_euclid() {
         let mut state: u64 = 0x9e37_79b9_7f4a_7c15;

@@ -44,9 +44,10 @@ pub(crate) fn kick_body(
 }
 
 /// x moved back into [0, l) by one period, for x in (−l, 2l) (a drift of less than a period
-/// from a wrapped position). There it gives the bits of `x.rem_euclid(l)`, which the top wall's
-/// grains were once wrapped with: for x ≥ l both compute x − l (exact by Sterbenz), for x < 0
-/// both compute x + l, and otherwise both return x (`tests::wrap_once_is_rem_euclid`).
+/// from a wrapped position). There it gives the bits of `x.rem_euclid(l)`, with which the
+/// simulation wraps the positions it is given: for x ≥ l both compute x − l (exact by
+/// Sterbenz), for x < 0 both compute x + l, and otherwise both return x
+/// (`integrate::tests::wrap_once_is_rem_euclid`).
 #[inline(always)]
 pub(crate) fn wrap_once(x: f64, l: f64) -> f64 {
     if x >= l {

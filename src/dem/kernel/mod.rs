@@ -14,7 +14,7 @@
 /// Which vector width the CPU gives the contact and kick loops. The law's loop over a batch
 /// only pays off in vector registers of 4 or 8 doubles (with 2, the compiler's cost model keeps
 /// it scalar), so those loops are compiled three times and the widest the CPU has is run
-/// (8 doubles measured about 10 % faster than 4 on this project's machine). Neither form fuses
+/// (`faultmargin bench dem` reports which). Neither form fuses
 /// a·b + c into one rounding (Rust never contracts floating-point expressions, even where the
 /// CPU has FMA), and vector sqrt and division round as the scalar ones, so every form gives the
 /// same bits.
