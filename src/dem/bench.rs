@@ -151,6 +151,9 @@ pub struct BenchRow {
     /// width of the DEM loops there ([`super::kernel::vector_width_name`]).
     pub host_cpu: String,
     pub dem_vector_width: &'static str,
+    /// faultmargin rows: the schedule the timed runs took on this thread count
+    /// ([`super::Schedule::select`]: "serial", "lockstep", "blocks", ...).
+    pub schedule: Option<&'static str>,
 }
 
 /// The whole bench.
@@ -771,6 +774,7 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                 same_bits_as_one_thread: None,
                 host_cpu: host.clone(),
                 dem_vector_width: width,
+                schedule: None,
             });
         }
         for (k, &t) in opts.threads.iter().enumerate() {
@@ -837,6 +841,7 @@ pub fn bench_dem(scene: &Scene, opts: &BenchOptions) -> Result<BenchReport, crat
                 same_bits_as_one_thread,
                 host_cpu: host.clone(),
                 dem_vector_width: width,
+                schedule: Some(super::Schedule::select(t, opts.steps).name()),
             });
         }
     }
