@@ -286,10 +286,6 @@ impl Bits for GrainKind {
     }
 }
 
-// GrainPtrs holds pointers from an exclusive borrow held for its life; the threads that share
-// it write disjoint grains (the callers of `slices` guarantee it).
-unsafe impl Sync for GrainPtrs<'_> {}
-
 impl Grains {
     pub fn new() -> Grains {
         Grains::default()
