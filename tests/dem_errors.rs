@@ -1,5 +1,8 @@
 //! Bad input and failing runs give a clear, typed error (naming grain, step and likely cause),
-//! never garbage.
+//! never garbage; a failing run fails with the same error on every schedule and thread count.
+
+mod dem_common;
+use dem_common::every_schedule;
 
 use faultmargin::Error;
 use faultmargin::dem::packing::Packing;
@@ -156,7 +159,7 @@ fn a_step_that_produces_nan_stops_the_run_naming_grain_and_step() {
     sim.run(10).unwrap();
     let i = sim.grains.index_of(1).unwrap();
     sim.grains.vz_m_s[i] = f64::NAN;
-    let err = sim.step().unwrap_err();
+    let err = every_schedule(&sim, |s| s.step()).0.unwrap_err();
     let msg = err.to_string();
     println!("{msg}");
     assert!(
@@ -177,14 +180,14 @@ fn a_step_that_produces_nan_stops_the_run_naming_grain_and_step() {
 #[test]
 fn a_runaway_overlap_stops_the_run_naming_the_pair() {
     // 2 × 500 m/s head-on: the overlap would reach ≈ 0.5 r.
-    let mut sim = Simulation::new(
+    let sim = Simulation::new(
         two(0.0101, 500.0),
         law(),
         None,
         SimulationOptions::new(1e-8, 1e-3),
     )
     .unwrap();
-    let err = sim.run(100_000).unwrap_err();
+    let err = every_schedule(&sim, |s| s.run(100_000)).0.unwrap_err();
     println!("{err}");
     match &err {
         DemError::RunawayOverlap {

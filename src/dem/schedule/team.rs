@@ -1,4 +1,4 @@
-//! A second thread kept awake for the length of one [`super::Simulation::run`], so the
+//! A second thread kept awake for the length of one [`crate::dem::Simulation::run`], so the
 //! parallel regions of a DEM step (two without a list rebuild) each cost a microsecond or two
 //! of synchronisation, and one-value hand-overs ([`Relay`]) between the two halves of a region,
 //! which let a thread pass the other a block it has finished with without ending the region.
@@ -161,7 +161,7 @@ impl Team {
     /// only inside that join's first half: the caller claims the second half only after its
     /// first returns, so a claim seen there is the helper's (elsewhere, e.g. inside the second
     /// half run by the caller, "claimed" does not say who claimed it).
-    pub(super) fn helper_runs_posted(&self) -> bool {
+    pub(crate) fn helper_runs_posted(&self) -> bool {
         self.helper.claimed.load(Ordering::Acquire) == self.caller.posted.load(Ordering::Relaxed)
     }
 
@@ -170,7 +170,7 @@ impl Team {
     /// from the second must call this first: the caller runs the second half itself only after
     /// the first returns, so without a helper it would wait for ever. The helper's loop never
     /// stops claiming while it serves, so this returns once it is scheduled.
-    pub(super) fn wait_for_helper(&self) {
+    pub(crate) fn wait_for_helper(&self) {
         wait_until(|| self.helper_runs_posted());
     }
 
@@ -227,8 +227,7 @@ impl Team {
 /// Why: the lockstep run splits each step's work between the two threads once, by the pair
 /// list, and each thread's half lives in its core's cache; a thread the OS moves to the other
 /// core (or both swapped) finds its half in the wrong cache. LAMMPS's processes, the bench's
-/// peer, are bound to cores the same way. The gain measured on this project's two-vCPU VMs is
-/// within their noise (README, "Session 15").
+/// peer, are bound to cores the same way.
 ///
 /// When: by default only where the set is exactly two CPUs, so the two threads have the
 /// machine's CPUs to themselves and there is no placement for the OS to choose better; on a
@@ -432,7 +431,7 @@ pub fn thread_cpus() -> Option<Vec<usize>> {
 /// Why the bench measures it: on this project's virtual machines the host moves the two
 /// vCPUs between cores that share a cache and cores that do not, minute to minute, and a
 /// two-thread DEM step hands a strip of grains across at each of its two block boundaries
-/// every step: the round trip sets what those strips cost (README, "Session 17").
+/// every step: the round trip sets what those strips cost.
 pub fn core_round_trip_ns(trips: usize) -> Option<f64> {
     #[cfg(target_os = "linux")]
     {
@@ -531,7 +530,7 @@ impl Drop for StopOnDrop<'_> {
 /// anything. And the caller's half (the first closure of `join`) must not wait unconditionally:
 /// the helper may not have taken the second half yet, and the caller runs it only after its
 /// own half returns. The caller therefore waits with [`RelayReceiver::recv_while`] and
-/// [`Team::helper_runs_posted`], and takes the value after the join if it gave up; the helper's
+/// `Team::helper_runs_posted`, and takes the value after the join if it gave up; the helper's
 /// half may use [`RelayReceiver::recv`], since the caller's half is running or already done.
 pub struct Relay<T> {
     ready: AtomicBool,

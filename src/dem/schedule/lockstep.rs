@@ -1,15 +1,12 @@
 //! The lockstep run of the two-thread team: both threads stay inside one [`Team::join`] for
 //! many steps, each doing its half of every stage of every step, and meet once a step.
 //!
-//! Why one meeting: the previous lockstep (sessions 11–17) met three times a step (after the
-//! kick and phase A, to hand a borrowed seam block back, after phase B) and shared the seam
-//! blocks' grains and sums between the cores, about 150 cache lines a step at L = 72 d. On
-//! this project's two-vCPU hosts a lockstep of two threads that share nothing, meeting once a
-//! step, kept 84–93 % of a thread's speed while the engine's split kept 59–75 % in the same
-//! minutes, and a few dozen lines crossing a step cost several points
-//! (`examples/lockstep_null_probe.rs`, README "Session 17"). So here the threads share as
-//! little as a split of the layer into two x-strips can: the grains at the two boundaries,
-//! one way each, once a step, and the top wall's row.
+//! Why one meeting: every meeting and every cache line that crosses between the cores costs a
+//! step of tens of µs a visible share of its time (`examples/lockstep_null_probe.rs` measures
+//! a lockstep of two threads that share nothing against one that moves a strip of lines
+//! across each step). So here the threads share as little as a split of the layer into two
+//! x-strips can: the grains at the two boundaries, one way each, once a step, and the top
+//! wall's row.
 //!
 //! **Who owns what.** The caller owns grains `0..c` and the helper `c..n`, with their sums,
 //! forces and state; `c` may be any grain, inside a block or at its edge ([`Split`] chooses
@@ -27,9 +24,9 @@
 //! `c` moves. Each run of at most [`LOCKSTEP_RUN_STEPS`] steps times each thread's work (the
 //! step less its wait at the meeting), and [`Split::choose`] puts `c` where a cost model (a
 //! thread's pairs plus [`GRAIN_COST_IN_PAIRS`] per grain, scaled by that thread's measured
-//! seconds per unit) gives both threads the same time. Why: on this project's virtual
-//! machines the two vCPUs run at speeds that differ by 5–50 % for minutes at a time (README
-//! "Session 16"), and a lockstep waits for the slower one every step.
+//! seconds per unit) gives both threads the same time. Why: on shared virtual machines two
+//! vCPUs may run at speeds that differ for minutes at a time, and a lockstep waits for the
+//! slower one every step.
 //!
 //! **What crosses.** Each thread reads grain state from a private full-length copy
 //! ([`Mirror`]): its own grains, which it integrates there, and the other thread's *strip*
@@ -54,9 +51,8 @@
 //! in. (2) The contact pass of step k over its pairs and copies. (3) In one pass over its
 //! grains, their finish (forces, torques, wall rows), the second half kick of step k and,
 //! unless it is the run's last step, the first half kick and drift of step k + 1 of its free
-//! grains (nothing reads the state in between; one pass took about 5.5 µs a step of a thread's
-//! 780 L = 72 d grains where the finish and the two kicks had taken 7–8 µs, session 21); then,
-//! after an overlap alarm, the exact check of its pairs. (4) Its strip into the mailbox, and
+//! grains (nothing reads the state in between, so one pass over the arrays serves all three);
+//! then, after an overlap alarm, the exact check of its pairs. (4) Its strip into the mailbox, and
 //! the meeting of step k + 1 with both threads' flags. Before the first step, a prologue
 //! kicks and drifts step 1 and meets.
 //!
@@ -74,15 +70,17 @@
 use std::cell::UnsafeCell;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
-use super::super::team::{AbortOnPanic, Post, Team};
-use super::{
-    Blocks, GrainKind, GrainView, Grains, Kick, KickSettings, Pair, PassSettings, RegionOut,
-    Simulation, State, Tap, Taps, TopWall, WallGrains, WallMove, Win, kick_dispatch, scatter_owned,
-    scatter_pass,
-};
+use super::team::{AbortOnPanic, Post, Team};
+use super::{Blocks, RegionOut};
+use crate::dem::grains::{GrainKind, GrainPtrs, Grains, Mirror, STATE_FIELDS, StripGrain, Written};
+use crate::dem::integrate::{Simulation, Tap, Taps, WallGrains, WallRow, Win};
+use crate::dem::kernel::contact::{GrainView, Pair, PassSettings};
+use crate::dem::kernel::kick::{Kick, KickSettings, WallMove, kick_dispatch};
+use crate::dem::kernel::scatter::{scatter_owned, scatter_pass};
+use crate::dem::walls::TopWall;
 
 /// Where a lockstep run stopped.
-pub(super) enum Stopped {
+pub(crate) enum Stopped {
     /// Every step asked for ran to its end.
     Done,
     /// The next step stopped after its kick and drift (flags merged from both threads): a
@@ -96,11 +94,8 @@ pub(super) enum Stopped {
 /// What a lockstep run writes in place (the rest of the state it writes only when it stops,
 /// from the mirrors): enough to restore the state before the run for a replay.
 #[derive(Debug, Clone, Default)]
-pub(super) struct Checkpoint {
-    rotation_rad: Vec<f64>,
-    fx_n: Vec<f64>,
-    fz_n: Vec<f64>,
-    torque_n_m: Vec<f64>,
+pub(crate) struct Checkpoint {
+    grains: Written,
     pairs: Vec<Pair>,
     top_row_n: Vec<[f64; 2]>,
     bottom_row_n: Vec<[f64; 2]>,
@@ -108,14 +103,7 @@ pub(super) struct Checkpoint {
 
 impl Checkpoint {
     fn save(&mut self, g: &Grains, pairs: &[Pair], walls: &WallGrains) {
-        let keep = |to: &mut Vec<f64>, from: &[f64]| {
-            to.clear();
-            to.extend_from_slice(from);
-        };
-        keep(&mut self.rotation_rad, &g.rotation_rad);
-        keep(&mut self.fx_n, &g.fx_n);
-        keep(&mut self.fz_n, &g.fz_n);
-        keep(&mut self.torque_n_m, &g.torque_n_m);
+        self.grains.save(g);
         self.pairs.clear();
         self.pairs.extend_from_slice(pairs);
         self.top_row_n.clear();
@@ -125,48 +113,14 @@ impl Checkpoint {
     }
 
     fn restore(&self, g: &mut Grains, pairs: &mut [Pair], walls: &mut WallGrains) {
-        g.rotation_rad.copy_from_slice(&self.rotation_rad);
-        g.fx_n.copy_from_slice(&self.fx_n);
-        g.fz_n.copy_from_slice(&self.fz_n);
-        g.torque_n_m.copy_from_slice(&self.torque_n_m);
+        self.grains.restore(g);
         pairs.copy_from_slice(&self.pairs);
         walls.top.force_n.copy_from_slice(&self.top_row_n);
         walls.bottom.force_n.copy_from_slice(&self.bottom_row_n);
     }
 }
 
-/// A thread's full-length copy of the grain state the contact law reads: its own grains (which
-/// it integrates here) and its copy of the other thread's strip; the rest is stale.
-#[derive(Debug, Clone, Default)]
-struct Mirror {
-    x: Vec<f64>,
-    z: Vec<f64>,
-    vx: Vec<f64>,
-    vz: Vec<f64>,
-    om: Vec<f64>,
-}
-
 impl Mirror {
-    /// Makes a copy of `g`'s state again, in the arrays it already has.
-    fn copy_of(&mut self, g: &Grains) {
-        self.x.clone_from(&g.x_m);
-        self.z.clone_from(&g.z_m);
-        self.vx.clone_from(&g.vx_m_s);
-        self.vz.clone_from(&g.vz_m_s);
-        self.om.clone_from(&g.omega_rad_s);
-    }
-
-    /// Grains `lo..hi`'s positions and velocities, for a kick.
-    fn state(&mut self, lo: usize, hi: usize) -> State<'_> {
-        State {
-            x: &mut self.x[lo..hi],
-            z: &mut self.z[lo..hi],
-            vx: &mut self.vx[lo..hi],
-            vz: &mut self.vz[lo..hi],
-            om: &mut self.om[lo..hi],
-        }
-    }
-
     fn view<'a>(&'a self, radius_m: &'a [f64]) -> GrainView<'a> {
         GrainView {
             lo: 0,
@@ -179,9 +133,6 @@ impl Mirror {
         }
     }
 }
-
-/// One grain of a strip in the mailbox: x, z, vx, vz, ω.
-type StripGrain = [f64; 5];
 
 /// The mailboxes: per meeting parity and per sender, the sender's strip and (the helper's)
 /// top-wall members' forces. Written by the sender before it posts the meeting of that
@@ -197,7 +148,7 @@ unsafe impl Sync for Mail {}
 
 impl Mail {
     fn new(strip_len: [usize; 2], row_len: usize) -> Mail {
-        let strip = |s: usize| UnsafeCell::new(vec![[0.0; 5]; strip_len[s]]);
+        let strip = |s: usize| UnsafeCell::new(vec![[0.0; STATE_FIELDS]; strip_len[s]]);
         let row = || UnsafeCell::new(vec![[0.0; 2]; row_len]);
         Mail {
             strip: [[strip(0), strip(1)], [strip(0), strip(1)]],
@@ -259,39 +210,23 @@ struct Posts {
 /// Raw access to the arrays both threads of a lockstep run write in place, each only its own
 /// grains' entries (and pairs); the reads of the other thread's grains go through the mirrors.
 struct Shared<'a> {
-    n: usize,
-    x: *mut f64,
-    z: *mut f64,
-    vx: *mut f64,
-    vz: *mut f64,
-    rot: *mut f64,
-    om: *mut f64,
-    fx: *mut f64,
-    fz: *mut f64,
-    tq: *mut f64,
+    grains: GrainPtrs<'a>,
     acc: *mut [f64; 4],
-    r: &'a [f64],
-    im: &'a [f64],
-    ii: &'a [f64],
-    ext_x: &'a [f64],
-    ext_z: &'a [f64],
     rx: &'a [f64],
     rz: &'a [f64],
-    kind: &'a [GrainKind],
     pairs: *mut Pair,
     n_pairs: usize,
     rows: [RawRow<'a>; 2],
-    _borrow: std::marker::PhantomData<&'a mut ()>,
 }
 
-/// One wall's row ([`super::WallRow`]) with its forces behind a raw pointer.
+/// One wall's row ([`WallRow`]) with its forces behind a raw pointer.
 struct RawRow<'a> {
     members: &'a [u32],
     rank: &'a [u32],
     force_n: *mut [f64; 2],
 }
 
-// SAFETY: the pointers come from exclusive borrows held for the whole run (`_borrow`), and the
+// SAFETY: the pointers come from exclusive borrows held for the whole run (`'a`), and the
 // two threads touch disjoint parts of them (each its own grains and pairs).
 unsafe impl Sync for Shared<'_> {}
 
@@ -303,36 +238,20 @@ impl<'a> Shared<'a> {
         (rx, rz): (&'a [f64], &'a [f64]),
         walls: &'a mut WallGrains,
     ) -> Shared<'a> {
-        let row = |w: &'a mut super::WallRow| RawRow {
+        let row = |w: &'a mut WallRow| RawRow {
             members: &w.members,
             rank: &w.rank,
             force_n: w.force_n.as_mut_ptr(),
         };
         let WallGrains { top, bottom } = walls;
         Shared {
-            n: g.x_m.len(),
-            x: g.x_m.as_mut_ptr(),
-            z: g.z_m.as_mut_ptr(),
-            vx: g.vx_m_s.as_mut_ptr(),
-            vz: g.vz_m_s.as_mut_ptr(),
-            rot: g.rotation_rad.as_mut_ptr(),
-            om: g.omega_rad_s.as_mut_ptr(),
-            fx: g.fx_n.as_mut_ptr(),
-            fz: g.fz_n.as_mut_ptr(),
-            tq: g.torque_n_m.as_mut_ptr(),
+            grains: GrainPtrs::new(g),
             acc: acc.as_mut_ptr(),
-            r: &g.radius_m,
-            im: &g.inv_mass_1_kg,
-            ii: &g.inv_inertia_1_kg_m2,
-            ext_x: &g.ext_fx_n,
-            ext_z: &g.ext_fz_n,
             rx,
             rz,
-            kind: &g.kind,
             n_pairs: pairs.len(),
             pairs: pairs.as_mut_ptr(),
             rows: [row(top), row(bottom)],
-            _borrow: std::marker::PhantomData,
         }
     }
 
@@ -341,10 +260,8 @@ impl<'a> Shared<'a> {
     /// # Safety
     /// No other live window (on either thread) overlaps `lo..hi` until this one is dropped.
     unsafe fn win(&self, lo: usize, hi: usize) -> Win<'_> {
-        assert!(lo <= hi && hi <= self.n);
-        let m = hi - lo;
-        // SAFETY: in bounds (above), and exclusive by the caller's guarantee.
-        let mut_slice = |p: *mut f64| unsafe { std::slice::from_raw_parts_mut(p.add(lo), m) };
+        // SAFETY: exclusive by the caller's guarantee; `slices` checks the bounds.
+        let (st, g) = unsafe { self.grains.slices(lo, hi) };
         let tap = |row: &RawRow<'a>| {
             let (c0, c1) = (row.rank[lo] as usize, row.rank[hi] as usize);
             Tap {
@@ -357,25 +274,12 @@ impl<'a> Shared<'a> {
         };
         Win {
             lo,
-            x: mut_slice(self.x),
-            z: mut_slice(self.z),
-            vx: mut_slice(self.vx),
-            vz: mut_slice(self.vz),
-            rot: mut_slice(self.rot),
-            om: mut_slice(self.om),
-            fx: mut_slice(self.fx),
-            fz: mut_slice(self.fz),
-            tq: mut_slice(self.tq),
-            // SAFETY: as the grain arrays.
-            acc: unsafe { std::slice::from_raw_parts_mut(self.acc.add(lo), m) },
-            r: &self.r[lo..hi],
-            im: &self.im[lo..hi],
-            ii: &self.ii[lo..hi],
-            ext_x: &self.ext_x[lo..hi],
-            ext_z: &self.ext_z[lo..hi],
+            st,
+            g,
+            // SAFETY: as the grain arrays (the same length, checked by `slices`).
+            acc: unsafe { std::slice::from_raw_parts_mut(self.acc.add(lo), hi - lo) },
             rx: &self.rx[lo..hi],
             rz: &self.rz[lo..hi],
-            kind: &self.kind[lo..hi],
             taps: Taps {
                 top: tap(&self.rows[0]),
                 bottom: tap(&self.rows[1]),
@@ -568,7 +472,7 @@ fn sides(
 /// The split of a lockstep run between the two threads, kept from one run to the next: the
 /// caller's grains `0..c`, and each thread's time per unit of the cost model, measured.
 #[derive(Debug, Clone, Default)]
-pub(super) struct Split {
+pub(crate) struct Split {
     /// The caller's last grain + 1 (0: not chosen yet for these grains).
     c: usize,
     /// For the grain count `c` was chosen for.
@@ -580,33 +484,32 @@ pub(super) struct Split {
     /// The two threads' shares ([`sides`]) of the last run, for its list's build and split:
     /// both stay as they are until the list is rebuilt or the split moves (they read the
     /// grains' kinds and the walls' rows too, which only a rebuild with reordering changes;
-    /// making them took about 35 µs at L = 72 d and 165–220 µs at L = 384 d, of a run's
-    /// 150–200 µs and 0.6–1 ms of set-up, session 21).
+    /// making them is most of a run's set-up).
     sides: Option<(u64, usize, [Side; 2])>,
     /// The threads' mirrors, kept for their arrays.
     mirrors: [Mirror; 2],
     /// A split forced for tests (any split gives the same bits).
     #[cfg(test)]
-    pub(super) forced: Option<usize>,
+    pub(crate) forced: Option<usize>,
 }
 
 /// Relative cost of a grain (kicks, finish) against a pair evaluation in the contact pass,
-/// from the one-thread profile (`examples/dem_probe.rs`: ≈ 3.7 ns a grain-step integrating,
-/// ≈ 7.7 ns a pair in the contact pass, L = 72 d).
+/// from the one-thread stage profile of `examples/dem_probe.rs` (integrate and contacts per
+/// grain-step, pairs per grain).
 const GRAIN_COST_IN_PAIRS: f64 = 0.5;
 
 /// A lockstep run of fewer steps keeps the split's measurement out: its fixed costs weigh.
 const SPLIT_MEASURE_MIN_STEPS: u64 = 200;
 
 /// Steps of one lockstep run at most, so that the split can follow the two CPUs' speeds.
-pub(super) const LOCKSTEP_RUN_STEPS: u64 = 500;
+pub(crate) const LOCKSTEP_RUN_STEPS: u64 = 500;
 
 /// The helper's seconds per cost unit over the caller's (the smoothed ones of [`Split`]) after
 /// the last measured run of any simulation of this process (`f64` bits; 0: none yet), which a
-/// simulation's runs start from, instead of equal speeds, until both of its own are measured. Why: the two CPUs' speeds are the machine's, not a
-/// simulation's, and a first run split as if they were equal waited for the slower one every
-/// step (a thread idle a third of a 500-step L = 72 d run, session 21), which a process that
-/// runs simulation after simulation (the bench's repeats, a planner's forecasts) paid each time.
+/// simulation's runs start from, instead of equal speeds, until both of its own are measured.
+/// Why: the two CPUs' speeds are the machine's, not a simulation's, and a first run split as if
+/// they were equal waits for the slower one every step, which a process that runs simulation
+/// after simulation (the bench's repeats, a planner's forecasts) would pay each time.
 static LAST_SPEED_RATIO: AtomicU64 = AtomicU64::new(0);
 
 impl Split {
@@ -766,7 +669,7 @@ struct SideOut {
 impl Simulation {
     /// Whether [`Self::lockstep`] can take the next steps: a list built for these grains
     /// (its reference positions), with at least four blocks and no leftover pairs.
-    pub(super) fn lockstep_fits(&self) -> bool {
+    pub(crate) fn lockstep_fits(&self) -> bool {
         let b = &self.list.blocks;
         let nb = b.count();
         nb >= 4
@@ -778,7 +681,7 @@ impl Simulation {
     /// and where it stopped; a stopped step is left for the caller (see [`Stopped`]). Call only
     /// inside the team's run (its helper serving) and when [`Self::lockstep_fits`]; `None`
     /// (nothing done) if the list's pairs do not allow it after all.
-    pub(super) fn lockstep(&mut self, team: &Team, steps: u64) -> Option<(u64, Stopped)> {
+    pub(crate) fn lockstep(&mut self, team: &Team, steps: u64) -> Option<(u64, Stopped)> {
         self.size_scratch();
         let n = self.grains.len();
         let build = self.list.builds;
@@ -867,12 +770,7 @@ impl Simulation {
         // The mirrors' own grains into the canonical arrays.
         let g = &mut self.grains;
         for (m, s) in [(&mirrors[0], &side0), (&mirrors[1], &side1)] {
-            let r = s.lo..s.hi;
-            g.x_m[r.clone()].copy_from_slice(&m.x[r.clone()]);
-            g.z_m[r.clone()].copy_from_slice(&m.z[r.clone()]);
-            g.vx_m_s[r.clone()].copy_from_slice(&m.vx[r.clone()]);
-            g.vz_m_s[r.clone()].copy_from_slice(&m.vz[r.clone()]);
-            g.omega_rad_s[r.clone()].copy_from_slice(&m.om[r]);
+            m.write_back(g, s.lo..s.hi);
         }
         self.top = caller.top;
         self.split.keep_sides(build, c, [side0, side1]);
@@ -920,7 +818,7 @@ fn post_strip(me: usize, q: u64, side: &Side, shared: &Shared, mail: &Mail, m: &
     let (strip, row) = unsafe { mail.write((q % 2) as usize, me) };
     for (s, &g) in strip.iter_mut().zip(&side.sends) {
         let g = g as usize;
-        *s = [m.x[g], m.z[g], m.vx[g], m.vz[g], m.om[g]];
+        *s = m.get(g);
     }
     if me == 1 {
         // SAFETY: the helper's own members; its finish is over.
@@ -944,7 +842,7 @@ fn take_strip(
     let (strip, _) = unsafe { mail.read((q % 2) as usize, 1 - me) };
     for (s, &g) in strip.iter().zip(&side.reads) {
         let g = g as usize;
-        [m.x[g], m.z[g], m.vx[g], m.vz[g], m.om[g]] = *s;
+        m.set(g, *s);
     }
     if let Some(w) = wall {
         for &g in &side.reads_top {
@@ -1034,7 +932,7 @@ fn run_side(
         // pairs that reach into the other's grains), as each grain's sum must receive them.
         let mut o = RegionOut::NONE;
         {
-            let view = m.view(shared.r);
+            let view = m.view(shared.grains.r);
             // SAFETY: this thread's sums and pairs; the other never touches them.
             let mut own = unsafe { shared.win(lo, hi) };
             let pairs = unsafe { shared.pairs(side.pairs.start, side.pairs.end) };
@@ -1069,8 +967,8 @@ fn run_side(
             // SAFETY: as above; no other reference to these pairs is alive now.
             let pairs = unsafe { shared.pairs(side.pairs.start, side.pairs.end) };
             let f = plan.max_overlap_fraction;
-            overlap_past_limit =
-                past_limit(pairs, shared.r, f) || past_limit(&side.copies, shared.r, f);
+            overlap_past_limit = past_limit(pairs, shared.grains.r, f)
+                || past_limit(&side.copies, shared.grains.r, f);
         }
         let last = k == plan.steps;
         q += 1;
