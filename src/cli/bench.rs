@@ -59,7 +59,7 @@ pub enum BenchCommand {
     #[cfg(feature = "ros")]
     LongRun(super::node::LongRunArgs),
     /// DEM speed: particle-steps per second per core on the prepared L = 72 d and L = 384 d
-    /// layers (thickness from the scene) on 1 and 2 threads, with the mean coordination number,
+    /// layers (thickness from the scene) on 1, 2 and all cores, with the mean coordination number,
     /// and the same packing through LAMMPS (benches/peers/lammps.sh) when `lmp` is installed,
     /// on one process and on as many MPI processes as threads (with `mpirun`). Prepared
     /// packings are cached under --cache-dir.
@@ -79,10 +79,11 @@ pub enum BenchCommand {
         /// Layer lengths in mean grain diameters.
         #[arg(long, value_delimiter = ',', default_value = "72,384")]
         lengths_d: Vec<f64>,
-        /// Thread counts (each at least 1; LAMMPS runs on as many MPI processes).
-        #[arg(long, value_delimiter = ',', default_value = "1,2",
+        /// Thread counts (each at least 1; LAMMPS runs on as many MPI processes) [default: 1, 2
+        /// and the machine's core count].
+        #[arg(long, value_delimiter = ',',
               value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
-        threads: Vec<usize>,
+        threads: Option<Vec<usize>>,
         /// Do not run the LAMMPS peer.
         #[arg(long)]
         no_lammps: bool,
@@ -114,7 +115,7 @@ pub fn run(which: BenchCommand) -> Result<(), Error> {
         } => {
             let opts = BenchOptions {
                 lengths_d,
-                threads,
+                threads: threads.unwrap_or_else(faultmargin::dem::bench::default_thread_counts),
                 steps,
                 repeats,
                 cache_dir,

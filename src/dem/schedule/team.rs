@@ -622,7 +622,7 @@ impl<T> RelayReceiver<'_, T> {
     }
 }
 
-/// A one-value mailbox numbered by step, for the lockstep run (`integrate::lockstep`), where
+/// A one-value mailbox numbered by step, for the lockstep run (`schedule::lockstep`), where
 /// both threads stay inside one [`Team::join`] for many steps and hand each other one message
 /// of each kind per step: message `seq` is the one of step `seq`.
 ///
