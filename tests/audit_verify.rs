@@ -1,9 +1,10 @@
 //! `audit verify` against tampering and bad files: one flipped byte in one decision, the same
-//! with the chunk CRC recomputed (so only the hash chain can tell), one decision deleted (with
-//! and without renumbering), the last decision altered; not MCAP, truncated header, truncated
-//! body, wrong schema on a topic, replay of a wrong or absent topic. Each error names the record.
+//! with the chunk CRC recomputed (so only the record chain can tell), one decision deleted (with
+//! and without renumbering), the last decision altered, a zeroed CRC, a format 1 log; not MCAP,
+//! truncated header, truncated body, wrong schema on a topic, replay of a wrong or absent topic.
+//! Each error names the record. (`audit_forgery` edits every channel and record kind.)
 
-mod common;
+mod audit_support;
 
 use faultmargin::advisor::{Advisor, AdvisorSettings};
 use faultmargin::audit::reader::{Mode, read_file};
@@ -12,7 +13,7 @@ use faultmargin::audit::{
     AuditError, AuditOptions, AuditWriter, Compression, FsyncPolicy, RunInfo, TOPIC_DECISION,
     bench::synthetic_samples, verify::verify_file,
 };
-use faultmargin::msgs::{Decision, from_cdr, to_cdr};
+use faultmargin::msgs::{Decision, to_cdr};
 use faultmargin::scene::Scene;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -186,95 +187,78 @@ fn an_altered_decision_with_recomputed_crc_breaks_the_hash_chain() {
     let bad = tmp("chain-bad.mcap");
     std::fs::write(&bad, &bytes).unwrap();
     let e = err_text(&bad);
+    // Decision 4 closes link 6 (link 1 is the preamble's).
     assert!(
-        e.contains("decision sequence 5")
-            && e.contains("hash chain broken")
-            && e.contains("decision 4"),
+        e.contains("record chain broken")
+            && e.contains("link 6")
+            && e.contains("faultmargin.chain"),
         "{e}"
     );
-}
-
-/// Rewrites a log without decision `drop_seq`; `renumber` also renumbers the MCAP sequences
-/// so the per-channel sequence check cannot see it.
-fn rewrite_without(path: &Path, out: &Path, drop_seq: u64, renumber: bool) {
-    let c = read_file(path, Mode::Strict).unwrap();
-    let file = std::fs::File::create(out).unwrap();
-    let mut w = mcap::WriteOptions::new()
-        .profile("ros2")
-        .create(std::io::BufWriter::new(file))
-        .unwrap();
-    let mut ids = BTreeMap::new();
-    for ch in c.channels.values() {
-        let s = c.schema_of(ch).unwrap();
-        let sid = w.add_schema(&s.name, &s.encoding, &s.data).unwrap();
-        ids.insert(
-            ch.id,
-            w.add_channel(sid, &ch.topic, "cdr", &BTreeMap::new())
-                .unwrap(),
-        );
-    }
-    for m in &c.metadata {
-        if m.name != "faultmargin.end" {
-            w.write_metadata(&mcap::records::Metadata {
-                name: m.name.clone(),
-                metadata: m.metadata.clone(),
-            })
-            .unwrap();
-        }
-    }
-    for a in &c.attachments {
-        w.attach(&mcap::Attachment {
-            log_time: a.log_time,
-            create_time: a.create_time,
-            name: a.name.clone(),
-            media_type: a.media_type.clone(),
-            data: std::borrow::Cow::Borrowed(&a.data),
-        })
-        .unwrap();
-    }
-    let mut shift = 0;
-    for m in &c.messages {
-        let is_decision = c.channels[&m.channel_id].topic == TOPIC_DECISION;
-        if is_decision && from_cdr::<Decision>(&m.data).unwrap().sequence == drop_seq {
-            shift = 1;
-            continue;
-        }
-        let sequence = if is_decision && renumber {
-            m.sequence - shift
-        } else {
-            m.sequence
-        };
-        w.write_to_known_channel(
-            &mcap::records::MessageHeader {
-                channel_id: ids[&m.channel_id],
-                sequence,
-                log_time: m.log_time,
-                publish_time: m.publish_time,
-            },
-            &m.data,
-        )
-        .unwrap();
-    }
-    w.finish().unwrap();
 }
 
 #[test]
 fn a_deleted_decision_fails_naming_it() {
     let path = tmp("delete.mcap");
     write_log(&path, Compression::Zstd);
+    let content = audit_support::read_content(&path);
     for renumber in [false, true] {
+        let mut c = content.clone();
+        let i = c.on(TOPIC_DECISION)[4];
+        c.items.remove(i);
+        if renumber {
+            for (n, i) in c.on(TOPIC_DECISION).into_iter().enumerate() {
+                if let audit_support::Item::Message { sequence, .. } = &mut c.items[i] {
+                    *sequence = n as u32;
+                }
+            }
+        }
         let bad = tmp(&format!("delete-bad-{renumber}.mcap"));
-        rewrite_without(&path, &bad, 4, renumber);
+        audit_support::write_content(&c, &bad, true);
         let e = err_text(&bad);
         assert!(
-            e.contains("decision sequence gap: expected 4, found 5") && e.contains("4..4 missing"),
+            e.contains("record chain broken") && e.contains("link 6"),
             "{e}"
         );
     }
 }
 
 #[test]
-fn an_altered_last_decision_is_caught_by_the_end_record() {
+fn a_zero_crc_is_an_error_in_our_logs() {
+    let path = tmp("zero-crc.mcap");
+    write_log(&path, Compression::None);
+    let mut bytes = std::fs::read(&path).unwrap();
+    let (_, _, body) = records(&bytes)
+        .into_iter()
+        .filter(|(_, op, _)| *op == 0x06)
+        .nth(3)
+        .unwrap();
+    bytes[body.start + 24..body.start + 28].copy_from_slice(&[0; 4]);
+    let bad = tmp("zero-crc-bad.mcap");
+    std::fs::write(&bad, &bytes).unwrap();
+    let e = err_text(&bad);
+    assert!(e.contains("chunk 3") && e.contains("CRC is zero"), "{e}");
+}
+
+#[test]
+fn a_format_1_log_is_refused_with_the_reason() {
+    let path = tmp("v1.mcap");
+    write_log(&path, Compression::Zstd);
+    let mut c = audit_support::read_content(&path);
+    let i = c.metadata_named("faultmargin.run")[0];
+    if let audit_support::Item::Metadata { map, .. } = &mut c.items[i] {
+        map.insert("log_format_version".into(), "1".into());
+    }
+    let old = tmp("v1-old.mcap");
+    audit_support::write_content(&c, &old, true);
+    let e = err_text(&old);
+    assert!(
+        e.contains("log format version 1") && e.contains("format 2"),
+        "{e}"
+    );
+}
+
+#[test]
+fn an_altered_last_decision_is_caught() {
     let path = tmp("last.mcap");
     let decisions = write_log(&path, Compression::None);
     let mut bytes = std::fs::read(&path).unwrap();
@@ -293,7 +277,7 @@ fn an_altered_last_decision_is_caught_by_the_end_record() {
     let bad = tmp("last-bad.mcap");
     std::fs::write(&bad, &bytes).unwrap();
     let e = err_text(&bad);
-    assert!(e.contains("the last decision was altered"), "{e}");
+    assert!(e.contains("record chain broken"), "{e}");
 }
 
 #[test]

@@ -1,20 +1,22 @@
 //! The audit log: every input, forecast and decision in an MCAP file (profile `ros2`, every
-//! channel `ros2msg`/`cdr`) with a hash chain over decisions; verification, crash recovery,
-//! display, replay of rosbag2 recordings, and the throughput benchmark.
+//! channel `ros2msg`/`cdr`) with a hash chain over every record; verification, crash and damage
+//! recovery, display, replay of rosbag2 recordings, and the throughput benchmark.
 //!
 //! This module owns the log's format (topics, metadata keys, the scene attachment) and its
 //! errors. The pieces:
 //! - [`writer`]: [`AuditWriter`], flushed and fsynced per decision;
-//! - [`reader`]: an MCAP record walker that knows the byte offset of every record, so errors name
-//!   the record they are about;
-//! - [`verify`]: CRCs, per-channel sequence gaps, the decision hash chain, the inputs digests,
-//!   the scene digest;
-//! - [`recover`]: a killed writer's file → a valid, indexed file with every complete record;
+//! - [`reader`]: a streaming MCAP walker over the `mcap` crate's sans-IO reader that knows where
+//!   every record is, so errors name the record they are about, and caps record and chunk sizes;
+//! - [`chain`]: the record chain (format 2) over every record of a log;
+//! - [`verify`]: CRCs, the record chain, the summary, per-channel sequences, the decision hash
+//!   chain, the inputs digests, the scene digest, streaming in bounded memory;
+//! - [`recover`]: a killed writer's or a damaged file → a valid, indexed file with every record
+//!   the chain still vouches for, resynchronising past damage and declaring each gap;
 //! - [`show`]: a readable (or JSON) summary of a log;
 //! - [`replay`]: a rosbag2 MCAP recording of `sensor_msgs/msg/FluidPressure` → the advisor → a log;
 //! - [`bench`]: decisions logged per second (per-decision flush) and replay samples per second.
 //!
-//! ## Format (log format version 1)
+//! ## Format (log format version 2)
 //! - Topics [`TOPIC_INPUT`], [`TOPIC_FORECAST`], [`TOPIC_DECISION`], [`TOPIC_DIAGNOSTICS`], each
 //!   with the rosbag2 schema text of its type; payloads are CDR with the 4-byte encapsulation
 //!   header. The MCAP `sequence` of a message counts from 0 per channel, with no gaps.
@@ -26,10 +28,21 @@
 //!   bytes (all zero for the first); `inputs_sha256` is the SHA-256 of the input payloads logged
 //!   since the previous decision, in log order: log each sample with `log_input` before its
 //!   decision (or use [`AuditWriter::log_step`]).
-//! - [`AuditWriter::finish`] writes a metadata record [`METADATA_END`] with the decision count
-//!   and the last decision's digest; a log without it ended in a crash (and was recovered).
+//! - Every record is in the record chain ([`chain`]): the writer writes a [`METADATA_LINK`]
+//!   metadata record (`link`, `sha256`, `decisions`, `last_decision_sha256`) after the preamble,
+//!   after every decision (before it is made durable) and after every
+//!   [`chain::LINK_EVERY_BYTES`] of messages. Every CRC is written and none may be zero.
+//! - [`AuditWriter::finish`] writes a metadata record [`METADATA_END`] with the decision and
+//!   input counts, the last decision's digest and the chain's last link (`chain_sha256`,
+//!   `links`), then the summary. A log without it ended in a crash; `recover` makes a log that
+//!   ends in a [`METADATA_RECOVERY`] record instead, with a [`METADATA_GAP`] record wherever it
+//!   skipped damage.
+//!
+//! Version 1 logs (a chain over decisions and inputs only) are refused by `verify` and
+//! `recover` with a message saying so; `show` and `replay` still read them.
 
 pub mod bench;
+pub mod chain;
 pub mod reader;
 pub mod recover;
 pub mod replay;
@@ -52,10 +65,16 @@ pub const TOPIC_DIAGNOSTICS: &str = "/diagnostics";
 pub const METADATA_RUN: &str = "faultmargin.run";
 /// Name of the metadata record closing the run (written by `finish`).
 pub const METADATA_END: &str = "faultmargin.end";
+/// Name of the record chain's link records.
+pub const METADATA_LINK: &str = "faultmargin.chain";
+/// Name of the record `recover` writes where it skipped damage: where the chain resumes.
+pub const METADATA_GAP: &str = "faultmargin.gap";
+/// Name of the record closing a recovered log (in place of the end record).
+pub const METADATA_RECOVERY: &str = "faultmargin.recovery";
 /// Name of the attached scene file.
 pub const SCENE_ATTACHMENT: &str = "scene.toml";
 /// Version of the layout described in this module's documentation.
-pub const LOG_FORMAT_VERSION: &str = "1";
+pub const LOG_FORMAT_VERSION: &str = "2";
 
 /// An audit log or recording that could not be written, read or verified. Every variant names
 /// the file, and where it is about one record, the record (kind, byte offset, what it holds).

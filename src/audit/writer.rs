@@ -8,9 +8,11 @@
 //! `create` makes the header, schemas, channels, run metadata and scene attachment durable the
 //! same way before it returns.
 
+use super::chain::{Chain, channel_binding};
 use super::{
-    AuditError, LOG_FORMAT_VERSION, METADATA_END, METADATA_RUN, RunInfo, SCENE_ATTACHMENT,
-    TOPIC_DECISION, TOPIC_DIAGNOSTICS, TOPIC_FORECAST, TOPIC_INPUT, hex, stamp_ns,
+    AuditError, LOG_FORMAT_VERSION, METADATA_END, METADATA_LINK, METADATA_RUN, RunInfo,
+    SCENE_ATTACHMENT, TOPIC_DECISION, TOPIC_DIAGNOSTICS, TOPIC_FORECAST, TOPIC_INPUT, hex,
+    stamp_ns,
 };
 use crate::advisor::{AdvisorStep, SampleOutcome};
 use crate::msgs::{
@@ -81,6 +83,8 @@ impl Default for AuditOptions {
 struct Channel {
     id: u16,
     next_sequence: u32,
+    /// The channel's definition as the record chain binds it into each message.
+    binding: [u8; 32],
 }
 
 /// Writes one audit log. A decision is on disk (flushed, and fsynced under the default policy)
@@ -97,6 +101,7 @@ pub struct AuditWriter {
     diagnostics: Channel,
     decisions_logged: u64,
     last_decision_sha256: [u8; 32],
+    chain: Chain,
 }
 
 impl AuditWriter {
@@ -124,13 +129,16 @@ impl AuditWriter {
             path: path_s.clone(),
             message: e.to_string(),
         };
+        let library = format!(
+            "faultmargin {} ({})",
+            env!("CARGO_PKG_VERSION"),
+            mcap::LIBRARY_IDENTIFIER
+        );
+        let mut chain = Chain::new();
+        chain.header("ros2", &library);
         let mut mcap = mcap::WriteOptions::new()
             .profile("ros2")
-            .library(format!(
-                "faultmargin {} ({})",
-                env!("CARGO_PKG_VERSION"),
-                mcap::LIBRARY_IDENTIFIER
-            ))
+            .library(library)
             .compression(options.compression.to_mcap())
             // Chunks close per decision and are small: zstd's worker threads only cost time.
             .compression_threads(0)
@@ -149,6 +157,12 @@ impl AuditWriter {
                 Ok(Channel {
                     id,
                     next_sequence: 0,
+                    binding: channel_binding(
+                        topic,
+                        "cdr",
+                        &BTreeMap::new(),
+                        Some((type_name, "ros2msg", schema.as_bytes())),
+                    ),
                 })
             };
         let input = add(
@@ -194,11 +208,19 @@ impl AuditWriter {
         for (k, v) in extra_metadata {
             metadata.entry(k.clone()).or_insert_with(|| v.clone());
         }
+        chain.metadata(METADATA_RUN, &metadata);
         mcap.write_metadata(&mcap::records::Metadata {
             name: METADATA_RUN.into(),
             metadata,
         })
         .map_err(mcap_err)?;
+        chain.attachment(
+            SCENE_ATTACHMENT,
+            "application/toml",
+            0,
+            0,
+            run.scene_toml.as_bytes(),
+        );
         mcap.attach(&mcap::Attachment {
             log_time: 0,
             create_time: 0,
@@ -219,7 +241,9 @@ impl AuditWriter {
             diagnostics,
             decisions_logged: 0,
             last_decision_sha256: [0; 32],
+            chain,
         };
+        writer.write_link()?;
         writer.make_durable()?;
         Ok(writer)
     }
@@ -254,8 +278,33 @@ impl AuditWriter {
             publish_time: time,
         };
         channel.next_sequence = channel.next_sequence.wrapping_add(1);
+        self.chain
+            .message(&channel.binding, msg_header.sequence, time, time, payload);
         let result = self.mcap()?.write_to_known_channel(&msg_header, payload);
-        result.map_err(|e| self.write_err(e.to_string()))
+        result.map_err(|e| self.write_err(e.to_string()))?;
+        if self.chain.group_is_full() && !matches!(which, Which::Decision) {
+            self.write_link()?;
+        }
+        Ok(())
+    }
+
+    /// Closes the record chain's open group and writes its link (see [`super::chain`]).
+    fn write_link(&mut self) -> Result<(), AuditError> {
+        let (link, number) = self.chain.close();
+        let metadata = BTreeMap::from([
+            ("link".to_string(), number.to_string()),
+            ("sha256".to_string(), hex(&link)),
+            ("decisions".to_string(), self.decisions_logged.to_string()),
+            (
+                "last_decision_sha256".to_string(),
+                hex(&self.last_decision_sha256),
+            ),
+        ]);
+        let written = self.mcap()?.write_metadata(&mcap::records::Metadata {
+            name: METADATA_LINK.into(),
+            metadata,
+        });
+        written.map_err(|e| self.write_err(e.to_string()))
     }
 
     /// Closes the open chunk, hands it to the OS and, per the policy, fsyncs.
@@ -291,10 +340,10 @@ impl AuditWriter {
     pub fn log_decision(&mut self, decision: &Decision) -> Result<(), AuditError> {
         let bytes = to_cdr(decision).map_err(|e| self.write_err(e.to_string()))?;
         self.write(Which::Decision, &decision.header, &bytes)?;
-        self.make_durable()?;
         self.decisions_logged += 1;
         self.last_decision_sha256 = sha256(&bytes);
-        Ok(())
+        self.write_link()?;
+        self.make_durable()
     }
 
     /// Logs everything one advisor step produced, in the order verify expects: the sample, then
@@ -325,7 +374,10 @@ impl AuditWriter {
 
     /// Writes the end record, the summary and the footer, and fsyncs.
     pub fn finish(mut self) -> Result<(), AuditError> {
+        let (chain_sha256, links) = self.chain.close();
         let metadata = BTreeMap::from([
+            ("chain_sha256".to_string(), hex(&chain_sha256)),
+            ("links".to_string(), links.to_string()),
             ("decisions".to_string(), self.decisions_logged.to_string()),
             (
                 "last_decision_sha256".to_string(),
