@@ -380,3 +380,44 @@ fn a_topic_with_the_wrong_schema_fails_verify() {
         "{e}"
     );
 }
+
+#[test]
+fn a_long_run_without_decisions_is_linked_in_bounded_groups() {
+    // Samples with no decision (a locked-out input) still come in groups of at most
+    // LINK_EVERY_BYTES, so verify checks them and recover can keep them.
+    let path = tmp("no-decisions.mcap");
+    let scene = Scene::builtin_default();
+    let run = RunInfo {
+        run_id: "quiet".into(),
+        scene_name: scene.file.name.clone(),
+        scene_toml: faultmargin::scene::DEFAULT_SCENE_TOML.into(),
+    };
+    let options = AuditOptions {
+        fsync: FsyncPolicy::Never,
+        ..AuditOptions::default()
+    };
+    let mut w = AuditWriter::create_with(&path, &run, &options, &BTreeMap::new()).unwrap();
+    let samples = synthetic_samples(40_000, scene.file.fluid.reference_pressure_pa);
+    for s in &samples {
+        w.log_input(s).unwrap();
+    }
+    w.finish().unwrap();
+    let r = verify_file(&path).unwrap();
+    assert_eq!(r.messages["/faultmargin/boundary_pressure"], 40_000);
+    assert!(r.links >= 3, "{} links", r.links);
+
+    // Cut at 80 %: recover keeps every input up to the last link before the cut.
+    let bytes = std::fs::read(&path).unwrap();
+    let cut = tmp("no-decisions-cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 4 / 5]).unwrap();
+    let out = tmp("no-decisions-recovered.mcap");
+    let rec = faultmargin::audit::recover::recover_file(&cut, &out, Compression::Zstd).unwrap();
+    let v = verify_file(&out).unwrap();
+    let kept = v.messages["/faultmargin/boundary_pressure"];
+    assert!(
+        kept > 20_000 && kept < 40_000,
+        "{kept} inputs kept: {rec:?}"
+    );
+    assert!(v.recovered.is_some() && !v.has_end_record);
+    assert_eq!(rec.messages as u64, kept);
+}

@@ -1191,25 +1191,30 @@ impl Verifier {
                 ),
             ));
         }
+        // Indexes are optional in MCAP; those present must match the data section exactly.
         let digests = [
             (
                 "chunk",
+                0x08,
                 &self.chunk_index_digest,
                 &self.summary_chunk_indexes,
             ),
             (
                 "metadata",
+                0x0D,
                 &self.metadata_index_digest,
                 &self.summary_metadata_indexes,
             ),
             (
                 "attachment",
+                0x0A,
                 &self.attachment_index_digest,
                 &self.summary_attachment_indexes,
             ),
         ];
-        for (what, data, summary_side) in digests {
-            if data.clone().finalize() != summary_side.clone().finalize() {
+        for (what, opcode, data, summary_side) in digests {
+            let present = self.summary_groups.contains_key(&opcode);
+            if present && data.clone().finalize() != summary_side.clone().finalize() {
                 return Err(summary(
                     &self,
                     format!(
