@@ -7,6 +7,7 @@
 mod audit_support;
 
 use audit_support::{Content, Item, genuine_log, read_content, tmp_dir, write_content};
+use faultmargin::audit::recover::recover_file;
 use faultmargin::audit::verify::verify_file;
 use faultmargin::audit::{
     Compression, METADATA_END, METADATA_LINK, METADATA_RUN, TOPIC_DECISION, TOPIC_DIAGNOSTICS,
@@ -337,6 +338,9 @@ fn every_forgery_with_crcs_recomputed_fails_verify() {
 
     let mut tried = 0;
     let mut detected = 0;
+    // What recover makes of each forgery: refused, or a log that declares what it dropped.
+    let (mut recover_refused, mut recover_declared) = (0, 0);
+    let mut recovered_clean = Vec::new();
     // Without a summary every file fails for that alone; count those caught before it.
     let mut detected_before_summary = 0;
     let mut passed = Vec::new();
@@ -358,12 +362,26 @@ fn every_forgery_with_crcs_recomputed_fails_verify() {
                         detected_before_summary += 1;
                     }
                     if summary {
-                        let e = e.to_string();
-                        let e = e.split_once(": ").map_or(e.as_str(), |p| p.1);
+                        let text = e.to_string();
+                        let text = text.split_once(": ").map_or(text.as_str(), |p| p.1);
                         eprintln!(
                             "detected: {name}: {}",
-                            e.chars().take(150).collect::<String>()
+                            text.chars().take(150).collect::<String>()
                         );
+                        // Recover never re-indexes a forgery into a log that verifies as clean.
+                        let out = dir.join(format!("forged-{tried}-recovered.mcap"));
+                        match recover_file(&path, &out, Compression::Zstd) {
+                            Err(_) => recover_refused += 1,
+                            Ok(r) => {
+                                let v = verify_file(&out).expect("recover's output verifies");
+                                if v.has_end_record || v.recovered.is_none() || r.skipped.is_empty()
+                                {
+                                    recovered_clean.push(name.clone());
+                                } else {
+                                    recover_declared += 1;
+                                }
+                            }
+                        }
                     }
                 }
             }
@@ -374,7 +392,17 @@ fn every_forgery_with_crcs_recomputed_fails_verify() {
         tried / 2,
         passed.len()
     );
+    eprintln!(
+        "recover of the {} forgeries with a summary: {recover_refused} refused, \
+         {recover_declared} recovered declaring what they dropped, {} recovered as clean",
+        tried / 2,
+        recovered_clean.len()
+    );
     assert!(passed.is_empty(), "forgeries passed verify: {passed:#?}");
+    assert!(
+        recovered_clean.is_empty(),
+        "recover made clean logs of: {recovered_clean:#?}"
+    );
     assert!(tried >= 100);
     let _ = std::fs::remove_dir_all(&dir);
 }

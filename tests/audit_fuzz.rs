@@ -2,7 +2,8 @@
 //! - single-bit flips anywhere in a genuine log: `recover` keeps ≥ 95 % of the decisions the
 //!   flip did not touch, every decision it keeps is genuine, and its output verifies (or it
 //!   refuses with the reason); `FM_AUDIT_FLIPS=N` runs N flips instead of the CI sample;
-//! - corrupted logs (flips, overwritten runs, cuts, splices, zeroed CRCs): no panic and every
+//! - corrupted logs (bit flips, overwritten runs, cuts, removed and copied stretches, absurd
+//!   record lengths): no panic, no changed log verifies, and every
 //!   verify/recover/show under 1 s; `FM_AUDIT_FUZZ=N` runs N instead;
 //! - zstd bombs (a chunk that inflates to 256 MiB, with its true size and with a lying one) are
 //!   refused quickly.
@@ -141,7 +142,8 @@ fn corrupted_logs_never_panic_and_each_run_takes_under_a_second() {
     let bytes = std::fs::read(&genuine).unwrap();
     let n = runs("FM_AUDIT_FUZZ", 150);
     let mut rng = Rng(0xc0ff_ee00);
-    let (mut verified, mut recovered) = (0, 0);
+    let (mut unchanged, mut recovered) = (0, 0);
+    let mut changed_but_verified = Vec::new();
     let mut slowest = Duration::ZERO;
     for trial in 0..n {
         let damaged = corrupt(&bytes, &mut rng);
@@ -149,8 +151,11 @@ fn corrupted_logs_never_panic_and_each_run_takes_under_a_second() {
         let output = dir.join("fuzz-recovered.mcap");
         std::fs::write(&input, &damaged).unwrap();
         let started = Instant::now();
-        if verify_bytes(&damaged, "fuzz").is_ok() {
-            verified += 1;
+        // Every byte of a log is under a CRC or the record chain, or checked against one that is.
+        if damaged == bytes {
+            unchanged += 1;
+        } else if verify_bytes(&damaged, "fuzz").is_ok() {
+            changed_but_verified.push(trial);
         }
         let _ = read_bytes(&damaged, "fuzz", Mode::Salvage);
         let _ = std::fs::remove_file(&output);
@@ -167,9 +172,14 @@ fn corrupted_logs_never_panic_and_each_run_takes_under_a_second() {
         );
     }
     eprintln!(
-        "{n} corrupted logs: {verified} still verified (the corruption missed the data), \
-         {recovered} recovered; no panic; slowest verify+show+recover {:.3} s",
+        "{n} corrupted logs ({unchanged} left unchanged by a zero-length edit): {} changed logs \
+         verified, {recovered} recovered; no panic; slowest verify+show+recover {:.3} s",
+        changed_but_verified.len(),
         slowest.as_secs_f64()
+    );
+    assert!(
+        changed_but_verified.is_empty(),
+        "changed logs that verified: trials {changed_but_verified:?}"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }

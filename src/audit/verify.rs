@@ -549,7 +549,9 @@ impl Verifier {
                 metadata: ch.metadata.clone(),
                 binding,
                 next_sequence: 0,
-                after_gap: false,
+                // A channel first defined after a gap (recover adds channels where first used)
+                // may have lost its first messages in it.
+                after_gap: !self.gaps.is_empty(),
                 count: 0,
             },
         );
