@@ -47,6 +47,7 @@ pub mod reader;
 pub mod recover;
 pub mod replay;
 pub mod show;
+mod sink;
 pub mod verify;
 pub mod writer;
 

@@ -21,6 +21,7 @@ use super::reader::{
     Event, MAX_RECORD_BYTES, Stop, WalkOptions, check_magic, fill_path, open, plausible_record,
     walk,
 };
+use super::sink::StreamWriter;
 use super::{
     AuditError, Compression, LOG_FORMAT_VERSION, METADATA_END, METADATA_GAP, METADATA_LINK,
     METADATA_RECOVERY, METADATA_RUN, TOPIC_DECISION, TOPIC_INPUT, hex,
@@ -29,7 +30,7 @@ use crate::msgs::{Decision, from_cdr, sha256};
 use mcap::records::Record;
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::{BufWriter, Read, Seek, SeekFrom};
+use std::io::{Read, Seek, SeekFrom};
 use std::path::Path;
 
 /// What recovery kept and dropped.
@@ -102,9 +103,8 @@ fn point_map(p: &Point) -> BTreeMap<String, String> {
 
 struct Salvager<'o> {
     out_path: &'o str,
-    compression: Option<mcap::Compression>,
-    out: Option<mcap::Writer<BufWriter<File>>>,
-    out_file: Option<File>,
+    compression: Compression,
+    out: Option<StreamWriter>,
     header: Option<(String, String)>,
     schemas: BTreeMap<u16, (String, String, Vec<u8>)>,
     channels: BTreeMap<u16, InChannel>,
@@ -413,23 +413,13 @@ impl Salvager<'_> {
             path: self.out_path.into(),
             message: e.to_string(),
         })?;
-        let sync = file.try_clone().map_err(|e| AuditError::Io {
-            path: self.out_path.into(),
-            message: e.to_string(),
-        })?;
-        let w = mcap::WriteOptions::new()
-            .profile(profile)
-            .library(library)
-            .compression(self.compression)
-            .compression_threads(0)
-            .create(BufWriter::new(file))
+        let w = StreamWriter::create(file, &profile, &library, self.compression)
             .map_err(|e| self.werr(e))?;
         self.out = Some(w);
-        self.out_file = Some(sync);
         Ok(())
     }
 
-    fn writer(&mut self) -> Result<&mut mcap::Writer<BufWriter<File>>, AuditError> {
+    fn writer(&mut self) -> Result<&mut StreamWriter, AuditError> {
         let path = self.out_path;
         self.out.as_mut().ok_or_else(|| AuditError::Write {
             path: path.into(),
@@ -442,10 +432,7 @@ impl Salvager<'_> {
         name: &str,
         metadata: BTreeMap<String, String>,
     ) -> Result<(), AuditError> {
-        let written = self.writer()?.write_metadata(&mcap::records::Metadata {
-            name: name.into(),
-            metadata,
-        });
+        let written = self.writer()?.write_metadata(name, &metadata);
         written.map_err(|e| self.werr(e))?;
         self.report.metadata += 1;
         Ok(())
@@ -456,13 +443,13 @@ impl Salvager<'_> {
             match item {
                 Item::Metadata(name, map) => self.write_metadata(&name, map)?,
                 Item::Attachment(header, data) => {
-                    let written = self.writer()?.attach(&mcap::Attachment {
-                        log_time: header.log_time,
-                        create_time: header.create_time,
-                        name: header.name.clone(),
-                        media_type: header.media_type.clone(),
-                        data: std::borrow::Cow::Borrowed(&data),
-                    });
+                    let written = self.writer()?.attach(
+                        header.log_time,
+                        header.create_time,
+                        &header.name,
+                        &header.media_type,
+                        &data,
+                    );
                     written.map_err(|e| self.werr(e))?;
                     self.report.attachments += 1;
                 }
@@ -474,13 +461,9 @@ impl Salvager<'_> {
                     data,
                 } => {
                     let id = self.out_channel(channel_id)?;
-                    let header = mcap::records::MessageHeader {
-                        channel_id: id,
-                        sequence,
-                        log_time,
-                        publish_time,
-                    };
-                    let written = self.writer()?.write_to_known_channel(&header, &data);
+                    let written =
+                        self.writer()?
+                            .write_message(id, sequence, log_time, publish_time, &data);
                     written.map_err(|e| self.werr(e))?;
                     self.report.messages += 1;
                     if self.channels[&channel_id].topic == TOPIC_DECISION {
@@ -508,13 +491,9 @@ impl Salvager<'_> {
         let w = self.writer()?;
         let out_schema = match &schema {
             Some((name, enc, data)) => w.add_schema(name, enc, data),
-            None => Ok(0),
+            None => 0,
         };
-        let out_schema = out_schema.map_err(|e| self.werr(e))?;
-        let added = self
-            .writer()?
-            .add_channel(out_schema, &topic, &encoding, &metadata);
-        let id = added.map_err(|e| self.werr(e))?;
+        let id = w.add_channel(out_schema, &topic, &encoding, &metadata);
         self.out_channels.insert(input_id, id);
         Ok(id)
     }
@@ -553,13 +532,8 @@ pub fn recover_file(
     check_magic(&mut file, &in_s)?;
     let mut s = Salvager {
         out_path: &out_s,
-        compression: match compression {
-            Compression::None => None,
-            Compression::Zstd => Some(mcap::Compression::Zstd),
-            Compression::Lz4 => Some(mcap::Compression::Lz4),
-        },
+        compression,
         out: None,
-        out_file: None,
         header: None,
         schemas: BTreeMap::new(),
         channels: BTreeMap::new(),
@@ -748,16 +722,12 @@ fn finish(s: &mut Salvager<'_>, ending: Option<String>, input: &Path) -> Result<
         s.report.stopped = Some(ending_text);
     }
     s.report.dropped_bytes = input_len.saturating_sub(s.kept_through.max(1));
-    let mut w = s
+    let w = s
         .out
         .take()
         .ok_or_else(|| s.werr("the output is not open"))?;
-    w.finish().map_err(|e| s.werr(e))?;
-    let mut inner = w.into_inner();
-    std::io::Write::flush(&mut inner).map_err(|e| s.werr(e))?;
-    if let Some(f) = &s.out_file {
-        f.sync_data()
-            .map_err(|e| s.werr(format!("fdatasync: {e}")))?;
-    }
+    let file = w.finish().map_err(|e| s.werr(e))?;
+    file.sync_data()
+        .map_err(|e| s.werr(format!("fdatasync: {e}")))?;
     Ok(())
 }
