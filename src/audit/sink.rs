@@ -4,8 +4,8 @@
 //! is written (whatever `emit_chunk_indexes` says: that option only decides whether they are
 //! written), and an audit log has a chunk per decision, so recovering a long log would take
 //! memory in proportion to it. This writer holds one chunk at a time and writes a summary of
-//! schemas, channels, statistics and summary offsets, without chunk or metadata indexes (they
-//! are optional in MCAP; readers then read the file linearly). Every CRC is written.
+//! schemas, channels, statistics, attachment indexes and summary offsets, without chunk or
+//! metadata indexes (they are optional in MCAP; readers then read the file linearly). Every CRC is written.
 
 use super::Compression;
 use std::collections::BTreeMap;
@@ -77,6 +77,8 @@ pub(crate) struct StreamWriter {
     chunks: u32,
     metadata: u32,
     attachments: u32,
+    /// Attachment index records (a log has one attachment, the scene).
+    attachment_indexes: Vec<Vec<u8>>,
     times: Option<(u64, u64)>,
 }
 
@@ -102,6 +104,7 @@ impl StreamWriter {
             chunks: 0,
             metadata: 0,
             attachments: 0,
+            attachment_indexes: Vec::new(),
             times: None,
         };
         w.put(mcap::MAGIC)?;
@@ -261,7 +264,18 @@ impl StreamWriter {
             .0;
         let crc = crc32fast::hash(&body);
         body.extend_from_slice(&crc.to_le_bytes());
-        self.put(&record(0x09, &body))?;
+        let rec = record(0x09, &body);
+        let index = Fields::default()
+            .u64(self.position)
+            .u64(rec.len() as u64)
+            .u64(log_time)
+            .u64(create_time)
+            .u64(data.len() as u64)
+            .str(name)
+            .str(media_type)
+            .0;
+        self.attachment_indexes.push(record(0x0A, &index));
+        self.put(&rec)?;
         self.attachments += 1;
         Ok(())
     }
@@ -307,6 +321,7 @@ impl StreamWriter {
             .bytes32(&counts.0)
             .0;
         group(0x0B, &[record(0x0B, &statistics)], &mut summary);
+        group(0x0A, &self.attachment_indexes, &mut summary);
         let summary_offset_start = summary_start + summary.len() as u64;
         for o in &offsets {
             summary.extend_from_slice(o);
