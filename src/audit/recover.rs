@@ -126,6 +126,9 @@ struct Salvager<'o> {
     report: RecoverReport,
     /// Offset just past the last record whose group was written.
     kept_through: u64,
+    /// Where the input's data section ends, once reached: bytes after it are not dropped.
+    data_end: Option<u64>,
+    end_seen: bool,
     preamble_done: bool,
     /// Decisions (next sequence) and the last decision's digest as of the open group's end,
     /// from the decisions read (the link records' copies of these are not in the chain).
@@ -164,6 +167,10 @@ impl Salvager<'_> {
         let Event::Record(record, at) = event else {
             return Ok(());
         };
+        if let Record::DataEnd(_) = record {
+            self.in_summary = true;
+            self.data_end.get_or_insert(at.offset);
+        }
         if self.in_summary || self.end_written {
             return Ok(());
         }
@@ -260,6 +267,7 @@ impl Salvager<'_> {
                     self.kept_through = end_of_record;
                 }
                 METADATA_END => {
+                    self.end_seen = true;
                     let Some(stored) = point_of(&m.metadata, "links") else {
                         self.damage(format!("the end record at {at} does not parse"));
                         return Ok(());
@@ -313,7 +321,6 @@ impl Salvager<'_> {
                     self.push(Item::Metadata(m.name.clone(), m.metadata.clone()), 0);
                 }
             },
-            Record::DataEnd(_) => self.in_summary = true,
             _ => {}
         }
         Ok(())
@@ -558,6 +565,8 @@ pub fn recover_file(
             gaps: 0,
         },
         kept_through: 0,
+        data_end: None,
+        end_seen: false,
         preamble_done: false,
         decision_point: (0, [0; 32]),
         inputs_written: 0,
@@ -616,6 +625,12 @@ fn salvage(
             return Ok(None);
         }
         let why = format!("{}: {}", damage.record, damage.message);
+        if s.in_summary || damage.message.starts_with("data section CRC mismatch") {
+            // Every data record was read; what follows is the summary, which the output gets
+            // afresh. A data-section CRC that fails after damage elsewhere is that damage.
+            s.data_end = Some(damage.offset);
+            return Ok(Some(why));
+        }
         s.damage(why.clone());
         let resume = match damage.next {
             Some(next) if next < len => Some(next),
@@ -689,12 +704,16 @@ fn finish(s: &mut Salvager<'_>, ending: Option<String>, input: &Path) -> Result<
         let Some(last) = s.last else {
             return Err(s.refuse_preamble("no link was verified"));
         };
-        let mut ending_text = match (&ending, &s.pending_gap) {
-            (None, None) if s.group.is_empty() && s.chain.open_records() == 0 => {
-                "the input has no end record".to_string()
+        let mut ending_text = match (&ending, s.data_end, s.end_seen) {
+            (_, Some(_), true) => "the input was read to the end of its data section; its end \
+                                   record is not kept because records before it were lost"
+                .to_string(),
+            (_, Some(_), false) => {
+                "the input was read to the end of its data section, which has no end record"
+                    .to_string()
             }
-            (None, _) => "the input has no end record".to_string(),
-            (Some(why), _) => format!("the input stops being readable: {why}"),
+            (Some(why), None, _) => format!("the input stops being readable: {why}"),
+            (None, None, _) => "the input ends without its data end record".to_string(),
         };
         let unlinked = s.chain.open_records();
         if unlinked > 0 {
@@ -721,7 +740,10 @@ fn finish(s: &mut Salvager<'_>, ending: Option<String>, input: &Path) -> Result<
         s.write_metadata(METADATA_RECOVERY, map)?;
         s.report.stopped = Some(ending_text);
     }
-    s.report.dropped_bytes = input_len.saturating_sub(s.kept_through.max(1));
+    s.report.dropped_bytes = s
+        .data_end
+        .unwrap_or(input_len)
+        .saturating_sub(s.kept_through.max(1));
     let w = s
         .out
         .take()
