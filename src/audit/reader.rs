@@ -181,6 +181,8 @@ pub fn walk<R: Read + Seek>(
 ) -> Result<WalkEnd, Stop> {
     let resync = options.start.is_some();
     let mut pos = options.start.unwrap_or(mcap::MAGIC.len() as u64);
+    // A walk resumed mid-file cannot check the data- and summary-section CRCs: the crate hashes
+    // from the first byte it is given.
     let mut reader = LinearReader::new_with_options(
         LinearReaderOptions::default()
             .with_emit_chunks(true)

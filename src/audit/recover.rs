@@ -654,7 +654,9 @@ fn salvage(
     }
 }
 
-/// The first offset at or after `from` where a plausible record starts.
+/// The first offset at or after `from` where a plausible record starts. The crate's
+/// `LinearReader` stops for good at its first error and cannot find the next record, so the
+/// scan is ours; each candidate is checked by parsing it (and a chunk by its CRC).
 fn next_plausible(file: &mut File, from: u64, len: u64) -> Result<Option<u64>, AuditError> {
     const BLOCK: usize = 1 << 20;
     let io = |e: std::io::Error| AuditError::Io {
