@@ -96,13 +96,18 @@ pub fn run(command: AuditCommand) -> Result<(), Error> {
                     .map(|(t, n)| format!("{n} on {t}"))
                     .collect();
                 println!(
-                    "OK {}: run {}, scene {} (SHA-256 {} matches the attachment), {} decisions \
-                     chained from sequence 0{}; {}; {} chunks, CRCs good; {}",
+                    "OK {}: run {}, scene {} (SHA-256 {} matches the attachment), {} {}{}; {}; \
+                     {} chunks, CRCs good; {}",
                     r.path,
                     r.run_id,
                     r.scene_name,
                     r.scene_sha256,
                     r.decisions,
+                    match (&r.recovered, r.decisions) {
+                        (Some(_), _) => "decision(s) chained across the declared gaps",
+                        (None, 1) => "decision",
+                        (None, _) => "decisions chained from sequence 0",
+                    },
                     r.last_decision_sha256
                         .as_ref()
                         .map(|h| format!(" (last {h})"))
@@ -115,6 +120,15 @@ pub fn run(command: AuditCommand) -> Result<(), Error> {
                         "no end record (the writer did not finish: crashed, or recovered)"
                     }
                 );
+                if let Some(gaps) = &r.recovered {
+                    println!(
+                        "this log was recovered: {} gap(s) declared where records were lost",
+                        gaps.len()
+                    );
+                    for gap in gaps {
+                        println!("  {gap}");
+                    }
+                }
             }
             Ok(())
         }
@@ -139,6 +153,16 @@ pub fn run(command: AuditCommand) -> Result<(), Error> {
                      did not finish); nothing dropped"
                 ),
                 (Some(why), n) => println!("dropped the last {n} bytes: {why}"),
+            }
+            if !r.skipped.is_empty() {
+                println!(
+                    "skipped {} damaged stretch(es); the output declares {} gap(s):",
+                    r.skipped.len(),
+                    r.gaps
+                );
+                for why in &r.skipped {
+                    println!("  {why}");
+                }
             }
             Ok(())
         }
