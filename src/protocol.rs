@@ -389,6 +389,30 @@ pub struct BoundaryPath {
     /// Sample times in the measured part the solver lands a step on (and restarts damped
     /// after): both ends of every interval over which P^b changes by more than a threshold.
     landings_s: Vec<f64>,
+    /// For a `Steps` schedule, Σ_{j<k} (P_j − P_{j−1}) t_j before each step k (Pa·s, P_{−1} =
+    /// the pressure now): the integral over the schedule is then one search and a few terms,
+    /// not a pass over every step (a long schedule is integrated at every solver step).
+    step_moments_pa_s: Vec<f64>,
+}
+
+/// [`BoundaryPath::step_moments_pa_s`] of `schedule` from the pressure `now_pa`.
+fn step_moments_pa_s(schedule: &Schedule, now_pa: f64) -> Vec<f64> {
+    let Schedule::Steps {
+        times_s,
+        pressures_pa,
+    } = schedule
+    else {
+        return Vec::new();
+    };
+    let mut moments = Vec::with_capacity(times_s.len() + 1);
+    let (mut acc, mut prev) = (0.0, now_pa);
+    moments.push(0.0);
+    for (&t, &p) in times_s.iter().zip(pressures_pa) {
+        acc += (p - prev) * t;
+        prev = p;
+        moments.push(acc);
+    }
+    moments
 }
 
 impl BoundaryPath {
@@ -410,10 +434,12 @@ impl BoundaryPath {
             }
             integral_pa_s.push(acc);
         }
+        let step_moments_pa_s = step_moments_pa_s(&schedule, pressures_pa[pressures_pa.len() - 1]);
         BoundaryPath {
             times_s,
             pressures_pa,
             integral_pa_s,
+            step_moments_pa_s,
             schedule,
             k_beta,
             window_s,
@@ -445,6 +471,7 @@ impl BoundaryPath {
     /// The same measured part with another schedule.
     pub fn with_schedule(&self, schedule: Schedule) -> BoundaryPath {
         BoundaryPath {
+            step_moments_pa_s: step_moments_pa_s(&schedule, self.now_pa()),
             schedule,
             ..self.clone()
         }
@@ -534,16 +561,11 @@ impl BoundaryPath {
                 times_s,
                 pressures_pa,
             } => {
-                let mut acc = p0 * tau_s;
-                let mut prev = p0;
-                for (&t, &p) in times_s.iter().zip(pressures_pa) {
-                    if t > tau_s {
-                        break;
-                    }
-                    acc += (p - prev) * (tau_s - t);
-                    prev = p;
-                }
-                acc
+                // p0 τ + Σ_{t_k ≤ τ} (P_k − P_{k−1})(τ − t_k), with the t_k-weighted part summed
+                // once in `step_moments_pa_s`.
+                let n = times_s.partition_point(|&t| t <= tau_s);
+                let level = if n == 0 { p0 } else { pressures_pa[n - 1] };
+                p0 * tau_s + (level - p0) * tau_s - self.step_moments_pa_s[n]
             }
         }
     }
@@ -621,7 +643,12 @@ impl BoundaryHistory for BoundaryPath {
                     .take_while(|&t| t <= t1_s + hold_s)
                     .collect()
             }
-            Schedule::Steps { times_s, .. } => times_s.iter().map(|&t| now + t).collect(),
+            Schedule::Steps { times_s, .. } => {
+                // Only the steps in (t0, t1]: a long schedule is asked at every solver step.
+                let from = times_s.partition_point(|&t| now + t <= t0_s);
+                let to = times_s.partition_point(|&t| now + t <= t1_s);
+                times_s[from..to].iter().map(|&t| now + t).collect()
+            }
         };
         landed.extend(candidates.into_iter().filter(|&t| t > t0_s && t <= t1_s));
         landed

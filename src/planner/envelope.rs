@@ -17,6 +17,12 @@ use thiserror::Error;
 /// Relative slack for comparisons against limits (rounding of sums of steps).
 const SLACK: f64 = 1e-9;
 
+/// Most steps one schedule may have: a schedule is a list the operator reads and the pump runs,
+/// and every forecast that judges it lands a solver step on each of its jumps, so its length
+/// bounds the planner's memory and work (a step size far below the distance would otherwise ask
+/// for an arbitrarily large allocation).
+pub const MAX_SCHEDULE_STEPS: usize = 50_000;
+
 /// A schedule or an envelope the planner refuses.
 #[derive(Debug, Clone, Error, PartialEq)]
 pub enum EnvelopeError {
@@ -28,6 +34,17 @@ pub enum EnvelopeError {
     },
     #[error("schedule step {index}: {message}")]
     Violation { index: usize, message: String },
+    #[error(
+        "going {distance_pa:.6e} Pa in steps of at most {step_pa:.6e} Pa needs about {steps:.3e} \
+         steps, more than the {max_steps} a schedule may have; allow larger steps (--max-step) or \
+         a nearer target"
+    )]
+    TooManySteps {
+        distance_pa: f64,
+        step_pa: f64,
+        steps: f64,
+        max_steps: usize,
+    },
 }
 
 /// The pump's step sizes.
@@ -81,38 +98,65 @@ impl StepSizes {
     }
 
     /// Sizes summing to the largest total ≤ `distance_pa` that the pump can make with steps no
-    /// larger than `cap_pa`, largest first (greedy for a list; exact for a range).
-    pub fn decompose(&self, distance_pa: f64, cap_pa: f64) -> Vec<f64> {
+    /// larger than `cap_pa`, largest first (greedy for a list; exact for a range). Refused when
+    /// that takes more than [`MAX_SCHEDULE_STEPS`] steps, before anything is allocated.
+    pub fn decompose(&self, distance_pa: f64, cap_pa: f64) -> Result<Vec<f64>, EnvelopeError> {
         if distance_pa.is_nan() || distance_pa <= 0.0 {
-            return Vec::new();
+            return Ok(Vec::new());
         }
         match self {
             StepSizes::Range { min_pa, max_pa } => {
                 let max = max_pa.min(cap_pa);
                 if max < *min_pa || distance_pa < *min_pa * (1.0 - SLACK) {
-                    return Vec::new();
+                    return Ok(Vec::new());
                 }
                 let n = (distance_pa / max * (1.0 - SLACK)).ceil().max(1.0);
+                check_steps(distance_pa, max, n)?;
                 if n * min_pa <= distance_pa * (1.0 + SLACK) {
                     let size = (distance_pa / n).clamp(*min_pa, max);
-                    vec![size; n as usize]
+                    Ok(vec![size; n as usize])
                 } else {
-                    vec![max; (n - 1.0) as usize]
+                    Ok(vec![max; (n - 1.0) as usize])
                 }
             }
             StepSizes::List(_) => {
+                if let Some(largest) = self.largest_within(distance_pa.min(cap_pa)) {
+                    check_steps(distance_pa, largest, (distance_pa / largest).floor())?;
+                }
                 let mut left = distance_pa;
                 let mut out = Vec::new();
                 while let Some(s) = self.largest_within(left.min(cap_pa)) {
-                    if s <= 0.0 || out.len() > 100_000 {
+                    if s <= 0.0 {
                         break;
+                    }
+                    if out.len() >= MAX_SCHEDULE_STEPS {
+                        return Err(too_many_steps(distance_pa, s, out.len() as f64 + 1.0));
                     }
                     out.push(s);
                     left -= s;
                 }
-                out
+                Ok(out)
             }
         }
+    }
+}
+
+fn too_many_steps(distance_pa: f64, step_pa: f64, steps: f64) -> EnvelopeError {
+    EnvelopeError::TooManySteps {
+        distance_pa,
+        step_pa,
+        steps,
+        max_steps: MAX_SCHEDULE_STEPS,
+    }
+}
+
+/// Refuses `steps` steps of `step_pa` over `distance_pa` beyond [`MAX_SCHEDULE_STEPS`] (NaN and
+/// infinite counts included).
+pub(crate) fn check_steps(distance_pa: f64, step_pa: f64, steps: f64) -> Result<(), EnvelopeError> {
+    if steps.is_finite() && steps <= MAX_SCHEDULE_STEPS as f64 {
+        Ok(())
+    } else {
+        Err(too_many_steps(distance_pa, step_pa, steps))
     }
 }
 
@@ -346,13 +390,30 @@ mod tests {
             min_pa: 900.0,
             max_pa: 1000.0,
         };
-        assert_eq!(r.decompose(1100.0, f64::INFINITY), vec![1000.0]);
-        assert_eq!(r.decompose(1900.0, f64::INFINITY), vec![950.0, 950.0]);
-        assert!(r.decompose(800.0, f64::INFINITY).is_empty());
+        assert_eq!(r.decompose(1100.0, f64::INFINITY), Ok(vec![1000.0]));
+        assert_eq!(r.decompose(1900.0, f64::INFINITY), Ok(vec![950.0, 950.0]));
+        assert_eq!(r.decompose(800.0, f64::INFINITY), Ok(vec![]));
         let l = StepSizes::List(vec![1000.0, 250.0]);
         assert_eq!(
             l.decompose(2600.0, f64::INFINITY),
-            vec![1000.0, 1000.0, 250.0, 250.0]
+            Ok(vec![1000.0, 1000.0, 250.0, 250.0])
         );
+    }
+
+    #[test]
+    fn decompose_refuses_a_schedule_too_long_to_allocate() {
+        let tiny = StepSizes::Range {
+            min_pa: 1e-12,
+            max_pa: 1e-12,
+        };
+        let e = tiny.decompose(1e4, f64::INFINITY).unwrap_err();
+        assert!(matches!(e, EnvelopeError::TooManySteps { .. }), "{e}");
+        assert!(e.to_string().contains("--max-step"), "{e}");
+        let list = StepSizes::List(vec![1000.0]);
+        assert!(list.decompose(1e25, f64::INFINITY).is_err());
+        assert!(list.decompose(f64::INFINITY, f64::INFINITY).is_err());
+        // At the ceiling itself it still answers.
+        let at = list.decompose(1000.0 * MAX_SCHEDULE_STEPS as f64, f64::INFINITY);
+        assert_eq!(at.map(|v| v.len()), Ok(MAX_SCHEDULE_STEPS));
     }
 }

@@ -353,7 +353,7 @@ pub fn plan(
         time_to_target_s: chosen.time_to_target_s,
         equivalent_rate_pa_s: chosen.equivalent_rate_pa_s,
         target_pa: constraints.target_pa,
-        highest_safe_pa: ctx.highest_safe_reachable_pa(),
+        highest_safe_pa: ctx.highest_safe_reachable_pa()?,
         final_pa: chosen.final_pa,
         threshold_pa: threshold,
         now_s,

@@ -1,6 +1,7 @@
 //! The strategies: each builds a schedule inside the envelope and judges it, the level bound
 //! where it applies (exact, microseconds), else the forecast's finite-difference rung.
 
+use super::envelope::{EnvelopeError, MAX_SCHEDULE_STEPS, check_steps};
 use super::{Action, Constraints, PlanError, PlanSchedule, Proposal, Strategy};
 use crate::forecast::{ForecastRequest, forecast};
 use crate::model::Problem;
@@ -44,20 +45,21 @@ impl Context<'_> {
     }
 
     /// The level the staircase reaches going up to the safe level, or the level a reduction
-    /// reaches going down to it (Pa).
-    pub fn highest_safe_reachable_pa(&self) -> f64 {
-        if self.now_pa <= self.safe_level_pa {
+    /// reaches going down to it (Pa); refused where that takes more steps than a schedule may
+    /// have.
+    pub fn highest_safe_reachable_pa(&self) -> Result<f64, EnvelopeError> {
+        Ok(if self.now_pa <= self.safe_level_pa {
             let sizes = self
                 .env()
                 .step_sizes
-                .decompose(self.safe_level_pa - self.now_pa, self.raise_cap_pa());
+                .decompose(self.safe_level_pa - self.now_pa, self.raise_cap_pa())?;
             self.now_pa + sizes.iter().sum::<f64>()
         } else {
             self.now_pa
-                - cover(&self.env().step_sizes, self.now_pa - self.safe_level_pa)
+                - cover(&self.env().step_sizes, self.now_pa - self.safe_level_pa)?
                     .iter()
                     .sum::<f64>()
-        }
+        })
     }
 
     fn smallest_step_pa(&self) -> f64 {
@@ -65,13 +67,16 @@ impl Context<'_> {
     }
 }
 
-/// Step sizes summing to at least `distance_pa` (for a reduction, which may go lower).
-fn cover(sizes: &super::StepSizes, distance_pa: f64) -> Vec<f64> {
+/// Step sizes summing to at least `distance_pa` (for a reduction, which may go lower); refused
+/// beyond [`MAX_SCHEDULE_STEPS`] steps, before anything is allocated.
+fn cover(sizes: &super::StepSizes, distance_pa: f64) -> Result<Vec<f64>, EnvelopeError> {
     use super::StepSizes;
     if distance_pa.is_nan() || distance_pa <= 0.0 {
-        return Vec::new();
+        return Ok(Vec::new());
     }
-    match sizes {
+    let largest = sizes.largest_pa();
+    check_steps(distance_pa, largest, (distance_pa / largest).ceil())?;
+    Ok(match sizes {
         StepSizes::Range { min_pa, max_pa } => {
             let n = (distance_pa / max_pa).ceil().max(1.0);
             vec![(distance_pa / n).clamp(*min_pa, *max_pa); n as usize]
@@ -79,16 +84,24 @@ fn cover(sizes: &super::StepSizes, distance_pa: f64) -> Vec<f64> {
         StepSizes::List(_) => {
             let mut left = distance_pa;
             let mut out = Vec::new();
-            while left > 0.0 && out.len() < 100_000 {
+            while left > 0.0 {
                 let s = sizes
                     .largest_within(left)
                     .unwrap_or_else(|| sizes.smallest_pa());
+                if out.len() >= MAX_SCHEDULE_STEPS {
+                    return Err(EnvelopeError::TooManySteps {
+                        distance_pa,
+                        step_pa: s,
+                        steps: out.len() as f64 + 1.0,
+                        max_steps: MAX_SCHEDULE_STEPS,
+                    });
+                }
                 out.push(s);
                 left -= s;
             }
             out
         }
-    }
+    })
 }
 
 /// A staircase up from now by `sizes`, step k at the rate `max_rate × rate_factor(level)`.
@@ -298,7 +311,7 @@ pub fn propose(ctx: &Context) -> Result<Vec<Proposal>, PlanError> {
         // The present level is not safe to hold: down to the safe level (or the target, if
         // lower), as fast as the pump allows and at the rate limit, judged by the forecast.
         let goal = ctx.safe_level_pa.min(target);
-        let sizes = cover(&env.step_sizes, ctx.now_pa - goal);
+        let sizes = cover(&env.step_sizes, ctx.now_pa - goal)?;
         let mut fast = PlanSchedule::default();
         descend(&mut fast, ctx.now_pa, &sizes, 0.0, 0.0, spacing);
         if ctx.now_pa <= ctx.threshold_pa - ctx.required_margin_pa {
@@ -333,7 +346,7 @@ pub fn propose(ctx: &Context) -> Result<Vec<Proposal>, PlanError> {
         return Ok(out);
     }
     if target < ctx.now_pa - ctx.smallest_step_pa() {
-        let sizes = cover(&env.step_sizes, ctx.now_pa - target);
+        let sizes = cover(&env.step_sizes, ctx.now_pa - target)?;
         // Do not go below the target by more than a step's rounding.
         let mut s = PlanSchedule::default();
         descend(&mut s, ctx.now_pa, &sizes, 0.0, 0.0, spacing);
@@ -348,7 +361,7 @@ pub fn propose(ctx: &Context) -> Result<Vec<Proposal>, PlanError> {
     let goal = target.min(ctx.safe_level_pa);
     let sizes = env
         .step_sizes
-        .decompose(goal - ctx.now_pa, ctx.raise_cap_pa());
+        .decompose(goal - ctx.now_pa, ctx.raise_cap_pa())?;
     if sizes.is_empty() {
         out.push(hold(ctx));
     } else {
@@ -384,7 +397,7 @@ fn cyclic(ctx: &Context, spacing: f64) -> Result<Vec<Proposal>, PlanError> {
     let target = ctx.constraints.target_pa;
     let up = env
         .step_sizes
-        .decompose(target - ctx.now_pa, ctx.raise_cap_pa());
+        .decompose(target - ctx.now_pa, ctx.raise_cap_pa())?;
     if up.is_empty() {
         return Ok(Vec::new());
     }
@@ -411,7 +424,7 @@ fn cyclic(ctx: &Context, spacing: f64) -> Result<Vec<Proposal>, PlanError> {
         prop.min_margin_pa = (ctx.threshold_pa - (peak - lag - step_max)).min(prop.min_margin_pa);
         return Ok(vec![prop]);
     }
-    let down = cover(&env.step_sizes, peak - ctx.safe_level_pa);
+    let down = cover(&env.step_sizes, peak - ctx.safe_level_pa)?;
     let mut out = Vec::new();
     let gaps = [
         spacing,
@@ -561,7 +574,9 @@ pub fn explain(
         };
         parts.push(format!(
             "target not reachable safely: {why}; the highest safe level is {}",
-            kpa(ctx.highest_safe_reachable_pa())
+            ctx.highest_safe_reachable_pa()
+                .map(kpa)
+                .unwrap_or_else(|e| e.to_string())
         ));
     }
     parts.push(format!(

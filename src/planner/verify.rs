@@ -8,6 +8,12 @@ use crate::protocol::{BoundaryPath, MeasuredHistory, ProtocolError};
 use crate::scene::Scene;
 use serde::Serialize;
 
+/// Most solver steps between two boundary jumps' landings that one curve takes over its whole
+/// span: past it the step grows to span / this, so a schedule hours long on a layer that
+/// diffuses in seconds costs a bounded run (the curve is for reading and for a second opinion
+/// whose disagreement is added to a bound, so a coarser step only widens that bound).
+pub const MAX_CURVE_STEPS: f64 = 20_000.0;
+
 /// One sample of the curve: time after now (s), P^b, the least pressure in the layer (the
 /// centre under a raise) and the margin P_c − min_x P (Pa).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -21,7 +27,7 @@ pub struct MarginPoint {
 /// The curve from `history` (None: the scene's equilibrated start) along `schedule` to
 /// `t_end_s` after now, on `cells` cells and `steps_per_diffusion_time` steps per L²/α, every
 /// solver step recorded (the whole history before now is integrated from equilibrium at its
-/// first sample).
+/// first sample). The step is capped at [`MAX_CURVE_STEPS`] over the span.
 pub fn margin_curve(
     scene: &Scene,
     history: Option<&MeasuredHistory>,
@@ -55,8 +61,10 @@ pub fn margin_curve(
     let alpha_max = (0..=64)
         .map(|i| p.diffusivity_at_m2_s(p.length_m * i as f64 / 64.0))
         .fold(0.0, f64::max);
-    let dt = p.length_m * p.length_m / alpha_max / steps_per_diffusion_time as f64;
     let t0 = path.start_s();
+    let span_s = (now - t0).max(0.0) + t_end_s.max(0.0);
+    let dt = (p.length_m * p.length_m / alpha_max / steps_per_diffusion_time as f64)
+        .max(span_s / MAX_CURVE_STEPS);
     let mut state = FdState {
         t_s: t0,
         interior_pa: vec![path.pressure_pa(t0); cells - 1],
