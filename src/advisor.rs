@@ -1,9 +1,21 @@
 //! The advisor: the one decision loop that the live ROS 2 node and `faultmargin replay` both
 //! drive, so the same inputs give the same decisions, byte for byte.
 //!
-//! It owns input screening (NaN, negative absolute pressure, jumps beyond the pump, stamps out of
-//! order or repeated), the measured history, the decision cadence, and the hash chain of
-//! decisions. It never reads a clock: every time it knows comes from a sample's stamp, which is
+//! It owns input screening (NaN, negative absolute pressure, stamps that are not normalised,
+//! pressures outside the scene's plausible band, jumps beyond the pump, stamps out of order or
+//! repeated), the measured history, the decision cadence, and the hash chain of decisions.
+//!
+//! Time is validated before it is used: a stamp with `nanosec ≥ 10⁹` is refused (stamps are
+//! compared as integer nanoseconds, which only a normalised stamp makes the same order as its
+//! fields), and a gap between accepted samples longer than [`AdvisorSettings::max_gap_s`] ends
+//! the forecaster's continuity: it restarts from the sample after the gap (a notice says so)
+//! rather than integrating the layer through time nobody measured. That also bounds what one
+//! sample can cost: at most `max_gap_s` of solver steps per grid.
+//!
+//! One glitch cannot lock the advisor out: the only sample since a (re)start is provisional. If
+//! the next one, itself plausible, jumps from it beyond the pump, or is older than it by more
+//! than `max_gap_s`, the provisional sample was the glitch and the forecaster restarts from the
+//! newer evidence. It never reads a clock: every time it knows comes from a sample's stamp, which is
 //! what makes a replay reproduce the live run.
 //!
 //! Silence is the one thing the advisor cannot see from samples: the node's clock notices it and
@@ -47,7 +59,19 @@ pub struct AdvisorSettings {
     pub horizon_s: f64,
     /// Error the forecast may carry (Pa); the fidelity ladder climbs until its bound meets it.
     pub tolerance_pa: f64,
+    /// A longer stamp gap between accepted samples than this (s) restarts the forecaster from
+    /// the sample after it: nothing is integrated through a gap (the node's staleness limit by
+    /// default).
+    #[serde(default = "default_max_gap_s")]
+    pub max_gap_s: f64,
 }
+
+fn default_max_gap_s() -> f64 {
+    DEFAULT_MAX_GAP_S
+}
+
+/// [`AdvisorSettings::max_gap_s`] by default (s): the node's default staleness limit.
+pub const DEFAULT_MAX_GAP_S: f64 = 2.0;
 
 impl Default for AdvisorSettings {
     fn default() -> Self {
@@ -56,6 +80,7 @@ impl Default for AdvisorSettings {
             max_jump_rate_pa_s: 1.0e5,
             horizon_s: 600.0,
             tolerance_pa: 10.0,
+            max_gap_s: DEFAULT_MAX_GAP_S,
         }
     }
 }
@@ -68,6 +93,12 @@ pub enum Rejection {
     OutOfOrder,
     Duplicate,
     Jump,
+    /// `header.stamp.nanosec ≥ 10⁹`: not a normalised stamp.
+    BadStamp,
+    /// Outside the scene's plausible band of boundary pressures ([`plausible_band_pa`]).
+    Implausible,
+    /// Refused by the node before the advisor: the stamp is too far from the receive time.
+    StampWindow,
 }
 
 /// What the advisor did with one sample.
@@ -102,6 +133,16 @@ pub struct AdvisorStep {
     /// decision; the wall time is in `forecast_compute_time_s`).
     pub decision: Option<Decision>,
     pub forecast_compute_time_s: f64,
+    /// Why the forecaster restarted on this sample (a gap, or a provisional sample replaced), for
+    /// a WARN; None when it carried on.
+    pub notice: Option<String>,
+}
+
+/// What screening decided beyond accept/reject: carry on, or restart the forecaster here.
+#[derive(Debug, Clone, PartialEq)]
+enum Continuity {
+    Carry,
+    Restart(String),
 }
 
 /// The advisor's state between samples.
@@ -123,12 +164,26 @@ pub struct Advisor {
     /// Set by a silence hold: the next accepted sample makes a decision whatever the cadence, so
     /// the hold is replaced as soon as input resumes.
     decide_next: bool,
+    /// Samples accepted since the forecaster last (re)started: the first is provisional.
+    since_start: u64,
+    /// The scene's plausible band of excess boundary pressures (Pa).
+    band_pa: (f64, f64),
+}
+
+/// The boundary pressures (excess Pa) a sample of `scene` may plausibly have: from σn below P0
+/// to twice σn above it. The fault fails once the centre passes P_c ≤ σn, so a boundary more
+/// than σn past it (or a pore pressure σn below the start) is a sensor fault, not the
+/// experiment.
+pub fn plausible_band_pa(scene: &Scene) -> (f64, f64) {
+    let p0 = scene.file.injection.initial_pressure_pa;
+    let sn = scene.normal_stress_pa().abs();
+    (p0 - sn, p0 + 2.0 * sn)
 }
 
 impl Advisor {
     pub fn new(scene: Scene, settings: AdvisorSettings) -> Advisor {
-        let schedule = protocol_schedule(&scene);
-        let live = LiveForecast::new(&scene, schedule, settings.horizon_s, settings.tolerance_pa);
+        let live = new_live(&scene, &settings);
+        let band_pa = plausible_band_pa(&scene);
         Advisor {
             scene,
             settings,
@@ -141,6 +196,8 @@ impl Advisor {
             inputs_hasher: Sha256::new(),
             last_forecast: None,
             decide_next: false,
+            since_start: 0,
+            band_pa,
         }
     }
 
@@ -156,14 +213,23 @@ impl Advisor {
     pub fn on_sample(&mut self, sample: &FluidPressure) -> Result<AdvisorStep, AdvisorError> {
         // Every input, accepted or not, is part of what the next decision saw.
         self.inputs_hasher.update(to_cdr(sample)?);
-        let outcome = self.screen(sample);
+        let (outcome, continuity) = self.screen(sample);
         if outcome != SampleOutcome::Accepted {
             return Ok(AdvisorStep {
                 outcome,
                 decision: None,
                 forecast_compute_time_s: 0.0,
+                notice: None,
             });
         }
+        let notice = match continuity {
+            Continuity::Carry => None,
+            Continuity::Restart(why) => {
+                self.restart();
+                Some(why)
+            }
+        };
+        self.since_start += 1;
         let origin = *self.origin.get_or_insert(sample.header.stamp);
         let t_s = seconds_between(origin, sample.header.stamp);
         let excess_pa = self.scene.excess_from_absolute_pa(sample.fluid_pressure);
@@ -178,6 +244,7 @@ impl Advisor {
                 outcome,
                 decision: None,
                 forecast_compute_time_s: 0.0,
+                notice,
             });
         }
         let (decision, compute_time_s) = self.decide(&sample.header)?;
@@ -185,7 +252,17 @@ impl Advisor {
             outcome,
             decision: Some(decision),
             forecast_compute_time_s: compute_time_s,
+            notice,
         })
+    }
+
+    /// A fresh forecaster from the next accepted sample: its times count from that sample's
+    /// stamp, and it decides at once (the cadence counted from the old origin no longer holds).
+    fn restart(&mut self) {
+        self.live = new_live(&self.scene, &self.settings);
+        self.origin = None;
+        self.last_decision_s = None;
+        self.since_start = 0;
     }
 
     /// The advice on silence: a chained "hold" decision at the last accepted pressure, stamped
@@ -251,9 +328,10 @@ impl Advisor {
         Ok(decision)
     }
 
-    fn screen(&self, sample: &FluidPressure) -> SampleOutcome {
+    fn screen(&self, sample: &FluidPressure) -> (SampleOutcome, Continuity) {
         let p = sample.fluid_pressure;
-        let reject = |kind, reason: String| SampleOutcome::Rejected { kind, reason };
+        let reject =
+            |kind, reason: String| (SampleOutcome::Rejected { kind, reason }, Continuity::Carry);
         if !p.is_finite() || !sample.variance.is_finite() {
             return reject(
                 Rejection::NotFinite,
@@ -266,8 +344,22 @@ impl Advisor {
                 format!("fluid_pressure = {p} Pa: an absolute pressure cannot be negative"),
             );
         }
+        let stamp = sample.header.stamp;
+        if stamp.nanosec >= NANOS_PER_SEC {
+            return reject(
+                Rejection::BadStamp,
+                format!(
+                    "stamp {} s + {} ns: nanosec must be below 10⁹ (a normalised stamp)",
+                    stamp.sec, stamp.nanosec
+                ),
+            );
+        }
+        let excess_pa = self.scene.excess_from_absolute_pa(p);
+        let (lo, hi) = self.band_pa;
+        let plausible = (lo..=hi).contains(&excess_pa);
+        let provisional = self.since_start == 1;
+        let mut continuity = Continuity::Carry;
         if let Some(last) = self.last_stamp {
-            let stamp = sample.header.stamp;
             if stamp == last {
                 return reject(
                     Rejection::Duplicate,
@@ -277,7 +369,19 @@ impl Advisor {
                     ),
                 );
             }
+            let after_last_s = seconds_between(last, stamp);
             if stamp < last {
+                if provisional && plausible && -after_last_s > self.settings.max_gap_s {
+                    return (
+                        SampleOutcome::Accepted,
+                        Continuity::Restart(format!(
+                            "the only sample since the start, stamped {}.{:09} s, is {:.3e} s \
+                             ahead of the next ({}.{:09} s): its stamp was the glitch; the \
+                             forecast restarts from the newer sample",
+                            last.sec, last.nanosec, -after_last_s, stamp.sec, stamp.nanosec
+                        )),
+                    );
+                }
                 return reject(
                     Rejection::OutOfOrder,
                     format!(
@@ -286,15 +390,33 @@ impl Advisor {
                     ),
                 );
             }
-            if let (Some((t_last, p_last)), Some(origin)) = (self.live.newest(), self.origin) {
-                let dt = seconds_between(origin, stamp) - t_last;
-                let dp = self.scene.excess_from_absolute_pa(p) - p_last;
-                if dp.abs() > self.settings.max_jump_rate_pa_s * dt + self.scene.step_pa() {
+            if after_last_s > self.settings.max_gap_s {
+                continuity = Continuity::Restart(format!(
+                    "{after_last_s:.3e} s since the last accepted sample (max_gap_s = {} s): \
+                     the forecast restarts from the measured state, not integrated through the gap",
+                    self.settings.max_gap_s
+                ));
+            } else if let Some((_, p_last)) = self.live.newest() {
+                let dp = excess_pa - p_last;
+                let allowed =
+                    self.settings.max_jump_rate_pa_s * after_last_s + self.scene.step_pa();
+                if dp.abs() > allowed {
+                    if provisional && plausible {
+                        return (
+                            SampleOutcome::Accepted,
+                            Continuity::Restart(format!(
+                                "the only sample since the start ({p_last:.0} Pa) and this one \
+                                 ({excess_pa:.0} Pa) differ by {dp:.0} Pa in {after_last_s:.3} s, \
+                                 beyond the pump: the first was the glitch; the forecast restarts \
+                                 from this one"
+                            )),
+                        );
+                    }
                     return reject(
                         Rejection::Jump,
                         format!(
-                            "a change of {dp:.0} Pa in {dt:.3} s is beyond what the pump can do \
-                             (max_jump_rate_pa_s = {} Pa/s plus one step of {} Pa)",
+                            "a change of {dp:.0} Pa in {after_last_s:.3} s is beyond what the pump \
+                             can do (max_jump_rate_pa_s = {} Pa/s plus one step of {} Pa)",
                             self.settings.max_jump_rate_pa_s,
                             self.scene.step_pa()
                         ),
@@ -302,7 +424,16 @@ impl Advisor {
                 }
             }
         }
-        SampleOutcome::Accepted
+        if !plausible {
+            return reject(
+                Rejection::Implausible,
+                format!(
+                    "excess pressure {excess_pa:.6e} Pa is outside the scene's plausible band \
+                     [{lo:.6e}, {hi:.6e}] Pa (P0 − σn to P0 + 2σn)"
+                ),
+            );
+        }
+        (SampleOutcome::Accepted, continuity)
     }
 
     fn decide(&mut self, header: &Header) -> Result<(Decision, f64), AdvisorError> {
@@ -348,6 +479,15 @@ impl Advisor {
             .map(|origin| seconds_between(origin, header.stamp));
         Ok((decision, compute_time_s))
     }
+}
+
+/// Nanoseconds in a second: a normalised stamp's `nanosec` is below this.
+pub const NANOS_PER_SEC: u32 = 1_000_000_000;
+
+/// The live forecaster an advisor starts (and restarts) with.
+fn new_live(scene: &Scene, settings: &AdvisorSettings) -> LiveForecast {
+    let schedule = protocol_schedule(scene);
+    LiveForecast::new(scene, schedule, settings.horizon_s, settings.tolerance_pa)
 }
 
 /// The scene's protocol continued after the newest sample (its first step one hold on): what

@@ -27,7 +27,7 @@ pub enum SceneError {
     BadOverride(String),
     #[error("--set {key}: `{segment}` is a value, not a section, so `{key}` cannot be set")]
     OverrideThroughValue { key: String, segment: String },
-    #[error("{field} = {value}: {allowed}")]
+    #[error("{field} = {}: {allowed}", readable(*.value))]
     OutOfRange {
         field: &'static str,
         value: f64,
@@ -50,6 +50,16 @@ pub enum SceneError {
          the shear stress"
     )]
     FailsAtInitialPressure { p0_pa: f64, p_c_pa: f64 },
+}
+
+/// A number as an operator reads it: plain in the everyday range, in exponent form beyond (a
+/// value of 10³⁰⁰ printed in full is a screen of zeros).
+fn readable(v: f64) -> String {
+    if v == 0.0 || !v.is_finite() || (1e-4..1e7).contains(&v.abs()) {
+        v.to_string()
+    } else {
+        format!("{v:e}")
+    }
 }
 
 /// `[fault]`: geometry and stress state of the gouge layer.
@@ -444,6 +454,78 @@ pub struct Scene {
     pub hold_s: f64,
     /// Width of the moving average driving the sink under measured histories (s).
     pub sink_smoothing_s: f64,
+    /// Values outside the plausible range of a lab or field fault but not beyond it
+    /// ([`PLAUSIBLE`]): accepted, to be shown to the operator.
+    pub warnings: Vec<String>,
+}
+
+/// One quantity's plausible range: warned outside `warn`, refused outside `refuse`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Plausible {
+    pub field: &'static str,
+    pub unit: &'static str,
+    pub warn: (f64, f64),
+    pub refuse: (f64, f64),
+}
+
+impl Plausible {
+    const fn new(
+        field: &'static str,
+        unit: &'static str,
+        warn: (f64, f64),
+        refuse: (f64, f64),
+    ) -> Plausible {
+        Plausible {
+            field,
+            unit,
+            warn,
+            refuse,
+        }
+    }
+}
+
+/// Plausible physical ranges, lab to field. The warn band spans grain-scale lab cells to
+/// kilometre faults, clays to open fractures, shallow to deep crust; the refusal band is orders
+/// of magnitude past it (a value there is a typo or a unit slip, and would overflow the
+/// derived quantities or the work of every rung).
+pub const PLAUSIBLE: [Plausible; 8] = [
+    Plausible::new("fault.length_m", "m", (1e-3, 1e4), (1e-9, 1e6)),
+    Plausible::new("fault.thickness_m", "m", (1e-5, 1e3), (1e-12, 1e6)),
+    Plausible::new("fault.normal_stress_pa", "Pa", (1e3, 1e9), (1e-3, 1e12)),
+    Plausible::new("fluid.diffusivity_m2_s", "m²/s", (1e-9, 1e3), (1e-18, 1e9)),
+    Plausible::new("packing.k_beta", "–", (1e-3, 1e3), (1e-9, 1e9)),
+    Plausible::new("fluid.reference_pressure_pa", "Pa", (0.0, 1e9), (0.0, 1e12)),
+    Plausible::new("injection.step_pa", "Pa", (1e-3, 1e8), (1e-12, 1e12)),
+    Plausible::new("fluid.density_kg_m3", "kg/m³", (1.0, 1e4), (1e-6, 1e6)),
+];
+
+/// Checks `value` of `field` against [`PLAUSIBLE`]: an error beyond the refusal band, a warning
+/// pushed outside the warn band.
+fn plausible(
+    field: &'static str,
+    value: f64,
+    warnings: &mut Vec<String>,
+) -> Result<(), SceneError> {
+    let Some(r) = PLAUSIBLE.iter().find(|r| r.field == field) else {
+        return Ok(());
+    };
+    let (lo, hi) = r.refuse;
+    check(
+        field,
+        value,
+        |v| (lo..=hi).contains(&v),
+        &format!(
+            "{lo:e} – {hi:e} {} (plausible: {:e} – {:e} {})",
+            r.unit, r.warn.0, r.warn.1, r.unit
+        ),
+    )?;
+    if !(r.warn.0..=r.warn.1).contains(&value) {
+        warnings.push(format!(
+            "{field} = {value:e} {} is outside the plausible range {:e} – {:e} {}",
+            r.unit, r.warn.0, r.warn.1, r.unit
+        ));
+    }
+    Ok(())
 }
 
 /// One `--set KEY=VALUE` override, applied to the TOML tree before it is read.
@@ -934,6 +1016,44 @@ impl Scene {
             });
         }
 
+        let mut warnings = Vec::new();
+        for (field, value) in [
+            ("fault.length_m", f.length_m),
+            ("fault.thickness_m", f.thickness_m),
+            ("fault.normal_stress_pa", f.normal_stress_pa),
+            ("fluid.diffusivity_m2_s", alpha),
+            ("packing.k_beta", file.packing.k_beta),
+            ("fluid.reference_pressure_pa", fl.reference_pressure_pa),
+            ("injection.step_pa", inj.step_pa),
+            ("fluid.density_kg_m3", fl.density_kg_m3),
+        ] {
+            plausible(field, value, &mut warnings)?;
+        }
+        if let Some(table) = &fl.diffusivity_table {
+            for &a in &table.diffusivity_m2_s {
+                plausible("fluid.diffusivity_m2_s", a, &mut warnings)?;
+            }
+        }
+        // Derived quantities every rung uses: each must be a finite number.
+        let lag_pa =
+            rate * (1.0 + 1.0 / file.packing.k_beta) * f.length_m * f.length_m / (8.0 * alpha);
+        for (what, v) in [
+            ("P_c = σn − τ/μ (Pa)", p_c),
+            (
+                "the diffusion time L²/α (s)",
+                f.length_m * f.length_m / alpha,
+            ),
+            ("the steady centre lag L² Ṗ (1 + 1/Kβ)/(8α) (Pa)", lag_pa),
+            ("the rate ΔP/t_h (Pa/s)", rate),
+            ("the hold t_h (s)", hold),
+        ] {
+            if !v.is_finite() {
+                return Err(SceneError::Inconsistent(format!(
+                    "{what} = {v}: not a finite number; check the scene's magnitudes"
+                )));
+            }
+        }
+
         Ok(Scene {
             file,
             diffusivity_m2_s: alpha,
@@ -941,6 +1061,7 @@ impl Scene {
             rate_pa_s: rate,
             hold_s: hold,
             sink_smoothing_s,
+            warnings,
         })
     }
 

@@ -318,7 +318,29 @@ fn analytic_forecast(
     kind: RungKind,
     request: &ForecastRequest,
 ) -> Result<Forecast, ModelError> {
-    let prediction = rung(kind).predict(p)?;
+    let horizon = request.horizon_s;
+    // The centre never exceeds the boundary (maximum principle), so no failure can come before
+    // the boundary reaches P_c: past the horizon, the failure search (whose work grows with the
+    // time to failure, hours of holds for a clay gouge) is not needed to answer "not within it".
+    let boundary_reaches_pc_s = if p.staircase {
+        ((p.threshold_pa - p.initial_pressure_pa) / p.step_pa - 1.0)
+            .ceil()
+            .max(0.0)
+            * p.hold_s
+    } else {
+        (p.threshold_pa - p.initial_pressure_pa) / p.rate_pa_s
+    };
+    let prediction = if boundary_reaches_pc_s > horizon {
+        None
+    } else if kind == RungKind::Staircase {
+        // Its search walks hold by hold: only those within the horizon matter here.
+        Staircase::default().predict_within(p, horizon)?
+    } else {
+        Some(rung(kind).predict(p)?)
+    };
+    let Some(prediction) = prediction else {
+        return no_failure_within_horizon(p, kind, request);
+    };
     let (mut p_bound, mut t_bound) = (prediction.error_bound_pa, prediction.t_error_bound_s);
     let (mut p_fail, t_fail) = (prediction.p_fail_pa, prediction.t_fail_s);
     if kind == RungKind::ClosedForm && p.staircase {
@@ -328,9 +350,41 @@ fn analytic_forecast(
         t_bound += p.hold_s;
         p_fail = p_fail.max(p.initial_pressure_pa + p.step_pa);
     }
+    analytic_answer(
+        p,
+        kind,
+        request,
+        fails_at(t_fail, p_fail, t_bound, horizon),
+        p_bound,
+    )
+}
+
+/// (failure time, boundary pressure then, time bound) when it falls within `horizon_s`.
+fn fails_at(t_fail: f64, p_fail: f64, t_bound: f64, horizon_s: f64) -> Option<(f64, f64, f64)> {
+    (t_fail <= horizon_s).then_some((t_fail, p_fail, t_bound))
+}
+
+/// The analytic forecast when the boundary cannot reach P_c within the horizon: no failure
+/// search, the margins from the centre at the horizon.
+fn no_failure_within_horizon(
+    p: &Problem,
+    kind: RungKind,
+    request: &ForecastRequest,
+) -> Result<Forecast, ModelError> {
+    analytic_answer(p, kind, request, None, 0.0)
+}
+
+/// The analytic forecast from the failure (if within the horizon) and its pressure bound.
+fn analytic_answer(
+    p: &Problem,
+    kind: RungKind,
+    request: &ForecastRequest,
+    failure: Option<(f64, f64, f64)>,
+    p_bound: f64,
+) -> Result<Forecast, ModelError> {
     let horizon = request.horizon_s;
     let centre = analytic_centre_pa(p, kind, horizon)?;
-    let fails = t_fail <= horizon;
+    let fails = failure.is_some();
     let min_margin = if fails {
         0.0
     } else {
@@ -351,15 +405,15 @@ fn analytic_forecast(
         min_margin_pa: min_margin,
         horizon_s: horizon,
         fails_within_horizon: fails,
-        t_fail_s: fails.then_some(t_fail),
-        p_fail_pa: fails.then_some(p_fail),
+        t_fail_s: failure.map(|f| f.0),
+        p_fail_pa: failure.map(|f| f.1),
         shut_in_fails,
         shut_in_t_fail_s: None,
         shut_in_min_margin_pa: p.threshold_pa - boundary_now,
         fraction_above_threshold: 0.0,
         model: kind,
         error_bound_pa: p_bound.max(centre.error_bound),
-        t_error_bound_s: if fails { t_bound } else { 0.0 },
+        t_error_bound_s: failure.map_or(0.0, |f| f.2),
         error_budget: ErrorBudget {
             discretisation_pa: p_bound.max(centre.error_bound),
             ..Default::default()
@@ -671,6 +725,37 @@ impl<'a> FdPlan<'a> {
         time_step_s(self.diffusion_time_s, self.staircase_hold_s, steps)
     }
 
+    /// Refuses a grid whose estimated work (cell-steps over the horizon, the shut-in scan if
+    /// it runs, and the memory stretch before now) is past [`crate::model::MAX_FD_CELL_STEPS`].
+    fn check_work(&self, cells: usize, steps: usize) -> Result<(), ForecastError> {
+        let dt = self.time_step_s(steps);
+        let span_s =
+            2.0 * self.horizon_s + self.memory_age_s().min(self.now_s - self.path.start_s());
+        let per_step = match self.staircase_hold_s {
+            // Between jumps closer than its window the solver cuts the interval into a fixed
+            // number of steps (fd::per_close_interval), whatever dt.
+            Some(hold) => {
+                let base = self.diffusion_time_s / BASE_STEPS as f64;
+                (fd::per_close_interval(base, dt) as f64).max(hold / dt) * dt / hold
+            }
+            None => 1.0,
+        };
+        let work = cells as f64 * span_s / dt * per_step;
+        if work <= crate::model::MAX_FD_CELL_STEPS {
+            Ok(())
+        } else {
+            Err(crate::model::over_work_bound(
+                "fd",
+                work,
+                crate::model::MAX_FD_CELL_STEPS,
+                &format!("cell-steps on the {cells}-cell grid"),
+                "raise --tolerance-pa, shorten --horizon, or forecast the scene's own protocol \
+                 without a history (the analytic rungs)",
+            )
+            .into())
+        }
+    }
+
     /// One grid's forecast from its state now.
     fn run_grid(&self, grid: &Grid, solver: &FiniteDifference, state: FdState) -> RunResult {
         let threshold = self.p.threshold_pa;
@@ -749,8 +834,10 @@ impl<'a> FdPlan<'a> {
         let (mut cells, mut steps) = (BASE_CELLS, BASE_STEPS);
         let max_refinements = MAX_REFINEMENTS;
         let mut refinements = 0;
+        self.check_work(cells, steps)?;
         let (mut coarse, mut coarse_memory_pa) = run_grid(cells, steps);
         loop {
+            self.check_work(2 * cells, 2 * steps)?;
             let (fine, fine_memory_pa) = run_grid(2 * cells, 2 * steps);
             let memory_pa = coarse_memory_pa.max(fine_memory_pa);
             let d = |a: f64, b: f64| (a - b).abs();

@@ -48,6 +48,16 @@ pub const BASE_STEPS: usize = 100;
 /// with many jumps per step (2¹⁰ refinements of the base grid's [`MIN_STEPS_PER_HOLD`]).
 pub const MAX_STEPS_PER_CLOSE_INTERVAL: usize = MIN_STEPS_PER_HOLD << 10;
 
+/// Steps between two jumps closer than the close-interval window at step `dt_s` on a grid whose
+/// base step is `base_step_s`: [`MIN_STEPS_PER_HOLD`] doubled for each whole halving of the
+/// base step (see [`FiniteDifference::advance`]).
+pub(crate) fn per_close_interval(base_step_s: f64, dt_s: f64) -> usize {
+    let level = ((base_step_s / dt_s).log2() + 1e-9)
+        .floor()
+        .clamp(-30.0, 30.0);
+    ((MIN_STEPS_PER_HOLD as f64 * level.exp2()) as usize).clamp(1, MAX_STEPS_PER_CLOSE_INTERVAL)
+}
+
 /// Grid settings; they trade speed for accuracy.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FiniteDifference {
@@ -392,11 +402,7 @@ impl FiniteDifference {
         let base_step_s = grid.length_m * grid.length_m / grid.alpha_max_m2_s / BASE_STEPS as f64;
         // Whole refinements of the base step (floor: a step cut to fit a hold stays on its level),
         // so per_interval doubles exactly when dt halves.
-        let level = ((base_step_s / dt_s).log2() + 1e-9)
-            .floor()
-            .clamp(-30.0, 30.0);
-        let per_interval = ((MIN_STEPS_PER_HOLD as f64 * level.exp2()) as usize)
-            .clamp(1, MAX_STEPS_PER_CLOSE_INTERVAL);
+        let per_interval = per_close_interval(base_step_s, dt_s);
         let discontinuous = |t: f64| {
             history.pressure_left_pa(t) != history.pressure_pa(t)
                 || history.interior_drop_at_jump_pa(t) != 0.0
@@ -505,6 +511,27 @@ impl FiniteDifference {
 
     /// First time the least-pressurised node reaches `threshold_pa`, with the boundary pressure
     /// then; None if not before `t_end_s`.
+    /// The time step of the protocol run at `scale` × the set steps per diffusion time, and the
+    /// steps `advance` takes between two jumps closer than its close-interval window (the
+    /// work per hold of a staircase whose hold is short against the step).
+    fn protocol_step_s(&self, p: &Problem, scale: usize) -> (f64, f64) {
+        let diffusion_time = p.length_m * p.length_m / p.diffusivity_m2_s;
+        let dt = diffusion_time / (self.steps_per_diffusion_time * scale) as f64;
+        if !p.staircase {
+            return (dt, 0.0);
+        }
+        // Each jump restarts with two backward-Euler steps (Rannacher); a hold needs several
+        // more Crank–Nicolson steps or the scheme degrades to first order at fast rates. A whole
+        // number of steps per hold keeps every step the same length, so refining the grid
+        // refines every step (no remainder steps whose length depends on the phase).
+        let per_hold = ((p.hold_s / dt).ceil() as usize).max(MIN_STEPS_PER_HOLD * scale);
+        let dt = p.hold_s / per_hold as f64;
+        (
+            dt,
+            per_close_interval(diffusion_time / BASE_STEPS as f64, dt) as f64,
+        )
+    }
+
     fn failure(
         &self,
         p: &Problem,
@@ -514,24 +541,9 @@ impl FiniteDifference {
     ) -> Option<(f64, f64)> {
         let cells = self.cells * scale;
         let grid = Grid::new(p.length_m, cells, |x| p.diffusivity_at_m2_s(x));
-        let diffusion_time = p.length_m * p.length_m / p.diffusivity_m2_s;
-        let step_s = |scale: usize| {
-            let dt = diffusion_time / (self.steps_per_diffusion_time * scale) as f64;
-            if p.staircase {
-                // Each jump restarts with two backward-Euler steps (Rannacher); a hold needs
-                // several more Crank–Nicolson steps or the scheme degrades to first order at fast
-                // rates. A whole number of steps per hold keeps every step the same length, so
-                // refining the grid refines every step (no remainder steps whose length depends
-                // on the phase).
-                let per_hold = ((p.hold_s / dt).ceil() as usize).max(MIN_STEPS_PER_HOLD * scale);
-                p.hold_s / per_hold as f64
-            } else {
-                dt
-            }
-        };
         let stepping = Stepping {
-            dt_s: step_s(scale),
-            jump_resolve_s: CROSSING_JUMP_STEPS as f64 * step_s(1),
+            dt_s: self.protocol_step_s(p, scale).0,
+            jump_resolve_s: CROSSING_JUMP_STEPS as f64 * self.protocol_step_s(p, 1).0,
         };
         let solver = FiniteDifference { cells, ..*self };
         let mut state = FdState {
@@ -701,6 +713,26 @@ impl FailureModel for FiniteDifference {
         // The ramp fails no later than the closed form's t_cf; the staircase within a step of it.
         let t_cf = (p.threshold_pa + p.steady_lag_pa() - p.initial_pressure_pa) / p.rate_pa_s;
         let horizon = 2.0 * t_cf + 2.0 * p.hold_s;
+        let work = (1..=2)
+            .map(|scale| {
+                let (dt, per_jump) = self.protocol_step_s(p, scale);
+                let steps = if p.staircase {
+                    (horizon / p.hold_s) * per_jump.max(p.hold_s / dt)
+                } else {
+                    horizon / dt
+                };
+                (self.cells * scale) as f64 * steps
+            })
+            .sum::<f64>();
+        if !(work <= super::MAX_FD_CELL_STEPS) {
+            return Err(super::over_work_bound(
+                rung,
+                work,
+                super::MAX_FD_CELL_STEPS,
+                "cell-steps (the run and its 2× finer check)",
+                "the analytic rungs answer the scene's own protocol exactly",
+            ));
+        }
         let coarse = self.failure(p, &history, 1, horizon);
         let fine = self.failure(p, &history, 2, horizon);
         match (coarse, fine) {

@@ -208,6 +208,31 @@ impl Problem {
     }
 }
 
+/// Work ceilings, checked from an estimate before a rung solves: beyond them a rung refuses
+/// with the estimate and the ceiling rather than run for minutes. About a quarter to half a
+/// second each on one core of a 2020s x86 (a staircase point costs ~3 µs, an fd cell-step
+/// ~2.5 ns).
+pub const MAX_STAIRCASE_POINTS: f64 = 2.0e5;
+/// See [`MAX_STAIRCASE_POINTS`].
+pub const MAX_FD_CELL_STEPS: f64 = 2.0e8;
+
+/// The refusal of a rung whose estimated work is past its ceiling.
+pub(crate) fn over_work_bound(
+    rung: &'static str,
+    estimate: f64,
+    ceiling: f64,
+    unit: &str,
+    hint: &str,
+) -> ModelError {
+    ModelError::NotApplicable {
+        rung,
+        reason: format!(
+            "work bound: about {estimate:.2e} {unit} needed, beyond the ceiling of {ceiling:.0e}; \
+             {hint}"
+        ),
+    }
+}
+
 /// Builds the rung of the given kind with its default settings.
 pub fn rung(kind: RungKind) -> Box<dyn FailureModel + Send + Sync> {
     match kind {

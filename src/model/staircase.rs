@@ -249,12 +249,75 @@ impl FailureModel for Staircase {
 
     fn predict(&self, p: &Problem) -> Result<FailurePrediction, ModelError> {
         p.require_uniform_diffusivity("staircase")?;
-        // The first hold whose boundary pressure reaches P_c: no failure is possible before.
-        let first = ((p.threshold_pa - p.initial_pressure_pa) / p.step_pa - 1.0)
+        let first = Self::first_possible_hold(p);
+        // Work estimate: the ramp proxy fails at t_cf (eq:pfail), the staircase within about a
+        // hold of it; every hold from `first` to there is sampled.
+        let t_cf = (p.threshold_pa + p.steady_lag_pa() - p.initial_pressure_pa) / p.rate_pa_s;
+        let holds = (t_cf / p.hold_s + 1.0 - first as f64).max(1.0);
+        self.check_work(holds)?;
+        match self.scan(p, first, first.saturating_add(self.max_holds))? {
+            Some(prediction) => Ok(prediction),
+            None => Err(ModelError::NoFailure {
+                rung: RUNG,
+                horizon_s: (first.saturating_add(self.max_holds)) as f64 * p.hold_s,
+                reason: format!("searched {} holds", self.max_holds),
+            }),
+        }
+    }
+}
+
+impl Staircase {
+    /// The first hold whose boundary pressure reaches P_c: no failure is possible before.
+    fn first_possible_hold(p: &Problem) -> u64 {
+        ((p.threshold_pa - p.initial_pressure_pa) / p.step_pa - 1.0)
             .ceil()
-            .max(0.0) as u64;
+            .max(0.0) as u64
+    }
+
+    /// Refuses a scan of `holds` holds past [`super::MAX_STAIRCASE_POINTS`] centre evaluations.
+    fn check_work(&self, holds: f64) -> Result<(), ModelError> {
+        let points = holds * self.samples_per_hold.max(1) as f64;
+        if points <= super::MAX_STAIRCASE_POINTS {
+            Ok(())
+        } else {
+            Err(super::over_work_bound(
+                RUNG,
+                points,
+                super::MAX_STAIRCASE_POINTS,
+                "centre evaluations (holds × samples per hold)",
+                "the ramp rungs (closed-form, series) answer the ramp proxy",
+            ))
+        }
+    }
+
+    /// The failure if it comes by `horizon_s`, else None: the search covers only the holds up
+    /// to the horizon, so its work is bounded by the horizon, not by the time to failure.
+    pub fn predict_within(
+        &self,
+        p: &Problem,
+        horizon_s: f64,
+    ) -> Result<Option<FailurePrediction>, ModelError> {
+        p.require_uniform_diffusivity("staircase")?;
+        let first = Self::first_possible_hold(p);
+        let last = (horizon_s / p.hold_s).floor().max(0.0) + 1.0;
+        if last <= first as f64 {
+            return Ok(None);
+        }
+        self.check_work(last - first as f64)?;
+        Ok(self
+            .scan(p, first, last as u64)?
+            .filter(|f| f.t_fail_s <= horizon_s))
+    }
+
+    /// The first failure in holds `first..end`, bisected, or None.
+    fn scan(
+        &self,
+        p: &Problem,
+        first: u64,
+        end: u64,
+    ) -> Result<Option<FailurePrediction>, ModelError> {
         let samples = self.samples_per_hold.max(1);
-        for k in first..first.saturating_add(self.max_holds) {
+        for k in first..end {
             let t0 = k as f64 * p.hold_s;
             let mut prev = t0;
             for j in 1..=samples {
@@ -298,7 +361,7 @@ impl FailureModel for Staircase {
                     let straddles =
                         Self::completed_holds(p, b.lo) != Self::completed_holds(p, b.hi);
                     let t_err = b.half_width() + 2.0 * f64::EPSILON * t_fail;
-                    return Ok(FailurePrediction {
+                    return Ok(Some(FailurePrediction {
                         p_fail_pa: finite(RUNG, "P^b_fail", p_fail)?,
                         error_bound_pa: if straddles { p.step_pa } else { 0.0 },
                         t_fail_s: t_fail,
@@ -314,15 +377,11 @@ impl FailureModel for Staircase {
                             },
                             samples
                         ),
-                    });
+                    }));
                 }
                 prev = t;
             }
         }
-        Err(ModelError::NoFailure {
-            rung: RUNG,
-            horizon_s: (first.saturating_add(self.max_holds)) as f64 * p.hold_s,
-            reason: format!("searched {} holds", self.max_holds),
-        })
+        Ok(None)
     }
 }

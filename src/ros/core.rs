@@ -11,6 +11,13 @@
 //! last accepted sample's stamp plus the monotonic time since it arrived ([`silence_stamp`]);
 //! only when no sample was ever accepted does it take `wall`. The stamp is logged with the
 //! decision, and a replay re-issues the hold at it.
+//!
+//! Stamps are checked against the receive time before anything else sees them
+//! ([`NodeCore::admit`]): one more than [`NodeCore::with_stamp_window`] away from `wall` is
+//! refused at the door, recorded as a rejection but kept out of the audited input stream, so a
+//! replay of the log (which has no receive times) makes the same decisions. A stream of samples
+//! that are all rejected for the staleness limit is a locked-out state: an ERROR naming the
+//! latest reason, not a STALE.
 
 use crate::advisor::{Advisor, Rejection, SampleOutcome};
 use crate::audit::writer::rejection_diagnostics;
@@ -63,6 +70,12 @@ pub struct Counters {
     pub out_of_order: u64,
     pub duplicate: u64,
     pub jump: u64,
+    pub bad_stamp: u64,
+    pub implausible: u64,
+    /// Refused by [`NodeCore::admit`] (stamp too far from the receive time).
+    pub stamp_window: u64,
+    /// Forecaster restarts (a gap, or a provisional sample replaced).
+    pub restarts: u64,
     pub decisions: u64,
     pub stale_episodes: u64,
     /// Stale holds that went into the decision chain (`Advisor::on_silence`).
@@ -73,7 +86,14 @@ pub struct Counters {
 
 impl Counters {
     pub fn rejected(&self) -> u64 {
-        self.not_finite + self.negative_absolute + self.out_of_order + self.duplicate + self.jump
+        self.not_finite
+            + self.negative_absolute
+            + self.out_of_order
+            + self.duplicate
+            + self.jump
+            + self.bad_stamp
+            + self.implausible
+            + self.stamp_window
     }
 }
 
@@ -107,6 +127,13 @@ pub struct NodeCore {
     pending_error: Option<String>,
     /// Rejections since the last accepted sample (named in STALE).
     rejected_since_accepted: u64,
+    /// When the latest rejection arrived (monotonic s): samples still coming but all refused is
+    /// a lock-out, not silence.
+    last_rejected_s: Option<f64>,
+    /// A forecaster restart not yet reported as WARN.
+    pending_notice: Option<String>,
+    /// Largest |stamp − receive time| admitted (s); infinite = not checked.
+    max_stamp_offset_s: f64,
     counters: Counters,
 }
 
@@ -128,8 +155,41 @@ impl NodeCore {
             last_reason: None,
             pending_error: None,
             rejected_since_accepted: 0,
+            last_rejected_s: None,
+            pending_notice: None,
+            max_stamp_offset_s: f64::INFINITY,
             counters: Counters::default(),
         }
+    }
+
+    /// Refuse samples stamped more than `max_offset_s` from their receive time (infinite: off).
+    pub fn with_stamp_window(mut self, max_offset_s: f64) -> NodeCore {
+        self.max_stamp_offset_s = max_offset_s;
+        self
+    }
+
+    /// Whether a received sample may enter the advisor (and the audited input stream): its
+    /// stamp within the stamp window of `wall`. A refused one is counted and reported like any
+    /// rejection; the outputs say so.
+    pub fn admit(
+        &mut self,
+        sample: &FluidPressure,
+        now_s: f64,
+        wall: Time,
+    ) -> Result<(), Vec<Output>> {
+        let stamp = sample.header.stamp;
+        let ns = |t: Time| t.sec as i64 * 1_000_000_000 + t.nanosec as i64;
+        let offset_s = (ns(stamp) - ns(wall)) as f64 * 1e-9;
+        if offset_s.abs() <= self.max_stamp_offset_s {
+            return Ok(());
+        }
+        self.counters.received += 1;
+        let reason = format!(
+            "stamp {}.{:09} s is {offset_s:.3e} s from the receive time {}.{:09} s (stamp window \
+             ±{} s)",
+            stamp.sec, stamp.nanosec, wall.sec, wall.nanosec, self.max_stamp_offset_s
+        );
+        Err(self.rejected(sample, Rejection::StampWindow, reason, now_s, wall))
     }
 
     pub fn advisor(&self) -> &Advisor {
@@ -179,28 +239,13 @@ impl NodeCore {
                 }
             }
             SampleOutcome::Rejected { kind, reason } => {
-                out.push(Output::Rejection(rejection_diagnostics(
-                    sample,
-                    &format!("{kind:?}"),
-                    &reason,
-                )));
-                match kind {
-                    Rejection::NotFinite => self.counters.not_finite += 1,
-                    Rejection::NegativeAbsolute => self.counters.negative_absolute += 1,
-                    Rejection::OutOfOrder => self.counters.out_of_order += 1,
-                    Rejection::Duplicate => self.counters.duplicate += 1,
-                    Rejection::Jump => self.counters.jump += 1,
-                }
-                self.pending_rejections += 1;
-                self.rejected_since_accepted += 1;
-                self.pending_reason = Some(format!("rejected sample ({kind:?}): {reason}"));
-                let due = self
-                    .last_warn_s
-                    .is_none_or(|t| now_s - t >= self.timing.warn_min_interval_s);
-                if due {
-                    out.push(self.status(now_s, wall));
-                }
+                out.extend(self.rejected(sample, kind, reason, now_s, wall));
             }
+        }
+        if let Some(notice) = step.notice {
+            self.counters.restarts += 1;
+            self.pending_notice = Some(notice);
+            out.push(self.status(now_s, wall));
         }
         if let Some(decision) = step.decision {
             self.counters.decisions += 1;
@@ -216,6 +261,55 @@ impl NodeCore {
             out.push(Output::Forecast(forecast));
         }
         out
+    }
+
+    /// Counts and records one rejected sample; a WARN unless one went out within
+    /// `warn_min_interval_s`.
+    fn rejected(
+        &mut self,
+        sample: &FluidPressure,
+        kind: Rejection,
+        reason: String,
+        now_s: f64,
+        wall: Time,
+    ) -> Vec<Output> {
+        let mut out = vec![Output::Rejection(rejection_diagnostics(
+            sample,
+            &format!("{kind:?}"),
+            &reason,
+        ))];
+        let c = &mut self.counters;
+        *match kind {
+            Rejection::NotFinite => &mut c.not_finite,
+            Rejection::NegativeAbsolute => &mut c.negative_absolute,
+            Rejection::OutOfOrder => &mut c.out_of_order,
+            Rejection::Duplicate => &mut c.duplicate,
+            Rejection::Jump => &mut c.jump,
+            Rejection::BadStamp => &mut c.bad_stamp,
+            Rejection::Implausible => &mut c.implausible,
+            Rejection::StampWindow => &mut c.stamp_window,
+        } += 1;
+        self.pending_rejections += 1;
+        self.rejected_since_accepted += 1;
+        self.last_rejected_s = Some(now_s);
+        self.pending_reason = Some(format!("rejected sample ({kind:?}): {reason}"));
+        let due = self
+            .last_warn_s
+            .is_none_or(|t| now_s - t >= self.timing.warn_min_interval_s);
+        if due {
+            out.push(self.status(now_s, wall));
+        }
+        out
+    }
+
+    /// Whether every sample for the staleness limit was rejected while samples kept coming.
+    fn locked_out(&self, now_s: f64) -> bool {
+        let silent_s = now_s - self.last_accepted_s.unwrap_or(self.started_s);
+        self.rejected_since_accepted > 0
+            && silent_s >= self.timing.staleness_s
+            && self
+                .last_rejected_s
+                .is_some_and(|t| now_s - t < self.timing.staleness_s)
     }
 
     /// Called periodically (a few times per staleness limit): staleness, pending WARNs and the
@@ -312,6 +406,26 @@ impl NodeCore {
         let silent_s = now_s - self.last_accepted_s.unwrap_or(self.started_s);
         let (level, message) = if let Some(err) = self.pending_error.take() {
             (DiagnosticStatus::LEVEL_ERROR, err)
+        } else if self.locked_out(now_s) {
+            let latest = self
+                .pending_reason
+                .take()
+                .or_else(|| self.last_reason.clone())
+                .unwrap_or_default();
+            self.pending_rejections = 0;
+            self.last_warn_s = Some(now_s);
+            let message = format!(
+                "locked out: every sample for {silent_s:.1} s was rejected ({} since the last \
+                 accepted one; staleness_s = {} s); latest: {latest}; advice: hold",
+                self.rejected_since_accepted, self.timing.staleness_s
+            );
+            self.last_reason = Some(latest);
+            (DiagnosticStatus::LEVEL_ERROR, message)
+        } else if let Some(notice) = self.pending_notice.take() {
+            (
+                DiagnosticStatus::LEVEL_WARN,
+                format!("forecast restarted: {notice}"),
+            )
         } else if self.health == Health::Stale {
             let message = match self.last_accepted_s {
                 Some(_) => format!(
@@ -386,6 +500,10 @@ impl NodeCore {
             kv("rejected_out_of_order", c.out_of_order.to_string()),
             kv("rejected_duplicate", c.duplicate.to_string()),
             kv("rejected_jump", c.jump.to_string()),
+            kv("rejected_bad_stamp", c.bad_stamp.to_string()),
+            kv("rejected_implausible", c.implausible.to_string()),
+            kv("rejected_stamp_window", c.stamp_window.to_string()),
+            kv("forecast_restarts", c.restarts.to_string()),
             kv("decisions", c.decisions.to_string()),
             kv("errors", c.errors.to_string()),
             kv("seconds_since_accepted_sample", format!("{silent_s:.3}")),
@@ -585,10 +703,15 @@ mod tests {
                 Time::default(),
             );
         }
+        // Samples still arriving, every one rejected past the staleness limit: locked out.
         let d = diag(&c.on_tick(2.0, Time::default()));
-        assert_eq!(d[0].0, DiagnosticStatus::LEVEL_STALE);
+        assert_eq!(d[0].0, DiagnosticStatus::LEVEL_ERROR);
+        assert!(d[0].1.contains("locked out"), "{}", d[0].1);
         assert!(d[0].1.contains("NotFinite"), "{}", d[0].1);
         assert_eq!(c.counters().accepted, 0);
+        // Once they stop coming too it is silence again.
+        let d = diag(&c.on_tick(4.0, Time::default()));
+        assert_eq!(d[0].0, DiagnosticStatus::LEVEL_STALE);
     }
 
     #[test]

@@ -57,6 +57,12 @@ pub struct NodeConfig {
     pub log_decisions: bool,
 }
 
+/// Most samples taken in one wake-up before the loop serves its ticks and stop signal again.
+pub const MAX_BATCH: usize = 10_000;
+
+/// Longest one wake-up drains the subscription (s) before serving ticks and the stop signal.
+pub const MAX_DRAIN_S: f64 = 0.05;
+
 /// Most decisions whose latency is kept for the run summary (the first ones; bounded memory).
 pub const LATENCY_SAMPLES_KEPT: usize = 1_000_000;
 
@@ -198,6 +204,12 @@ impl Live {
     }
 
     fn on_sample(&mut self, sample: FluidPressure, arrived: Instant) {
+        // Refused at the door (stamp far from the receive time): recorded as a rejection, kept
+        // out of the input stream that a replay reads.
+        if let Err(outputs) = self.core.admit(&sample, self.now_s(), wall_now()) {
+            self.emit(outputs);
+            return;
+        }
         if let Some(a) = self.audit.as_mut() {
             let r = a.log_input(&sample);
             self.audit_result("input", r);
@@ -414,7 +426,8 @@ pub fn run_node(
             Advisor::new(config.scene.clone(), settings.advisor.clone()),
             timing,
             0.0,
-        ),
+        )
+        .with_stamp_window(t.max_stamp_offset_s),
         audit,
         audit_path: audit_path
             .as_ref()
@@ -467,8 +480,13 @@ pub fn run_node(
                         }
                         None => break,
                     }
-                    // Drain what else is queued before sleeping again.
-                    loop {
+                    // Drain what else is queued, up to a bound in count and time so that a flood
+                    // cannot starve the ticks (diagnostics, staleness) or the stop signal; the
+                    // rest is taken on the next turn of the loop.
+                    let drain_started = Instant::now();
+                    while batch < MAX_BATCH
+                        && drain_started.elapsed() < Duration::from_secs_f64(MAX_DRAIN_S)
+                    {
                         match sub.take() {
                             Ok(Some((m, _))) => {
                                 batch += 1;

@@ -100,6 +100,19 @@ pub struct TimingSection {
     /// Rejections closer together than this (s) are summed into one WARN, so a burst of bad
     /// samples at 1 kHz does not flood `/diagnostics`.
     pub warn_min_interval_s: f64,
+    /// A sample stamped further than this from its receive time (s, either way) is refused
+    /// before the advisor sees it (a zero stamp, a sensor clock far in the future); `inf`
+    /// turns the check off (e.g. a bag played back with its original stamps).
+    #[serde(default = "default_max_stamp_offset_s")]
+    pub max_stamp_offset_s: f64,
+}
+
+/// [`TimingSection::max_stamp_offset_s`] by default (s): an hour, far beyond any clock drift
+/// of a synchronised sensor and far short of a zero or saturated stamp.
+pub const DEFAULT_MAX_STAMP_OFFSET_S: f64 = 3600.0;
+
+fn default_max_stamp_offset_s() -> f64 {
+    DEFAULT_MAX_STAMP_OFFSET_S
 }
 
 /// The audit log.
@@ -265,6 +278,15 @@ impl NodeSettings {
         )?;
         positive("advisor.horizon_s", self.advisor.horizon_s)?;
         positive("advisor.tolerance_pa", self.advisor.tolerance_pa)?;
+        positive("advisor.max_gap_s", self.advisor.max_gap_s)?;
+        let window = self.timing.max_stamp_offset_s;
+        if window.is_nan() || window <= 0.0 {
+            return Err(SettingsError::Invalid {
+                field: "timing.max_stamp_offset_s",
+                value: window.to_string(),
+                rule: "a number of seconds > 0 (inf: no check)",
+            });
+        }
         Ok(())
     }
 
