@@ -29,7 +29,7 @@ use crate::msgs::{
     Decision, FailureForecast, FluidPressure, Header, MsgError, PressureSchedule, Time,
     decision_digest, to_cdr,
 };
-use crate::protocol::Schedule;
+use crate::protocol::{MeasuredHistory, Schedule};
 use crate::scene::Scene;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -398,9 +398,7 @@ impl Advisor {
                 ));
             } else if let Some((_, p_last)) = self.live.newest() {
                 let dp = excess_pa - p_last;
-                let allowed =
-                    self.settings.max_jump_rate_pa_s * after_last_s + self.scene.step_pa();
-                if dp.abs() > allowed {
+                if beyond_pump(&self.settings, &self.scene, dp, after_last_s) {
                     if provisional && plausible {
                         return (
                             SampleOutcome::Accepted,
@@ -479,6 +477,57 @@ impl Advisor {
             .map(|origin| seconds_between(origin, header.stamp));
         Ok((decision, compute_time_s))
     }
+}
+
+/// Whether a change of `dp_pa` in `dt_s` is more than the pump can do: the jump limit's rate
+/// over the interval plus one of the scene's steps.
+fn beyond_pump(settings: &AdvisorSettings, scene: &Scene, dp_pa: f64, dt_s: f64) -> bool {
+    dp_pa.abs() > settings.max_jump_rate_pa_s * dt_s + scene.step_pa()
+}
+
+/// A measured history (a CLI `--history`) screened as the advisor screens live samples: a
+/// sample outside the scene's plausible band, or one that jumps from the last kept sample
+/// beyond the pump, is dropped (the first sample is provisional: if the second, itself
+/// plausible, disagrees with it, the first goes). Returns the kept history and one sentence per
+/// dropped sample; an error only when nothing is left.
+pub fn screen_history(
+    scene: &Scene,
+    settings: &AdvisorSettings,
+    history: &MeasuredHistory,
+) -> Result<(MeasuredHistory, Vec<String>), crate::protocol::ProtocolError> {
+    let (lo, hi) = plausible_band_pa(scene);
+    let mut kept: Vec<(f64, f64)> = Vec::with_capacity(history.len());
+    let mut dropped = Vec::new();
+    for (&t, &p) in history.times_s().iter().zip(history.pressures_pa()) {
+        if !(lo..=hi).contains(&p) {
+            dropped.push(format!(
+                "t = {t} s: {p:.6e} Pa is outside the scene's plausible band [{lo:.6e}, {hi:.6e}] Pa"
+            ));
+            continue;
+        }
+        if let Some(&(t_last, p_last)) = kept.last()
+            && beyond_pump(settings, scene, p - p_last, t - t_last)
+        {
+            if kept.len() == 1 {
+                dropped.push(format!(
+                    "t = {t_last} s: the first sample ({p_last:.0} Pa) disagrees with the second \
+                     ({p:.0} Pa at {t} s) beyond the pump; the first was the glitch"
+                ));
+                kept.clear();
+            } else {
+                dropped.push(format!(
+                    "t = {t} s: a change of {:.0} Pa in {:.3} s is beyond what the pump can do",
+                    p - p_last,
+                    t - t_last
+                ));
+                continue;
+            }
+        }
+        kept.push((t, p));
+    }
+    let (times_s, pressures_pa): (Vec<f64>, Vec<f64>) = kept.into_iter().unzip();
+    let screened = MeasuredHistory::new(times_s, pressures_pa, "screened history")?;
+    Ok((screened, dropped))
 }
 
 /// Nanoseconds in a second: a normalised stamp's `nanosec` is below this.

@@ -836,8 +836,11 @@ impl Scene {
         };
         if !(rate.is_finite() && hold.is_finite() && rate > 0.0 && hold > 0.0) {
             return Err(SceneError::Inconsistent(format!(
-                "injection: rate {rate} Pa/s with step {} Pa gives hold {hold} s: out of range",
-                inj.step_pa
+                "injection.rate_pa_s = {} Pa/s with injection.step_pa = {} Pa gives a hold of {} \
+                 s: out of range (both must be positive and finite)",
+                readable(rate),
+                readable(inj.step_pa),
+                readable(hold)
             )));
         }
 

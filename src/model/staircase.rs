@@ -303,10 +303,29 @@ impl Staircase {
         if last <= first as f64 {
             return Ok(None);
         }
+        if Self::boundary_unfelt_at_centre(p, horizon_s) {
+            return Ok(None);
+        }
         self.check_work(last - first as f64)?;
         Ok(self
             .scan(p, first, last as u64)?
             .filter(|f| f.t_fail_s <= horizon_s))
+    }
+
+    /// Whether the centre provably stays below P_c up to `horizon_s` because the boundary has
+    /// not reached it: short against L²/α, the layer's centre sees the boundaries only through
+    /// the half-space similarity solution, erfc(ξ) with ξ = (L/2)/√(4αt), from each end (the
+    /// images beyond the nearest add less than a tenth more). Everything the boundaries can
+    /// raise it by — their rise plus the sink they compensate — times 2.2 erfc(ξ) at the horizon
+    /// bounds the centre above P0 (the sink itself only lowers it). A clay gouge metres long
+    /// forecast over minutes answers here without summing the modes of thousands of holds.
+    fn boundary_unfelt_at_centre(p: &Problem, horizon_s: f64) -> bool {
+        let xi = 0.5 * p.length_m / (4.0 * p.diffusivity_m2_s * horizon_s).sqrt();
+        let holds = (horizon_s / p.hold_s).floor() + 1.0;
+        let rise_pa = holds * p.step_pa;
+        let sink_pa = holds * p.step_pa / p.k_beta;
+        let reach_pa = 2.2 * libm::erfc(xi) * (rise_pa + sink_pa);
+        reach_pa.is_finite() && p.initial_pressure_pa + reach_pa < p.threshold_pa
     }
 
     /// The first failure in holds `first..end`, bisected, or None.
