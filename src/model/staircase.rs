@@ -303,7 +303,7 @@ impl Staircase {
         if last <= first as f64 {
             return Ok(None);
         }
-        if Self::boundary_unfelt_at_centre(p, horizon_s) {
+        if Self::boundary_reach_at_centre_pa(p, horizon_s).is_some() {
             return Ok(None);
         }
         self.check_work(last - first as f64)?;
@@ -319,13 +319,38 @@ impl Staircase {
     /// raise it by — their rise plus the sink they compensate — times 2.2 erfc(ξ) at the horizon
     /// bounds the centre above P0 (the sink itself only lowers it). A clay gouge metres long
     /// forecast over minutes answers here without summing the modes of thousands of holds.
-    fn boundary_unfelt_at_centre(p: &Problem, horizon_s: f64) -> bool {
+    /// Returns that bound (Pa) when it keeps the centre below P_c, else None.
+    pub(crate) fn boundary_reach_at_centre_pa(p: &Problem, horizon_s: f64) -> Option<f64> {
         let xi = 0.5 * p.length_m / (4.0 * p.diffusivity_m2_s * horizon_s).sqrt();
-        let holds = (horizon_s / p.hold_s).floor() + 1.0;
-        let rise_pa = holds * p.step_pa;
-        let sink_pa = holds * p.step_pa / p.k_beta;
-        let reach_pa = 2.2 * libm::erfc(xi) * (rise_pa + sink_pa);
-        reach_pa.is_finite() && p.initial_pressure_pa + reach_pa < p.threshold_pa
+        let reach_pa =
+            2.2 * libm::erfc(xi) * (Self::rise_pa(p, horizon_s) + Self::sink_pa(p, horizon_s));
+        (reach_pa.is_finite() && p.initial_pressure_pa + reach_pa < p.threshold_pa)
+            .then_some(reach_pa)
+    }
+
+    /// How far the boundary has risen above P0 by `t_s` (Pa): the steps taken, the first at 0.
+    fn rise_pa(p: &Problem, t_s: f64) -> f64 {
+        ((t_s / p.hold_s).floor() + 1.0) * p.step_pa
+    }
+
+    /// How far the sink has lowered the layer by `t_s` (Pa): ΔP/(Kβ) per step taken (the
+    /// impulsive sink) or Ṗ t/(Kβ) (the uniform one).
+    fn sink_pa(p: &Problem, t_s: f64) -> f64 {
+        match p.sink {
+            StaircaseSink::Impulsive => Self::rise_pa(p, t_s) / p.k_beta,
+            StaircaseSink::Uniform => p.rate_pa_s * t_s / p.k_beta,
+        }
+    }
+
+    /// The centre at `t_s` where the boundary has not reached it ([`Self::
+    /// boundary_reach_at_centre_pa`]): P0 lowered by the sink, with the reach as its bound.
+    pub(crate) fn short_time_centre(p: &Problem, t_s: f64) -> Option<Summed> {
+        let reach_pa = Self::boundary_reach_at_centre_pa(p, t_s)?;
+        Some(Summed {
+            value: p.initial_pressure_pa - Self::sink_pa(p, t_s),
+            error_bound: reach_pa,
+            terms: 0,
+        })
     }
 
     /// The first failure in holds `first..end`, bisected, or None.
