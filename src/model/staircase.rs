@@ -249,12 +249,119 @@ impl FailureModel for Staircase {
 
     fn predict(&self, p: &Problem) -> Result<FailurePrediction, ModelError> {
         p.require_uniform_diffusivity("staircase")?;
-        // The first hold whose boundary pressure reaches P_c: no failure is possible before.
-        let first = ((p.threshold_pa - p.initial_pressure_pa) / p.step_pa - 1.0)
+        let first = Self::first_possible_hold(p);
+        // Work estimate: the ramp proxy fails at t_cf (eq:pfail), the staircase within about a
+        // hold of it; every hold from `first` to there is sampled.
+        let t_cf = (p.threshold_pa + p.steady_lag_pa() - p.initial_pressure_pa) / p.rate_pa_s;
+        let holds = (t_cf / p.hold_s + 1.0 - first as f64).max(1.0);
+        self.check_work(holds)?;
+        match self.scan(p, first, first.saturating_add(self.max_holds))? {
+            Some(prediction) => Ok(prediction),
+            None => Err(ModelError::NoFailure {
+                rung: RUNG,
+                horizon_s: (first.saturating_add(self.max_holds)) as f64 * p.hold_s,
+                reason: format!("searched {} holds", self.max_holds),
+            }),
+        }
+    }
+}
+
+impl Staircase {
+    /// The first hold whose boundary pressure reaches P_c: no failure is possible before.
+    fn first_possible_hold(p: &Problem) -> u64 {
+        ((p.threshold_pa - p.initial_pressure_pa) / p.step_pa - 1.0)
             .ceil()
-            .max(0.0) as u64;
+            .max(0.0) as u64
+    }
+
+    /// Refuses a scan of `holds` holds past [`super::MAX_STAIRCASE_POINTS`] centre evaluations.
+    fn check_work(&self, holds: f64) -> Result<(), ModelError> {
+        let points = holds * self.samples_per_hold.max(1) as f64;
+        if points <= super::MAX_STAIRCASE_POINTS {
+            Ok(())
+        } else {
+            Err(super::over_work_bound(
+                RUNG,
+                points,
+                super::MAX_STAIRCASE_POINTS,
+                "centre evaluations (holds × samples per hold)",
+                "the ramp rungs (closed-form, series) answer the ramp proxy",
+            ))
+        }
+    }
+
+    /// The failure if it comes by `horizon_s`, else None: the search covers only the holds up
+    /// to the horizon, so its work is bounded by the horizon, not by the time to failure.
+    pub fn predict_within(
+        &self,
+        p: &Problem,
+        horizon_s: f64,
+    ) -> Result<Option<FailurePrediction>, ModelError> {
+        p.require_uniform_diffusivity("staircase")?;
+        let first = Self::first_possible_hold(p);
+        let last = (horizon_s / p.hold_s).floor().max(0.0) + 1.0;
+        if last <= first as f64 {
+            return Ok(None);
+        }
+        if Self::boundary_reach_at_centre_pa(p, horizon_s).is_some() {
+            return Ok(None);
+        }
+        self.check_work(last - first as f64)?;
+        Ok(self
+            .scan(p, first, last as u64)?
+            .filter(|f| f.t_fail_s <= horizon_s))
+    }
+
+    /// Whether the centre provably stays below P_c up to `horizon_s` because the boundary has
+    /// not reached it: short against L²/α, the layer's centre sees the boundaries only through
+    /// the half-space similarity solution, erfc(ξ) with ξ = (L/2)/√(4αt), from each end (the
+    /// images beyond the nearest add less than a tenth more). Everything the boundaries can
+    /// raise it by — their rise plus the sink they compensate — times 2.2 erfc(ξ) at the horizon
+    /// bounds the centre above P0 (the sink itself only lowers it). A clay gouge metres long
+    /// forecast over minutes answers here without summing the modes of thousands of holds.
+    /// Returns that bound (Pa) when it keeps the centre below P_c, else None.
+    pub(crate) fn boundary_reach_at_centre_pa(p: &Problem, horizon_s: f64) -> Option<f64> {
+        let xi = 0.5 * p.length_m / (4.0 * p.diffusivity_m2_s * horizon_s).sqrt();
+        let reach_pa =
+            2.2 * libm::erfc(xi) * (Self::rise_pa(p, horizon_s) + Self::sink_pa(p, horizon_s));
+        (reach_pa.is_finite() && p.initial_pressure_pa + reach_pa < p.threshold_pa)
+            .then_some(reach_pa)
+    }
+
+    /// How far the boundary has risen above P0 by `t_s` (Pa): the steps taken, the first at 0.
+    fn rise_pa(p: &Problem, t_s: f64) -> f64 {
+        ((t_s / p.hold_s).floor() + 1.0) * p.step_pa
+    }
+
+    /// How far the sink has lowered the layer by `t_s` (Pa): ΔP/(Kβ) per step taken (the
+    /// impulsive sink) or Ṗ t/(Kβ) (the uniform one).
+    fn sink_pa(p: &Problem, t_s: f64) -> f64 {
+        match p.sink {
+            StaircaseSink::Impulsive => Self::rise_pa(p, t_s) / p.k_beta,
+            StaircaseSink::Uniform => p.rate_pa_s * t_s / p.k_beta,
+        }
+    }
+
+    /// The centre at `t_s` where the boundary has not reached it ([`Self::
+    /// boundary_reach_at_centre_pa`]): P0 lowered by the sink, with the reach as its bound.
+    pub(crate) fn short_time_centre(p: &Problem, t_s: f64) -> Option<Summed> {
+        let reach_pa = Self::boundary_reach_at_centre_pa(p, t_s)?;
+        Some(Summed {
+            value: p.initial_pressure_pa - Self::sink_pa(p, t_s),
+            error_bound: reach_pa,
+            terms: 0,
+        })
+    }
+
+    /// The first failure in holds `first..end`, bisected, or None.
+    fn scan(
+        &self,
+        p: &Problem,
+        first: u64,
+        end: u64,
+    ) -> Result<Option<FailurePrediction>, ModelError> {
         let samples = self.samples_per_hold.max(1);
-        for k in first..first.saturating_add(self.max_holds) {
+        for k in first..end {
             let t0 = k as f64 * p.hold_s;
             let mut prev = t0;
             for j in 1..=samples {
@@ -298,7 +405,7 @@ impl FailureModel for Staircase {
                     let straddles =
                         Self::completed_holds(p, b.lo) != Self::completed_holds(p, b.hi);
                     let t_err = b.half_width() + 2.0 * f64::EPSILON * t_fail;
-                    return Ok(FailurePrediction {
+                    return Ok(Some(FailurePrediction {
                         p_fail_pa: finite(RUNG, "P^b_fail", p_fail)?,
                         error_bound_pa: if straddles { p.step_pa } else { 0.0 },
                         t_fail_s: t_fail,
@@ -314,15 +421,11 @@ impl FailureModel for Staircase {
                             },
                             samples
                         ),
-                    });
+                    }));
                 }
                 prev = t;
             }
         }
-        Err(ModelError::NoFailure {
-            rung: RUNG,
-            horizon_s: (first.saturating_add(self.max_holds)) as f64 * p.hold_s,
-            reason: format!("searched {} holds", self.max_holds),
-        })
+        Ok(None)
     }
 }
