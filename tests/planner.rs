@@ -324,17 +324,21 @@ fn recheck_case(index: u64) -> Recheck {
     r
 }
 
-/// The number of random cases of the fd re-check.
-const RECHECK_CASES: u64 = 100_000;
+/// The number of random cases of the fd re-check: 10⁴ by default (a minute of CPU), any number
+/// with `FM_PLANNER_RECHECK=N` (the long run is 10⁵).
+fn recheck_cases() -> u64 {
+    std::env::var("FM_PLANNER_RECHECK")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(10_000)
+}
 
 #[test]
-fn every_safe_proposal_keeps_its_margin_under_an_independent_fd_run_on_100k_cases() {
+fn every_safe_proposal_keeps_its_margin_under_an_independent_fd_run() {
     use rayon::prelude::*;
     let clock = std::time::Instant::now();
-    let parts: Vec<Recheck> = (0..RECHECK_CASES)
-        .into_par_iter()
-        .map(recheck_case)
-        .collect();
+    let cases = recheck_cases();
+    let parts: Vec<Recheck> = (0..cases).into_par_iter().map(recheck_case).collect();
     let r = parts.into_iter().fold(
         Recheck {
             worst_pa: f64::INFINITY,
@@ -358,11 +362,12 @@ fn every_safe_proposal_keeps_its_margin_under_an_independent_fd_run_on_100k_case
         r.check_s,
         clock.elapsed().as_secs_f64()
     );
-    assert_eq!(r.cases as u64, RECHECK_CASES);
-    // The mix is what makes the test: many safe plans, and the hard ones among them.
-    assert!(r.checked >= RECHECK_CASES as usize / 2, "{}", r.checked);
+    assert_eq!(r.cases as u64, cases);
+    // The mix is what makes the test: many safe plans, and the hard ones among them (1 % of the
+    // cases judged by the fd forecast, 0.3 % cyclic).
+    assert!(r.checked >= cases as usize / 2, "{}", r.checked);
     assert!(
-        r.fd_judged >= 1000 && r.cyclic >= 300,
+        r.fd_judged as u64 >= cases / 100 && r.cyclic as u64 >= cases * 3 / 1000,
         "{} {}",
         r.fd_judged,
         r.cyclic

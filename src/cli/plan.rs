@@ -92,6 +92,13 @@ pub fn constraints(scene: &Scene, a: &PlanArgs) -> Result<Constraints, Error> {
     }
     if let Some(s) = &a.min_margin {
         c.min_margin_pa = p(s)?;
+        if c.min_margin_pa < 0.0 {
+            eprintln!(
+                "warning: --min-margin is negative ({:.1} Pa): the plan may take the centre past \
+                 P_c by that much, where the fault fails; use it to study the edge, not to inject",
+                c.min_margin_pa
+            );
+        }
     }
     if let Some(x) = a.margin_bounds {
         c.min_margin_bounds = x;

@@ -121,11 +121,13 @@ impl Constraints {
         if !self.target_pa.is_finite() {
             return Err(bad("target_pa", self.target_pa, "a finite pressure in Pa"));
         }
-        if !(self.min_margin_pa.is_finite() && self.min_margin_pa >= 0.0) {
+        // A negative margin is allowed on purpose: it studies the edge (the plan may take the
+        // centre past P_c by that much), and the CLI says so beside the plan.
+        if !self.min_margin_pa.is_finite() {
             return Err(bad(
                 "min_margin_pa",
                 self.min_margin_pa,
-                "a pressure ≥ 0 Pa",
+                "a finite pressure in Pa (negative lets the centre pass P_c by that much)",
             ));
         }
         if !(self.min_margin_bounds.is_finite() && self.min_margin_bounds >= 0.0) {
