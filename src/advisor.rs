@@ -221,6 +221,24 @@ impl Advisor {
     }
 
     /// Screens one measured sample, adds it to the history and decides when a decision is due.
+    ///
+    /// ```no_run
+    /// use faultmargin::advisor::{Advisor, AdvisorSettings};
+    /// use faultmargin::msgs::{FluidPressure, Header, Time};
+    /// let scene = faultmargin::scene::Scene::builtin_default();
+    /// let absolute_pa = scene.file.fluid.reference_pressure_pa + 20_000.0;
+    /// let mut advisor = Advisor::new(scene, AdvisorSettings::default());
+    /// let sample = FluidPressure {
+    ///     header: Header { stamp: Time { sec: 1_700_000_000, nanosec: 0 }, frame_id: "p0".into() },
+    ///     fluid_pressure: absolute_pa,
+    ///     variance: 0.0,
+    /// };
+    /// let step = advisor.on_sample(&sample)?;
+    /// if let Some(d) = step.decision {
+    ///     println!("{}: {}", d.action, d.reason);
+    /// }
+    /// # Ok::<(), faultmargin::advisor::AdvisorError>(())
+    /// ```
     pub fn on_sample(&mut self, sample: &FluidPressure) -> Result<AdvisorStep, AdvisorError> {
         // Every input, accepted or not, is part of what the next decision saw.
         self.inputs_hasher.update(to_cdr(sample)?);

@@ -19,6 +19,44 @@
 //! - [`bench`]: speed-against-error and other benchmarks;
 //! - `ros` (with the default `ros` feature): the live ROS 2 node (`faultmargin node`), its
 //!   settings and benchmarks; everything that needs DDS is behind that feature.
+//!
+//! # From a scene to an audited decision
+//!
+//! Load a scene, forecast its margin, plan a schedule under an envelope, let the advisor decide
+//! on a measured sample, and verify an audit log:
+//!
+//! ```no_run
+//! use faultmargin::advisor::{Advisor, AdvisorSettings};
+//! use faultmargin::forecast::{ForecastRequest, forecast};
+//! use faultmargin::msgs::{FluidPressure, Header, Time};
+//! use faultmargin::planner::{Constraints, plan};
+//! use faultmargin::scene::Scene;
+//!
+//! # fn main() -> Result<(), faultmargin::Error> {
+//! let scene = Scene::from_path(std::path::Path::new("configs/paper_L72.toml"), &[])?;
+//!
+//! let request = ForecastRequest { history: None, schedule: None, horizon_s: 300.0, tolerance_pa: 10.0 };
+//! let f = forecast(&scene, &request)?;
+//! println!("margin now {:.1} Pa ± {:.1e} Pa by {:?}", f.margin_pa, f.error_bound_pa, f.model);
+//!
+//! let constraints = Constraints::for_scene(&scene, 0.3 * scene.normal_stress_pa());
+//! let p = plan(&scene, None, &constraints)?;
+//! println!("{:?}: {}", p.action, p.reason);
+//!
+//! let mut advisor = Advisor::new(scene.clone(), AdvisorSettings::default());
+//! let sample = FluidPressure {
+//!     header: Header { stamp: Time { sec: 1_700_000_000, nanosec: 0 }, frame_id: "p0".into() },
+//!     fluid_pressure: scene.file.fluid.reference_pressure_pa + 20_000.0, // absolute Pa
+//!     variance: 0.0,
+//! };
+//! let step = advisor.on_sample(&sample)?;
+//! println!("{:?}, decision: {:?}", step.outcome, step.decision.map(|d| d.action));
+//!
+//! let report = faultmargin::audit::verify::verify_file(std::path::Path::new("node.mcap"))?;
+//! println!("{} decisions verified", report.decisions);
+//! # Ok(())
+//! # }
+//! ```
 
 pub mod advisor;
 pub mod audit;

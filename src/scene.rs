@@ -640,6 +640,14 @@ impl Scene {
     }
 
     /// Reads a scene file, applies overrides, validates.
+    ///
+    /// ```no_run
+    /// use faultmargin::scene::{Override, Scene};
+    /// let overrides: [Override; 1] = ["fault.friction=0.3".parse()?];
+    /// let scene = Scene::from_path(std::path::Path::new("configs/paper_L72.toml"), &overrides)?;
+    /// println!("P_c = {:.1} Pa", scene.threshold_pa());
+    /// # Ok::<(), faultmargin::scene::SceneError>(())
+    /// ```
     pub fn from_path(path: &std::path::Path, overrides: &[Override]) -> Result<Scene, SceneError> {
         let text = std::fs::read_to_string(path).map_err(|source| SceneError::Io {
             path: path.display().to_string(),

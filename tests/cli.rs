@@ -652,19 +652,30 @@ fn exit_codes_are_0_on_success_1_on_a_runtime_failure_and_2_on_bad_usage_or_inpu
 
 #[test]
 fn negative_numbers_reach_the_library_as_values() {
-    // Each is refused by the library's own check, which names the field: the value was parsed,
-    // not taken for a flag (clap alone would say "unexpected argument '-5'").
-    for (args, needle) in [
-        (
-            vec!["plan", "--target", "0.25sn", "--min-margin", "-5"],
-            "min_margin_pa = -5",
-        ),
-        (
-            vec!["plan", "--target", "0.25sn", "--min-margin", "-5kPa"],
-            "min_margin_pa = -5000",
-        ),
-        (vec!["forecast", "--horizon-s", "-5"], "horizon_s = -5"),
-    ] {
+    // Each value is parsed, not taken for a flag (clap alone would say "unexpected argument
+    // '-5'"); the library's own check then answers.
+    // A negative margin is a study of the edge: planned, with a warning, to that margin.
+    for (value, required_pa) in [("-5", -5.0), ("-5kPa", -5000.0)] {
+        let args = [
+            "plan",
+            "--target",
+            "0.25sn",
+            "--min-margin",
+            value,
+            "--json",
+        ];
+        let out = faultmargin(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(0), "{args:?}: {err}");
+        assert!(err.contains("--min-margin is negative"), "{args:?}: {err}");
+        let plan: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(
+            plan["required_margin_pa"].as_f64(),
+            Some(required_pa),
+            "{plan}"
+        );
+    }
+    for (args, needle) in [(vec!["forecast", "--horizon-s", "-5"], "horizon_s = -5")] {
         let out = faultmargin(&args);
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");

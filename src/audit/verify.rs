@@ -52,6 +52,12 @@ pub struct VerifyReport {
 }
 
 /// Verifies the log at `path`; the error names the first bad record.
+///
+/// ```no_run
+/// let report = faultmargin::audit::verify::verify_file(std::path::Path::new("node.mcap"))?;
+/// println!("{} decisions, last {:?}", report.decisions, report.last_decision_sha256);
+/// # Ok::<(), faultmargin::audit::AuditError>(())
+/// ```
 pub fn verify_file(path: &Path) -> Result<VerifyReport, AuditError> {
     let (mut file, len) = open(path)?;
     verify_stream(&mut file, len, &path.display().to_string())

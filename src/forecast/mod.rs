@@ -161,6 +161,15 @@ pub struct Forecast {
 }
 
 /// Forecasts with the cheapest rung that meets the tolerance.
+///
+/// ```no_run
+/// use faultmargin::forecast::{ForecastRequest, forecast};
+/// let scene = faultmargin::scene::Scene::builtin_default();
+/// let request = ForecastRequest { history: None, schedule: None, horizon_s: 300.0, tolerance_pa: 10.0 };
+/// let f = forecast(&scene, &request)?;
+/// println!("margin {:.1} Pa ± {:.1e} Pa, fails within 300 s: {}", f.margin_pa, f.error_bound_pa, f.fails_within_horizon);
+/// # Ok::<(), faultmargin::forecast::ForecastError>(())
+/// ```
 pub fn forecast(scene: &Scene, request: &ForecastRequest) -> Result<Forecast, ForecastError> {
     let started = Instant::now();
     check_request(request)?;

@@ -291,6 +291,15 @@ pub struct Plan {
 }
 
 /// Plans from `history` (None: the scene's equilibrated start at P^b_0).
+///
+/// ```no_run
+/// use faultmargin::planner::{Constraints, plan};
+/// let scene = faultmargin::scene::Scene::builtin_default();
+/// let constraints = Constraints::for_scene(&scene, 0.3 * scene.normal_stress_pa());
+/// let p = plan(&scene, None, &constraints)?;
+/// println!("{:?} by {}: keeps {:.1} Pa of margin", p.action, p.judged_by, p.min_margin_pa);
+/// # Ok::<(), faultmargin::planner::PlanError>(())
+/// ```
 pub fn plan(
     scene: &Scene,
     history: Option<&MeasuredHistory>,
@@ -306,9 +315,15 @@ pub fn plan(
     let env = &constraints.envelope;
     // The level bound's only uncertainty is the measured P^b.
     let level_error = NOISE_SIGMAS * noise_pa;
-    let required = constraints
-        .min_margin_pa
-        .max(constraints.min_margin_bounds * level_error);
+    // A negative margin asks, on purpose, for plans that pass P_c by that much (a study of the
+    // edge): the error term does not lift it back to zero.
+    let required = if constraints.min_margin_pa < 0.0 {
+        constraints.min_margin_pa
+    } else {
+        constraints
+            .min_margin_pa
+            .max(constraints.min_margin_bounds * level_error)
+    };
     let safe_level = (threshold - required).min(env.max_pressure_pa);
     let problem = crate::model::Problem::from_scene(scene);
     let diffusion_s = problem.length_m * problem.length_m / problem.diffusivity_m2_s;
