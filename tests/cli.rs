@@ -748,3 +748,42 @@ fn replay_takes_the_built_in_scene_and_set_overrides() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_spike_in_a_cli_history_is_dropped_with_a_warning() {
+    let shipped = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/examples/history_staircase.csv"
+    ))
+    .unwrap();
+    // One 1 MPa glitch a tenth of a second after the row at t = 0.2 s.
+    let spiked = shipped.replacen("0.2,21000\n", "0.2,21000\n0.25,1000000\n", 1);
+    assert_ne!(
+        spiked, shipped,
+        "the sample file has the row the spike follows"
+    );
+    let dir = std::env::temp_dir().join(format!("fm-cli-spike-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (clean, dirty) = (dir.join("clean.csv"), dir.join("spiked.csv"));
+    std::fs::write(&clean, &shipped).unwrap();
+    std::fs::write(&dirty, &spiked).unwrap();
+    let run = |p: &std::path::Path| {
+        faultmargin(&["forecast", "--history", p.to_str().unwrap(), "--json"])
+    };
+    let (a, b) = (run(&clean), run(&dirty));
+    let _ = std::fs::remove_dir_all(&dir);
+    assert!(a.status.success() && b.status.success());
+    let err = String::from_utf8_lossy(&b.stderr);
+    assert!(
+        err.contains("t = 0.25 s") && err.contains("sample dropped"),
+        "{err}"
+    );
+    assert!(!String::from_utf8_lossy(&a.stderr).contains("sample dropped"));
+    // The forecast from the spiked file is the forecast from the clean one.
+    let (fa, fb): (serde_json::Value, serde_json::Value) = (
+        serde_json::from_slice(&a.stdout).unwrap(),
+        serde_json::from_slice(&b.stdout).unwrap(),
+    );
+    assert_eq!(fa["margin_pa"], fb["margin_pa"]);
+    assert_eq!(fa["t_fail_s"], fb["t_fail_s"]);
+}

@@ -103,9 +103,21 @@ impl Drop for Reaper {
     }
 }
 
+/// The series starts at the test's wall-clock second, as a sensor's stamps do: the node refuses
+/// stamps outside its window around the receive time (`timing.max_stamp_offset_s`).
+fn base_s() -> i32 {
+    static BASE: std::sync::OnceLock<i32> = std::sync::OnceLock::new();
+    *BASE.get_or_init(|| {
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .expect("clock after 1970");
+        i32::try_from(now.as_secs()).expect("before 2038")
+    })
+}
+
 fn stamp(i: u32) -> Time {
     Time {
-        sec: 1000 + (i / 100) as i32,
+        sec: base_s() + (i / 100) as i32,
         nanosec: (i % 100) * 10_000_000,
     }
 }
@@ -167,7 +179,7 @@ fn node_interoperates_with_cyclone_dds() {
     let burst: Vec<FluidPressure> = (1..=500u32)
         .map(|k| {
             let t = Time {
-                sec: 1003 + (k / 1000) as i32,
+                sec: base_s() + 3 + (k / 1000) as i32,
                 nanosec: (k % 1000) * 1_000_000,
             };
             sample(t, reference_pa + 2.3e4 + 1.0 * k as f64)

@@ -60,13 +60,25 @@ pub fn run(a: &ForecastArgs) -> Result<(), Error> {
 }
 
 /// Reads a measured history CSV, converted as the scene says (absolute or excess).
+/// Reads a measured history and screens it as the live advisor screens its samples: a sample
+/// outside the scene's plausible band or beyond what the pump can do is dropped, with a warning
+/// on stderr naming it, so one spike cannot turn a forecast into a false "FAILED".
 pub fn read_history(scene: &Scene, path: &Path) -> Result<MeasuredHistory, Error> {
-    Ok(MeasuredHistory::from_csv_str(
+    let raw = MeasuredHistory::from_csv_str(
         &read(path)?,
         &path.display().to_string(),
         scene.file.injection.measured_pressure,
         scene.file.fluid.reference_pressure_pa,
-    )?)
+    )?;
+    let (kept, dropped) = faultmargin::advisor::screen_history(
+        scene,
+        &faultmargin::advisor::AdvisorSettings::default(),
+        &raw,
+    )?;
+    for why in &dropped {
+        eprintln!("warning: {}: sample dropped: {why}", path.display());
+    }
+    Ok(kept)
 }
 
 /// Reads the history and schedule files and builds the request.

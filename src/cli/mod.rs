@@ -102,6 +102,10 @@ impl SceneArgs {
                 &overrides,
             )?,
         };
+        // Values outside the plausible physical range but not absurd are run, and said.
+        for warning in &scene.warnings {
+            eprintln!("warning: scene {}: {warning}", scene.file.name);
+        }
         match &self.rate {
             Some(r) => Ok(scene.with_rate(parse_rate_pa_s(r)?)?),
             None => Ok(scene),
