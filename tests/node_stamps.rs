@@ -165,7 +165,11 @@ fn longest_decision_gap_s(decisions_s: &[f64]) -> f64 {
 fn hostile_stamps_and_values_are_reported_and_the_cadence_holds() {
     let (seen, c) = hostile_run(3600.0);
     let counters = c.counters();
-    assert_eq!(counters.stamp_window, 2, "the zero and the 2³¹−1 stamps");
+    assert_eq!(counters.stamp_window, 1, "the 2³¹−1 stamp");
+    // The zero stamp first set the sensor clock's offset; the next sample re-learned it, and
+    // the advisor restarted its forecaster across the 1.7·10⁹ s gap instead of stepping it.
+    assert!(counters.restarts >= 1, "restarts {}", counters.restarts);
+    assert!(seen.reported(DiagnosticStatus::LEVEL_WARN, "forecast restarted"));
     assert_eq!(counters.bad_stamp, 1, "nanosec = 2·10⁹");
     assert_eq!(counters.implausible, 1, "the 1e300 Pa sample");
     assert!(seen.reported(DiagnosticStatus::LEVEL_WARN, "StampWindow"));
@@ -234,17 +238,20 @@ fn a_locked_out_sensor_is_an_error_with_the_reason() {
     let mut seen = Seen::default();
     for i in 0..50 {
         let t = i as f64 * 0.1;
-        // A sensor clock that starts at zero: every stamp is decades from the receive time.
+        // A sensor clock on its own time base (from zero), which jumps by 10⁶ s after 1 s and
+        // stays there: every later stamp is far off the offset its first ten samples set.
+        let sensor_s = if i < 10 { t } else { t + 1e6 };
         feed(
             &mut c,
             &mut seen,
             t,
-            &sample_at(Time::from_secs_f64(t).unwrap(), P_REF + 20_000.0),
+            &sample_at(Time::from_secs_f64(sensor_s).unwrap(), P_REF + 20_000.0),
         );
         let out = c.on_tick(t + 0.05, stamp(t + 0.05));
         seen.take(t + 0.05, out);
     }
-    assert_eq!(c.counters().accepted, 0);
+    assert_eq!(c.counters().accepted, 10);
+    assert_eq!(c.counters().stamp_window, 40);
     assert!(
         seen.reported(DiagnosticStatus::LEVEL_ERROR, "locked out"),
         "{:?}",

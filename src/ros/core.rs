@@ -13,8 +13,10 @@
 //! decision, and a replay re-issues the hold at it.
 //!
 //! Stamps are checked against the receive time before anything else sees them
-//! ([`NodeCore::admit`]): one more than [`NodeCore::with_stamp_window`] away from `wall` is
-//! refused at the door, recorded as a rejection but kept out of the audited input stream, so a
+//! ([`NodeCore::admit`]): the sensor's clock may run on its own time base, so the offset of its
+//! stamps from `wall` is learned from the first sample (re-learned from the second if they
+//! disagree, so one glitched first stamp cannot lock the node out), and a stamp more than
+//! [`NodeCore::with_stamp_window`] off that offset is refused at the door, recorded as a rejection but kept out of the audited input stream, so a
 //! replay of the log (which has no receive times) makes the same decisions. A stream of samples
 //! that are all rejected for the staleness limit is a locked-out state: an ERROR naming the
 //! latest reason, not a STALE.
@@ -132,8 +134,11 @@ pub struct NodeCore {
     last_rejected_s: Option<f64>,
     /// A forecaster restart not yet reported as WARN.
     pending_notice: Option<String>,
-    /// Largest |stamp − receive time| admitted (s); infinite = not checked.
+    /// Largest change of (stamp − receive time) from the learned offset admitted (s); infinite
+    /// = not checked.
     max_stamp_offset_s: f64,
+    /// The sensor clock's offset from `wall` (s) and how many admitted samples agree with it.
+    stamp_offset_s: Option<(f64, u64)>,
     counters: Counters,
 }
 
@@ -158,11 +163,13 @@ impl NodeCore {
             last_rejected_s: None,
             pending_notice: None,
             max_stamp_offset_s: f64::INFINITY,
+            stamp_offset_s: None,
             counters: Counters::default(),
         }
     }
 
-    /// Refuse samples stamped more than `max_offset_s` from their receive time (infinite: off).
+    /// Refuse samples whose stamp strays more than `max_offset_s` from their receive time plus
+    /// the sensor clock's learned offset (infinite: off).
     pub fn with_stamp_window(mut self, max_offset_s: f64) -> NodeCore {
         self.max_stamp_offset_s = max_offset_s;
         self
@@ -180,14 +187,34 @@ impl NodeCore {
         let stamp = sample.header.stamp;
         let ns = |t: Time| t.sec as i64 * 1_000_000_000 + t.nanosec as i64;
         let offset_s = (ns(stamp) - ns(wall)) as f64 * 1e-9;
-        if offset_s.abs() <= self.max_stamp_offset_s {
-            return Ok(());
-        }
+        let learned_s = match self.stamp_offset_s {
+            Some((learned, agreeing)) => {
+                if (offset_s - learned).abs() <= self.max_stamp_offset_s {
+                    self.stamp_offset_s = Some((learned, agreeing + 1));
+                    return Ok(());
+                }
+                if agreeing <= 1 {
+                    // Only one sample set the offset: it, not this one, may be the glitch.
+                    self.stamp_offset_s = Some((offset_s, 1));
+                    return Ok(());
+                }
+                learned
+            }
+            None => {
+                self.stamp_offset_s = Some((offset_s, 1));
+                return Ok(());
+            }
+        };
         self.counters.received += 1;
         let reason = format!(
-            "stamp {}.{:09} s is {offset_s:.3e} s from the receive time {}.{:09} s (stamp window \
-             ±{} s)",
-            stamp.sec, stamp.nanosec, wall.sec, wall.nanosec, self.max_stamp_offset_s
+            "stamp {}.{:09} s is {:.3e} s off the sensor clock's offset from the receive time \
+             {}.{:09} s (learned {learned_s:.3e} s; stamp window ±{} s)",
+            stamp.sec,
+            stamp.nanosec,
+            offset_s - learned_s,
+            wall.sec,
+            wall.nanosec,
+            self.max_stamp_offset_s
         );
         Err(self.rejected(sample, Rejection::StampWindow, reason, now_s, wall))
     }

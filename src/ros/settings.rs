@@ -100,15 +100,15 @@ pub struct TimingSection {
     /// Rejections closer together than this (s) are summed into one WARN, so a burst of bad
     /// samples at 1 kHz does not flood `/diagnostics`.
     pub warn_min_interval_s: f64,
-    /// A sample stamped further than this from its receive time (s, either way) is refused
-    /// before the advisor sees it (a zero stamp, a sensor clock far in the future); `inf`
-    /// turns the check off (e.g. a bag played back with its original stamps).
+    /// A sample whose stamp strays further than this (s, either way) from its receive time plus
+    /// the sensor clock's offset (learned from the first samples) is refused before the advisor
+    /// sees it (a stamp of 2³¹−1 s mid-run); `inf` turns the check off.
     #[serde(default = "default_max_stamp_offset_s")]
     pub max_stamp_offset_s: f64,
 }
 
-/// [`TimingSection::max_stamp_offset_s`] by default (s): an hour, far beyond any clock drift
-/// of a synchronised sensor and far short of a zero or saturated stamp.
+/// [`TimingSection::max_stamp_offset_s`] by default (s): an hour, far beyond any drift of a
+/// sensor clock against the node's and far short of a zeroed or saturated stamp.
 pub const DEFAULT_MAX_STAMP_OFFSET_S: f64 = 3600.0;
 
 fn default_max_stamp_offset_s() -> f64 {
