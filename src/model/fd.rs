@@ -724,7 +724,8 @@ impl FailureModel for FiniteDifference {
                 (self.cells * scale) as f64 * steps
             })
             .sum::<f64>();
-        if !(work <= super::MAX_FD_CELL_STEPS) {
+        // NaN work (an absurd scene) is refused too.
+        if work.is_nan() || work > super::MAX_FD_CELL_STEPS {
             return Err(super::over_work_bound(
                 rung,
                 work,
