@@ -16,7 +16,7 @@
 //! - [`msgs`]: the ROS 2 wire types and their CDR encoding;
 //! - [`advisor`]: the decision loop shared by the live node and replay;
 //! - [`audit`]: the MCAP audit log;
-//! - [`bench`]: speed-against-error and other benchmarks;
+//! - [`bench`](mod@bench): speed-against-error and other benchmarks;
 //! - `ros` (with the default `ros` feature): the live ROS 2 node (`faultmargin node`), its
 //!   settings and benchmarks; everything that needs DDS is behind that feature.
 //!

@@ -675,12 +675,10 @@ fn negative_numbers_reach_the_library_as_values() {
             "{plan}"
         );
     }
-    for (args, needle) in [(vec!["forecast", "--horizon-s", "-5"], "horizon_s = -5")] {
-        let out = faultmargin(&args);
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
-        assert!(err.contains(needle), "{args:?}: {err}");
-    }
+    let out = faultmargin(&["forecast", "--horizon-s", "-5"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("horizon_s = -5"), "{err}");
     // A negative pressure with a unit reaches the model, which says the ramp has not started.
     let out = faultmargin(&["profile", "--boundary-pressure", "-0.1sn"]);
     let err = String::from_utf8_lossy(&out.stderr);

@@ -14,7 +14,7 @@
 //!   the chain still vouches for, resynchronising past damage and declaring each gap;
 //! - [`show`]: a readable (or JSON) summary of a log;
 //! - [`replay`]: a rosbag2 MCAP recording of `sensor_msgs/msg/FluidPressure` → the advisor → a log;
-//! - [`bench`]: decisions logged per second (per-decision flush) and replay samples per second.
+//! - [`bench`](mod@bench): decisions logged per second (per-decision flush) and replay samples per second.
 //!
 //! ## Format (log format version 2)
 //! - Topics [`TOPIC_INPUT`], [`TOPIC_FORECAST`], [`TOPIC_DECISION`], [`TOPIC_DIAGNOSTICS`], each

@@ -8,7 +8,7 @@
 //! whole steps of its own time step as samples arrive (at most one boundary path of one sink
 //! window per advance); a decision copies each state, takes the last partial step to the
 //! newest sample, and runs the same future and shut-in scans and the same error budget as the
-//! one-off forecast ([`super::FdPlan`]). Memory and work per sample are bounded: the samples
+//! one-off forecast (`FdPlan`). Memory and work per sample are bounded: the samples
 //! kept are the last `keep_s` (what a grid started late, the noise and gap estimates and the
 //! sink need), and there is one state per grid.
 //!

@@ -8,7 +8,7 @@
 //! ROS time stamped on the node's own messages (diagnostics). Decisions and forecasts carry the
 //! stamp of the sample that triggered them, never the wall clock. The one decision no sample
 //! triggers, the stale hold ([`Advisor::on_silence`]), is stamped in the sensor's time base: the
-//! last accepted sample's stamp plus the monotonic time since it arrived ([`silence_stamp`]);
+//! last accepted sample's stamp plus the monotonic time since it arrived (`silence_stamp`);
 //! only when no sample was ever accepted does it take `wall`. The stamp is logged with the
 //! decision, and a replay re-issues the hold at it.
 //!

@@ -3,7 +3,7 @@
 //! - [`settings`]: `configs/node.toml`, typed and validated;
 //! - [`core`]: the node's logic without the middleware (advisor, staleness, diagnostics);
 //! - [`node`]: the `ros2-client` glue (topics, QoS, the executor, signals, shutdown order);
-//! - [`bench`]: latency, sustained rate and long-run benchmarks;
+//! - [`bench`](mod@bench): latency, sustained rate and long-run benchmarks;
 //! - [`source`]: a simulated pressure source for demos and benchmarks.
 
 pub mod bench;
