@@ -345,7 +345,8 @@ fn bad_files_give_clear_errors() {
         .arg(tmp("never.mcap"))
         .output()
         .unwrap();
-    assert_eq!(out.status.code(), Some(1));
+    // A topic the user named that the recording lacks is bad input.
+    assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("topics present"));
 }
 

@@ -754,8 +754,9 @@ fn a_spike_in_a_cli_history_is_dropped_with_a_warning() {
         "/examples/history_staircase.csv"
     ))
     .unwrap();
-    // One 1 MPa glitch a tenth of a second after the row at t = 0.2 s.
-    let spiked = shipped.replacen("0.2,21000\n", "0.2,21000\n0.25,1000000\n", 1);
+    // Two glitches after the row at t = 0.2 s: 1 MPa (outside the scene's plausible band) and,
+    // inside the band, 50 kPa above the staircase (a jump beyond what the pump can do).
+    let spiked = shipped.replacen("0.2,21000\n", "0.2,21000\n0.25,1000000\n0.27,71000\n", 1);
     assert_ne!(
         spiked, shipped,
         "the sample file has the row the spike follows"
@@ -773,7 +774,11 @@ fn a_spike_in_a_cli_history_is_dropped_with_a_warning() {
     assert!(a.status.success() && b.status.success());
     let err = String::from_utf8_lossy(&b.stderr);
     assert!(
-        err.contains("t = 0.25 s") && err.contains("sample dropped"),
+        err.contains("t = 0.25 s") && err.contains("plausible band"),
+        "{err}"
+    );
+    assert!(
+        err.contains("t = 0.27 s") && err.contains("beyond what the pump"),
         "{err}"
     );
     assert!(!String::from_utf8_lossy(&a.stderr).contains("sample dropped"));

@@ -116,9 +116,10 @@ pub enum AuditError {
 
 impl AuditError {
     /// A log that cannot be read, is corrupt or fails verification is a failure at run time
-    /// (exit 1 names the bad record), not bad usage.
+    /// (exit 1 names the bad record), not bad usage; a topic the user named that the recording
+    /// does not have is bad input.
     pub fn is_input_error(&self) -> bool {
-        false
+        matches!(self, AuditError::TopicAbsent { .. })
     }
 }
 

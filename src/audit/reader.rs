@@ -321,7 +321,15 @@ pub fn walk<R: Read + Seek>(
             truncated: false,
             next: None,
             record: format!("end of file at byte {read_so_far}"),
-            message: format!("{} bytes follow the end magic", len - read_so_far),
+            message: if read_so_far > len {
+                // The file grew while it was read (a log still being written).
+                format!(
+                    "{} bytes more than the {len} the file had when opened",
+                    read_so_far - len
+                )
+            } else {
+                format!("{} bytes follow the end magic", len - read_so_far)
+            },
         }));
     }
     Ok(WalkEnd { end: pos, chunks })

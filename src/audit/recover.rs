@@ -663,6 +663,10 @@ fn next_plausible(file: &mut File, from: u64, len: u64) -> Result<Option<u64>, A
         path: String::new(),
         message: e.to_string(),
     };
+    // A damaged stretch crafted to hold a plausible record header at every byte would otherwise
+    // make the scan read up to MAX_RECORD_BYTES per byte: the candidates' bodies are budgeted.
+    const CANDIDATE_BYTES_BUDGET: u64 = 64 * MAX_RECORD_BYTES as u64;
+    let mut candidate_bytes: u64 = 0;
     let mut block = vec![0u8; BLOCK + 9];
     let mut base = from;
     while base + 9 <= len {
@@ -682,6 +686,17 @@ fn next_plausible(file: &mut File, from: u64, len: u64) -> Result<Option<u64>, A
             if body_len > MAX_RECORD_BYTES as u64 || at + 9 + body_len > len {
                 continue;
             }
+            candidate_bytes += body_len;
+            if candidate_bytes > CANDIDATE_BYTES_BUDGET {
+                return Err(AuditError::Io {
+                    path: String::new(),
+                    message: format!(
+                        "resynchronising after byte {from}: {candidate_bytes} bytes of candidate \
+                         records checked without finding an intact one (budget \
+                         {CANDIDATE_BYTES_BUDGET}); the rest of the file is not salvageable"
+                    ),
+                });
+            }
             let mut body = vec![0u8; body_len as usize];
             file.seek(SeekFrom::Start(at + 9)).map_err(io)?;
             file.read_exact(&mut body).map_err(io)?;
@@ -698,7 +713,8 @@ fn next_plausible(file: &mut File, from: u64, len: u64) -> Result<Option<u64>, A
 fn finish(s: &mut Salvager<'_>, ending: Option<String>, input: &Path) -> Result<(), AuditError> {
     if !s.preamble_done {
         return Err(s.refuse_preamble(
-            "the file ends before the preamble's link record (the writer was killed while              creating the log)",
+            "the file ends before the preamble's link record (the writer was killed while \
+             creating the log)",
         ));
     }
     let input_len = std::fs::metadata(input).map(|m| m.len()).unwrap_or(0);

@@ -59,10 +59,10 @@ pub fn run(a: &ForecastArgs) -> Result<(), Error> {
     }
 }
 
-/// Reads a measured history CSV, converted as the scene says (absolute or excess).
-/// Reads a measured history and screens it as the live advisor screens its samples: a sample
-/// outside the scene's plausible band or beyond what the pump can do is dropped, with a warning
-/// on stderr naming it, so one spike cannot turn a forecast into a false "FAILED".
+/// Reads a measured history CSV, converted as the scene says (absolute or excess), and screens
+/// it as the live advisor screens its samples: a sample outside the scene's plausible band or
+/// beyond what the pump can do is dropped, with a warning on stderr naming it, so one spike
+/// cannot turn a forecast into a false "FAILED".
 pub fn read_history(scene: &Scene, path: &Path) -> Result<MeasuredHistory, Error> {
     let raw = MeasuredHistory::from_csv_str(
         &read(path)?,

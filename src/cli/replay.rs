@@ -93,6 +93,7 @@ fn check_settings(s: &AdvisorSettings) -> Result<(), String> {
         ("advisor.max_jump_rate_pa_s", s.max_jump_rate_pa_s, true),
         ("advisor.horizon_s", s.horizon_s, true),
         ("advisor.tolerance_pa", s.tolerance_pa, true),
+        ("advisor.max_gap_s", s.max_gap_s, true),
     ];
     for (field, value, positive) in fields {
         let ok = value.is_finite() && if positive { value > 0.0 } else { value >= 0.0 };

@@ -509,8 +509,6 @@ impl FiniteDifference {
         }
     }
 
-    /// First time the least-pressurised node reaches `threshold_pa`, with the boundary pressure
-    /// then; None if not before `t_end_s`.
     /// The time step of the protocol run at `scale` × the set steps per diffusion time, and the
     /// steps `advance` takes between two jumps closer than its close-interval window (the
     /// work per hold of a staircase whose hold is short against the step).
@@ -532,6 +530,8 @@ impl FiniteDifference {
         )
     }
 
+    /// First time the least-pressurised node reaches `threshold_pa`, with the boundary pressure
+    /// then; None if not before `t_end_s`.
     fn failure(
         &self,
         p: &Problem,
