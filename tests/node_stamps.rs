@@ -2,6 +2,7 @@
 //! first, a 1e300 Pa first sample, a stamp of 2³¹−1 s mid-run and one with nanosec = 2·10⁹.
 //! It must keep deciding at its cadence, report each on `/diagnostics`, and no sample may cost
 //! more than a bound.
+#![cfg(feature = "ros")]
 
 use faultmargin::advisor::{Advisor, AdvisorSettings};
 use faultmargin::msgs::{DiagnosticStatus, FluidPressure, Header, Time};
