@@ -39,16 +39,27 @@ pub struct AuditBench {
     pub verify_messages_per_s: f64,
 }
 
-/// A synthetic 10 Hz ramp of absolute pressure (Pa) starting at the scene's reference.
+/// A synthetic 10 Hz signal of absolute pressure (Pa): from the scene's reference up by 10 Pa a
+/// sample to 20 kPa above it, down again, and so on, so that a log of any length stays inside
+/// the advisor's plausible band and every sample is taken (a ramp without end would leave it).
 pub fn synthetic_samples(n: usize, reference_pa: f64) -> Vec<FluidPressure> {
+    const HALF_PERIOD: usize = 2000;
     (0..n)
-        .map(|i| FluidPressure {
-            header: Header {
-                stamp: Time::from_secs_f64(1000.0 + i as f64 * 0.1).unwrap_or_default(),
-                frame_id: "wellhead".into(),
-            },
-            fluid_pressure: reference_pa + 10.0 * i as f64,
-            variance: 1.0,
+        .map(|i| {
+            let k = i % (2 * HALF_PERIOD);
+            let rise = if k < HALF_PERIOD {
+                k
+            } else {
+                2 * HALF_PERIOD - k
+            };
+            FluidPressure {
+                header: Header {
+                    stamp: Time::from_secs_f64(1000.0 + i as f64 * 0.1).unwrap_or_default(),
+                    frame_id: "wellhead".into(),
+                },
+                fluid_pressure: reference_pa + 10.0 * rise as f64,
+                variance: 1.0,
+            }
         })
         .collect()
 }

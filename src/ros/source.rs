@@ -14,6 +14,10 @@ use ros2_client::{
 };
 use std::time::{Duration, Instant};
 
+/// Steps the simulated sensor climbs before it steps back down (100 steps of the paper's
+/// 0.01 σn: up to P0 + σn).
+pub const STAIRCASE_STEPS_UP: u64 = 100;
+
 /// The simulated sensor's signal.
 #[derive(Debug, Clone)]
 pub struct StaircaseSignal {
@@ -36,9 +40,13 @@ impl StaircaseSignal {
         }
     }
 
-    /// Excess pressure at `t_s` seconds after the start (Pa).
+    /// Excess pressure at `t_s` seconds after the start (Pa): a step up every hold for
+    /// [`STAIRCASE_STEPS_UP`] steps, then a step down every hold back to the start, and again, so
+    /// a source left running stays inside the advisor's plausible band.
     pub fn excess_pa(&self, t_s: f64) -> f64 {
-        let steps = (t_s.max(0.0) / self.hold_s).floor() + 1.0;
+        let up = STAIRCASE_STEPS_UP as f64;
+        let k = ((t_s.max(0.0) / self.hold_s).floor() + 1.0) % (2.0 * up);
+        let steps = if k <= up { k } else { 2.0 * up - k };
         self.initial_pa + self.step_pa * steps + self.ripple_pa * (t_s * 7.0).sin()
     }
 
