@@ -6,7 +6,6 @@
 
 mod audit_support;
 
-use faultmargin::advisor::{Advisor, AdvisorSettings};
 use faultmargin::audit::reader::{Mode, read_file};
 use faultmargin::audit::replay::read_recording;
 use faultmargin::audit::{
@@ -29,29 +28,7 @@ fn tmp(name: &str) -> PathBuf {
 
 /// A log of 10 decisions (100 samples, one out of order) and its decisions.
 fn write_log(path: &Path, compression: Compression) -> Vec<Decision> {
-    let scene = Scene::builtin_default();
-    let mut samples = synthetic_samples(100, scene.file.fluid.reference_pressure_pa);
-    samples.swap(42, 43);
-    let run = RunInfo {
-        run_id: "tamper".into(),
-        scene_name: scene.file.name.clone(),
-        scene_toml: faultmargin::scene::DEFAULT_SCENE_TOML.into(),
-    };
-    let options = AuditOptions {
-        fsync: FsyncPolicy::Never,
-        compression,
-        ..AuditOptions::default()
-    };
-    let mut w = AuditWriter::create_with(path, &run, &options, &BTreeMap::new()).unwrap();
-    let mut advisor = Advisor::new(scene, AdvisorSettings::default());
-    let mut decisions = Vec::new();
-    for s in &samples {
-        let step = advisor.on_sample(s).unwrap();
-        w.log_step(s, &step).unwrap();
-        decisions.extend(step.decision);
-    }
-    w.finish().unwrap();
-    decisions
+    audit_support::genuine_log(path, 100, compression)
 }
 
 fn find(haystack: &[u8], needle: &[u8]) -> usize {
@@ -117,7 +94,7 @@ fn intact_log_verifies_by_library_and_cli() {
     assert!(show.status.success());
     let v: serde_json::Value = serde_json::from_slice(&show.stdout).unwrap();
     assert_eq!(v["decisions"].as_array().unwrap().len(), decisions.len());
-    assert_eq!(v["run"]["run_id"], "tamper");
+    assert_eq!(v["run"]["run_id"], "harness");
 }
 
 #[test]
