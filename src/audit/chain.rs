@@ -148,6 +148,17 @@ impl Chain {
         self.records += 1;
     }
 
+    /// An attachment as a reader parsed it (verify and recover both link what they read).
+    pub fn attachment_record(&mut self, header: &mcap::records::AttachmentHeader, data: &[u8]) {
+        self.attachment(
+            &header.name,
+            &header.media_type,
+            header.log_time,
+            header.create_time,
+            data,
+        );
+    }
+
     /// Closes the open group: the new link and its number (from 1).
     pub fn close(&mut self) -> ([u8; 32], u64) {
         let group: [u8; 32] = std::mem::take(&mut self.group).finalize().into();

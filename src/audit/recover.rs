@@ -240,13 +240,7 @@ impl Salvager<'_> {
                 );
             }
             Record::Attachment { header, data, .. } => {
-                self.chain.attachment(
-                    &header.name,
-                    &header.media_type,
-                    header.log_time,
-                    header.create_time,
-                    data,
-                );
+                self.chain.attachment_record(header, data);
                 self.push(
                     Item::Attachment(header.clone(), data.to_vec()),
                     data.len() as u64,

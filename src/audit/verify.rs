@@ -989,13 +989,7 @@ impl Verifier {
             ));
         }
         self.scene_seen = true;
-        self.chain.attachment(
-            &header.name,
-            &header.media_type,
-            header.log_time,
-            header.create_time,
-            data,
-        );
+        self.chain.attachment_record(header, data);
         Ok(())
     }
 
