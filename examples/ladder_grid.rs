@@ -8,8 +8,9 @@
 //! guaranteed_margin_pa is the smallest margin over the horizon (forecast) or the margin the
 //! planner's judge proves for the chosen schedule (plan).
 //!
-//! pfail is the rung exact for the scene's protocol (the staircase), or, where its work bound
-//! refuses, the exact ramp series (the paper's proxy); forecast is the fidelity ladder at a
+//! pfail is the rung exact for the scene's protocol, the staircase (p_fail_pa its P^b_fail: a
+//! hold-by-hold search where its modes are affordable, else the window that the ramp proxy's
+//! crossings bracket, with half its width as the bound); forecast is the fidelity ladder at a
 //! 600 s horizon and 10 Pa tolerance from the scene's start; plan is a plan to 0.3 σn.
 
 use faultmargin::forecast::{ForecastRequest, forecast};
@@ -39,7 +40,7 @@ fn csv_text(s: &str) -> String {
 
 fn main() {
     println!(
-        "length_m,diffusivity_m2_s,normal_stress_pa,command,answered_by,error_bound_pa,\
+        "length_m,diffusivity_m2_s,normal_stress_pa,command,answered_by,p_fail_pa,error_bound_pa,\
          guaranteed_margin_pa,time_ms,outcome"
     );
     let base = Scene::builtin_default();
@@ -56,30 +57,55 @@ fn main() {
                     format!("injection.rate_pa_s={:e}", 0.01 * sn / 1.5),
                 ];
                 let refs: Vec<&str> = sets.iter().map(String::as_str).collect();
-                let row =
-                    |command: &str, by: &str, bound: f64, margin: f64, s: f64, outcome: &str| {
-                        println!(
-                            "{l:e},{alpha:e},{sn:e},{command},{by},{bound:e},{margin:e},{:.4},{}",
-                            s * 1e3,
-                            csv_text(outcome)
-                        )
-                    };
+                let row = |command: &str,
+                           by: &str,
+                           p_fail: f64,
+                           bound: f64,
+                           margin: f64,
+                           s: f64,
+                           outcome: &str| {
+                    println!(
+                        "{l:e},{alpha:e},{sn:e},{command},{by},{p_fail:e},{bound:e},{margin:e},{:.4},{}",
+                        s * 1e3,
+                        csv_text(outcome)
+                    )
+                };
                 let scene = match base.with_overrides(&refs) {
                     Ok(s) => s,
                     Err(e) => {
-                        row("scene", "-", f64::NAN, f64::NAN, 0.0, &e.to_string());
+                        row(
+                            "scene",
+                            "-",
+                            f64::NAN,
+                            f64::NAN,
+                            f64::NAN,
+                            0.0,
+                            &e.to_string(),
+                        );
                         continue;
                     }
                 };
                 let problem = Problem::from_scene(&scene);
-                let (r, s) = best_of(|| {
-                    rung(RungKind::Staircase)
-                        .predict(&problem)
-                        .or_else(|_| rung(RungKind::Series).predict(&problem))
-                });
+                let (r, s) = best_of(|| rung(RungKind::Staircase).predict(&problem));
                 match r {
-                    Ok(p) => row("pfail", p.model.name(), p.error_bound_pa, f64::NAN, s, "ok"),
-                    Err(e) => row("pfail", "-", f64::NAN, f64::NAN, s, &e.to_string()),
+                    Ok(p) => row(
+                        "pfail",
+                        p.model.name(),
+                        p.p_fail_pa,
+                        p.error_bound_pa,
+                        f64::NAN,
+                        s,
+                        "ok",
+                    ),
+                    Err(e) => row(
+                        "pfail",
+                        "-",
+                        f64::NAN,
+                        f64::NAN,
+                        f64::NAN,
+                        s,
+                        &e.to_string(),
+                    ),
                 }
                 let request = ForecastRequest {
                     history: None,
@@ -92,19 +118,36 @@ fn main() {
                     Ok(f) => row(
                         "forecast",
                         f.model.name(),
+                        f64::NAN,
                         f.error_bound_pa,
                         f.min_margin_pa,
                         s,
                         "ok",
                     ),
-                    Err(e) => row("forecast", "-", f64::NAN, f64::NAN, s, &e.to_string()),
+                    Err(e) => row(
+                        "forecast",
+                        "-",
+                        f64::NAN,
+                        f64::NAN,
+                        f64::NAN,
+                        s,
+                        &e.to_string(),
+                    ),
                 }
                 let constraints = Constraints::for_scene(&scene, 0.3 * sn);
                 let (r, s) = best_of(|| plan(&scene, None, &constraints));
                 match r {
                     // The planner's judge proves a margin (it carries its bound inside).
-                    Ok(p) => row("plan", &p.judged_by, f64::NAN, p.min_margin_pa, s, "ok"),
-                    Err(e) => row("plan", "-", f64::NAN, f64::NAN, s, &e.to_string()),
+                    Ok(p) => row(
+                        "plan",
+                        &p.judged_by,
+                        f64::NAN,
+                        f64::NAN,
+                        p.min_margin_pa,
+                        s,
+                        "ok",
+                    ),
+                    Err(e) => row("plan", "-", f64::NAN, f64::NAN, f64::NAN, s, &e.to_string()),
                 }
             }
         }

@@ -326,12 +326,8 @@ fn analytic_centre_pa(p: &Problem, kind: RungKind, t_s: f64) -> Result<Summed, M
             })
         }
         RungKind::Series => ramp_pressure(p, &SeriesRamp::default(), centre, t_s),
-        // Short against L²/α the similarity bound answers without summing modes (which take
-        // millions of terms when α is that of a tight clay).
-        RungKind::Staircase => match Staircase::short_time_centre(p, t_s) {
-            Some(c) => Ok(c),
-            None => Staircase::default().pressure(p, centre, t_s),
-        },
+        // Where the modes would run to millions (the L²/α of a tight clay), a bound answers.
+        RungKind::Staircase => Staircase::default().centre_pa(p, t_s),
         other => Err(ModelError::NotApplicable {
             rung: other.name(),
             reason: "not an analytic forecast rung".into(),

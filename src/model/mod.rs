@@ -215,12 +215,10 @@ impl Problem {
     }
 }
 
-/// Work ceilings, checked from an estimate before a rung solves: beyond them a rung refuses
-/// with the estimate and the ceiling rather than run for minutes. About a quarter to half a
-/// second each on one core of a 2020s x86 (a staircase point costs ~3 µs, an fd cell-step
-/// ~2.5 ns).
-pub const MAX_STAIRCASE_POINTS: f64 = 2.0e5;
-/// See [`MAX_STAIRCASE_POINTS`].
+/// Work ceiling of the fd rung, checked from an estimate before it solves: beyond it the rung
+/// refuses with the estimate and the ceiling rather than run for minutes. About half a second
+/// on one core of a 2020s x86 (an fd cell-step costs ~2.5 ns). The staircase rung's own
+/// ceiling is [`staircase::Staircase::max_term_evaluations`].
 pub const MAX_FD_CELL_STEPS: f64 = 2.0e8;
 
 /// The refusal of a rung whose estimated work is past its ceiling.

@@ -22,14 +22,27 @@
 //! (erfc, fast at small τ) when λτ < 0.3 and by modes otherwise; every sum has a tail bound.
 //!
 //! **Failure.** The centre is the least pressurised point (each piece is symmetric and
-//! unimodal). Holds whose boundary pressure is below P_c are skipped (the interior never
-//! exceeds the boundary); within a hold the centre is sampled at `samples_per_hold` times and
-//! the first sign change is bisected. A crossing and recrossing narrower than one sampling
-//! interval can be missed; the sample count is a setting. P^b_fail is the hold's boundary
-//! pressure, exact unless the bracket straddles a step.
+//! unimodal). Within a hold the centre is sampled at `samples_per_hold` times and the first
+//! sign change is bisected. A crossing and recrossing narrower than one sampling interval can
+//! be missed; the sample count is a setting. P^b_fail is the hold's boundary pressure, exact
+//! unless the bracket straddles a step.
+//!
+//! **Which holds.** The staircase's centre stays within a fixed band of the ramp proxy's (the
+//! series rung, same mean rate Ṗ = ΔP/t_h) at every time, so only the few holds where the ramp
+//! is within that band of P_c need a search, however many holds come before. The boundary
+//! leads the ramp's by ΔP(1 − τ/t_h) ∈ (0, ΔP], τ the time into the hold, and with the uniform
+//! sink that is the only difference: by the comparison principle the staircase's centre lies
+//! in [ramp, ramp + ΔP]. The impulsive sink's deficit is (ΔP/Kβ) Σ_j G(τ + j t_h) against the
+//! ramp sink's (Ṗ/Kβ) ∫₀ᵗ G; G (one step's remaining deficit at the centre) falls from 1 to 0,
+//! so the sum is within one term, 1, of the integral over t_h, and the centre lies in
+//! [ramp − ΔP/Kβ, ramp + ΔP(1 + 1/Kβ)]. With that lead [lo, hi] the first failure lies
+//! between the ramp's crossings of P_c − hi and P_c − lo (the ramp's centre is convex in t and
+//! rises through each level once). When even those holds cost more than
+//! [`Staircase::max_term_evaluations`] (a layer whose L²/α is 10¹² s needs ~10⁶ modes per
+//! point), that window itself is the answer, with half its width as the bound.
 
 use super::root::bisect_bracketed;
-use super::series::{Summed, cubic_mode_sum, sin_n_pi_theta};
+use super::series::{SeriesRamp, Summed, cubic_mode_sum, ramp_pressure, sin_n_pi_theta};
 use super::{FailureModel, FailurePrediction, ModelError, Problem, RungKind, finite};
 use crate::scene::StaircaseSink;
 use std::f64::consts::PI;
@@ -40,7 +53,9 @@ pub struct Staircase {
     pub tolerance_rel: f64,
     pub max_terms: usize,
     pub samples_per_hold: usize,
-    pub max_holds: u64,
+    /// The most mode terms a hold-by-hold search may sum (estimated before it starts); past it
+    /// the ramp-proxy window answers. About 4 ms on one core at ~40 ns a term.
+    pub max_term_evaluations: f64,
 }
 
 impl Default for Staircase {
@@ -49,7 +64,7 @@ impl Default for Staircase {
             tolerance_rel: 1e-13,
             max_terms: 4_000_000,
             samples_per_hold: 16,
-            max_holds: 50_000_000,
+            max_term_evaluations: 1.0e5,
         }
     }
 }
@@ -249,20 +264,20 @@ impl FailureModel for Staircase {
 
     fn predict(&self, p: &Problem) -> Result<FailurePrediction, ModelError> {
         p.require_uniform_diffusivity("staircase")?;
-        let first = Self::first_possible_hold(p);
-        // Work estimate: the ramp proxy fails at t_cf (eq:pfail), the staircase within about a
-        // hold of it; every hold from `first` to there is sampled.
-        let t_cf = (p.threshold_pa + p.steady_lag_pa() - p.initial_pressure_pa) / p.rate_pa_s;
-        let holds = (t_cf / p.hold_s + 1.0 - first as f64).max(1.0);
-        self.check_work(holds)?;
-        match self.scan(p, first, first.saturating_add(self.max_holds))? {
-            Some(prediction) => Ok(prediction),
-            None => Err(ModelError::NoFailure {
-                rung: RUNG,
-                horizon_s: (first.saturating_add(self.max_holds)) as f64 * p.hold_s,
-                reason: format!("searched {} holds", self.max_holds),
-            }),
+        let (t_a, t_b) = Self::failure_window_s(p)?;
+        let (first, end) = Self::window_holds(p, t_a, t_b);
+        if !self.search_affordable(p, end.saturating_sub(first)) {
+            return Ok(Self::window_answer(p, t_a, t_b));
         }
+        self.scan(p, first, end)?
+            .ok_or_else(|| ModelError::NoFailure {
+                rung: RUNG,
+                horizon_s: end as f64 * p.hold_s,
+                reason: format!(
+                    "no sign change sampled in holds {first}..{end}, where the ramp proxy \
+                     brackets the failure; raise samples_per_hold"
+                ),
+            })
     }
 }
 
@@ -274,42 +289,154 @@ impl Staircase {
             .max(0.0) as u64
     }
 
-    /// Refuses a scan of `holds` holds past [`super::MAX_STAIRCASE_POINTS`] centre evaluations.
-    fn check_work(&self, holds: f64) -> Result<(), ModelError> {
-        let points = holds * self.samples_per_hold.max(1) as f64;
-        if points <= super::MAX_STAIRCASE_POINTS {
-            Ok(())
-        } else {
-            Err(super::over_work_bound(
-                RUNG,
-                points,
-                super::MAX_STAIRCASE_POINTS,
-                "centre evaluations (holds × samples per hold)",
-                "the ramp rungs (closed-form, series) answer the ramp proxy",
-            ))
+    /// The band [lo, hi] (Pa) that the staircase's centre keeps about the ramp proxy's at every
+    /// time (see the module doc): [0, ΔP] under the uniform sink, [−ΔP/Kβ, ΔP(1 + 1/Kβ)] under
+    /// the impulsive one.
+    fn lead_over_ramp_pa(p: &Problem) -> (f64, f64) {
+        match p.sink {
+            StaircaseSink::Uniform => (0.0, p.step_pa),
+            StaircaseSink::Impulsive => (-p.step_pa / p.k_beta, p.step_pa * (1.0 + 1.0 / p.k_beta)),
         }
     }
 
-    /// The failure if it comes by `horizon_s`, else None: the search covers only the holds up
-    /// to the horizon, so its work is bounded by the horizon, not by the time to failure.
+    /// When the ramp proxy's centre first reaches `level_pa`, as a certified interval (s);
+    /// [0, 0] when it starts there.
+    fn ramp_crossing_s(p: &Problem, level_pa: f64) -> Result<(f64, f64), ModelError> {
+        if level_pa <= p.initial_pressure_pa {
+            return Ok((0.0, 0.0));
+        }
+        let mut ramp = p.clone();
+        ramp.threshold_pa = level_pa;
+        ramp.staircase = false;
+        let crossing = SeriesRamp::default().predict(&ramp)?;
+        Ok((
+            (crossing.t_fail_s - crossing.t_error_bound_s).max(0.0),
+            crossing.t_fail_s + crossing.t_error_bound_s,
+        ))
+    }
+
+    /// The times [t_a, t_b] (s) between which the staircase first fails: the ramp proxy's
+    /// crossings of P_c − hi and P_c − lo, and no earlier than the boundary reaches P_c.
+    pub(crate) fn failure_window_s(p: &Problem) -> Result<(f64, f64), ModelError> {
+        let (lo, hi) = Self::lead_over_ramp_pa(p);
+        let earliest = Self::first_possible_hold(p) as f64 * p.hold_s;
+        let t_a = Self::ramp_crossing_s(p, p.threshold_pa - hi)?
+            .0
+            .max(earliest);
+        let t_b = Self::ramp_crossing_s(p, p.threshold_pa - lo)?.1.max(t_a);
+        Ok((finite(RUNG, "t_a", t_a)?, finite(RUNG, "t_b", t_b)?))
+    }
+
+    /// The holds `first..end` that cover [t_a, t_b].
+    fn window_holds(p: &Problem, t_a: f64, t_b: f64) -> (u64, u64) {
+        let first = Self::completed_holds(p, t_a).max(Self::first_possible_hold(p));
+        let end = Self::completed_holds(p, t_b)
+            .saturating_add(1)
+            .max(first.saturating_add(1));
+        (first, end)
+    }
+
+    /// Mode terms one centre evaluation sums, estimated: the older steps' kernel runs to the
+    /// mode n where λn²t_h ≈ 40 (e^{−40} is far below any tolerance), odd n only, and the
+    /// uniform sink's series needs no more.
+    fn terms_per_point(p: &Problem) -> f64 {
+        let lambda_hold = p.lambda_1_s() * p.hold_s;
+        2.0 * (0.5 * (40.0 / lambda_hold).sqrt() + 1.0)
+    }
+
+    /// Whether sampling `holds` holds (and bisecting the one that fails) fits
+    /// [`Self::max_term_evaluations`].
+    fn search_affordable(&self, p: &Problem, holds: u64) -> bool {
+        let points = holds as f64 * self.samples_per_hold.max(1) as f64 + 64.0;
+        points * Self::terms_per_point(p) <= self.max_term_evaluations
+    }
+
+    /// The failure from the window alone: the boundary is non-decreasing, so P^b_fail lies
+    /// between its values at t_a and t_b.
+    fn window_answer(p: &Problem, t_a: f64, t_b: f64) -> FailurePrediction {
+        let (p_a, p_b) = (
+            Self::boundary_pressure_pa(p, t_a),
+            Self::boundary_pressure_pa(p, t_b),
+        );
+        FailurePrediction {
+            p_fail_pa: 0.5 * (p_a + p_b),
+            error_bound_pa: 0.5 * (p_b - p_a) + 2.0 * f64::EPSILON * p_b.abs(),
+            t_fail_s: 0.5 * (t_a + t_b),
+            t_error_bound_s: 0.5 * (t_b - t_a) + 2.0 * f64::EPSILON * t_b,
+            model: RungKind::Staircase,
+            detail: format!(
+                "between the ramp proxy's crossings of P_c − lead (t = {t_a:.6e} … {t_b:.6e} s, \
+                 {} holds of t_h = {:.4e} s); a hold-by-hold search there would sum ~{:.1e} mode \
+                 terms per point",
+                Self::window_holds(p, t_a, t_b).1 - Self::window_holds(p, t_a, t_b).0,
+                p.hold_s,
+                Self::terms_per_point(p)
+            ),
+        }
+    }
+
+    /// The failure if it comes by `horizon_s`, else None: only the holds up to the horizon
+    /// that the window leaves are searched.
     pub fn predict_within(
         &self,
         p: &Problem,
         horizon_s: f64,
     ) -> Result<Option<FailurePrediction>, ModelError> {
         p.require_uniform_diffusivity("staircase")?;
-        let first = Self::first_possible_hold(p);
-        let last = (horizon_s / p.hold_s).floor().max(0.0) + 1.0;
-        if last <= first as f64 {
-            return Ok(None);
-        }
         if Self::boundary_reach_at_centre_pa(p, horizon_s).is_some() {
             return Ok(None);
         }
-        self.check_work(last - first as f64)?;
+        let (t_a, t_b) = Self::failure_window_s(p)?;
+        if t_a > horizon_s {
+            return Ok(None);
+        }
+        let (first, end) = Self::window_holds(p, t_a, t_b);
+        let end = end.min(Self::completed_holds(p, horizon_s).saturating_add(1));
+        if !self.search_affordable(p, end.saturating_sub(first)) {
+            if t_b <= horizon_s {
+                return Ok(Some(Self::window_answer(p, t_a, t_b)));
+            }
+            return Err(super::over_work_bound(
+                RUNG,
+                (end.saturating_sub(first)) as f64
+                    * self.samples_per_hold.max(1) as f64
+                    * Self::terms_per_point(p),
+                self.max_term_evaluations,
+                "mode terms (holds × samples × modes), with the horizon inside the failure window",
+                "the fd rung answers",
+            ));
+        }
         Ok(self
-            .scan(p, first, last as u64)?
+            .scan(p, first, end)?
             .filter(|f| f.t_fail_s <= horizon_s))
+    }
+
+    /// The centre pressure at `t_s` (Pa, excess) with its bound, by the cheapest way the work
+    /// allows: the exact sum where its modes are few, else the tighter of the short-time
+    /// similarity bound and the ramp-proxy band.
+    pub(crate) fn centre_pa(&self, p: &Problem, t_s: f64) -> Result<Summed, ModelError> {
+        let centre = 0.5 * p.length_m;
+        let short = Self::short_time_centre(p, t_s);
+        // The sum's tolerance is relative to the scene's largest pressure, the steady lag,
+        // which for a tight layer dwarfs what the centre sees in a short horizon.
+        let sum_tolerance_pa = self.tolerance_rel * p.pressure_scale_pa();
+        if let Some(short) = short.filter(|s| s.error_bound <= sum_tolerance_pa) {
+            return Ok(short);
+        }
+        if Self::terms_per_point(p) <= self.max_term_evaluations {
+            return self.pressure(p, centre, t_s);
+        }
+        let ramp = ramp_pressure(p, &SeriesRamp::default(), centre, t_s)?;
+        let (lo, hi) = Self::lead_over_ramp_pa(p);
+        let band = Summed {
+            value: ramp.value + 0.5 * (lo + hi),
+            error_bound: ramp.error_bound + 0.5 * (hi - lo) + 4.0 * f64::EPSILON * ramp.value.abs(),
+            terms: ramp.terms,
+        };
+        Ok(match short {
+            Some(short) if short.error_bound < band.error_bound => short,
+            _ => band,
+        })
     }
 
     /// Whether the centre provably stays below P_c up to `horizon_s` because the boundary has
@@ -427,5 +554,111 @@ impl Staircase {
             }
         }
         Ok(None)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::Scene;
+
+    /// The paper's scene with the given overrides, as the staircase sees it.
+    fn problem(sets: &[String]) -> Problem {
+        let refs: Vec<&str> = sets.iter().map(String::as_str).collect();
+        let scene = Scene::builtin_default()
+            .with_overrides(&refs)
+            .expect("a valid scene");
+        Problem::from_scene(&scene)
+    }
+
+    /// Scenes across L²/α (10⁻²–10⁴ s against a 1.5 s hold), both sinks, Kβ from 0.05 to 5.
+    fn scenes() -> Vec<Problem> {
+        let mut out = Vec::new();
+        for (l, alpha) in [
+            (0.1, 1.0),
+            (0.1, 1e-2),
+            (1.0, 1e-2),
+            (1.0, 1e-4),
+            (0.1, 1e-6),
+        ] {
+            for sink in ["uniform", "impulsive"] {
+                for k_beta in [0.05, 0.5, 5.0] {
+                    out.push(problem(&[
+                        format!("fault.length_m={l:e}"),
+                        format!("fluid.diffusivity_m2_s={alpha:e}"),
+                        format!("injection.staircase_sink=\"{sink}\""),
+                        format!("packing.k_beta={k_beta:e}"),
+                    ]));
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn the_window_search_finds_the_failure_a_search_of_every_hold_finds() {
+        let rung = Staircase {
+            max_term_evaluations: f64::INFINITY,
+            ..Staircase::default()
+        };
+        for (i, p) in scenes().iter().enumerate() {
+            let windowed = rung.predict(p).expect("the windowed search answers");
+            let first = Staircase::first_possible_hold(p);
+            let every = rung
+                .scan(p, first, first + 2_000_000)
+                .expect("the full search runs")
+                .expect("the full search finds a failure");
+            assert_eq!(windowed.t_fail_s, every.t_fail_s, "scene {i}");
+            assert_eq!(windowed.p_fail_pa, every.p_fail_pa, "scene {i}");
+        }
+    }
+
+    #[test]
+    fn the_window_answer_contains_the_searched_failure() {
+        let rung = Staircase {
+            max_term_evaluations: f64::INFINITY,
+            ..Staircase::default()
+        };
+        for (i, p) in scenes().iter().enumerate() {
+            let searched = rung.predict(p).expect("the search answers");
+            let (t_a, t_b) = Staircase::failure_window_s(p).expect("a window");
+            let window = Staircase::window_answer(p, t_a, t_b);
+            assert!(
+                (searched.t_fail_s - window.t_fail_s).abs() <= window.t_error_bound_s,
+                "scene {i}: t {} outside {} ± {}",
+                searched.t_fail_s,
+                window.t_fail_s,
+                window.t_error_bound_s
+            );
+            assert!(
+                (searched.p_fail_pa - window.p_fail_pa).abs() <= window.error_bound_pa,
+                "scene {i}: P {} outside {} ± {}",
+                searched.p_fail_pa,
+                window.p_fail_pa,
+                window.error_bound_pa
+            );
+        }
+    }
+
+    #[test]
+    fn the_centre_band_contains_the_exact_centre() {
+        let exact = Staircase::default();
+        let banded = Staircase {
+            max_term_evaluations: 0.0,
+            ..Staircase::default()
+        };
+        for (i, p) in scenes().iter().enumerate() {
+            for t in [0.0, 0.7, 3.0, 40.0, 900.0] {
+                let e = exact.pressure(p, 0.5 * p.length_m, t).expect("exact");
+                let b = banded.centre_pa(p, t).expect("banded");
+                assert!(
+                    (e.value - b.value).abs() <= b.error_bound + e.error_bound,
+                    "scene {i}, t {t}: exact {} vs {} ± {}",
+                    e.value,
+                    b.value,
+                    b.error_bound
+                );
+            }
+        }
     }
 }
