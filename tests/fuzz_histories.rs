@@ -1,7 +1,7 @@
 //! Fuzzed measured histories, seeded and reproducible: the paper's staircase sampled with
 //! random intervals, gaps from seconds to a week, samples 10⁶ s apart, spikes and absurd
 //! values. Each is screened as the advisor screens live samples, then forecast: the answer is
-//! finite and sane (or a clear error), in under a second, without a panic.
+//! finite and sane (or a clear error), in under a second of CPU, without a panic.
 //!
 //! CI runs `FUZZ_HISTORIES` histories (default 300); the long run is
 //! `FUZZ_HISTORIES=10000 cargo test --release --test fuzz_histories -- --nocapture`.
@@ -14,7 +14,6 @@ use faultmargin::forecast::{ForecastRequest, forecast};
 use faultmargin::protocol::MeasuredHistory;
 use faultmargin::scene::Scene;
 use std::panic::{AssertUnwindSafe, catch_unwind};
-use std::time::Instant;
 
 const ANSWER_BOUND_S: f64 = 1.0;
 const WEEK_S: f64 = 7.0 * 86_400.0;
@@ -87,7 +86,7 @@ fn fuzzed_histories_are_screened_and_answered_sanely_and_quickly() {
                 continue;
             }
         };
-        let started = Instant::now();
+        let started_cpu_s = common::process_cpu_s();
         let outcome = catch_unwind(AssertUnwindSafe(|| {
             let (kept, why) = screen_history(&scene, &settings, &raw).map_err(|e| e.to_string())?;
             let request = ForecastRequest {
@@ -98,10 +97,13 @@ fn fuzzed_histories_are_screened_and_answered_sanely_and_quickly() {
             };
             Ok::<_, String>((kept, why, forecast(&scene, &request)))
         }));
-        let took = started.elapsed().as_secs_f64();
+        let took = common::process_cpu_s() - started_cpu_s;
         slowest_s = slowest_s.max(took);
         if took > ANSWER_BOUND_S {
-            failures.push(format!("#{i}: took {took:.2} s ({} samples)", raw.len()));
+            failures.push(format!(
+                "#{i}: took {took:.2} s of CPU ({} samples)",
+                raw.len()
+            ));
         }
         match outcome {
             Err(_) => failures.push(format!("#{i}: panicked")),

@@ -2,7 +2,7 @@
 //! value from 10⁻¹² to 10¹² times the shipped one, or to a hostile special (0, negative, 10³⁰⁰,
 //! NaN, inf). Every scene is refused naming a field, or accepted and then answered by every
 //! rung, the forecast and the planner with finite values (or a clear error), each in under a
-//! second, without a panic; a value far outside physics is never accepted silently.
+//! second of CPU, without a panic; a value far outside physics is never accepted silently.
 //!
 //! CI runs `FUZZ_SCENES` scenes (default 300); the long run is
 //! `FUZZ_SCENES=10000 cargo test --release --test fuzz_scenes -- --nocapture`. `FUZZ_SEED`
@@ -16,9 +16,8 @@ use faultmargin::model::{Problem, RungKind, rung};
 use faultmargin::planner::{Constraints, plan};
 use faultmargin::scene::Scene;
 use std::panic::{AssertUnwindSafe, catch_unwind};
-use std::time::Instant;
 
-/// Longest any one answer may take (s).
+/// Most CPU time any one answer may take (s).
 const ANSWER_BOUND_S: f64 = 1.0;
 
 /// The keys fuzzed, with physical sanity limits the test holds independently of the scene
@@ -93,15 +92,15 @@ fn mutation(rng: &mut SplitMix, base: &Scene) -> Vec<(&'static str, String, f64)
 fn check_scene(scene: &Scene) -> Vec<String> {
     let mut problems = Vec::new();
     let mut timed = |what: &str, f: &mut dyn FnMut() -> Result<(), String>| {
-        let started = Instant::now();
+        let started_cpu_s = common::process_cpu_s();
         match catch_unwind(AssertUnwindSafe(&mut *f)) {
             Ok(Ok(())) => {}
             Ok(Err(e)) => problems.push(format!("{what}: {e}")),
             Err(_) => problems.push(format!("{what}: panicked")),
         }
-        let took = started.elapsed().as_secs_f64();
+        let took = common::process_cpu_s() - started_cpu_s;
         if took > ANSWER_BOUND_S {
-            problems.push(format!("{what}: took {took:.2} s"));
+            problems.push(format!("{what}: took {took:.2} s of CPU"));
         }
     };
     let problem = Problem::from_scene(scene);

@@ -180,3 +180,16 @@ pub fn interop_python() -> std::path::PathBuf {
     );
     std::path::PathBuf::from(String::from_utf8_lossy(&out.stdout).trim().to_string())
 }
+
+/// CPU seconds this process has used. The fuzzers bound an answer's cost by it rather than by
+/// wall time, which other work on a shared machine stretches.
+pub fn process_cpu_s() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes one timespec through a valid pointer.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
+    assert_eq!(rc, 0, "clock_gettime(CLOCK_PROCESS_CPUTIME_ID)");
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+}
