@@ -74,6 +74,7 @@ pub mod protocol;
 pub mod ros;
 pub mod scene;
 pub mod units;
+pub mod validity;
 
 use thiserror::Error;
 

@@ -105,6 +105,11 @@ pub struct FluidSection {
     /// Hydrostatic reference pressure (Pa, absolute): sensors report absolute pressure and the
     /// models use excess pressure above this reference.
     pub reference_pressure_pa: f64,
+    /// The fluid's vapour pressure (Pa, absolute). Default 2339 Pa, water at 20 °C. A pore
+    /// pressure below it would cavitate: the linear model knows no such limit, so outputs that
+    /// reach it are flagged as outside the model's validity.
+    #[serde(default = "default_vapour_pressure_pa")]
+    pub vapour_pressure_pa: f64,
     /// Which α to use when both `diffusivity_m2_s` and κ, η, β_f, φ are given: `"given"` or
     /// `"derived"` (α = κ/(η β_f φ)). Required in that case, so no choice is silent.
     pub diffusivity_source: Option<DiffusivitySource>,
@@ -141,6 +146,10 @@ impl DiffusivityTable {
 
 fn default_fluid_density() -> f64 {
     1000.0
+}
+
+fn default_vapour_pressure_pa() -> f64 {
+    2339.0
 }
 
 /// Where α comes from when a scene gives both forms.
@@ -711,6 +720,12 @@ impl Scene {
             "≥ 0 Pa absolute (hydrostatic pressure; 101325 at a lab bench)",
         )?;
         positive("fluid.density_kg_m3", fl.density_kg_m3, "fluid density")?;
+        check(
+            "fluid.vapour_pressure_pa",
+            fl.vapour_pressure_pa,
+            |v| v >= 0.0 && v.is_finite(),
+            "≥ 0 Pa absolute (water: 2339 Pa at 20 °C, 101325 Pa at 100 °C)",
+        )?;
         let derived = match (
             fl.permeability_m2,
             fl.viscosity_pa_s,

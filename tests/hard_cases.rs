@@ -207,3 +207,109 @@ fn full_condition_declines_when_the_first_mode_is_not_enough() {
     let s = SeriesRamp::default().predict(&p).unwrap();
     assert!(s.p_fail_pa > p.threshold_pa);
 }
+
+/// A scene whose linear model pulls the pore pressure below the fluid's vapour pressure:
+/// impulsive steps of ΔP/Kβ = 100 kPa each into a layer at one atmosphere. Both the analytic
+/// forecast (a proven lower bound on the dip) and the fd forecast from a measured history (the
+/// computed state) report it as outside the model's validity, never as a plain margin.
+#[test]
+fn a_forecast_of_suction_is_flagged_outside_validity() {
+    use faultmargin::forecast::{ForecastRequest, forecast};
+    use faultmargin::protocol::MeasuredHistory;
+    use faultmargin::validity::Validity;
+    let scene = scene_with(&[
+        ("packing.k_beta", "0.01".into()),
+        ("injection.staircase_sink", "\"impulsive\"".into()),
+    ])
+    .unwrap();
+    let suction = |flags: &[Validity]| {
+        flags.iter().find_map(|v| match v {
+            Validity::Suction {
+                lowest_absolute_pa, ..
+            } => Some(*lowest_absolute_pa),
+            _ => None,
+        })
+    };
+    let analytic = forecast(
+        &scene,
+        &ForecastRequest {
+            history: None,
+            schedule: None,
+            horizon_s: 300.0,
+            tolerance_pa: 10.0,
+        },
+    )
+    .unwrap();
+    let lowest = suction(&analytic.validity).expect("the analytic forecast flags suction");
+    assert!(lowest < scene.file.fluid.vapour_pressure_pa, "{lowest}");
+    assert!(
+        analytic.validity[0]
+            .to_string()
+            .starts_with("outside the model's validity")
+    );
+
+    // Two samples of the scene's own staircase: the fd rung computes the dip itself.
+    let p0 = scene.file.injection.initial_pressure_pa;
+    let step = scene.file.injection.step_pa;
+    let history =
+        MeasuredHistory::new(vec![0.0, 1.0], vec![p0 + step, p0 + step], "two steps").unwrap();
+    let fd = forecast(
+        &scene,
+        &ForecastRequest {
+            history: Some(history),
+            schedule: None,
+            horizon_s: 30.0,
+            tolerance_pa: 100.0,
+        },
+    )
+    .unwrap();
+    let lowest = suction(&fd.validity).expect("the fd forecast flags suction");
+    assert!(lowest < scene.file.fluid.vapour_pressure_pa, "{lowest}");
+}
+
+/// The shipped scenes stay inside the model's validity.
+#[test]
+fn the_shipped_scenes_forecast_inside_validity() {
+    use faultmargin::forecast::{ForecastRequest, forecast};
+    for name in ["paper_L72", "paper_L192", "paper_L384"] {
+        let path = format!("{}/configs/{name}.toml", env!("CARGO_MANIFEST_DIR"));
+        let scene = faultmargin::scene::Scene::from_path(std::path::Path::new(&path), &[]).unwrap();
+        let f = forecast(
+            &scene,
+            &ForecastRequest {
+                history: None,
+                schedule: None,
+                horizon_s: 600.0,
+                tolerance_pa: 10.0,
+            },
+        )
+        .unwrap();
+        assert!(f.validity.is_empty(), "{name}: {:?}", f.validity);
+    }
+}
+
+/// A failure pressure beyond σn (a tiny Kβ makes the lag exceed the normal stress) is flagged.
+#[test]
+fn a_failure_beyond_the_normal_stress_is_flagged() {
+    use faultmargin::forecast::{ForecastRequest, forecast};
+    use faultmargin::validity::Validity;
+    let scene = scene_with(&[("packing.k_beta", "0.01".into())]).unwrap();
+    let f = forecast(
+        &scene,
+        &ForecastRequest {
+            history: None,
+            schedule: None,
+            horizon_s: 600.0,
+            tolerance_pa: 10.0,
+        },
+    )
+    .unwrap();
+    assert!(f.fails_within_horizon);
+    assert!(
+        f.validity
+            .iter()
+            .any(|v| matches!(v, Validity::FailureBeyondNormalStress { .. })),
+        "{:?}",
+        f.validity
+    );
+}

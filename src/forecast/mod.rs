@@ -30,6 +30,7 @@ use crate::model::staircase::Staircase;
 use crate::model::{ModelError, Problem, RungKind, rung};
 use crate::protocol::{BoundaryPath, MeasuredHistory, Schedule};
 use crate::scene::{ProtocolKind, Scene, StaircaseSink};
+use crate::validity::{self, Validity};
 use serde::Serialize;
 use std::f64::consts::PI;
 use std::time::Instant;
@@ -158,6 +159,13 @@ pub struct Forecast {
     /// Grid used by the finite-difference rung (cells, steps per diffusion time), if it answered.
     pub grid: Option<(usize, usize)>,
     pub compute_time_s: f64,
+    /// The lowest pressure anywhere in the layer from now to the horizon and after shut-in
+    /// (Pa): computed by the fd rung, a proven lower bound from the analytic rungs.
+    pub lowest_pressure_pa: f64,
+    /// The highest boundary pressure from now to the horizon (or the failure) (Pa).
+    pub highest_pressure_pa: f64,
+    /// The limits of the model's validity this forecast crosses; empty when within them.
+    pub validity: Vec<Validity>,
 }
 
 /// Forecasts with the cheapest rung that meets the tolerance.
@@ -419,6 +427,14 @@ fn analytic_answer(
         p.initial_pressure_pa
     };
     let shut_in_fails = boundary_now > p.threshold_pa;
+    let until_s = failure.map_or(horizon, |f| f.0.min(horizon));
+    let highest_pa = if p.staircase {
+        Staircase::boundary_pressure_pa(p, until_s)
+    } else {
+        p.initial_pressure_pa + p.rate_pa_s * until_s
+    };
+    let lowest_pa = analytic_lowest_pressure_pa(p, until_s);
+    let validity = validity::check(p, lowest_pa, true, highest_pa, failure.map(|f| f.1));
     Ok(Forecast {
         now_s: 0.0,
         boundary_pressure_pa: boundary_now,
@@ -443,7 +459,26 @@ fn analytic_answer(
         reason: String::new(),
         grid: None,
         compute_time_s: 0.0,
+        lowest_pressure_pa: lowest_pa,
+        highest_pressure_pa: highest_pa,
+        validity,
     })
+}
+
+/// A lower bound on the pressure anywhere in the layer up to `until_s` under the scene's
+/// protocol (Pa). The boundary only raises the layer above P0 (comparison principle), so only
+/// the dilative sink lowers it: its deficit at the centre, the least pressurised point, is
+/// (Ṗ/Kβ) ∫₀ᵗ G for the ramp and the uniform sink, where G ≤ 1 is one step's remaining deficit
+/// and ∫₀^∞ G = L²/(8α); the impulsive sink's is (ΔP/Kβ) Σ_j G(τ + j t_h), within one term of
+/// that integral over t_h.
+fn analytic_lowest_pressure_pa(p: &Problem, until_s: f64) -> f64 {
+    let exposure_s = until_s.min(p.length_m * p.length_m / (8.0 * p.diffusivity_m2_s));
+    let sink_pa = if p.staircase && p.sink == StaircaseSink::Impulsive {
+        p.step_pa / p.k_beta * (exposure_s / p.hold_s + 1.0)
+    } else {
+        p.rate_pa_s / p.k_beta * exposure_s
+    };
+    p.initial_pressure_pa - sink_pa
 }
 
 /// The scene's protocol as a schedule from an equilibrated start at `now`.
@@ -469,6 +504,36 @@ struct RunResult {
     fail: Option<(f64, f64)>,
     shut_in_min_margin_pa: f64,
     shut_in_fail_s: Option<f64>,
+    /// The pressure range the layer went through, now to the horizon and after shut-in (Pa).
+    range: PressureRange,
+}
+
+/// The lowest pressure anywhere in the layer and the highest at its boundary over a run (Pa).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct PressureRange {
+    lowest_pa: f64,
+    highest_pa: f64,
+}
+
+impl PressureRange {
+    fn of(state: &FdState, boundary_pa: f64) -> PressureRange {
+        PressureRange {
+            lowest_pa: min_pressure(state, boundary_pa),
+            highest_pa: boundary_pa,
+        }
+    }
+
+    fn widen(&mut self, other: PressureRange) {
+        self.lowest_pa = self.lowest_pa.min(other.lowest_pa);
+        self.highest_pa = self.highest_pa.max(other.highest_pa);
+    }
+}
+
+/// What [`scan`] saw.
+struct Scanned {
+    min_margin_pa: f64,
+    fail: Option<(f64, f64)>,
+    range: PressureRange,
 }
 
 /// Minimum over the interior nodes (the boundary is never below its neighbours' minimum for a
@@ -505,8 +570,8 @@ fn fraction_above(state: &FdState, boundary_pa: f64, threshold: f64) -> f64 {
     above / n as f64
 }
 
-/// Runs `path` from `state` to `t_end_s`, returning the smallest margin and the first crossing
-/// (time, boundary pressure), stopping there.
+/// Runs `path` from `state` to `t_end_s`, returning the smallest margin, the first crossing
+/// (time, boundary pressure), stopping there, and the pressures passed through.
 fn scan(
     solver: &FiniteDifference,
     grid: &Grid,
@@ -515,7 +580,7 @@ fn scan(
     state: &mut FdState,
     t_end_s: f64,
     threshold: f64,
-) -> (f64, Option<(f64, f64)>) {
+) -> Scanned {
     let b0 = path.pressure_pa(state.t_s);
     let m0 = threshold - min_pressure(state, b0);
     let mut min_margin = m0;
@@ -525,17 +590,27 @@ fn scan(
     if drop != 0.0 {
         state.interior_pa.iter_mut().for_each(|u| *u -= drop);
     }
+    let mut range = PressureRange::of(state, b0);
     if m0 <= 0.0 {
-        return (min_margin, Some((state.t_s, b0)));
+        return Scanned {
+            min_margin_pa: min_margin,
+            fail: Some((state.t_s, b0)),
+            range,
+        };
     }
     let t_fail = solver.first_crossing(grid, path, stepping, state, t_end_s, threshold, |s, b| {
         min_margin = min_margin.min(threshold - min_pressure(s, b));
+        range.widen(PressureRange::of(s, b));
     });
     let fail = t_fail.map(|t| (t, path.pressure_left_pa(t)));
     if fail.is_some() {
         min_margin = min_margin.min(0.0);
     }
-    (min_margin, fail)
+    Scanned {
+        min_margin_pa: min_margin,
+        fail,
+        range,
+    }
 }
 
 fn fd_forecast(
@@ -790,7 +865,8 @@ impl<'a> FdPlan<'a> {
         let margin = threshold - min_pressure(&state, b_now);
         let fraction = fraction_above(&state, b_now, threshold);
         let mut future = state.clone();
-        let (min_margin, fail) = scan(
+        let mut range = PressureRange::of(&state, b_now);
+        let horizon = scan(
             solver,
             grid,
             &self.path,
@@ -799,6 +875,7 @@ impl<'a> FdPlan<'a> {
             now + self.horizon_s,
             threshold,
         );
+        range.widen(horizon.range);
         // After shut-in the layer tends to P^b now. The least-pressurised point can pass P_c
         // only if P^b does, or if a falling moving average (compaction) still acts as a source:
         // otherwise the verdict is "holds" with the limit P_c − P^b, and no run is needed.
@@ -816,7 +893,7 @@ impl<'a> FdPlan<'a> {
                 / self.lambda_min_per_s)
                 .max(self.horizon_s)
                 + self.window_s;
-            scan(
+            let held = scan(
                 solver,
                 grid,
                 &self.shut_in,
@@ -824,15 +901,18 @@ impl<'a> FdPlan<'a> {
                 &mut held,
                 now + settle,
                 threshold,
-            )
+            );
+            range.widen(held.range);
+            (held.min_margin_pa, held.fail)
         };
         RunResult {
             margin_pa: margin,
             fraction_above: fraction,
-            min_margin_pa: min_margin,
-            fail,
+            min_margin_pa: horizon.min_margin_pa,
+            fail: horizon.fail,
             shut_in_min_margin_pa: shut_min.min(threshold - b_now),
             shut_in_fail_s: shut_fail.map(|(t, _)| t),
+            range,
         }
     }
 
@@ -909,6 +989,13 @@ impl<'a> FdPlan<'a> {
                     });
                 }
                 let fail = fine.fail;
+                let validity = validity::check(
+                    p,
+                    fine.range.lowest_pa,
+                    false,
+                    fine.range.highest_pa,
+                    fail.map(|(_, p_fail)| p_fail),
+                );
                 return Ok(Forecast {
                     now_s: now,
                     boundary_pressure_pa: b_now,
@@ -934,6 +1021,9 @@ impl<'a> FdPlan<'a> {
                     reason: String::new(),
                     grid: Some((2 * cells, 2 * steps)),
                     compute_time_s: 0.0,
+                    lowest_pressure_pa: fine.range.lowest_pa,
+                    highest_pressure_pa: fine.range.highest_pa,
+                    validity,
                 });
             }
             coarse = fine;

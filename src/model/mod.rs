@@ -137,6 +137,10 @@ pub struct Problem {
     pub dilation_law: Option<crate::scene::DilationLaw>,
     /// α(x) when it varies along the fault: only the finite-difference rung models that.
     pub diffusivity_table: Option<crate::scene::DiffusivityTable>,
+    /// The hydrostatic reference the excess pressures are measured from (Pa, absolute).
+    pub reference_pressure_pa: f64,
+    /// The fluid's vapour pressure (Pa, absolute): see [`Problem::suction_limit_pa`].
+    pub vapour_pressure_pa: f64,
 }
 
 impl Problem {
@@ -158,6 +162,8 @@ impl Problem {
             table: f.packing.table.clone(),
             dilation_law: f.packing.dilation_law.clone(),
             diffusivity_table: f.fluid.diffusivity_table.clone(),
+            reference_pressure_pa: f.fluid.reference_pressure_pa,
+            vapour_pressure_pa: f.fluid.vapour_pressure_pa,
         }
     }
 
@@ -180,6 +186,12 @@ impl Problem {
             Some(table) => table.at(x_m),
             None => self.diffusivity_m2_s,
         }
+    }
+
+    /// The lowest excess pressure at which the fluid stays liquid: its vapour pressure less the
+    /// reference (Pa). Below it the linear model's answer is outside its validity.
+    pub fn suction_limit_pa(&self) -> f64 {
+        self.vapour_pressure_pa - self.reference_pressure_pa
     }
 
     /// Decay rate of the first mode, λ = α (π/L)² (1/s).
