@@ -61,6 +61,7 @@
 pub mod advisor;
 pub mod audit;
 pub mod bench;
+pub mod calibration;
 pub mod coupled;
 pub mod dem;
 pub mod fluid;

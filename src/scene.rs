@@ -454,6 +454,11 @@ pub struct SceneFile {
     pub grains: Option<GrainsSection>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub coupled: Option<CoupledSection>,
+    /// A calibration of μ and Kβ on the coupled surrogate (`crate::calibration`): in the file
+    /// either `calibration = "FILE"` (TOML, relative to the scene file), loaded when the scene
+    /// is read, or an inline `[calibration]` table.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<crate::calibration::Calibration>,
 }
 
 /// A validated scene, with derived quantities resolved.
@@ -662,18 +667,38 @@ impl Scene {
             path: path.display().to_string(),
             source,
         })?;
-        Scene::from_toml_str(&text, &path.display().to_string(), overrides)
+        let base = path.parent().unwrap_or(std::path::Path::new("."));
+        Scene::parse(&text, &path.display().to_string(), overrides, base)
     }
 
-    /// Reads a scene from TOML text; `origin` names it in errors.
+    /// Reads a scene from TOML text; `origin` names it in errors. A `calibration = "FILE"` is
+    /// read relative to the working directory.
     pub fn from_toml_str(
         text: &str,
         origin: &str,
         overrides: &[Override],
     ) -> Result<Scene, SceneError> {
+        Scene::parse(text, origin, overrides, std::path::Path::new("."))
+    }
+
+    fn parse(
+        text: &str,
+        origin: &str,
+        overrides: &[Override],
+        base: &std::path::Path,
+    ) -> Result<Scene, SceneError> {
         let mut table = parse_table(text, origin)?;
         for ov in overrides {
             apply_override(&mut table, ov)?;
+        }
+        if let Some(toml::Value::String(file)) = table.get("calibration") {
+            let path = base.join(file);
+            let text = std::fs::read_to_string(&path).map_err(|source| SceneError::Io {
+                path: path.display().to_string(),
+                source,
+            })?;
+            let calibration = parse_table(&text, &path.display().to_string())?;
+            table.insert("calibration".into(), toml::Value::Table(calibration));
         }
         let file: SceneFile =
             toml::Value::Table(table)
@@ -1087,6 +1112,10 @@ impl Scene {
             }
         }
 
+        if let Some(cal) = &file.calibration {
+            cal.validate()
+                .map_err(|e| SceneError::Inconsistent(e.to_string()))?;
+        }
         Ok(Scene {
             file,
             diffusivity_m2_s: alpha,

@@ -5,6 +5,8 @@
 //! and a failure pressure beyond σn is one the layer would never reach as a gouge. This module
 //! owns those limits: every output that can cross one carries the [`Validity`] flags it
 //! crossed, and the CLI and the node show them beside the numbers, never a plain "stable".
+//! A scene outside the conditions its calibration covered (`crate::calibration`) is flagged
+//! the same way.
 
 use crate::model::Problem;
 use serde::Serialize;
@@ -37,6 +39,16 @@ pub enum Validity {
     FailureBeyondNormalStress {
         p_fail_pa: f64,
         normal_stress_pa: f64,
+    },
+    /// The scene lies outside the range of conditions its calibration's runs covered.
+    OutsideCalibration {
+        /// The dimensionless group, e.g. "L²Ṗ/(8ασn)".
+        group: String,
+        value: f64,
+        low: f64,
+        high: f64,
+        /// The factor the band's half-widths were widened by.
+        band_widened_by: f64,
     },
 }
 
@@ -78,6 +90,17 @@ impl fmt::Display for Validity {
                 f,
                 "outside the model's validity: failure predicted at P^b = {p_fail_pa:.0} Pa, \
                  beyond the normal stress {normal_stress_pa:.0} Pa"
+            ),
+            Validity::OutsideCalibration {
+                group,
+                value,
+                low,
+                high,
+                band_widened_by,
+            } => write!(
+                f,
+                "outside the calibration: {group} = {value:.3e}, its runs covered \
+                 {low:.3e}–{high:.3e}; the parameter band is widened ×{band_widened_by:.2}"
             ),
         }
     }

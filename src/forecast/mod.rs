@@ -113,9 +113,14 @@ pub struct ErrorBudget {
     pub memory_pa: f64,
     pub noise_pa: f64,
     pub gaps_pa: f64,
+    /// On a calibrated scene: how far the band's worst case, which the forecast reports, lies
+    /// from the band's value (Pa). Not part of [`ErrorBudget::total_pa`]: the answer already
+    /// is that worst case.
+    pub parameters_pa: f64,
 }
 
 impl ErrorBudget {
+    /// The numerical error bound: discretisation, memory, noise and gaps.
     pub fn total_pa(&self) -> f64 {
         self.discretisation_pa + self.memory_pa + self.noise_pa + self.gaps_pa
     }
@@ -968,6 +973,7 @@ impl<'a> FdPlan<'a> {
                 memory_pa,
                 noise_pa: self.noise_pa,
                 gaps_pa: self.gaps_pa,
+                parameters_pa: 0.0,
             };
             let near = verdict_uncertain(
                 fine.margin_pa,

@@ -288,6 +288,9 @@ pub struct Plan {
     /// Every candidate compared, the chosen one first.
     pub proposals: Vec<Proposal>,
     pub compute_time_s: f64,
+    /// The limits of the model's validity the plan crosses (a calibrated scene outside the
+    /// conditions its runs covered); empty when within them.
+    pub validity: Vec<crate::validity::Validity>,
 }
 
 /// Plans from `history` (None: the scene's equilibrated start at P^b_0).
@@ -392,5 +395,12 @@ pub fn plan(
         reason,
         proposals,
         compute_time_s: started.elapsed().as_secs_f64(),
+        validity: crate::validity::check(
+            &crate::model::Problem::from_scene(scene),
+            f64::INFINITY,
+            true,
+            chosen.final_pa.max(now_pa),
+            None,
+        ),
     })
 }
