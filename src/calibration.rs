@@ -354,3 +354,193 @@ pub fn banded_plan(
     planned.validity.extend(flags);
     Ok(planned)
 }
+
+/// One coupled run a calibration is fitted on: where it failed and the conditions it ran at.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CalibrationRun {
+    /// P^b at failure on the mean ramp (Pa, excess).
+    pub p_fail_pa: f64,
+    pub rate_pa_s: f64,
+    pub length_m: f64,
+    pub diffusivity_m2_s: f64,
+    pub normal_stress_pa: f64,
+    pub shear_stress_pa: f64,
+}
+
+impl CalibrationRun {
+    /// (τ/σn, L²Ṗ/(8ασn), P^b_fail/σn).
+    fn groups(&self) -> (f64, f64, f64) {
+        let sn = self.normal_stress_pa;
+        (
+            self.shear_stress_pa / sn,
+            self.length_m * self.length_m * self.rate_pa_s / (8.0 * self.diffusivity_m2_s * sn),
+            self.p_fail_pa / sn,
+        )
+    }
+}
+
+/// Confidence of the bands a fit states (two-sided).
+pub const BAND_CONFIDENCE: f64 = 0.95;
+
+/// The least-squares line of `eq:pfail` through runs, in σn:
+/// P^b_fail/σn − 1 = −(τ/σn)·(1/μ) + (1 + 1/Kβ)·L²Ṗ/(8ασn), linear in 1/μ and s = 1 + 1/Kβ.
+struct LineFit {
+    /// (1/μ, s).
+    coefficients: nalgebra::Vector2<f64>,
+    /// (XᵀX)⁻¹.
+    inverse_normal: nalgebra::Matrix2<f64>,
+    /// Residual variance (σn²-normalised).
+    residual_variance: f64,
+    /// Student-t quantile of [`BAND_CONFIDENCE`] at the fit's degrees of freedom.
+    t_quantile: f64,
+}
+
+fn design_row(shear_over_normal: f64, loading: f64) -> nalgebra::RowVector2<f64> {
+    nalgebra::RowVector2::new(-shear_over_normal, loading)
+}
+
+fn fit_line(runs: &[(f64, f64, f64)]) -> Result<LineFit, CalibrationError> {
+    use statrs::distribution::{ContinuousCDF, StudentsT};
+    let n = runs.len();
+    if n < 3 {
+        return Err(CalibrationError::Invalid {
+            field: "runs",
+            value: n as f64,
+            allowed: "at least 3 failed runs (two parameters and a residual)",
+        });
+    }
+    let x = nalgebra::DMatrix::from_fn(n, 2, |i, j| design_row(runs[i].0, runs[i].1)[j]);
+    let y = nalgebra::DVector::from_fn(n, |i, _| runs[i].2 - 1.0);
+    let normal = (x.transpose() * &x).fixed_view::<2, 2>(0, 0).into_owned();
+    let inverse_normal = normal.try_inverse().ok_or(CalibrationError::Invalid {
+        field: "runs",
+        value: n as f64,
+        allowed: "runs at two or more loading numbers (rates, lengths or α)",
+    })?;
+    let coefficients: nalgebra::Vector2<f64> =
+        inverse_normal * (x.transpose() * &y).fixed_view::<2, 1>(0, 0).into_owned();
+    let residuals = &y - &x * nalgebra::DVector::from_column_slice(coefficients.as_slice());
+    let dof = (n - 2) as f64;
+    let residual_variance = residuals.norm_squared() / dof;
+    let t = StudentsT::new(0.0, 1.0, dof).map_err(|_| CalibrationError::Invalid {
+        field: "runs",
+        value: n as f64,
+        allowed: "at least 3 failed runs",
+    })?;
+    Ok(LineFit {
+        coefficients,
+        inverse_normal,
+        residual_variance,
+        t_quantile: t.inverse_cdf(0.5 + 0.5 * BAND_CONFIDENCE),
+    })
+}
+
+impl LineFit {
+    /// The half-width of the confidence band of coefficient `k`.
+    fn half_width(&self, k: usize) -> f64 {
+        self.t_quantile * (self.residual_variance * self.inverse_normal[(k, k)]).sqrt()
+    }
+
+    /// The prediction and the half-width of its prediction interval at a new run's groups.
+    fn predict(&self, shear_over_normal: f64, loading: f64) -> (f64, f64) {
+        let row = design_row(shear_over_normal, loading);
+        let value = (row * self.coefficients)[0] + 1.0;
+        let leverage = (row * self.inverse_normal * row.transpose())[0];
+        (
+            value,
+            self.t_quantile * (self.residual_variance * (1.0 + leverage)).sqrt(),
+        )
+    }
+}
+
+/// Fits a calibration to coupled runs by least squares (nalgebra), with [`BAND_CONFIDENCE`]
+/// bands from the fit's covariance and Student's t, the covered ranges the runs span, and each
+/// run held out once (leave-one-out: fitted on the others, is its P^b_fail inside their
+/// prediction interval?).
+pub fn fit(
+    runs: &[CalibrationRun],
+    provenance: Provenance,
+    outside: OutsidePolicy,
+) -> Result<Calibration, CalibrationError> {
+    let groups: Vec<(f64, f64, f64)> = runs.iter().map(CalibrationRun::groups).collect();
+    if let Some((i, _)) = groups
+        .iter()
+        .enumerate()
+        .find(|(_, g)| !(g.0.is_finite() && g.1.is_finite() && g.2.is_finite()))
+    {
+        return Err(CalibrationError::Invalid {
+            field: "runs",
+            value: i as f64,
+            allowed: "finite pressures, rates, lengths, α and stresses in every run",
+        });
+    }
+    let line = fit_line(&groups)?;
+    let (m, s) = (line.coefficients[0], line.coefficients[1]);
+    let (dm, ds) = (line.half_width(0), line.half_width(1));
+    if m - dm <= 0.0 {
+        return Err(CalibrationError::Invalid {
+            field: "friction",
+            value: 1.0 / m,
+            allowed: "a fit whose 1/μ band stays above 0: the runs do not bound μ; add runs at \
+                      other τ/σn or more seeds",
+        });
+    }
+    if s - ds <= 1.0 {
+        return Err(CalibrationError::Invalid {
+            field: "k_beta",
+            value: 1.0 / (s - 1.0),
+            allowed: "a slope 1 + 1/Kβ whose band stays above 1: the runs do not bound Kβ from \
+                      above; add faster rates",
+        });
+    }
+    let friction = Band {
+        value: 1.0 / m,
+        low: 1.0 / (m + dm),
+        high: 1.0 / (m - dm),
+    };
+    let k_beta = Band {
+        value: 1.0 / (s - 1.0),
+        low: 1.0 / (s + ds - 1.0),
+        high: 1.0 / (s - ds - 1.0),
+    };
+    let span = |k: fn(&(f64, f64, f64)) -> f64| Covered {
+        low: groups.iter().map(k).fold(f64::INFINITY, f64::min),
+        high: groups.iter().map(k).fold(f64::NEG_INFINITY, f64::max),
+    };
+    let held_out = (groups.len() >= 4).then(|| {
+        let (mut within, mut max_error) = (0u32, 0.0f64);
+        for i in 0..groups.len() {
+            let others: Vec<_> = groups
+                .iter()
+                .enumerate()
+                .filter(|&(j, _)| j != i)
+                .map(|(_, g)| *g)
+                .collect();
+            if let Ok(line) = fit_line(&others) {
+                let (predicted, half) = line.predict(groups[i].0, groups[i].1);
+                let error = (predicted - groups[i].2).abs();
+                within += (error <= half) as u32;
+                max_error = max_error.max(error);
+            }
+        }
+        HeldOut {
+            cases: groups.len() as u32,
+            within_band: within,
+            max_error_over_normal: max_error,
+        }
+    });
+    let calibration = Calibration {
+        format: CALIBRATION_FORMAT,
+        friction,
+        k_beta,
+        coverage: Coverage {
+            shear_over_normal: span(|g| g.0),
+            loading_number: span(|g| g.1),
+        },
+        held_out,
+        provenance,
+        outside,
+    };
+    calibration.validate()?;
+    Ok(calibration)
+}

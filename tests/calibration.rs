@@ -243,3 +243,96 @@ fn the_plan_stays_safe_at_every_corner_of_the_band() {
         "no proposal loses its margin outside the band: the check cannot fail"
     );
 }
+
+/// Runs of eq:pfail itself at known μ and Kβ, at four rates and two τ/σn, with Gaussian noise
+/// of `noise` σn on P^b_fail.
+fn synthetic_runs(
+    mu: f64,
+    k_beta: f64,
+    noise: f64,
+    rng: &mut SplitMix,
+) -> Vec<faultmargin::calibration::CalibrationRun> {
+    let mut runs = Vec::new();
+    for shear in [0.2, 0.22, 0.25] {
+        for rate in [333.0, 667.0, 1667.0, 3333.0] {
+            let (sn, l, alpha) = (1e5, 0.72, 0.598);
+            let g = l * l * rate / (8.0 * alpha);
+            // Box–Muller.
+            let z = (-2.0 * rng.unit().max(1e-300).ln()).sqrt()
+                * (2.0 * std::f64::consts::PI * rng.unit()).cos();
+            runs.push(faultmargin::calibration::CalibrationRun {
+                p_fail_pa: sn - shear * sn / mu + g * (1.0 + 1.0 / k_beta) + noise * sn * z,
+                rate_pa_s: rate,
+                length_m: l,
+                diffusivity_m2_s: alpha,
+                normal_stress_pa: sn,
+                shear_stress_pa: shear * sn,
+            });
+        }
+    }
+    runs
+}
+
+fn provenance() -> faultmargin::calibration::Provenance {
+    faultmargin::calibration::Provenance {
+        campaign_hash: "synthetic".into(),
+        engine_commit: "test".into(),
+        cases: 12,
+    }
+}
+
+#[test]
+fn the_fit_recovers_known_parameters_within_its_bands_and_holds_out_honestly() {
+    use faultmargin::calibration::{OutsidePolicy, fit};
+    let (mut mu_in, mut kb_in, mut held_in, mut held_total, trials) = (0, 0, 0, 0, 200);
+    let mut rng = SplitMix(0xF17);
+    for _ in 0..trials {
+        let runs = synthetic_runs(0.3, 0.4, 0.002, &mut rng);
+        let cal = fit(&runs, provenance(), OutsidePolicy::Widen).expect("a fit");
+        mu_in += (cal.friction.low <= 0.3 && 0.3 <= cal.friction.high) as u32;
+        kb_in += (cal.k_beta.low <= 0.4 && 0.4 <= cal.k_beta.high) as u32;
+        let h = cal.held_out.expect("12 runs are held out one at a time");
+        held_in += h.within_band;
+        held_total += h.cases;
+        assert_eq!(cal.coverage.shear_over_normal.low, 0.2);
+        assert_eq!(cal.coverage.shear_over_normal.high, 0.25);
+    }
+    // 95 % bands: about 190 of 200 should contain the truth; a band that does not mean what
+    // it says (too narrow, say 68 %) would contain it about 136 times.
+    eprintln!(
+        "fit: μ in band {mu_in}/{trials}, Kβ in band {kb_in}/{trials}, held out within \
+         {held_in}/{held_total}"
+    );
+    for (what, inside) in [("μ", mu_in), ("Kβ", kb_in)] {
+        assert!(
+            (176..=200).contains(&inside),
+            "{what}: {inside} of {trials} bands hold the truth"
+        );
+    }
+    let held = held_in as f64 / held_total as f64;
+    assert!((0.90..=0.99).contains(&held), "held-out coverage {held}");
+}
+
+#[test]
+fn a_fit_that_cannot_bound_its_parameters_says_which_and_what_to_add() {
+    use faultmargin::calibration::{OutsidePolicy, fit};
+    let mut rng = SplitMix(3);
+    let runs = synthetic_runs(0.3, 0.4, 0.002, &mut rng);
+    // Two runs: no residual.
+    let err = fit(&runs[..2], provenance(), OutsidePolicy::Widen).unwrap_err();
+    assert!(err.to_string().contains("at least 3"), "{err}");
+    // One rate only at one τ/σn: the loading number does not vary.
+    let same: Vec<_> = runs
+        .iter()
+        .filter(|r| r.shear_stress_pa == 2e4 && r.rate_pa_s == 333.0)
+        .copied()
+        .collect();
+    let mut three = same.clone();
+    three.extend(same.iter().copied());
+    three.extend(same.iter().copied());
+    assert!(fit(&three, provenance(), OutsidePolicy::Widen).is_err());
+    // Noise far larger than the rate effect: Kβ unbounded from above.
+    let noisy = synthetic_runs(0.3, 50.0, 0.05, &mut rng);
+    let err = fit(&noisy, provenance(), OutsidePolicy::Widen).unwrap_err();
+    assert!(err.to_string().contains("k_beta"), "{err}");
+}
