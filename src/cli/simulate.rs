@@ -6,7 +6,7 @@ use super::SceneArgs;
 use super::output::{self, Align, Table};
 use super::sweep::MuCalibration;
 use faultmargin::Error;
-use faultmargin::coupled::{self, RunOptions, RunResult, eq_pfail_pa};
+use faultmargin::coupled::{self, CheckpointOptions, RunOptions, RunResult, eq_pfail_pa};
 use faultmargin::plot::{Chart, Curve, HLine, write_svg};
 use faultmargin::scene::{ProtocolKind, Scene};
 use faultmargin::units::parse_pressure;
@@ -318,8 +318,8 @@ pub(crate) fn theory_svg(
 }
 
 /// The coupled DEM–fluid surrogate: injection to failure on the scene's layer (needs
-/// [grains]; [coupled] optional). Progress on stderr; Ctrl-C stops cleanly keeping what was
-/// written. See src/coupled/mod.rs for the model, failure detector and compression.
+/// [grains]; [coupled] optional). Progress on stderr; Ctrl-C or SIGTERM stops cleanly keeping
+/// what was written (and with --checkpoint writes a checkpoint that --resume continues). See src/coupled/mod.rs for the model, failure detector and compression.
 #[derive(clap::Args, Clone)]
 pub struct SimulateArgs {
     #[command(flatten)]
@@ -371,6 +371,23 @@ pub struct SimulateArgs {
     /// Where prepared packings are cached (shared with bench dem).
     #[arg(long, default_value = "target/faultmargin-bench")]
     pub cache_dir: PathBuf,
+    /// Write a checkpoint of the run to FILE when stopped (SIGTERM, SIGINT) and every
+    /// --checkpoint-every-s wall seconds; --resume FILE continues it.
+    #[arg(long, value_name = "FILE")]
+    pub checkpoint: Option<PathBuf>,
+    /// Wall seconds between checkpoints (with --checkpoint, or --resume).
+    #[arg(long, value_name = "S")]
+    pub checkpoint_every_s: Option<f64>,
+    /// Continue the run checkpointed in FILE, bit for bit as if it had never stopped. Give the
+    /// same scene, --set, --rate and run options: a checkpoint of another scene, other options
+    /// or another engine build is refused, naming what differs. It checkpoints on to FILE
+    /// unless --checkpoint names another.
+    #[arg(long, value_name = "FILE")]
+    pub resume: Option<PathBuf>,
+    /// Threads of the run's pool (the same bits on any count; one is fastest on these layers,
+    /// see run_on_threads).
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub threads: usize,
 }
 
 pub fn run(a: &SimulateArgs) -> Result<(), Error> {
@@ -389,11 +406,23 @@ pub fn run(a: &SimulateArgs) -> Result<(), Error> {
             .map(|p| parse_pressure(p).map(|p| p.to_pa(scene.normal_stress_pa())))
             .transpose()?,
         drain_ramp: a.drain_ramp,
+        checkpoint: checkpoint_options(a)?,
+        resume_from: a.resume.clone(),
         ..RunOptions::default()
     };
-    // Compact (or load) the packing on every core first; only the run itself is serial.
-    coupled::prepare_packing(scene, &opts)?;
-    let r = run_on_one_thread(scene, &opts)?;
+    // Compact (or load) the packing on every core first; only the run itself is serial. A
+    // resumed run has its packing in the checkpoint.
+    if opts.resume_from.is_none() {
+        coupled::prepare_packing(scene, &opts)?;
+    }
+    let r = run_on_threads(scene, &opts, a.threads)?;
+    if let (true, Some(ck)) = (r.interrupted, &opts.checkpoint) {
+        eprintln!(
+            "stopped at step {}; resume with --resume {}",
+            r.steps,
+            ck.path.display()
+        );
+    }
     if let Some(dir) = &a.svg {
         dilation_svgs(dir, scene.normal_stress_pa(), std::slice::from_ref(&r))?;
         theory_svg(dir, scene, std::slice::from_ref(&r), None)?;
@@ -406,13 +435,46 @@ pub fn run(a: &SimulateArgs) -> Result<(), Error> {
     Ok(())
 }
 
+/// The checkpoint `simulate` writes: --checkpoint, else the file it resumes from.
+fn checkpoint_options(a: &SimulateArgs) -> Result<Option<CheckpointOptions>, Error> {
+    if let Some(s) = a.checkpoint_every_s
+        && !(s.is_finite() && s > 0.0)
+    {
+        return Err(Error::Input {
+            path: "--checkpoint-every-s".into(),
+            message: format!("{s}: must be a number of seconds > 0"),
+        });
+    }
+    let path = a.checkpoint.clone().or_else(|| a.resume.clone());
+    if path.is_none() && a.checkpoint_every_s.is_some() {
+        return Err(Error::Input {
+            path: "--checkpoint-every-s".into(),
+            message: "needs --checkpoint FILE (or --resume FILE)".into(),
+        });
+    }
+    Ok(path.map(|path| CheckpointOptions {
+        path,
+        every_wall_s: a.checkpoint_every_s,
+        announce: true,
+    }))
+}
+
 /// A coupled run on a pool of one thread. The driver steps the DEM one step at a time
 /// between fluid updates, and a step of these layers is tens of µs: split over rayon's
 /// threads it only adds synchronisation (L = 72 d, 200 kPa/min: 43.1 s on two threads against
 /// 24.6 s on one, same bits), and a sweep's runs fill the cores themselves.
 pub(crate) fn run_on_one_thread(scene: &Scene, opts: &RunOptions) -> Result<RunResult, Error> {
+    run_on_threads(scene, opts, 1)
+}
+
+/// A coupled run on a pool of `threads` threads (the same bits on any count).
+pub(crate) fn run_on_threads(
+    scene: &Scene,
+    opts: &RunOptions,
+    threads: usize,
+) -> Result<RunResult, Error> {
     let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
+        .num_threads(threads.max(1))
         .build()
         .map_err(|e| Error::Output {
             path: "thread pool".into(),

@@ -47,7 +47,7 @@ use crate::dem::neighbours::min_image;
 use crate::dem::{DemParams, GrainKind, Simulation, TopWall};
 use crate::fluid::{Fluid, FluidParams, SolidView, XBoundary, kozeny_prefactor_for};
 use crate::scene::{CoupledSection, ProtocolKind, Scene};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -55,7 +55,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 use thiserror::Error;
 
+pub mod checkpoint;
 pub mod effective;
+
+pub use checkpoint::{CheckpointOptions, ENGINE_COMMIT, ENGINE_VERSION};
 
 /// What went wrong in a coupled run.
 #[derive(Debug, Error)]
@@ -68,6 +71,8 @@ pub enum CoupledError {
     Fluid(#[from] crate::fluid::FluidError),
     #[error("cannot write {path}: {message}")]
     Output { path: String, message: String },
+    #[error(transparent)]
+    Checkpoint(#[from] checkpoint::CheckpointError),
 }
 
 impl CoupledError {
@@ -77,6 +82,7 @@ impl CoupledError {
             CoupledError::Dem(e) => e.is_input_error(),
             CoupledError::Fluid(e) => e.is_input_error(),
             CoupledError::Output { .. } => false,
+            CoupledError::Checkpoint(e) => e.is_input_error(),
         }
     }
 }
@@ -114,6 +120,11 @@ pub struct RunOptions {
     /// last wet level (that level itself was held wet; a failure right after the switch says
     /// P_c ≤ P^b only).
     pub drain_ramp: bool,
+    /// Write a checkpoint there: at its wall interval, and when `stop` is set.
+    pub checkpoint: Option<CheckpointOptions>,
+    /// Continue the run checkpointed in this file (refused if it is another scene, other
+    /// options or another engine).
+    pub resume_from: Option<PathBuf>,
 }
 
 impl Default for RunOptions {
@@ -131,12 +142,14 @@ impl Default for RunOptions {
             drained: false,
             drain_from_pa: None,
             drain_ramp: false,
+            checkpoint: None,
+            resume_from: None,
         }
     }
 }
 
 /// One pressure step's equilibration (`fig:equilibration`).
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct StepSummary {
     /// Step number (0: the equilibration at P^b_0).
     pub index: u32,
@@ -228,6 +241,11 @@ pub struct RunResult {
     /// failure (Pa).
     pub p_c_drained_at_most_pa: Option<f64>,
     pub steps_summary: Vec<StepSummary>,
+    /// A hash of the run's final state (grains, wall, contact history, pore pressure; see
+    /// [`Coupled::state_hash`]): equal for two runs exactly when they ended in the same bits.
+    pub final_state_hash: String,
+    /// How many times the run was resumed from a checkpoint (0: run in one go).
+    pub resumes: u32,
 }
 
 /// `eq:pfail`: σn − τ/μ + L² Ṗ (1 + 1/Kβ)/(8α).
@@ -508,6 +526,16 @@ impl Coupled {
         Ok(())
     }
 
+    /// The DEM's [`Simulation::state_hash`] and the fluid's [`Fluid::state_hash`], as 32 hex
+    /// digits.
+    pub fn state_hash(&self) -> String {
+        format!(
+            "{:016x}{:016x}",
+            self.sim.state_hash(),
+            self.fluid.as_ref().map_or(0, Fluid::state_hash)
+        )
+    }
+
     /// Mean pore pressure (Pa), P^b_0 for a dry run.
     pub fn mean_pressure_pa(&self) -> f64 {
         self.fluid.as_ref().map_or(0.0, |f| f.mean_pressure_pa())
@@ -521,6 +549,7 @@ impl Coupled {
     }
 }
 
+#[derive(Debug, Clone, Serialize, Deserialize)]
 struct Sample {
     t: f64,
     h: f64,
@@ -576,10 +605,152 @@ pub fn compression_for(scene: &Scene, opts: &RunOptions) -> (f64, f64) {
     (c, scene.hold_s / c)
 }
 
-/// Runs injection to failure (or the pressure cap, or a stop).
+/// The time-series CSV a run writes as it goes: header once, one row per sample, flushed each
+/// row so that its length at a checkpoint is the length a resumed run continues from.
+struct Csv {
+    w: std::io::BufWriter<std::fs::File>,
+    path: PathBuf,
+}
+
+impl Csv {
+    const HEADER: &'static str = "time_s,injection_time_physical_s,step,pressure_step,\
+         boundary_pa,thickness_m,mean_pressure_pa,mid_pressure_pa,slip_m,wall_vx_m_s";
+
+    fn error(path: &Path, e: impl std::fmt::Display) -> CoupledError {
+        CoupledError::Output {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        }
+    }
+
+    /// A new CSV with its header.
+    fn create(path: &Path) -> Result<Csv, CoupledError> {
+        let file = std::fs::File::create(path).map_err(|e| Csv::error(path, e))?;
+        let mut csv = Csv {
+            w: std::io::BufWriter::new(file),
+            path: path.to_path_buf(),
+        };
+        csv.line(format_args!("{}", Csv::HEADER))?;
+        Ok(csv)
+    }
+
+    /// The CSV of a checkpointed run, cut back to its length at the checkpoint (rows written
+    /// after it are written again by the resumed run).
+    fn reopen(path: &Path, bytes: u64) -> Result<Csv, CoupledError> {
+        let file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(path)
+            .map_err(|e| Csv::error(path, e))?;
+        let len = file.metadata().map_err(|e| Csv::error(path, e))?.len();
+        if len < bytes {
+            return Err(Csv::error(
+                path,
+                format!(
+                    "it has {len} bytes, but the checkpoint was taken after {bytes}: it is not \
+                     this run's time series"
+                ),
+            ));
+        }
+        file.set_len(bytes).map_err(|e| Csv::error(path, e))?;
+        let mut w = std::io::BufWriter::new(file);
+        use std::io::Seek;
+        w.seek(std::io::SeekFrom::End(0))
+            .map_err(|e| Csv::error(path, e))?;
+        Ok(Csv {
+            w,
+            path: path.to_path_buf(),
+        })
+    }
+
+    fn line(&mut self, row: std::fmt::Arguments) -> Result<(), CoupledError> {
+        writeln!(self.w, "{row}")
+            .and_then(|_| self.w.flush())
+            .map_err(|e| Csv::error(&self.path, e))
+    }
+
+    /// Bytes written so far (every row is flushed).
+    fn bytes(&mut self) -> Result<u64, CoupledError> {
+        use std::io::Seek;
+        self.w
+            .stream_position()
+            .map_err(|e| Csv::error(&self.path, e))
+    }
+}
+
+/// Where a run is in its protocol, its detector's state and what it has summarised so far:
+/// with the [`Coupled`] state, everything the loop of [`run`] carries from one step to the next
+/// (what a checkpoint adds to the grains and the fluid).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub(crate) struct DriverState {
+    summaries: Vec<StepSummary>,
+    hold_samples: Vec<Sample>,
+    /// The staircase level in progress (0: the equilibration at P^b_0).
+    level: u32,
+    /// The top wall's slip when injection started (m): the detector measures from it.
+    slip_at_injection_m: f64,
+    /// The level from which a `drain_from_pa` run went on drained.
+    drained_from_pa: Option<f64>,
+    /// Whether the hold in progress is on the ramp.
+    hold_on_ramp: bool,
+    /// The layer thickness at the start (m).
+    h0_m: f64,
+    /// Length of the time-series CSV at the checkpoint (bytes), if the run writes one.
+    csv_bytes: Option<u64>,
+    /// Wall and CPU seconds of the segments before this one.
+    wall_s: f64,
+    cpu_s: Option<f64>,
+    /// How many times the run was resumed from a checkpoint.
+    resumes: u32,
+}
+
+impl DriverState {
+    fn fresh(h0_m: f64) -> DriverState {
+        DriverState {
+            summaries: Vec::new(),
+            hold_samples: Vec::new(),
+            level: 0,
+            slip_at_injection_m: 0.0,
+            drained_from_pa: None,
+            hold_on_ramp: false,
+            h0_m,
+            csv_bytes: None,
+            wall_s: 0.0,
+            cpu_s: Some(0.0),
+            resumes: 0,
+        }
+    }
+}
+
+/// Wall and CPU time of a run's segment, added to those of the segments before it.
+struct Clock {
+    wall: Instant,
+    cpu0: Option<f64>,
+}
+
+impl Clock {
+    fn start() -> Clock {
+        Clock {
+            wall: Instant::now(),
+            cpu0: thread_cpu_s(),
+        }
+    }
+
+    /// (wall, cpu) seconds of every segment so far, this one included.
+    fn totals(&self, st: &DriverState) -> (f64, Option<f64>) {
+        let cpu = match (st.cpu_s, self.cpu0, thread_cpu_s()) {
+            (Some(before), Some(a), Some(b)) => Some(before + b - a),
+            _ => None,
+        };
+        (st.wall_s + self.wall.elapsed().as_secs_f64(), cpu)
+    }
+}
+
+/// Runs injection to failure (or the pressure cap, or a stop). With `opts.checkpoint` it
+/// writes a checkpoint at the wall interval and when stopped; with `opts.resume_from` it
+/// continues a checkpointed run where it stopped, step for step as if never stopped.
 pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> {
-    let wall = Instant::now();
-    let cpu0 = thread_cpu_s();
+    let clock = Clock::start();
     let inj = &scene.file.injection;
     let f = &scene.file.fault;
     let p0 = inj.initial_pressure_pa;
@@ -590,49 +761,79 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
             "a time compression ≥ 1, got {c}"
         )));
     }
-    let mut cp = Coupled::new(scene, opts, c, p0)?;
+    let identity = checkpoint::RunIdentity::of(scene, opts, c, hold);
+    let (mut cp, mut st) = match &opts.resume_from {
+        Some(path) => {
+            let ck = checkpoint::read(path)?;
+            ck.header.check(path, &identity)?;
+            let (cp, mut st) = ck.restore(scene, opts)?;
+            st.resumes += 1;
+            (cp, st)
+        }
+        None => {
+            let cp = Coupled::new(scene, opts, c, p0)?;
+            let h0 = cp.thickness_m();
+            (cp, DriverState::fresh(h0))
+        }
+    };
     let cfg = cp.cfg.clone();
     let d = cp.dem.mean_diameter_m;
     let slip_limit = cfg.failure_slip_diameters * d;
     let t_eq = cfg.equilibration_s;
     let p_max = cfg.max_pressure_fraction * f.normal_stress_pa;
-    let h0 = cp.thickness_m();
-    let mut csv = match &opts.out_csv {
-        Some(path) => {
-            let file = std::fs::File::create(path).map_err(|e| CoupledError::Output {
-                path: path.display().to_string(),
-                message: e.to_string(),
-            })?;
-            let mut w = std::io::BufWriter::new(file);
-            writeln!(
-                w,
-                "time_s,injection_time_physical_s,step,pressure_step,boundary_pa,thickness_m,\
-                 mean_pressure_pa,mid_pressure_pa,slip_m,wall_vx_m_s"
-            )
-            .ok();
-            Some((w, path.clone()))
+    let h0 = st.h0_m;
+    let mut csv = match (
+        &opts.out_csv,
+        opts.resume_from.as_ref().map(|_| st.csv_bytes),
+    ) {
+        (Some(path), None) => Some(Csv::create(path)?),
+        (Some(path), Some(Some(bytes))) => Some(Csv::reopen(path, bytes)?),
+        (Some(path), Some(None)) => {
+            return Err(Csv::error(
+                path,
+                "the checkpointed run wrote no time series: resume it without --out",
+            ));
         }
-        None => None,
+        (None, _) => None,
     };
-    let mut summaries: Vec<StepSummary> = Vec::new();
-    let mut hold_samples: Vec<Sample> = Vec::new();
-    let mut level: u32 = 0; // 0: equilibration at P0
-    let mut slip_at_injection = 0.0;
     let mut failed = false;
     let mut interrupted = false;
     let mut t_fail: Option<f64> = None;
     let mut last_progress = Instant::now();
-    let mut drained_from: Option<f64> = None;
+    let mut last_checkpoint = Instant::now();
     // A ramp (`injection.protocol = "ramp"`) raises P^b continuously at the mean rate; its
     // summaries are the same windows of one hold, each labelled by its P^b (see
-    // `summarise_hold`). `hold_on_ramp`: whether the hold in progress is on the ramp.
+    // `summarise_hold`).
     let ramp = inj.protocol == ProtocolKind::Ramp;
     // P^b is on the ramp: the protocol's, or a drained continuation's once it has begun.
     let on_ramp_after =
         |drained_from: Option<f64>| ramp || (opts.drain_ramp && drained_from.is_some());
-    let mut hold_on_ramp = false;
     let n_levels_max = ((p_max - p0) / dp).ceil().max(1.0);
     let every = cfg.sample_every_steps;
+    let save =
+        |cp: &Coupled, st: &mut DriverState, csv: &mut Option<Csv>| -> Result<(), CoupledError> {
+            let Some(ck) = &opts.checkpoint else {
+                return Ok(());
+            };
+            st.csv_bytes = csv.as_mut().map(Csv::bytes).transpose()?;
+            let (wall_s, cpu_s) = clock.totals(st);
+            let segment = DriverState {
+                wall_s,
+                cpu_s,
+                ..st.clone()
+            };
+            let written = checkpoint::write(&ck.path, &identity, cp, &segment)?;
+            if ck.announce {
+                eprintln!(
+                    "checkpoint {}: step {}, {} bytes in {:.3} s",
+                    ck.path.display(),
+                    cp.sim.step,
+                    written.bytes,
+                    written.seconds
+                );
+            }
+            Ok(())
+        };
     loop {
         let t = cp.sim.time_s();
         let tau = t - t_eq;
@@ -641,34 +842,35 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         } else {
             (tau / hold).floor() as u32 + 1
         };
-        if want_level != level {
-            summaries.push(summarise_hold(
-                level,
-                p0 + level as f64 * dp,
-                &hold_samples,
+        if want_level != st.level {
+            let done = summarise_hold(
+                st.level,
+                p0 + st.level as f64 * dp,
+                &st.hold_samples,
                 true,
-                hold_on_ramp,
-            ));
-            hold_samples.clear();
-            if level == 0 {
-                slip_at_injection = cp.slip_m();
+                st.hold_on_ramp,
+            );
+            st.summaries.push(done);
+            st.hold_samples.clear();
+            if st.level == 0 {
+                st.slip_at_injection_m = cp.slip_m();
             }
-            level = want_level;
+            st.level = want_level;
         }
-        let level_pa = p0 + level as f64 * dp;
+        let level_pa = p0 + st.level as f64 * dp;
         if let Some(from) = opts.drain_from_pa
-            && drained_from.is_none()
+            && st.drained_from_pa.is_none()
             && !cp.cfg.drained
             && level_pa >= from
             && level_pa <= p_max
         {
             cp.cfg.drained = true;
-            drained_from = Some(level_pa);
+            st.drained_from_pa = Some(level_pa);
         }
         // The mean ramp passes the last level at the start of each hold, so a drained ramp
         // from a level goes on from the wet layer's pressure without a jump.
-        let on_ramp = on_ramp_after(drained_from);
-        hold_on_ramp = on_ramp && level > 0;
+        let on_ramp = on_ramp_after(st.drained_from_pa);
+        st.hold_on_ramp = on_ramp && st.level > 0;
         let pb = if on_ramp {
             p0 + scene.rate_pa_s * tau.max(0.0) * c
         } else {
@@ -691,31 +893,30 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
                 p: cp.mean_pressure_pa(),
                 pb,
             };
-            if let Some((w, path)) = &mut csv {
+            if let Some(csv) = &mut csv {
                 let vx = cp.sim.top.as_ref().map_or(0.0, |w| w.v_m_s[0]);
-                writeln!(
-                    w,
+                csv.line(format_args!(
                     "{:.9e},{:.9e},{},{},{:.6},{:.9e},{:.6},{:.6},{:.6e},{:.6e}",
                     s.t,
                     (s.t - t_eq).max(0.0) * c,
                     step,
-                    level,
+                    st.level,
                     pb,
                     s.h,
                     s.p,
                     cp.mid_pressure_pa(),
-                    cp.slip_m() - slip_at_injection,
+                    cp.slip_m() - st.slip_at_injection_m,
                     vx
-                )
-                .and_then(|_| w.flush())
-                .map_err(|e| CoupledError::Output {
-                    path: path.display().to_string(),
-                    message: e.to_string(),
-                })?;
+                ))?;
             }
-            hold_samples.push(s);
+            st.hold_samples.push(s);
         }
-        let slip = cp.slip_m() - if level == 0 { 0.0 } else { slip_at_injection };
+        let slip = cp.slip_m()
+            - if st.level == 0 {
+                0.0
+            } else {
+                st.slip_at_injection_m
+            };
         if slip > slip_limit {
             failed = true;
             t_fail = Some((cp.sim.time_s() - t_eq).max(0.0));
@@ -725,21 +926,29 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
             && stop.load(Ordering::Relaxed)
         {
             interrupted = true;
+            save(&cp, &mut st, &mut csv)?;
             break;
+        }
+        if let Some(every_s) = opts.checkpoint.as_ref().and_then(|k| k.every_wall_s)
+            && last_checkpoint.elapsed().as_secs_f64() >= every_s
+        {
+            save(&cp, &mut st, &mut csv)?;
+            last_checkpoint = Instant::now();
         }
         if opts.progress && last_progress.elapsed().as_secs_f64() > 0.5 {
             last_progress = Instant::now();
-            let el = wall.elapsed().as_secs_f64();
+            let el = clock.wall.elapsed().as_secs_f64();
             let t_end = t_eq + n_levels_max * hold;
             let eta = el * (t_end - cp.sim.time_s()).max(0.0) / cp.sim.time_s().max(1e-12);
             eprint!(
-                "\r  t = {:.4} s (×{c:.0} = {:.2} s physical)  step {}  P^b step {level} = {:.1} kPa  ⟨p⟩ = {:.2} kPa  slip {:.3} d  ETA ≤ {:.0} s   ",
+                "\r  t = {:.4} s (×{c:.0} = {:.2} s physical)  step {}  P^b step {} = {:.1} kPa  ⟨p⟩ = {:.2} kPa  slip {:.3} d  ETA ≤ {:.0} s   ",
                 cp.sim.time_s(),
                 tau.max(0.0) * c,
                 step,
+                st.level,
                 pb / 1e3,
                 cp.mean_pressure_pa() / 1e3,
-                (cp.slip_m() - slip_at_injection) / d,
+                (cp.slip_m() - st.slip_at_injection_m) / d,
                 eta
             );
         }
@@ -747,6 +956,16 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
     if opts.progress {
         eprintln!();
     }
+    let (wall_s, cpu_s) = clock.totals(&st);
+    let DriverState {
+        mut summaries,
+        hold_samples,
+        level,
+        drained_from_pa: drained_from,
+        hold_on_ramp,
+        resumes,
+        ..
+    } = st;
     if !hold_samples.is_empty() {
         summaries.push(summarise_hold(
             level,
@@ -801,7 +1020,6 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
     let p_c = scene.threshold_pa();
     let l = f.length_m;
     let steps = cp.sim.step;
-    let wall_s = wall.elapsed().as_secs_f64();
     let grains = cp.sim.grains.len();
     let p_fail_ramp =
         p0 + scene.rate_pa_s * t_fail.map_or((cp.sim.time_s() - t_eq).max(0.0), |t| t) * c;
@@ -838,10 +1056,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         compressed_hold_s: hold,
         simulated_time_s: cp.sim.time_s(),
         wall_time_s: wall_s,
-        cpu_time_s: match (cpu0, thread_cpu_s()) {
-            (Some(a), Some(b)) => Some(b - a),
-            _ => None,
-        },
+        cpu_time_s: cpu_s,
         steps,
         grains,
         particle_steps_per_s: steps as f64 * grains as f64 / wall_s.max(1e-9),
@@ -858,13 +1073,15 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         eq_pfail_fit_pa: k_beta_fit.map(|kb| eq_pfail_pa(p_c, l, scene.rate_pa_s, alpha, kb)),
         eq_pfail_kbeta_0_05_pa: eq_pfail_pa(p_c, l, scene.rate_pa_s, alpha, 0.05),
         eq_pfail_kbeta_1_pa: eq_pfail_pa(p_c, l, scene.rate_pa_s, alpha, 1.0),
-        drained: cfg.drained,
+        drained: scene.file.coupled.as_ref().is_some_and(|c| c.drained) || opts.drained,
         drained_from_pa: drained_from,
         drain_ramp: opts.drain_ramp && drained_from.is_some(),
         p_c_drained_range_pa: bracket,
         friction_drained_range: bracket.map(|[lo, hi]| [friction_at(lo), friction_at(hi)]),
         p_c_drained_at_most_pa: (cp.cfg.drained && failed).then_some(p_fail),
         steps_summary: summaries,
+        final_state_hash: cp.state_hash(),
+        resumes,
     })
 }
 

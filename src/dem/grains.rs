@@ -39,8 +39,9 @@ macro_rules! declare_grains {
         cold { $($(#[$cm:meta])* $c:ident : $ct:ty,)* }
     ) => {
         /// All grains, one array per quantity. Angles and angular velocities are
-        /// counter-clockwise in the (x, z) plane.
-        #[derive(Debug, Clone, Default, PartialEq)]
+        /// counter-clockwise in the (x, z) plane. Serialised whole (every field, in the
+        /// current order) by a checkpoint.
+        #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
         pub struct Grains {
             $($(#[$cm])* pub $c: Vec<$ct>,)*
             $($(#[$sm])* pub $s: Vec<f64>,)*
@@ -67,6 +68,14 @@ macro_rules! declare_grains {
                 $(apply(&mut self.$s, order);)*
                 $(apply(&mut self.$w, order);)*
                 $(apply(&mut self.$r, order);)*
+            }
+
+            /// Whether every per-grain array has one entry per grain (a deserialised state
+            /// may not).
+            pub fn lengths_agree(&self) -> bool {
+                let n = self.id.len();
+                true $(&& self.$c.len() == n)* $(&& self.$s.len() == n)*
+                    $(&& self.$w.len() == n)* $(&& self.$r.len() == n)*
             }
 
             /// Feeds the bits of every field of every grain to `f`, field after field in

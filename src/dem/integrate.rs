@@ -29,7 +29,7 @@ use super::walls::{TopWall, WallSample};
 use super::{DemError, PLACEMENT_OVERLAP_FRACTION, stability_limit_s};
 
 /// Numerical settings of a run.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SimulationOptions {
     /// Time step (s).
     pub dt_s: f64,
@@ -136,8 +136,26 @@ pub struct Simulation {
     pub(crate) forced_schedule: Option<Schedule>,
 }
 
+/// Everything a [`Simulation`] carries from one step to the next: the grains in their current
+/// order, the top wall, the neighbour list (pairs in their order, blocks, contact history,
+/// build count) and the clock. What it leaves out is scratch the schedules rebuild, and the
+/// lockstep's split, which moves the work between threads but never the bits; so a restored
+/// run takes the very steps the original would have.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct SimulationState {
+    grains: Grains,
+    law: ContactLaw,
+    opts: SimulationOptions,
+    top: Option<TopWall>,
+    list: NeighbourList,
+    step: u64,
+    wall_at_build_m: [f64; 2],
+    walls: WallGrains,
+    stability_limit_s: f64,
+}
+
 /// The grains glued into the two walls, each wall's row with its grains' last forces.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub(crate) struct WallGrains {
     pub(crate) top: WallRow,
     pub(crate) bottom: WallRow,
@@ -148,7 +166,7 @@ pub(crate) struct WallGrains {
 /// array instead of a force entry per wall grain spread over every block (whose cache lines the
 /// serial sum moved to its core every step). The copies are summed in member order, so the sum
 /// is that of the grains' own forces.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub(crate) struct WallRow {
     pub(crate) members: Vec<u32>,
     pub(crate) force_n: Vec<[f64; 2]>,
@@ -475,6 +493,62 @@ impl Simulation {
     /// Time since the start (s).
     pub fn time_s(&self) -> f64 {
         self.step as f64 * self.opts.dt_s
+    }
+
+    /// The state a checkpoint keeps (see [`SimulationState`]).
+    pub fn snapshot(&self) -> SimulationState {
+        SimulationState {
+            grains: self.grains.clone(),
+            law: self.law,
+            opts: self.opts.clone(),
+            top: self.top.clone(),
+            list: self.list.clone(),
+            step: self.step,
+            wall_at_build_m: self.wall_at_build_m,
+            walls: self.walls.clone(),
+            stability_limit_s: self.stability_limit_s,
+        }
+    }
+
+    /// The simulation a [`Simulation::snapshot`] was taken of, ready to take its next step:
+    /// the same bits as the run it was taken from. No force is recomputed (the forces of the
+    /// last step are part of the state). A state whose arrays do not fit together (a damaged
+    /// or edited file) is refused, never indexed out of bounds.
+    pub fn restore(s: SimulationState) -> Result<Simulation, DemError> {
+        let bad = |what: String| DemError::Setup(format!("checkpoint state: {what}"));
+        if !s.grains.lengths_agree() {
+            return Err(bad("the per-grain arrays differ in length".into()));
+        }
+        s.grains.validate()?;
+        let n = s.grains.len();
+        s.list.check_fits(n).map_err(bad)?;
+        for (name, row) in [("top", &s.walls.top), ("bottom", &s.walls.bottom)] {
+            if row.members.iter().any(|&m| m as usize >= n)
+                || row.force_n.len() != row.members.len()
+                || row.rank.len() != n + 1
+            {
+                return Err(bad(format!(
+                    "the {name} wall's row does not fit {n} grains"
+                )));
+            }
+        }
+        Ok(Simulation {
+            grains: s.grains,
+            law: s.law,
+            opts: s.opts,
+            top: s.top,
+            list: s.list,
+            step: s.step,
+            timers: StageTimers::default(),
+            wall_at_build_m: s.wall_at_build_m,
+            walls: s.walls,
+            stability_limit_s: s.stability_limit_s,
+            grain_sums: Vec::new(),
+            side: Vec::new(),
+            checkpoint: lockstep::Checkpoint::default(),
+            split: lockstep::Split::default(),
+            forced_schedule: None,
+        })
     }
 
     pub(crate) fn check_placement(&self) -> Result<(), DemError> {

@@ -75,7 +75,7 @@ pub mod schedule;
 pub mod walls;
 
 pub use grains::{GrainKind, Grains};
-pub use integrate::{Simulation, SimulationOptions};
+pub use integrate::{Simulation, SimulationOptions, SimulationState};
 pub use kernel::contact::{self, ContactLaw};
 pub use schedule::Schedule;
 pub use walls::{TopWall, XDrive};

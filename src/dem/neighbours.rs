@@ -158,7 +158,7 @@ pub const DEFAULT_PAIRS_PER_BLOCK: usize = 1024;
 /// count is chosen from the pair count alone ([`NeighbourList::pairs_per_block`]), never from
 /// the thread count. Correctness never depends on the geometry: a pair that breaks the rule is
 /// a leftover, not an error, only slower.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Blocks {
     /// First grain of block b; `grain_start[B]` is the number of grains.
     pub grain_start: Vec<u32>,
@@ -195,8 +195,10 @@ impl Blocks {
     }
 }
 
-/// The half Verlet list with its contact history.
-#[derive(Debug, Clone, Default)]
+/// The half Verlet list with its contact history. A checkpoint serialises all of it but the
+/// cell sort's scratch, which every build refills: the pair order and blocks fix the
+/// summation order, so a restart must continue from this very list, not a rebuilt one.
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct NeighbourList {
     /// The pairs, grouped by owning block (see [`Blocks`]), in row order within a group.
     pub pairs: Vec<Pair>,
@@ -218,8 +220,11 @@ pub struct NeighbourList {
     /// How many times the list has been built.
     pub builds: u64,
     // Scratch of the cell sort, kept to avoid reallocating.
+    #[serde(skip)]
     cell_start: Vec<u32>,
+    #[serde(skip)]
     cell_grains: Vec<u32>,
+    #[serde(skip)]
     cell_of: Vec<u32>,
 }
 
@@ -235,6 +240,31 @@ impl NeighbourList {
             skin_m,
             ..Default::default()
         }
+    }
+
+    /// Checks that a deserialised list fits `n` grains: every pair's indices, the blocks and
+    /// the build's reference arrays (`Err` says which part does not).
+    pub(crate) fn check_fits(&self, n: usize) -> Result<(), String> {
+        if let Some(p) = self
+            .pairs
+            .iter()
+            .find(|p| p.i as usize >= n || p.j as usize >= n)
+        {
+            return Err(format!("pair ({}, {}) beyond {n} grains", p.i, p.j));
+        }
+        if [self.ref_x.len(), self.ref_z.len(), self.ids.len()] != [n; 3] {
+            return Err(format!("reference positions not of {n} grains"));
+        }
+        let b = &self.blocks;
+        let starts_ok = b.grain_start.windows(2).all(|w| w[0] <= w[1])
+            && b.grain_start.last().is_none_or(|&e| e as usize == n);
+        let segs_ok = b.seg.windows(2).all(|w| w[0] <= w[1])
+            && b.seg.last().is_none_or(|&e| e as usize <= self.pairs.len())
+            && (b.grain_start.is_empty() || b.seg.len() == 2 * b.count() + 1);
+        if !(starts_ok && segs_ok) {
+            return Err("block partition inconsistent with the pairs".to_string());
+        }
+        Ok(())
     }
 
     /// The largest cut-off of any pair: two of the largest radius plus the skin (m).

@@ -4,10 +4,10 @@
 //! imposed velocity (shear tests) or not at all (compaction). Its displacement and velocity are
 //! integrated with the same velocity-Verlet scheme as the grains and recorded.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// How the top wall moves along the fault (x).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum XDrive {
     /// An applied force in +x (N), e.g. τ L·depth.
     Force { force_n: f64 },
@@ -18,7 +18,7 @@ pub enum XDrive {
 }
 
 /// The rigid top wall.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TopWall {
     /// Applied normal force pushing the wall into the layer, along −z (N).
     pub normal_force_n: f64,

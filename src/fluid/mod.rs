@@ -84,7 +84,7 @@ impl FluidError {
 }
 
 /// The fluid's material parameters (SI).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct FluidParams {
     /// κ_c of `eq:kozeny` (m²).
     pub kozeny_prefactor_m2: f64,
@@ -108,7 +108,7 @@ pub fn kozeny_prefactor_for(permeability_m2: f64, porosity: f64) -> f64 {
 }
 
 /// How the x = 0 and x = L faces behave.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum XBoundary {
     /// Dirichlet pressures at x = 0 and x = L (Pa); equal in the coupled runs.
     Pressure { left_pa: f64, right_pa: f64 },
@@ -127,8 +127,9 @@ pub struct SolidView<'a> {
     pub vz_m_s: &'a [f64],
 }
 
-/// Pressure and porous-medium fields on the grid, and the solver's workspace.
-#[derive(Debug, Clone)]
+/// Pressure and porous-medium fields on the grid, and the solver's workspace. A checkpoint
+/// serialises all of it, the workspace included, so a restart needs no deposition first.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Fluid {
     pub params: FluidParams,
     pub nx: usize,
@@ -246,6 +247,46 @@ impl Fluid {
             band: vec![0.0; n * (2 * nz + 1)],
             rhs: vec![0.0; n],
         })
+    }
+
+    /// Checks that a deserialised field has the arrays its grid needs (`Err` names the one
+    /// that does not), so a damaged checkpoint is refused rather than indexed out of bounds.
+    pub fn check_fits_grid(&self) -> Result<(), FluidError> {
+        let n = self.nx * self.nz;
+        let arrays = [
+            ("pressure_pa", self.pressure_pa.len(), n),
+            ("solid_fraction", self.solid_fraction.len(), n),
+            ("divergence_1_s", self.divergence_1_s.len(), n),
+            ("grad_x_pa_m", self.grad_x_pa_m.len(), n),
+            ("grad_z_pa_m", self.grad_z_pa_m.len(), n),
+            ("ux", self.ux.len(), n),
+            ("uz", self.uz.len(), n),
+            ("weight", self.weight.len(), n),
+            ("band", self.band.len(), n * (2 * self.nz + 1)),
+            ("rhs", self.rhs.len(), n),
+        ];
+        match arrays.iter().find(|(_, len, want)| len != want) {
+            Some((name, len, want)) => Err(FluidError::Setup(format!(
+                "checkpoint field {name} has {len} entries, the {}×{} grid needs {want}",
+                self.nx, self.nz
+            ))),
+            None if self.nx < 2 || self.nz < 1 => Err(FluidError::Setup(format!(
+                "checkpoint grid {}×{} is smaller than 2 × 1",
+                self.nx, self.nz
+            ))),
+            None => Ok(()),
+        }
+    }
+
+    /// An FNV-1a hash of the bits of the pressure field and the step count, for a run's
+    /// final-state hash.
+    pub fn state_hash(&self) -> u64 {
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        for bits in std::iter::once(self.steps).chain(self.pressure_pa.iter().map(|p| p.to_bits()))
+        {
+            h = (h ^ bits).wrapping_mul(0x0100_0000_01b3);
+        }
+        h
     }
 
     pub fn dx_m(&self) -> f64 {

@@ -11,7 +11,7 @@
 use crate::dem::neighbours::{image_period, min_image_in};
 
 /// Contact-law coefficients, SI.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ContactLaw {
     /// k_n (N/m per contact).
     pub normal_stiffness_n_m: f64,
@@ -54,7 +54,7 @@ impl ContactLaw {
 /// The pair's force is not stored here: the contact loop streams over every pair each step, and
 /// 32 bytes per pair instead of 56 is half the memory traffic (the force goes straight into the
 /// grains' sums, on any thread count, see `integrate.rs`).
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Pair {
     pub i: u32,
     pub j: u32,
