@@ -10,6 +10,7 @@
 //! - [`dem`]: the DEM engine, the solid phase of the coupled surrogate;
 //! - [`fluid`]: the pore-pressure solver on a grid over the grains (its fluid phase);
 //! - [`coupled`]: the coupled DEM–fluid step, injection driver, failure detector, observables;
+//! - [`campaign`]: many coupled runs kept in a folder: cases, checkpoints, records, Slurm;
 //! - [`forecast`]: margin now, over a horizon and after shut-in, by the cheapest adequate rung;
 //! - [`planner`]: stepwise schedules under a safety envelope;
 //! - [`plot`]: the paper's figures as SVG;
@@ -61,6 +62,7 @@
 pub mod advisor;
 pub mod audit;
 pub mod bench;
+pub mod campaign;
 pub mod coupled;
 pub mod dem;
 pub mod fluid;
@@ -112,6 +114,8 @@ pub enum Error {
     Fluid(#[from] fluid::FluidError),
     #[error(transparent)]
     Coupled(#[from] coupled::CoupledError),
+    #[error(transparent)]
+    Campaign(#[from] campaign::CampaignError),
     #[error("cannot write {path}: {message}")]
     Output { path: String, message: String },
 }
@@ -137,6 +141,7 @@ impl Error {
             Error::Dem(e) => e.is_input_error(),
             Error::Fluid(e) => e.is_input_error(),
             Error::Coupled(e) => e.is_input_error(),
+            Error::Campaign(e) => e.is_input_error(),
             Error::Output { .. } => false,
         }
     }

@@ -25,6 +25,11 @@ struct Cli {
 enum Command {
     Simulate(cli::simulate::SimulateArgs),
     Sweep(cli::sweep::SweepArgs),
+    /// Campaigns: many coupled runs in a folder that resumes, merges and runs on Slurm.
+    Campaign {
+        #[command(subcommand)]
+        command: cli::campaign::CampaignCommand,
+    },
     Calibrate(cli::calibrate::CalibrateArgs),
     Pfail(cli::pfail::PfailArgs),
     Profile(cli::profile::ProfileArgs),
@@ -53,6 +58,7 @@ fn run(command: Command) -> Result<(), Error> {
     match command {
         Command::Simulate(a) => cli::simulate::run(&a),
         Command::Sweep(a) => cli::sweep::run(&a),
+        Command::Campaign { command } => cli::campaign::run(command),
         Command::Calibrate(a) => cli::calibrate::run(&a),
         Command::Pfail(a) => cli::pfail::run(&a),
         Command::Profile(a) => cli::profile::run(&a),

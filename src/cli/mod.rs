@@ -6,6 +6,7 @@
 pub mod audit;
 pub mod bench;
 pub mod calibrate;
+pub mod campaign;
 pub mod forecast;
 #[cfg(feature = "ros")]
 pub mod node;

@@ -1,10 +1,16 @@
 //! `faultmargin sweep`: coupled runs at several rates (and packings per rate) in parallel, the
 //! spread of P^b_fail per rate, and with `--calibrate-mu` the packing's drained P_c.
+//!
+//! A sweep is the quick comparison of rates held in memory: its table and figures in one
+//! command, nothing kept but what it prints. Runs to keep, resume, extend or send to a cluster
+//! are a campaign (`faultmargin campaign`), which shares its job runner
+//! (`faultmargin::campaign::run_jobs`).
 
 use super::SceneArgs;
 use super::output::{self, Align, Table};
 use super::simulate::{dilation_svgs, run_on_one_thread, stop_flag, theory_svg};
 use faultmargin::Error;
+use faultmargin::campaign::run_jobs;
 use faultmargin::coupled::{self, RunOptions, RunResult, eq_pfail_pa};
 use faultmargin::scene::Scene;
 use faultmargin::units::parse_rate_list_pa_s;
@@ -52,36 +58,6 @@ pub struct SweepArgs {
     cache_dir: PathBuf,
 }
 
-/// `run(job)` for every job, at most as many at once as the global pool has threads (the
-/// cores, or `RAYON_NUM_THREADS`), each on its own thread; results in job order. Not
-/// `par_iter`: a rayon worker blocked in another pool's `install` goes on taking jobs, so
-/// every run of a sweep would start at once and each run's wall time would mean nothing.
-fn run_jobs<J: Sync, R: Send>(jobs: &[J], run: impl Fn(&J) -> R + Sync) -> Vec<R> {
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let workers = rayon::current_num_threads().clamp(1, jobs.len().max(1));
-    let mut done: Vec<(usize, R)> = std::thread::scope(|scope| {
-        let handles: Vec<_> = (0..workers)
-            .map(|_| {
-                scope.spawn(|| {
-                    let mut mine = Vec::new();
-                    loop {
-                        let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        let Some(job) = jobs.get(k) else { break };
-                        mine.push((k, run(job)));
-                    }
-                    mine
-                })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .flat_map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
-            .collect()
-    });
-    done.sort_by_key(|(k, _)| *k);
-    done.into_iter().map(|(_, r)| r).collect()
-}
-
 pub fn run(a: &SweepArgs) -> Result<(), Error> {
     let scene = &a.scene.load()?;
     let rates_pa_s = parse_rate_list_pa_s(&a.rates)?;
@@ -112,37 +88,39 @@ pub fn run(a: &SweepArgs) -> Result<(), Error> {
             message: e.to_string(),
         })?;
     }
-    let results: Vec<Result<RunResult, Error>> = run_jobs(&jobs, |&(rate, seed, drained)| {
-        let sc = scene
-            .with_overrides(&[&format!("grains.seed={seed}")])?
-            .with_rate(rate)?;
-        let kind = if drained { "drained_" } else { "" };
-        let opts = RunOptions {
-            out_csv: a.out_dir.as_ref().map(|d| {
-                d.join(format!(
-                    "run_{kind}{:.0}kPa_min_seed{seed}.csv",
-                    rate * 0.06
-                ))
-            }),
-            drained,
-            progress: false,
-            stop: Some(stop.clone()),
-            cache_dir: a.cache_dir.clone(),
-            time_compression: a.compression,
-            compressed_hold_s: a.hold_s,
-            ..RunOptions::default()
-        };
-        let r = run_on_one_thread(&sc, &opts)?;
-        eprintln!(
-            "[sweep] {}{:.0} kPa/min seed {seed}: {} at {:.2} kPa in {:.1} s wall",
-            if drained { "drained " } else { "" },
-            rate * 0.06,
-            if r.failed { "failed" } else { "no failure" },
-            r.p_fail_pa / 1e3,
-            r.wall_time_s
-        );
-        Ok(r)
-    });
+    let workers = rayon::current_num_threads();
+    let results: Vec<Result<RunResult, Error>> =
+        run_jobs(&jobs, workers, |&(rate, seed, drained)| {
+            let sc = scene
+                .with_overrides(&[&format!("grains.seed={seed}")])?
+                .with_rate(rate)?;
+            let kind = if drained { "drained_" } else { "" };
+            let opts = RunOptions {
+                out_csv: a.out_dir.as_ref().map(|d| {
+                    d.join(format!(
+                        "run_{kind}{:.0}kPa_min_seed{seed}.csv",
+                        rate * 0.06
+                    ))
+                }),
+                drained,
+                progress: false,
+                stop: Some(stop.clone()),
+                cache_dir: a.cache_dir.clone(),
+                time_compression: a.compression,
+                compressed_hold_s: a.hold_s,
+                ..RunOptions::default()
+            };
+            let r = run_on_one_thread(&sc, &opts)?;
+            eprintln!(
+                "[sweep] {}{:.0} kPa/min seed {seed}: {} at {:.2} kPa in {:.1} s wall",
+                if drained { "drained " } else { "" },
+                rate * 0.06,
+                if r.failed { "failed" } else { "no failure" },
+                r.p_fail_pa / 1e3,
+                r.wall_time_s
+            );
+            Ok(r)
+        });
     let mut runs = Vec::new();
     for r in results {
         runs.push(r?);
