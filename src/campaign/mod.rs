@@ -532,6 +532,8 @@ pub enum Outcome {
     Done(Box<RunResult>),
     /// Stopped; its checkpoint is written.
     Interrupted { step: u64 },
+    /// Not started: the stop came first.
+    NotStarted,
 }
 
 /// Runs one case of a campaign folder (resuming it from its checkpoint if it has one), in the
@@ -540,6 +542,13 @@ pub enum Outcome {
 /// failure is written to the case's status and returned.
 pub fn run_case(dir: &Path, case: &str, opts: &CaseOptions) -> Result<Outcome, CampaignError> {
     let cdir = dir.join(case);
+    if opts
+        .stop
+        .as_ref()
+        .is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed))
+    {
+        return Ok(Outcome::NotStarted);
+    }
     let case_file: CaseFile = read_json(&cdir.join(CASE_FILE))?;
     let status = |state: State, message: String| {
         write_json(
@@ -600,6 +609,7 @@ pub fn run_case(dir: &Path, case: &str, opts: &CaseOptions) -> Result<Outcome, C
         Ok(Outcome::Interrupted { step }) => {
             status(State::Interrupted, format!("checkpointed at step {step}"))?
         }
+        Ok(Outcome::NotStarted) => {}
         Err(e) => status(State::Failed, e.to_string())?,
     }
     result

@@ -299,6 +299,7 @@ fn run_local(a: &RunArgs) -> Result<(), Error> {
                 r.wall_time_s
             ),
             Ok(Outcome::Interrupted { step }) => format!("{label}: checkpointed at step {step}"),
+            Ok(Outcome::NotStarted) => return outcome,
             Err(e) => format!("{label}: error: {e}"),
         };
         if let Ok(mut p) = progress.lock() {
@@ -533,6 +534,7 @@ fn run_one(a: &RunCaseArgs) -> Result<(), Error> {
         Outcome::Interrupted { step } => {
             eprintln!("case {}: checkpointed at step {step}", a.case)
         }
+        Outcome::NotStarted => eprintln!("case {}: stopped before it started", a.case),
     }
     Ok(())
 }
