@@ -211,13 +211,16 @@ impl Campaign {
         }
         let mut axes = Vec::new();
         flatten_axes("", &file.axes, &mut axes).map_err(input)?;
-        let scene_path = path.parent().unwrap_or(Path::new(".")).join(&file.scene);
         let fixed = file
             .set
             .iter()
             .map(|s| s.parse::<Override>())
             .collect::<Result<Vec<_>, _>>()?;
-        let base = Scene::from_path(&scene_path, &fixed)?;
+        let mut bases = BaseScenes {
+            dir: path.parent().unwrap_or(Path::new(".")),
+            fixed: &fixed,
+            loaded: Vec::new(),
+        };
         let seeds: Vec<Option<u64>> = if file.seeds.is_empty() {
             vec![None]
         } else {
@@ -239,7 +242,7 @@ impl Campaign {
                     .zip(picked)
                     .map(|((key, _), v)| (key.clone(), v))
                     .collect();
-                let scene = case_scene(&base, seed, &values)?;
+                let scene = case_scene(&mut bases, &file.scene, seed, &values)?;
                 let identity = identity_of(&scene);
                 for repeat in 0..file.repeats {
                     let hash = case_hash(&identity, repeat);
@@ -265,29 +268,82 @@ impl Campaign {
     }
 }
 
-/// The base scene with a seed and one value per axis applied.
+/// The scenes the campaign's cases start from, each read once: the campaign's `scene`, or
+/// the one a `scene` axis names, with the fixed `set` applied.
+struct BaseScenes<'a> {
+    dir: &'a Path,
+    fixed: &'a [Override],
+    loaded: Vec<(PathBuf, Scene)>,
+}
+
+impl BaseScenes<'_> {
+    fn get(&mut self, relative: &Path) -> Result<Scene, CampaignError> {
+        let path = self.dir.join(relative);
+        if let Some((_, s)) = self.loaded.iter().find(|(p, _)| *p == path) {
+            return Ok(s.clone());
+        }
+        let scene = Scene::from_path(&path, self.fixed)?;
+        self.loaded.push((path, scene.clone()));
+        Ok(scene)
+    }
+}
+
+/// The keys and values one axis value stands for: the axis's own key, or, for a table value
+/// (keys varied together, e.g. `{ "fault.length_m" = 1.92, "fault.friction" = 0.35 }`),
+/// every key of the table, nested tables as dotted paths.
+fn expand_value(key: &str, v: &toml::Value, out: &mut Vec<(String, toml::Value)>) {
+    fn push_keys(path: String, v: &toml::Value, out: &mut Vec<(String, toml::Value)>) {
+        match v {
+            toml::Value::Table(t) => {
+                for (k, inner) in t {
+                    push_keys(format!("{path}.{k}"), inner, out);
+                }
+            }
+            other => out.push((path, other.clone())),
+        }
+    }
+    match v {
+        toml::Value::Table(t) => {
+            for (k, inner) in t {
+                push_keys(k.clone(), inner, out);
+            }
+        }
+        other => out.push((key.to_string(), other.clone())),
+    }
+}
+
+/// A case's scene: its base scene (a `scene` value, else the campaign's), the seed, then one
+/// value per axis (`rate` with units, as --rate; any other key as --set).
 fn case_scene(
-    base: &Scene,
+    bases: &mut BaseScenes,
+    default_scene: &Path,
     seed: Option<u64>,
     values: &[(String, toml::Value)],
 ) -> Result<Scene, CampaignError> {
+    let mut keys = Vec::new();
+    for (key, v) in values {
+        expand_value(key, v, &mut keys);
+    }
+    let mut base_path = default_scene.to_path_buf();
     let mut sets: Vec<String> = Vec::new();
     if let Some(s) = seed {
         sets.push(format!("grains.seed={s}"));
     }
     let mut rate = None;
-    for (key, v) in values {
-        if key == "rate" {
-            rate = Some(match v {
-                toml::Value::String(s) => parse_rate_pa_s(s)?,
-                toml::Value::Float(x) => *x,
-                toml::Value::Integer(i) => *i as f64,
-                other => parse_rate_pa_s(&other.to_string())?,
-            });
-        } else {
-            sets.push(format!("{key}={}", value_text(v)));
+    for (key, v) in &keys {
+        match key.as_str() {
+            "scene" => base_path = PathBuf::from(value_text(v)),
+            "rate" => {
+                rate = Some(match v {
+                    toml::Value::Float(x) => *x,
+                    toml::Value::Integer(i) => *i as f64,
+                    other => parse_rate_pa_s(&value_text(other))?,
+                })
+            }
+            _ => sets.push(format!("{key}={}", value_text(v))),
         }
     }
+    let base = bases.get(&base_path)?;
     let refs: Vec<&str> = sets.iter().map(String::as_str).collect();
     let scene = base.with_overrides(&refs)?;
     Ok(match rate {
@@ -835,7 +891,7 @@ mod tests {
     fn axes_expand_to_every_combination_and_hashes_follow_the_scene() {
         let c = campaign(
             "name = \"t\"\nseeds = [1, 2]\n[axes]\nrate = [\"20kPa/min\", \"40kPa/min\"]\n\
-             fault.shear_stress_pa = [20000.0, 22000.0, 25000.0]\n",
+             fault.shear_stress_pa = [20000.0, 21000.0, 22000.0]\n",
         );
         assert_eq!(c.cases.len(), 2 * 2 * 3);
         let mut hashes: Vec<&str> = c.cases.iter().map(|c| c.hash.as_str()).collect();
@@ -844,14 +900,29 @@ mod tests {
         assert_eq!(hashes.len(), 12, "every case has its own hash");
         // The same case written through a quoted key and a fixed --set is the same case.
         let d = campaign(
-            "name = \"other\"\nseeds = [2]\nset = [\"fault.shear_stress_pa=25000.0\"]\n\
+            "name = \"other\"\nseeds = [2]\nset = [\"fault.shear_stress_pa=22000.0\"]\n\
              [axes]\n\"rate\" = [\"40kPa/min\"]\n",
         );
         assert_eq!(d.cases.len(), 1);
         assert!(c.cases.iter().any(|k| k.hash == d.cases[0].hash));
         let case = &d.cases[0];
-        assert_eq!(case.scene.file.fault.shear_stress_pa, 25000.0);
+        assert_eq!(case.scene.file.fault.shear_stress_pa, 22000.0);
         assert!((case.scene.rate_pa_s - 40e3 / 60.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_table_value_sets_its_keys_together_and_a_scene_axis_picks_the_base() {
+        let l192 = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/paper_L192.toml");
+        let c = campaign(&format!(
+            "name = \"t\"\n[axes]\nlayer = [{{ fault.length_m = 0.5, \
+             \"fault.shear_stress_pa\" = 2.1e4 }}, {{ scene = {l192:?} }}]\n"
+        ));
+        assert_eq!(c.cases.len(), 2);
+        let f0 = &c.cases[0].scene.file;
+        assert_eq!((f0.name.as_str(), f0.fault.length_m), ("paper_L72", 0.5));
+        assert_eq!(f0.fault.shear_stress_pa, 2.1e4);
+        let f1 = &c.cases[1].scene.file;
+        assert_eq!((f1.name.as_str(), f1.fault.length_m), ("paper_L192", 1.92));
     }
 
     #[test]
