@@ -181,3 +181,44 @@ fn a_run_stopped_by_sigterm_and_resumed_is_the_run_left_alone_on_1_and_2_threads
         "{stderr}"
     );
 }
+
+/// The DEM state alone: a simulation restored from its snapshot, through JSON, takes the same
+/// steps as the one it was taken of (same state hash after 500 more steps on 1 and 2 threads).
+#[test]
+fn a_restored_simulation_takes_the_same_steps() {
+    use faultmargin::coupled::{Coupled, RunOptions};
+    use faultmargin::dem::{Simulation, SimulationState};
+    use faultmargin::scene::Scene;
+    let dir = Dir::new("dem-snapshot");
+    let ov: Vec<_> = ["fault.length_m=0.16", "fault.thickness_m=0.06"]
+        .iter()
+        .map(|s| s.parse().unwrap())
+        .collect();
+    let scene =
+        Scene::from_toml_str(include_str!("../configs/paper_L72.toml"), "small", &ov).unwrap();
+    let opts = RunOptions {
+        cache_dir: dir.0.join("cache"),
+        compaction_steps: 40_000,
+        ..RunOptions::default()
+    };
+    let mut c = Coupled::new(&scene, &opts, 1.0, 2e4).unwrap();
+    for _ in 0..300 {
+        c.step(2.1e4).unwrap();
+    }
+    let text = serde_json::to_string(&c.sim.snapshot()).unwrap();
+    for threads in [1, 2] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let state: SimulationState = serde_json::from_str(&text).unwrap();
+        let mut restored = Simulation::restore(state).unwrap();
+        let mut original = c.sim.clone();
+        pool.install(|| {
+            original.run(500).unwrap();
+            restored.run(500).unwrap();
+        });
+        assert_eq!(restored.step, original.step);
+        assert_eq!(restored.state_hash(), original.state_hash(), "{threads} thread(s)");
+    }
+}

@@ -40,6 +40,11 @@
 //!   stable for any k, and the error is that of holding the drag for k dt (k dt ≪ the diffusion
 //!   time of a grid cell's neighbourhood at moderate c).
 //!
+//! # Checkpoints
+//! With `RunOptions::checkpoint` a run writes its whole state (`checkpoint.rs`) at a wall
+//! interval and when stopped; `RunOptions::resume_from` continues it with the very bits of the
+//! run left alone. `faultmargin campaign` (`crate::campaign`) runs many such runs.
+//!
 //! All pressures are excess pressures above hydrostatic (Pa).
 
 use crate::dem::bench::{prepared, thread_cpu_s};

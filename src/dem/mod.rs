@@ -61,7 +61,9 @@
 //! list alone (never by the thread count), so that every grain receives its terms in one fixed
 //! sequence (`neighbours::Blocks`); the only parallel reductions are "or" and "first index".
 //! They are also the same for every vector width the contact and kick loops are compiled for
-//! (no contraction). Run a simulation inside `ThreadPool::install` to pick the count;
+//! (no contraction), and for a run continued from a [`SimulationState`] (`Simulation::snapshot`,
+//! `Simulation::restore`: a checkpoint keeps the pair list as it is, since its order fixes the
+//! sums). Run a simulation inside `ThreadPool::install` to pick the count;
 //! `tests/dem_*.rs` check every scenario on every schedule and on 1 to 4 threads
 //! (`schedule::check`).
 
