@@ -219,6 +219,10 @@ fn a_restored_simulation_takes_the_same_steps() {
             restored.run(500).unwrap();
         });
         assert_eq!(restored.step, original.step);
-        assert_eq!(restored.state_hash(), original.state_hash(), "{threads} thread(s)");
+        assert_eq!(
+            restored.state_hash(),
+            original.state_hash(),
+            "{threads} thread(s)"
+        );
     }
 }
