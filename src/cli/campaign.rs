@@ -155,12 +155,24 @@ fn positive_seconds(flag: &str, s: f64) -> Result<f64, Error> {
     }
 }
 
-/// The campaign read and its folder written; the cases not done yet.
+/// The campaign read and its folder written; the cases neither done nor running. A case
+/// running elsewhere (another process here, or a Slurm task) is left to it, and said; a case
+/// whose process here is gone counts as interrupted.
 fn open(path: &Path, dir: &Path) -> Result<(Campaign, Vec<usize>), Error> {
     let c = Campaign::from_path(path)?;
     materialise(&c, dir)?;
+    let states: Vec<State> = c.cases.iter().map(|k| case_state(dir, &k.hash).0).collect();
+    let running = states.iter().filter(|&&s| s == State::Running).count();
+    if running > 0 {
+        eprintln!(
+            "[campaign] {running} case(s) running elsewhere are left to it (`faultmargin \
+             campaign status {}` shows where; a stale one is cleared by removing its {})",
+            dir.display(),
+            campaign::STATUS_FILE
+        );
+    }
     let pending = (0..c.cases.len())
-        .filter(|&k| case_state(dir, &c.cases[k].hash).0 != State::Done)
+        .filter(|&k| !matches!(states[k], State::Done | State::Running))
         .collect();
     Ok((c, pending))
 }
@@ -259,19 +271,21 @@ fn run_local(a: &RunArgs) -> Result<(), Error> {
                 .exists()
         })
         .count();
+    let done = (0..c.cases.len())
+        .filter(|&k| case_state(&a.dir, &c.cases[k].hash).0 == State::Done)
+        .count();
     eprintln!(
-        "[campaign] {}: {} cases, {} done, {} to run ({resuming} from checkpoints) on {workers} \
-         worker(s), folder {}",
+        "[campaign] {}: {} cases, {done} done, {} to run ({resuming} from checkpoints) on \
+         {workers} worker(s), folder {}",
         c.file.name,
         c.cases.len(),
-        c.cases.len() - pending.len(),
         pending.len(),
         a.dir.display()
     );
     prepare_packings(&c, &pending, &a.dir, &a.cache_dir)?;
     let progress = Mutex::new(Progress {
         total: c.cases.len(),
-        done_before: c.cases.len() - pending.len(),
+        done_before: done,
         to_run: pending.len(),
         finished: 0,
         workers,
