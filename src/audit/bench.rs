@@ -5,9 +5,10 @@
 use super::replay::{ReplayConfig, replay};
 use super::{AuditOptions, AuditWriter, Compression, FsyncPolicy, RunInfo, verify};
 use crate::advisor::{Advisor, AdvisorSettings};
-use crate::msgs::{FluidPressure, Header, Time};
+use crate::msgs::{FluidPressure, Header, Time, decision_digest, to_cdr};
 use crate::scene::{DEFAULT_SCENE_TOML, Scene};
 use serde::Serialize;
+use sha2::{Digest, Sha256};
 use std::path::Path;
 use std::time::Instant;
 
@@ -39,29 +40,114 @@ pub struct AuditBench {
     pub verify_messages_per_s: f64,
 }
 
+/// Samples in one period of [`synthetic_samples`]' signal (up and down again).
+pub const SYNTHETIC_PERIOD_SAMPLES: usize = 4000;
+
 /// A synthetic 10 Hz signal of absolute pressure (Pa): from the scene's reference up by 10 Pa a
 /// sample to 20 kPa above it, down again, and so on, so that a log of any length stays inside
 /// the advisor's plausible band and every sample is taken (a ramp without end would leave it).
 pub fn synthetic_samples(n: usize, reference_pa: f64) -> Vec<FluidPressure> {
-    const HALF_PERIOD: usize = 2000;
-    (0..n)
-        .map(|i| {
-            let k = i % (2 * HALF_PERIOD);
-            let rise = if k < HALF_PERIOD {
-                k
-            } else {
-                2 * HALF_PERIOD - k
-            };
-            FluidPressure {
-                header: Header {
-                    stamp: Time::from_secs_f64(1000.0 + i as f64 * 0.1).unwrap_or_default(),
-                    frame_id: "wellhead".into(),
-                },
-                fluid_pressure: reference_pa + 10.0 * rise as f64,
-                variance: 1.0,
-            }
-        })
-        .collect()
+    (0..n).map(|i| synthetic_sample(i, reference_pa)).collect()
+}
+
+/// Sample `i` of [`synthetic_samples`], for writers that must not hold the whole signal.
+pub fn synthetic_sample(i: usize, reference_pa: f64) -> FluidPressure {
+    let half_period = SYNTHETIC_PERIOD_SAMPLES / 2;
+    let k = i % SYNTHETIC_PERIOD_SAMPLES;
+    let rise = if k < half_period {
+        k
+    } else {
+        SYNTHETIC_PERIOD_SAMPLES - k
+    };
+    FluidPressure {
+        header: Header {
+            stamp: Time::from_secs_f64(1000.0 + i as f64 * 0.1).unwrap_or_default(),
+            frame_id: "wellhead".into(),
+        },
+        fluid_pressure: reference_pa + 10.0 * rise as f64,
+        variance: 1.0,
+    }
+}
+
+/// What [`write_bulk_log`] wrote.
+#[derive(Debug, Clone, Serialize)]
+pub struct BulkLog {
+    pub decisions: u64,
+    pub inputs: u64,
+    pub bytes: u64,
+    pub seconds: f64,
+}
+
+/// Inputs logged before each decision of a bulk log (the advisor's 1 s cadence at 10 Hz).
+const BULK_INPUTS_PER_DECISION: u64 = 10;
+
+/// Writes a log of `decisions` decisions, each after 10 inputs and with its forecast, at the
+/// writer's own speed: for benchmarks and tests of large logs (writer, verify and recover
+/// memory and throughput). The advisor runs on one period of the synthetic signal; the log
+/// then repeats that period's forecasts and advice, each restamped to its own samples and
+/// chained as a node chains them (sequence, `previous_sha256`, `inputs_sha256` over the inputs
+/// logged before it). `verify` and `recover` read it as any node's log; only the forecast
+/// numbers are not recomputed per sample (the advisor costs about 1 ms a decision, the writer
+/// about 25 µs).
+pub fn write_bulk_log(
+    path: &Path,
+    decisions: u64,
+    options: &AuditOptions,
+) -> Result<BulkLog, crate::Error> {
+    let scene = Scene::builtin_default();
+    let reference = scene.file.fluid.reference_pressure_pa;
+    let mut advisor = Advisor::new(scene, AdvisorSettings::default());
+    let mut templates = Vec::new();
+    for i in 0..SYNTHETIC_PERIOD_SAMPLES {
+        let step = advisor.on_sample(&synthetic_sample(i, reference))?;
+        if let Some(decision) = step.decision {
+            templates.push((decision, step.forecast_compute_time_s));
+        }
+    }
+    if templates.is_empty() {
+        return Err(crate::Error::Output {
+            path: path.display().to_string(),
+            message: "the advisor made no decision on the synthetic signal".into(),
+        });
+    }
+    let started = Instant::now();
+    let mut w = AuditWriter::create_with(path, &run_info(), options, &Default::default())?;
+    let mut previous = [0u8; 32];
+    let mut next_sample = 0usize;
+    for k in 0..decisions {
+        let mut inputs = Sha256::new();
+        let mut header = Header::default();
+        for _ in 0..BULK_INPUTS_PER_DECISION {
+            let sample = synthetic_sample(next_sample, reference);
+            next_sample += 1;
+            w.log_input(&sample)?;
+            inputs.update(to_cdr(&sample)?);
+            header = sample.header;
+        }
+        let (template, compute_time_s) = &templates[(k % templates.len() as u64) as usize];
+        let mut decision = template.clone();
+        decision.sequence = k;
+        decision.schedule.header = header.clone();
+        decision.schedule.start_time = header.stamp;
+        decision.forecast.header = header.clone();
+        decision.header = header;
+        decision.inputs_sha256 = inputs.finalize().into();
+        decision.previous_sha256 = previous;
+        previous = decision_digest(&decision)?;
+        let mut forecast = decision.forecast.clone();
+        forecast.compute_time_s = *compute_time_s;
+        w.log_forecast(&forecast)?;
+        w.log_decision(&decision)?;
+    }
+    w.finish()?;
+    let seconds = started.elapsed().as_secs_f64();
+    let bytes = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
+    Ok(BulkLog {
+        decisions,
+        inputs: decisions * BULK_INPUTS_PER_DECISION,
+        bytes,
+        seconds,
+    })
 }
 
 fn run_info() -> RunInfo {
@@ -209,7 +295,7 @@ pub fn write_fluid_pressure_recording(
     topic: &str,
     samples: &[FluidPressure],
 ) -> Result<(), crate::Error> {
-    use crate::msgs::{RosMessage, to_cdr};
+    use crate::msgs::RosMessage;
     let p = path.display().to_string();
     let err = |e: mcap::McapError| super::AuditError::Write {
         path: p.clone(),

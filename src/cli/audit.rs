@@ -48,6 +48,21 @@ pub enum AuditCommand {
         #[arg(long)]
         no_fsync: bool,
     },
+    /// (For benchmarks and tests of large logs.) Writes a log of `--decisions` decisions, ten
+    /// inputs and a forecast each, at the writer's speed: the advisor's forecasts of one period
+    /// of the synthetic signal, repeated, restamped and chained (see
+    /// `faultmargin::audit::bench::write_bulk_log`).
+    #[command(hide = true)]
+    BulkWriter {
+        out: PathBuf,
+        #[arg(long)]
+        decisions: u64,
+        /// Skip the fdatasync per decision (the file layout is the same).
+        #[arg(long)]
+        no_fsync: bool,
+        #[arg(long, value_enum, default_value_t = CompressionArg::Zstd)]
+        compression: CompressionArg,
+    },
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -181,6 +196,36 @@ pub fn run(command: AuditCommand) -> Result<(), Error> {
             interval_us,
             no_fsync,
         } => crash_writer(&out, samples, interval_us, no_fsync),
+        AuditCommand::BulkWriter {
+            out,
+            decisions,
+            no_fsync,
+            compression,
+        } => {
+            let options = AuditOptions {
+                fsync: fsync_policy(no_fsync),
+                compression: compression.into(),
+                ..AuditOptions::default()
+            };
+            let b = audit::bench::write_bulk_log(&out, decisions, &options)?;
+            println!(
+                "wrote {} decisions, {} inputs, {} bytes into {} in {:.2} s",
+                b.decisions,
+                b.inputs,
+                b.bytes,
+                out.display(),
+                b.seconds
+            );
+            Ok(())
+        }
+    }
+}
+
+fn fsync_policy(no_fsync: bool) -> FsyncPolicy {
+    if no_fsync {
+        FsyncPolicy::Never
+    } else {
+        FsyncPolicy::EveryDecision
     }
 }
 
@@ -188,11 +233,7 @@ fn crash_writer(out: &Path, samples: usize, interval_us: u64, no_fsync: bool) ->
     let scene = Scene::builtin_default();
     let reference = scene.file.fluid.reference_pressure_pa;
     let options = AuditOptions {
-        fsync: if no_fsync {
-            FsyncPolicy::Never
-        } else {
-            FsyncPolicy::EveryDecision
-        },
+        fsync: fsync_policy(no_fsync),
         ..AuditOptions::default()
     };
     let run = RunInfo {
@@ -203,7 +244,9 @@ fn crash_writer(out: &Path, samples: usize, interval_us: u64, no_fsync: bool) ->
     let mut writer = AuditWriter::create_with(out, &run, &options, &Default::default())?;
     let mut advisor = Advisor::new(scene, AdvisorSettings::default());
     let stdout = std::io::stdout();
-    for sample in audit::bench::synthetic_samples(samples, reference) {
+    for i in 0..samples {
+        // One sample at a time: a long run must not hold its whole input.
+        let sample = audit::bench::synthetic_sample(i, reference);
         let step = advisor.on_sample(&sample)?;
         writer.log_step(&sample, &step)?;
         if let Some(d) = &step.decision {
