@@ -21,7 +21,7 @@ use super::reader::{
     Event, MAX_RECORD_BYTES, Stop, WalkOptions, check_magic, fill_path, open, plausible_record,
     walk,
 };
-use super::sink::StreamWriter;
+use super::sink::{DEFAULT_CHUNK_BYTES, StreamWriter, spill_dir};
 use super::{
     AuditError, Compression, LOG_FORMAT_VERSION, METADATA_END, METADATA_GAP, METADATA_LINK,
     METADATA_RECOVERY, METADATA_RUN, TOPIC_DECISION, TOPIC_INPUT, hex,
@@ -414,8 +414,15 @@ impl Salvager<'_> {
             path: self.out_path.into(),
             message: e.to_string(),
         })?;
-        let w = StreamWriter::create(file, &profile, &library, self.compression)
-            .map_err(|e| self.werr(e))?;
+        let w = StreamWriter::create(
+            file,
+            &spill_dir(Path::new(self.out_path)),
+            &profile,
+            &library,
+            self.compression,
+            DEFAULT_CHUNK_BYTES,
+        )
+        .map_err(|e| self.werr(e))?;
         self.out = Some(w);
         Ok(())
     }

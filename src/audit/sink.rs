@@ -1,18 +1,82 @@
-//! A streaming MCAP writer in bounded memory, for `recover`'s output.
+//! A streaming MCAP writer in bounded memory: what the audit writer and `recover` write with.
 //!
-//! The `mcap` crate's `Writer` keeps a chunk index for every chunk in memory until the summary
-//! is written (whatever `emit_chunk_indexes` says: that option only decides whether they are
-//! written), and an audit log has a chunk per decision, so recovering a long log would take
-//! memory in proportion to it. This writer holds one chunk at a time and writes a summary of
-//! schemas, channels, statistics, attachment indexes and summary offsets, without chunk or
-//! metadata indexes (they are optional in MCAP; readers then read the file linearly). Every CRC is written.
-
+//! An audit log has a chunk per decision (a decision is durable before it is published, and a
+//! chunk cannot be appended to once written), so a node that runs for days writes millions of
+//! chunks and as many metadata records (a chain link per decision). The `mcap` crate's `Writer`
+//! keeps an index entry for each in memory until the summary is written; this writer holds one
+//! chunk at a time and appends each chunk index and metadata index record, as it is made, to an
+//! unlinked spill file beside the log, which `finish` copies into the summary. The file is
+//! fully indexed (schemas, channels, statistics, chunk, attachment and metadata indexes,
+//! summary offsets, every CRC written) and the writer's memory does not grow with it. A killed
+//! writer leaves no spill file behind: it is unlinked as soon as it is opened.
 use super::Compression;
 use std::collections::BTreeMap;
-use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::fs::{File, OpenOptions};
+use std::io::{BufWriter, Read, Seek, SeekFrom, Write};
+use std::path::Path;
 
-const CHUNK_BYTES: usize = 256 << 10;
+/// A chunk is closed when its records reach this many bytes (uncompressed), unless the writer
+/// closes it earlier.
+pub(crate) const DEFAULT_CHUNK_BYTES: usize = 256 << 10;
+
+/// Where the writer of the file at `path` keeps its spill files: the file's directory.
+pub(crate) fn spill_dir(path: &Path) -> std::path::PathBuf {
+    match path.parent() {
+        Some(dir) if !dir.as_os_str().is_empty() => dir.to_path_buf(),
+        _ => std::path::PathBuf::from("."),
+    }
+}
+
+/// An index spill file: opened in `dir`, unlinked at once (so nothing is left if the process
+/// dies), written forward, read back once by `finish`.
+struct Spill {
+    out: BufWriter<File>,
+}
+
+impl Spill {
+    fn open(dir: &Path, what: &str) -> std::io::Result<Spill> {
+        use std::sync::atomic::{AtomicU64, Ordering};
+        static NEXT: AtomicU64 = AtomicU64::new(0);
+        let mut attempt = 0;
+        loop {
+            let name = format!(
+                ".faultmargin-{what}-{}-{}.spill",
+                std::process::id(),
+                NEXT.fetch_add(1, Ordering::Relaxed)
+            );
+            let path = dir.join(name);
+            match OpenOptions::new()
+                .read(true)
+                .write(true)
+                .create_new(true)
+                .open(&path)
+            {
+                Ok(file) => {
+                    std::fs::remove_file(&path)?;
+                    return Ok(Spill {
+                        out: BufWriter::new(file),
+                    });
+                }
+                // A name left by another process with the same id: take the next one.
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && attempt < 16 => {
+                    attempt += 1;
+                }
+                Err(e) => return Err(e),
+            }
+        }
+    }
+
+    fn push(&mut self, record: &[u8]) -> std::io::Result<()> {
+        self.out.write_all(record)
+    }
+
+    /// The spilled records, from the first, as a reader.
+    fn into_reader(self) -> std::io::Result<File> {
+        let mut file = self.out.into_inner().map_err(|e| e.into_error())?;
+        file.seek(SeekFrom::Start(0))?;
+        Ok(file)
+    }
+}
 
 /// Bytes of one record's fields.
 #[derive(Default)]
@@ -65,12 +129,16 @@ pub(crate) struct StreamWriter {
     position: u64,
     data_crc: crc32fast::Hasher,
     compression: Compression,
+    chunk_bytes: usize,
     schemas: Vec<Vec<u8>>,
     channels: Vec<Vec<u8>>,
     /// The open chunk's records, its messages' (channel, log time, offset) and time range.
     chunk: Vec<u8>,
     chunk_index: BTreeMap<u16, Vec<(u64, u64)>>,
     chunk_times: Option<(u64, u64)>,
+    /// Chunk index and metadata index records of everything written, for the summary.
+    chunk_indexes: Spill,
+    metadata_indexes: Spill,
     // Statistics.
     messages: u64,
     per_channel: BTreeMap<u16, u64>,
@@ -83,22 +151,29 @@ pub(crate) struct StreamWriter {
 }
 
 impl StreamWriter {
+    /// Starts the file with its magic and header; index spill files go in `spill_dir` (the
+    /// log's directory, so they are on the same file system).
     pub(crate) fn create(
         file: File,
+        spill_dir: &Path,
         profile: &str,
         library: &str,
         compression: Compression,
+        chunk_bytes: usize,
     ) -> std::io::Result<StreamWriter> {
         let mut w = StreamWriter {
             out: BufWriter::new(file),
             position: 0,
             data_crc: crc32fast::Hasher::new(),
             compression,
+            chunk_bytes,
             schemas: Vec::new(),
             channels: Vec::new(),
             chunk: Vec::new(),
             chunk_index: BTreeMap::new(),
             chunk_times: None,
+            chunk_indexes: Spill::open(spill_dir, "chunk-index")?,
+            metadata_indexes: Spill::open(spill_dir, "metadata-index")?,
             messages: 0,
             per_channel: BTreeMap::new(),
             chunks: 0,
@@ -187,10 +262,17 @@ impl StreamWriter {
         self.times = widen(self.times);
         self.messages += 1;
         *self.per_channel.entry(channel_id).or_insert(0) += 1;
-        if self.chunk.len() >= CHUNK_BYTES {
+        if self.chunk.len() >= self.chunk_bytes {
             self.close_chunk()?;
         }
         Ok(())
+    }
+
+    /// Closes the open chunk and hands everything written so far to the OS (the caller
+    /// fsyncs, if it wants to).
+    pub(crate) fn flush(&mut self) -> std::io::Result<()> {
+        self.close_chunk()?;
+        self.out.flush()
     }
 
     fn close_chunk(&mut self) -> std::io::Result<()> {
@@ -220,17 +302,33 @@ impl StreamWriter {
             .u64(data.len() as u64)
             .raw(&data)
             .0;
-        self.put(&record(0x06, &body))?;
+        let chunk_start = self.position;
+        let chunk_record = record(0x06, &body);
+        self.put(&chunk_record)?;
         self.chunks += 1;
+        let index_start = self.position;
+        let mut index_offsets = Fields::default();
         for (channel, entries) in std::mem::take(&mut self.chunk_index) {
             let mut list = Fields::default();
             for (time, offset) in entries {
                 list = list.u64(time).u64(offset);
             }
+            index_offsets = index_offsets.u16(channel).u64(self.position);
             let body = Fields::default().u16(channel).bytes32(&list.0).0;
             self.put(&record(0x07, &body))?;
         }
-        Ok(())
+        let chunk_index = Fields::default()
+            .u64(start)
+            .u64(end)
+            .u64(chunk_start)
+            .u64(chunk_record.len() as u64)
+            .bytes32(&index_offsets.0)
+            .u64(self.position - index_start)
+            .str(name)
+            .u64(data.len() as u64)
+            .u64(plain.len() as u64)
+            .0;
+        self.chunk_indexes.push(&record(0x08, &chunk_index))
     }
 
     pub(crate) fn write_metadata(
@@ -240,7 +338,14 @@ impl StreamWriter {
     ) -> std::io::Result<()> {
         self.close_chunk()?;
         let body = Fields::default().str(name).map(metadata).0;
-        self.put(&record(0x0C, &body))?;
+        let rec = record(0x0C, &body);
+        let index = Fields::default()
+            .u64(self.position)
+            .u64(rec.len() as u64)
+            .str(name)
+            .0;
+        self.put(&rec)?;
+        self.metadata_indexes.push(&record(0x0D, &index))?;
         self.metadata += 1;
         Ok(())
     }
@@ -285,25 +390,15 @@ impl StreamWriter {
         self.close_chunk()?;
         let data_crc = std::mem::take(&mut self.data_crc).finalize();
         self.put(&record(0x0F, &data_crc.to_le_bytes()))?;
-        let summary_start = self.position;
-        let mut summary = Vec::new();
-        let mut offsets = Vec::new();
-        let mut group = |op: u8, records: &[Vec<u8>], summary: &mut Vec<u8>| {
-            if records.is_empty() {
-                return;
-            }
-            let start = summary_start + summary.len() as u64;
-            for r in records {
-                summary.extend_from_slice(r);
-            }
-            let len = summary_start + summary.len() as u64 - start;
-            offsets.push(record(
-                0x0E,
-                &Fields::default().raw(&[op]).u64(start).u64(len).0,
-            ));
+        let mut summary = SummaryOut {
+            out: &mut self.out,
+            position: self.position,
+            crc: crc32fast::Hasher::new(),
+            offsets: Vec::new(),
         };
-        group(0x03, &self.schemas, &mut summary);
-        group(0x04, &self.channels, &mut summary);
+        let summary_start = summary.position;
+        summary.group(0x03, &mut self.schemas.concat().as_slice())?;
+        summary.group(0x04, &mut self.channels.concat().as_slice())?;
         let mut counts = Fields::default();
         for (channel, n) in &self.per_channel {
             counts = counts.u16(*channel).u64(*n);
@@ -320,24 +415,63 @@ impl StreamWriter {
             .u64(last)
             .bytes32(&counts.0)
             .0;
-        group(0x0B, &[record(0x0B, &statistics)], &mut summary);
-        group(0x0A, &self.attachment_indexes, &mut summary);
-        let summary_offset_start = summary_start + summary.len() as u64;
-        for o in &offsets {
-            summary.extend_from_slice(o);
+        summary.group(0x0B, &mut record(0x0B, &statistics).as_slice())?;
+        summary.group(0x08, &mut self.chunk_indexes.into_reader()?)?;
+        summary.group(0x0A, &mut self.attachment_indexes.concat().as_slice())?;
+        summary.group(0x0D, &mut self.metadata_indexes.into_reader()?)?;
+        let summary_offset_start = summary.position;
+        for o in std::mem::take(&mut summary.offsets) {
+            summary.put(&o)?;
         }
         let mut footer = vec![0x02];
         footer.extend_from_slice(&20u64.to_le_bytes());
         footer.extend_from_slice(&summary_start.to_le_bytes());
         footer.extend_from_slice(&summary_offset_start.to_le_bytes());
-        let mut summary_crc = crc32fast::Hasher::new();
-        summary_crc.update(&summary);
-        summary_crc.update(&footer);
-        footer.extend_from_slice(&summary_crc.finalize().to_le_bytes());
-        self.out.write_all(&summary)?;
+        summary.crc.update(&footer);
+        footer.extend_from_slice(&summary.crc.finalize().to_le_bytes());
         self.out.write_all(&footer)?;
         self.out.write_all(mcap::MAGIC)?;
         self.out.flush()?;
         self.out.into_inner().map_err(|e| e.into_error())
+    }
+}
+
+/// The summary section as it is written: its position in the file, its CRC so far and the
+/// summary offset records of the groups written.
+struct SummaryOut<'a> {
+    out: &'a mut BufWriter<File>,
+    position: u64,
+    crc: crc32fast::Hasher,
+    offsets: Vec<Vec<u8>>,
+}
+
+impl SummaryOut<'_> {
+    fn put(&mut self, bytes: &[u8]) -> std::io::Result<()> {
+        self.out.write_all(bytes)?;
+        self.crc.update(bytes);
+        self.position += bytes.len() as u64;
+        Ok(())
+    }
+
+    /// Copies one group of `op` records from `records` (to its end) and files its summary
+    /// offset; an empty group is left out.
+    fn group(&mut self, op: u8, records: &mut dyn Read) -> std::io::Result<()> {
+        let start = self.position;
+        let mut buffer = vec![0u8; 64 << 10];
+        loop {
+            let n = records.read(&mut buffer)?;
+            if n == 0 {
+                break;
+            }
+            self.put(&buffer[..n])?;
+        }
+        let length = self.position - start;
+        if length > 0 {
+            self.offsets.push(record(
+                0x0E,
+                &Fields::default().raw(&[op]).u64(start).u64(length).0,
+            ));
+        }
+        Ok(())
     }
 }

@@ -1,5 +1,9 @@
 //! [`AuditWriter`]: writes one audit log (format in [`crate::audit`]).
 //!
+//! Memory: the writer streams through [`super::sink`], holding the open chunk and the
+//! channels' counters only; the summary's indexes are spilled to an unlinked file beside the
+//! log, so a node that writes for days stays flat.
+//!
 //! Durability: every message is written into the open MCAP chunk; `log_decision` closes the
 //! chunk (so the decision and every input and forecast logged before it form complete records),
 //! writes it to the file and, under the default [`FsyncPolicy::EveryDecision`], calls
@@ -9,6 +13,7 @@
 //! same way before it returns.
 
 use super::chain::{Chain, channel_binding};
+use super::sink::{StreamWriter, spill_dir};
 use super::{
     AuditError, LOG_FORMAT_VERSION, METADATA_END, METADATA_LINK, METADATA_RUN, RunInfo,
     SCENE_ATTACHMENT, TOPIC_DECISION, TOPIC_DIAGNOSTICS, TOPIC_FORECAST, TOPIC_INPUT, hex,
@@ -21,7 +26,6 @@ use crate::msgs::{
 };
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::BufWriter;
 use std::path::Path;
 
 /// When the writer asks the OS to put the file on the disk.
@@ -49,13 +53,6 @@ impl Compression {
             Compression::None => "none",
             Compression::Zstd => "zstd",
             Compression::Lz4 => "lz4",
-        }
-    }
-    fn to_mcap(self) -> Option<mcap::Compression> {
-        match self {
-            Compression::None => None,
-            Compression::Zstd => Some(mcap::Compression::Zstd),
-            Compression::Lz4 => Some(mcap::Compression::Lz4),
         }
     }
 }
@@ -91,7 +88,7 @@ struct Channel {
 /// before `log_decision` returns.
 pub struct AuditWriter {
     path: String,
-    mcap: Option<mcap::Writer<BufWriter<File>>>,
+    mcap: Option<StreamWriter>,
     /// A second handle on the file, for fdatasync.
     file: File,
     options: AuditOptions,
@@ -125,62 +122,54 @@ impl AuditWriter {
         };
         let file = File::create(path).map_err(io)?;
         let sync_handle = file.try_clone().map_err(io)?;
-        let mcap_err = |e: mcap::McapError| AuditError::Write {
+        let write_err = |e: std::io::Error| AuditError::Write {
             path: path_s.clone(),
             message: e.to_string(),
         };
-        let library = format!(
-            "faultmargin {} ({})",
-            env!("CARGO_PKG_VERSION"),
-            mcap::LIBRARY_IDENTIFIER
-        );
+        let library = format!("faultmargin {}", env!("CARGO_PKG_VERSION"));
         let mut chain = Chain::new();
         chain.header("ros2", &library);
-        let mut mcap = mcap::WriteOptions::new()
-            .profile("ros2")
-            .library(library)
-            .compression(options.compression.to_mcap())
-            // Chunks close per decision and are small: zstd's worker threads only cost time.
-            .compression_threads(0)
-            .chunk_size(Some(options.chunk_size_bytes))
-            .create(BufWriter::new(file))
-            .map_err(mcap_err)?;
+        let chunk_bytes = usize::try_from(options.chunk_size_bytes).unwrap_or(usize::MAX);
+        let mut mcap = StreamWriter::create(
+            file,
+            &spill_dir(path),
+            "ros2",
+            &library,
+            options.compression,
+            chunk_bytes,
+        )
+        .map_err(write_err)?;
 
-        let mut add =
-            |topic: &str, type_name: &str, schema: String| -> Result<Channel, AuditError> {
-                let schema_id = mcap
-                    .add_schema(type_name, "ros2msg", schema.as_bytes())
-                    .map_err(mcap_err)?;
-                let id = mcap
-                    .add_channel(schema_id, topic, "cdr", &BTreeMap::new())
-                    .map_err(mcap_err)?;
-                Ok(Channel {
-                    id,
-                    next_sequence: 0,
-                    binding: channel_binding(
-                        topic,
-                        "cdr",
-                        &BTreeMap::new(),
-                        Some((type_name, "ros2msg", schema.as_bytes())),
-                    ),
-                })
-            };
+        let mut add = |topic: &str, type_name: &str, schema: String| -> Channel {
+            let schema_id = mcap.add_schema(type_name, "ros2msg", schema.as_bytes());
+            let id = mcap.add_channel(schema_id, topic, "cdr", &BTreeMap::new());
+            Channel {
+                id,
+                next_sequence: 0,
+                binding: channel_binding(
+                    topic,
+                    "cdr",
+                    &BTreeMap::new(),
+                    Some((type_name, "ros2msg", schema.as_bytes())),
+                ),
+            }
+        };
         let input = add(
             TOPIC_INPUT,
             FluidPressure::TYPE_NAME,
             FluidPressure::schema_text(),
-        )?;
+        );
         let forecast = add(
             TOPIC_FORECAST,
             FailureForecast::TYPE_NAME,
             FailureForecast::schema_text(),
-        )?;
-        let decision = add(TOPIC_DECISION, Decision::TYPE_NAME, Decision::schema_text())?;
+        );
+        let decision = add(TOPIC_DECISION, Decision::TYPE_NAME, Decision::schema_text());
         let diagnostics = add(
             TOPIC_DIAGNOSTICS,
             DiagnosticArray::TYPE_NAME,
             DiagnosticArray::schema_text(),
-        )?;
+        );
 
         let mut metadata = BTreeMap::from([
             ("run_id".to_string(), run.run_id.clone()),
@@ -209,11 +198,8 @@ impl AuditWriter {
             metadata.entry(k.clone()).or_insert_with(|| v.clone());
         }
         chain.metadata(METADATA_RUN, &metadata);
-        mcap.write_metadata(&mcap::records::Metadata {
-            name: METADATA_RUN.into(),
-            metadata,
-        })
-        .map_err(mcap_err)?;
+        mcap.write_metadata(METADATA_RUN, &metadata)
+            .map_err(write_err)?;
         chain.attachment(
             SCENE_ATTACHMENT,
             "application/toml",
@@ -221,14 +207,14 @@ impl AuditWriter {
             0,
             run.scene_toml.as_bytes(),
         );
-        mcap.attach(&mcap::Attachment {
-            log_time: 0,
-            create_time: 0,
-            name: SCENE_ATTACHMENT.into(),
-            media_type: "application/toml".into(),
-            data: std::borrow::Cow::Borrowed(run.scene_toml.as_bytes()),
-        })
-        .map_err(mcap_err)?;
+        mcap.attach(
+            0,
+            0,
+            SCENE_ATTACHMENT,
+            "application/toml",
+            run.scene_toml.as_bytes(),
+        )
+        .map_err(write_err)?;
 
         let mut writer = AuditWriter {
             path: path_s,
@@ -255,7 +241,7 @@ impl AuditWriter {
         }
     }
 
-    fn mcap(&mut self) -> Result<&mut mcap::Writer<BufWriter<File>>, AuditError> {
+    fn mcap(&mut self) -> Result<&mut StreamWriter, AuditError> {
         let path = self.path.clone();
         self.mcap.as_mut().ok_or(AuditError::Write {
             path,
@@ -271,16 +257,13 @@ impl AuditWriter {
             Which::Diagnostics => &mut self.diagnostics,
         };
         let time = stamp_ns(header.stamp);
-        let msg_header = mcap::records::MessageHeader {
-            channel_id: channel.id,
-            sequence: channel.next_sequence,
-            log_time: time,
-            publish_time: time,
-        };
+        let (channel_id, sequence) = (channel.id, channel.next_sequence);
         channel.next_sequence = channel.next_sequence.wrapping_add(1);
         self.chain
-            .message(&channel.binding, msg_header.sequence, time, time, payload);
-        let result = self.mcap()?.write_to_known_channel(&msg_header, payload);
+            .message(&channel.binding, sequence, time, time, payload);
+        let result = self
+            .mcap()?
+            .write_message(channel_id, sequence, time, time, payload);
         result.map_err(|e| self.write_err(e.to_string()))?;
         if self.chain.group_is_full() && !matches!(which, Which::Decision) {
             self.write_link()?;
@@ -300,10 +283,7 @@ impl AuditWriter {
                 hex(&self.last_decision_sha256),
             ),
         ]);
-        let written = self.mcap()?.write_metadata(&mcap::records::Metadata {
-            name: METADATA_LINK.into(),
-            metadata,
-        });
+        let written = self.mcap()?.write_metadata(METADATA_LINK, &metadata);
         written.map_err(|e| self.write_err(e.to_string()))
     }
 
@@ -389,19 +369,9 @@ impl AuditWriter {
             path: self.path.clone(),
             message: "the log is already finished".into(),
         })?;
-        let path = self.path.clone();
-        let err = |e: mcap::McapError| AuditError::Write {
-            path: path.clone(),
-            message: e.to_string(),
-        };
-        mcap.write_metadata(&mcap::records::Metadata {
-            name: METADATA_END.into(),
-            metadata,
-        })
-        .map_err(err)?;
+        let err = |e: std::io::Error| self.write_err(e.to_string());
+        mcap.write_metadata(METADATA_END, &metadata).map_err(err)?;
         mcap.finish().map_err(err)?;
-        let mut buffered = mcap.into_inner();
-        std::io::Write::flush(&mut buffered).map_err(|e| self.write_err(e.to_string()))?;
         self.file
             .sync_data()
             .map_err(|e| self.write_err(format!("fdatasync: {e}")))?;
