@@ -260,6 +260,17 @@ fn check(compression: Compression) {
         "faultmargin_msgs/msg/Decision".into()
     )));
     assert!(types.contains(&(TOPIC_INPUT.into(), "sensor_msgs/msg/FluidPressure".into())));
+
+    // What `recover` writes is read the same way, through its own indexes: the same messages
+    // from both readers, the same metadata (a complete input keeps its end record) and scene.
+    let recovered = dir.join("recovered.mcap");
+    audit::recover::recover_file(&path, &recovered, compression).expect("recover");
+    let py_recovered = python_read(&recovered);
+    assert_eq!(py_recovered["mcap"], py["mcap"]);
+    assert_eq!(py_recovered["rosbags"], py["rosbags"]);
+    assert_eq!(py_recovered["metadata"][audit::METADATA_RUN], *run);
+    assert_eq!(py_recovered["metadata"], py["metadata"]);
+    assert_eq!(py_recovered["attachments"], py["attachments"]);
     let _ = std::fs::remove_dir_all(&dir);
 }
 

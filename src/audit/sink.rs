@@ -475,3 +475,64 @@ impl SummaryOut<'_> {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::audit::bench::write_bulk_log;
+    use crate::audit::{AuditOptions, FsyncPolicy, METADATA_LINK, TOPIC_DECISION};
+
+    /// The summary indexes every chunk, metadata record and attachment of the data section, an
+    /// indexed reader (the `mcap` crate's) finds records through it, and no spill file is left.
+    #[test]
+    fn a_log_of_many_decisions_is_fully_indexed() {
+        let dir = std::env::temp_dir().join(format!("fm-sink-index-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("log.mcap");
+        let options = AuditOptions {
+            fsync: FsyncPolicy::Never,
+            ..AuditOptions::default()
+        };
+        let decisions = 300;
+        write_bulk_log(&path, decisions, &options).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        let stats = summary.stats.as_ref().unwrap();
+        // A chunk per decision and one holding the schemas and channels; the run metadata, a
+        // link after the preamble and after each decision, and the end record.
+        assert_eq!(stats.chunk_count as u64, decisions + 1);
+        assert_eq!(summary.chunk_indexes.len(), stats.chunk_count as usize);
+        assert_eq!(stats.metadata_count as u64, decisions + 3);
+        assert_eq!(
+            summary.metadata_indexes.len(),
+            stats.metadata_count as usize
+        );
+        assert_eq!(summary.attachment_indexes.len(), 1);
+        let links = summary
+            .metadata_indexes
+            .iter()
+            .filter(|m| mcap::read::metadata(&bytes, m).unwrap().name == METADATA_LINK)
+            .count();
+        assert_eq!(links as u64, decisions + 1);
+        let decision_channel = summary
+            .channels
+            .values()
+            .find(|c| c.topic == TOPIC_DECISION)
+            .unwrap()
+            .id;
+        let mut indexed_decisions = 0;
+        for index in &summary.chunk_indexes {
+            for message in summary.stream_chunk(&bytes, index).unwrap() {
+                if message.unwrap().channel.id == decision_channel {
+                    indexed_decisions += 1;
+                }
+            }
+        }
+        assert_eq!(indexed_decisions, decisions);
+        let names: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names, ["log.mcap"]);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
