@@ -426,9 +426,29 @@ pub(crate) fn chunk_records(
             .with_validate_chunk_crcs(true)
             .with_record_length_limit(MAX_RECORD_BYTES),
     );
+    // zstd chunks are inflated here, with one context per thread: a fresh reader per chunk
+    // would make a zstd context per chunk, which costs more than the chunk (a chunk per
+    // decision). The inner reader is then given the chunk uncompressed, and checks its CRC.
+    let inflated;
+    let (compression, data) = if header.compression == "zstd" {
+        match inflate_zstd(data, header.uncompressed_size) {
+            Ok(bytes) => inflated = bytes,
+            Err(e) => {
+                return (
+                    Vec::new(),
+                    Some(format!(
+                        "its zstd data does not inflate to the {} bytes its header states ({e})",
+                        header.uncompressed_size
+                    )),
+                );
+            }
+        }
+        (&[][..], &inflated[..])
+    } else {
+        (header.compression.as_bytes(), data)
+    };
     // The inner reader parses the chunk record itself: give it the record as written.
     let mut body = Vec::with_capacity(data.len() + 64);
-    let compression = header.compression.as_bytes();
     body.extend_from_slice(&header.message_start_time.to_le_bytes());
     body.extend_from_slice(&header.message_end_time.to_le_bytes());
     body.extend_from_slice(&header.uncompressed_size.to_le_bytes());
@@ -478,6 +498,24 @@ pub(crate) fn chunk_records(
         );
     }
     (records, None)
+}
+
+/// A zstd chunk's records, at most `uncompressed_size` bytes (the caller caps it at
+/// [`MAX_CHUNK_BYTES`]), with this thread's decompression context.
+fn inflate_zstd(data: &[u8], uncompressed_size: u64) -> std::io::Result<Vec<u8>> {
+    thread_local! {
+        static CONTEXT: std::cell::RefCell<Option<zstd::bulk::Decompressor<'static>>> =
+            const { std::cell::RefCell::new(None) };
+    }
+    let capacity = usize::try_from(uncompressed_size.min(MAX_CHUNK_BYTES)).unwrap_or(0);
+    CONTEXT.with(|context| {
+        let mut context = context.borrow_mut();
+        let context = match &mut *context {
+            Some(c) => c,
+            None => context.insert(zstd::bulk::Decompressor::new()?),
+        };
+        context.decompress(data, capacity)
+    })
 }
 
 /// Whether `body` under `opcode` is a record recovery can resynchronise at: a chunk whose CRC

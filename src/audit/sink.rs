@@ -129,6 +129,9 @@ pub(crate) struct StreamWriter {
     position: u64,
     data_crc: crc32fast::Hasher,
     compression: Compression,
+    /// One zstd context for every chunk: making one per chunk (a chunk per decision) costs more
+    /// than compressing it.
+    zstd: Option<zstd::bulk::Compressor<'static>>,
     chunk_bytes: usize,
     schemas: Vec<Vec<u8>>,
     channels: Vec<Vec<u8>>,
@@ -166,6 +169,7 @@ impl StreamWriter {
             position: 0,
             data_crc: crc32fast::Hasher::new(),
             compression,
+            zstd: None,
             chunk_bytes,
             schemas: Vec::new(),
             channels: Vec::new(),
@@ -283,7 +287,13 @@ impl StreamWriter {
         let crc = crc32fast::hash(&plain);
         let (name, data) = match self.compression {
             Compression::None => ("", plain.clone()),
-            Compression::Zstd => ("zstd", zstd::bulk::compress(&plain, 0)?),
+            Compression::Zstd => {
+                let zstd = match &mut self.zstd {
+                    Some(zstd) => zstd,
+                    None => self.zstd.insert(zstd::bulk::Compressor::new(0)?),
+                };
+                ("zstd", zstd.compress(&plain)?)
+            }
             Compression::Lz4 => {
                 let mut enc = lz4::EncoderBuilder::new().build(Vec::new())?;
                 enc.write_all(&plain)?;
