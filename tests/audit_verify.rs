@@ -399,3 +399,48 @@ fn a_long_run_without_decisions_is_linked_in_bounded_groups() {
     assert!(v.recovered.is_some() && !v.has_end_record);
     assert_eq!(rec.messages as u64, kept);
 }
+
+/// A writer dropped without `finish` (an error path of its owner) leaves a log as a killed
+/// writer does, its open chunk written: `verify` refuses it as unfinished, and `recover` gets
+/// back every decision it logged, with its inputs and forecasts, and names what it dropped.
+#[test]
+fn a_writer_dropped_unfinished_leaves_a_log_recover_salvages() {
+    let path = tmp("dropped.mcap");
+    let scene = Scene::builtin_default();
+    let run = RunInfo {
+        run_id: "dropped".into(),
+        scene_name: scene.file.name.clone(),
+        scene_toml: faultmargin::scene::DEFAULT_SCENE_TOML.into(),
+    };
+    let options = AuditOptions {
+        fsync: FsyncPolicy::Never,
+        ..AuditOptions::default()
+    };
+    let mut w = AuditWriter::create_with(&path, &run, &options, &BTreeMap::new()).unwrap();
+    let mut advisor = faultmargin::advisor::Advisor::new(scene.clone(), Default::default());
+    let samples = synthetic_samples(25, scene.file.fluid.reference_pressure_pa);
+    let mut decisions = 0;
+    for s in &samples {
+        let step = advisor.on_sample(s).unwrap();
+        decisions += usize::from(step.decision.is_some());
+        w.log_step(s, &step).unwrap();
+    }
+    drop(w);
+    assert_eq!(decisions, 3);
+    let text = err_text(&path);
+    assert!(text.contains("recover"), "{text}");
+    let out = tmp("dropped-recovered.mcap");
+    let r = faultmargin::audit::recover::recover_file(&path, &out, Compression::Zstd).unwrap();
+    assert_eq!(r.decisions, decisions);
+    // Every input up to the last decision, with its forecasts and decisions; the 4 inputs
+    // logged after it reached the file too, and are declared dropped, no link vouching for them.
+    assert_eq!(r.messages, 21 + 2 * decisions, "{r:?}");
+    assert!(
+        r.skipped
+            .iter()
+            .any(|s| s.contains("4 record(s) after the last link")),
+        "{r:?}"
+    );
+    let v = verify_file(&out).unwrap();
+    assert_eq!(v.decisions as usize, decisions);
+}

@@ -379,6 +379,17 @@ impl AuditWriter {
     }
 }
 
+impl Drop for AuditWriter {
+    /// A writer dropped without [`AuditWriter::finish`] (an error path) closes its open chunk,
+    /// so everything it logged is in complete records, as a killed writer's log is for
+    /// `recover`; it writes no end record, which would claim the run closed cleanly.
+    fn drop(&mut self) {
+        if let Some(mcap) = self.mcap.as_mut() {
+            let _ = mcap.flush();
+        }
+    }
+}
+
 #[derive(Clone, Copy)]
 enum Which {
     Input,
