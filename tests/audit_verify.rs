@@ -9,8 +9,7 @@ mod audit_support;
 use faultmargin::audit::reader::{Mode, read_file};
 use faultmargin::audit::replay::read_recording;
 use faultmargin::audit::{
-    AuditError, AuditOptions, AuditWriter, Compression, FsyncPolicy, RunInfo, TOPIC_DECISION,
-    bench::synthetic_samples, verify::verify_file,
+    AuditError, Compression, TOPIC_DECISION, bench::synthetic_samples, verify::verify_file,
 };
 use faultmargin::msgs::{Decision, to_cdr};
 use faultmargin::scene::Scene;
@@ -365,16 +364,7 @@ fn a_long_run_without_decisions_is_linked_in_bounded_groups() {
     // LINK_EVERY_BYTES, so verify checks them and recover can keep them.
     let path = tmp("no-decisions.mcap");
     let scene = Scene::builtin_default();
-    let run = RunInfo {
-        run_id: "quiet".into(),
-        scene_name: scene.file.name.clone(),
-        scene_toml: faultmargin::scene::DEFAULT_SCENE_TOML.into(),
-    };
-    let options = AuditOptions {
-        fsync: FsyncPolicy::Never,
-        ..AuditOptions::default()
-    };
-    let mut w = AuditWriter::create_with(&path, &run, &options, &BTreeMap::new()).unwrap();
+    let mut w = audit_support::writer(&path, "quiet", Compression::Zstd);
     let samples = synthetic_samples(40_000, scene.file.fluid.reference_pressure_pa);
     for s in &samples {
         w.log_input(s).unwrap();
@@ -407,16 +397,7 @@ fn a_long_run_without_decisions_is_linked_in_bounded_groups() {
 fn a_writer_dropped_unfinished_leaves_a_log_recover_salvages() {
     let path = tmp("dropped.mcap");
     let scene = Scene::builtin_default();
-    let run = RunInfo {
-        run_id: "dropped".into(),
-        scene_name: scene.file.name.clone(),
-        scene_toml: faultmargin::scene::DEFAULT_SCENE_TOML.into(),
-    };
-    let options = AuditOptions {
-        fsync: FsyncPolicy::Never,
-        ..AuditOptions::default()
-    };
-    let mut w = AuditWriter::create_with(&path, &run, &options, &BTreeMap::new()).unwrap();
+    let mut w = audit_support::writer(&path, "dropped", Compression::Zstd);
     let mut advisor = faultmargin::advisor::Advisor::new(scene.clone(), Default::default());
     let samples = synthetic_samples(25, scene.file.fluid.reference_pressure_pa);
     let mut decisions = 0;

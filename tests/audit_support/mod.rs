@@ -22,15 +22,12 @@ pub fn tmp_dir(name: &str) -> PathBuf {
     dir
 }
 
-/// A log of `samples` samples (one in ten makes a decision; one pair swapped, so one sample is
-/// rejected and logged with a diagnostic) and its decisions.
-pub fn genuine_log(path: &Path, samples: usize, compression: Compression) -> Vec<Decision> {
-    let scene = Scene::builtin_default();
-    let mut inputs = synthetic_samples(samples, scene.file.fluid.reference_pressure_pa);
-    inputs.swap(42, 43);
+/// A writer of a log of the built-in scene, run `run_id`, without fsync (tests need no
+/// durability across power cuts).
+pub fn writer(path: &Path, run_id: &str, compression: Compression) -> AuditWriter {
     let run = RunInfo {
-        run_id: "harness".into(),
-        scene_name: scene.file.name.clone(),
+        run_id: run_id.into(),
+        scene_name: Scene::builtin_default().file.name.clone(),
         scene_toml: faultmargin::scene::DEFAULT_SCENE_TOML.into(),
     };
     let options = AuditOptions {
@@ -38,7 +35,16 @@ pub fn genuine_log(path: &Path, samples: usize, compression: Compression) -> Vec
         compression,
         ..AuditOptions::default()
     };
-    let mut w = AuditWriter::create_with(path, &run, &options, &BTreeMap::new()).unwrap();
+    AuditWriter::create_with(path, &run, &options, &BTreeMap::new()).unwrap()
+}
+
+/// A log of `samples` samples (one in ten makes a decision; one pair swapped, so one sample is
+/// rejected and logged with a diagnostic) and its decisions.
+pub fn genuine_log(path: &Path, samples: usize, compression: Compression) -> Vec<Decision> {
+    let scene = Scene::builtin_default();
+    let mut inputs = synthetic_samples(samples, scene.file.fluid.reference_pressure_pa);
+    inputs.swap(42, 43);
+    let mut w = writer(path, "harness", compression);
     let mut advisor = Advisor::new(scene, AdvisorSettings::default());
     let mut decisions = Vec::new();
     for s in &inputs {
