@@ -87,8 +87,8 @@ const BULK_INPUTS_PER_DECISION: u64 = 10;
 /// then repeats that period's forecasts and advice, each restamped to its own samples and
 /// chained as a node chains them (sequence, `previous_sha256`, `inputs_sha256` over the inputs
 /// logged before it). `verify` and `recover` read it as any node's log; only the forecast
-/// numbers are not recomputed per sample (the advisor costs about 1 ms a decision, the writer
-/// about 25 µs).
+/// numbers are not recomputed per sample (the advisor's forecaster, stepped on every sample,
+/// costs tens of times what writing does, so a log of a million decisions would take hours).
 pub fn write_bulk_log(
     path: &Path,
     decisions: u64,
