@@ -4,7 +4,9 @@
 //!
 //! This module owns the log's format (topics, metadata keys, the scene attachment) and its
 //! errors. The pieces:
-//! - [`writer`]: [`AuditWriter`], flushed and fsynced per decision;
+//! - [`writer`]: [`AuditWriter`], flushed and fsynced per decision, in flat memory;
+//! - `sink`: the streaming MCAP writer under the writer and `recover`: one chunk in memory, the
+//!   summary's indexes spilled to an unlinked file, a fully indexed file at the end;
 //! - [`reader`]: a streaming MCAP walker over the `mcap` crate's sans-IO reader that knows where
 //!   every record is, so errors name the record they are about, and caps record and chunk sizes;
 //! - [`chain`]: the record chain (format 2) over every record of a log;
