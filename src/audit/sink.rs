@@ -61,7 +61,12 @@ impl Spill {
                 Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && attempt < 16 => {
                     attempt += 1;
                 }
-                Err(e) => return Err(e),
+                Err(e) => {
+                    return Err(std::io::Error::new(
+                        e.kind(),
+                        format!("cannot open an index spill file in {}: {e}", dir.display()),
+                    ));
+                }
             }
         }
     }
