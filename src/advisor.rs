@@ -110,6 +110,8 @@ pub enum Rejection {
     Implausible,
     /// Refused by the node before the advisor: the stamp is too far from the receive time.
     StampWindow,
+    /// Refused by the node before the advisor: its forecast thread is too far behind.
+    ForecasterBehind,
 }
 
 /// What the advisor did with one sample.
@@ -156,13 +158,132 @@ enum Continuity {
     Restart(String),
 }
 
+/// `header.frame_id` of a hold made by [`Advisor::on_overdue`] (its stamp is the triggering
+/// sample's).
+pub const OVERDUE_FRAME_ID: &str = "faultmargin/forecast_overdue";
+/// How the reason of a decision made by [`Advisor::on_overdue`] starts.
+pub const OVERDUE_REASON_PREFIX: &str = "hold: forecast overdue";
+/// How a decision's reason names the input its forecast was computed from (`… input #N`):
+/// where a replay recomputes it.
+pub const INPUT_MARKER: &str = "input #";
+
+/// Whether `decision` was made by [`Advisor::on_overdue`].
+pub fn is_overdue_decision(decision: &Decision) -> bool {
+    decision.header.frame_id == OVERDUE_FRAME_ID
+        && decision.action == "hold"
+        && decision.reason.starts_with(OVERDUE_REASON_PREFIX)
+}
+
+/// The input a decision's forecast was computed from (sample-triggered and overdue decisions
+/// name it in their reason), by its index among every sample the advisor was fed.
+pub fn decision_input_index(decision: &Decision) -> Option<u64> {
+    let (_, tail) = decision.reason.rsplit_once(INPUT_MARKER)?;
+    let digits = tail.split(|c: char| !c.is_ascii_digit()).next()?;
+    digits.parse().ok()
+}
+
+/// How a replay re-issues one decision of an audit log, at the point of the log it was
+/// written.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LoggedDecision {
+    /// A stale hold: [`Advisor::on_silence`] at this stamp.
+    Silence(Time),
+    /// An overdue hold: [`Advisor::on_overdue`] for the trigger at this input index.
+    Overdue(u64),
+    /// The decision of the forecast computed after this input index ([`Advisor::commit`]).
+    Forecast(u64),
+}
+
+impl LoggedDecision {
+    /// What `decision` was, or None for one that names no input (not written by this advisor).
+    pub fn of(decision: &Decision) -> Option<LoggedDecision> {
+        if is_silence_decision(decision) {
+            return Some(LoggedDecision::Silence(decision.header.stamp));
+        }
+        let index = decision_input_index(decision)?;
+        Some(if is_overdue_decision(decision) {
+            LoggedDecision::Overdue(index)
+        } else {
+            LoggedDecision::Forecast(index)
+        })
+    }
+}
+
+/// One change to the forecaster's state, in sample order: what [`Advisor::screen_sample`] asks
+/// of the [`Forecaster`] (inline, or on the node's forecast thread).
+#[derive(Debug, Clone, PartialEq)]
+pub enum LiveOp {
+    /// Start afresh: the next push is the new first sample.
+    Restart,
+    /// An accepted sample: seconds since the forecaster's origin, excess boundary pressure (Pa).
+    Push { t_s: f64, excess_pa: f64 },
+}
+
+/// A decision due on a sample: its forecast is the forecaster's state after this sample.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Trigger {
+    /// The triggering sample's index among every sample the advisor was fed (0-based, rejected
+    /// ones included): the position in an audit log's input channel.
+    pub input_index: u64,
+    pub header: Header,
+    /// Excess boundary pressure of the triggering sample (Pa).
+    pub now_pa: f64,
+}
+
+/// What screening one sample decided, before any forecast: its fate, the forecaster ops to
+/// apply in order, and the decision it triggers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Screened {
+    pub outcome: SampleOutcome,
+    pub notice: Option<String>,
+    pub ops: Vec<LiveOp>,
+    pub trigger: Option<Trigger>,
+}
+
+/// The fd forecaster behind an advisor, separable from it: the advisor screens and decides,
+/// this integrates, so the node can run it on a thread of its own. Fed the same [`LiveOp`]s in
+/// the same order it computes the same forecasts, wherever it runs.
+pub struct Forecaster {
+    scene: Scene,
+    settings: AdvisorSettings,
+    live: LiveForecast,
+}
+
+impl Forecaster {
+    pub fn new(scene: &Scene, settings: &AdvisorSettings) -> Forecaster {
+        Forecaster {
+            scene: scene.clone(),
+            settings: settings.clone(),
+            live: new_live(scene, settings),
+        }
+    }
+
+    pub fn apply(&mut self, op: &LiveOp) -> Result<(), AdvisorError> {
+        match *op {
+            LiveOp::Restart => self.live = new_live(&self.scene, &self.settings),
+            LiveOp::Push { t_s, excess_pa } => self.live.push(t_s, excess_pa)?,
+        }
+        Ok(())
+    }
+
+    /// The forecast after every op applied so far.
+    pub fn forecast(&mut self) -> Result<Forecast, AdvisorError> {
+        Ok(self.live.forecast()?)
+    }
+}
+
 /// The advisor's state between samples.
 pub struct Advisor {
     scene: Scene,
     settings: AdvisorSettings,
     /// Accepted samples (seconds since the first accepted stamp, excess boundary pressure Pa)
-    /// and the fd states carried forward with them: memory and work per sample stay bounded.
-    live: LiveForecast,
+    /// and the fd states carried forward with them, for [`Advisor::on_sample`]: memory and work
+    /// per sample stay bounded. The node keeps its own on its forecast thread instead.
+    forecaster: Forecaster,
+    /// Excess boundary pressure of the newest accepted sample since the last restart (Pa).
+    newest_pa: Option<f64>,
+    /// Samples fed so far: the next one's input index.
+    inputs_seen: u64,
     /// The first accepted stamp: times are kept relative to it so f64 keeps sub-µs resolution.
     origin: Option<Time>,
     last_stamp: Option<Time>,
@@ -193,12 +314,14 @@ pub fn plausible_band_pa(scene: &Scene) -> (f64, f64) {
 
 impl Advisor {
     pub fn new(scene: Scene, settings: AdvisorSettings) -> Advisor {
-        let live = new_live(&scene, &settings);
+        let forecaster = Forecaster::new(&scene, &settings);
         let band_pa = plausible_band_pa(&scene);
         Advisor {
             scene,
             settings,
-            live,
+            forecaster,
+            newest_pa: None,
+            inputs_seen: 0,
             origin: None,
             last_stamp: None,
             last_decision_s: None,
@@ -220,7 +343,9 @@ impl Advisor {
         &self.settings
     }
 
-    /// Screens one measured sample, adds it to the history and decides when a decision is due.
+    /// Screens one measured sample, adds it to the history and decides when a decision is due
+    /// (the forecast computed at once: [`Advisor::screen_sample`], the [`Forecaster`], then
+    /// [`Advisor::commit`]).
     ///
     /// ```no_run
     /// use faultmargin::advisor::{Advisor, AdvisorSettings};
@@ -240,58 +365,80 @@ impl Advisor {
     /// # Ok::<(), faultmargin::advisor::AdvisorError>(())
     /// ```
     pub fn on_sample(&mut self, sample: &FluidPressure) -> Result<AdvisorStep, AdvisorError> {
+        let screened = self.screen_sample(sample)?;
+        for op in &screened.ops {
+            self.forecaster.apply(op)?;
+        }
+        let (decision, forecast_compute_time_s) = match &screened.trigger {
+            Some(trigger) => {
+                let f = self.forecaster.forecast()?;
+                (Some(self.commit(trigger, &f)?), f.compute_time_s)
+            }
+            None => (None, 0.0),
+        };
+        Ok(AdvisorStep {
+            outcome: screened.outcome,
+            decision,
+            forecast_compute_time_s,
+            notice: screened.notice,
+        })
+    }
+
+    /// Screens one measured sample and keeps the cadence, without forecasting: the ops say what
+    /// the [`Forecaster`] must apply, and a trigger says a decision is due on this sample. Its
+    /// decision is made by [`Advisor::commit`] once its forecast is back, or answered by
+    /// [`Advisor::on_overdue`] while it is not.
+    pub fn screen_sample(&mut self, sample: &FluidPressure) -> Result<Screened, AdvisorError> {
+        let input_index = self.inputs_seen;
+        self.inputs_seen += 1;
         // Every input, accepted or not, is part of what the next decision saw.
         self.inputs_hasher.update(to_cdr(sample)?);
         let (outcome, continuity) = self.screen(sample);
-        if outcome != SampleOutcome::Accepted {
-            return Ok(AdvisorStep {
-                outcome,
-                decision: None,
-                forecast_compute_time_s: 0.0,
-                notice: None,
-            });
-        }
-        let notice = match continuity {
-            Continuity::Carry => None,
-            Continuity::Restart(why) => {
-                self.restart();
-                Some(why)
-            }
+        let mut screened = Screened {
+            outcome,
+            notice: None,
+            ops: Vec::new(),
+            trigger: None,
         };
+        if screened.outcome != SampleOutcome::Accepted {
+            return Ok(screened);
+        }
+        if let Continuity::Restart(why) = continuity {
+            self.restart();
+            screened.ops.push(LiveOp::Restart);
+            screened.notice = Some(why);
+        }
         self.since_start += 1;
         let origin = *self.origin.get_or_insert(sample.header.stamp);
         let t_s = seconds_between(origin, sample.header.stamp);
         let excess_pa = self.scene.excess_from_absolute_pa(sample.fluid_pressure);
-        self.live.push(t_s, excess_pa)?;
+        screened.ops.push(LiveOp::Push { t_s, excess_pa });
+        self.newest_pa = Some(excess_pa);
         self.last_stamp = Some(sample.header.stamp);
         let due = self.decide_next
             || self
                 .last_decision_s
                 .is_none_or(|last| t_s - last >= self.settings.decision_period_s);
-        if !due {
-            return Ok(AdvisorStep {
-                outcome,
-                decision: None,
-                forecast_compute_time_s: 0.0,
-                notice,
+        if due {
+            // The cadence counts from the trigger, whenever its forecast comes back.
+            self.decide_next = false;
+            self.last_decision_s = Some(t_s);
+            screened.trigger = Some(Trigger {
+                input_index,
+                header: sample.header.clone(),
+                now_pa: excess_pa,
             });
         }
-        let (decision, compute_time_s) = self.decide(&sample.header)?;
-        Ok(AdvisorStep {
-            outcome,
-            decision: Some(decision),
-            forecast_compute_time_s: compute_time_s,
-            notice,
-        })
+        Ok(screened)
     }
 
     /// A fresh forecaster from the next accepted sample: its times count from that sample's
     /// stamp, and it decides at once (the cadence counted from the old origin no longer holds).
     fn restart(&mut self) {
-        self.live = new_live(&self.scene, &self.settings);
         self.origin = None;
         self.last_decision_s = None;
         self.since_start = 0;
+        self.newest_pa = None;
     }
 
     /// The advice on silence: a chained "hold" decision at the last accepted pressure, stamped
@@ -303,14 +450,7 @@ impl Advisor {
     /// this at the same point with the same stamp reproduces it byte for byte. The next
     /// accepted sample makes a decision whatever the cadence.
     pub fn on_silence(&mut self, stamp: Time) -> Result<Decision, AdvisorError> {
-        let header = Header {
-            stamp,
-            frame_id: SILENCE_FRAME_ID.to_string(),
-        };
-        let hold_pa = self.live.newest().map(|(_, p)| p);
-        let forecast = self.last_forecast.clone().unwrap_or_else(|| {
-            no_forecast(&header, self.settings.horizon_s, self.scene.threshold_pa())
-        });
+        let hold_pa = self.newest_pa;
         let since = match self.last_stamp {
             Some(last) => format!(
                 "{SILENCE_REASON_PREFIX} since {}.{:09} s (the last accepted sample; silence \
@@ -328,6 +468,46 @@ impl Advisor {
             }
             None => format!("{since}; hold: no pressure measured yet, do not raise"),
         };
+        let decision = self.hold(stamp, SILENCE_FRAME_ID, reason)?;
+        self.decide_next = true;
+        Ok(decision)
+    }
+
+    /// The advice while the forecast of `trigger` is not back (the node's forecast deadline
+    /// passed): a chained "hold" at the last accepted pressure, stamped with the trigger's
+    /// stamp, header frame [`OVERDUE_FRAME_ID`], citing the last decision's forecast as
+    /// [`Advisor::on_silence`] does. Like it, it depends only on the advisor's state and the
+    /// trigger, so a replay re-issues it at the same point of the log. The forecast's own
+    /// decision follows when it comes back.
+    pub fn on_overdue(&mut self, trigger: &Trigger) -> Result<Decision, AdvisorError> {
+        let stamp = trigger.header.stamp;
+        let hold = match self.newest_pa {
+            Some(p) => format!("hold P^b at the last accepted {p:.0} Pa until it is"),
+            None => "do not raise until it is".to_string(),
+        };
+        let reason = format!(
+            "{OVERDUE_REASON_PREFIX}: the forecast from {INPUT_MARKER}{} (stamp {}.{:09} s) is \
+             not back within the node's deadline; {hold}",
+            trigger.input_index, stamp.sec, stamp.nanosec
+        );
+        self.hold(stamp, OVERDUE_FRAME_ID, reason)
+    }
+
+    /// A chained hold decision at the last accepted pressure (silence, overdue forecast).
+    fn hold(
+        &mut self,
+        stamp: Time,
+        frame_id: &str,
+        reason: String,
+    ) -> Result<Decision, AdvisorError> {
+        let header = Header {
+            stamp,
+            frame_id: frame_id.to_string(),
+        };
+        let hold_pa = self.newest_pa;
+        let forecast = self.last_forecast.clone().unwrap_or_else(|| {
+            no_forecast(&header, self.settings.horizon_s, self.scene.threshold_pa())
+        });
         let inputs_sha256: [u8; 32] = std::mem::replace(&mut self.inputs_hasher, Sha256::new())
             .finalize()
             .into();
@@ -353,10 +533,8 @@ impl Advisor {
         };
         self.previous_digest = decision_digest(&decision)?;
         self.next_sequence += 1;
-        self.decide_next = true;
         Ok(decision)
     }
-
     fn screen(&self, sample: &FluidPressure) -> (SampleOutcome, Continuity) {
         let p = sample.fluid_pressure;
         let reject =
@@ -425,7 +603,7 @@ impl Advisor {
                      the forecast restarts from the measured state, not integrated through the gap",
                     self.settings.max_gap_s
                 ));
-            } else if let Some((_, p_last)) = self.live.newest() {
+            } else if let Some(p_last) = self.newest_pa {
                 let dp = excess_pa - p_last;
                 if beyond_pump(&self.settings, &self.scene, dp, after_last_s) {
                     if provisional && plausible {
@@ -463,12 +641,19 @@ impl Advisor {
         (SampleOutcome::Accepted, continuity)
     }
 
-    fn decide(&mut self, header: &Header) -> Result<(Decision, f64), AdvisorError> {
-        let now_pa = self.live.newest().map(|(_, p)| p).unwrap_or(0.0);
+    /// The decision of `trigger` from its forecast `f` (the [`Forecaster`]'s after the
+    /// trigger's sample). Its `inputs_sha256` covers the samples fed since the previous
+    /// decision, and its reason names the trigger's input index, so a replay of the log knows
+    /// where to recompute the forecast and where the decision was written.
+    pub fn commit(&mut self, trigger: &Trigger, f: &Forecast) -> Result<Decision, AdvisorError> {
+        let header = &trigger.header;
+        let now_pa = trigger.now_pa;
         let schedule = protocol_schedule(&self.scene);
-        let f = self.live.forecast()?;
-        let compute_time_s = f.compute_time_s;
-        let (action, steps, reason) = advise(&self.scene, &f, &schedule, now_pa);
+        let (action, steps, reason) = advise(&self.scene, f, &schedule, now_pa);
+        let reason = format!(
+            "{reason} (forecast from {INPUT_MARKER}{})",
+            trigger.input_index
+        );
         let inputs_sha256: [u8; 32] = std::mem::replace(&mut self.inputs_hasher, Sha256::new())
             .finalize()
             .into();
@@ -492,7 +677,7 @@ impl Advisor {
                 max_rate_pa_s: self.scene.rate_pa_s,
                 min_margin_pa: 0.0,
             },
-            forecast: to_message(header, &f, 0.0),
+            forecast: to_message(header, f, 0.0),
             inputs_sha256,
             previous_sha256: self.previous_digest,
             reason,
@@ -500,11 +685,7 @@ impl Advisor {
         self.previous_digest = decision_digest(&decision)?;
         self.next_sequence += 1;
         self.last_forecast = Some(decision.forecast.clone());
-        self.decide_next = false;
-        self.last_decision_s = self
-            .origin
-            .map(|origin| seconds_between(origin, header.stamp));
-        Ok((decision, compute_time_s))
+        Ok(decision)
     }
 }
 

@@ -30,6 +30,7 @@ fn core(window_s: f64) -> NodeCore {
             staleness_s: 2.0,
             diagnostics_period_s: 1.0,
             warn_min_interval_s: 0.1,
+            forecast_deadline_s: 1.0,
         },
         0.0,
     )
@@ -70,7 +71,9 @@ impl Seen {
     fn take(&mut self, t_s: f64, out: Vec<Output>) {
         for o in out {
             match o {
-                Output::Decision { decision, forecast } => {
+                Output::Decision {
+                    decision, forecast, ..
+                } => {
                     self.decisions_s.push(t_s);
                     if forecast.is_some() {
                         self.margins_pa.push(decision.forecast.margin_pa);

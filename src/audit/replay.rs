@@ -9,10 +9,21 @@
 //! [`Advisor::on_silence`] when the node's clock saw silence, which no sample shows) are read
 //! from its decision channel too, and the replay re-issues `on_silence` at each one's stamp at
 //! the same point between samples, so the whole decision chain is reproduced, holds included.
+//!
+//! The live node computes forecasts on a thread of its own, so a decision is written when its
+//! forecast is back (later samples may be logged before it), a request may be superseded by a
+//! newer one, and a forecast past its deadline is answered by a hold. Each decision names the
+//! input index its forecast was computed from ([`LoggedDecision`]); replaying an audit log
+//! follows its decision channel: it computes each logged forecast at that index, writes each
+//! decision where the log has it, and re-issues holds at their places, so timing decided
+//! nothing the replay cannot reproduce.
 
 use super::reader::{Mode, read_file};
 use super::{AuditError, AuditOptions, AuditWriter, RunInfo};
-use crate::advisor::{Advisor, AdvisorSettings, SampleOutcome, is_silence_decision};
+use crate::advisor::{
+    Advisor, AdvisorSettings, AdvisorStep, Forecaster, LoggedDecision, SampleOutcome, Trigger,
+    is_silence_decision,
+};
 use crate::msgs::{Decision, FluidPressure, RosMessage, Time, from_cdr};
 use crate::scene::Scene;
 use serde::Serialize;
@@ -28,6 +39,9 @@ pub struct Recording {
     /// Stale holds of a faultmargin audit log (empty for a plain rosbag2 recording): the number
     /// of samples before each and its stamp, in order.
     pub silences: Vec<(usize, Time)>,
+    /// Every decision of a faultmargin audit log (None for a plain recording, or a log with a
+    /// decision that names no input): the number of samples before each and what it was.
+    pub logged: Option<Vec<(usize, LoggedDecision)>>,
 }
 
 /// The `.mcap` files of a bag directory in recording order (from `metadata.yaml`'s
@@ -110,6 +124,8 @@ pub fn read_recording(path: &Path, topic: Option<&str>) -> Result<Recording, Aud
     let mut chosen: Option<String> = topic.map(str::to_string);
     let mut samples = Vec::new();
     let mut silences = Vec::new();
+    let mut logged: Option<Vec<(usize, LoggedDecision)>> = None;
+    let mut unnamed = false;
     let mut found = false;
     let mut present = Vec::new();
     for file in &files {
@@ -182,10 +198,16 @@ pub fn read_recording(path: &Path, topic: Option<&str>) -> Result<Recording, Aud
             .map(|d| d.id);
         for m in c.messages.iter() {
             if Some(m.channel_id) == decisions_id {
-                if let Ok(d) = from_cdr::<Decision>(&m.data)
-                    && is_silence_decision(&d)
-                {
-                    silences.push((samples.len(), d.header.stamp));
+                if let Ok(d) = from_cdr::<Decision>(&m.data) {
+                    if is_silence_decision(&d) {
+                        silences.push((samples.len(), d.header.stamp));
+                    }
+                    match LoggedDecision::of(&d) {
+                        Some(what) => logged
+                            .get_or_insert_with(Vec::new)
+                            .push((samples.len(), what)),
+                        None => unnamed = true,
+                    }
                 }
                 continue;
             }
@@ -218,6 +240,7 @@ pub fn read_recording(path: &Path, topic: Option<&str>) -> Result<Recording, Aud
         files,
         samples,
         silences,
+        logged: if unnamed { None } else { logged },
     })
 }
 
@@ -282,6 +305,99 @@ pub fn replay_with_silences(
     Ok(report)
 }
 
+/// Feeds samples to a fresh advisor as an audit log's decision channel says the node did
+/// (`logged`: the samples before each decision, and what it was): each logged forecast is
+/// computed after the input it names and its decision written where the log has it; holds are
+/// re-issued at their places. A logged decision this replay cannot make (its input not a due
+/// sample here) is an error, never skipped.
+pub fn replay_logged(
+    samples: &[FluidPressure],
+    logged: &[(usize, LoggedDecision)],
+    advisor: &mut Advisor,
+    writer: &mut AuditWriter,
+) -> Result<ReplayReport, crate::Error> {
+    let mut report = ReplayReport::default();
+    let mut forecaster = Forecaster::new(advisor.scene(), advisor.settings());
+    let named = |want: fn(&LoggedDecision) -> Option<u64>| -> std::collections::BTreeSet<u64> {
+        logged.iter().filter_map(|(_, d)| want(d)).collect()
+    };
+    let forecasts_wanted = named(|d| match d {
+        LoggedDecision::Forecast(i) => Some(*i),
+        _ => None,
+    });
+    let overdue_wanted = named(|d| match d {
+        LoggedDecision::Overdue(i) => Some(*i),
+        _ => None,
+    });
+    let mut computed: BTreeMap<u64, (Trigger, crate::forecast::Forecast)> = BTreeMap::new();
+    let mut triggers: BTreeMap<u64, Trigger> = BTreeMap::new();
+    let unmade = |what: &str, index: u64, before: usize| AuditError::Recording {
+        path: "the log's decision channel".into(),
+        message: format!(
+            "a decision after {before} samples is the {what} of input #{index}, which is not a              sample this replay decided on before that point"
+        ),
+    };
+    let mut events = logged.iter().peekable();
+    for i in 0..=samples.len() {
+        while let Some(&(before, what)) = events.next_if(|&&(before, _)| before <= i) {
+            match what {
+                LoggedDecision::Silence(stamp) => {
+                    writer.log_decision(&advisor.on_silence(stamp)?)?;
+                    report.silences += 1;
+                }
+                LoggedDecision::Overdue(index) => {
+                    let trigger = triggers
+                        .get(&index)
+                        .ok_or_else(|| unmade("overdue hold", index, before))?;
+                    writer.log_decision(&advisor.on_overdue(trigger)?)?;
+                }
+                LoggedDecision::Forecast(index) => {
+                    let (trigger, f) = computed
+                        .remove(&index)
+                        .ok_or_else(|| unmade("forecast", index, before))?;
+                    let decision = advisor.commit(&trigger, &f)?;
+                    let mut forecast = decision.forecast.clone();
+                    forecast.compute_time_s = f.compute_time_s;
+                    writer.log_forecast(&forecast)?;
+                    writer.log_decision(&decision)?;
+                }
+            }
+            report.decisions += 1;
+        }
+        let Some(sample) = samples.get(i) else {
+            break;
+        };
+        let screened = advisor.screen_sample(sample)?;
+        for op in &screened.ops {
+            forecaster.apply(op)?;
+        }
+        if let Some(trigger) = screened.trigger {
+            let index = trigger.input_index;
+            if forecasts_wanted.contains(&index) {
+                computed.insert(index, (trigger.clone(), forecaster.forecast()?));
+            }
+            if overdue_wanted.contains(&index) {
+                triggers.insert(index, trigger);
+            }
+        }
+        let step = AdvisorStep {
+            outcome: screened.outcome,
+            decision: None,
+            forecast_compute_time_s: 0.0,
+            notice: screened.notice,
+        };
+        writer.log_step(sample, &step)?;
+        report.samples += 1;
+        match &step.outcome {
+            SampleOutcome::Accepted => report.accepted += 1,
+            SampleOutcome::Rejected { kind, .. } => {
+                *report.rejected.entry(format!("{kind:?}")).or_insert(0) += 1
+            }
+        }
+    }
+    Ok(report)
+}
+
 /// What a replay needs besides the recording.
 pub struct ReplayConfig<'a> {
     pub scene: Scene,
@@ -325,7 +441,10 @@ pub fn replay(
     ]);
     let mut writer = AuditWriter::create_with(out, &run, &config.options, &extra)?;
     let mut advisor = Advisor::new(config.scene, config.settings);
-    let mut report = replay_with_silences(&rec.samples, &rec.silences, &mut advisor, &mut writer)?;
+    let mut report = match &rec.logged {
+        Some(logged) => replay_logged(&rec.samples, logged, &mut advisor, &mut writer)?,
+        None => replay_with_silences(&rec.samples, &rec.silences, &mut advisor, &mut writer)?,
+    };
     writer.finish()?;
     report.topic = rec.topic;
     Ok(report)

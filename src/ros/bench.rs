@@ -323,11 +323,7 @@ pub fn long_run(
     let rss_start_kib = proc_status_kib("VmRSS:");
     let mut core = NodeCore::new(
         Advisor::new(scene.clone(), settings.advisor.clone()),
-        CoreTiming {
-            staleness_s: settings.timing.staleness_s,
-            diagnostics_period_s: settings.timing.diagnostics_period_s,
-            warn_min_interval_s: settings.timing.warn_min_interval_s,
-        },
+        CoreTiming::from_settings(&settings.timing),
         0.0,
     );
     let signal = StaircaseSignal::from_scene(scene);

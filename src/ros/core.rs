@@ -21,7 +21,8 @@
 //! that are all rejected for the staleness limit is a locked-out state: an ERROR naming the
 //! latest reason, not a STALE.
 
-use crate::advisor::{Advisor, Rejection, SampleOutcome};
+use super::worker::{Answer, ForecastWorker, Job};
+use crate::advisor::{Advisor, Forecaster, LiveOp, Rejection, SampleOutcome, Trigger};
 use crate::audit::writer::rejection_diagnostics;
 use crate::msgs::{
     Decision, DiagnosticArray, DiagnosticStatus, FailureForecast, FluidPressure, Header, KeyValue,
@@ -43,10 +44,12 @@ pub enum Output {
     /// rejected sample; `/diagnostics` gets throttled WARNs instead).
     Rejection(DiagnosticArray),
     /// A decision for the audit log (not published on its own topic), with the forecast to log
-    /// just before it (measured compute time; `None` for a stale hold, which runs none).
+    /// just before it (measured compute time; `None` for a hold, which runs none) and how long
+    /// its trigger waited for it (s, monotonic; `None` for a hold).
     Decision {
         decision: Box<Decision>,
         forecast: Option<FailureForecast>,
+        waited_s: Option<f64>,
     },
     Schedule(PressureSchedule),
     Forecast(FailureForecast),
@@ -76,6 +79,12 @@ pub struct Counters {
     pub implausible: u64,
     /// Refused by [`NodeCore::admit`] (stamp too far from the receive time).
     pub stamp_window: u64,
+    /// Refused by [`NodeCore::admit`] (the forecast thread too far behind).
+    pub forecaster_behind: u64,
+    /// Forecast requests not computed because a later one was queued (newest wins).
+    pub forecasts_superseded: u64,
+    /// Triggers answered by a hold because their forecast was past its deadline.
+    pub forecasts_overdue: u64,
     /// Forecaster restarts (a gap, or a provisional sample replaced).
     pub restarts: u64,
     pub decisions: u64,
@@ -96,6 +105,7 @@ impl Counters {
             + self.bad_stamp
             + self.implausible
             + self.stamp_window
+            + self.forecaster_behind
     }
 }
 
@@ -105,6 +115,43 @@ pub struct CoreTiming {
     pub staleness_s: f64,
     pub diagnostics_period_s: f64,
     pub warn_min_interval_s: f64,
+    /// A trigger whose forecast is not back this long after its sample is answered by a hold.
+    pub forecast_deadline_s: f64,
+}
+
+impl CoreTiming {
+    /// The core's part of the node's `[timing]` settings.
+    pub fn from_settings(t: &super::settings::TimingSection) -> CoreTiming {
+        CoreTiming {
+            staleness_s: t.staleness_s,
+            diagnostics_period_s: t.diagnostics_period_s,
+            warn_min_interval_s: t.warn_min_interval_s,
+            forecast_deadline_s: t.forecast_deadline_s,
+        }
+    }
+}
+
+/// Most jobs queued for the forecast thread before samples are refused at the door
+/// ([`Rejection::ForecasterBehind`]): a bound on the queue's memory (2¹⁸ jobs, some 10 MB;
+/// over four minutes of a 1 kHz sensor).
+pub const MAX_FORECAST_BACKLOG: usize = 1 << 18;
+
+/// Where forecasts run: on the caller's thread (tests, benchmarks) or the forecast thread.
+enum Runner {
+    Inline(Box<Forecaster>),
+    Worker {
+        worker: ForecastWorker,
+        /// Set once the thread is found gone (reported once).
+        gone: bool,
+    },
+}
+
+/// A trigger sent to the forecast thread and not answered yet.
+struct Pending {
+    trigger: Trigger,
+    received_s: f64,
+    /// Whether its overdue hold went out.
+    held: bool,
 }
 
 /// The node's state between events.
@@ -139,12 +186,22 @@ pub struct NodeCore {
     max_stamp_offset_s: f64,
     /// The sensor clock's offset from `wall` (s) and how many admitted samples agree with it.
     stamp_offset_s: Option<(f64, u64)>,
+    runner: Runner,
+    pending: std::collections::VecDeque<Pending>,
+    /// An overdue forecast not yet reported as WARN.
+    pending_overdue: Option<String>,
     counters: Counters,
 }
 
 impl NodeCore {
+    /// A core whose forecasts run inline, on the caller's thread
+    /// ([`NodeCore::with_forecast_thread`] moves them off it).
     pub fn new(advisor: Advisor, timing: CoreTiming, now_s: f64) -> NodeCore {
+        let forecaster = Forecaster::new(advisor.scene(), advisor.settings());
         NodeCore {
+            runner: Runner::Inline(Box::new(forecaster)),
+            pending: std::collections::VecDeque::new(),
+            pending_overdue: None,
             advisor,
             timing,
             started_s: now_s,
@@ -175,15 +232,52 @@ impl NodeCore {
         self
     }
 
-    /// Whether a received sample may enter the advisor (and the audited input stream): its
-    /// stamp within the stamp window of `wall`. A refused one is counted and reported like any
-    /// rejection; the outputs say so.
+    /// Runs forecasts on a thread of their own (call before the first sample): decisions come
+    /// back through [`NodeCore::forecast_answers`] and [`NodeCore::on_answer`].
+    pub fn with_forecast_thread(mut self) -> std::io::Result<NodeCore> {
+        let forecaster = Forecaster::new(self.advisor.scene(), self.advisor.settings());
+        self.runner = Runner::Worker {
+            worker: ForecastWorker::spawn(forecaster)?,
+            gone: false,
+        };
+        Ok(self)
+    }
+
+    /// The forecast thread's answers, to await (None: forecasts run inline).
+    pub fn forecast_answers(&self) -> Option<async_channel::Receiver<Answer>> {
+        match &self.runner {
+            Runner::Inline(_) => None,
+            Runner::Worker { worker, .. } => Some(worker.answers()),
+        }
+    }
+
+    /// Jobs queued for the forecast thread (0 inline).
+    pub fn forecast_backlog(&self) -> usize {
+        match &self.runner {
+            Runner::Inline(_) => 0,
+            Runner::Worker { worker, .. } => worker.backlog(),
+        }
+    }
+
+    /// Whether a received sample may enter the advisor (and the audited input stream): the
+    /// forecast thread's queue under [`MAX_FORECAST_BACKLOG`] and its stamp within the stamp
+    /// window of `wall`. A refused one is counted and reported like any rejection; the outputs
+    /// say so.
     pub fn admit(
         &mut self,
         sample: &FluidPressure,
         now_s: f64,
         wall: Time,
     ) -> Result<(), Vec<Output>> {
+        let backlog = self.forecast_backlog();
+        if backlog >= MAX_FORECAST_BACKLOG {
+            self.counters.received += 1;
+            let reason = format!(
+                "the forecast thread is {backlog} jobs behind (limit {MAX_FORECAST_BACKLOG}): \
+                 sample refused until it catches up"
+            );
+            return Err(self.rejected(sample, Rejection::ForecasterBehind, reason, now_s, wall));
+        }
         let stamp = sample.header.stamp;
         let ns = |t: Time| t.sec as i64 * 1_000_000_000 + t.nanosec as i64;
         let offset_s = (ns(stamp) - ns(wall)) as f64 * 1e-9;
@@ -237,19 +331,21 @@ impl NodeCore {
         self.pending_error = Some(message);
     }
 
-    /// Feeds one received sample; `forecast_compute_time_s` goes into the published forecast.
+    /// Feeds one admitted sample. Inline, a decision due on it comes out here; on the forecast
+    /// thread it comes out of [`NodeCore::on_answer`] (or an overdue hold of
+    /// [`NodeCore::on_tick`]) later.
     pub fn on_sample(&mut self, sample: &FluidPressure, now_s: f64, wall: Time) -> Vec<Output> {
         self.counters.received += 1;
         let mut out = Vec::new();
-        let step = match self.advisor.on_sample(sample) {
-            Ok(step) => step,
+        let screened = match self.advisor.screen_sample(sample) {
+            Ok(screened) => screened,
             Err(e) => {
                 self.report_error(format!("advisor could not process a sample: {e}"));
                 out.push(self.status(now_s, wall));
                 return out;
             }
         };
-        match step.outcome {
+        match screened.outcome {
             SampleOutcome::Accepted => {
                 self.counters.accepted += 1;
                 self.rejected_since_accepted = 0;
@@ -269,23 +365,193 @@ impl NodeCore {
                 out.extend(self.rejected(sample, kind, reason, now_s, wall));
             }
         }
-        if let Some(notice) = step.notice {
+        if let Some(notice) = screened.notice {
             self.counters.restarts += 1;
             self.pending_notice = Some(notice);
             out.push(self.status(now_s, wall));
         }
-        if let Some(decision) = step.decision {
-            self.counters.decisions += 1;
-            let mut forecast = decision.forecast.clone();
-            forecast.compute_time_s = step.forecast_compute_time_s;
-            let schedule = decision.schedule.clone();
-            self.last_decision = Some(decision.clone());
-            out.push(Output::Decision {
+        for op in screened.ops {
+            self.apply(op);
+        }
+        if let Some(trigger) = screened.trigger {
+            out.extend(self.request_forecast(trigger, now_s, wall));
+        }
+        out
+    }
+
+    /// Applies one forecaster op where the forecasts run.
+    fn apply(&mut self, op: LiveOp) {
+        let failed = match &mut self.runner {
+            Runner::Inline(forecaster) => forecaster.apply(&op).err().map(|e| e.to_string()),
+            Runner::Worker { worker, gone } => {
+                (!*gone && !worker.send(Job::Apply(op))).then(|| "forecast thread gone".into())
+            }
+        };
+        if let Some(e) = failed {
+            self.forecaster_failed(e);
+        }
+    }
+
+    fn forecaster_failed(&mut self, e: String) {
+        if let Runner::Worker { gone, .. } = &mut self.runner {
+            if *gone {
+                return;
+            }
+            *gone = e == "forecast thread gone";
+        }
+        self.report_error(format!(
+            "forecaster: {e}; every decision is a hold until restart"
+        ));
+    }
+
+    /// The decision due on `trigger`: at once inline; else queued for the forecast thread.
+    fn request_forecast(&mut self, trigger: Trigger, now_s: f64, wall: Time) -> Vec<Output> {
+        match &mut self.runner {
+            Runner::Inline(forecaster) => match forecaster.forecast() {
+                Ok(f) => self.forecast_back(&trigger, f, Some(0.0), now_s, wall),
+                Err(e) => self.forecast_failed(&trigger, e.to_string(), now_s, wall),
+            },
+            Runner::Worker { worker, gone } => {
+                let sent = !*gone && worker.send(Job::Forecast(trigger.clone()));
+                // Unanswerable if the thread is gone: the deadline answers it with a hold.
+                self.pending.push_back(Pending {
+                    trigger,
+                    received_s: now_s,
+                    held: false,
+                });
+                if !sent {
+                    self.forecaster_failed("forecast thread gone".into());
+                    return vec![self.status(now_s, wall)];
+                }
+                Vec::new()
+            }
+        }
+    }
+
+    /// Takes one answer of the forecast thread.
+    pub fn on_answer(&mut self, answer: Answer, now_s: f64, wall: Time) -> Vec<Output> {
+        let mut answered = |trigger: &Trigger| {
+            let at = self
+                .pending
+                .iter()
+                .position(|p| p.trigger.input_index == trigger.input_index)?;
+            self.pending.remove(at).map(|p| now_s - p.received_s)
+        };
+        match answer {
+            Answer::Forecast { trigger, result } => {
+                let waited_s = answered(&trigger);
+                match result {
+                    Ok(f) => self.forecast_back(&trigger, f, waited_s, now_s, wall),
+                    Err(e) => self.forecast_failed(&trigger, e, now_s, wall),
+                }
+            }
+            Answer::Superseded(trigger) => {
+                answered(&trigger);
+                self.counters.forecasts_superseded += 1;
+                Vec::new()
+            }
+            Answer::Failed(e) => {
+                self.forecaster_failed(e);
+                vec![self.status(now_s, wall)]
+            }
+        }
+    }
+
+    /// The forecast thread ended (its answers closed): reported once; holds answer the rest.
+    pub fn on_forecast_thread_gone(&mut self, now_s: f64, wall: Time) -> Vec<Output> {
+        self.forecaster_failed("forecast thread gone".into());
+        vec![self.status(now_s, wall)]
+    }
+
+    fn forecast_back(
+        &mut self,
+        trigger: &Trigger,
+        f: crate::forecast::Forecast,
+        waited_s: Option<f64>,
+        now_s: f64,
+        wall: Time,
+    ) -> Vec<Output> {
+        match self.advisor.commit(trigger, &f) {
+            Ok(decision) => {
+                let mut forecast = decision.forecast.clone();
+                forecast.compute_time_s = f.compute_time_s;
+                let mut out = self.decided(decision, Some(forecast.clone()), waited_s);
+                out.push(Output::Forecast(forecast));
+                out
+            }
+            Err(e) => self.forecast_failed(trigger, e.to_string(), now_s, wall),
+        }
+    }
+
+    fn forecast_failed(
+        &mut self,
+        trigger: &Trigger,
+        e: String,
+        now_s: f64,
+        wall: Time,
+    ) -> Vec<Output> {
+        self.report_error(format!(
+            "no decision on input #{}: its forecast failed: {e}",
+            trigger.input_index
+        ));
+        vec![self.status(now_s, wall)]
+    }
+
+    /// A decision made: logged, then its schedule published.
+    fn decided(
+        &mut self,
+        decision: Decision,
+        forecast: Option<FailureForecast>,
+        waited_s: Option<f64>,
+    ) -> Vec<Output> {
+        self.counters.decisions += 1;
+        let schedule = decision.schedule.clone();
+        self.last_decision = Some(decision.clone());
+        vec![
+            Output::Decision {
                 decision: Box::new(decision),
-                forecast: Some(forecast.clone()),
-            });
-            out.push(Output::Schedule(schedule));
-            out.push(Output::Forecast(forecast));
+                forecast,
+                waited_s,
+            },
+            Output::Schedule(schedule),
+        ]
+    }
+
+    /// A hold for every trigger whose forecast is past its deadline (once each), with a WARN.
+    fn overdue_holds(&mut self, now_s: f64, wall: Time) -> Vec<Output> {
+        let deadline_s = self.timing.forecast_deadline_s;
+        let mut out = Vec::new();
+        for k in 0..self.pending.len() {
+            let p = &self.pending[k];
+            let waited_s = now_s - p.received_s;
+            if p.held || waited_s < deadline_s {
+                continue;
+            }
+            let trigger = p.trigger.clone();
+            self.pending[k].held = true;
+            match self.advisor.on_overdue(&trigger) {
+                Ok(decision) => {
+                    self.counters.forecasts_overdue += 1;
+                    out.extend(self.decided(decision, None, None));
+                    self.pending_overdue = Some(format!(
+                        "forecast overdue: the forecast from input #{} has taken {waited_s:.3} s \
+                         (forecast_deadline_s = {deadline_s} s; {} pending); advice: hold until \
+                         it is back",
+                        trigger.input_index,
+                        self.pending.len()
+                    ));
+                }
+                Err(e) => {
+                    self.report_error(format!("advisor could not record an overdue hold: {e}"))
+                }
+            }
+        }
+        // Nothing answers a gone thread's requests: once held they are done with.
+        if let Runner::Worker { gone: true, .. } = self.runner {
+            self.pending.retain(|p| !p.held);
+        }
+        if !out.is_empty() {
+            out.push(self.status(now_s, wall));
         }
         out
     }
@@ -315,6 +581,7 @@ impl NodeCore {
             Rejection::BadStamp => &mut c.bad_stamp,
             Rejection::Implausible => &mut c.implausible,
             Rejection::StampWindow => &mut c.stamp_window,
+            Rejection::ForecasterBehind => &mut c.forecaster_behind,
         } += 1;
         self.pending_rejections += 1;
         self.rejected_since_accepted += 1;
@@ -342,7 +609,7 @@ impl NodeCore {
     /// Called periodically (a few times per staleness limit): staleness, pending WARNs and the
     /// periodic status.
     pub fn on_tick(&mut self, now_s: f64, wall: Time) -> Vec<Output> {
-        let mut out = Vec::new();
+        let mut out = self.overdue_holds(now_s, wall);
         let silent_since = self.last_accepted_s.unwrap_or(self.started_s);
         if self.health != Health::Stale && now_s - silent_since >= self.timing.staleness_s {
             self.health = Health::Stale;
@@ -350,15 +617,8 @@ impl NodeCore {
             let stamp = self.silence_stamp(now_s, wall);
             match self.advisor.on_silence(stamp) {
                 Ok(decision) => {
-                    self.counters.decisions += 1;
                     self.counters.silence_decisions += 1;
-                    let schedule = decision.schedule.clone();
-                    self.last_decision = Some(decision.clone());
-                    out.push(Output::Decision {
-                        decision: Box::new(decision),
-                        forecast: None,
-                    });
-                    out.push(Output::Schedule(schedule));
+                    out.extend(self.decided(decision, None, None));
                 }
                 Err(e) => {
                     // Still advise the hold, unaudited, and say so.
@@ -453,6 +713,8 @@ impl NodeCore {
                 DiagnosticStatus::LEVEL_WARN,
                 format!("forecast restarted: {notice}"),
             )
+        } else if let Some(overdue) = self.pending_overdue.take() {
+            (DiagnosticStatus::LEVEL_WARN, overdue)
         } else if self.health == Health::Stale {
             let message = match self.last_accepted_s {
                 Some(_) => format!(
@@ -530,6 +792,13 @@ impl NodeCore {
             kv("rejected_bad_stamp", c.bad_stamp.to_string()),
             kv("rejected_implausible", c.implausible.to_string()),
             kv("rejected_stamp_window", c.stamp_window.to_string()),
+            kv(
+                "rejected_forecaster_behind",
+                c.forecaster_behind.to_string(),
+            ),
+            kv("forecasts_pending", self.pending.len().to_string()),
+            kv("forecasts_superseded", c.forecasts_superseded.to_string()),
+            kv("forecasts_overdue", c.forecasts_overdue.to_string()),
             kv("forecast_restarts", c.restarts.to_string()),
             kv("decisions", c.decisions.to_string()),
             kv("errors", c.errors.to_string()),
@@ -574,6 +843,7 @@ mod tests {
                 staleness_s: 1.0,
                 diagnostics_period_s: 0.5,
                 warn_min_interval_s: 0.1,
+                forecast_deadline_s: 1.0,
             },
             0.0,
         )

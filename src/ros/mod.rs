@@ -4,6 +4,7 @@
 //! - [`core`]: the node's logic without the middleware (advisor, staleness, diagnostics);
 //! - [`node`]: the `ros2-client` glue (topics, QoS, the executor, signals, shutdown order);
 //! - [`bench`](mod@bench): latency, sustained rate and long-run benchmarks;
+//! - [`worker`]: the forecast thread, so no forecast runs on the node's executor;
 //! - [`source`]: a simulated pressure source for demos and benchmarks.
 
 pub mod bench;
@@ -11,3 +12,4 @@ pub mod core;
 pub mod node;
 pub mod settings;
 pub mod source;
+pub mod worker;

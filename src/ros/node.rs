@@ -14,6 +14,7 @@
 
 use super::core::{CoreTiming, NodeCore, Output};
 use super::settings::{DurabilityKind, NodeSettings, ReliabilityKind, TopicQos};
+use super::worker::Answer;
 use crate::advisor::Advisor;
 use crate::audit::{AuditError, AuditOptions, AuditWriter, RunInfo};
 use crate::msgs::{DiagnosticArray, FailureForecast, FluidPressure, PressureSchedule, Time};
@@ -177,6 +178,8 @@ struct Live {
     publish_failed: bool,
     log_decisions: bool,
     last_logged_level: Option<u8>,
+    /// Reader to admission of the sample being handled (s), for the decision latency.
+    taken_s: f64,
 }
 
 impl Live {
@@ -222,14 +225,21 @@ impl Live {
             let r = a.log_input(&sample);
             self.audit_result("input", r);
         }
+        // Taken from the reader until admitted: added to the wait for its forecast.
+        self.taken_s = arrived.elapsed().as_secs_f64();
         let outputs = self.core.on_sample(&sample, self.now_s(), wall_now());
-        let decided = outputs.iter().any(|o| matches!(o, Output::Decision { .. }));
         self.emit(outputs);
-        if decided && self.summary.decision_latency_s.len() < LATENCY_SAMPLES_KEPT {
-            self.summary
-                .decision_latency_s
-                .push(arrived.elapsed().as_secs_f64());
-        }
+    }
+
+    fn on_answer(&mut self, answer: Answer) {
+        self.taken_s = 0.0;
+        let outputs = self.core.on_answer(answer, self.now_s(), wall_now());
+        self.emit(outputs);
+    }
+
+    fn on_forecast_thread_gone(&mut self) {
+        let outputs = self.core.on_forecast_thread_gone(self.now_s(), wall_now());
+        self.emit(outputs);
     }
 
     fn on_tick(&mut self) {
@@ -249,7 +259,13 @@ impl Live {
                 Output::Decision {
                     decision: d,
                     forecast,
+                    waited_s,
                 } => {
+                    if let Some(w) = waited_s
+                        && self.summary.decision_latency_s.len() < LATENCY_SAMPLES_KEPT
+                    {
+                        self.summary.decision_latency_s.push(w + self.taken_s);
+                    }
                     if self.log_decisions {
                         log(&format!(
                             "decision {}: {} (margin {:.1} Pa, model {}; {})",
@@ -415,27 +431,30 @@ pub fn run_node(
         .map_err(create_err("the diagnostics publisher"))?;
 
     let t = &settings.timing;
-    let timing = CoreTiming {
-        staleness_s: t.staleness_s,
-        diagnostics_period_s: t.diagnostics_period_s,
-        warn_min_interval_s: t.warn_min_interval_s,
-    };
+    let timing = CoreTiming::from_settings(t);
     let tick_s = (t.staleness_s / 4.0)
         .min(t.diagnostics_period_s / 2.0)
+        .min(t.forecast_deadline_s / 4.0)
         .min(if t.warn_min_interval_s > 0.0 {
             t.warn_min_interval_s
         } else {
             f64::INFINITY
         })
         .clamp(0.01, 0.25);
+    let core = NodeCore::new(
+        Advisor::new(config.scene.clone(), settings.advisor.clone()),
+        timing,
+        0.0,
+    )
+    .with_stamp_window(t.max_stamp_offset_s)
+    .with_forecast_thread()
+    .map_err(|e| NodeError::Create {
+        what: "the forecast thread".into(),
+        message: e.to_string(),
+    })?;
     let epoch = Instant::now();
     let mut live = Live {
-        core: NodeCore::new(
-            Advisor::new(config.scene.clone(), settings.advisor.clone()),
-            timing,
-            0.0,
-        )
-        .with_stamp_window(t.max_stamp_offset_s),
+        core,
         audit,
         audit_path: audit_path
             .as_ref()
@@ -450,6 +469,7 @@ pub fn run_node(
         publish_failed: false,
         log_decisions: config.log_decisions,
         last_logged_level: None,
+        taken_s: 0.0,
     };
     log(&format!(
         "up on domain {}: {} <- {} ; -> {}, {}, {} (scene {})",
@@ -471,6 +491,10 @@ pub fn run_node(
         let mut ticks = StreamExt::fuse(smol::Timer::interval(Duration::from_secs_f64(tick_s)));
         let stop = stop;
         futures::pin_mut!(stop);
+        let answers = futures::stream::iter(live.core.forecast_answers())
+            .flatten()
+            .fuse();
+        futures::pin_mut!(answers);
         let mut read_error_logged = false;
         loop {
             futures::select! {
@@ -511,6 +535,10 @@ pub fn run_node(
                     }
                     live.summary.max_batch = live.summary.max_batch.max(batch);
                 }
+                answer = answers.next() => match answer {
+                    Some(answer) => live.on_answer(answer),
+                    None => live.on_forecast_thread_gone(),
+                },
                 _ = ticks.next() => live.on_tick(),
             }
         }

@@ -112,6 +112,19 @@ pub struct TimingSection {
     /// sees it (a stamp of 2³¹−1 s mid-run); `inf` turns the check off.
     #[serde(default = "default_max_stamp_offset_s")]
     pub max_stamp_offset_s: f64,
+    /// A decision's forecast not back this long (s, monotonic clock) after its sample arrived
+    /// is answered by a chained "hold" ([`crate::advisor::Advisor::on_overdue`]) and a WARN, so
+    /// decisions keep their cadence whatever a forecast costs; the forecast's own decision
+    /// follows when it is back.
+    #[serde(default = "default_forecast_deadline_s")]
+    pub forecast_deadline_s: f64,
+}
+
+/// [`TimingSection::forecast_deadline_s`] by default (s): the default decision period.
+pub const DEFAULT_FORECAST_DEADLINE_S: f64 = 1.0;
+
+fn default_forecast_deadline_s() -> f64 {
+    DEFAULT_FORECAST_DEADLINE_S
 }
 
 /// [`TimingSection::max_stamp_offset_s`] by default (s): an hour, far beyond any drift of a
@@ -286,6 +299,10 @@ impl NodeSettings {
         positive("advisor.horizon_s", self.advisor.horizon_s)?;
         positive("advisor.tolerance_pa", self.advisor.tolerance_pa)?;
         positive("advisor.max_gap_s", self.advisor.max_gap_s)?;
+        positive(
+            "timing.forecast_deadline_s",
+            self.timing.forecast_deadline_s,
+        )?;
         let window = self.timing.max_stamp_offset_s;
         if window.is_nan() || window <= 0.0 {
             return Err(SettingsError::Invalid {
