@@ -370,10 +370,10 @@ impl Advisor {
             self.forecaster.apply(op)?;
         }
         let (decision, forecast_compute_time_s) = match &screened.trigger {
-            Some(trigger) => {
-                let f = self.forecaster.forecast()?;
-                (Some(self.commit(trigger, &f)?), f.compute_time_s)
-            }
+            Some(trigger) => match self.forecaster.forecast() {
+                Ok(f) => (Some(self.commit(trigger, &f)?), f.compute_time_s),
+                Err(e) => (Some(self.commit_unforecast(trigger, &e.to_string())?), 0.0),
+            },
             None => (None, 0.0),
         };
         Ok(AdvisorStep {
@@ -493,7 +493,29 @@ impl Advisor {
         self.hold(stamp, OVERDUE_FRAME_ID, reason)
     }
 
-    /// A chained hold decision at the last accepted pressure (silence, overdue forecast).
+    /// The decision of `trigger` when its forecast could not be made (the scene beyond the fd
+    /// rung's work bound, say): a chained "hold" at the last accepted pressure with the
+    /// trigger's header, naming the input and the reason. The reason is the forecaster's,
+    /// which the same ops reproduce, so a replay makes the same hold.
+    pub fn commit_unforecast(
+        &mut self,
+        trigger: &Trigger,
+        error: &str,
+    ) -> Result<Decision, AdvisorError> {
+        let hold = match self.newest_pa {
+            Some(p) => format!("hold P^b at the last accepted {p:.0} Pa"),
+            None => "do not raise".to_string(),
+        };
+        let reason = format!(
+            "hold: no forecast from {INPUT_MARKER}{}: {error}; {hold}",
+            trigger.input_index
+        );
+        let (stamp, frame_id) = (trigger.header.stamp, trigger.header.frame_id.clone());
+        self.hold(stamp, &frame_id, reason)
+    }
+
+    /// A chained hold decision at the last accepted pressure (silence, overdue forecast, no
+    /// forecast).
     fn hold(
         &mut self,
         stamp: Time,

@@ -13,95 +13,17 @@
 #![cfg(feature = "ros")]
 
 mod common;
+mod ros_support;
 
 use faultmargin::advisor::{Advisor, is_silence_decision};
-use faultmargin::audit::TOPIC_DECISION;
-use faultmargin::audit::reader::{Mode, read_file};
 use faultmargin::msgs::{
     FailureForecast, FluidPressure, Header, PressureSchedule, Time, from_cdr, to_cdr,
 };
 use faultmargin::ros::settings::{DEFAULT_NODE_TOML, NodeSettings};
 use faultmargin::scene::Scene;
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
-use std::sync::{Arc, Mutex};
+use ros_support::{Netns, Reaper, RunningNode, command};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
-
-/// A network namespace with only loopback (multicast on), deleted on drop.
-struct Netns(String);
-
-impl Netns {
-    fn try_new() -> Option<Netns> {
-        let name = format!("fm-ros-{}", std::process::id());
-        let ok = |args: &[&str]| {
-            Command::new("ip")
-                .args(args)
-                .stdout(Stdio::null())
-                .stderr(Stdio::null())
-                .status()
-                .map(|s| s.success())
-                .unwrap_or(false)
-        };
-        if !ok(&["netns", "add", &name]) {
-            return None;
-        }
-        let ns = Netns(name.clone());
-        let set_up = ok(&[
-            "netns",
-            "exec",
-            &name,
-            "ip",
-            "link",
-            "set",
-            "lo",
-            "up",
-            "multicast",
-            "on",
-        ]) && ok(&[
-            "netns",
-            "exec",
-            &name,
-            "ip",
-            "route",
-            "add",
-            "224.0.0.0/4",
-            "dev",
-            "lo",
-        ]);
-        set_up.then_some(ns)
-    }
-
-    fn command(&self, program: &std::path::Path) -> Command {
-        let mut c = Command::new("ip");
-        c.args(["netns", "exec", &self.0]).arg(program);
-        c
-    }
-}
-
-impl Drop for Netns {
-    fn drop(&mut self) {
-        let _ = Command::new("ip").args(["netns", "del", &self.0]).status();
-    }
-}
-
-fn command(netns: &Option<Netns>, program: &std::path::Path) -> Command {
-    match netns {
-        Some(ns) => ns.command(program),
-        None => Command::new(program),
-    }
-}
-
-/// Kills the child on drop (a failed assertion must not leave the node running).
-struct Reaper(Option<Child>);
-
-impl Drop for Reaper {
-    fn drop(&mut self) {
-        if let Some(c) = self.0.as_mut() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
 
 /// The series starts at the test's wall-clock second, as a sensor's stamps do: the node refuses
 /// stamps outside its window around the receive time (`timing.max_stamp_offset_s`).
@@ -150,7 +72,7 @@ fn node_interoperates_with_cyclone_dds() {
     let netns = if std::env::var_os("FAULTMARGIN_INTEROP_LOOPBACK").is_some() {
         None
     } else {
-        Netns::try_new()
+        Netns::try_new("ros")
     };
     eprintln!(
         "ros_interop: domain {domain}, {}",
@@ -250,39 +172,7 @@ fn node_interoperates_with_cyclone_dds() {
     for s in sets {
         node_cmd.args(["--set", &format!("node.{s}")]);
     }
-    let mut node = Reaper(Some(
-        node_cmd
-            .env("RUST_LOG", "rustdds=error")
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("spawn faultmargin node"),
-    ));
-    let node_log = Arc::new(Mutex::new(String::new()));
-    let stderr = node.0.as_mut().unwrap().stderr.take().unwrap();
-    let log_writer = Arc::clone(&node_log);
-    let log_thread = std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            let mut log = log_writer.lock().unwrap();
-            log.push_str(&line);
-            log.push('\n');
-        }
-    });
-    let started = Instant::now();
-    while !node_log.lock().unwrap().contains("up on domain") {
-        if let Some(status) = node.0.as_mut().unwrap().try_wait().unwrap() {
-            panic!(
-                "node exited early ({status}):\n{}",
-                node_log.lock().unwrap()
-            );
-        }
-        assert!(
-            started.elapsed() < Duration::from_secs(15),
-            "node did not come up:\n{}",
-            node_log.lock().unwrap()
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let node = RunningNode::start(node_cmd);
 
     // Run the peer (bounded).
     let mut peer_cmd = command(&netns, &python);
@@ -305,10 +195,7 @@ fn node_interoperates_with_cyclone_dds() {
             break s;
         }
         if peer_started.elapsed() > Duration::from_secs(45) {
-            panic!(
-                "the peer ran past 45 s; node log:\n{}",
-                node_log.lock().unwrap()
-            );
+            panic!("the peer ran past 45 s; node log:\n{}", node.log());
         }
         std::thread::sleep(Duration::from_millis(50));
     };
@@ -316,24 +203,7 @@ fn node_interoperates_with_cyclone_dds() {
     let peer_stderr = String::from_utf8_lossy(&peer_out.stderr).to_string();
 
     // Stop the node with SIGTERM: it must finish cleanly.
-    let pid = node.0.as_ref().unwrap().id();
-    let _ = Command::new("kill")
-        .args(["-TERM", &pid.to_string()])
-        .status();
-    let stop_started = Instant::now();
-    let node_status = loop {
-        if let Some(s) = node.0.as_mut().unwrap().try_wait().unwrap() {
-            break s;
-        }
-        assert!(
-            stop_started.elapsed() < Duration::from_secs(10),
-            "node did not stop within 10 s of SIGTERM"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    };
-    node.0 = None;
-    let _ = log_thread.join();
-    let node_log = node_log.lock().unwrap().clone();
+    let (node_status, _, node_log) = node.stop("TERM", Duration::from_secs(10));
     eprintln!("--- node log ---\n{node_log}--- peer ---\n{peer_stderr}");
 
     assert!(
@@ -416,19 +286,7 @@ fn node_interoperates_with_cyclone_dds() {
     );
 
     // The node's audit log verifies with the independent command...
-    let run = |args: &[&std::ffi::OsStr]| {
-        let out = Command::new(&exe)
-            .args(args)
-            .output()
-            .expect("run faultmargin");
-        let text = format!(
-            "{}{}",
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
-        );
-        assert!(out.status.success(), "faultmargin {args:?} failed:\n{text}");
-        text
-    };
+    let run = ros_support::faultmargin;
     let verified = run(&["audit".as_ref(), "verify".as_ref(), audit_path.as_os_str()]);
     assert!(verified.starts_with("OK"), "{verified}");
     assert!(verified.contains("closed by its writer"), "{verified}");
@@ -456,18 +314,7 @@ fn node_interoperates_with_cyclone_dds() {
     eprintln!("{replayed}");
     assert!(replayed.contains("replayed 805 samples"), "{replayed}");
     run(&["audit".as_ref(), "verify".as_ref(), replay_path.as_os_str()]);
-    let decisions = |path: &std::path::Path| -> Vec<Vec<u8>> {
-        let c = read_file(path, Mode::Strict).expect("read the log");
-        let id = c
-            .channel_by_topic(TOPIC_DECISION)
-            .expect("decision channel")
-            .id;
-        c.messages
-            .iter()
-            .filter(|m| m.channel_id == id)
-            .map(|m| m.data.clone())
-            .collect()
-    };
+    let decisions = ros_support::decision_payloads;
     let live = decisions(&audit_path);
     let again = decisions(&replay_path);
     let decoded: Vec<faultmargin::msgs::Decision> = live

@@ -196,6 +196,9 @@ pub fn read_recording(path: &Path, topic: Option<&str>) -> Result<Recording, Aud
                         .is_some_and(|s| s.name == Decision::TYPE_NAME)
             })
             .map(|d| d.id);
+        if decisions_id.is_some() {
+            logged.get_or_insert_with(Vec::new);
+        }
         for m in c.messages.iter() {
             if Some(m.channel_id) == decisions_id {
                 if let Ok(d) = from_cdr::<Decision>(&m.data) {
@@ -329,7 +332,8 @@ pub fn replay_logged(
         LoggedDecision::Overdue(i) => Some(*i),
         _ => None,
     });
-    let mut computed: BTreeMap<u64, (Trigger, crate::forecast::Forecast)> = BTreeMap::new();
+    type Computed = (Trigger, Result<crate::forecast::Forecast, String>);
+    let mut computed: BTreeMap<u64, Computed> = BTreeMap::new();
     let mut triggers: BTreeMap<u64, Trigger> = BTreeMap::new();
     let unmade = |what: &str, index: u64, before: usize| AuditError::Recording {
         path: "the log's decision channel".into(),
@@ -352,14 +356,19 @@ pub fn replay_logged(
                     writer.log_decision(&advisor.on_overdue(trigger)?)?;
                 }
                 LoggedDecision::Forecast(index) => {
-                    let (trigger, f) = computed
+                    let (trigger, result) = computed
                         .remove(&index)
                         .ok_or_else(|| unmade("forecast", index, before))?;
-                    let decision = advisor.commit(&trigger, &f)?;
-                    let mut forecast = decision.forecast.clone();
-                    forecast.compute_time_s = f.compute_time_s;
-                    writer.log_forecast(&forecast)?;
-                    writer.log_decision(&decision)?;
+                    match result {
+                        Ok(f) => {
+                            let decision = advisor.commit(&trigger, &f)?;
+                            let mut forecast = decision.forecast.clone();
+                            forecast.compute_time_s = f.compute_time_s;
+                            writer.log_forecast(&forecast)?;
+                            writer.log_decision(&decision)?;
+                        }
+                        Err(e) => writer.log_decision(&advisor.commit_unforecast(&trigger, &e)?)?,
+                    }
                 }
             }
             report.decisions += 1;
@@ -374,7 +383,8 @@ pub fn replay_logged(
         if let Some(trigger) = screened.trigger {
             let index = trigger.input_index;
             if forecasts_wanted.contains(&index) {
-                computed.insert(index, (trigger.clone(), forecaster.forecast()?));
+                let result = forecaster.forecast().map_err(|e| e.to_string());
+                computed.insert(index, (trigger.clone(), result));
             }
             if overdue_wanted.contains(&index) {
                 triggers.insert(index, trigger);

@@ -483,6 +483,8 @@ impl NodeCore {
         }
     }
 
+    /// A forecast that could not be made: its trigger is answered by a hold naming why (in the
+    /// chain, so a replay makes it too), and the reason goes out as ERROR.
     fn forecast_failed(
         &mut self,
         trigger: &Trigger,
@@ -490,11 +492,19 @@ impl NodeCore {
         now_s: f64,
         wall: Time,
     ) -> Vec<Output> {
+        let mut out = match self.advisor.commit_unforecast(trigger, &e) {
+            Ok(decision) => self.decided(decision, None, None),
+            Err(e) => {
+                self.report_error(format!("advisor could not record a hold: {e}"));
+                Vec::new()
+            }
+        };
         self.report_error(format!(
-            "no decision on input #{}: its forecast failed: {e}",
+            "no forecast from input #{}: {e}; advice: hold",
             trigger.input_index
         ));
-        vec![self.status(now_s, wall)]
+        out.push(self.status(now_s, wall));
+        out
     }
 
     /// A decision made: logged, then its schedule published.
