@@ -22,7 +22,7 @@ use faultmargin::msgs::DiagnosticStatus;
 use faultmargin::scene::Scene;
 use ros_support::{Netns, Reaper, RunningNode, command, decision_payloads, faultmargin};
 use serde_json::Value;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Stdio;
 use std::sync::Mutex;
 use std::time::Duration;
@@ -30,13 +30,13 @@ use std::time::Duration;
 /// One node at a time: the runs measure cadence on a small machine.
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
-/// The node's settings in every run: statuses and decisions twice a second, overdue forecasts
-/// answered after half a second.
+/// The node's settings in every run: statuses and decisions twice a second, a forecast not back
+/// within a quarter second answered by a hold.
 const NODE_SETS: [&str; 5] = [
     "node.timing.diagnostics_period_s=0.5",
     "node.timing.warn_min_interval_s=0.1",
     "node.timing.staleness_s=2.0",
-    "node.timing.forecast_deadline_s=0.5",
+    "node.timing.forecast_deadline_s=0.25",
     "node.advisor.decision_period_s=0.5",
 ];
 const DIAGNOSTICS_PERIOD_S: f64 = 0.5;
@@ -130,12 +130,20 @@ fn intervals(times: &[f64], from_s: f64, to_s: f64) -> (f64, f64, usize) {
     (max, gaps.iter().sum::<f64>() / gaps.len() as f64, t.len())
 }
 
-/// Runs the node with `extra_sets` on `script`, stops it with SIGINT, verifies and replays its
-/// log, and checks the cadence of statuses and decisions.
-fn run(name: &str, extra_sets: &[&str], script: &[Scripted]) -> Run {
+/// Runs the node with the scene overrides `scene_sets` and the node settings `node_sets`
+/// (`node.…`, after [`NODE_SETS`]) on `script`, stops it with SIGINT, verifies and replays its
+/// log, and checks the cadence of statuses and decisions. The peer listens `listen_s` after its
+/// last sample; SIGINT follows at once.
+fn run(
+    name: &str,
+    scene_sets: &[&str],
+    node_sets: &[&str],
+    script: &[Scripted],
+    listen_s: f64,
+) -> Run {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let python = common::interop_python();
-    let exe = PathBuf::from(env!("CARGO_BIN_EXE_faultmargin"));
+    let exe = ros_support::exe();
     let peer_script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/peers/hostile_peer.py");
     let netns = Netns::try_new(&format!("hostile-{name}"));
     let domain = 100 + std::process::id() % 120;
@@ -148,7 +156,6 @@ fn run(name: &str, extra_sets: &[&str], script: &[Scripted]) -> Run {
     let audit_path = dir.join("node-audit.mcap");
     let plan_path = dir.join("plan.json");
     let out_path = dir.join("peer-out.json");
-    let listen_s = 1.0;
     let plan = serde_json::json!({
         "namespace": "/faultmargin",
         "samples": script
@@ -163,7 +170,7 @@ fn run(name: &str, extra_sets: &[&str], script: &[Scripted]) -> Run {
     node_cmd
         .args(["node", "--domain", &domain.to_string(), "--audit"])
         .arg(&audit_path);
-    for s in NODE_SETS.iter().chain(extra_sets) {
+    for s in NODE_SETS.iter().chain(node_sets).chain(scene_sets) {
         node_cmd.args(["--set", s]);
     }
     let node = RunningNode::start(node_cmd);
@@ -193,7 +200,7 @@ fn run(name: &str, extra_sets: &[&str], script: &[Scripted]) -> Run {
     let verified = faultmargin(&["audit".as_ref(), "verify".as_ref(), audit_path.as_os_str()]);
     assert!(verified.starts_with("OK"), "{verified}");
     assert!(verified.contains("closed by its writer"), "{verified}");
-    replay_reproduces(&dir, &audit_path, extra_sets);
+    replay_reproduces(&dir, &audit_path, scene_sets, node_sets);
 
     let run = Run {
         peer,
@@ -245,7 +252,7 @@ fn run(name: &str, extra_sets: &[&str], script: &[Scripted]) -> Run {
 
 /// `faultmargin replay` of the node's log, with the node's scene and advisor settings, gives the
 /// same decision payloads, byte for byte.
-fn replay_reproduces(dir: &Path, audit_path: &Path, scene_sets: &[&str]) {
+fn replay_reproduces(dir: &Path, audit_path: &Path, scene_sets: &[&str], node_sets: &[&str]) {
     let scene_path = dir.join("scene.toml");
     std::fs::write(&scene_path, faultmargin::scene::DEFAULT_SCENE_TOML).unwrap();
     let replay_path = dir.join("replay.mcap");
@@ -259,6 +266,7 @@ fn replay_reproduces(dir: &Path, audit_path: &Path, scene_sets: &[&str]) {
     ];
     let advisor_sets = NODE_SETS
         .iter()
+        .chain(node_sets)
         .filter_map(|s| s.strip_prefix("node."))
         .filter(|s| s.starts_with("advisor."));
     for s in scene_sets.iter().copied().chain(advisor_sets) {
@@ -306,7 +314,7 @@ fn zero_saturated_and_unnormalised_stamps_do_not_wedge_the_node() {
         k2 + 1,
         sample(s2.at_s + 0.005, s2.sec, 2_000_000_000, s2.pressure_pa),
     );
-    let r = run("stamps", &[], &script);
+    let r = run("stamps", &[], &[], &script, 1.0);
     // The zero stamp was the glitch: the forecaster restarts on the next sample, never
     // integrating through 1.7·10⁹ s.
     assert!(
@@ -342,7 +350,7 @@ fn an_absurd_first_pressure_does_not_lock_the_node_out() {
         0,
         sample(0.0, first.sec, first.nanosec.saturating_sub(1), 1e300),
     );
-    let r = run("pressure", &[], &script);
+    let r = run("pressure", &[], &[], &script, 1.0);
     assert!(
         r.reported(
             DiagnosticStatus::LEVEL_WARN,
@@ -374,10 +382,62 @@ fn an_absurd_first_pressure_does_not_lock_the_node_out() {
 fn decisions_keep_their_cadence_on_an_extreme_scene() {
     let base_s = wall_s();
     let script = series(base_s, 0.0);
-    let r = run(
-        "extreme",
-        &["fault.length_m=1000", "fluid.diffusivity_m2_s=1e-6"],
-        &script,
+    let r = run("extreme", &EXTREME_SCENE, &[], &script, 1.0);
+    // Beyond the fd rung's work bound over the 600 s horizon: each decision is a hold that
+    // says so, at the cadence, and an ERROR names the reason.
+    assert!(
+        r.reported(
+            DiagnosticStatus::LEVEL_ERROR,
+            &["no forecast from input #", "work bound"]
+        ),
+        "{:?}",
+        r.statuses()
     );
-    assert!(!r.peer["schedules"].as_array().unwrap().is_empty());
+    for s in r.peer["schedules"].as_array().unwrap() {
+        assert_eq!(s["action"], "hold", "{s}");
+    }
+}
+
+/// A 1000 m fault of a 10⁻⁶ m²/s gouge: diffusion across it takes 10¹² s.
+const EXTREME_SCENE: [&str; 2] = ["fault.length_m=1000", "fluid.diffusivity_m2_s=1e-6"];
+
+#[test]
+fn a_forecast_in_flight_neither_stalls_decisions_nor_delays_sigint() {
+    let base_s = wall_s();
+    // Ending on a due sample, with SIGINT as soon as it is sent: its forecast is in flight.
+    let mut script = series(base_s, 0.0);
+    script.truncate(1 + (2.0 * RATE_HZ) as usize);
+    // Over a 250 s horizon the extreme scene is within the work bound, and each forecast takes
+    // longer than the deadline: decisions keep their cadence as overdue holds, and SIGINT comes
+    // while one is in flight (tests/node_worker.rs has the late forecasts' own decisions).
+    let r = run(
+        "slow",
+        &EXTREME_SCENE,
+        &[
+            "node.advisor.horizon_s=250",
+            "node.advisor.tolerance_pa=1e5",
+        ],
+        &script,
+        0.0,
+    );
+    let overdue = r.peer["schedules"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|s| s["frame_id"] == faultmargin::advisor::OVERDUE_FRAME_ID)
+        .count();
+    assert!(overdue > 0, "no overdue hold: {}", r.peer["schedules"]);
+    assert!(
+        r.reported(
+            DiagnosticStatus::LEVEL_WARN,
+            &["forecast overdue", "input #"]
+        ),
+        "{:?}",
+        r.statuses()
+    );
+    assert!(
+        !r.log.contains(" 0 forecast requests abandoned"),
+        "a forecast in flight when SIGINT came:\n{}",
+        r.log
+    );
 }

@@ -65,7 +65,7 @@ fn unhex(s: &str) -> Vec<u8> {
 #[test]
 fn node_interoperates_with_cyclone_dds() {
     let python = common::interop_python();
-    let exe = std::path::PathBuf::from(env!("CARGO_BIN_EXE_faultmargin"));
+    let exe = ros_support::exe();
     let peer_script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/peers/ros_peer.py");
     let domain = 20 + std::process::id() % 200;
     // FAULTMARGIN_INTEROP_LOOPBACK=1 forces the loopback path (to test it where netns works).

@@ -152,15 +152,19 @@ pub fn run(a: &NodeCmdArgs) -> Result<(), Error> {
     let c = &summary.counters;
     eprintln!(
         "[faultmargin node] stopped after {:.1} s: {} samples received, {} accepted, {} rejected, \
-         {} decisions, {} stale episodes, {} errors; at most {} samples drained in one wake-up",
+         {} decisions ({} overdue holds), {} stale episodes, {} errors; at most {} samples \
+         drained in one wake-up; {} forecast requests superseded, {} forecast requests abandoned",
         summary.run_s,
         c.received,
         c.accepted,
         c.rejected(),
         c.decisions,
+        c.forecasts_overdue,
         c.stale_episodes,
         c.errors,
-        summary.max_batch
+        summary.max_batch,
+        c.forecasts_superseded,
+        summary.forecasts_abandoned
     );
     if let Some(p) = Percentiles::of(&summary.decision_latency_s) {
         eprintln!(

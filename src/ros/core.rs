@@ -251,6 +251,11 @@ impl NodeCore {
         }
     }
 
+    /// Forecast requests sent to the forecast thread and not answered yet.
+    pub fn forecasts_pending(&self) -> usize {
+        self.pending.len()
+    }
+
     /// Jobs queued for the forecast thread (0 inline).
     pub fn forecast_backlog(&self) -> usize {
         match &self.runner {

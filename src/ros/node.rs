@@ -84,6 +84,8 @@ pub struct RunSummary {
     pub decision_latency_s: Vec<f64>,
     /// Most samples taken in one wake-up.
     pub max_batch: usize,
+    /// Forecast requests still unanswered at shutdown (abandoned with the forecast thread).
+    pub forecasts_abandoned: usize,
     pub publish_errors: u64,
     pub audit_errors: u64,
     /// Whether the audit log was finished cleanly (None: no audit log).
@@ -557,6 +559,7 @@ pub fn run_node(
         ..
     } = live;
     summary.counters = core.counters().clone();
+    summary.forecasts_abandoned = core.forecasts_pending();
     summary.run_s = epoch.elapsed().as_secs_f64();
     if let Some(a) = audit {
         let r = a.finish().map_err(|e| e.to_string());

@@ -178,9 +178,17 @@ impl RunningNode {
     }
 }
 
+/// The `faultmargin` binary under test: `$FAULTMARGIN_BIN` when set (a binary built or copied
+/// elsewhere), else the one cargo built for this test.
+pub fn exe() -> std::path::PathBuf {
+    std::env::var_os("FAULTMARGIN_BIN")
+        .map(Into::into)
+        .unwrap_or_else(|| env!("CARGO_BIN_EXE_faultmargin").into())
+}
+
 /// Runs `faultmargin ARGS`, panicking with its output unless it succeeds; stdout and stderr.
 pub fn faultmargin(args: &[&std::ffi::OsStr]) -> String {
-    let out = Command::new(env!("CARGO_BIN_EXE_faultmargin"))
+    let out = Command::new(exe())
         .args(args)
         .output()
         .expect("run faultmargin");
