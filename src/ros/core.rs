@@ -446,7 +446,7 @@ impl NodeCore {
             Answer::Forecast { trigger, result } => {
                 let waited_s = answered(&trigger);
                 match result {
-                    Ok(f) => self.forecast_back(&trigger, f, waited_s, now_s, wall),
+                    Ok(f) => self.forecast_back(&trigger, *f, waited_s, now_s, wall),
                     Err(e) => self.forecast_failed(&trigger, e, now_s, wall),
                 }
             }

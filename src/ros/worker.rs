@@ -35,7 +35,7 @@ pub enum Answer {
     /// The forecast after the trigger's sample, or why it could not be made.
     Forecast {
         trigger: Trigger,
-        result: Result<Forecast, String>,
+        result: Result<Box<Forecast>, String>,
     },
     /// Not computed: a later request was already queued when the thread reached it.
     Superseded(Trigger),
@@ -82,7 +82,10 @@ impl ForecastWorker {
                             if queue.iter().any(|j| matches!(j, Job::Forecast(_))) {
                                 Answer::Superseded(trigger)
                             } else {
-                                let result = forecaster.forecast().map_err(|e| e.to_string());
+                                let result = forecaster
+                                    .forecast()
+                                    .map(Box::new)
+                                    .map_err(|e| e.to_string());
                                 Answer::Forecast { trigger, result }
                             }
                         }
