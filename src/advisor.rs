@@ -22,6 +22,18 @@
 //! calls [`Advisor::on_silence`] with a stamp, which makes a chained "hold" decision like any
 //! other. Its stamp is the node's (see `ros::core`), so the audit log records it and a replay of
 //! the node's log re-issues `on_silence` at the logged stamp, in the logged order.
+//!
+//! Deciding is two steps, so the forecast can run elsewhere: [`Advisor::screen_sample`] screens a
+//! sample, keeps the cadence and says which [`LiveOp`]s the [`Forecaster`] must apply and whether a
+//! decision is due (a [`Trigger`]); [`Advisor::commit`] makes the decision from the trigger's
+//! forecast once it is back. [`Advisor::on_sample`] does both at once (replay of a plain recording,
+//! the CLI, benchmarks); the node runs the forecaster on a thread of its own. Applied in the same
+//! order the ops give the same forecasts wherever they run, so the only things timing decides are
+//! which triggers were forecast and where each decision lands between samples: every decision
+//! names its trigger's input index in its reason ([`decision_input_index`]), and a replay of the
+//! log recomputes at that index ([`LoggedDecision`]). A trigger whose forecast is late gets a
+//! chained hold ([`Advisor::on_overdue`]); one whose forecast cannot be made (the scene beyond a
+//! rung's work bound) gets a hold naming why ([`Advisor::commit_unforecast`]).
 
 use crate::forecast::Forecast;
 use crate::forecast::live::LiveForecast;

@@ -20,6 +20,15 @@
 //! replay of the log (which has no receive times) makes the same decisions. A stream of samples
 //! that are all rejected for the staleness limit is a locked-out state: an ERROR naming the
 //! latest reason, not a STALE.
+//!
+//! Forecasts run inline ([`NodeCore::new`]: tests, benchmarks) or on the forecast thread
+//! ([`NodeCore::with_forecast_thread`], the node): then [`NodeCore::on_sample`] only screens and
+//! queues, and a decision comes out of [`NodeCore::on_answer`] when its forecast is back. A
+//! trigger still waiting `forecast_deadline_s` after its sample is answered on the next tick by a
+//! chained hold and a WARN ([`Advisor::on_overdue`]), so decisions keep their cadence whatever a
+//! forecast costs; the late forecast still makes its decision. The thread's queue is bounded by
+//! refusing samples at the door past [`MAX_FORECAST_BACKLOG`] jobs, like the stamp window: kept
+//! out of the audited input stream.
 
 use super::worker::{Answer, ForecastWorker, Job};
 use crate::advisor::{Advisor, Forecaster, LiveOp, Rejection, SampleOutcome, Trigger};

@@ -5,12 +5,20 @@
 //! publish) and the shutdown order (stop the main future, finish and verify the audit log, drop
 //! the DDS entities, the node, the executor, then the context), so peers see the node leave.
 //!
+//! No forecast runs on the executor: the loop awaits samples, ticks, the stop signal and the
+//! forecast thread's answers ([`super::worker`]), and each of those is cheap, so statuses and
+//! decisions (or overdue holds) keep their cadence and a stop is served within one drain
+//! (≤ [`MAX_DRAIN_S`]). Shutdown never joins the forecast thread: a forecast in flight is
+//! abandoned (counted in [`RunSummary::forecasts_abandoned`]) and dies with the process.
+//!
 //! The audit log gets, per sample and in [`AuditWriter::log_step`]'s order: the sample as
 //! received (before the advisor sees it, so every decision's `inputs_sha256` covers it), its
-//! rejection record if rejected, then the forecast and the decision (fdatasync'd) before the
-//! schedule and forecast are published. Stale holds are decisions too. The node's periodic
-//! `/diagnostics` statuses are logged as published. `faultmargin replay` of the log's input
-//! channel therefore reproduces every decision byte for byte.
+//! rejection record if rejected; when a decision's forecast is back (after later samples,
+//! perhaps), the forecast and the decision (fdatasync'd) before the schedule and forecast are
+//! published. Stale and overdue holds are decisions too. The node's periodic `/diagnostics`
+//! statuses are logged as published. `faultmargin replay` of the log (its input channel, and its
+//! decision channel for where each decision was made) therefore reproduces every decision byte
+//! for byte.
 
 use super::core::{CoreTiming, NodeCore, Output};
 use super::settings::{DurabilityKind, NodeSettings, ReliabilityKind, TopicQos};
