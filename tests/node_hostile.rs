@@ -1,18 +1,22 @@
 //! The live node under hostile input, over DDS: the real `faultmargin node` binary with an audit
 //! log, driven by an independent Cyclone DDS peer (tests/peers/hostile_peer.py) that plays a
 //! timed script of samples and records, with its own receive times, everything the node
-//! publishes. Three runs, one node each:
+//! publishes. Four runs, one node each:
 //!
 //! - stamps: a zero stamp first, then a 50 Hz series stamped in wall-clock time with a
 //!   2³¹−1 s stamp and a `nanosec = 2·10⁹` stamp mid-run;
 //! - pressure: a first sample of 10³⁰⁰ Pa, then the same series;
-//! - extreme scene: a 1000 m fault of a 10⁻⁶ m²/s gouge (`--set fault.length_m=1000 --set
-//!   fluid.diffusivity_m2_s=1e-6`), the same series.
+//! - extreme: a 1000 m fault of a 10⁻⁶ m²/s gouge (`--set fault.length_m=1000 --set
+//!   fluid.diffusivity_m2_s=1e-6`), the same series: beyond the fd rung's work bound, every
+//!   decision a hold naming why;
+//! - slow: the same scene over a 250 s horizon, whose forecasts outlast the forecast deadline:
+//!   overdue holds keep the cadence, and SIGINT comes with a forecast in flight.
 //!
 //! Each run must keep `/diagnostics` and the decisions at their cadence (measured on the peer's
 //! side), report each hostile sample on `/diagnostics` (level and message), exit within 1 s of
 //! SIGINT with a log that `faultmargin audit verify` accepts, and `faultmargin replay` of that
-//! log must reproduce every decision byte for byte. The measured figures are printed.
+//! log must reproduce every decision byte for byte. The measured figures are printed;
+//! `FAULTMARGIN_HOSTILE_KEEP=DIR` keeps each run's received messages and node log there.
 #![cfg(feature = "ros")]
 
 mod common;
@@ -194,6 +198,13 @@ fn run(
     assert!(peer_status.success(), "the peer failed ({peer_status})");
     assert!(status.success(), "node exit after SIGINT: {status}\n{log}");
     assert!(log.contains("audit log verified"), "{log}");
+    // FAULTMARGIN_HOSTILE_KEEP=DIR keeps what the peer received and the node's log (a record).
+    if let Some(keep) = std::env::var_os("FAULTMARGIN_HOSTILE_KEEP") {
+        let keep = Path::new(&keep);
+        std::fs::create_dir_all(keep).unwrap();
+        std::fs::copy(&out_path, keep.join(format!("{name}-peer.json"))).unwrap();
+        std::fs::write(keep.join(format!("{name}-node.log")), &log).unwrap();
+    }
     let peer: Value = serde_json::from_str(&std::fs::read_to_string(&out_path).unwrap()).unwrap();
     assert_eq!(peer["failures"], serde_json::json!([]), "{peer}");
 
