@@ -175,9 +175,14 @@ enum Continuity {
 pub const OVERDUE_FRAME_ID: &str = "faultmargin/forecast_overdue";
 /// How the reason of a decision made by [`Advisor::on_overdue`] starts.
 pub const OVERDUE_REASON_PREFIX: &str = "hold: forecast overdue";
-/// How a decision's reason names the input its forecast was computed from (`… input #N`):
-/// where a replay recomputes it.
-pub const INPUT_MARKER: &str = "input #";
+/// How a decision's reason ends when it names the input its forecast was computed from
+/// (`… (forecast from input #N)`): where a replay recomputes it.
+pub const INPUT_MARKER: &str = " (forecast from input #";
+
+/// `reason` with the input its forecast was computed from appended ([`INPUT_MARKER`]).
+fn naming_input(reason: &str, input_index: u64) -> String {
+    format!("{reason}{INPUT_MARKER}{input_index})")
+}
 
 /// Whether `decision` was made by [`Advisor::on_overdue`].
 pub fn is_overdue_decision(decision: &Decision) -> bool {
@@ -189,9 +194,11 @@ pub fn is_overdue_decision(decision: &Decision) -> bool {
 /// The input a decision's forecast was computed from (sample-triggered and overdue decisions
 /// name it in their reason), by its index among every sample the advisor was fed.
 pub fn decision_input_index(decision: &Decision) -> Option<u64> {
-    let (_, tail) = decision.reason.rsplit_once(INPUT_MARKER)?;
-    let digits = tail.split(|c: char| !c.is_ascii_digit()).next()?;
-    digits.parse().ok()
+    let (_, tail) = decision
+        .reason
+        .strip_suffix(')')?
+        .rsplit_once(INPUT_MARKER)?;
+    tail.parse().ok()
 }
 
 /// How a replay re-issues one decision of an audit log, at the point of the log it was
@@ -497,10 +504,13 @@ impl Advisor {
             Some(p) => format!("hold P^b at the last accepted {p:.0} Pa until it is"),
             None => "do not raise until it is".to_string(),
         };
-        let reason = format!(
-            "{OVERDUE_REASON_PREFIX}: the forecast from {INPUT_MARKER}{} (stamp {}.{:09} s) is \
-             not back within the node's deadline; {hold}",
-            trigger.input_index, stamp.sec, stamp.nanosec
+        let reason = naming_input(
+            &format!(
+                "{OVERDUE_REASON_PREFIX}: the forecast of the sample stamped {}.{:09} s is not \
+                 back within the node's deadline; {hold}",
+                stamp.sec, stamp.nanosec
+            ),
+            trigger.input_index,
         );
         self.hold(stamp, OVERDUE_FRAME_ID, reason)
     }
@@ -518,9 +528,9 @@ impl Advisor {
             Some(p) => format!("hold P^b at the last accepted {p:.0} Pa"),
             None => "do not raise".to_string(),
         };
-        let reason = format!(
-            "hold: no forecast from {INPUT_MARKER}{}: {error}; {hold}",
-            trigger.input_index
+        let reason = naming_input(
+            &format!("hold: no forecast: {error}; {hold}"),
+            trigger.input_index,
         );
         let (stamp, frame_id) = (trigger.header.stamp, trigger.header.frame_id.clone());
         self.hold(stamp, &frame_id, reason)
@@ -684,10 +694,7 @@ impl Advisor {
         let now_pa = trigger.now_pa;
         let schedule = protocol_schedule(&self.scene);
         let (action, steps, reason) = advise(&self.scene, f, &schedule, now_pa);
-        let reason = format!(
-            "{reason} (forecast from {INPUT_MARKER}{})",
-            trigger.input_index
-        );
+        let reason = naming_input(&reason, trigger.input_index);
         let inputs_sha256: [u8; 32] = std::mem::replace(&mut self.inputs_hasher, Sha256::new())
             .finalize()
             .into();

@@ -145,6 +145,9 @@ impl CoreTiming {
 /// over four minutes of a 1 kHz sensor).
 pub const MAX_FORECAST_BACKLOG: usize = 1 << 18;
 
+/// How a forecast thread that ended is reported.
+const THREAD_GONE: &str = "the forecast thread has ended";
+
 /// Where forecasts run: on the caller's thread (tests, benchmarks) or the forecast thread.
 enum Runner {
     Inline(Box<Forecaster>),
@@ -395,27 +398,35 @@ impl NodeCore {
 
     /// Applies one forecaster op where the forecasts run.
     fn apply(&mut self, op: LiveOp) {
-        let failed = match &mut self.runner {
-            Runner::Inline(forecaster) => forecaster.apply(&op).err().map(|e| e.to_string()),
-            Runner::Worker { worker, gone } => {
-                (!*gone && !worker.send(Job::Apply(op))).then(|| "forecast thread gone".into())
+        match &mut self.runner {
+            Runner::Inline(forecaster) => {
+                if let Err(e) = forecaster.apply(&op) {
+                    self.forecaster_failed(&e.to_string(), false);
+                }
             }
-        };
-        if let Some(e) = failed {
-            self.forecaster_failed(e);
+            Runner::Worker { worker, gone } => {
+                if !*gone && !worker.send(Job::Apply(op)) {
+                    self.forecaster_failed(THREAD_GONE, true);
+                }
+            }
         }
     }
 
-    fn forecaster_failed(&mut self, e: String) {
+    /// Reports a forecaster failure as ERROR; `thread_gone`: the forecast thread ended, which is
+    /// reported once and leaves every later trigger to its overdue hold.
+    fn forecaster_failed(&mut self, e: &str, thread_gone: bool) {
         if let Runner::Worker { gone, .. } = &mut self.runner {
             if *gone {
                 return;
             }
-            *gone = e == "forecast thread gone";
+            *gone = thread_gone;
         }
-        self.report_error(format!(
-            "forecaster: {e}; every decision is a hold until restart"
-        ));
+        let after = if thread_gone {
+            "every decision is a hold until the node restarts"
+        } else {
+            "later forecasts may differ from a replay's"
+        };
+        self.report_error(format!("forecaster: {e}; {after}"));
     }
 
     /// The decision due on `trigger`: at once inline; else queued for the forecast thread.
@@ -434,7 +445,7 @@ impl NodeCore {
                     held: false,
                 });
                 if !sent {
-                    self.forecaster_failed("forecast thread gone".into());
+                    self.forecaster_failed(THREAD_GONE, true);
                     return vec![self.status(now_s, wall)];
                 }
                 Vec::new()
@@ -465,7 +476,7 @@ impl NodeCore {
                 Vec::new()
             }
             Answer::Failed(e) => {
-                self.forecaster_failed(e);
+                self.forecaster_failed(&e, false);
                 vec![self.status(now_s, wall)]
             }
         }
@@ -473,7 +484,7 @@ impl NodeCore {
 
     /// The forecast thread ended (its answers closed): reported once; holds answer the rest.
     pub fn on_forecast_thread_gone(&mut self, now_s: f64, wall: Time) -> Vec<Output> {
-        self.forecaster_failed("forecast thread gone".into());
+        self.forecaster_failed(THREAD_GONE, true);
         vec![self.status(now_s, wall)]
     }
 
