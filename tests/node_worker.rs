@@ -245,3 +245,24 @@ fn a_replay_refuses_a_decision_it_cannot_make() {
     assert!(e.to_string().contains("input #5"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_decision_names_its_own_input_even_when_its_reason_quotes_another() {
+    let scene = Scene::builtin_default();
+    let reference_pa = scene.file.fluid.reference_pressure_pa;
+    let mut advisor = Advisor::new(scene, AdvisorSettings::default());
+    advisor.screen_sample(&sample(0, reference_pa)).unwrap();
+    let trigger = advisor
+        .screen_sample(&sample(150, reference_pa))
+        .unwrap()
+        .trigger
+        .expect("1.5 s after the first: due");
+    assert_eq!(trigger.input_index, 1);
+    let d = advisor
+        .commit_unforecast(&trigger, "an error quoting (forecast from input #7)")
+        .unwrap();
+    assert_eq!(LoggedDecision::of(&d), Some(LoggedDecision::Forecast(1)));
+    let d = advisor.on_overdue(&trigger).unwrap();
+    assert!(is_overdue_decision(&d));
+    assert_eq!(LoggedDecision::of(&d), Some(LoggedDecision::Overdue(1)));
+}
