@@ -2,7 +2,8 @@
 //! faster than they are computed are superseded (newest wins), requests past the deadline are
 //! answered by chained holds, late forecasts still make their decisions, and the log written
 //! the node's way replays byte for byte. Each computed forecast equals the one the inline
-//! advisor computes at the same input.
+//! advisor computes at the same input. A flood behind a forecast that takes seconds is refused
+//! at the door once the queue is full.
 #![cfg(feature = "ros")]
 
 use faultmargin::advisor::{Advisor, AdvisorSettings, LoggedDecision, is_overdue_decision};
@@ -265,4 +266,72 @@ fn a_decision_names_its_own_input_even_when_its_reason_quotes_another() {
     let d = advisor.on_overdue(&trigger).unwrap();
     assert!(is_overdue_decision(&d));
     assert_eq!(LoggedDecision::of(&d), Some(LoggedDecision::Overdue(1)));
+}
+
+/// A forecast that outlasts a flood: past `MAX_FORECAST_BACKLOG` queued jobs the node refuses
+/// samples at the door, counted and named, and the queue stays bounded.
+#[test]
+fn a_flood_behind_a_long_forecast_is_refused_at_the_door() {
+    use faultmargin::ros::core::MAX_FORECAST_BACKLOG;
+    let overrides: Vec<faultmargin::scene::Override> =
+        ["fault.length_m=1000", "fluid.diffusivity_m2_s=1e-6"]
+            .iter()
+            .map(|s| s.parse().unwrap())
+            .collect();
+    let scene = Scene::from_toml_str(
+        faultmargin::scene::DEFAULT_SCENE_TOML,
+        "built-in",
+        &overrides,
+    )
+    .expect("the field-scale scene");
+    let reference_pa = scene.file.fluid.reference_pressure_pa;
+    // One decision, on the first sample; its forecast (250 s horizon on a 10¹² s diffusion time)
+    // takes seconds.
+    let settings = AdvisorSettings {
+        decision_period_s: 1e9,
+        horizon_s: 250.0,
+        tolerance_pa: 1e5,
+        ..AdvisorSettings::default()
+    };
+    let timing = CoreTiming {
+        staleness_s: 1e9,
+        diagnostics_period_s: 1e9,
+        warn_min_interval_s: 0.1,
+        forecast_deadline_s: DEADLINE_S,
+    };
+    let mut core = NodeCore::new(Advisor::new(scene, settings), timing, 0.0)
+        .with_forecast_thread()
+        .unwrap();
+    let wall = Time::default();
+    let mut refused = None;
+    for k in 0..(2 * MAX_FORECAST_BACKLOG) as u32 {
+        let mut s = sample(k, reference_pa);
+        // 1 ms apart: within the pump's jump limit.
+        s.header.stamp = Time {
+            sec: 1_700_000_000 + (k / 1000) as i32,
+            nanosec: (k % 1000) * 1_000_000,
+        };
+        s.fluid_pressure = reference_pa + 2.0e4;
+        match core.admit(&s, 0.0, wall) {
+            Ok(()) => {
+                core.on_sample(&s, 0.0, wall);
+            }
+            Err(out) => {
+                refused = Some((k, out));
+                break;
+            }
+        }
+    }
+    let (k, out) = refused.expect("the flood reaches the backlog limit before the forecast ends");
+    eprintln!(
+        "refused at sample {k} with {} jobs queued",
+        core.forecast_backlog()
+    );
+    assert!(core.forecast_backlog() <= MAX_FORECAST_BACKLOG + 1);
+    assert_eq!(core.counters().forecaster_behind, 1);
+    let named = out.iter().any(|o| match o {
+        Output::Rejection(d) => d.status[0].message.contains("forecast thread is"),
+        _ => false,
+    });
+    assert!(named, "refused sample {k}: {out:?}");
 }
