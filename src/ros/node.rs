@@ -5,15 +5,24 @@
 //! publish) and the shutdown order (stop the main future, finish and verify the audit log, drop
 //! the DDS entities, the node, the executor, then the context), so peers see the node leave.
 //!
+//! No forecast runs on the executor: the loop awaits samples, ticks, the stop signal and the
+//! forecast thread's answers ([`super::worker`]), and each of those is cheap, so statuses and
+//! decisions (or overdue holds) keep their cadence and a stop is served within one drain
+//! (≤ [`MAX_DRAIN_S`]). Shutdown never joins the forecast thread: a forecast in flight is
+//! abandoned (counted in [`RunSummary::forecasts_abandoned`]) and dies with the process.
+//!
 //! The audit log gets, per sample and in [`AuditWriter::log_step`]'s order: the sample as
 //! received (before the advisor sees it, so every decision's `inputs_sha256` covers it), its
-//! rejection record if rejected, then the forecast and the decision (fdatasync'd) before the
-//! schedule and forecast are published. Stale holds are decisions too. The node's periodic
-//! `/diagnostics` statuses are logged as published. `faultmargin replay` of the log's input
-//! channel therefore reproduces every decision byte for byte.
+//! rejection record if rejected; when a decision's forecast is back (after later samples,
+//! perhaps), the forecast and the decision (fdatasync'd) before the schedule and forecast are
+//! published. Stale and overdue holds are decisions too. The node's periodic `/diagnostics`
+//! statuses are logged as published. `faultmargin replay` of the log (its input channel, and its
+//! decision channel for where each decision was made) therefore reproduces every decision byte
+//! for byte.
 
 use super::core::{CoreTiming, NodeCore, Output};
 use super::settings::{DurabilityKind, NodeSettings, ReliabilityKind, TopicQos};
+use super::worker::Answer;
 use crate::advisor::Advisor;
 use crate::audit::{AuditError, AuditOptions, AuditWriter, RunInfo};
 use crate::msgs::{DiagnosticArray, FailureForecast, FluidPressure, PressureSchedule, Time};
@@ -83,6 +92,8 @@ pub struct RunSummary {
     pub decision_latency_s: Vec<f64>,
     /// Most samples taken in one wake-up.
     pub max_batch: usize,
+    /// Forecast requests still unanswered at shutdown (abandoned with the forecast thread).
+    pub forecasts_abandoned: usize,
     pub publish_errors: u64,
     pub audit_errors: u64,
     /// Whether the audit log was finished cleanly (None: no audit log).
@@ -177,6 +188,8 @@ struct Live {
     publish_failed: bool,
     log_decisions: bool,
     last_logged_level: Option<u8>,
+    /// Reader to admission of the sample being handled (s), for the decision latency.
+    taken_s: f64,
 }
 
 impl Live {
@@ -222,14 +235,21 @@ impl Live {
             let r = a.log_input(&sample);
             self.audit_result("input", r);
         }
+        // Taken from the reader until admitted: added to the wait for its forecast.
+        self.taken_s = arrived.elapsed().as_secs_f64();
         let outputs = self.core.on_sample(&sample, self.now_s(), wall_now());
-        let decided = outputs.iter().any(|o| matches!(o, Output::Decision { .. }));
         self.emit(outputs);
-        if decided && self.summary.decision_latency_s.len() < LATENCY_SAMPLES_KEPT {
-            self.summary
-                .decision_latency_s
-                .push(arrived.elapsed().as_secs_f64());
-        }
+    }
+
+    fn on_answer(&mut self, answer: Answer) {
+        self.taken_s = 0.0;
+        let outputs = self.core.on_answer(answer, self.now_s(), wall_now());
+        self.emit(outputs);
+    }
+
+    fn on_forecast_thread_gone(&mut self) {
+        let outputs = self.core.on_forecast_thread_gone(self.now_s(), wall_now());
+        self.emit(outputs);
     }
 
     fn on_tick(&mut self) {
@@ -249,7 +269,13 @@ impl Live {
                 Output::Decision {
                     decision: d,
                     forecast,
+                    waited_s,
                 } => {
+                    if let Some(w) = waited_s
+                        && self.summary.decision_latency_s.len() < LATENCY_SAMPLES_KEPT
+                    {
+                        self.summary.decision_latency_s.push(w + self.taken_s);
+                    }
                     if self.log_decisions {
                         log(&format!(
                             "decision {}: {} (margin {:.1} Pa, model {}; {})",
@@ -415,27 +441,30 @@ pub fn run_node(
         .map_err(create_err("the diagnostics publisher"))?;
 
     let t = &settings.timing;
-    let timing = CoreTiming {
-        staleness_s: t.staleness_s,
-        diagnostics_period_s: t.diagnostics_period_s,
-        warn_min_interval_s: t.warn_min_interval_s,
-    };
+    let timing = CoreTiming::from_settings(t);
     let tick_s = (t.staleness_s / 4.0)
         .min(t.diagnostics_period_s / 2.0)
+        .min(t.forecast_deadline_s / 4.0)
         .min(if t.warn_min_interval_s > 0.0 {
             t.warn_min_interval_s
         } else {
             f64::INFINITY
         })
         .clamp(0.01, 0.25);
+    let core = NodeCore::new(
+        Advisor::new(config.scene.clone(), settings.advisor.clone()),
+        timing,
+        0.0,
+    )
+    .with_stamp_window(t.max_stamp_offset_s)
+    .with_forecast_thread()
+    .map_err(|e| NodeError::Create {
+        what: "the forecast thread".into(),
+        message: e.to_string(),
+    })?;
     let epoch = Instant::now();
     let mut live = Live {
-        core: NodeCore::new(
-            Advisor::new(config.scene.clone(), settings.advisor.clone()),
-            timing,
-            0.0,
-        )
-        .with_stamp_window(t.max_stamp_offset_s),
+        core,
         audit,
         audit_path: audit_path
             .as_ref()
@@ -450,6 +479,7 @@ pub fn run_node(
         publish_failed: false,
         log_decisions: config.log_decisions,
         last_logged_level: None,
+        taken_s: 0.0,
     };
     log(&format!(
         "up on domain {}: {} <- {} ; -> {}, {}, {} (scene {})",
@@ -471,6 +501,10 @@ pub fn run_node(
         let mut ticks = StreamExt::fuse(smol::Timer::interval(Duration::from_secs_f64(tick_s)));
         let stop = stop;
         futures::pin_mut!(stop);
+        let answers = futures::stream::iter(live.core.forecast_answers())
+            .flatten()
+            .fuse();
+        futures::pin_mut!(answers);
         let mut read_error_logged = false;
         loop {
             futures::select! {
@@ -511,6 +545,10 @@ pub fn run_node(
                     }
                     live.summary.max_batch = live.summary.max_batch.max(batch);
                 }
+                answer = answers.next() => match answer {
+                    Some(answer) => live.on_answer(answer),
+                    None => live.on_forecast_thread_gone(),
+                },
                 _ = ticks.next() => live.on_tick(),
             }
         }
@@ -529,6 +567,7 @@ pub fn run_node(
         ..
     } = live;
     summary.counters = core.counters().clone();
+    summary.forecasts_abandoned = core.forecasts_pending();
     summary.run_s = epoch.elapsed().as_secs_f64();
     if let Some(a) = audit {
         let r = a.finish().map_err(|e| e.to_string());
