@@ -847,7 +847,8 @@ fn no_forecast(header: &Header, horizon_s: f64, threshold_pa: f64) -> FailureFor
 
 /// The advice from one forecast, until the planner proposes schedules of its own: continue the
 /// scene's protocol while it stays safe over the horizon and after a shut-in; hold when it would
-/// fail within the horizon; reduce when even holding would fail; stop when failing now.
+/// fail within the horizon, or when the forecast is outside the model's validity; reduce when
+/// even holding would fail; stop when failing now.
 fn advise(
     scene: &Scene,
     f: &Forecast,
@@ -895,6 +896,15 @@ fn advise(
                 f.p_fail_pa.unwrap_or(f64::NAN),
                 f.shut_in_min_margin_pa
             ),
+        );
+    }
+    if !f.validity.is_empty() {
+        // A forecast the model cannot stand behind never advises a raise.
+        let flags: Vec<String> = f.validity.iter().map(ToString::to_string).collect();
+        return (
+            "hold",
+            vec![(0.0, now_pa)],
+            format!("hold: continuing the protocol is {}", flags.join("; ")),
         );
     }
     let steps = match schedule {

@@ -125,3 +125,36 @@ fn silence_hold_is_chained_deterministic_and_resumes_at_once() {
     };
     assert_eq!(run(), run());
 }
+
+/// A scene whose forecast pulls the pore pressure below the vapour pressure (impulsive steps of
+/// ΔP/Kβ = 100 kPa into a layer at one atmosphere): the advisor never proposes a raise on it,
+/// and says why.
+#[test]
+fn a_forecast_outside_the_models_validity_is_a_hold_naming_it() {
+    let scene = Scene::builtin_default()
+        .with_overrides(&["packing.k_beta=0.01", "injection.staircase_sink=\"impulsive\""])
+        .unwrap();
+    let settings = AdvisorSettings {
+        horizon_s: 5.0,
+        ..AdvisorSettings::default()
+    };
+    let mut advisor = Advisor::new(scene, settings);
+    let mut decisions = Vec::new();
+    for i in 0..=30 {
+        let t = i as f64 * 0.1;
+        if let Some(d) = advisor.on_sample(&sample(t, staircase(t))).unwrap().decision {
+            decisions.push(d);
+        }
+    }
+    assert!(!decisions.is_empty());
+    for d in &decisions {
+        assert_ne!(d.action, "raise", "{}", d.reason);
+    }
+    assert!(
+        decisions
+            .iter()
+            .any(|d| d.reason.contains("outside the model's validity")),
+        "{:?}",
+        decisions.iter().map(|d| &d.reason).collect::<Vec<_>>()
+    );
+}
