@@ -17,6 +17,9 @@ use std::process::ExitCode;
     after_help = cli::EXIT_CODES
 )]
 struct Cli {
+    /// No progress line on stderr for long steps (it is also off when stderr is not a terminal).
+    #[arg(long, global = true)]
+    no_progress: bool,
     #[command(subcommand)]
     command: Command,
 }
@@ -79,6 +82,7 @@ fn main() -> ExitCode {
     }
     // Usage errors exit 2 and --help / --version exit 0 (clap's `Error::exit`).
     let cli = cli::parse::<Cli>().unwrap_or_else(|e| e.exit());
+    cli::progress::set_quiet(cli.no_progress);
     match run(cli.command) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

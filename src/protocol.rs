@@ -27,7 +27,7 @@ pub enum ProtocolError {
         line: usize,
         message: String,
     },
-    #[error("{origin}: no samples; a history needs at least one `time_s,pressure_pa` row")]
+    #[error("{origin}: no samples; a history needs at least one row under its header")]
     Empty { origin: String },
     #[error(
         "{origin} line {line}: time_s = {t_s} is not after the previous sample's {prev_s} s; \
@@ -49,6 +49,15 @@ impl ProtocolError {
         true
     }
 }
+
+/// The two headers a history or schedule CSV may have, as error messages quote them.
+pub const ACCEPTED_HEADERS: &str =
+    "`time_s,absolute_pressure_pa` (absolute) or `time_s,excess_pressure_pa` (excess)";
+
+/// How far (Pa) a measured sample may sit from the scene's initial pressure P0 before the
+/// reader warns: well beyond any excess a lab gouge sees, and about one atmosphere, the size of
+/// an absolute/excess mix-up.
+pub const IMPLAUSIBLE_DISTANCE_PA: f64 = 100e3;
 
 /// A measured boundary-pressure series: strictly increasing times (s), excess pressures (Pa).
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -76,13 +85,14 @@ impl MeasuredHistory {
         Ok(h)
     }
 
-    /// Reads CSV with a header `time_s,pressure_pa` (absolute or excess as the scene's
-    /// `injection.measured_pressure` says), or an explicit `time_s,absolute_pressure_pa` or
-    /// `time_s,excess_pressure_pa`. Blank lines and `#` comments are skipped.
+    /// Reads CSV whose header names the pressure's kind: `time_s,absolute_pressure_pa`
+    /// (converted with `reference_pressure_pa`) or `time_s,excess_pressure_pa`. A bare
+    /// `pressure_pa` is refused: the same numbers read as absolute or as excess differ by the
+    /// reference pressure, and nothing in the file says which was meant. Blank lines and `#`
+    /// comments are skipped.
     pub fn from_csv_str(
         text: &str,
         origin: &str,
-        measured: MeasuredPressure,
         reference_pressure_pa: f64,
     ) -> Result<MeasuredHistory, ProtocolError> {
         let csv_err = |line: usize, message: String| ProtocolError::Csv {
@@ -100,16 +110,22 @@ impl MeasuredHistory {
         })?;
         let columns: Vec<&str> = header.split(',').map(str::trim).collect();
         let kind = match columns.as_slice() {
-            ["time_s", "pressure_pa"] => measured,
             ["time_s", "absolute_pressure_pa"] => MeasuredPressure::Absolute,
             ["time_s", "excess_pressure_pa"] => MeasuredPressure::Excess,
-            _ => {
+            ["time_s", "pressure_pa"] => {
                 return Err(csv_err(
                     header_line,
                     format!(
-                        "header `{header}`: expected `time_s,pressure_pa` (or \
-                         `time_s,absolute_pressure_pa` / `time_s,excess_pressure_pa`)"
+                        "header `{header}` does not say whether the pressures are absolute or \
+                         excess over the reference {reference_pressure_pa} Pa; name the column: \
+                         {ACCEPTED_HEADERS}"
                     ),
+                ));
+            }
+            _ => {
+                return Err(csv_err(
+                    header_line,
+                    format!("header `{header}`: expected {ACCEPTED_HEADERS}"),
                 ));
             }
         };
@@ -144,6 +160,16 @@ impl MeasuredHistory {
                     }
                     p - reference_pressure_pa
                 }
+                MeasuredPressure::Excess if p < -reference_pressure_pa => {
+                    return Err(csv_err(
+                        line,
+                        format!(
+                            "excess pressure {p} Pa is below −{reference_pressure_pa} Pa, a \
+                             negative absolute pressure; if these are absolute pressures name \
+                             the column `absolute_pressure_pa`"
+                        ),
+                    ));
+                }
                 MeasuredPressure::Excess => p,
             };
             h.push(t, excess).map_err(|e| relabel(e, origin, line))?;
@@ -154,6 +180,33 @@ impl MeasuredHistory {
             });
         }
         Ok(h)
+    }
+
+    /// A warning when a sample sits more than [`IMPLAUSIBLE_DISTANCE_PA`] from the scene's
+    /// initial excess pressure `p0_pa`: the likely cause is absolute values under an excess
+    /// header or the reverse, and the message says so (the farthest sample is named).
+    pub fn distance_warning(&self, p0_pa: f64, reference_pressure_pa: f64) -> Option<String> {
+        let (t_s, p_pa) = self
+            .times_s
+            .iter()
+            .zip(&self.pressures_pa)
+            .map(|(&t, &p)| (t, p))
+            .max_by(|a, b| (a.1 - p0_pa).abs().total_cmp(&(b.1 - p0_pa).abs()))?;
+        let off_pa = p_pa - p0_pa;
+        if off_pa.abs() <= IMPLAUSIBLE_DISTANCE_PA {
+            return None;
+        }
+        let likely = if off_pa < 0.0 {
+            "excess values under an `absolute_pressure_pa` header"
+        } else {
+            "absolute values under an `excess_pressure_pa` header"
+        };
+        Some(format!(
+            "the sample at t = {t_s} s is {p_pa:.1} Pa excess, {:.1} kPa from the scene's \
+             P0 = {p0_pa:.1} Pa excess; this looks like {likely} (absolute = excess + the \
+             reference {reference_pressure_pa} Pa): check the header",
+            off_pa.abs() / 1e3
+        ))
     }
 
     /// Appends a sample; times must increase strictly.
@@ -306,10 +359,15 @@ pub enum Schedule {
 }
 
 impl Schedule {
-    /// Reads a schedule CSV: header `time_s,pressure_pa`, time in s after now (non-decreasing,
-    /// ≥ 0), excess pressure in Pa held from that time on.
-    pub fn from_csv_str(text: &str, origin: &str) -> Result<Schedule, ProtocolError> {
-        let h = MeasuredHistory::from_csv_str(text, origin, MeasuredPressure::Excess, 0.0)?;
+    /// Reads a schedule CSV: time in s after now (increasing, ≥ 0) and the pressure held from
+    /// that time on, under the same headers as a history ([`ACCEPTED_HEADERS`]; absolute
+    /// pressures are converted with `reference_pressure_pa`).
+    pub fn from_csv_str(
+        text: &str,
+        origin: &str,
+        reference_pressure_pa: f64,
+    ) -> Result<Schedule, ProtocolError> {
+        let h = MeasuredHistory::from_csv_str(text, origin, reference_pressure_pa)?;
         if h.times_s()[0] < 0.0 {
             return Err(ProtocolError::Schedule(format!(
                 "{origin}: the first step is at {} s; schedule times are seconds after now, ≥ 0",
@@ -777,27 +835,72 @@ mod tests {
 
     #[test]
     fn csv_errors_name_the_line() {
-        let bad = "time_s,pressure_pa\n0,1e5\n1,abc\n";
-        let e = MeasuredHistory::from_csv_str(bad, "h.csv", MeasuredPressure::Absolute, 1e5)
-            .unwrap_err();
+        let bad = "time_s,absolute_pressure_pa\n0,1e5\n1,abc\n";
+        let e = MeasuredHistory::from_csv_str(bad, "h.csv", 1e5).unwrap_err();
         assert!(e.to_string().contains("line 3"), "{e}");
         let unsorted = "time_s,excess_pressure_pa\n0,1\n2,1\n1,1\n";
-        let e = MeasuredHistory::from_csv_str(unsorted, "h.csv", MeasuredPressure::Absolute, 1e5)
-            .unwrap_err();
+        let e = MeasuredHistory::from_csv_str(unsorted, "h.csv", 1e5).unwrap_err();
         assert!(e.to_string().contains("line 4"), "{e}");
         let header = "t,p\n0,1\n";
-        assert!(
-            MeasuredHistory::from_csv_str(header, "h.csv", MeasuredPressure::Absolute, 0.0)
-                .is_err()
-        );
-        let nan = "time_s,pressure_pa\n0,NaN\n";
-        assert!(
-            MeasuredHistory::from_csv_str(nan, "h.csv", MeasuredPressure::Excess, 0.0).is_err()
-        );
-        let ok = "# lab run 7\ntime_s,pressure_pa\n0,101325\n\n1,101425\n";
-        let h = MeasuredHistory::from_csv_str(ok, "h.csv", MeasuredPressure::Absolute, 101325.0)
-            .unwrap();
+        assert!(MeasuredHistory::from_csv_str(header, "h.csv", 0.0).is_err());
+        let nan = "time_s,excess_pressure_pa\n0,NaN\n";
+        assert!(MeasuredHistory::from_csv_str(nan, "h.csv", 0.0).is_err());
+        let ok = "# lab run 7\ntime_s,absolute_pressure_pa\n0,101325\n\n1,101425\n";
+        let h = MeasuredHistory::from_csv_str(ok, "h.csv", 101325.0).unwrap();
         assert_eq!(h.pressures_pa(), &[0.0, 100.0]);
+    }
+
+    #[test]
+    fn a_bare_pressure_column_is_refused_naming_both_headers() {
+        // Excess values a user might write under the bare header: read as absolute they would
+        // be 80 kPa below the reference.
+        let text = "time_s,pressure_pa\n0,20000\n1,21000\n2,22000\n";
+        for e in [
+            MeasuredHistory::from_csv_str(text, "h.csv", 101325.0).unwrap_err(),
+            Schedule::from_csv_str(text, "s.csv", 101325.0).unwrap_err(),
+        ] {
+            let m = e.to_string();
+            assert!(m.contains("line 1"), "{m}");
+            assert!(m.contains("`time_s,absolute_pressure_pa`"), "{m}");
+            assert!(m.contains("`time_s,excess_pressure_pa`"), "{m}");
+        }
+    }
+
+    #[test]
+    fn an_excess_below_minus_the_reference_is_refused() {
+        let text = "time_s,excess_pressure_pa\n0,0\n1,-101326\n";
+        let m = MeasuredHistory::from_csv_str(text, "h.csv", 101325.0)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            m.contains("line 3") && m.contains("absolute_pressure_pa"),
+            "{m}"
+        );
+    }
+
+    #[test]
+    fn a_history_100_kpa_from_p0_is_warned_about() {
+        let reference = 101325.0;
+        // Excess readings given as absolute: 20 kPa excess read as 20 kPa absolute.
+        let text = "time_s,absolute_pressure_pa\n0,20000\n1,21000\n";
+        let h = MeasuredHistory::from_csv_str(text, "h.csv", reference).unwrap();
+        let w = h.distance_warning(20000.0, reference).unwrap();
+        assert!(
+            w.contains("excess values under an `absolute_pressure_pa`"),
+            "{w}"
+        );
+        // Absolute readings under the excess header.
+        let text = "time_s,excess_pressure_pa\n0,121325\n";
+        let h = MeasuredHistory::from_csv_str(text, "h.csv", reference).unwrap();
+        let w = h.distance_warning(0.0, reference).unwrap();
+        assert!(
+            w.contains("absolute values under an `excess_pressure_pa`"),
+            "{w}"
+        );
+        // 99 kPa is inside the band.
+        let text = "time_s,excess_pressure_pa\n0,0\n1,99000\n";
+        let h = MeasuredHistory::from_csv_str(text, "h.csv", reference).unwrap();
+        assert_eq!(h.distance_warning(0.0, reference), None);
     }
 
     #[test]

@@ -1,6 +1,7 @@
 //! Quantities typed by an operator: pressure rates (`40kPa/min`, `0.5 kPa/s`, `3333`) and
 //! pressures (`31kPa`, `0.31sn` = 0.31 σn). Everything is converted to SI (Pa, Pa/s) here, once,
-//! at the edge, so the rest of the program never sees a unit string.
+//! at the edge, so the rest of the program never sees a unit string. And the one way a wall
+//! clock time is written for an operator: ISO 8601 UTC ([`iso8601_utc`]), never raw epoch seconds.
 
 use thiserror::Error;
 
@@ -168,9 +169,111 @@ pub fn parse_pressure(input: &str) -> Result<PressureInput, UnitError> {
     Ok(PressureInput::Pa(value * factor))
 }
 
+/// Days since 1970-01-01 to the proleptic Gregorian (year, month, day) (H. Hinnant's
+/// `civil_from_days`, exact for every day an i64 holds).
+fn civil_from_days(days: i64) -> (i64, u32, u32) {
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = (doy - (153 * mp + 2) / 5 + 1) as u32;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 } as u32;
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    (year, month, day)
+}
+
+/// A time given as seconds since the Unix epoch, written ISO 8601 UTC to the millisecond
+/// (`2026-12-24T13:47:00.701Z`); a time that is not finite is written as such.
+pub fn iso8601_utc(epoch_s: f64) -> String {
+    if !epoch_s.is_finite() {
+        return format!("{epoch_s} (not a time)");
+    }
+    let ms_total = (epoch_s * 1e3).round() as i64;
+    let (days, ms_of_day) = (
+        ms_total.div_euclid(86_400_000),
+        ms_total.rem_euclid(86_400_000),
+    );
+    let (y, mo, d) = civil_from_days(days);
+    let (h, rest) = (ms_of_day / 3_600_000, ms_of_day % 3_600_000);
+    let (mi, rest) = (rest / 60_000, rest % 60_000);
+    let (s, ms) = (rest / 1000, rest % 1000);
+    format!("{y:04}-{mo:02}-{d:02}T{h:02}:{mi:02}:{s:02}.{ms:03}Z")
+}
+
+/// `text` with every wall-clock stamp written as epoch seconds (`1798104420.701345031 s`: ten
+/// or more digits, a fraction, then " s") rewritten ISO 8601 UTC; other numbers are left alone.
+/// For messages recorded before they spoke ISO 8601.
+pub fn epoch_stamps_as_iso(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    let mut rest = text;
+    while let Some(start) = rest.find(|c: char| c.is_ascii_digit()) {
+        let (before, from) = rest.split_at(start);
+        out.push_str(before);
+        let int_len = from
+            .find(|c: char| !c.is_ascii_digit())
+            .unwrap_or(from.len());
+        let frac_len = from[int_len..]
+            .strip_prefix('.')
+            .map(|f| 1 + f.find(|c: char| !c.is_ascii_digit()).unwrap_or(f.len()))
+            .unwrap_or(0);
+        let number = &from[..int_len + frac_len];
+        let after = &from[int_len + frac_len..];
+        let glued = out.ends_with(|c: char| c.is_ascii_alphanumeric() || c == '.' || c == '-');
+        match (after.strip_prefix(" s"), number.parse::<f64>()) {
+            (Some(tail), Ok(t))
+                if int_len >= 10
+                    && frac_len > 1
+                    && !glued
+                    && !tail.starts_with(char::is_alphanumeric) =>
+            {
+                out.push_str(&iso8601_utc(t));
+                rest = tail;
+            }
+            _ => {
+                out.push_str(number);
+                rest = after;
+            }
+        }
+    }
+    out.push_str(rest);
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn epoch_stamps_in_text_become_iso() {
+        assert_eq!(
+            epoch_stamps_as_iso("stale input since 1798104420.701345031 s; hold"),
+            "stale input since 2026-12-24T09:27:00.701Z; hold"
+        );
+        // Pressures, durations and short numbers stay as they are.
+        for keep in [
+            "margin of 28571 Pa",
+            "fails in 58.7 s",
+            "run 1798119453-844",
+            "3 s",
+        ] {
+            assert_eq!(epoch_stamps_as_iso(keep), keep);
+        }
+    }
+
+    #[test]
+    fn iso_times_are_utc_calendar_dates() {
+        assert_eq!(iso8601_utc(0.0), "1970-01-01T00:00:00.000Z");
+        // 2000-02-29 (a leap day in a century leap year) 12:34:56.789.
+        assert_eq!(iso8601_utc(951_827_696.789), "2000-02-29T12:34:56.789Z");
+        assert_eq!(
+            iso8601_utc(1_798_104_420.701_345),
+            "2026-12-24T09:27:00.701Z"
+        );
+        assert_eq!(iso8601_utc(-1.0), "1969-12-31T23:59:59.000Z");
+        assert!(iso8601_utc(f64::NAN).contains("not a time"));
+    }
 
     #[test]
     fn rates_with_units() {

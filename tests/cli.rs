@@ -1,5 +1,7 @@
 //! The binary as an operator meets it: exit codes, JSON keys, help text, SVG output.
 
+mod cli_support;
+
 use std::process::Command;
 
 fn faultmargin(args: &[&str]) -> std::process::Output {
@@ -573,15 +575,7 @@ fn subcommands(path: &[&str]) -> Vec<String> {
     args.push("--help");
     let out = faultmargin(&args);
     assert_eq!(out.status.code(), Some(0), "{args:?}");
-    String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .skip_while(|l| !l.starts_with("Commands:"))
-        .skip(1)
-        .take_while(|l| !l.trim().is_empty())
-        .filter(|l| l.starts_with("  ") && !l.starts_with("   "))
-        .filter_map(|l| l.split_whitespace().next().map(str::to_string))
-        .filter(|name| name != "help")
-        .collect()
+    cli_support::listed_subcommands(&String::from_utf8_lossy(&out.stdout))
 }
 
 #[test]

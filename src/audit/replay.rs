@@ -9,6 +9,8 @@
 //! [`Advisor::on_silence`] when the node's clock saw silence, which no sample shows) are read
 //! from its decision channel too, and the replay re-issues `on_silence` at each one's stamp at
 //! the same point between samples, so the whole decision chain is reproduced, holds included.
+//! The replayed decisions are then compared with the recorded ones byte for byte
+//! ([`Comparison`]): "N of N decisions identical to the recorded ones", or the first that differs.
 
 use super::reader::{Mode, read_file};
 use super::{AuditError, AuditOptions, AuditWriter, RunInfo};
@@ -28,6 +30,9 @@ pub struct Recording {
     /// Stale holds of a faultmargin audit log (empty for a plain rosbag2 recording): the number
     /// of samples before each and its stamp, in order.
     pub silences: Vec<(usize, Time)>,
+    /// The decisions a faultmargin audit log recorded (serialised, in order); None for a
+    /// recording without a decision channel.
+    pub decisions: Option<Vec<Vec<u8>>>,
 }
 
 /// The `.mcap` files of a bag directory in recording order (from `metadata.yaml`'s
@@ -110,6 +115,7 @@ pub fn read_recording(path: &Path, topic: Option<&str>) -> Result<Recording, Aud
     let mut chosen: Option<String> = topic.map(str::to_string);
     let mut samples = Vec::new();
     let mut silences = Vec::new();
+    let mut decisions: Option<Vec<Vec<u8>>> = None;
     let mut found = false;
     let mut present = Vec::new();
     for file in &files {
@@ -182,6 +188,7 @@ pub fn read_recording(path: &Path, topic: Option<&str>) -> Result<Recording, Aud
             .map(|d| d.id);
         for m in c.messages.iter() {
             if Some(m.channel_id) == decisions_id {
+                decisions.get_or_insert_with(Vec::new).push(m.data.clone());
                 if let Ok(d) = from_cdr::<Decision>(&m.data)
                     && is_silence_decision(&d)
                 {
@@ -218,6 +225,7 @@ pub fn read_recording(path: &Path, topic: Option<&str>) -> Result<Recording, Aud
         files,
         samples,
         silences,
+        decisions,
     })
 }
 
@@ -233,6 +241,95 @@ pub struct ReplayReport {
     pub decisions: u64,
     /// Stale holds re-issued from an audit log's decision channel.
     pub silences: u64,
+    /// Against the decisions an audit log recorded (None: the recording had none to compare).
+    pub comparison: Option<Comparison>,
+}
+
+/// How the replayed decisions compare with the ones the recording holds, byte for byte.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Comparison {
+    pub recorded: u64,
+    pub replayed: u64,
+    /// Decisions identical, in order, before the first that differs (all of them when none do).
+    pub identical: u64,
+    /// The first that differs, in words; None when every decision is identical.
+    pub first_difference: Option<String>,
+}
+
+impl Comparison {
+    /// Whether the replay reproduced every recorded decision and no more.
+    pub fn reproduces(&self) -> bool {
+        self.first_difference.is_none()
+    }
+
+    /// The operator's line: "N of N decisions identical to the recorded ones", or the first
+    /// that differs.
+    pub fn sentence(&self) -> String {
+        match &self.first_difference {
+            None => format!(
+                "{} of {} decisions identical to the recorded ones",
+                self.identical, self.recorded
+            ),
+            Some(why) => format!(
+                "{} of {} recorded decisions identical before the first that differs: {why}",
+                self.identical, self.recorded
+            ),
+        }
+    }
+}
+
+/// A decision in words for a difference report.
+fn describe(bytes: &[u8]) -> String {
+    match from_cdr::<Decision>(bytes) {
+        Ok(d) => format!(
+            "sequence {}, {} with margin {:.1} Pa ({})",
+            d.sequence, d.action, d.forecast.margin_pa, d.reason
+        ),
+        Err(e) => format!("an unreadable decision ({e})"),
+    }
+}
+
+/// Compares replayed decisions with recorded ones, in order, byte for byte.
+pub fn compare_decisions(recorded: &[Vec<u8>], replayed: &[Vec<u8>]) -> Comparison {
+    let identical = recorded
+        .iter()
+        .zip(replayed)
+        .take_while(|(a, b)| a == b)
+        .count();
+    let first_difference = match (recorded.get(identical), replayed.get(identical)) {
+        (None, None) => None,
+        (Some(r), Some(p)) => Some(format!(
+            "decision {} was {}; the replay gives {}",
+            identical + 1,
+            describe(r),
+            describe(p)
+        )),
+        (Some(r), None) => Some(format!(
+            "the replay ends after {identical} decisions; the recording goes on with {}",
+            describe(r)
+        )),
+        (None, Some(p)) => Some(format!(
+            "the recording ends after {identical} decisions; the replay goes on with {}",
+            describe(p)
+        )),
+    };
+    Comparison {
+        recorded: recorded.len() as u64,
+        replayed: replayed.len() as u64,
+        identical: identical as u64,
+        first_difference,
+    }
+}
+
+/// The serialised decisions of the audit log at `path`, in order.
+fn logged_decisions(path: &Path) -> Result<Vec<Vec<u8>>, AuditError> {
+    let c = read_file(path, Mode::Strict)?;
+    let id = c.channel_by_topic(super::TOPIC_DECISION).map(|ch| ch.id);
+    Ok(c.messages
+        .iter()
+        .filter(|m| Some(m.channel_id) == id)
+        .map(|m| m.data.clone())
+        .collect())
 }
 
 /// Feeds samples to a fresh advisor and logs every step to `writer`.
@@ -328,5 +425,8 @@ pub fn replay(
     let mut report = replay_with_silences(&rec.samples, &rec.silences, &mut advisor, &mut writer)?;
     writer.finish()?;
     report.topic = rec.topic;
+    if let Some(recorded) = &rec.decisions {
+        report.comparison = Some(compare_decisions(recorded, &logged_decisions(out)?));
+    }
     Ok(report)
 }

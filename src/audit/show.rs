@@ -1,25 +1,34 @@
 //! `faultmargin audit show`: a readable summary of an audit log — the run, the scene, messages per
 //! topic, and a table of decisions with units — or the same as JSON. It reads a damaged file as
 //! far as it is intact (and says where it stops), so it also serves to look at a crashed log.
+//! Times are ISO 8601 UTC or seconds since the run's first logged message; margins keep one
+//! sign convention (P_c − min P: negative is beyond failure).
 
 use super::reader::{Ending, Mode, read_file};
 use super::{AuditError, METADATA_END, METADATA_RUN, TOPIC_DECISION, hex, ns_as_secs};
 use crate::msgs::{Decision, from_cdr, sha256};
+use crate::units::{epoch_stamps_as_iso, iso8601_utc};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::Path;
 
+/// One decision of the log. Its stamp is written ISO 8601 UTC and as seconds since the run's
+/// first logged message, never as raw epoch seconds.
 #[derive(Debug, Clone, Serialize)]
 pub struct DecisionRow {
     pub sequence: u64,
-    pub stamp_s: f64,
+    pub stamp_utc: String,
+    pub since_start_s: f64,
     pub action: String,
-    pub margin_pa: f64,
-    pub min_margin_pa: f64,
+    /// The margins and bound of the decision's forecast (Pa); None where it had none (a hold
+    /// before any pressure was measured records them as NaN).
+    pub margin_pa: Option<f64>,
+    pub min_margin_pa: Option<f64>,
     pub threshold_pa: f64,
     pub fails_within_horizon: bool,
     pub model: String,
-    pub error_bound_pa: f64,
+    pub error_bound_pa: Option<f64>,
+    /// Why, as the advisor wrote it, wall-clock stamps in it written ISO 8601 UTC.
     pub reason: String,
     pub sha256: String,
 }
@@ -33,8 +42,10 @@ pub struct LogSummary {
     pub end: Option<BTreeMap<String, String>>,
     pub attachments: Vec<String>,
     pub messages_per_topic: BTreeMap<String, u64>,
-    pub first_log_time_s: Option<f64>,
-    pub last_log_time_s: Option<f64>,
+    /// The first and last logged message (ISO 8601 UTC), and the span between them (s).
+    pub first_log_time_utc: Option<String>,
+    pub last_log_time_utc: Option<String>,
+    pub log_span_s: Option<f64>,
     pub chunks: usize,
     /// Where reading stopped, for a damaged file.
     pub damaged: Option<String>,
@@ -49,6 +60,18 @@ pub fn summarize(path: &Path) -> Result<LogSummary, AuditError> {
         .map(|ch| (ch.topic.clone(), 0))
         .collect();
     let mut decisions = Vec::new();
+    let first_ns = c.messages.iter().map(|m| m.log_time).min();
+    let last_ns = c.messages.iter().map(|m| m.log_time).max();
+    // The run starts at its first logged message or its first stamp, whichever is earlier (a
+    // decision is stamped with its sample's time, logged a moment later).
+    let mut start_s = first_ns.map_or(f64::INFINITY, secs);
+    for m in &c.messages {
+        if c.channels[&m.channel_id].topic == TOPIC_DECISION
+            && let Ok(d) = from_cdr::<Decision>(&m.data)
+        {
+            start_s = start_s.min(d.header.stamp.as_secs_f64());
+        }
+    }
     for m in &c.messages {
         let topic = &c.channels[&m.channel_id].topic;
         *per_topic.entry(topic.clone()).or_insert(0) += 1;
@@ -60,15 +83,16 @@ pub fn summarize(path: &Path) -> Result<LogSummary, AuditError> {
             })?;
             decisions.push(DecisionRow {
                 sequence: d.sequence,
-                stamp_s: d.header.stamp.as_secs_f64(),
+                stamp_utc: iso8601_utc(d.header.stamp.as_secs_f64()),
+                since_start_s: d.header.stamp.as_secs_f64() - start_s,
                 action: d.action,
-                margin_pa: d.forecast.margin_pa,
-                min_margin_pa: d.forecast.min_margin_pa,
+                margin_pa: finite(d.forecast.margin_pa),
+                min_margin_pa: finite(d.forecast.min_margin_pa),
                 threshold_pa: d.forecast.threshold_pa,
                 fails_within_horizon: d.forecast.fails_within_horizon,
                 model: d.forecast.model,
-                error_bound_pa: d.forecast.error_bound_pa,
-                reason: d.reason,
+                error_bound_pa: finite(d.forecast.error_bound_pa),
+                reason: epoch_stamps_as_iso(&d.reason),
                 sha256: hex(&sha256(&m.data)),
             });
         }
@@ -91,8 +115,9 @@ pub fn summarize(path: &Path) -> Result<LogSummary, AuditError> {
             .map(|a| format!("{} ({}, {} bytes)", a.name, a.media_type, a.data.len()))
             .collect(),
         messages_per_topic: per_topic,
-        first_log_time_s: c.messages.iter().map(|m| m.log_time).min().map(secs),
-        last_log_time_s: c.messages.iter().map(|m| m.log_time).max().map(secs),
+        first_log_time_utc: first_ns.map(|t| iso8601_utc(secs(t))),
+        last_log_time_utc: last_ns.map(|t| iso8601_utc(secs(t))),
+        log_span_s: first_ns.zip(last_ns).map(|(a, b)| secs(b - a)),
         chunks: c.chunks,
         damaged: match c.ending {
             Ending::Complete => None,
@@ -100,6 +125,15 @@ pub fn summarize(path: &Path) -> Result<LogSummary, AuditError> {
         },
         decisions,
     })
+}
+
+fn finite(x: f64) -> Option<f64> {
+    x.is_finite().then_some(x)
+}
+
+/// A cell for an optional figure: one decimal, or an en dash.
+fn cell(x: Option<f64>) -> String {
+    x.map_or_else(|| "–".to_string(), |v| format!("{v:.1}"))
 }
 
 fn secs(ns: u64) -> f64 {
@@ -118,7 +152,7 @@ pub fn render(s: &LogSummary) -> String {
         get("run_id"),
         get("program_version"),
         get("log_format_version"),
-        get("fsync_policy")
+        get("fsync_policy").replace('_', " ")
     );
     let _ = writeln!(
         out,
@@ -130,13 +164,10 @@ pub fn render(s: &LogSummary) -> String {
     for a in &s.attachments {
         let _ = writeln!(out, "  attachment {a}");
     }
-    if let (Some(a), Some(b)) = (s.first_log_time_s, s.last_log_time_s) {
-        let _ = writeln!(
-            out,
-            "  log times {a:.3} – {b:.3} s ({:.3} s), {} chunks",
-            b - a,
-            s.chunks
-        );
+    if let (Some(a), Some(b), Some(span)) =
+        (&s.first_log_time_utc, &s.last_log_time_utc, s.log_span_s)
+    {
+        let _ = writeln!(out, "  logged {a} – {b} ({span:.3} s), {} chunks", s.chunks);
     }
     let _ = writeln!(out, "  messages per topic:");
     for (topic, n) in &s.messages_per_topic {
@@ -164,18 +195,25 @@ pub fn render(s: &LogSummary) -> String {
     let _ = writeln!(out, "decisions ({}):", s.decisions.len());
     let _ = writeln!(
         out,
-        "  {:>5} {:>16} {:>8} {:>14} {:>14} {:>14} {:>5} {:>12}  reason",
-        "seq", "stamp (s)", "action", "margin (Pa)", "min marg (Pa)", "P_c (Pa)", "fails", "model"
+        "  {:>5} {:>17} {:>8} {:>14} {:>14} {:>14} {:>5} {:>12}  reason",
+        "seq",
+        "t since start (s)",
+        "action",
+        "margin (Pa)",
+        "smallest (Pa)",
+        "P_c (Pa)",
+        "fails",
+        "model"
     );
     for d in &s.decisions {
         let _ = writeln!(
             out,
-            "  {:>5} {:>16.3} {:>8} {:>14.1} {:>14.1} {:>14.1} {:>5} {:>12}  {}",
+            "  {:>5} {:>17.3} {:>8} {:>14} {:>14} {:>14.1} {:>5} {:>12}  {}",
             d.sequence,
-            d.stamp_s,
+            d.since_start_s,
             d.action,
-            d.margin_pa,
-            d.min_margin_pa,
+            cell(d.margin_pa),
+            cell(d.min_margin_pa),
             d.threshold_pa,
             if d.fails_within_horizon { "yes" } else { "no" },
             d.model,

@@ -340,12 +340,8 @@ fn long_history_timing() -> Result<HistoryTiming, Error> {
         csv.push_str(&format!("{t:.2},{:.3}\n", level + noise()));
     }
     let t = Instant::now();
-    let history = MeasuredHistory::from_csv_str(
-        &csv,
-        "synthetic",
-        scene.file.injection.measured_pressure,
-        scene.file.fluid.reference_pressure_pa,
-    )?;
+    let history =
+        MeasuredHistory::from_csv_str(&csv, "synthetic", scene.file.fluid.reference_pressure_pa)?;
     let parse_time_s = t.elapsed().as_secs_f64();
     let request = ForecastRequest {
         history: Some(history),

@@ -6,6 +6,7 @@ use clap::{Subcommand, ValueEnum};
 use faultmargin::Error;
 use faultmargin::advisor::{Advisor, AdvisorSettings};
 use faultmargin::audit::{self, AuditOptions, AuditWriter, Compression, FsyncPolicy, RunInfo};
+use faultmargin::plot::{Chart, Curve, HLine, write_svg};
 use faultmargin::scene::Scene;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -16,7 +17,7 @@ pub enum AuditCommand {
     /// digest; exit 1 naming the first bad record.
     Verify {
         file: PathBuf,
-        /// Print the report as JSON.
+        /// Print the report as JSON (shape: docs/schemas/v1/audit-verify.json).
         #[arg(long)]
         json: bool,
     },
@@ -31,9 +32,12 @@ pub enum AuditCommand {
     /// Summarize a log: run, scene, messages per topic, decisions with units.
     Show {
         file: PathBuf,
-        /// The summary as JSON on stdout.
+        /// The summary as JSON on stdout (shape: docs/schemas/v1/audit-show.json).
         #[arg(long)]
         json: bool,
+        /// Write the decisions over the run (margins against time, each decision's action) as SVG.
+        #[arg(long, value_name = "FILE")]
+        svg: Option<PathBuf>,
     },
     /// (For the crash test.) Logs synthetic samples through the advisor and prints
     /// `published SEQ SHA256` after each decision is durable.
@@ -166,8 +170,14 @@ pub fn run(command: AuditCommand) -> Result<(), Error> {
             }
             Ok(())
         }
-        AuditCommand::Show { file, json } => {
+        AuditCommand::Show { file, json, svg } => {
             let s = audit::show::summarize(&file)?;
+            if let Some(path) = &svg {
+                write_svg(path, &decisions_chart(&s))?;
+                if !json {
+                    eprintln!("wrote {}", path.display());
+                }
+            }
             if json {
                 output::json(&s)?;
             } else {
@@ -181,6 +191,58 @@ pub fn run(command: AuditCommand) -> Result<(), Error> {
             interval_us,
             no_fsync,
         } => crash_writer(&out, samples, interval_us, no_fsync),
+    }
+}
+
+/// The decisions of a log against time since its start: the margin now and the smallest over
+/// each decision's horizon (kPa), a marker per decision by action, and the zero margin.
+fn decisions_chart(s: &audit::show::LogSummary) -> Chart {
+    let kpa = |p: f64| p / 1e3;
+    let line = |label: &str, f: fn(&audit::show::DecisionRow) -> Option<f64>| Curve {
+        label: label.into(),
+        points: s
+            .decisions
+            .iter()
+            .filter_map(|d| Some((d.since_start_s, kpa(f(d)?))))
+            .collect(),
+        markers: Vec::new(),
+        markers_only: false,
+    };
+    let mut curves = vec![
+        line("margin now P_c − min P", |d| d.margin_pa),
+        line("smallest margin over the horizon", |d| d.min_margin_pa),
+    ];
+    let mut actions: Vec<&str> = s.decisions.iter().map(|d| d.action.as_str()).collect();
+    actions.sort_unstable();
+    actions.dedup();
+    for action in actions {
+        curves.push(Curve {
+            label: format!("decision: {action}"),
+            points: Vec::new(),
+            markers: s
+                .decisions
+                .iter()
+                .filter(|d| d.action == action)
+                // A decision without a forecast (no pressure measured yet) has no margin to
+                // place it at; the title counts it.
+                .filter_map(|d| Some((d.since_start_s, kpa(d.margin_pa?))))
+                .collect(),
+            markers_only: true,
+        });
+    }
+    Chart {
+        title: format!(
+            "decisions of run {} ({} decisions)",
+            s.run.get("run_id").map(String::as_str).unwrap_or("?"),
+            s.decisions.len()
+        ),
+        x_label: "time since the run's first logged message (s)".into(),
+        y_label: "margin (kPa; negative: beyond failure)".into(),
+        curves,
+        hlines: vec![HLine {
+            label: "zero margin (failure)".into(),
+            y: 0.0,
+        }],
     }
 }
 

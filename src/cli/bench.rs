@@ -95,14 +95,21 @@ pub enum BenchCommand {
 
 pub fn run(which: BenchCommand) -> Result<(), Error> {
     match which {
-        BenchCommand::Audit(command) => super::audit::bench(command),
+        BenchCommand::Audit(command) => {
+            super::progress::run("bench audit", || super::audit::bench(command))
+        }
         BenchCommand::Coupled {
             scene,
             steps,
             json,
             cache_dir,
-        } => coupled(&scene.load()?, steps, &cache_dir, json),
-        BenchCommand::Plan { repeats, json } => plan(repeats, json),
+        } => {
+            let scene = scene.load()?;
+            super::progress::run("bench coupled", || coupled(&scene, steps, &cache_dir, json))
+        }
+        BenchCommand::Plan { repeats, json } => {
+            super::progress::run("bench plan", || plan(repeats, json))
+        }
         BenchCommand::Dem {
             scene,
             json,
@@ -122,7 +129,10 @@ pub fn run(which: BenchCommand) -> Result<(), Error> {
                 lammps_script: (!no_lammps).then(|| PathBuf::from("benches/peers/lammps.sh")),
                 ..BenchOptions::default()
             };
-            dem(&scene.load()?, &opts, json)
+            let scene = scene.load()?;
+            super::progress::run("bench dem (the first run prepares the packings)", || {
+                dem(&scene, &opts, json)
+            })
         }
         BenchCommand::SpeedVsError { json, svg } => speed_vs_error(json, svg.as_deref()),
         #[cfg(feature = "ros")]
@@ -344,7 +354,7 @@ fn coupled(scene: &Scene, steps: u64, cache_dir: &Path, json: bool) -> Result<()
         }
         table.print();
         println!(
-            "(lineage Fortran code, fluid on: ~8e6 particle-steps per CPU-second, as stated in issue 5)"
+            "(lineage Fortran code, fluid on: ~8e6 particle-steps per CPU-second, as published for that code)"
         );
     }
     Ok(())

@@ -2,31 +2,36 @@
 
 use super::{SceneArgs, output, read_input as read};
 use faultmargin::Error;
-use faultmargin::forecast::{Forecast, ForecastRequest, forecast};
+use faultmargin::forecast::{Forecast, ForecastRequest, forecast, schedule_after_now};
+use faultmargin::planner::verify::{MarginPoint, margin_curve_along};
+use faultmargin::plot::{Chart, HLine, write_svg};
 use faultmargin::protocol::{MeasuredHistory, Schedule};
 use faultmargin::scene::Scene;
 use std::path::{Path, PathBuf};
 
 /// Forecast the failure margin from a measured history and a proposed schedule.
 ///
-/// "Now" is the last sample of --history (time_s,pressure_pa CSV; absolute or excess as
-/// the scene's injection.measured_pressure says, or name the column absolute_pressure_pa /
-/// excess_pressure_pa). After now P^b follows --schedule (CSV time_s,pressure_pa: seconds
-/// after now, excess Pa held from then), or else the scene's protocol at the scene's rate
+/// "Now" is the last sample of --history (CSV time_s,absolute_pressure_pa or
+/// time_s,excess_pressure_pa: the header says whether the pressures are absolute or excess over
+/// the scene's reference pressure). After now P^b follows --schedule (same headers, times in s
+/// after now, the pressure held from then), or else the scene's protocol at the scene's rate
 /// (or --rate). Without --history the scene's equilibrated start is now.
 ///
-/// Prints the margin P_c − min P now and over the horizon, when and at which P^b the fault
-/// fails, whether holding P^b from now on (shut-in) fails it, the fraction of the layer above
-/// P_c, the rung that answered (the cheapest whose error bound meets --tolerance-pa), its
-/// error bound and the compute time.
+/// Prints the margin P_c − min P now and over the horizon (negative: beyond failure), when and
+/// at which P^b the fault fails, whether holding P^b from now on (shut-in) fails it, the
+/// fraction of the layer above P_c, the rung that answered (the cheapest whose error bound
+/// meets --tolerance-pa), its error bound and the compute time. --svg draws the margin and the
+/// centre pressure against time with P_c and the schedule.
 #[derive(clap::Args)]
 pub struct ForecastArgs {
     #[command(flatten)]
     pub scene: SceneArgs,
-    /// Measured boundary pressure so far, CSV with header time_s,pressure_pa.
+    /// Measured boundary pressure so far: CSV with header time_s,absolute_pressure_pa or
+    /// time_s,excess_pressure_pa.
     #[arg(long, value_name = "FILE.csv")]
     history: Option<PathBuf>,
-    /// Proposed schedule after now, CSV time_s,pressure_pa (s after now, excess Pa).
+    /// Proposed schedule after now: CSV time_s,excess_pressure_pa (or absolute_pressure_pa),
+    /// times in s after now.
     #[arg(long, value_name = "FILE.csv", conflicts_with = "rate")]
     schedule: Option<PathBuf>,
     /// How far ahead to look (s).
@@ -35,10 +40,12 @@ pub struct ForecastArgs {
     /// Error the answer may carry (Pa): the ladder climbs until the bound meets it.
     #[arg(long, default_value_t = 10.0, value_name = "PA")]
     tolerance_pa: f64,
-    /// Print one JSON object (keys margin_pa, t_fail_s, p_fail_pa, shut_in_fails, model,
-    /// error_bound_pa, compute_time_s, …) instead of text.
+    /// Print one JSON object instead of text (shape: docs/schemas/v1/forecast.json).
     #[arg(long)]
     json: bool,
+    /// Write the margin and the centre pressure against time, with P_c and the schedule, as SVG.
+    #[arg(long, value_name = "FILE")]
+    svg: Option<PathBuf>,
 }
 
 pub fn run(a: &ForecastArgs) -> Result<(), Error> {
@@ -50,7 +57,21 @@ pub fn run(a: &ForecastArgs) -> Result<(), Error> {
         a.horizon_s,
         a.tolerance_pa,
     )?;
-    let f = forecast(&scene, &request)?;
+    let f = super::progress::run("forecasting", || forecast(&scene, &request))?;
+    if let Some(path) = &a.svg {
+        let curve = margin_curve_along(
+            &scene,
+            request.history.as_ref(),
+            schedule_after_now(&scene, &request),
+            a.horizon_s,
+            256,
+            800,
+        )?;
+        write_svg(path, &chart(&scene, &f, &curve))?;
+        if !a.json {
+            eprintln!("wrote {}", path.display());
+        }
+    }
     if a.json {
         output::json(&f)
     } else {
@@ -59,17 +80,17 @@ pub fn run(a: &ForecastArgs) -> Result<(), Error> {
     }
 }
 
-/// Reads a measured history CSV, converted as the scene says (absolute or excess), and screens
-/// it as the live advisor screens its samples: a sample outside the scene's plausible band or
-/// beyond what the pump can do is dropped, with a warning on stderr naming it, so one spike
-/// cannot turn a forecast into a false "FAILED".
+/// Reads a measured history CSV (its header says absolute or excess), warns when it sits
+/// implausibly far from the scene's P0, and screens it as the live advisor screens its samples:
+/// a sample outside the scene's plausible band or beyond what the pump can do is dropped, with
+/// a warning on stderr naming it, so one spike cannot turn a forecast into a false "FAILED".
 pub fn read_history(scene: &Scene, path: &Path) -> Result<MeasuredHistory, Error> {
-    let raw = MeasuredHistory::from_csv_str(
-        &read(path)?,
-        &path.display().to_string(),
-        scene.file.injection.measured_pressure,
-        scene.file.fluid.reference_pressure_pa,
-    )?;
+    let reference_pa = scene.file.fluid.reference_pressure_pa;
+    let raw =
+        MeasuredHistory::from_csv_str(&read(path)?, &path.display().to_string(), reference_pa)?;
+    if let Some(why) = raw.distance_warning(scene.initial_pressure_pa(), reference_pa) {
+        eprintln!("warning: {}: {why}", path.display());
+    }
     let (kept, dropped) = faultmargin::advisor::screen_history(
         scene,
         &faultmargin::advisor::AdvisorSettings::default(),
@@ -97,6 +118,7 @@ fn request(
         Some(path) => Some(Schedule::from_csv_str(
             &read(path)?,
             &path.display().to_string(),
+            scene.file.fluid.reference_pressure_pa,
         )?),
         None => None,
     };
@@ -127,11 +149,15 @@ fn print_text(scene: &Scene, f: &Forecast) {
         "holds over the horizon under this schedule"
     };
     println!(
-        "forecast for {} at t = {:.3} s (P^b = {:.1} Pa excess): {verdict}",
+        "forecast for {} now (t = {:.3} s on the history's clock, P^b = {:.1} Pa excess): {verdict}",
         scene.file.name, f.now_s, f.boundary_pressure_pa
     );
-    println!("  threshold P_c                = {:.1} Pa", f.threshold_pa);
-    println!("  margin now  P_c − min P      = {:.1} Pa", f.margin_pa);
+    println!("  margins are P_c − min P: positive is stable, negative is beyond failure");
+    println!(
+        "  threshold P_c                = {:.1} Pa excess",
+        f.threshold_pa
+    );
+    println!("  margin now                   = {:.1} Pa", f.margin_pa);
     println!(
         "  fraction of layer above P_c  = {:.1} %",
         100.0 * f.fraction_above_threshold
@@ -149,13 +175,13 @@ fn print_text(scene: &Scene, f: &Forecast) {
         "  shut-in now (hold P^b)       = {}{}; smallest margin {:.1} Pa",
         if f.shut_in_fails { "FAILS" } else { "holds" },
         match f.shut_in_t_fail_s {
-            Some(t) => format!(" after {t:.3} s"),
+            Some(t) => format!(" {t:.3} s after now"),
             None => String::new(),
         },
         f.shut_in_min_margin_pa
     );
     println!(
-        "  error bound                  = {:.3e} Pa (discretisation {:.2e}, memory {:.2e}, noise {:.2e}, gaps {:.2e}); t ± {:.3e} s",
+        "  error bound                  = {:.3e} Pa (discretisation {:.2e}, memory {:.2e}, noise {:.2e}, gaps {:.2e}); time ± {:.3e} s",
         f.error_bound_pa,
         f.error_budget.discretisation_pa,
         f.error_budget.memory_pa,
@@ -173,4 +199,40 @@ fn print_text(scene: &Scene, f: &Forecast) {
         1e3 * f.compute_time_s
     );
     println!("  why: {}", f.reason);
+}
+
+/// Margin and centre pressure after now, P^b along the schedule, P_c and the zero margin.
+fn chart(scene: &Scene, f: &Forecast, curve: &[MarginPoint]) -> Chart {
+    let mut curves = super::plan::margin_curves(
+        curve,
+        [
+            "boundary P^b(t), schedule",
+            "centre (least) pressure",
+            "margin P_c − min P (negative: beyond failure)",
+        ],
+    );
+    curves[1].markers = f
+        .t_fail_s
+        .map(|t| vec![(t, f.threshold_pa / 1e3)])
+        .unwrap_or_default();
+    Chart {
+        title: format!(
+            "forecast for {}: {}",
+            scene.file.name,
+            match f.t_fail_s {
+                Some(t) => format!("fails {t:.2} s after now"),
+                None => format!("holds for {:.0} s", f.horizon_s),
+            }
+        ),
+        x_label: "time after now (s)".into(),
+        y_label: "pressure (kPa excess) / margin (kPa)".into(),
+        curves,
+        hlines: vec![
+            super::plan::threshold_line(f.threshold_pa),
+            HLine {
+                label: "zero margin".into(),
+                y: 0.0,
+            },
+        ],
+    }
 }

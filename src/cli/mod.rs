@@ -13,6 +13,7 @@ pub mod output;
 pub mod pfail;
 pub mod plan;
 pub mod profile;
+pub mod progress;
 pub mod replay;
 pub mod scene;
 pub mod simulate;

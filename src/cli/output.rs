@@ -48,7 +48,7 @@ impl Table {
         self.rows.push(Row::Cells(cells));
     }
 
-    /// Adds a line that stands in for a row's cells, e.g. `porosity n/a: needs [packing.table]`.
+    /// Adds a line that stands in for a row's cells (why a row has no figures).
     pub fn note(&mut self, text: String) {
         self.rows.push(Row::Note(text));
     }

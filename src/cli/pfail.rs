@@ -25,7 +25,8 @@ pub struct PfailArgs {
     /// differences under the scene's protocol, error estimated by grid refinement).
     #[arg(long, value_enum)]
     model: Option<RungKind>,
-    /// Print one JSON object instead of text.
+    /// Print one JSON object instead of text (shape: docs/schemas/v1/pfail.json; with
+    /// --sweep-rates an array, docs/schemas/v1/pfail-sweep.json).
     #[arg(long)]
     json: bool,
     /// Sweep these rates, e.g. 20,40,100,200kPa/min (the paper's fig:theory).
@@ -51,13 +52,45 @@ fn protocol_rung(scene: &Scene) -> RungKind {
     }
 }
 
+/// One rung's answer in the JSON: every key once (the prediction's fields are null where the
+/// rung could not answer, and `error` says why).
 #[derive(Serialize)]
 struct RungReport {
     model: RungKind,
-    #[serde(flatten)]
-    prediction: Option<FailurePrediction>,
+    p_fail_pa: Option<f64>,
+    error_bound_pa: Option<f64>,
+    t_fail_s: Option<f64>,
+    t_error_bound_s: Option<f64>,
+    detail: Option<String>,
     compute_time_s: f64,
     error: Option<String>,
+    #[serde(skip)]
+    prediction: Option<FailurePrediction>,
+}
+
+impl RungReport {
+    fn new(
+        model: RungKind,
+        answer: Result<FailurePrediction, ModelError>,
+        compute_time_s: f64,
+    ) -> Self {
+        let (prediction, error) = match answer {
+            Ok(p) => (Some(p), None),
+            Err(e) => (None, Some(e.to_string())),
+        };
+        let field = |f: fn(&FailurePrediction) -> f64| prediction.as_ref().map(f);
+        RungReport {
+            model,
+            p_fail_pa: field(|p| p.p_fail_pa),
+            error_bound_pa: field(|p| p.error_bound_pa),
+            t_fail_s: field(|p| p.t_fail_s),
+            t_error_bound_s: field(|p| p.t_error_bound_s),
+            detail: prediction.as_ref().map(|p| p.detail.clone()),
+            compute_time_s,
+            error,
+            prediction,
+        }
+    }
 }
 
 fn run_rung(kind: RungKind, problem: &Problem) -> (Result<FailurePrediction, ModelError>, f64) {
@@ -109,20 +142,7 @@ fn pfail(scene: &Scene, only: Option<RungKind>, json: bool) -> Result<(), Error>
     };
     let reports: Vec<RungReport> = results
         .into_iter()
-        .map(|(model, r, compute_time_s)| match r {
-            Ok(p) => RungReport {
-                model,
-                prediction: Some(p),
-                compute_time_s,
-                error: None,
-            },
-            Err(e) => RungReport {
-                model,
-                prediction: None,
-                compute_time_s,
-                error: Some(e.to_string()),
-            },
-        })
+        .map(|(model, r, compute_time_s)| RungReport::new(model, r, compute_time_s))
         .collect();
     let sn = scene.normal_stress_pa();
     if json {
@@ -187,7 +207,11 @@ fn pfail(scene: &Scene, only: Option<RungKind>, json: bool) -> Result<(), Error>
                     format!("{:.4}", p.t_fail_s),
                     format!("{:.3}", r.compute_time_s * 1e3),
                 ]),
-                None => table.note(format!("{name} n/a: {}", r.error.as_deref().unwrap_or(""))),
+                None => {
+                    let why = r.error.as_deref().unwrap_or("");
+                    let why = why.strip_prefix(&format!("{name}: ")).unwrap_or(why);
+                    table.note(format!("{name}: not run on this scene, it {why}"))
+                }
             }
         }
         println!();
@@ -196,6 +220,16 @@ fn pfail(scene: &Scene, only: Option<RungKind>, json: bool) -> Result<(), Error>
             "\nbounds are against the exact solution of each rung's own equation; the staircase\n\
                   and ramp rungs answer different protocols (the ramp is the paper's proxy)."
         );
+        if reports
+            .iter()
+            .any(|r| r.model == RungKind::Porosity && r.prediction.is_none())
+        {
+            println!(
+                "the porosity rung (eq:pfail_phi) follows μ and Kβ as the layer dilates: it runs on a\n\
+                 scene that gives them against dilation ([packing.table]) and a [packing.dilation_law];\n\
+                 the shipped paper scenes give constant μ and Kβ, for which the closed form answers."
+            );
+        }
     }
     Ok(())
 }

@@ -5,7 +5,7 @@ use super::SceneArgs;
 use super::output::{self, Align, Table};
 use faultmargin::Error;
 use faultmargin::planner::verify::{MarginPoint, margin_curve};
-use faultmargin::planner::{Constraints, Plan, StepSizes, plan};
+use faultmargin::planner::{Constraints, Plan, Proposal, StepSizes, plan};
 use faultmargin::plot::{Chart, Curve, HLine, write_svg};
 use faultmargin::scene::Scene;
 use faultmargin::units::{parse_pressure, parse_rate_pa_s};
@@ -28,7 +28,8 @@ use std::path::PathBuf;
 pub struct PlanArgs {
     #[command(flatten)]
     pub scene: SceneArgs,
-    /// Measured boundary pressure so far, CSV with header time_s,pressure_pa.
+    /// Measured boundary pressure so far: CSV with header time_s,absolute_pressure_pa or
+    /// time_s,excess_pressure_pa.
     #[arg(long, value_name = "FILE.csv")]
     pub history: Option<PathBuf>,
     /// Target boundary pressure (excess): Pa, 30kPa, or 0.3sn.
@@ -70,7 +71,8 @@ pub struct PlanArgs {
     /// The final level need not be safe to hold forever (compares a cyclic visit).
     #[arg(long)]
     pub allow_transient: bool,
-    /// The plan as JSON on stdout (schedule, margins, judge) instead of the table.
+    /// The plan as JSON on stdout (schedule, margins, judge) instead of the table (shape:
+    /// docs/schemas/v1/plan.json).
     #[arg(long)]
     pub json: bool,
     /// Write the proposed schedule and its forecast margin against time as SVG.
@@ -143,7 +145,7 @@ pub fn run(a: &PlanArgs) -> Result<(), Error> {
         None => None,
     };
     let c = constraints(scene, a)?;
-    let plan = plan(scene, history.as_ref(), &c)?;
+    let plan = super::progress::run("planning", || plan(scene, history.as_ref(), &c))?;
     let diffusion_s = scene.length_m().powi(2) / scene.diffusivity_m2_s;
     let t_end = plan.schedule.last_time_s() + 0.5 * diffusion_s;
     let curve = margin_curve(scene, history.as_ref(), &plan.schedule, t_end, 256, 800)?;
@@ -286,7 +288,7 @@ fn print_text(scene: &Scene, plan: &Plan, curve: &[MarginPoint]) {
     .indent(4);
     for p in &plan.proposals {
         candidates.row(vec![
-            p.strategy.name().to_string(),
+            candidate_name(plan, p),
             if p.safe { "safe" } else { "NO" }.to_string(),
             format!("{:.1}", p.final_pa),
             format!("{:.1}", p.peak_pa),
@@ -300,9 +302,59 @@ fn print_text(scene: &Scene, plan: &Plan, curve: &[MarginPoint]) {
     println!("  why: {}", plan.reason);
 }
 
+/// A candidate's name in the table: its strategy, and where two share one (the cyclic visit
+/// is tried with two descent spacings) the spacing of its last steps, so no row repeats.
+fn candidate_name(plan: &Plan, p: &Proposal) -> String {
+    let name = p.strategy.name();
+    let shared = plan
+        .proposals
+        .iter()
+        .filter(|q| q.strategy == p.strategy)
+        .count()
+        > 1;
+    match p.schedule.step_times_s.as_slice() {
+        [.., a, b] if shared => format!("{name}, last steps {:.3} s apart", b - a),
+        _ => name.to_string(),
+    }
+}
+
+/// The three curves every margin figure draws from a [`MarginPoint`] series, in kPa: the
+/// boundary pressure, the centre (least) pressure and the margin, labelled in that order.
+pub fn margin_curves(curve: &[MarginPoint], labels: [&str; 3]) -> Vec<Curve> {
+    let kpa = |p: f64| p / 1e3;
+    let sel = |f: fn(&MarginPoint) -> f64| curve.iter().map(|m| (m.t_s, kpa(f(m)))).collect();
+    vec![
+        Curve::line(labels[0], sel(|m| m.boundary_pa)),
+        Curve::line(labels[1], sel(|m| m.min_pressure_pa)),
+        Curve::line(labels[2], sel(|m| m.margin_pa)),
+    ]
+}
+
+/// The dashed P_c line of a margin figure (kPa).
+pub fn threshold_line(threshold_pa: f64) -> HLine {
+    HLine {
+        label: format!("threshold P_c = {:.2} kPa", threshold_pa / 1e3),
+        y: threshold_pa / 1e3,
+    }
+}
+
 fn chart(scene: &Scene, plan: &Plan, curve: &[MarginPoint]) -> Chart {
     let kpa = |p: f64| p / 1e3;
-    let sel = |f: &dyn Fn(&MarginPoint) -> f64| curve.iter().map(|m| (m.t_s, f(m))).collect();
+    let mut curves = margin_curves(
+        curve,
+        [
+            "planned P^b(t)",
+            "forecast centre (least) pressure, fd",
+            "margin P_c − min P",
+        ],
+    );
+    curves[0].markers = plan
+        .schedule
+        .step_times_s
+        .iter()
+        .zip(&plan.schedule.step_pressures_pa)
+        .map(|(&t, &p)| (t, kpa(p)))
+        .collect();
     Chart {
         title: format!(
             "plan for {}: {} to {:.2} kPa ({})",
@@ -313,37 +365,9 @@ fn chart(scene: &Scene, plan: &Plan, curve: &[MarginPoint]) -> Chart {
         ),
         x_label: "time after now (s)".into(),
         y_label: "pressure (kPa)".into(),
-        curves: vec![
-            Curve {
-                label: "planned P^b(t)".into(),
-                points: sel(&|m| kpa(m.boundary_pa)),
-                markers: plan
-                    .schedule
-                    .step_times_s
-                    .iter()
-                    .zip(&plan.schedule.step_pressures_pa)
-                    .map(|(&t, &p)| (t, kpa(p)))
-                    .collect(),
-                markers_only: false,
-            },
-            Curve {
-                label: "forecast centre (least) pressure, fd".into(),
-                points: sel(&|m| kpa(m.min_pressure_pa)),
-                markers: Vec::new(),
-                markers_only: false,
-            },
-            Curve {
-                label: "margin P_c − min P".into(),
-                points: sel(&|m| kpa(m.margin_pa)),
-                markers: Vec::new(),
-                markers_only: false,
-            },
-        ],
+        curves,
         hlines: vec![
-            HLine {
-                label: format!("threshold P_c = {:.2} kPa", kpa(plan.threshold_pa)),
-                y: kpa(plan.threshold_pa),
-            },
+            threshold_line(plan.threshold_pa),
             HLine {
                 label: format!("required margin {:.2} kPa", kpa(plan.required_margin_pa)),
                 y: kpa(plan.required_margin_pa),

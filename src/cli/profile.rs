@@ -23,10 +23,11 @@ pub struct ProfileArgs {
     /// Boundary pressure P^b (excess): Pa, 31kPa, or 0.31sn (fraction of σn).
     #[arg(long, value_name = "P", allow_hyphen_values = true)]
     boundary_pressure: String,
-    /// Number of points on 0 ≤ x ≤ L.
+    /// Number of points on 0 ≤ x ≤ L, both ends included (at least 2).
     #[arg(long, default_value_t = 11)]
     points: usize,
-    /// The profile as JSON on stdout (x, P, margin) instead of the table.
+    /// The profile as JSON on stdout (x, P, margin) instead of the table (shape:
+    /// docs/schemas/v1/profile.json).
     #[arg(long, conflicts_with = "svg")]
     json: bool,
     /// Write the fig:cartoon chart (profiles at --svg-rates, threshold, crossings) as SVG.
@@ -80,6 +81,12 @@ fn profile_cmd(
     svg: Option<&PathBuf>,
     svg_rates: &str,
 ) -> Result<(), Error> {
+    if points < 2 {
+        return Err(Error::Input {
+            path: format!("--points {points}"),
+            message: "a profile needs at least 2 points (x = 0 and x = L)".into(),
+        });
+    }
     let sn = scene.normal_stress_pa();
     let boundary_pa = parse_pressure(boundary)?.to_pa(sn);
     let prof = ramp_profile(scene, boundary_pa, points)?;

@@ -2,7 +2,7 @@
 //! audit log. The scene comes as for every subcommand (`--scene`, default the built-in one, and
 //! `--set`); `--set advisor.KEY=VALUE` overrides the advisor settings instead.
 
-use super::{SceneArgs, output, read_input};
+use super::{SceneArgs, output, progress, read_input};
 use faultmargin::Error;
 use faultmargin::advisor::AdvisorSettings;
 use faultmargin::audit::replay::ReplayConfig;
@@ -12,6 +12,11 @@ use std::path::{Path, PathBuf};
 
 /// Replay a rosbag2 MCAP recording of sensor_msgs/msg/FluidPressure through the advisor into
 /// an audit log.
+///
+/// Like every command it takes the built-in scene unless --scene says otherwise. When the
+/// recording is a faultmargin audit log, the replayed decisions are compared with the recorded
+/// ones byte for byte: "N of N decisions identical to the recorded ones", or the first that
+/// differs. A small recording ships: `faultmargin replay tests/data/sample-run.mcap`.
 ///
 /// `--set` keys starting with `advisor.` override the advisor settings (e.g. --set
 /// advisor.horizon_s=300); other keys override the scene, which is attached to the log with
@@ -29,9 +34,10 @@ pub struct ReplayArgs {
     /// top level or under [advisor]). Default: the built-in settings.
     #[arg(long, value_name = "FILE")]
     settings: Option<PathBuf>,
-    /// The audit log to write.
+    /// The audit log to write. Default: none kept (the replay is written to a temporary file,
+    /// compared, and removed).
     #[arg(long, value_name = "FILE")]
-    out: PathBuf,
+    out: Option<PathBuf>,
     /// Run id in the log's metadata (default: "replay of RECORDING").
     #[arg(long)]
     run_id: Option<String>,
@@ -39,7 +45,8 @@ pub struct ReplayArgs {
     /// decision (same file layout) and fsyncs once at the end: it can simply be rerun.
     #[arg(long)]
     fsync_every_decision: bool,
-    /// The replay's summary (decisions, verdict per decision) as JSON on stdout.
+    /// The replay's summary (samples, decisions, the comparison with the recorded decisions)
+    /// as JSON on stdout (shape: docs/schemas/v1/replay.json).
     #[arg(long)]
     json: bool,
 }
@@ -110,26 +117,41 @@ pub fn run(args: &ReplayArgs) -> Result<(), Error> {
     let scene = scene_args.load()?;
     let scene_toml = scene_args.text()?;
     let settings = load_settings(args.settings.as_deref(), &advisor_sets)?;
+    // Without --out the log is written where no one's file can be, and removed after.
+    let scratch = std::env::temp_dir().join(format!(
+        "faultmargin-replay-{}-{}.mcap",
+        std::process::id(),
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos())
+    ));
+    let out = args.out.clone().unwrap_or_else(|| scratch.clone());
     let started = std::time::Instant::now();
-    let report = audit::replay::replay(
-        &args.recording,
-        args.topic.as_deref(),
-        &args.out,
-        ReplayConfig {
-            scene,
-            scene_toml,
-            settings,
-            options: AuditOptions {
-                fsync: if args.fsync_every_decision {
-                    FsyncPolicy::EveryDecision
-                } else {
-                    FsyncPolicy::Never
+    let result = progress::run("replaying", || {
+        audit::replay::replay(
+            &args.recording,
+            args.topic.as_deref(),
+            &out,
+            ReplayConfig {
+                scene,
+                scene_toml,
+                settings,
+                options: AuditOptions {
+                    fsync: if args.fsync_every_decision {
+                        FsyncPolicy::EveryDecision
+                    } else {
+                        FsyncPolicy::Never
+                    },
+                    ..AuditOptions::default()
                 },
-                ..AuditOptions::default()
+                run_id: args.run_id.as_deref(),
             },
-            run_id: args.run_id.as_deref(),
-        },
-    )?;
+        )
+    });
+    if args.out.is_none() {
+        let _ = std::fs::remove_file(&scratch);
+    }
+    let report = result?;
     let seconds = started.elapsed().as_secs_f64();
     if args.json {
         return output::json(&report);
@@ -137,10 +159,10 @@ pub fn run(args: &ReplayArgs) -> Result<(), Error> {
     let rejected: Vec<String> = report
         .rejected
         .iter()
-        .map(|(k, n)| format!("{n} {k}"))
+        .map(|(k, n)| format!("{n} {}", rejection_words(k)))
         .collect();
     println!(
-        "replayed {} samples from {} ({} accepted, rejected: {}) → {} decisions{} in {} ({:.3} s)",
+        "replayed {} samples from {} ({} accepted, rejected: {}) → {} decisions{} in {:.3} s",
         report.samples,
         report.topic,
         report.accepted,
@@ -151,12 +173,35 @@ pub fn run(args: &ReplayArgs) -> Result<(), Error> {
         },
         report.decisions,
         if report.silences > 0 {
-            format!(" ({} stale holds re-issued from the log)", report.silences)
+            format!(
+                " ({} stale hold{} re-issued from the log)",
+                report.silences,
+                if report.silences == 1 { "" } else { "s" }
+            )
         } else {
             String::new()
         },
-        args.out.display(),
         seconds
     );
+    match &args.out {
+        Some(path) => println!("audit log written to {}", path.display()),
+        None => println!("no audit log kept (give --out FILE to keep one)"),
+    }
+    match &report.comparison {
+        Some(c) => println!("{}", c.sentence()),
+        None => println!("the recording holds no decisions to compare with"),
+    }
     Ok(())
+}
+
+/// A rejection kind in words (`OutOfOrder` → "out of order").
+fn rejection_words(kind: &str) -> String {
+    let mut words = String::new();
+    for (i, c) in kind.chars().enumerate() {
+        if c.is_uppercase() && i > 0 {
+            words.push(' ');
+        }
+        words.extend(c.to_lowercase());
+    }
+    words
 }

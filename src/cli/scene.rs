@@ -1,19 +1,58 @@
 //! `faultmargin scene`: the resolved scene, every value in SI units, α and where it came from,
 //! and P_c.
 
-use super::{SceneArgs, kpa_min};
+use super::{SceneArgs, kpa_min, output};
 use faultmargin::Error;
-use faultmargin::scene::Scene;
+use faultmargin::scene::{Scene, SceneFile};
+use serde::Serialize;
 
 /// Print the resolved scene: every value in SI units, α and where it came from, P_c.
 #[derive(clap::Args)]
 pub struct SceneCmdArgs {
     #[command(flatten)]
     pub scene: SceneArgs,
+    /// The resolved scene as JSON on stdout (shape: docs/schemas/v1/scene.json).
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The resolved scene: the file's values (overrides applied) and what was derived from them.
+#[derive(Serialize)]
+struct SceneJson<'a> {
+    name: &'a str,
+    /// P_c = σn − τ/μ (Pa, excess).
+    threshold_pa: f64,
+    diffusivity_m2_s: f64,
+    diffusivity_origin: &'a str,
+    rate_pa_s: f64,
+    hold_s: f64,
+    sink_smoothing_s: f64,
+    /// P0 (Pa, excess).
+    initial_pressure_pa: f64,
+    /// The hydrostatic reference that absolute pressures are converted with (Pa, absolute).
+    reference_pressure_pa: f64,
+    warnings: &'a [String],
+    file: &'a SceneFile,
 }
 
 pub fn run(a: &SceneCmdArgs) -> Result<(), Error> {
-    print_scene(&a.scene.load()?);
+    let scene = a.scene.load()?;
+    if a.json {
+        return output::json(&SceneJson {
+            name: &scene.file.name,
+            threshold_pa: scene.threshold_pa(),
+            diffusivity_m2_s: scene.diffusivity_m2_s,
+            diffusivity_origin: &scene.diffusivity_origin,
+            rate_pa_s: scene.rate_pa_s,
+            hold_s: scene.hold_s,
+            sink_smoothing_s: scene.sink_smoothing_s,
+            initial_pressure_pa: scene.initial_pressure_pa(),
+            reference_pressure_pa: scene.file.fluid.reference_pressure_pa,
+            warnings: &scene.warnings,
+            file: &scene.file,
+        });
+    }
+    print_scene(&scene);
     Ok(())
 }
 
@@ -43,7 +82,7 @@ fn print_scene(scene: &Scene) {
     );
     println!("  Kβ = {}", f.packing.k_beta);
     println!(
-        "  P0 = {} Pa, ΔP = {} Pa, rate = {:.4} Pa/s ({:.2} kPa/min), t_h = {:.5} s, {:?} protocol, {:?} sink",
+        "  P0 = {} Pa excess, ΔP = {} Pa, rate = {:.4} Pa/s ({:.2} kPa/min), t_h = {:.5} s, {:?} protocol, {:?} sink",
         f.injection.initial_pressure_pa,
         f.injection.step_pa,
         scene.rate_pa_s,

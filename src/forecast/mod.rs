@@ -130,7 +130,8 @@ pub struct Forecast {
     pub threshold_pa: f64,
     /// P_c − min_x P now (Pa; positive = stable).
     pub margin_pa: f64,
-    /// The smallest margin over the horizon under the schedule (Pa).
+    /// The smallest margin over the horizon under the schedule (Pa), unclamped: negative when
+    /// the fault fails within the horizon (how far past P_c the layer goes by its end).
     pub min_margin_pa: f64,
     pub horizon_s: f64,
     pub fails_within_horizon: bool,
@@ -411,11 +412,8 @@ fn analytic_answer(
     let horizon = request.horizon_s;
     let centre = analytic_centre_pa(p, kind, horizon)?;
     let fails = failure.is_some();
-    let min_margin = if fails {
-        0.0
-    } else {
-        (p.threshold_pa - centre.value).min(p.threshold_pa - p.initial_pressure_pa)
-    };
+    // Unclamped: past a failure the centre is above P_c and the margin negative.
+    let min_margin = (p.threshold_pa - centre.value).min(p.threshold_pa - p.initial_pressure_pa);
     let boundary_now = if p.staircase {
         // At t = 0 the first step is applied.
         p.initial_pressure_pa + p.step_pa
@@ -451,6 +449,19 @@ fn analytic_answer(
 }
 
 /// The scene's protocol as a schedule from an equilibrated start at `now`.
+/// The schedule P^b follows after now under `request`: its own, or the scene's protocol (the
+/// first step one hold after the last measured sample, or at the scene's start).
+pub fn schedule_after_now(scene: &Scene, request: &ForecastRequest) -> Schedule {
+    request.schedule.clone().unwrap_or_else(|| {
+        let first_step_s = if request.history.is_some() {
+            scene.hold_s
+        } else {
+            0.0
+        };
+        protocol_schedule(scene, first_step_s)
+    })
+}
+
 pub(crate) fn protocol_schedule(scene: &Scene, first_step_s: f64) -> Schedule {
     match scene.file.injection.protocol {
         ProtocolKind::Ramp => Schedule::Ramp {
@@ -509,8 +520,8 @@ fn fraction_above(state: &FdState, boundary_pa: f64, threshold: f64) -> f64 {
     above / n as f64
 }
 
-/// Runs `path` from `state` to `t_end_s`, returning the smallest margin and the first crossing
-/// (time, boundary pressure), stopping there.
+/// Runs `path` from `state` to `t_end_s`, returning the smallest margin over the whole span
+/// (negative past a failure) and the first crossing (time, boundary pressure).
 fn scan(
     solver: &FiniteDifference,
     grid: &Grid,
@@ -529,15 +540,30 @@ fn scan(
     if drop != 0.0 {
         state.interior_pa.iter_mut().for_each(|u| *u -= drop);
     }
-    if m0 <= 0.0 {
-        return (min_margin, Some((state.t_s, b0)));
-    }
-    let t_fail = solver.first_crossing(grid, path, stepping, state, t_end_s, threshold, |s, b| {
-        min_margin = min_margin.min(threshold - min_pressure(s, b));
-    });
-    let fail = t_fail.map(|t| (t, path.pressure_left_pa(t)));
+    let fail = if m0 <= 0.0 {
+        Some((state.t_s, b0))
+    } else {
+        solver
+            .first_crossing(grid, path, stepping, state, t_end_s, threshold, |s, b| {
+                min_margin = min_margin.min(threshold - min_pressure(s, b));
+            })
+            .map(|t| (t, path.pressure_left_pa(t)))
+    };
     if fail.is_some() {
         min_margin = min_margin.min(0.0);
+        // The smallest margin is reported unclamped (negative = beyond failure): follow the
+        // layer on to the end, with a threshold no pressure reaches.
+        solver.first_crossing(
+            grid,
+            path,
+            stepping,
+            state,
+            t_end_s,
+            f64::INFINITY,
+            |s, b| {
+                min_margin = min_margin.min(threshold - min_pressure(s, b));
+            },
+        );
     }
     (min_margin, fail)
 }
@@ -548,26 +574,14 @@ fn fd_forecast(
     request: &ForecastRequest,
 ) -> Result<Forecast, ForecastError> {
     // Without a history: the scene's equilibrated start, its protocol from now.
-    let (history, schedule) = match &request.history {
-        Some(h) => (
-            h.clone(),
-            request
-                .schedule
-                .clone()
-                .unwrap_or_else(|| protocol_schedule(scene, scene.hold_s)),
-        ),
-        None => (
-            MeasuredHistory::new(vec![0.0], vec![p.initial_pressure_pa], "scene start").map_err(
-                |e| ModelError::NotApplicable {
-                    rung: "fd",
-                    reason: e.to_string(),
-                },
-            )?,
-            request
-                .schedule
-                .clone()
-                .unwrap_or_else(|| protocol_schedule(scene, 0.0)),
-        ),
+    let schedule = schedule_after_now(scene, request);
+    let history = match &request.history {
+        Some(h) => h.clone(),
+        None => MeasuredHistory::new(vec![0.0], vec![p.initial_pressure_pa], "scene start")
+            .map_err(|e| ModelError::NotApplicable {
+                rung: "fd",
+                reason: e.to_string(),
+            })?,
     };
     let stats = HistoryStats::of(&history, p.k_beta);
     let plan = FdPlan::new(scene, p, request, &history, &stats, schedule);
@@ -918,11 +932,7 @@ impl<'a> FdPlan<'a> {
                     boundary_pressure_pa: b_now,
                     threshold_pa: threshold,
                     margin_pa: fine.margin_pa,
-                    min_margin_pa: if fail.is_some() {
-                        0.0
-                    } else {
-                        fine.min_margin_pa
-                    },
+                    min_margin_pa: fine.min_margin_pa,
                     horizon_s: self.horizon_s,
                     fails_within_horizon: fail.is_some(),
                     t_fail_s: fail.map(|(t, _)| t - now),

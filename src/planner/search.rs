@@ -551,8 +551,8 @@ pub fn explain(
             );
             if c.hold_safe_forever {
                 s.push_str(
-                    "; a transient visit (cyclic injection–withdrawal) needs hold_safe_forever \
-                     off",
+                    "; a transient visit (cyclic injection–withdrawal) is compared only when the \
+                     final level need not be held (plan --allow-transient)",
                 );
             }
             if let Some(r) = min_rate {

@@ -4,7 +4,7 @@
 use super::PlanSchedule;
 use crate::model::Problem;
 use crate::model::fd::{BoundaryHistory, FdState, FiniteDifference, Grid};
-use crate::protocol::{BoundaryPath, MeasuredHistory, ProtocolError};
+use crate::protocol::{BoundaryPath, MeasuredHistory, ProtocolError, Schedule};
 use crate::scene::Scene;
 use serde::Serialize;
 
@@ -36,6 +36,25 @@ pub fn margin_curve(
     cells: usize,
     steps_per_diffusion_time: usize,
 ) -> Result<Vec<MarginPoint>, ProtocolError> {
+    margin_curve_along(
+        scene,
+        history,
+        schedule.as_schedule(),
+        t_end_s,
+        cells,
+        steps_per_diffusion_time,
+    )
+}
+
+/// [`margin_curve`] along any schedule (a forecast's ramp or staircase as well as a plan's steps).
+pub fn margin_curve_along(
+    scene: &Scene,
+    history: Option<&MeasuredHistory>,
+    schedule: Schedule,
+    t_end_s: f64,
+    cells: usize,
+    steps_per_diffusion_time: usize,
+) -> Result<Vec<MarginPoint>, ProtocolError> {
     let p = Problem::from_scene(scene);
     let start;
     let history = match history {
@@ -45,12 +64,7 @@ pub fn margin_curve(
             &start
         }
     };
-    let path = BoundaryPath::new(
-        history,
-        schedule.as_schedule(),
-        p.k_beta,
-        scene.sink_smoothing_s,
-    );
+    let path = BoundaryPath::new(history, schedule, p.k_beta, scene.sink_smoothing_s);
     let now = path.now_s();
     let cells = cells.max(4) & !1;
     let grid = Grid::new(p.length_m, cells, |x| p.diffusivity_at_m2_s(x));
