@@ -168,6 +168,33 @@ fn no_figure_the_cli_draws_has_its_legend_over_plotted_points() {
             ));
         }
     }
+    // `calibrate --svg DIR` writes one figure per group of the rows it is given.
+    let calibrated = file("calibrate");
+    std::fs::create_dir_all(&calibrated).unwrap();
+    run(&[
+        "calibrate",
+        "--scene",
+        &format!("{ROOT}/configs/paper_L72.toml"),
+        &format!("{ROOT}/tests/data/coupled_L72_c1_seed2.jsonl"),
+        "--svg",
+        calibrated.to_str().unwrap(),
+    ]);
+    let drawn: Vec<PathBuf> = std::fs::read_dir(&calibrated)
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "svg"))
+        .collect();
+    assert!(!drawn.is_empty(), "calibrate drew no figure");
+    for path in drawn {
+        let hidden = covered(&path);
+        if !hidden.is_empty() {
+            failures.push(format!(
+                "{}: the legend covers {} plotted points",
+                path.display(),
+                hidden.len()
+            ));
+        }
+    }
     let _ = std::fs::remove_dir_all(&dir);
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }

@@ -75,7 +75,7 @@ pub fn run(a: &ForecastArgs) -> Result<(), Error> {
     if a.json {
         output::json(&f)
     } else {
-        print_text(&scene, &f);
+        print_text(&scene, &f, a.history.is_some());
         Ok(())
     }
 }
@@ -140,7 +140,7 @@ fn opt_pa(v: Option<f64>) -> String {
         .unwrap_or_else(|| "none".into())
 }
 
-fn print_text(scene: &Scene, f: &Forecast) {
+fn print_text(scene: &Scene, f: &Forecast, from_history: bool) {
     let verdict = if f.margin_pa <= 0.0 {
         "FAILED: the least-pressurised point is at or above P_c now"
     } else if f.fails_within_horizon {
@@ -149,8 +149,15 @@ fn print_text(scene: &Scene, f: &Forecast) {
         "holds over the horizon under this schedule"
     };
     println!(
-        "forecast for {} now (t = {:.3} s on the history's clock, P^b = {:.1} Pa excess): {verdict}",
-        scene.file.name, f.now_s, f.boundary_pressure_pa
+        "forecast for {} now (t = {:.3} s {}, P^b = {:.1} Pa excess): {verdict}",
+        scene.file.name,
+        f.now_s,
+        if from_history {
+            "on the history's clock"
+        } else {
+            "since the scene's start"
+        },
+        f.boundary_pressure_pa
     );
     println!("  margins are P_c − min P: positive is stable, negative is beyond failure");
     println!(

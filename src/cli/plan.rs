@@ -177,7 +177,7 @@ fn min_margin_between(curve: &[MarginPoint], t0: f64, t1: f64) -> f64 {
 
 fn print_text(scene: &Scene, plan: &Plan, curve: &[MarginPoint]) {
     println!(
-        "plan for {} from P^b = {:.1} Pa at t = {:.3} s to the target {:.1} Pa ({:.4} σn): {}",
+        "plan for {} from P^b = {:.1} Pa excess now (t = {:.3} s; 0 is the scene's start, or the history's clock) to the target {:.1} Pa excess ({:.4} σn): {}",
         scene.file.name,
         plan.now_pa,
         plan.now_s,
@@ -203,7 +203,7 @@ fn print_text(scene: &Scene, plan: &Plan, curve: &[MarginPoint]) {
         ("step", Align::Right),
         ("time after now (s)", Align::Right),
         ("ΔP (Pa)", Align::Right),
-        ("P^b (Pa)", Align::Right),
+        ("P^b (Pa excess)", Align::Right),
         ("P^b (σn)", Align::Right),
         ("hold (s)", Align::Right),
         ("fd min margin in hold (Pa)", Align::Right),
