@@ -183,12 +183,25 @@ fn check(args: &[&str], schema_name: &str) -> Vec<String> {
             String::from_utf8_lossy(&out.stderr)
         )];
     }
-    let value = match strict_parse(&String::from_utf8_lossy(&out.stdout)) {
-        Ok(v) => v,
-        Err(e) => return vec![format!("{what}: not strict JSON: {e}")],
+    let schema = schema(schema_name);
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    // A JSON-lines output is one value per line, each checked on its own.
+    let values: Vec<&str> = if schema.get("x-format").and_then(Value::as_str) == Some("JSON lines")
+    {
+        text.lines().filter(|l| !l.trim().is_empty()).collect()
+    } else {
+        vec![text.as_str()]
     };
+    if values.is_empty() {
+        return vec![format!("{what}: no output")];
+    }
     let mut errors = Vec::new();
-    validate(&schema(schema_name), &value, "$", &mut errors);
+    for (k, one) in values.iter().enumerate() {
+        match strict_parse(one) {
+            Ok(v) => validate(&schema, &v, &format!("$[line {}]", k + 1), &mut errors),
+            Err(e) => errors.push(format!("line {}: not strict JSON: {e}", k + 1)),
+        }
+    }
     errors.into_iter().map(|e| format!("{what}: {e}")).collect()
 }
 
@@ -264,5 +277,15 @@ fn every_json_output_on_the_shipped_scenes_is_strict_and_matches_its_schema() {
         "audit-verify",
     ));
     failures.extend(check(&["replay", "--json", &recording], "replay"));
+    let l72 = format!("{ROOT}/configs/paper_L72.toml");
+    let rows = format!("{ROOT}/tests/data/coupled_L72_c1_seed2.jsonl");
+    failures.extend(check(
+        &["calibrate", "--json", "--scene", &l72, &rows],
+        "calibrate",
+    ));
+    failures.extend(check(
+        &["bench", "plan", "--json", "--repeats", "2"],
+        "bench-plan",
+    ));
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
