@@ -131,7 +131,9 @@ pub struct Forecast {
     /// P_c − min_x P now (Pa; positive = stable).
     pub margin_pa: f64,
     /// The smallest margin over the horizon under the schedule (Pa), unclamped: negative when
-    /// the fault fails within the horizon (how far past P_c the layer goes by its end).
+    /// the fault fails within the horizon (how far past P_c the layer goes by its end; past
+    /// the failure it is followed on a longer step, and the error bound covers the failure's
+    /// time and pressure, not this figure).
     pub min_margin_pa: f64,
     pub horizon_s: f64,
     pub fails_within_horizon: bool,
@@ -448,7 +450,6 @@ fn analytic_answer(
     })
 }
 
-/// The scene's protocol as a schedule from an equilibrated start at `now`.
 /// The schedule P^b follows after now under `request`: its own, or the scene's protocol (the
 /// first step one hold after the last measured sample, or at the scene's start).
 pub fn schedule_after_now(scene: &Scene, request: &ForecastRequest) -> Schedule {
@@ -462,6 +463,7 @@ pub fn schedule_after_now(scene: &Scene, request: &ForecastRequest) -> Schedule 
     })
 }
 
+/// The scene's protocol as a schedule from an equilibrated start at `now`.
 pub(crate) fn protocol_schedule(scene: &Scene, first_step_s: f64) -> Schedule {
     match scene.file.injection.protocol {
         ProtocolKind::Ramp => Schedule::Ramp {
@@ -520,6 +522,10 @@ fn fraction_above(state: &FdState, boundary_pa: f64, threshold: f64) -> f64 {
     above / n as f64
 }
 
+/// How much longer the solver step is past a failure, where only the smallest margin is still
+/// wanted (see [`scan`]).
+const POST_FAILURE_STEP_FACTOR: f64 = 8.0;
+
 /// Runs `path` from `state` to `t_end_s`, returning the smallest margin over the whole span
 /// (negative past a failure) and the first crossing (time, boundary pressure).
 fn scan(
@@ -552,18 +558,17 @@ fn scan(
     if fail.is_some() {
         min_margin = min_margin.min(0.0);
         // The smallest margin is reported unclamped (negative = beyond failure): follow the
-        // layer on to the end, with a threshold no pressure reaches.
-        solver.first_crossing(
-            grid,
-            path,
-            stepping,
-            state,
-            t_end_s,
-            f64::INFINITY,
-            |s, b| {
-                min_margin = min_margin.min(threshold - min_pressure(s, b));
-            },
-        );
+        // layer on to the end, with a threshold no pressure reaches. Past the failure the
+        // figure says how far beyond P_c the layer goes, not when: a step
+        // POST_FAILURE_STEP_FACTOR times longer (Crank–Nicolson is stable at any step, and
+        // every jump is still landed on) keeps that cheap on long horizons.
+        let coarse = Stepping {
+            dt_s: stepping.dt_s * POST_FAILURE_STEP_FACTOR,
+            ..stepping
+        };
+        solver.first_crossing(grid, path, coarse, state, t_end_s, f64::INFINITY, |s, b| {
+            min_margin = min_margin.min(threshold - min_pressure(s, b));
+        });
     }
     (min_margin, fail)
 }
