@@ -227,10 +227,11 @@ pub struct InjectionSection {
     pub protocol: ProtocolKind,
     #[serde(default = "default_sink")]
     pub staircase_sink: StaircaseSink,
-    /// Whether a measured history (CSV, ROS) is absolute pressure or excess over
-    /// `fluid.reference_pressure_pa`. Default absolute, as sensors report.
-    #[serde(default = "default_measured_pressure")]
-    pub measured_pressure: MeasuredPressure,
+    /// Refused when given: a history or schedule CSV names its pressure's kind in its header
+    /// and ROS samples (`sensor_msgs/msg/FluidPressure`) are absolute, so a scene-wide switch
+    /// would only be a second, silent answer to the same question.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub measured_pressure: Option<MeasuredPressure>,
     /// Width (s) of the trailing moving average of P^b that drives the dilative sink
     /// Ṡ/(Kβ) under a measured history (measured Ṗ^b is noisy). Default: `hold_s` for the
     /// uniform sink (a staircase then gives exactly its mean-rate sink), 0 for the impulsive one.
@@ -245,10 +246,6 @@ pub enum MeasuredPressure {
     Absolute,
     /// Excess pressure above the hydrostatic reference (Pa).
     Excess,
-}
-
-fn default_measured_pressure() -> MeasuredPressure {
-    MeasuredPressure::Absolute
 }
 
 fn default_protocol() -> ProtocolKind {
@@ -678,6 +675,14 @@ impl Scene {
 
     /// Checks ranges and consistency and resolves α, the rate and the hold.
     pub fn validate(file: SceneFile) -> Result<Scene, SceneError> {
+        if file.injection.measured_pressure.is_some() {
+            return Err(SceneError::Inconsistent(
+                "injection.measured_pressure is not read: a history or schedule CSV names the \
+                 pressure's kind in its header (`time_s,absolute_pressure_pa` or \
+                 `time_s,excess_pressure_pa`), and ROS samples are absolute; remove the key"
+                    .into(),
+            ));
+        }
         let f = &file.fault;
         positive(
             "fault.length_m",

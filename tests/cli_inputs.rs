@@ -49,6 +49,17 @@ fn excess_values_under_a_bare_pressure_header_are_refused_naming_both_headers() 
 }
 
 #[test]
+fn the_scene_has_no_second_switch_for_the_pressure_kind() {
+    let out = run(&["scene", "--set", "injection.measured_pressure=\"excess\""]);
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("names the pressure's kind in its header"),
+        "{err}"
+    );
+}
+
+#[test]
 fn a_history_100_kpa_from_p0_is_warned_about_naming_the_likely_mix_up() {
     // Excess readings labelled absolute: 20 kPa absolute is 81 kPa below the reference, and
     // 221 kPa "excess" readings are absolute values under the excess header.
