@@ -230,3 +230,34 @@ fn help_outputs_and_guides_speak_the_operators_words() {
     }
     assert!(problems.is_empty(), "{}", problems.join("\n"));
 }
+
+/// Runs `faultmargin ARGS` with stderr on a pseudo-terminal (util-linux `script`), stdout
+/// discarded; what the terminal showed.
+#[cfg(target_os = "linux")]
+fn on_a_terminal(args: &str) -> String {
+    let out = std::process::Command::new("script")
+        .args([
+            "-qec",
+            &format!("{} {args} >/dev/null", cli_support::bin()),
+            "/dev/null",
+        ])
+        .output()
+        .expect("util-linux `script` runs");
+    String::from_utf8_lossy(&out.stdout).to_string()
+}
+
+#[cfg(target_os = "linux")]
+#[test]
+fn a_long_step_shows_progress_on_a_terminal_only_and_not_with_no_progress() {
+    // About two seconds of planning: past the second after which the line appears.
+    let shown = on_a_terminal("bench plan --repeats 600");
+    assert!(shown.contains("bench plan … 1 s"), "{shown:?}");
+    let quiet = on_a_terminal("--no-progress bench plan --repeats 600");
+    assert!(!quiet.contains("bench plan …"), "{quiet:?}");
+    // Off a terminal (as here, stderr captured) nothing is drawn either.
+    let out = std::process::Command::new(cli_support::bin())
+        .args(["bench", "plan", "--repeats", "600"])
+        .output()
+        .unwrap();
+    assert!(!String::from_utf8_lossy(&out.stderr).contains('…'));
+}
