@@ -136,7 +136,10 @@ pub struct Forecast {
     pub threshold_pa: f64,
     /// P_c − min_x P now (Pa; positive = stable).
     pub margin_pa: f64,
-    /// The smallest margin over the horizon under the schedule (Pa).
+    /// The smallest margin over the horizon under the schedule (Pa), unclamped: negative when
+    /// the fault fails within the horizon (how far past P_c the layer goes by its end; past
+    /// the failure it is followed on a longer step, and the error bound covers the failure's
+    /// time and pressure, not this figure).
     pub min_margin_pa: f64,
     pub horizon_s: f64,
     pub fails_within_horizon: bool,
@@ -420,11 +423,8 @@ fn analytic_answer(
     let horizon = request.horizon_s;
     let centre = analytic_centre_pa(p, kind, horizon)?;
     let fails = failure.is_some();
-    let min_margin = if fails {
-        0.0
-    } else {
-        (p.threshold_pa - centre.value).min(p.threshold_pa - p.initial_pressure_pa)
-    };
+    // Unclamped: past a failure the centre is above P_c and the margin negative.
+    let min_margin = (p.threshold_pa - centre.value).min(p.threshold_pa - p.initial_pressure_pa);
     let boundary_now = if p.staircase {
         // At t = 0 the first step is applied.
         p.initial_pressure_pa + p.step_pa
@@ -484,6 +484,19 @@ fn analytic_lowest_pressure_pa(p: &Problem, until_s: f64) -> f64 {
         p.rate_pa_s / p.k_beta * exposure_s
     };
     p.initial_pressure_pa - sink_pa
+}
+
+/// The schedule P^b follows after now under `request`: its own, or the scene's protocol (the
+/// first step one hold after the last measured sample, or at the scene's start).
+pub fn schedule_after_now(scene: &Scene, request: &ForecastRequest) -> Schedule {
+    request.schedule.clone().unwrap_or_else(|| {
+        let first_step_s = if request.history.is_some() {
+            scene.hold_s
+        } else {
+            0.0
+        };
+        protocol_schedule(scene, first_step_s)
+    })
 }
 
 /// The scene's protocol as a schedule from an equilibrated start at `now`.
@@ -575,8 +588,13 @@ fn fraction_above(state: &FdState, boundary_pa: f64, threshold: f64) -> f64 {
     above / n as f64
 }
 
-/// Runs `path` from `state` to `t_end_s`, returning the smallest margin, the first crossing
-/// (time, boundary pressure), stopping there, and the pressures passed through.
+/// How much longer the solver step is past a failure, where only the smallest margin is still
+/// wanted (see [`scan`]).
+const POST_FAILURE_STEP_FACTOR: f64 = 8.0;
+
+/// Runs `path` from `state` to `t_end_s`, returning the smallest margin over the whole span
+/// (negative past a failure), the first crossing (time, boundary pressure) and the pressures
+/// passed through up to it.
 fn scan(
     solver: &FiniteDifference,
     grid: &Grid,
@@ -596,20 +614,30 @@ fn scan(
         state.interior_pa.iter_mut().for_each(|u| *u -= drop);
     }
     let mut range = PressureRange::of(state, b0);
-    if m0 <= 0.0 {
-        return Scanned {
-            min_margin_pa: min_margin,
-            fail: Some((state.t_s, b0)),
-            range,
-        };
-    }
-    let t_fail = solver.first_crossing(grid, path, stepping, state, t_end_s, threshold, |s, b| {
-        min_margin = min_margin.min(threshold - min_pressure(s, b));
-        range.widen(PressureRange::of(s, b));
-    });
-    let fail = t_fail.map(|t| (t, path.pressure_left_pa(t)));
+    let fail = if m0 <= 0.0 {
+        Some((state.t_s, b0))
+    } else {
+        solver
+            .first_crossing(grid, path, stepping, state, t_end_s, threshold, |s, b| {
+                min_margin = min_margin.min(threshold - min_pressure(s, b));
+                range.widen(PressureRange::of(s, b));
+            })
+            .map(|t| (t, path.pressure_left_pa(t)))
+    };
     if fail.is_some() {
         min_margin = min_margin.min(0.0);
+        // The smallest margin is reported unclamped (negative = beyond failure): follow the
+        // layer on to the end, with a threshold no pressure reaches. Past the failure the
+        // figure says how far beyond P_c the layer goes, not when: a step
+        // POST_FAILURE_STEP_FACTOR times longer (Crank–Nicolson is stable at any step, and
+        // every jump is still landed on) keeps that cheap on long horizons.
+        let coarse = Stepping {
+            dt_s: stepping.dt_s * POST_FAILURE_STEP_FACTOR,
+            ..stepping
+        };
+        solver.first_crossing(grid, path, coarse, state, t_end_s, f64::INFINITY, |s, b| {
+            min_margin = min_margin.min(threshold - min_pressure(s, b));
+        });
     }
     Scanned {
         min_margin_pa: min_margin,
@@ -624,26 +652,14 @@ fn fd_forecast(
     request: &ForecastRequest,
 ) -> Result<Forecast, ForecastError> {
     // Without a history: the scene's equilibrated start, its protocol from now.
-    let (history, schedule) = match &request.history {
-        Some(h) => (
-            h.clone(),
-            request
-                .schedule
-                .clone()
-                .unwrap_or_else(|| protocol_schedule(scene, scene.hold_s)),
-        ),
-        None => (
-            MeasuredHistory::new(vec![0.0], vec![p.initial_pressure_pa], "scene start").map_err(
-                |e| ModelError::NotApplicable {
-                    rung: "fd",
-                    reason: e.to_string(),
-                },
-            )?,
-            request
-                .schedule
-                .clone()
-                .unwrap_or_else(|| protocol_schedule(scene, 0.0)),
-        ),
+    let schedule = schedule_after_now(scene, request);
+    let history = match &request.history {
+        Some(h) => h.clone(),
+        None => MeasuredHistory::new(vec![0.0], vec![p.initial_pressure_pa], "scene start")
+            .map_err(|e| ModelError::NotApplicable {
+                rung: "fd",
+                reason: e.to_string(),
+            })?,
     };
     let stats = HistoryStats::of(&history, p.k_beta);
     let plan = FdPlan::new(scene, p, request, &history, &stats, schedule);
@@ -1007,11 +1023,7 @@ impl<'a> FdPlan<'a> {
                     boundary_pressure_pa: b_now,
                     threshold_pa: threshold,
                     margin_pa: fine.margin_pa,
-                    min_margin_pa: if fail.is_some() {
-                        0.0
-                    } else {
-                        fine.min_margin_pa
-                    },
+                    min_margin_pa: fine.min_margin_pa,
                     horizon_s: self.horizon_s,
                     fails_within_horizon: fail.is_some(),
                     t_fail_s: fail.map(|(t, _)| t - now),
