@@ -898,7 +898,7 @@ fn advise(
             ),
         );
     }
-    if !f.validity.is_empty() {
+    if f.validity.iter().any(|v| !v.is_coverage()) {
         // A forecast the model cannot stand behind never advises a raise.
         let flags: Vec<String> = f.validity.iter().map(ToString::to_string).collect();
         return (

@@ -118,6 +118,8 @@ pub enum Error {
     Coupled(#[from] coupled::CoupledError),
     #[error(transparent)]
     Campaign(#[from] campaign::CampaignError),
+    #[error(transparent)]
+    Calibration(#[from] calibration::CalibrationError),
     #[error("cannot write {path}: {message}")]
     Output { path: String, message: String },
 }
@@ -144,6 +146,7 @@ impl Error {
             Error::Fluid(e) => e.is_input_error(),
             Error::Coupled(e) => e.is_input_error(),
             Error::Campaign(e) => e.is_input_error(),
+            Error::Calibration(e) => e.is_input_error(),
             Error::Output { .. } => false,
         }
     }

@@ -106,6 +106,14 @@ impl fmt::Display for Validity {
     }
 }
 
+impl Validity {
+    /// Whether this flag is about the calibration's coverage (the answer stands, on a widened
+    /// band) rather than the physics (the answer is outside the model).
+    pub fn is_coverage(&self) -> bool {
+        matches!(self, Validity::OutsideCalibration { .. })
+    }
+}
+
 /// The limits crossed by an answer whose pressures range over [`lowest_pa`, `highest_pa`]
 /// (excess Pa; `lowest_is_bound` when the lowest is a lower bound) and which predicts failure
 /// at `p_fail_pa`, if it does.

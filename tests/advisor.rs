@@ -132,7 +132,10 @@ fn silence_hold_is_chained_deterministic_and_resumes_at_once() {
 #[test]
 fn a_forecast_outside_the_models_validity_is_a_hold_naming_it() {
     let scene = Scene::builtin_default()
-        .with_overrides(&["packing.k_beta=0.01", "injection.staircase_sink=\"impulsive\""])
+        .with_overrides(&[
+            "packing.k_beta=0.01",
+            "injection.staircase_sink=\"impulsive\"",
+        ])
         .unwrap();
     let settings = AdvisorSettings {
         horizon_s: 5.0,
@@ -142,7 +145,11 @@ fn a_forecast_outside_the_models_validity_is_a_hold_naming_it() {
     let mut decisions = Vec::new();
     for i in 0..=30 {
         let t = i as f64 * 0.1;
-        if let Some(d) = advisor.on_sample(&sample(t, staircase(t))).unwrap().decision {
+        if let Some(d) = advisor
+            .on_sample(&sample(t, staircase(t)))
+            .unwrap()
+            .decision
+        {
             decisions.push(d);
         }
     }

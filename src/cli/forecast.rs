@@ -2,7 +2,8 @@
 
 use super::{SceneArgs, output, read_input as read};
 use faultmargin::Error;
-use faultmargin::forecast::{Forecast, ForecastRequest, forecast, schedule_after_now};
+use faultmargin::calibration::banded_forecast;
+use faultmargin::forecast::{Forecast, ForecastRequest, schedule_after_now};
 use faultmargin::planner::verify::{MarginPoint, margin_curve_along};
 use faultmargin::plot::{Chart, HLine, write_svg};
 use faultmargin::protocol::{MeasuredHistory, Schedule};
@@ -57,7 +58,7 @@ pub fn run(a: &ForecastArgs) -> Result<(), Error> {
         a.horizon_s,
         a.tolerance_pa,
     )?;
-    let f = super::progress::run("forecasting", || forecast(&scene, &request))?;
+    let f = super::progress::run("forecasting", || banded_forecast(&scene, &request))?;
     if let Some(path) = &a.svg {
         let curve = margin_curve_along(
             &scene,
@@ -141,7 +142,9 @@ fn opt_pa(v: Option<f64>) -> String {
 }
 
 fn print_text(scene: &Scene, f: &Forecast, from_history: bool) {
-    let verdict = if f.margin_pa <= 0.0 {
+    let verdict = if f.validity.iter().any(|v| !v.is_coverage()) {
+        "OUTSIDE THE MODEL'S VALIDITY (see below): not a forecast to act on"
+    } else if f.margin_pa <= 0.0 {
         "FAILED: the least-pressurised point is at or above P_c now"
     } else if f.fails_within_horizon {
         "fails within the horizon under this schedule"
@@ -205,6 +208,15 @@ fn print_text(scene: &Scene, f: &Forecast, from_history: bool) {
         },
         1e3 * f.compute_time_s
     );
+    if scene.file.calibration.is_some() {
+        println!(
+            "  calibration band             = worst corner reported; {:.3e} Pa from the band's value",
+            f.error_budget.parameters_pa
+        );
+    }
+    for flag in &f.validity {
+        println!("  {flag}");
+    }
     println!("  why: {}", f.reason);
 }
 

@@ -187,6 +187,15 @@ fn pfail(scene: &Scene, only: Option<RungKind>, json: bool) -> Result<(), Error>
         best.t_error_bound_s,
         best.model.name()
     );
+    for flag in faultmargin::validity::check(
+        &Problem::from_scene(&scene),
+        f64::INFINITY,
+        true,
+        0.0,
+        Some(best.p_fail_pa),
+    ) {
+        println!("{flag}");
+    }
     if only.is_none() {
         let mut table = Table::new(&[
             ("rung", Align::Left),

@@ -4,8 +4,9 @@
 use super::SceneArgs;
 use super::output::{self, Align, Table};
 use faultmargin::Error;
+use faultmargin::calibration::banded_plan;
 use faultmargin::planner::verify::{MarginPoint, margin_curve};
-use faultmargin::planner::{Constraints, Plan, Proposal, StepSizes, plan};
+use faultmargin::planner::{Constraints, Plan, Proposal, StepSizes};
 use faultmargin::plot::{Chart, Curve, HLine, write_svg};
 use faultmargin::scene::Scene;
 use faultmargin::units::{parse_pressure, parse_rate_pa_s};
@@ -145,7 +146,7 @@ pub fn run(a: &PlanArgs) -> Result<(), Error> {
         None => None,
     };
     let c = constraints(scene, a)?;
-    let plan = super::progress::run("planning", || plan(scene, history.as_ref(), &c))?;
+    let plan = super::progress::run("planning", || banded_plan(scene, history.as_ref(), &c))?;
     let diffusion_s = scene.length_m().powi(2) / scene.diffusivity_m2_s;
     let t_end = plan.schedule.last_time_s() + 0.5 * diffusion_s;
     let curve = margin_curve(scene, history.as_ref(), &plan.schedule, t_end, 256, 800)?;
@@ -299,6 +300,9 @@ fn print_text(scene: &Scene, plan: &Plan, curve: &[MarginPoint]) {
     }
     candidates.print();
     println!("  planned in {:.3} ms", plan.compute_time_s * 1e3);
+    for flag in &plan.validity {
+        println!("  {flag}");
+    }
     println!("  why: {}", plan.reason);
 }
 
