@@ -188,7 +188,7 @@ fn pfail(scene: &Scene, only: Option<RungKind>, json: bool) -> Result<(), Error>
         best.model.name()
     );
     for flag in faultmargin::validity::check(
-        &Problem::from_scene(&scene),
+        &Problem::from_scene(scene),
         f64::INFINITY,
         true,
         0.0,
