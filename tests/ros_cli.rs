@@ -50,3 +50,29 @@ fn an_audit_log_that_cannot_be_opened_stops_the_node_with_a_clear_message() {
     assert!(err.contains("cannot open the audit log"), "{err}");
     assert!(err.contains(path.to_str().unwrap()), "{err}");
 }
+
+mod ros_support;
+
+/// A log past `audit.verify_on_exit_max_bytes` is finished at SIGINT but not verified there (the
+/// exit stays short whatever the log's length), the node says how to check it, and it verifies.
+#[test]
+fn a_log_too_long_to_verify_on_exit_is_finished_and_named() {
+    let dir = std::env::temp_dir().join(format!("faultmargin-exit-verify-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let audit = dir.join("node.mcap");
+    let mut cmd = Command::new(ros_support::exe());
+    cmd.args(["node", "--domain", "229", "--audit"])
+        .arg(&audit)
+        .args(["--set", "node.audit.verify_on_exit_max_bytes=1"]);
+    let node = ros_support::RunningNode::start(cmd);
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let (status, took, log) = node.stop("INT", std::time::Duration::from_secs(10));
+    assert!(status.success(), "{status}\n{log}");
+    assert!(took.as_secs_f64() < 1.0, "exit took {took:?}\n{log}");
+    assert!(log.contains("audit log not verified on exit"), "{log}");
+    assert!(log.contains("faultmargin audit verify"), "{log}");
+    let verified =
+        ros_support::faultmargin(&["audit".as_ref(), "verify".as_ref(), audit.as_os_str()]);
+    assert!(verified.starts_with("OK"), "{verified}");
+    std::fs::remove_dir_all(&dir).ok();
+}

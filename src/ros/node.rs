@@ -2,7 +2,8 @@
 //! boundary pressure) and three publishers (schedule, forecast, `/diagnostics`), all run by one
 //! smol `LocalExecutor` with the node's spinner. Each wake-up drains the subscription, so a
 //! burst never leaves the node behind. It owns the order of effects (audit log first, then
-//! publish) and the shutdown order (stop the main future, finish and verify the audit log, drop
+//! publish) and the shutdown order (stop the main future, finish the audit log and verify it if
+//! it is small enough to keep the exit short ([`EXIT_VERIFY_MAX_BYTES`]), drop
 //! the DDS entities, the node, the executor, then the context), so peers see the node leave.
 //!
 //! No forecast runs on the executor: the loop awaits samples, ticks, the stop signal and the
@@ -73,6 +74,16 @@ pub struct NodeConfig {
     /// Log every decision on stderr (demos; off for benchmarks).
     pub log_decisions: bool,
 }
+
+/// The largest audit log the node verifies on exit by default (bytes;
+/// `audit.verify_on_exit_max_bytes`). `verify` reads about 85 MB/s here
+/// (a 1.2 GB log in 14 s, `docs/runs/2026-12-24-audit-verify-memory/`), so this keeps the exit
+/// after SIGINT/SIGTERM within about half a second; a longer log is finished and left for
+/// `faultmargin audit verify`, which the node names.
+pub const EXIT_VERIFY_MAX_BYTES: u64 = 40_000_000;
+
+/// `verify`'s measured reading speed (bytes/s), for the message that says why it was skipped.
+const VERIFY_BYTES_PER_S: f64 = 85e6;
 
 /// Most samples taken in one wake-up before the loop serves its ticks and stop signal again.
 pub const MAX_BATCH: usize = 10_000;
@@ -575,7 +586,23 @@ pub fn run_node(
             Ok(()) => log("audit log finished"),
             Err(e) => log(&format!("audit log could not be finished: {e}")),
         }
+        let verify_max_bytes = settings.audit.verify_on_exit_max_bytes;
+        let log_bytes = audit_path
+            .as_ref()
+            .and_then(|p| std::fs::metadata(p).ok())
+            .map_or(0, |m| m.len());
         if r.is_ok()
+            && let Some(path) = &audit_path
+            && log_bytes > verify_max_bytes
+        {
+            log(&format!(
+                "audit log not verified on exit: at {:.0} MB it would hold the exit for about {:.0} s; \
+                 check it with `faultmargin audit verify {}`",
+                log_bytes as f64 / 1e6,
+                log_bytes as f64 / VERIFY_BYTES_PER_S,
+                path.display()
+            ));
+        } else if r.is_ok()
             && let Some(path) = &audit_path
         {
             let v = crate::audit::verify::verify_file(path)

@@ -136,11 +136,29 @@ fn default_max_stamp_offset_s() -> f64 {
 }
 
 /// The audit log.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AuditSection {
     /// MCAP file to write; empty = no audit log.
     pub file: String,
+    /// The largest log the node verifies on exit (bytes); a longer one is finished and left
+    /// for `faultmargin audit verify`, so the exit after SIGINT stays short. Default
+    /// [`super::node::EXIT_VERIFY_MAX_BYTES`].
+    #[serde(default = "default_verify_on_exit_max_bytes")]
+    pub verify_on_exit_max_bytes: u64,
+}
+
+impl Default for AuditSection {
+    fn default() -> Self {
+        AuditSection {
+            file: String::new(),
+            verify_on_exit_max_bytes: default_verify_on_exit_max_bytes(),
+        }
+    }
+}
+
+fn default_verify_on_exit_max_bytes() -> u64 {
+    super::node::EXIT_VERIFY_MAX_BYTES
 }
 
 /// Everything `faultmargin node` is configured with.
