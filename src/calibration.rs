@@ -19,6 +19,10 @@ use crate::scene::{Scene, SceneError};
 use crate::validity::Validity;
 use serde::{Deserialize, Serialize};
 
+/// The most a band is widened for a scene outside the covered ranges: a scene more than this
+/// many times beyond them is refused, whatever `outside` says.
+pub const MAX_WIDENING: f64 = 10.0;
+
 /// The calibration file format this engine reads.
 pub const CALIBRATION_FORMAT: u32 = 1;
 
@@ -80,7 +84,8 @@ pub struct Provenance {
 #[serde(rename_all = "kebab-case")]
 pub enum OutsidePolicy {
     /// Answer, flagged, with every band widened by the factor by which the scene lies outside
-    /// (a loading number twice the highest covered doubles each band's half-widths).
+    /// (a loading number twice the highest covered doubles each band's half-widths), up to
+    /// [`MAX_WIDENING`]; μ and Kβ stay above half their fitted low ends.
     Widen,
     /// Refuse with the range and the value.
     Refuse,
@@ -115,8 +120,9 @@ pub enum CalibrationError {
     Format { found: u32 },
     #[error(
         "the scene's {group} = {value:.4e} is outside the calibration's covered range \
-         [{low:.4e}, {high:.4e}] and the calibration says `outside = \"refuse\"`: calibrate \
-         on runs that cover it, or remove the scene's calibration"
+         [{low:.4e}, {high:.4e}] (and the calibration says `outside = \"refuse\"`, or the \
+         scene is more than {MAX_WIDENING}× beyond it): calibrate on runs that cover it, or \
+         remove the scene's calibration"
     )]
     Outside {
         group: &'static str,
@@ -214,12 +220,21 @@ impl Calibration {
                     high: range.high,
                 });
             }
-            // By how many times the value lies beyond the nearest end (≥ 1).
+            // By how many times the value lies beyond the nearest end (≥ 1). Past
+            // MAX_WIDENING the band says nothing: refused whatever the policy.
             let factor = if value > range.high {
                 value / range.high.max(f64::MIN_POSITIVE)
             } else {
                 range.low / value.max(f64::MIN_POSITIVE)
             };
+            if !(factor <= MAX_WIDENING) {
+                return Err(CalibrationError::Outside {
+                    group,
+                    value,
+                    low: range.low,
+                    high: range.high,
+                });
+            }
             widen = widen.max(factor.max(1.0));
             flags.push(Validity::OutsideCalibration {
                 group: group.to_string(),
@@ -286,8 +301,10 @@ pub fn banded_forecast(
     let (nominal_scene, corners) = cal.corner_scenes(scene, widen)?;
     let nominal = forecast(&nominal_scene, request)?;
     let mut worst: Option<Forecast> = None;
+    let mut corner_flags: Vec<Validity> = nominal.validity.clone();
     for corner in &corners {
         let f = forecast(corner, request)?;
+        corner_flags.extend(f.validity.iter().cloned());
         let worse = match &worst {
             None => true,
             Some(w) => worse_than(&f, w),
@@ -299,6 +316,17 @@ pub fn banded_forecast(
     let mut worst = worst.unwrap_or_else(|| nominal.clone());
     if worse_than(&nominal, &worst) {
         worst = nominal.clone();
+    }
+    // A limit any corner crosses is reported, whichever corner answers: the deepest suction
+    // comes with the strongest sink (the lowest Kβ), the earliest failure with the weakest.
+    for flag in corner_flags {
+        if !worst
+            .validity
+            .iter()
+            .any(|v| std::mem::discriminant(v) == std::mem::discriminant(&flag))
+        {
+            worst.validity.push(flag);
+        }
     }
     worst.error_budget.parameters_pa = (nominal.min_margin_pa - worst.min_margin_pa)
         .abs()
@@ -379,7 +407,9 @@ impl CalibrationRun {
     }
 }
 
-/// Confidence of the bands a fit states (two-sided).
+/// Confidence of each band a fit states (two-sided, marginal: μ and Kβ each hold their true
+/// value at this rate; the box of their corners, which forecasts and plans take the worst of,
+/// holds both at once at least 1 − 2 × (1 − this), 90 %).
 pub const BAND_CONFIDENCE: f64 = 0.95;
 
 /// The least-squares line of `eq:pfail` through runs, in σn:

@@ -323,21 +323,17 @@ fn analytic_centre_pa(p: &Problem, kind: RungKind, t_s: f64) -> Result<Summed, M
             // eq:pfail's profile: the boundary minus the steady lag; the dropped modes sum to at
             // most A Σ_odd n⁻³ e^{−n²λt} ≤ A (7ζ(3)/8) e^{−λt}.
             let ramp = p.initial_pressure_pa + p.rate_pa_s * t_s - p.steady_lag_pa();
-            let mut bound = p.mode_amplitude_pa() * 1.051_800 * (-p.lambda_1_s() * t_s).exp();
-            if p.staircase {
-                bound += p.step_pa;
-            }
+            let bound = p.mode_amplitude_pa() * 1.051_800 * (-p.lambda_1_s() * t_s).exp();
+            // The staircase's centre lies in [ramp + lo, ramp + hi] (`Staircase::
+            // lead_over_ramp_pa`): the band's middle, with its half-width added to the bound.
+            let (lo, hi) = if p.staircase {
+                Staircase::lead_over_ramp_pa(p)
+            } else {
+                (0.0, 0.0)
+            };
             Ok(Summed {
-                value: if p.staircase {
-                    ramp + 0.5 * p.step_pa
-                } else {
-                    ramp
-                },
-                error_bound: if p.staircase {
-                    bound - 0.5 * p.step_pa
-                } else {
-                    bound
-                },
+                value: ramp + 0.5 * (lo + hi),
+                error_bound: bound + 0.5 * (hi - lo),
                 terms: 0,
             })
         }
@@ -423,8 +419,20 @@ fn analytic_answer(
     let horizon = request.horizon_s;
     let centre = analytic_centre_pa(p, kind, horizon)?;
     let fails = failure.is_some();
+    // Under the impulsive sink each step drops the centre at once and it recovers through the
+    // hold, so the highest centre before the horizon may be the one just before the last step.
+    let completed = (horizon / p.hold_s).floor();
+    let before_last_step = if p.staircase && p.sink == StaircaseSink::Impulsive && completed >= 1.0
+    {
+        let t = completed * p.hold_s - 1e-6 * p.hold_s;
+        Some(analytic_centre_pa(p, kind, t)?.value)
+    } else {
+        None
+    };
+    let highest_centre_pa = before_last_step.map_or(centre.value, |c| c.max(centre.value));
     // Unclamped: past a failure the centre is above P_c and the margin negative.
-    let min_margin = (p.threshold_pa - centre.value).min(p.threshold_pa - p.initial_pressure_pa);
+    let min_margin =
+        (p.threshold_pa - highest_centre_pa).min(p.threshold_pa - p.initial_pressure_pa);
     let boundary_now = if p.staircase {
         // At t = 0 the first step is applied.
         p.initial_pressure_pa + p.step_pa

@@ -292,7 +292,7 @@ impl Staircase {
     /// The band [lo, hi] (Pa) that the staircase's centre keeps about the ramp proxy's at every
     /// time (see the module doc): [0, ΔP] under the uniform sink, [−ΔP/Kβ, ΔP(1 + 1/Kβ)] under
     /// the impulsive one.
-    fn lead_over_ramp_pa(p: &Problem) -> (f64, f64) {
+    pub(crate) fn lead_over_ramp_pa(p: &Problem) -> (f64, f64) {
         match p.sink {
             StaircaseSink::Uniform => (0.0, p.step_pa),
             StaircaseSink::Impulsive => (-p.step_pa / p.k_beta, p.step_pa * (1.0 + 1.0 / p.k_beta)),
@@ -406,9 +406,13 @@ impl Staircase {
                 "the fd rung answers",
             ));
         }
-        Ok(self
-            .scan(p, first, end)?
-            .filter(|f| f.t_fail_s <= horizon_s))
+        match self.scan(p, first, end)? {
+            Some(f) => Ok((f.t_fail_s <= horizon_s).then_some(f)),
+            // The window proves a failure by t_b: a sampled search that missed it (a crossing
+            // and recrossing inside one sampling interval) must not read as "no failure".
+            None if t_b <= horizon_s => Ok(Some(Self::window_answer(p, t_a, t_b))),
+            None => Ok(None),
+        }
     }
 
     /// The centre pressure at `t_s` (Pa, excess) with its bound, by the cheapest way the work
@@ -620,7 +624,12 @@ mod tests {
             ..Staircase::default()
         };
         for (i, p) in scenes().iter().enumerate() {
-            let searched = rung.predict(p).expect("the search answers");
+            // The search of every hold, which knows nothing of the window.
+            let first = Staircase::first_possible_hold(p);
+            let searched = rung
+                .scan(p, first, first + 2_000_000)
+                .expect("the full search runs")
+                .expect("the full search finds a failure");
             let (t_a, t_b) = Staircase::failure_window_s(p).expect("a window");
             let window = Staircase::window_answer(p, t_a, t_b);
             assert!(
