@@ -227,7 +227,7 @@ impl Calibration {
             } else {
                 range.low / value.max(f64::MIN_POSITIVE)
             };
-            if !(factor <= MAX_WIDENING) {
+            if factor.is_nan() || factor > MAX_WIDENING {
                 return Err(CalibrationError::Outside {
                     group,
                     value,
