@@ -1,6 +1,6 @@
 //! [`AuditWriter`]: writes one audit log (format in [`crate::audit`]).
 //!
-//! Memory: the writer streams through [`super::sink`], holding the open chunk and the
+//! Memory: the writer goes through the streaming sink (`sink.rs`), holding the open chunk and the
 //! channels' counters only; the summary's indexes are spilled to an unlinked file beside the
 //! log, so a node that writes for days stays flat.
 //!

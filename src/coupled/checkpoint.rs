@@ -377,7 +377,7 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     result
 }
 
-/// Reads a checkpoint's header (its state is decoded by [`Checkpoint::restore`]).
+/// Reads a checkpoint's header (its state is decoded by `Checkpoint::restore`).
 pub fn read(path: &Path) -> Result<Checkpoint, CheckpointError> {
     let bytes = std::fs::read(path).map_err(|e| CheckpointError::Read {
         path: path.display().to_string(),
