@@ -230,16 +230,7 @@ fn a_forecast_of_suction_is_flagged_outside_validity() {
             _ => None,
         })
     };
-    let analytic = forecast(
-        &scene,
-        &ForecastRequest {
-            history: None,
-            schedule: None,
-            horizon_s: 300.0,
-            tolerance_pa: 10.0,
-        },
-    )
-    .unwrap();
+    let analytic = forecast(&scene, &protocol_request(300.0)).unwrap();
     let lowest = suction(&analytic.validity).expect("the analytic forecast flags suction");
     assert!(lowest < scene.file.fluid.vapour_pressure_pa, "{lowest}");
     assert!(
@@ -270,20 +261,11 @@ fn a_forecast_of_suction_is_flagged_outside_validity() {
 /// The shipped scenes stay inside the model's validity.
 #[test]
 fn the_shipped_scenes_forecast_inside_validity() {
-    use faultmargin::forecast::{ForecastRequest, forecast};
+    use faultmargin::forecast::forecast;
     for name in ["paper_L72", "paper_L192", "paper_L384"] {
         let path = format!("{}/configs/{name}.toml", env!("CARGO_MANIFEST_DIR"));
         let scene = faultmargin::scene::Scene::from_path(std::path::Path::new(&path), &[]).unwrap();
-        let f = forecast(
-            &scene,
-            &ForecastRequest {
-                history: None,
-                schedule: None,
-                horizon_s: 600.0,
-                tolerance_pa: 10.0,
-            },
-        )
-        .unwrap();
+        let f = forecast(&scene, &protocol_request(600.0)).unwrap();
         assert!(f.validity.is_empty(), "{name}: {:?}", f.validity);
     }
 }
@@ -291,19 +273,10 @@ fn the_shipped_scenes_forecast_inside_validity() {
 /// A failure pressure beyond σn (a tiny Kβ makes the lag exceed the normal stress) is flagged.
 #[test]
 fn a_failure_beyond_the_normal_stress_is_flagged() {
-    use faultmargin::forecast::{ForecastRequest, forecast};
+    use faultmargin::forecast::forecast;
     use faultmargin::validity::Validity;
     let scene = scene_with(&[("packing.k_beta", "0.01".into())]).unwrap();
-    let f = forecast(
-        &scene,
-        &ForecastRequest {
-            history: None,
-            schedule: None,
-            horizon_s: 600.0,
-            tolerance_pa: 10.0,
-        },
-    )
-    .unwrap();
+    let f = forecast(&scene, &protocol_request(600.0)).unwrap();
     assert!(f.fails_within_horizon);
     assert!(
         f.validity
@@ -312,4 +285,14 @@ fn a_failure_beyond_the_normal_stress_is_flagged() {
         "{:?}",
         f.validity
     );
+}
+
+/// The scene's own protocol from its start over `horizon_s`, to 10 Pa.
+fn protocol_request(horizon_s: f64) -> faultmargin::forecast::ForecastRequest {
+    faultmargin::forecast::ForecastRequest {
+        history: None,
+        schedule: None,
+        horizon_s,
+        tolerance_pa: 10.0,
+    }
 }

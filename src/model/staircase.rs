@@ -599,6 +599,15 @@ mod tests {
         out
     }
 
+    /// The first failure by a search of every hold from the first the boundary can fail in,
+    /// which knows nothing of the window.
+    fn search_every_hold(rung: &Staircase, p: &Problem) -> FailurePrediction {
+        let first = Staircase::first_possible_hold(p);
+        rung.scan(p, first, first + 2_000_000)
+            .expect("the full search runs")
+            .expect("the full search finds a failure")
+    }
+
     #[test]
     fn the_window_search_finds_the_failure_a_search_of_every_hold_finds() {
         let rung = Staircase {
@@ -607,11 +616,7 @@ mod tests {
         };
         for (i, p) in scenes().iter().enumerate() {
             let windowed = rung.predict(p).expect("the windowed search answers");
-            let first = Staircase::first_possible_hold(p);
-            let every = rung
-                .scan(p, first, first + 2_000_000)
-                .expect("the full search runs")
-                .expect("the full search finds a failure");
+            let every = search_every_hold(&rung, p);
             assert_eq!(windowed.t_fail_s, every.t_fail_s, "scene {i}");
             assert_eq!(windowed.p_fail_pa, every.p_fail_pa, "scene {i}");
         }
@@ -624,12 +629,7 @@ mod tests {
             ..Staircase::default()
         };
         for (i, p) in scenes().iter().enumerate() {
-            // The search of every hold, which knows nothing of the window.
-            let first = Staircase::first_possible_hold(p);
-            let searched = rung
-                .scan(p, first, first + 2_000_000)
-                .expect("the full search runs")
-                .expect("the full search finds a failure");
+            let searched = search_every_hold(&rung, p);
             let (t_a, t_b) = Staircase::failure_window_s(p).expect("a window");
             let window = Staircase::window_answer(p, t_a, t_b);
             assert!(
