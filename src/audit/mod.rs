@@ -43,6 +43,7 @@
 //! Version 1 logs (a chain over decisions and inputs only) are refused by `verify` and
 //! `recover` with a message saying so; `show` and `replay` still read them.
 
+pub mod bag;
 pub mod bench;
 pub mod chain;
 pub mod reader;

@@ -179,6 +179,24 @@ pub fn walk<R: Read + Seek>(
     options: WalkOptions,
     visit: &mut dyn FnMut(Event<'_>) -> Result<(), AuditError>,
 ) -> Result<WalkEnd, Stop> {
+    if let Err(e) = input.seek(SeekFrom::Start(options.start.unwrap_or(0))) {
+        return Err(Stop::Visitor(AuditError::Io {
+            path: String::new(),
+            message: e.to_string(),
+        }));
+    }
+    walk_read(input, Some(len), options, visit)
+}
+
+/// [`walk`] over a stream positioned at the file's first byte (or at `options.start`): a
+/// decompressing reader, say, which cannot seek. With `len` None the file's length is not
+/// checked against what was read.
+pub fn walk_read<R: Read>(
+    input: &mut R,
+    len: Option<u64>,
+    options: WalkOptions,
+    visit: &mut dyn FnMut(Event<'_>) -> Result<(), AuditError>,
+) -> Result<WalkEnd, Stop> {
     let resync = options.start.is_some();
     let mut pos = options.start.unwrap_or(mcap::MAGIC.len() as u64);
     // A walk resumed mid-file cannot check the data- and summary-section CRCs: the crate hashes
@@ -193,13 +211,6 @@ pub fn walk<R: Read + Seek>(
             .with_validate_summary_section_crc(!resync)
             .with_record_length_limit(MAX_RECORD_BYTES),
     );
-    let first_byte = if resync { pos } else { 0 };
-    if let Err(e) = input.seek(SeekFrom::Start(first_byte)) {
-        return Err(Stop::Visitor(AuditError::Io {
-            path: String::new(),
-            message: e.to_string(),
-        }));
-    }
     let mut read_so_far = if resync { pos } else { 0 };
     let mut chunks = 0usize;
     let mut seen_data_end = false;
@@ -315,7 +326,7 @@ pub fn walk<R: Read + Seek>(
             }
         }
     }
-    if !resync && read_so_far != len {
+    if let Some(len) = len.filter(|&len| !resync && read_so_far != len) {
         return Err(Stop::Damage(Damage {
             offset: read_so_far,
             truncated: false,

@@ -21,16 +21,16 @@
 //! The replayed decisions are then compared with the recorded ones byte for byte
 //! ([`Comparison`]): "N of N decisions identical to the recorded ones", or the first that differs.
 
-use super::reader::{Mode, read_file};
+use super::bag::{self, Bag, Item, Want};
 use super::{AuditError, AuditOptions, AuditWriter, RunInfo};
 use crate::advisor::{
     Advisor, AdvisorSettings, AdvisorStep, Forecaster, LoggedDecision, SampleOutcome, Trigger,
     is_silence_decision,
 };
-use crate::msgs::{Decision, FluidPressure, RosMessage, Time, from_cdr};
+use crate::msgs::{Decision, FluidPressure, Time, from_cdr};
 use crate::scene::Scene;
 use serde::Serialize;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 /// The samples of one topic of a recording, in recording order.
@@ -50,208 +50,72 @@ pub struct Recording {
     pub decisions: Option<Vec<Vec<u8>>>,
 }
 
-/// The `.mcap` files of a bag directory in recording order (from `metadata.yaml`'s
-/// `relative_file_paths` when present, else by name), or the file itself.
-pub fn recording_files(path: &Path) -> Result<Vec<PathBuf>, AuditError> {
-    let p = path.display().to_string();
-    if !path.exists() {
-        return Err(AuditError::Io {
-            path: p,
-            message: "no such file or directory".into(),
-        });
-    }
-    if !path.is_dir() {
-        return Ok(vec![path.to_path_buf()]);
-    }
-    let meta = path.join("metadata.yaml");
-    let mut files = Vec::new();
-    if let Ok(text) = std::fs::read_to_string(&meta) {
-        if let Some(line) = text
-            .lines()
-            .find(|l| l.trim_start().starts_with("storage_identifier:"))
-        {
-            let id = line
-                .split(':')
-                .nth(1)
-                .unwrap_or("")
-                .trim()
-                .trim_matches('\'');
-            if id != "mcap" {
-                return Err(AuditError::Recording {
-                    path: meta.display().to_string(),
-                    message: format!(
-                        "storage_identifier is `{id}`; only MCAP recordings can be replayed \
-                         (record with `ros2 bag record -s mcap`, or convert the bag)"
-                    ),
-                });
+/// What a recording's decision channel says, gathered as it is read.
+#[derive(Default)]
+struct DecisionNotes {
+    silences: Vec<(usize, Time)>,
+    logged: Vec<(usize, LoggedDecision)>,
+    /// A decision that names no input: the log predates input indices, so only its holds are
+    /// placed.
+    unnamed: bool,
+    decisions: Vec<Vec<u8>>,
+}
+
+impl DecisionNotes {
+    fn add(&mut self, payload: &[u8], samples_before: u64) {
+        let before = samples_before as usize;
+        self.decisions.push(payload.to_vec());
+        if let Ok(d) = from_cdr::<Decision>(payload) {
+            if is_silence_decision(&d) {
+                self.silences.push((before, d.header.stamp));
             }
-        }
-        let mut in_list = false;
-        for line in text.lines() {
-            let t = line.trim();
-            if t.starts_with("relative_file_paths:") {
-                in_list = true;
-                continue;
-            }
-            if in_list {
-                if let Some(item) = t.strip_prefix("- ") {
-                    files.push(path.join(item.trim().trim_matches('\'').trim_matches('"')));
-                } else if !t.is_empty() {
-                    in_list = false;
-                }
+            match LoggedDecision::of(&d) {
+                Some(what) => self.logged.push((before, what)),
+                None => self.unnamed = true,
             }
         }
     }
-    if files.is_empty() {
-        let entries = std::fs::read_dir(path).map_err(|e| AuditError::Io {
-            path: p.clone(),
-            message: e.to_string(),
-        })?;
-        files = entries
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|f| f.extension().is_some_and(|x| x == "mcap"))
-            .collect();
-        files.sort();
+
+    /// `(logged, decisions)` as [`Recording`] holds them.
+    fn split(self, channel: bool) -> (Option<Vec<(usize, LoggedDecision)>>, Option<Vec<Vec<u8>>>) {
+        if !channel {
+            return (None, None);
+        }
+        let logged = (!self.unnamed).then_some(self.logged);
+        (logged, Some(self.decisions))
     }
-    if files.is_empty() {
-        return Err(AuditError::Recording {
-            path: p,
-            message: "a directory without .mcap files: not an MCAP rosbag2 recording".into(),
-        });
-    }
-    Ok(files)
 }
 
 /// Reads the `FluidPressure` samples on `topic` (default: the recording's only topic of that
-/// type) with clear errors for a file that is not MCAP, truncated, a topic that is absent (the
-/// topics present are listed) or of the wrong type.
+/// type) into memory, with the decisions of a faultmargin audit log; clear errors for a file
+/// that is not MCAP, truncated, a topic that is absent (the topics present are listed) or of
+/// the wrong type. [`replay`] streams instead; this is for callers that want the samples.
 pub fn read_recording(path: &Path, topic: Option<&str>) -> Result<Recording, AuditError> {
-    let files = recording_files(path)?;
-    let mut chosen: Option<String> = topic.map(str::to_string);
+    let bag = Bag::open(path)?;
     let mut samples = Vec::new();
-    let mut silences = Vec::new();
-    let mut logged: Option<Vec<(usize, LoggedDecision)>> = None;
-    let mut unnamed = false;
-    let mut decisions: Option<Vec<Vec<u8>>> = None;
-    let mut found = false;
-    let mut present = Vec::new();
-    for file in &files {
-        let fp = file.display().to_string();
-        let c = read_file(file, Mode::Strict)?;
-        present.push(c.topic_list());
-        let topic = match &chosen {
-            Some(t) => t.clone(),
-            None => {
-                let candidates: Vec<_> = c
-                    .channels
-                    .values()
-                    .filter(|ch| {
-                        c.schema_of(ch)
-                            .is_some_and(|s| s.name == FluidPressure::TYPE_NAME)
-                    })
-                    .map(|ch| ch.topic.clone())
-                    .collect();
-                match candidates.as_slice() {
-                    [one] => one.clone(),
-                    [] => {
-                        return Err(AuditError::Recording {
-                            path: fp,
-                            message: format!(
-                                "no topic of type {}; topics present: {}",
-                                FluidPressure::TYPE_NAME,
-                                c.topic_list()
-                            ),
-                        });
-                    }
-                    many => {
-                        return Err(AuditError::Recording {
-                            path: fp,
-                            message: format!(
-                                "several {} topics ({}): choose one with --topic",
-                                FluidPressure::TYPE_NAME,
-                                many.join(", ")
-                            ),
-                        });
-                    }
-                }
-            }
-        };
-        chosen = Some(topic.clone());
-        let Some(ch) = c.channel_by_topic(&topic) else {
-            continue;
-        };
-        found = true;
-        let schema = c.schema_of(ch);
-        let type_name = schema.map(|s| s.name.as_str()).unwrap_or("no schema");
-        if type_name != FluidPressure::TYPE_NAME || ch.message_encoding != "cdr" {
-            return Err(AuditError::Recording {
-                path: fp,
-                message: format!(
-                    "topic {topic} carries {type_name} ({} encoding), expected {} (cdr)",
-                    ch.message_encoding,
-                    FluidPressure::TYPE_NAME
-                ),
-            });
+    let mut notes = DecisionNotes::default();
+    let want = Want {
+        samples: true,
+        decisions: true,
+    };
+    let streamed = bag::stream(&bag, topic, want, &mut |item| {
+        match item {
+            Item::Sample { sample, .. } => samples.push(sample),
+            Item::Decision {
+                payload,
+                samples_before,
+            } => notes.add(payload, samples_before),
         }
-        let id = ch.id;
-        // A faultmargin audit log's decision channel: its stale holds are replayed too.
-        let decisions_id = c
-            .channel_by_topic(super::TOPIC_DECISION)
-            .filter(|d| {
-                d.message_encoding == "cdr"
-                    && c.schema_of(d)
-                        .is_some_and(|s| s.name == Decision::TYPE_NAME)
-            })
-            .map(|d| d.id);
-        if decisions_id.is_some() {
-            logged.get_or_insert_with(Vec::new);
-        }
-        for m in c.messages.iter() {
-            if Some(m.channel_id) == decisions_id {
-                decisions.get_or_insert_with(Vec::new).push(m.data.clone());
-                if let Ok(d) = from_cdr::<Decision>(&m.data) {
-                    if is_silence_decision(&d) {
-                        silences.push((samples.len(), d.header.stamp));
-                    }
-                    match LoggedDecision::of(&d) {
-                        Some(what) => logged
-                            .get_or_insert_with(Vec::new)
-                            .push((samples.len(), what)),
-                        None => unnamed = true,
-                    }
-                }
-                continue;
-            }
-            if m.channel_id != id {
-                continue;
-            }
-            let sample = from_cdr::<FluidPressure>(&m.data).map_err(|e| AuditError::Corrupt {
-                path: fp.clone(),
-                record: format!(
-                    "message on {topic} (sequence {}, log time {} s, {})",
-                    m.sequence,
-                    super::ns_as_secs(m.log_time),
-                    m.location
-                ),
-                message: e.to_string(),
-            })?;
-            samples.push(sample);
-        }
-    }
-    let topic = chosen.unwrap_or_default();
-    if !found {
-        return Err(AuditError::TopicAbsent {
-            path: path.display().to_string(),
-            topic,
-            present: present.join("; "),
-        });
-    }
+        Ok::<(), AuditError>(())
+    })?;
+    let silences = std::mem::take(&mut notes.silences);
+    let (logged, decisions) = notes.split(streamed.decision_channel);
     Ok(Recording {
-        topic,
-        files,
+        topic: streamed.topic,
+        files: bag.files,
         samples,
         silences,
-        logged: if unnamed { None } else { logged },
+        logged,
         decisions,
     })
 }
@@ -348,15 +212,31 @@ pub fn compare_decisions(recorded: &[Vec<u8>], replayed: &[Vec<u8>]) -> Comparis
     }
 }
 
-/// The serialised decisions of the audit log at `path`, in order.
+/// The serialised decisions of the audit log at `path`, in order, read as a stream.
 fn logged_decisions(path: &Path) -> Result<Vec<Vec<u8>>, AuditError> {
-    let c = read_file(path, Mode::Strict)?;
-    let id = c.channel_by_topic(super::TOPIC_DECISION).map(|ch| ch.id);
-    Ok(c.messages
-        .iter()
-        .filter(|m| Some(m.channel_id) == id)
-        .map(|m| m.data.clone())
-        .collect())
+    let mut decisions = Vec::new();
+    let want = Want {
+        samples: false,
+        decisions: true,
+    };
+    bag::stream(&Bag::open(path)?, None, want, &mut |item| {
+        if let Item::Decision { payload, .. } = item {
+            decisions.push(payload.to_vec());
+        }
+        Ok::<(), AuditError>(())
+    })?;
+    Ok(decisions)
+}
+
+/// Counts one sample's outcome into `report`.
+fn tally(report: &mut ReplayReport, outcome: &SampleOutcome) {
+    report.samples += 1;
+    match outcome {
+        SampleOutcome::Accepted => report.accepted += 1,
+        SampleOutcome::Rejected { kind, .. } => {
+            *report.rejected.entry(format!("{kind:?}")).or_insert(0) += 1
+        }
+    }
 }
 
 /// Feeds samples to a fresh advisor and logs every step to `writer`.
@@ -377,33 +257,11 @@ pub fn replay_with_silences(
     advisor: &mut Advisor,
     writer: &mut AuditWriter,
 ) -> Result<ReplayReport, crate::Error> {
-    let mut report = ReplayReport::default();
-    let mut pending = silences.iter().peekable();
-    for (i, sample) in samples.iter().enumerate() {
-        while let Some(&(_, stamp)) = pending.next_if(|&&(before, _)| before <= i) {
-            writer.log_decision(&advisor.on_silence(stamp)?)?;
-            report.silences += 1;
-            report.decisions += 1;
-        }
-        let step = advisor.on_sample(sample)?;
-        writer.log_step(sample, &step)?;
-        report.samples += 1;
-        match &step.outcome {
-            SampleOutcome::Accepted => report.accepted += 1,
-            SampleOutcome::Rejected { kind, .. } => {
-                *report.rejected.entry(format!("{kind:?}")).or_insert(0) += 1
-            }
-        }
-        if step.decision.is_some() {
-            report.decisions += 1;
-        }
+    let mut engine = Engine::Plain(PlainReplay::new(silences));
+    for sample in samples {
+        engine.sample(sample, advisor, writer)?;
     }
-    for &(_, stamp) in pending {
-        writer.log_decision(&advisor.on_silence(stamp)?)?;
-        report.silences += 1;
-        report.decisions += 1;
-    }
-    Ok(report)
+    engine.finish(advisor, writer)
 }
 
 /// Feeds samples to a fresh advisor as an audit log's decision channel says the node did
@@ -417,44 +275,179 @@ pub fn replay_logged(
     advisor: &mut Advisor,
     writer: &mut AuditWriter,
 ) -> Result<ReplayReport, crate::Error> {
-    let mut report = ReplayReport::default();
-    let mut forecaster = Forecaster::new(advisor.scene(), advisor.settings());
-    let named = |want: fn(&LoggedDecision) -> Option<u64>| -> std::collections::BTreeSet<u64> {
-        logged.iter().filter_map(|(_, d)| want(d)).collect()
-    };
-    let forecasts_wanted = named(|d| match d {
-        LoggedDecision::Forecast(i) => Some(*i),
-        _ => None,
-    });
-    let overdue_wanted = named(|d| match d {
-        LoggedDecision::Overdue(i) => Some(*i),
-        _ => None,
-    });
-    type Computed = (Trigger, Result<crate::forecast::Forecast, String>);
-    let mut computed: BTreeMap<u64, Computed> = BTreeMap::new();
-    let mut triggers: BTreeMap<u64, Trigger> = BTreeMap::new();
-    let unmade = |what: &str, index: u64, before: usize| AuditError::Recording {
-        path: "the log's decision channel".into(),
-        message: format!(
-            "a decision after {before} samples is the {what} of input #{index}, which is not a              sample this replay decided on before that point"
-        ),
-    };
-    let mut events = logged.iter().peekable();
-    for i in 0..=samples.len() {
-        while let Some(&(before, what)) = events.next_if(|&&(before, _)| before <= i) {
+    let mut engine = Engine::Logged(Box::new(LoggedReplay::new(logged, advisor)));
+    for sample in samples {
+        engine.sample(sample, advisor, writer)?;
+    }
+    engine.finish(advisor, writer)
+}
+
+/// A replay fed one sample at a time, so a recording can be streamed through it.
+enum Engine<'a> {
+    Plain(PlainReplay<'a>),
+    Logged(Box<LoggedReplay<'a>>),
+}
+
+impl Engine<'_> {
+    fn sample(
+        &mut self,
+        sample: &FluidPressure,
+        advisor: &mut Advisor,
+        writer: &mut AuditWriter,
+    ) -> Result<(), crate::Error> {
+        match self {
+            Engine::Plain(r) => r.sample(sample, advisor, writer),
+            Engine::Logged(r) => r.sample(sample, advisor, writer),
+        }
+    }
+
+    fn finish(
+        self,
+        advisor: &mut Advisor,
+        writer: &mut AuditWriter,
+    ) -> Result<ReplayReport, crate::Error> {
+        match self {
+            Engine::Plain(mut r) => {
+                r.holds_until(usize::MAX, advisor, writer)?;
+                Ok(r.report)
+            }
+            Engine::Logged(mut r) => {
+                r.events_until(r.fed, advisor, writer)?;
+                Ok(r.report)
+            }
+        }
+    }
+}
+
+/// Every sample through [`Advisor::on_sample`], with stale holds at their places.
+struct PlainReplay<'a> {
+    silences: &'a [(usize, Time)],
+    next: usize,
+    fed: usize,
+    report: ReplayReport,
+}
+
+impl<'a> PlainReplay<'a> {
+    fn new(silences: &'a [(usize, Time)]) -> Self {
+        PlainReplay {
+            silences,
+            next: 0,
+            fed: 0,
+            report: ReplayReport::default(),
+        }
+    }
+
+    /// Issues the holds that come after at most `fed` samples.
+    fn holds_until(
+        &mut self,
+        fed: usize,
+        advisor: &mut Advisor,
+        writer: &mut AuditWriter,
+    ) -> Result<(), crate::Error> {
+        while let Some(&(before, stamp)) = self.silences.get(self.next) {
+            if before > fed {
+                break;
+            }
+            writer.log_decision(&advisor.on_silence(stamp)?)?;
+            self.report.silences += 1;
+            self.report.decisions += 1;
+            self.next += 1;
+        }
+        Ok(())
+    }
+
+    fn sample(
+        &mut self,
+        sample: &FluidPressure,
+        advisor: &mut Advisor,
+        writer: &mut AuditWriter,
+    ) -> Result<(), crate::Error> {
+        self.holds_until(self.fed, advisor, writer)?;
+        let step = advisor.on_sample(sample)?;
+        writer.log_step(sample, &step)?;
+        tally(&mut self.report, &step.outcome);
+        if step.decision.is_some() {
+            self.report.decisions += 1;
+        }
+        self.fed += 1;
+        Ok(())
+    }
+}
+
+type Computed = (Trigger, Result<crate::forecast::Forecast, String>);
+
+/// Samples screened, forecasts computed where the log names them and written where it has
+/// them.
+struct LoggedReplay<'a> {
+    logged: &'a [(usize, LoggedDecision)],
+    next: usize,
+    fed: usize,
+    forecaster: Forecaster,
+    forecasts_wanted: BTreeSet<u64>,
+    overdue_wanted: BTreeSet<u64>,
+    computed: BTreeMap<u64, Computed>,
+    triggers: BTreeMap<u64, Trigger>,
+    report: ReplayReport,
+}
+
+impl<'a> LoggedReplay<'a> {
+    fn new(logged: &'a [(usize, LoggedDecision)], advisor: &Advisor) -> Self {
+        let named = |want: fn(&LoggedDecision) -> Option<u64>| -> BTreeSet<u64> {
+            logged.iter().filter_map(|(_, d)| want(d)).collect()
+        };
+        LoggedReplay {
+            logged,
+            next: 0,
+            fed: 0,
+            forecaster: Forecaster::new(advisor.scene(), advisor.settings()),
+            forecasts_wanted: named(|d| match d {
+                LoggedDecision::Forecast(i) => Some(*i),
+                _ => None,
+            }),
+            overdue_wanted: named(|d| match d {
+                LoggedDecision::Overdue(i) => Some(*i),
+                _ => None,
+            }),
+            computed: BTreeMap::new(),
+            triggers: BTreeMap::new(),
+            report: ReplayReport::default(),
+        }
+    }
+
+    /// Writes the logged decisions that come after at most `fed` samples.
+    fn events_until(
+        &mut self,
+        fed: usize,
+        advisor: &mut Advisor,
+        writer: &mut AuditWriter,
+    ) -> Result<(), crate::Error> {
+        let unmade = |what: &str, index: u64, before: usize| AuditError::Recording {
+            path: "the log's decision channel".into(),
+            message: format!(
+                "a decision after {before} samples is the {what} of input #{index}, which is \
+                 not a sample this replay decided on before that point"
+            ),
+        };
+        while let Some(&(before, what)) = self.logged.get(self.next) {
+            if before > fed {
+                break;
+            }
+            self.next += 1;
             match what {
                 LoggedDecision::Silence(stamp) => {
                     writer.log_decision(&advisor.on_silence(stamp)?)?;
-                    report.silences += 1;
+                    self.report.silences += 1;
                 }
                 LoggedDecision::Overdue(index) => {
-                    let trigger = triggers
+                    let trigger = self
+                        .triggers
                         .get(&index)
                         .ok_or_else(|| unmade("overdue hold", index, before))?;
                     writer.log_decision(&advisor.on_overdue(trigger)?)?;
                 }
                 LoggedDecision::Forecast(index) => {
-                    let (trigger, result) = computed
+                    let (trigger, result) = self
+                        .computed
                         .remove(&index)
                         .ok_or_else(|| unmade("forecast", index, before))?;
                     match result {
@@ -469,23 +462,30 @@ pub fn replay_logged(
                     }
                 }
             }
-            report.decisions += 1;
+            self.report.decisions += 1;
         }
-        let Some(sample) = samples.get(i) else {
-            break;
-        };
+        Ok(())
+    }
+
+    fn sample(
+        &mut self,
+        sample: &FluidPressure,
+        advisor: &mut Advisor,
+        writer: &mut AuditWriter,
+    ) -> Result<(), crate::Error> {
+        self.events_until(self.fed, advisor, writer)?;
         let screened = advisor.screen_sample(sample)?;
         for op in &screened.ops {
-            forecaster.apply(op)?;
+            self.forecaster.apply(op)?;
         }
         if let Some(trigger) = screened.trigger {
             let index = trigger.input_index;
-            if forecasts_wanted.contains(&index) {
-                let result = forecaster.forecast().map_err(|e| e.to_string());
-                computed.insert(index, (trigger.clone(), result));
+            if self.forecasts_wanted.contains(&index) {
+                let result = self.forecaster.forecast().map_err(|e| e.to_string());
+                self.computed.insert(index, (trigger.clone(), result));
             }
-            if overdue_wanted.contains(&index) {
-                triggers.insert(index, trigger);
+            if self.overdue_wanted.contains(&index) {
+                self.triggers.insert(index, trigger);
             }
         }
         let step = AdvisorStep {
@@ -495,15 +495,10 @@ pub fn replay_logged(
             notice: screened.notice,
         };
         writer.log_step(sample, &step)?;
-        report.samples += 1;
-        match &step.outcome {
-            SampleOutcome::Accepted => report.accepted += 1,
-            SampleOutcome::Rejected { kind, .. } => {
-                *report.rejected.entry(format!("{kind:?}")).or_insert(0) += 1
-            }
-        }
+        tally(&mut self.report, &step.outcome);
+        self.fed += 1;
+        Ok(())
     }
-    Ok(report)
 }
 
 /// What a replay needs besides the recording.
@@ -523,7 +518,30 @@ pub fn replay(
     out: &Path,
     config: ReplayConfig<'_>,
 ) -> Result<ReplayReport, crate::Error> {
-    let rec = read_recording(recording, topic)?;
+    let bag = Bag::open(recording)?;
+    // A faultmargin audit log says where each decision was made: a first pass reads its
+    // decision channel (a fraction of the log), the second streams the samples past it.
+    let own_log = bag.library()?.starts_with("faultmargin");
+    let chosen = bag::topic_of(&bag, topic)?;
+    let mut notes = DecisionNotes::default();
+    let mut decision_channel = false;
+    if own_log {
+        let want = Want {
+            samples: false,
+            decisions: true,
+        };
+        let first = bag::stream(&bag, topic, want, &mut |item| {
+            if let Item::Decision {
+                payload,
+                samples_before,
+            } = item
+            {
+                notes.add(payload, samples_before);
+            }
+            Ok::<(), AuditError>(())
+        })?;
+        decision_channel = first.decision_channel;
+    }
     let name = recording
         .file_name()
         .map(|n| n.to_string_lossy().to_string())
@@ -541,7 +559,7 @@ pub fn replay(
             "replay_recording".to_string(),
             recording.display().to_string(),
         ),
-        ("replay_topic".to_string(), rec.topic.clone()),
+        ("replay_topic".to_string(), chosen.clone()),
         (
             "advisor_settings".to_string(),
             serde_json::to_string(&config.settings).unwrap_or_default(),
@@ -549,13 +567,24 @@ pub fn replay(
     ]);
     let mut writer = AuditWriter::create_with(out, &run, &config.options, &extra)?;
     let mut advisor = Advisor::new(config.scene, config.settings);
-    let mut report = match &rec.logged {
-        Some(logged) => replay_logged(&rec.samples, logged, &mut advisor, &mut writer)?,
-        None => replay_with_silences(&rec.samples, &rec.silences, &mut advisor, &mut writer)?,
+    let silences = std::mem::take(&mut notes.silences);
+    let (logged, recorded) = notes.split(decision_channel);
+    let mut engine = match &logged {
+        Some(logged) => Engine::Logged(Box::new(LoggedReplay::new(logged, &advisor))),
+        None => Engine::Plain(PlainReplay::new(&silences)),
     };
+    let want = Want {
+        samples: true,
+        decisions: false,
+    };
+    let streamed = bag::stream(&bag, topic, want, &mut |item| match item {
+        Item::Sample { sample, .. } => engine.sample(&sample, &mut advisor, &mut writer),
+        Item::Decision { .. } => Ok(()),
+    })?;
+    let mut report = engine.finish(&mut advisor, &mut writer)?;
     writer.finish()?;
-    report.topic = rec.topic;
-    if let Some(recorded) = &rec.decisions {
+    report.topic = streamed.topic;
+    if let Some(recorded) = &recorded {
         report.comparison = Some(compare_decisions(recorded, &logged_decisions(out)?));
     }
     Ok(report)
