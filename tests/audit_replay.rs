@@ -3,7 +3,9 @@
 //! the bag directory and the bare .mcap into logs that `audit verify` accepts; the out-of-order
 //! sample is rejected and logged on /diagnostics; every sample is logged in recording order; and
 //! the decisions are byte-identical to driving the advisor directly (what the live node does) and
-//! across replays.
+//! across replays. The same samples written the other ways rosbag2 and rosbags write a bag
+//! (zstd and lz4 chunks, the file zstd-compressed whole, each message zstd-compressed,
+//! big-endian CDR) replay to the same decisions.
 
 mod common;
 
@@ -28,11 +30,16 @@ fn payloads(path: &Path, topic: &str) -> Vec<Vec<u8>> {
 }
 
 fn replay(recording: &Path, out: &Path) -> serde_json::Value {
+    replay_with(recording, out, &[])
+}
+
+fn replay_with(recording: &Path, out: &Path, extra: &[&str]) -> serde_json::Value {
     let o = Command::new(BIN)
         .arg("replay")
         .arg(recording)
         .args(["--scene", SCENE, "--json", "--out"])
         .arg(out)
+        .args(extra)
         .output()
         .unwrap();
     assert!(
@@ -44,28 +51,41 @@ fn replay(recording: &Path, out: &Path) -> serde_json::Value {
     serde_json::from_slice(&o.stdout).unwrap()
 }
 
-#[test]
-fn rosbags_recording_replays_to_a_verified_reproducible_log() {
-    let dir = std::env::temp_dir().join(format!("fm-audit-replay-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    let bag = dir.join("bag");
+/// Writes the test recording at `bag` with the rosbags writer, as `variant` says (see
+/// `tests/audit_py/write_recording.py`); the samples written, in order.
+fn write_bag(bag: &Path, variant: &str) -> Vec<serde_json::Value> {
     let scene = Scene::from_path(Path::new(SCENE), &[]).unwrap();
     let o = Command::new(common::interop_python())
         .arg(concat!(
             env!("CARGO_MANIFEST_DIR"),
             "/tests/audit_py/write_recording.py"
         ))
-        .arg(&bag)
+        .arg(bag)
         .arg(scene.file.fluid.reference_pressure_pa.to_string())
+        .arg(variant)
         .output()
         .unwrap();
     assert!(
         o.status.success(),
-        "write_recording.py: {}",
+        "write_recording.py {variant}: {}",
         String::from_utf8_lossy(&o.stderr)
     );
-    let written: Vec<serde_json::Value> = serde_json::from_slice(&o.stdout).unwrap();
+    serde_json::from_slice(&o.stdout).unwrap()
+}
+
+fn scratch_dir(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("fm-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn rosbags_recording_replays_to_a_verified_reproducible_log() {
+    let dir = scratch_dir("audit-replay");
+    let bag = dir.join("bag");
+    let scene = Scene::from_path(Path::new(SCENE), &[]).unwrap();
+    let written = write_bag(&bag, "plain");
     assert!(bag.join("metadata.yaml").exists());
 
     let log = dir.join("replay.mcap");
@@ -172,9 +192,7 @@ fn stale_holds_in_a_node_log_are_reproduced_by_replay() {
     use faultmargin::audit::{AuditOptions, AuditWriter, FsyncPolicy, RunInfo};
     use faultmargin::msgs::{Decision, Header, Time};
 
-    let dir = std::env::temp_dir().join(format!("fm-audit-silence-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = scratch_dir("audit-silence");
     let scene = Scene::from_path(Path::new(SCENE), &[]).unwrap();
     let reference = scene.file.fluid.reference_pressure_pa;
     let run = RunInfo {
@@ -258,5 +276,103 @@ fn stale_holds_in_a_node_log_are_reproduced_by_replay() {
     );
     assert!(!is_silence_decision(&decoded[mid + 1]));
     assert_eq!(decoded[mid + 1].header.stamp.sec, 107);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The chunk compressions of an MCAP file, in order.
+fn chunk_compressions(file: &Path) -> Vec<String> {
+    use faultmargin::audit::reader::{Event, WalkOptions, open, walk};
+    let (mut f, len) = open(file).unwrap();
+    let mut found = Vec::new();
+    walk(&mut f, len, WalkOptions::FOREIGN, &mut |event| {
+        if let Event::ChunkStart { header, .. } = event {
+            found.push(header.compression.clone());
+        }
+        Ok(())
+    })
+    .unwrap();
+    found
+}
+
+/// The same samples written by the rosbags writer the ways rosbag2 writes a bag replay to the
+/// plain little-endian bag's decisions, byte for byte. Each variant is checked to be what it
+/// claims (the file's bytes, the payloads' first bytes, the chunk compression), so a writer
+/// that quietly fell back to the plain form would fail here.
+#[test]
+fn compressed_and_big_endian_bags_replay_to_the_plain_bags_decisions() {
+    const ZSTD_MAGIC: [u8; 4] = [0x28, 0xB5, 0x2F, 0xFD];
+    let dir = scratch_dir("audit-replay-variants");
+    // A decision every 5 s of stamps keeps the six replays cheap.
+    let fast = ["--set", "advisor.decision_period_s=5"];
+    let plain = dir.join("plain");
+    let written = write_bag(&plain, "plain");
+    let plain_log = dir.join("plain.mcap");
+    let report = replay_with(&plain, &plain_log, &fast);
+    assert_eq!(report["samples"].as_u64(), Some(written.len() as u64));
+    let want = payloads(&plain_log, TOPIC_DECISION);
+    assert!(want.len() >= 5, "{} decisions", want.len());
+
+    let pressure = |file: &Path| -> Vec<Vec<u8>> { payloads(file, "/wellhead/pressure") };
+    for variant in ["storage", "file", "message", "big-endian", "lz4"] {
+        let bag = dir.join(variant);
+        assert_eq!(write_bag(&bag, variant), written, "{variant}: same samples");
+        let recorded = match variant {
+            "lz4" => bag.clone(),
+            "file" => bag.join("file.mcap.zstd"),
+            _ => bag.join(format!("{variant}.mcap")),
+        };
+        match variant {
+            "storage" => assert!(chunk_compressions(&recorded).iter().all(|c| c == "zstd")),
+            "lz4" => assert!(chunk_compressions(&recorded).iter().all(|c| c == "lz4")),
+            "file" => {
+                let bytes = std::fs::read(&recorded).unwrap();
+                assert_eq!(
+                    bytes[..4],
+                    ZSTD_MAGIC,
+                    "the storage file is one zstd stream"
+                );
+                let meta = std::fs::read_to_string(bag.join("metadata.yaml")).unwrap();
+                assert!(meta.contains("compression_mode: file"), "{meta}");
+            }
+            "message" => assert!(pressure(&recorded).iter().all(|p| p[..4] == ZSTD_MAGIC)),
+            _ => assert!(pressure(&recorded).iter().all(|p| p[..4] == [0, 0, 0, 0])),
+        }
+        let log = dir.join(format!("{variant}-replay.mcap"));
+        let report = replay_with(&bag, &log, &fast);
+        assert_eq!(
+            report["samples"].as_u64(),
+            Some(written.len() as u64),
+            "{variant}"
+        );
+        assert_eq!(payloads(&log, TOPIC_DECISION), want, "{variant}: decisions");
+        assert_eq!(
+            payloads(&log, TOPIC_INPUT),
+            payloads(&plain_log, TOPIC_INPUT),
+            "{variant}: every sample logged as the plain bag's"
+        );
+    }
+    // A file-compressed storage file given alone, and a bag whose metadata names a compression
+    // this reader does not have.
+    let alone = dir.join("alone.mcap");
+    replay_with(&dir.join("file/file.mcap.zstd"), &alone, &fast);
+    assert_eq!(payloads(&alone, TOPIC_DECISION), want);
+    let meta = dir.join("file/metadata.yaml");
+    let text = std::fs::read_to_string(&meta).unwrap();
+    std::fs::write(
+        &meta,
+        text.replace("compression_format: zstd", "compression_format: lz4"),
+    )
+    .unwrap();
+    let o = Command::new(BIN)
+        .arg("replay")
+        .arg(dir.join("file"))
+        .args(["--scene", SCENE])
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("`lz4`") && e.contains("supported: zstd"),
+        "{e}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
