@@ -767,7 +767,7 @@ mod tests {
         let s = sample();
         let mut b = vec![0, kind, 0, 0];
         let put = |b: &mut Vec<u8>, bytes: &[u8], align: usize| {
-            while (b.len() - 4) % align != 0 {
+            while !(b.len() - 4).is_multiple_of(align) {
                 b.push(0);
             }
             if big_endian {

@@ -50,6 +50,9 @@ pub struct Recording {
     pub decisions: Option<Vec<Vec<u8>>>,
 }
 
+/// Every decision of a log: the samples before it, and what it was.
+type LoggedDecisions = Vec<(usize, LoggedDecision)>;
+
 /// What a recording's decision channel says, gathered as it is read.
 #[derive(Default)]
 struct DecisionNotes {
@@ -77,7 +80,7 @@ impl DecisionNotes {
     }
 
     /// `(logged, decisions)` as [`Recording`] holds them.
-    fn split(self, channel: bool) -> (Option<Vec<(usize, LoggedDecision)>>, Option<Vec<Vec<u8>>>) {
+    fn split(self, channel: bool) -> (Option<LoggedDecisions>, Option<Vec<Vec<u8>>>) {
         if !channel {
             return (None, None);
         }

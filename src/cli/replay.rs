@@ -23,7 +23,8 @@ use std::path::{Path, PathBuf};
 /// the overrides.
 #[derive(clap::Args)]
 pub struct ReplayArgs {
-    /// A rosbag2 recording: a bag directory (metadata.yaml + .mcap) or a bare .mcap.
+    /// A rosbag2 recording: a bag directory (metadata.yaml + .mcap or .mcap.zstd files) or one
+    /// such file alone.
     recording: PathBuf,
     #[command(flatten)]
     scene: SceneArgs,
@@ -189,7 +190,9 @@ pub fn run(args: &ReplayArgs) -> Result<(), Error> {
     }
     match &report.comparison {
         Some(c) => println!("{}", c.sentence()),
-        None => println!("the recording holds no decisions to compare with"),
+        None => println!(
+            "no recorded decisions to compare with (only a faultmargin audit log holds them)"
+        ),
     }
     Ok(())
 }

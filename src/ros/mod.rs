@@ -9,6 +9,7 @@
 
 pub mod bench;
 pub mod core;
+pub mod distro;
 pub mod node;
 pub mod settings;
 pub mod source;
