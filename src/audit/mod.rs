@@ -9,6 +9,7 @@
 //!   summary's indexes spilled to an unlinked file, a fully indexed file at the end;
 //! - [`reader`]: a streaming MCAP walker over the `mcap` crate's sans-IO reader that knows where
 //!   every record is, so errors name the record they are about, and caps record and chunk sizes;
+//! - [`folder`]: a run's rotated files in a run folder, chained across files;
 //! - [`chain`]: the record chain (format 2) over every record of a log;
 //! - [`verify`]: CRCs, the record chain, the summary, per-channel sequences, the decision hash
 //!   chain, the inputs digests, the scene digest, streaming in bounded memory;
@@ -45,6 +46,7 @@
 
 pub mod bench;
 pub mod chain;
+pub mod folder;
 pub mod reader;
 pub mod recover;
 pub mod replay;

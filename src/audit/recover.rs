@@ -307,6 +307,17 @@ impl Salvager<'_> {
                             ),
                         });
                     }
+                    // A file that continues a previous one of its run counts its decisions
+                    // from where that one ended (see `super::folder`).
+                    let continued = (
+                        m.metadata.get(super::folder::KEY_CONTINUES_DECISIONS),
+                        m.metadata.get(super::folder::KEY_CONTINUES_LAST_DECISION),
+                    );
+                    if let (Some(n), Some(last)) = continued
+                        && let (Ok(n), Some(last)) = (n.parse::<u64>(), parse_digest(last))
+                    {
+                        self.decision_point = (n, last);
+                    }
                     self.chain.metadata(&m.name, &m.metadata);
                     self.push(Item::Metadata(m.name.clone(), m.metadata.clone()), 0);
                 }

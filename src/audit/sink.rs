@@ -199,6 +199,11 @@ impl StreamWriter {
         Ok(w)
     }
 
+    /// Bytes written to the file so far (the open chunk excluded).
+    pub(crate) fn position(&self) -> u64 {
+        self.position
+    }
+
     fn put(&mut self, bytes: &[u8]) -> std::io::Result<()> {
         self.out.write_all(bytes)?;
         self.data_crc.update(bytes);

@@ -49,6 +49,198 @@ pub struct VerifyReport {
     /// For a log made by `recover`: what its source lost, one line per gap or cut tail, as
     /// `recover` declared it (the chain is checked on each side of a gap, not across it).
     pub recovered: Option<Vec<String>>,
+    /// The chain's last link (the end or recovery record's), for the link to a next file.
+    #[serde(skip)]
+    pub chain_end_sha256: String,
+    /// The run metadata record, for the links between the files of a run folder.
+    #[serde(skip)]
+    pub run_metadata: BTreeMap<String, String>,
+}
+
+/// One run of an audit folder that verified: each file's report, in run order.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunReport {
+    /// The run folder.
+    pub folder: String,
+    pub run_id: String,
+    pub files: Vec<VerifyReport>,
+    /// Decisions over all the files.
+    pub decisions: u64,
+    /// Whether the last file ends in the writer's end record (false: the run ended in a crash
+    /// and its last file was recovered).
+    pub complete: bool,
+}
+
+/// What `audit verify DIR` checked: each run folder found.
+#[derive(Debug, Clone, Serialize)]
+pub struct FolderReport {
+    pub folder: String,
+    pub runs: Vec<RunReport>,
+}
+
+/// Verifies an audit folder: a run folder (its `.mcap` files, [`super::folder`]) or a folder of
+/// run folders. Each file is verified on its own, then each link between consecutive files of a
+/// run: the file names its predecessor, that file's last chain link, the run's decisions so
+/// far and the last decision's digest. A missing, reordered, replaced or cut file is reported
+/// by name.
+pub fn verify_folder(dir: &Path) -> Result<FolderReport, AuditError> {
+    let shown = dir.display().to_string();
+    let io = |e: std::io::Error| AuditError::Io {
+        path: shown.clone(),
+        message: e.to_string(),
+    };
+    let mut runs = Vec::new();
+    if super::folder::run_files(dir)?.is_empty() {
+        let mut folders: Vec<_> = std::fs::read_dir(dir)
+            .map_err(io)?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.is_dir())
+            .collect();
+        folders.sort();
+        for folder in folders {
+            if !super::folder::run_files(&folder)?.is_empty() {
+                runs.push(verify_run(&folder)?);
+            }
+        }
+    } else {
+        runs.push(verify_run(dir)?);
+    }
+    if runs.is_empty() {
+        return Err(AuditError::Recording {
+            path: shown,
+            message: "no audit log here: neither .mcap files nor run folders holding them".into(),
+        });
+    }
+    Ok(FolderReport {
+        folder: shown,
+        runs,
+    })
+}
+
+/// Verifies the files of one run folder and the links between them.
+pub fn verify_run(folder: &Path) -> Result<RunReport, AuditError> {
+    use super::folder::{
+        KEY_CONTINUES_CHAIN, KEY_CONTINUES_DECISIONS, KEY_CONTINUES_FILE,
+        KEY_CONTINUES_LAST_DECISION, KEY_PART,
+    };
+    let files = super::folder::run_files(folder)?;
+    let names: Vec<String> = files
+        .iter()
+        .map(|f| {
+            f.file_name()
+                .map(|n| n.to_string_lossy().to_string())
+                .unwrap_or_default()
+        })
+        .collect();
+    let mut reports: Vec<VerifyReport> = Vec::with_capacity(files.len());
+    let mut run_decisions = 0u64;
+    for (i, file) in files.iter().enumerate() {
+        let r = verify_file(file)?;
+        let at = |message: String| AuditError::Corrupt {
+            path: r.path.clone(),
+            record: format!("metadata record `{METADATA_RUN}`"),
+            message,
+        };
+        let meta = &r.run_metadata;
+        let part = meta.get(KEY_PART).map(String::as_str).unwrap_or("0");
+        match (reports.last(), meta.get(KEY_CONTINUES_FILE)) {
+            (None, None) => {}
+            (None, Some(before)) => {
+                return Err(at(format!(
+                    "this is the first file of the run folder, but it continues {before}, which \
+                     is missing"
+                )));
+            }
+            (Some(_), None) => {
+                return Err(at(format!(
+                    "a run's first file (it continues no file) after {}: two runs in one folder, \
+                     or {} was renamed",
+                    names[i - 1],
+                    names[i]
+                )));
+            }
+            (Some(prev), Some(before)) => {
+                if *before != names[i - 1] {
+                    let how = if names.contains(before) {
+                        "the files are out of order (renamed)"
+                    } else {
+                        "that file is missing"
+                    };
+                    return Err(at(format!(
+                        "continues {before}, but the file before it is {}: {how}",
+                        names[i - 1]
+                    )));
+                }
+                if !prev.has_end_record {
+                    return Err(AuditError::Corrupt {
+                        path: prev.path.clone(),
+                        record: "the end of the file".into(),
+                        message: format!(
+                            "a file in the middle of the run without its end record (it was cut or \
+                             recovered), yet {} continues it",
+                            names[i]
+                        ),
+                    });
+                }
+                let stated = (
+                    meta.get(KEY_CONTINUES_CHAIN).cloned().unwrap_or_default(),
+                    meta.get(KEY_CONTINUES_DECISIONS)
+                        .cloned()
+                        .unwrap_or_default(),
+                    meta.get(KEY_CONTINUES_LAST_DECISION)
+                        .cloned()
+                        .unwrap_or_default(),
+                );
+                let actual = (
+                    prev.chain_end_sha256.clone(),
+                    run_decisions.to_string(),
+                    prev.last_decision_sha256
+                        .clone()
+                        .unwrap_or_else(|| hex(&[0; 32])),
+                );
+                if stated != actual {
+                    return Err(at(format!(
+                        "does not continue {}: it states the chain ended at {} after {} decisions \
+                         (last {}), {} ends at {} after {} (last {}): {} was altered or replaced",
+                        names[i - 1],
+                        stated.0,
+                        stated.1,
+                        stated.2,
+                        names[i - 1],
+                        actual.0,
+                        actual.1,
+                        actual.2,
+                        names[i - 1]
+                    )));
+                }
+                if prev.run_id != r.run_id {
+                    return Err(at(format!(
+                        "run {} continues a file of run {}",
+                        r.run_id, prev.run_id
+                    )));
+                }
+            }
+        }
+        if part != i.to_string() {
+            return Err(at(format!(
+                "states it is part {part} of its run, but it is file {i} of the folder (from 0): \
+                 a file before it is missing or the files were reordered"
+            )));
+        }
+        run_decisions += r.decisions;
+        reports.push(r);
+    }
+    let complete = reports.last().is_some_and(|r| r.has_end_record);
+    Ok(RunReport {
+        folder: folder.display().to_string(),
+        run_id: reports
+            .first()
+            .map(|r| r.run_id.clone())
+            .unwrap_or_default(),
+        files: reports,
+        decisions: run_decisions,
+        complete,
+    })
 }
 
 /// Verifies the log at `path`; the error names the first bad record.
@@ -772,6 +964,7 @@ impl Verifier {
                         return Err(bad(self, format!("key `{k}` missing")));
                     }
                 }
+                self.continues(map).map_err(|m| bad(self, m))?;
                 self.chain.metadata(name, map);
                 self.run = Some(map.clone());
                 Ok(())
@@ -860,13 +1053,16 @@ impl Verifier {
                         "an end record after a gap: only a recovered log has gaps".into(),
                     ));
                 }
+                // The run's decisions up to here: a file that continues a previous one counts
+                // from where that one ended.
                 let logged = &map["decisions"];
-                if *logged != self.decisions.to_string() {
+                if *logged != self.next_decision.to_string() {
                     return Err(bad(
                         self,
                         format!(
-                            "the writer logged {logged} decisions, the file holds {}: decisions were removed or added",
-                            self.decisions
+                            "the writer logged {logged} decisions, the file holds {} (the run's \
+                             decisions up to its end): decisions were removed or added",
+                            self.next_decision
                         ),
                     ));
                 }
@@ -944,6 +1140,28 @@ impl Verifier {
                 format!("`{other}` is not a metadata record faultmargin writes"),
             )),
         }
+    }
+
+    /// A file that continues a previous file of its run ([`super::folder`]): its decisions
+    /// carry on that file's decision chain. The stated values are checked against the previous
+    /// file by [`verify_folder`]; on its own a file can only be checked from them.
+    fn continues(&mut self, map: &BTreeMap<String, String>) -> Result<(), String> {
+        use super::folder::{KEY_CONTINUES_DECISIONS, KEY_CONTINUES_LAST_DECISION};
+        let (Some(n), Some(last)) = (
+            map.get(KEY_CONTINUES_DECISIONS),
+            map.get(KEY_CONTINUES_LAST_DECISION),
+        ) else {
+            return Ok(());
+        };
+        let n = n
+            .parse::<u64>()
+            .map_err(|_| format!("`{KEY_CONTINUES_DECISIONS}` is not a number"))?;
+        let last = parse_digest(last).ok_or(format!(
+            "`{KEY_CONTINUES_LAST_DECISION}` is not a SHA-256 in hex"
+        ))?;
+        self.next_decision = n;
+        self.previous_decision = (n > 0).then_some(last);
+        Ok(())
     }
 
     /// A link's or recovery record's decision count and last digest against the decisions read.
@@ -1268,6 +1486,7 @@ impl Verifier {
             ));
         }
         let key = |k: &str| run.get(k).cloned().unwrap_or_default();
+        let run = run.clone();
         Ok(VerifyReport {
             path: self.path.clone(),
             run_id: key("run_id"),
@@ -1286,6 +1505,8 @@ impl Verifier {
             has_end_record: self.has_end_record,
             last_decision_sha256: self.previous_decision.map(|h| hex(&h)),
             recovered: self.recovered,
+            chain_end_sha256: hex(&self.chain.last().0),
+            run_metadata: run,
         })
     }
 }

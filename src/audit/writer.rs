@@ -115,6 +115,19 @@ impl AuditWriter {
         options: &AuditOptions,
         extra_metadata: &BTreeMap<String, String>,
     ) -> Result<AuditWriter, AuditError> {
+        Self::create_continuing(path, run, options, extra_metadata, &LogEnd::start())
+    }
+
+    /// Creates a log whose decision count and last decision digest start where `previous`
+    /// (the run's previous file, see [`super::folder`]) ended, so its chain links state the
+    /// run's decisions, not the file's.
+    pub fn create_continuing(
+        path: &Path,
+        run: &RunInfo,
+        options: &AuditOptions,
+        extra_metadata: &BTreeMap<String, String>,
+        previous: &LogEnd,
+    ) -> Result<AuditWriter, AuditError> {
         let path_s = path.display().to_string();
         let io = |e: std::io::Error| AuditError::Io {
             path: path_s.clone(),
@@ -225,8 +238,8 @@ impl AuditWriter {
             forecast,
             decision,
             diagnostics,
-            decisions_logged: 0,
-            last_decision_sha256: [0; 32],
+            decisions_logged: previous.decisions,
+            last_decision_sha256: previous.last_decision_sha256,
             chain,
         };
         writer.write_link()?;
@@ -352,9 +365,37 @@ impl AuditWriter {
         self.decisions_logged
     }
 
+    /// Closes the record chain's open group with a link and hands everything logged to the OS
+    /// (no fsync): a killed process loses nothing logged before this. Nothing to do when no
+    /// record was logged since the last link.
+    pub fn checkpoint(&mut self) -> Result<(), AuditError> {
+        if self.chain.open_records() == 0 {
+            return Ok(());
+        }
+        self.write_link()?;
+        let flushed = self.mcap()?.flush();
+        flushed.map_err(|e| self.write_err(e.to_string()))
+    }
+
+    /// Bytes handed to the file so far (the open chunk excluded).
+    pub fn bytes_written(&self) -> u64 {
+        self.mcap.as_ref().map_or(0, StreamWriter::position)
+    }
+
     /// Writes the end record, the summary and the footer, and fsyncs.
-    pub fn finish(mut self) -> Result<(), AuditError> {
+    pub fn finish(self) -> Result<(), AuditError> {
+        self.finish_at_end().map(|_| ())
+    }
+
+    /// [`AuditWriter::finish`], returning where the log ended (what a next file continues).
+    pub fn finish_at_end(mut self) -> Result<LogEnd, AuditError> {
         let (chain_sha256, links) = self.chain.close();
+        let end = LogEnd {
+            chain_sha256,
+            links,
+            decisions: self.decisions_logged,
+            last_decision_sha256: self.last_decision_sha256,
+        };
         let metadata = BTreeMap::from([
             ("chain_sha256".to_string(), hex(&chain_sha256)),
             ("links".to_string(), links.to_string()),
@@ -375,7 +416,30 @@ impl AuditWriter {
         self.file
             .sync_data()
             .map_err(|e| self.write_err(format!("fdatasync: {e}")))?;
-        Ok(())
+        Ok(end)
+    }
+}
+
+/// Where a log's record chain and decision chain ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LogEnd {
+    /// The chain's last link (the end record's `chain_sha256`).
+    pub chain_sha256: [u8; 32],
+    pub links: u64,
+    /// Decisions of the run up to here.
+    pub decisions: u64,
+    pub last_decision_sha256: [u8; 32],
+}
+
+impl LogEnd {
+    /// Before a run's first file: no decision yet.
+    pub fn start() -> LogEnd {
+        LogEnd {
+            chain_sha256: [0; 32],
+            links: 0,
+            decisions: 0,
+            last_decision_sha256: [0; 32],
+        }
     }
 }
 

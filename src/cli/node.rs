@@ -35,9 +35,14 @@ pub struct NodeCmdArgs {
     pub scene: SceneArgs,
     #[command(flatten)]
     node: NodeArgs,
-    /// Write the MCAP audit log here (overrides audit.file).
-    #[arg(long, value_name = "FILE")]
+    /// Write the audit log here: a folder (a run folder of rotated files in it) or one file
+    /// ending in .mcap (never rotated). Default: audit.dir, ./audit.
+    #[arg(long, value_name = "DIR|FILE", conflicts_with = "no_audit")]
     audit: Option<PathBuf>,
+    /// Run without an audit log: no decision is on record (the node says so on stderr and in
+    /// every /diagnostics status).
+    #[arg(long)]
+    no_audit: bool,
     /// Log every decision on stderr.
     #[arg(long)]
     log_decisions: bool,
@@ -139,6 +144,9 @@ pub fn run(a: &NodeCmdArgs) -> Result<(), Error> {
     let (scene_args, scene, mut settings) = load(&a.scene, &a.node)?;
     if let Some(path) = &a.audit {
         settings.audit.file = path.display().to_string();
+    }
+    if a.no_audit {
+        settings.audit.enabled = false;
     }
     let config = NodeConfig {
         scene,

@@ -146,7 +146,7 @@ fn one_rate(
     let mut settings = base.clone();
     settings.advisor.decision_period_s = decision_period_s;
     settings.timing.staleness_s = 30.0;
-    settings.audit.file.clear();
+    settings.audit.enabled = false;
     // The source pushes a staircase at up to ΔP per sample: keep the jump screen out of the way.
     settings.advisor.max_jump_rate_pa_s = 1.0e9;
     let config = NodeConfig {

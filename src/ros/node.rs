@@ -12,7 +12,8 @@
 //! (≤ [`MAX_DRAIN_S`]). Shutdown never joins the forecast thread: a forecast in flight is
 //! abandoned (counted in [`RunSummary::forecasts_abandoned`]) and dies with the process.
 //!
-//! The audit log gets, per sample and in [`AuditWriter::log_step`]'s order: the sample as
+//! The audit log ([`RunLog`]: on by default, a run folder of rotated files) gets, per sample and
+//! in [`crate::audit::AuditWriter::log_step`]'s order: the sample as
 //! received (before the advisor sees it, so every decision's `inputs_sha256` covers it), its
 //! rejection record if rejected; when a decision's forecast is back (after later samples,
 //! perhaps), the forecast and the decision (fdatasync'd) before the schedule and forecast are
@@ -25,7 +26,8 @@ use super::core::{CoreTiming, NodeCore, Output};
 use super::settings::{DurabilityKind, NodeSettings, ReliabilityKind, TopicQos};
 use super::worker::Answer;
 use crate::advisor::Advisor;
-use crate::audit::{AuditError, AuditOptions, AuditWriter, RunInfo};
+use crate::audit::folder::{AuditTarget, RunLog};
+use crate::audit::{AuditError, AuditOptions, RunInfo};
 use crate::msgs::{DiagnosticArray, FailureForecast, FluidPressure, PressureSchedule, Time};
 use crate::scene::Scene;
 use futures::StreamExt;
@@ -48,17 +50,17 @@ pub enum NodeError {
     #[error("ROS_DOMAIN_ID / --domain {0:?} is not a domain id (0–232)")]
     Domain(String),
     #[error(
-        "cannot open the audit log {path}: {source} (run without --audit / with audit.file = \"\" \
-         to advise without one)"
+        "cannot open the audit log {path}: {source} (give a folder the node can write with \
+         --audit DIR or audit.dir, or turn the log off with --no-audit)"
     )]
     Audit { path: String, source: AuditError },
 }
 
 impl NodeError {
-    /// A bad domain id is bad input; DDS entities or an audit log that cannot be created are
-    /// failures at run time.
+    /// A bad domain id and an audit folder or file that cannot be written are bad input (the
+    /// operator names them); DDS entities that cannot be created are failures at run time.
     pub fn is_input_error(&self) -> bool {
-        matches!(self, NodeError::Domain(_))
+        matches!(self, NodeError::Domain(_) | NodeError::Audit { .. })
     }
 }
 
@@ -180,6 +182,41 @@ fn create_err(what: &str) -> impl Fn(ros2_client::CreateError) -> NodeError + '_
     }
 }
 
+/// `audit verify` of the run's log as the node finished it: the run folder across its files,
+/// or the single file.
+fn verify_on_exit(folder: Option<&std::path::Path>, files: &[PathBuf]) -> Result<String, String> {
+    let inputs = |r: &crate::audit::verify::VerifyReport| {
+        r.messages
+            .get(crate::audit::TOPIC_INPUT)
+            .copied()
+            .unwrap_or(0)
+    };
+    match (folder, files.first()) {
+        (Some(folder), _) => crate::audit::verify::verify_run(folder)
+            .map(|run| {
+                format!(
+                    "{}: {} file(s), {} decisions chained, {} inputs",
+                    run.folder,
+                    run.files.len(),
+                    run.decisions,
+                    run.files.iter().map(inputs).sum::<u64>()
+                )
+            })
+            .map_err(|e| e.to_string()),
+        (None, Some(file)) => crate::audit::verify::verify_file(file)
+            .map(|r| {
+                format!(
+                    "{}: {} decisions chained, {} inputs",
+                    r.path,
+                    r.decisions,
+                    inputs(&r)
+                )
+            })
+            .map_err(|e| e.to_string()),
+        (None, None) => Err("no audit file".into()),
+    }
+}
+
 /// The node's log line on stderr.
 fn log(message: &str) {
     eprintln!("[faultmargin node] {message}");
@@ -188,9 +225,14 @@ fn log(message: &str) {
 /// The publishers and the state the main loop mutates.
 struct Live {
     core: NodeCore,
-    audit: Option<AuditWriter>,
+    audit: Option<RunLog>,
     audit_path: String,
     audit_failed: bool,
+    /// Longest a logged record waits before it is linked and handed to the OS (s).
+    audit_flush_s: f64,
+    audit_flushed: Instant,
+    /// Where the log goes, as each `/diagnostics` status states it.
+    audit_note: String,
     schedule: Publisher<PressureSchedule>,
     forecast: Publisher<FailureForecast>,
     diagnostics: Publisher<DiagnosticArray>,
@@ -223,6 +265,19 @@ impl Live {
         }
     }
 
+    /// Links and hands to the OS what was logged since the last flush, once `audit.flush_s`
+    /// has passed: a killed node loses at most that much of its log.
+    fn flush_audit_if_due(&mut self) {
+        if self.audit_flushed.elapsed().as_secs_f64() < self.audit_flush_s {
+            return;
+        }
+        self.audit_flushed = Instant::now();
+        if let Some(a) = self.audit.as_mut() {
+            let r = a.checkpoint();
+            self.audit_result("flush", r);
+        }
+    }
+
     fn published<D>(&mut self, what: &str, r: Result<(), ros2_client::WriteError<D>>) {
         if let Err(e) = r {
             self.summary.publish_errors += 1;
@@ -246,6 +301,7 @@ impl Live {
             let r = a.log_input(&sample);
             self.audit_result("input", r);
         }
+        self.flush_audit_if_due();
         // Taken from the reader until admitted: added to the wait for its forecast.
         self.taken_s = arrived.elapsed().as_secs_f64();
         let outputs = self.core.on_sample(&sample, self.now_s(), wall_now());
@@ -266,6 +322,7 @@ impl Live {
     fn on_tick(&mut self) {
         let outputs = self.core.on_tick(self.now_s(), wall_now());
         self.emit(outputs);
+        self.flush_audit_if_due();
     }
 
     fn emit(&mut self, outputs: Vec<Output>) {
@@ -312,7 +369,13 @@ impl Live {
                     let r = self.forecast.publish(f);
                     self.published("forecast", r);
                 }
-                Output::Diagnostics(d) => {
+                Output::Diagnostics(mut d) => {
+                    if let Some(s) = d.status.first_mut() {
+                        s.values.push(crate::msgs::KeyValue {
+                            key: "audit_log".into(),
+                            value: self.audit_note.clone(),
+                        });
+                    }
                     if let Some(a) = self.audit.as_mut() {
                         let r = a.log_diagnostics(&d);
                         self.audit_result("diagnostics", r);
@@ -349,16 +412,16 @@ pub fn run_node(
     ready: Option<std::sync::mpsc::Sender<()>>,
 ) -> Result<RunSummary, NodeError> {
     let settings = &config.settings;
-    let audit_path: Option<PathBuf> = settings.audit_path();
-    let audit = match &audit_path {
-        Some(path) => {
+    let started = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .unwrap_or_default()
+        .as_secs();
+    let audit = match settings.audit_target() {
+        Some(target) => {
             let run = RunInfo {
                 run_id: format!(
                     "{}-{}",
-                    SystemTime::now()
-                        .duration_since(UNIX_EPOCH)
-                        .unwrap_or_default()
-                        .as_secs(),
+                    crate::audit::folder::utc_basic(started),
                     std::process::id()
                 ),
                 scene_name: config.scene.file.name.clone(),
@@ -372,16 +435,46 @@ pub fn run_node(
                 ),
                 ("writer".to_string(), "faultmargin node".to_string()),
             ]);
+            let shown = match &target {
+                AuditTarget::File(p) | AuditTarget::Folder(p) => p.display().to_string(),
+            };
+            let rotation = settings.audit_rotation();
+            let options = AuditOptions::default();
             Some(
-                AuditWriter::create_with(path, &run, &AuditOptions::default(), &extra).map_err(
+                RunLog::create(&target, started, &run, &options, &extra, rotation).map_err(
                     |source| NodeError::Audit {
-                        path: path.display().to_string(),
+                        path: shown,
                         source,
                     },
                 )?,
             )
         }
         None => None,
+    };
+    let audit_path: Option<PathBuf> = audit.as_ref().map(|a| a.path().to_path_buf());
+    let audit_note = match &audit {
+        Some(a) => {
+            let rotation = settings.audit_rotation();
+            let where_ = a.folder().unwrap_or(a.path()).display().to_string();
+            let rotating = if a.folder().is_some() {
+                format!(
+                    ", a new file past {} MB or {} s",
+                    rotation.rotate_bytes as f64 / 1e6,
+                    rotation.rotate_s
+                )
+            } else {
+                String::new()
+            };
+            log(&format!(
+                "audit log: {where_} (each decision fsynced, other records on file within {} s{rotating})",
+                settings.audit.flush_s
+            ));
+            where_
+        }
+        None => {
+            log("audit log OFF (--no-audit): this run's decisions are not on record");
+            "off (--no-audit)".to_string()
+        }
     };
 
     let context = Context::with_options(ContextOptions::new().domain_id(config.domain_id))
@@ -482,6 +575,9 @@ pub fn run_node(
             .map(|p| p.display().to_string())
             .unwrap_or_default(),
         audit_failed: false,
+        audit_flush_s: settings.audit.flush_s,
+        audit_flushed: Instant::now(),
+        audit_note,
         schedule,
         forecast,
         diagnostics,
@@ -581,44 +677,33 @@ pub fn run_node(
     summary.forecasts_abandoned = core.forecasts_pending();
     summary.run_s = epoch.elapsed().as_secs_f64();
     if let Some(a) = audit {
-        let r = a.finish().map_err(|e| e.to_string());
+        let folder = a.folder().map(|f| f.to_path_buf());
+        let files = a.files().to_vec();
+        let r = a.finish().map(|_| ()).map_err(|e| e.to_string());
         match &r {
             Ok(()) => log("audit log finished"),
             Err(e) => log(&format!("audit log could not be finished: {e}")),
         }
         let verify_max_bytes = settings.audit.verify_on_exit_max_bytes;
-        let log_bytes = audit_path
+        let log_bytes: u64 = files
+            .iter()
+            .filter_map(|p| std::fs::metadata(p).ok())
+            .map(|m| m.len())
+            .sum();
+        let shown = folder
             .as_ref()
-            .and_then(|p| std::fs::metadata(p).ok())
-            .map_or(0, |m| m.len());
-        if r.is_ok()
-            && let Some(path) = &audit_path
-            && log_bytes > verify_max_bytes
-        {
+            .or(files.first())
+            .map(|p| p.display().to_string())
+            .unwrap_or_default();
+        if r.is_ok() && log_bytes > verify_max_bytes {
             log(&format!(
                 "audit log not verified on exit: at {:.0} MB it would hold the exit for about {:.0} s; \
-                 check it with `faultmargin audit verify {}`",
+                 check it with `faultmargin audit verify {shown}`",
                 log_bytes as f64 / 1e6,
                 log_bytes as f64 / VERIFY_BYTES_PER_S,
-                path.display()
             ));
-        } else if r.is_ok()
-            && let Some(path) = &audit_path
-        {
-            let v = crate::audit::verify::verify_file(path)
-                .map(|report| {
-                    format!(
-                        "{}: {} decisions chained, {} inputs",
-                        report.path,
-                        report.decisions,
-                        report
-                            .messages
-                            .get(crate::audit::TOPIC_INPUT)
-                            .copied()
-                            .unwrap_or(0)
-                    )
-                })
-                .map_err(|e| e.to_string());
+        } else if r.is_ok() {
+            let v = verify_on_exit(folder.as_deref(), &files);
             match &v {
                 Ok(line) => log(&format!("audit log verified: {line}")),
                 Err(e) => log(&format!("audit log FAILED verification: {e}")),

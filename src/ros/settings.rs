@@ -135,12 +135,32 @@ fn default_max_stamp_offset_s() -> f64 {
     DEFAULT_MAX_STAMP_OFFSET_S
 }
 
-/// The audit log.
+/// The audit log: on by default, into a run folder under `dir` (see [`crate::audit::folder`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AuditSection {
-    /// MCAP file to write; empty = no audit log.
+    /// Whether the node writes its audit log; false only when asked (`--no-audit`).
+    #[serde(default = "default_true")]
+    pub enabled: bool,
+    /// The audit folder: each run writes a run folder of rotated files here.
+    #[serde(default = "default_audit_dir")]
+    pub dir: String,
+    /// One MCAP file (a name ending in `.mcap`, never rotated) or a folder, instead of `dir`;
+    /// empty: `dir`.
+    #[serde(default)]
     pub file: String,
+    /// A file is closed and the next opened at the first decision after it reached this size
+    /// (bytes); 0: no size limit.
+    #[serde(default = "default_rotate_bytes")]
+    pub rotate_bytes: u64,
+    /// ... or after it spans this much log time (s); 0: no time limit.
+    #[serde(default = "default_rotate_s")]
+    pub rotate_s: f64,
+    /// Longest a logged record waits in memory before it is linked into the record chain and
+    /// handed to the OS (s): what a killed node can lose. Decisions are flushed (and fsynced)
+    /// at once regardless.
+    #[serde(default = "default_flush_s")]
+    pub flush_s: f64,
     /// The largest log the node verifies on exit (bytes); a longer one is finished and left
     /// for `faultmargin audit verify`, so the exit after SIGINT stays short. Default
     /// [`super::node::EXIT_VERIFY_MAX_BYTES`].
@@ -151,10 +171,38 @@ pub struct AuditSection {
 impl Default for AuditSection {
     fn default() -> Self {
         AuditSection {
+            enabled: true,
+            dir: default_audit_dir(),
             file: String::new(),
+            rotate_bytes: default_rotate_bytes(),
+            rotate_s: default_rotate_s(),
+            flush_s: default_flush_s(),
             verify_on_exit_max_bytes: default_verify_on_exit_max_bytes(),
         }
     }
+}
+
+fn default_true() -> bool {
+    true
+}
+
+fn default_audit_dir() -> String {
+    "audit".into()
+}
+
+fn default_rotate_bytes() -> u64 {
+    crate::audit::folder::DEFAULT_ROTATE_BYTES
+}
+
+fn default_rotate_s() -> f64 {
+    crate::audit::folder::DEFAULT_ROTATE_S
+}
+
+/// [`AuditSection::flush_s`] by default (s).
+pub const DEFAULT_AUDIT_FLUSH_S: f64 = 0.1;
+
+fn default_flush_s() -> f64 {
+    DEFAULT_AUDIT_FLUSH_S
 }
 
 fn default_verify_on_exit_max_bytes() -> u64 {
@@ -222,6 +270,27 @@ impl NodeSettings {
     /// The audit file, if one is configured.
     pub fn audit_path(&self) -> Option<PathBuf> {
         (!self.audit.file.trim().is_empty()).then(|| PathBuf::from(self.audit.file.trim()))
+    }
+
+    /// Where the audit log goes: `audit.file` when set, else the folder `audit.dir`; None
+    /// only when the log was turned off.
+    pub fn audit_target(&self) -> Option<crate::audit::folder::AuditTarget> {
+        use crate::audit::folder::AuditTarget;
+        if !self.audit.enabled {
+            return None;
+        }
+        Some(match self.audit_path() {
+            Some(path) => AuditTarget::from_path(&path),
+            None => AuditTarget::Folder(PathBuf::from(self.audit.dir.trim())),
+        })
+    }
+
+    /// The audit log's rotation limits.
+    pub fn audit_rotation(&self) -> crate::audit::folder::Rotation {
+        crate::audit::folder::Rotation {
+            rotate_bytes: self.audit.rotate_bytes,
+            rotate_s: self.audit.rotate_s,
+        }
     }
 
     /// Checks every range; the error names the field.
@@ -317,6 +386,18 @@ impl NodeSettings {
         positive("advisor.horizon_s", self.advisor.horizon_s)?;
         positive("advisor.tolerance_pa", self.advisor.tolerance_pa)?;
         positive("advisor.max_gap_s", self.advisor.max_gap_s)?;
+        non_negative("audit.rotate_s", self.audit.rotate_s)?;
+        positive("audit.flush_s", self.audit.flush_s)?;
+        if self.audit.enabled
+            && self.audit.file.trim().is_empty()
+            && self.audit.dir.trim().is_empty()
+        {
+            return Err(SettingsError::Invalid {
+                field: "audit.dir",
+                value: String::new(),
+                rule: "a folder (the node keeps an audit log unless run with --no-audit)",
+            });
+        }
         positive(
             "timing.forecast_deadline_s",
             self.timing.forecast_deadline_s,
