@@ -409,3 +409,99 @@ pub fn run_files(folder: &Path) -> Result<Vec<PathBuf>, AuditError> {
     files.sort();
     Ok(files)
 }
+
+/// What [`simulate_run`] wrote.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SimulatedRun {
+    pub folder: String,
+    pub files: Vec<String>,
+    /// Each file's size (bytes), in run order.
+    pub file_bytes: Vec<u64>,
+    pub samples: u64,
+    pub decisions: u64,
+    /// Wall time of the whole run (s).
+    pub seconds: f64,
+}
+
+/// Sample `i` of a simulated input at `rate_hz`: absolute pressure (Pa) rising from
+/// `reference_pa` by 0.5 Pa a sample to 2 kPa above it and down again (an 8000-sample period),
+/// stamped from 1000 s, so that a run of any length stays inside the advisor's plausible band.
+pub fn simulated_sample(i: u64, rate_hz: f64, reference_pa: f64) -> FluidPressure {
+    const PERIOD: u64 = 8000;
+    let k = i % PERIOD;
+    let rise = if k < PERIOD / 2 { k } else { PERIOD - k };
+    FluidPressure {
+        header: crate::msgs::Header {
+            stamp: crate::msgs::Time::from_secs_f64(1000.0 + i as f64 / rate_hz)
+                .unwrap_or_default(),
+            frame_id: "wellhead".into(),
+        },
+        fluid_pressure: reference_pa + 0.5 * rise as f64,
+        variance: 1.0,
+    }
+}
+
+/// What [`simulate_run`] feeds and how it writes.
+pub struct Simulation {
+    pub scene: crate::scene::Scene,
+    /// The scene file's text (attached to each file).
+    pub scene_toml: String,
+    pub settings: crate::advisor::AdvisorSettings,
+    pub samples: u64,
+    pub rate_hz: f64,
+    pub rotation: Rotation,
+    pub options: AuditOptions,
+}
+
+/// A node's run without DDS: `samples` simulated samples ([`simulated_sample`]) through the
+/// advisor and into a [`RunLog`] in a run folder under `dir`, rotated as `rotation` says: the
+/// writer path the live node takes, every sample through [`RunLog::log_step`].
+pub fn simulate_run(dir: &Path, sim: Simulation) -> Result<SimulatedRun, crate::Error> {
+    let Simulation {
+        scene,
+        scene_toml,
+        settings,
+        samples,
+        rate_hz,
+        rotation,
+        options,
+    } = sim;
+    let started = std::time::Instant::now();
+    let reference = scene.file.fluid.reference_pressure_pa;
+    let run = RunInfo {
+        run_id: "simulated".into(),
+        scene_name: scene.file.name.clone(),
+        scene_toml,
+    };
+    let extra = BTreeMap::from([(
+        "advisor_settings".to_string(),
+        serde_json::to_string(&settings).unwrap_or_default(),
+    )]);
+    let epoch_s = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let target = AuditTarget::Folder(dir.to_path_buf());
+    let mut log = RunLog::create(&target, epoch_s, &run, &options, &extra, rotation)?;
+    let mut advisor = crate::advisor::Advisor::new(scene, settings);
+    let mut decisions = 0;
+    for i in 0..samples {
+        let sample = simulated_sample(i, rate_hz, reference);
+        let step = advisor.on_sample(&sample)?;
+        decisions += u64::from(step.decision.is_some());
+        log.log_step(&sample, &step)?;
+    }
+    let folder = log.folder().map(Path::to_path_buf).unwrap_or_default();
+    let files = log.files().to_vec();
+    log.finish()?;
+    Ok(SimulatedRun {
+        folder: folder.display().to_string(),
+        file_bytes: files
+            .iter()
+            .map(|f| std::fs::metadata(f).map_or(0, |m| m.len()))
+            .collect(),
+        files: files.iter().map(|f| f.display().to_string()).collect(),
+        samples,
+        decisions,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}

@@ -783,3 +783,48 @@ fn finish(s: &mut Salvager<'_>, ending: Option<String>, input: &Path) -> Result<
         .map_err(|e| s.werr(format!("fdatasync: {e}")))?;
     Ok(())
 }
+/// What [`recover_run_folder`] did to one file.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RecoveredFile {
+    /// The file, now recovered in place.
+    pub file: String,
+    /// Where the file as the killed writer left it was kept.
+    pub kept_as: String,
+    pub report: RecoverReport,
+}
+
+/// Recovers, in place, each file of a run folder ([`super::folder`]) that its writer did not
+/// finish (only the last, after a crash): the salvaged log takes the file's name, the original
+/// is kept beside it as `NAME.crashed` (not a `.mcap`, so the folder reads as the recovered
+/// run). Files that verify are left alone.
+pub fn recover_run_folder(
+    folder: &Path,
+    compression: Compression,
+) -> Result<Vec<RecoveredFile>, AuditError> {
+    let mut done = Vec::new();
+    for file in super::folder::run_files(folder)? {
+        if super::verify::verify_file(&file).is_ok() {
+            continue;
+        }
+        let mut staged = file.clone().into_os_string();
+        staged.push(".recovering");
+        let staged = std::path::PathBuf::from(staged);
+        let mut kept = file.clone().into_os_string();
+        kept.push(".crashed");
+        let kept = std::path::PathBuf::from(kept);
+        let report = recover_file(&file, &staged, compression)?;
+        let io = |p: &Path, e: std::io::Error| AuditError::Io {
+            path: p.display().to_string(),
+            message: e.to_string(),
+        };
+        std::fs::rename(&file, &kept).map_err(|e| io(&file, e))?;
+        std::fs::rename(&staged, &file).map_err(|e| io(&file, e))?;
+        done.push(RecoveredFile {
+            file: file.display().to_string(),
+            kept_as: kept.display().to_string(),
+            report,
+        });
+    }
+    Ok(done)
+}
+

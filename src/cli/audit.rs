@@ -14,17 +14,24 @@ use std::path::{Path, PathBuf};
 #[derive(Subcommand)]
 pub enum AuditCommand {
     /// Check CRCs, sequence gaps, the decision hash chain, the inputs digests and the scene
-    /// digest; exit 1 naming the first bad record.
+    /// digest; exit 1 naming the first bad record. Given a folder (a run folder of rotated
+    /// files, or the audit folder holding run folders), check every file and the links between
+    /// a run's files: a missing, reordered, replaced or cut file is named.
     Verify {
+        /// An audit log (.mcap), a run folder or the audit folder.
         file: PathBuf,
         /// Print the report as JSON (shape: docs/schemas/v1/audit-verify.json).
         #[arg(long)]
         json: bool,
     },
-    /// Salvage a killed writer's log: every complete record into a valid, indexed file.
+    /// Salvage a killed writer's log: every complete record into a valid, indexed file. Given a
+    /// run folder and no OUT, recover its unfinished file in place (the original kept as
+    /// NAME.crashed), so `audit verify DIR` and `replay DIR` read the run.
     Recover {
+        /// An audit log, or a run folder.
         file: PathBuf,
-        out: PathBuf,
+        /// Where to write the salvaged log (required for a file).
+        out: Option<PathBuf>,
         /// Chunk compression of the salvaged file.
         #[arg(long, value_enum, default_value_t = CompressionArg::Zstd)]
         compression: CompressionArg,
@@ -51,6 +58,23 @@ pub enum AuditCommand {
         interval_us: u64,
         #[arg(long)]
         no_fsync: bool,
+    },
+    /// (For the rotation record and tests.) A node's run without DDS: simulated samples at
+    /// `--rate-hz` through the advisor into a run folder under DIR, rotated at
+    /// `--rotate-bytes`; prints the run as JSON.
+    #[command(hide = true)]
+    SimulateRun {
+        dir: PathBuf,
+        #[command(flatten)]
+        scene: super::SceneArgs,
+        #[arg(long, default_value_t = 10_000)]
+        samples: u64,
+        #[arg(long, default_value_t = 1000.0)]
+        rate_hz: f64,
+        #[arg(long, default_value_t = audit::folder::DEFAULT_ROTATE_BYTES)]
+        rotate_bytes: u64,
+        #[arg(long, default_value_t = audit::folder::DEFAULT_ROTATE_S)]
+        rotate_s: f64,
     },
     /// (For benchmarks and tests of large logs.) Writes a log of `--decisions` decisions, ten
     /// inputs and a forecast each, at the writer's speed: the advisor's forecasts of one period
@@ -104,6 +128,55 @@ pub enum BenchCommand {
 
 pub fn run(command: AuditCommand) -> Result<(), Error> {
     match command {
+        AuditCommand::Verify { file, json } if file.is_dir() => {
+            let r = audit::verify::verify_folder(&file)?;
+            if json {
+                return output::json(&r);
+            }
+            for run in &r.runs {
+                let names: Vec<String> = run
+                    .files
+                    .iter()
+                    .map(|f| {
+                        Path::new(&f.path)
+                            .file_name()
+                            .map_or(f.path.clone(), |n| n.to_string_lossy().to_string())
+                    })
+                    .collect();
+                println!(
+                    "OK run folder {}: run {}, {} file(s), {} decisions chained across them, {}",
+                    run.folder,
+                    run.run_id,
+                    run.files.len(),
+                    run.decisions,
+                    if run.complete {
+                        "closed by its writer"
+                    } else {
+                        "its last file recovered after a crash"
+                    }
+                );
+                for (name, f) in names.iter().zip(&run.files) {
+                    println!(
+                        "  {name}: {} decisions, {} inputs, {} chunks, CRCs good{}",
+                        f.decisions,
+                        f.messages.get(audit::TOPIC_INPUT).copied().unwrap_or(0),
+                        f.chunks,
+                        if f.recovered.is_some() {
+                            "; recovered"
+                        } else {
+                            ""
+                        }
+                    );
+                }
+                if run.files.len() > 1 {
+                    println!(
+                        "  links: each file names the one before it and continues its chain: {}",
+                        names.join(" → ")
+                    );
+                }
+            }
+            Ok(())
+        }
         AuditCommand::Verify { file, json } => {
             let r = audit::verify::verify_file(&file)?;
             if json {
@@ -153,7 +226,33 @@ pub fn run(command: AuditCommand) -> Result<(), Error> {
         }
         AuditCommand::Recover {
             file,
-            out,
+            out: None,
+            compression,
+        } if file.is_dir() => {
+            let done = audit::recover::recover_run_folder(&file, compression.into())?;
+            if done.is_empty() {
+                println!("every file of {} verifies: nothing to recover", file.display());
+            }
+            for f in &done {
+                println!(
+                    "recovered {} in place: {} messages ({} decisions) kept, {} bytes dropped; \
+                     the file as left is {}",
+                    f.file, f.report.messages, f.report.decisions, f.report.dropped_bytes, f.kept_as
+                );
+            }
+            Ok(())
+        }
+        AuditCommand::Recover {
+            out: None, file, ..
+        } => Err(Error::Input {
+            path: file.display().to_string(),
+            message: "a file to recover needs OUT, the file to write (only a run folder is \
+                      recovered in place)"
+                .into(),
+        }),
+        AuditCommand::Recover {
+            file,
+            out: Some(out),
             compression,
         } => {
             let r = audit::recover::recover_file(&file, &out, compression.into())?;
@@ -206,6 +305,34 @@ pub fn run(command: AuditCommand) -> Result<(), Error> {
             interval_us,
             no_fsync,
         } => crash_writer(&out, samples, interval_us, no_fsync),
+        AuditCommand::SimulateRun {
+            dir,
+            scene,
+            samples,
+            rate_hz,
+            rotate_bytes,
+            rotate_s,
+        } => {
+            let r = audit::folder::simulate_run(
+                &dir,
+                audit::folder::Simulation {
+                    scene: scene.load()?,
+                    scene_toml: scene.text()?,
+                    settings: AdvisorSettings::default(),
+                    samples,
+                    rate_hz,
+                    rotation: audit::folder::Rotation {
+                        rotate_bytes,
+                        rotate_s,
+                    },
+                    options: AuditOptions {
+                        fsync: FsyncPolicy::Never,
+                        ..AuditOptions::default()
+                    },
+                },
+            )?;
+            output::json(&r)
+        }
         AuditCommand::BulkWriter {
             out,
             decisions,
