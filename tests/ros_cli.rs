@@ -1,5 +1,5 @@
 //! `faultmargin node` front: bad settings or a bad domain exit 2 naming the field before any DDS
-//! entity exists; an audit log that cannot be opened exits 1 saying so (never advises silently
+//! entity exists; an audit log that cannot be opened exits 2 saying so (never advises silently
 //! without it).
 #![cfg(feature = "ros")]
 
@@ -46,7 +46,7 @@ fn an_audit_log_that_cannot_be_opened_stops_the_node_with_a_clear_message() {
         std::process::id()
     ));
     let (code, err) = node(&["--audit", path.to_str().unwrap()]);
-    assert_eq!(code, 1, "{err}");
+    assert_eq!(code, 2, "{err}");
     assert!(err.contains("cannot open the audit log"), "{err}");
     assert!(err.contains(path.to_str().unwrap()), "{err}");
 }

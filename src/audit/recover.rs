@@ -827,4 +827,3 @@ pub fn recover_run_folder(
     }
     Ok(done)
 }
-

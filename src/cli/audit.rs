@@ -231,13 +231,20 @@ pub fn run(command: AuditCommand) -> Result<(), Error> {
         } if file.is_dir() => {
             let done = audit::recover::recover_run_folder(&file, compression.into())?;
             if done.is_empty() {
-                println!("every file of {} verifies: nothing to recover", file.display());
+                println!(
+                    "every file of {} verifies: nothing to recover",
+                    file.display()
+                );
             }
             for f in &done {
                 println!(
                     "recovered {} in place: {} messages ({} decisions) kept, {} bytes dropped; \
                      the file as left is {}",
-                    f.file, f.report.messages, f.report.decisions, f.report.dropped_bytes, f.kept_as
+                    f.file,
+                    f.report.messages,
+                    f.report.decisions,
+                    f.report.dropped_bytes,
+                    f.kept_as
                 );
             }
             Ok(())
