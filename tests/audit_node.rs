@@ -36,6 +36,8 @@ fn node_in(dir: &PathBuf, args: &[&str]) -> Command {
 fn with_no_flag_the_node_writes_a_run_folder_under_audit_and_says_where() {
     let dir = fresh("default");
     let node = RunningNode::start(node_in(&dir, &[]));
+    // Past the first `/diagnostics` statuses (one a second).
+    std::thread::sleep(Duration::from_millis(2500));
     let (status, _, log) = node.stop("INT", Duration::from_secs(10));
     assert!(status.success(), "{log}");
     assert!(log.contains("audit log: audit/faultmargin-"), "{log}");

@@ -2,7 +2,7 @@
 //! the node's writer path, rotated at 64 kB into several files. `audit verify DIR` passes across
 //! the files; a missing, reordered, cut or foreign middle file is reported by name; the Python
 //! `mcap` reader and `rosbags` read each file and the folder as a bag; `replay DIR` reproduces
-//! every decision byte for byte. `FM_AUDIT_ROTATION_SAMPLES=N` feeds N samples instead of 6000
+//! every decision byte for byte. `FM_AUDIT_ROTATION_SAMPLES=N` feeds N samples instead of 12 000
 //! (the hour at 1 kHz of docs/runs/2026-12-24-audit-rotation/ is the same path at 3.6 × 10⁶).
 
 mod common;
@@ -15,14 +15,19 @@ use faultmargin::audit::{AuditError, AuditOptions, FsyncPolicy};
 use faultmargin::scene::Scene;
 use std::path::{Path, PathBuf};
 
-const BIN: &str = env!("CARGO_BIN_EXE_faultmargin");
+/// The binary under test: `$FAULTMARGIN_BIN` when set, else the one cargo built.
+fn bin() -> PathBuf {
+    std::env::var_os("FAULTMARGIN_BIN")
+        .map(Into::into)
+        .unwrap_or_else(|| env!("CARGO_BIN_EXE_faultmargin").into())
+}
 const SCENE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/paper_L72.toml");
 
 fn samples() -> u64 {
     std::env::var("FM_AUDIT_ROTATION_SAMPLES")
         .ok()
         .and_then(|v| v.parse().ok())
-        .unwrap_or(6000)
+        .unwrap_or(12_000)
 }
 
 fn scene() -> (Scene, String) {
@@ -111,7 +116,7 @@ fn a_rotated_run_verifies_across_files_reads_in_python_and_replays_byte_for_byte
     assert_eq!(inputs, n);
 
     // The CLI says so, naming each file and the links.
-    let out = std::process::Command::new(BIN)
+    let out = std::process::Command::new(bin())
         .args(["audit", "verify"])
         .arg(&folder)
         .output()
