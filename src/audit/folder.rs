@@ -505,3 +505,35 @@ pub fn simulate_run(dir: &Path, sim: Simulation) -> Result<SimulatedRun, crate::
         seconds: started.elapsed().as_secs_f64(),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn run_folders_are_named_by_their_utc_start_in_iso_8601_basic() {
+        // 2026-12-24T16:20:03Z
+        assert_eq!(utc_basic(1_798_129_203), "20261224T162003Z");
+        assert_eq!(utc_basic(0), "19700101T000000Z");
+        assert_eq!(
+            part_file_name("faultmargin-20261224T162003Z", 12),
+            "faultmargin-20261224T162003Z_0012.mcap"
+        );
+    }
+
+    #[test]
+    fn a_name_ending_in_mcap_is_one_file_anything_else_a_folder() {
+        assert_eq!(
+            AuditTarget::from_path(Path::new("/x/node.mcap")),
+            AuditTarget::File("/x/node.mcap".into())
+        );
+        assert_eq!(
+            AuditTarget::from_path(Path::new("audit")),
+            AuditTarget::Folder("audit".into())
+        );
+        assert_eq!(
+            AuditTarget::from_path(Path::new("/x/logs/")),
+            AuditTarget::Folder("/x/logs/".into())
+        );
+    }
+}

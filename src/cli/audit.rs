@@ -157,7 +157,7 @@ pub fn run(command: AuditCommand) -> Result<(), Error> {
                 );
                 for (name, f) in names.iter().zip(&run.files) {
                     println!(
-                        "  {name}: {} decisions, {} inputs, {} chunks, CRCs good{}",
+                        "  {name}: {} decision(s), {} inputs, {} chunks, CRCs good{}",
                         f.decisions,
                         f.messages.get(audit::TOPIC_INPUT).copied().unwrap_or(0),
                         f.chunks,
