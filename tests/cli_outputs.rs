@@ -1,6 +1,7 @@
 //! What an operator reads speaks their words: no help text, text output (on the shipped scenes
 //! and the shipped recording) or guide mentions an "issue", shows a time as raw epoch seconds,
-//! or names an internal snake_case field where the command has a flag for it.
+//! or names an internal snake_case field where the command has a flag for it; and no help text
+//! or output sends the reader to the sources (`src/…`, a `.rs` file) instead of a guide.
 
 mod cli_support;
 
@@ -110,6 +111,21 @@ fn epoch_stamps(text: &str) -> Vec<String> {
     out
 }
 
+/// A path into the sources (`src/coupled/mod.rs`, `main.rs`): what users are not sent to.
+fn mentions_source(text: &str) -> bool {
+    text.split(|c: char| c.is_whitespace() || "()[],;:`'\"".contains(c))
+        .any(|w| w.starts_with("src/") || w.trim_end_matches('.').ends_with(".rs"))
+}
+
+/// The findings in one text a user reads (help or output), each naming where it was seen.
+fn user_findings(origin: &str, text: &str, flags: &BTreeSet<String>) -> Vec<String> {
+    let mut out = findings(origin, text, flags);
+    if mentions_source(text) {
+        out.push(format!("{origin}: points to the sources"));
+    }
+    out
+}
+
 /// The findings in one text, each naming where it was seen.
 fn findings(origin: &str, text: &str, flags: &BTreeSet<String>) -> Vec<String> {
     let mut out = Vec::new();
@@ -142,6 +158,9 @@ fn the_scanners_find_what_they_look_for() {
     );
     assert!(epoch_stamps("sha 53694b629c3204421 and 38576.4618800888 Pa").is_empty());
     assert!(has_word("needs hold_safe_forever off", "hold_safe_forever"));
+    assert!(mentions_source("See src/coupled/mod.rs for the model"));
+    assert!(mentions_source("(see main.rs)"));
+    assert!(!mentions_source("docs/guide/physics.md, results.jsonl"));
     assert!(!has_word("--set advisor.horizon_s=300", "horizon_s"));
     assert_eq!(
         snake_flags("  --allow-transient  x\n  --json\n  --min-hold-s <S>"),
@@ -162,7 +181,7 @@ fn help_outputs_and_guides_speak_the_operators_words() {
         let (ok, help) = faultmargin(&args);
         assert!(ok, "{args:?}");
         let flags = snake_flags(&help);
-        problems.extend(findings(&args.join(" "), &help, &flags));
+        problems.extend(user_findings(&args.join(" "), &help, &flags));
         flags_of.insert(path.first().cloned().unwrap_or_default(), flags);
     }
     let recording = format!("{ROOT}/tests/data/sample-run.mcap");
@@ -198,24 +217,37 @@ fn help_outputs_and_guides_speak_the_operators_words() {
     ] {
         runs.push(args.into_iter().map(String::from).collect());
     }
-    // The live node names its runs by the wall-clock second it started and its process id
-    // (`1798119520-2600`); that identifier is the one epoch number allowed, as recorded.
-    let run_id = {
-        let (_, text) = faultmargin(&["audit", "verify", "--json", &recording]);
-        let v: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
-        v["run_id"].as_str().unwrap_or_default().to_string()
-    };
+    // The coupled commands and their benchmarks, on the smallest layer the CLI runs.
+    let cache = cli_support::TempDir::new("outputs-coupled");
+    for args in [
+        vec!["simulate", "--rate", "200kPa/min"],
+        vec!["sweep", "--rates", "200kPa/min"],
+        vec!["bench", "coupled", "--steps", "200"],
+        vec![
+            "bench",
+            "dem",
+            "--steps",
+            "50",
+            "--repeats",
+            "1",
+            "--lengths-d",
+            "16",
+            "--threads",
+            "1",
+            "--no-lammps",
+        ],
+    ] {
+        let mut a: Vec<String> = args.into_iter().map(String::from).collect();
+        a.extend(cli_support::tiny_coupled_scene());
+        a.extend(["--cache-dir".into(), cache.path("packings")]);
+        runs.push(a);
+    }
     for args in &runs {
         let a: Vec<&str> = args.iter().map(String::as_str).collect();
         let (ok, text) = faultmargin(&a);
         assert!(ok, "{a:?}: {text}");
-        let text = if run_id.is_empty() {
-            text
-        } else {
-            text.replace(&run_id, "RUN")
-        };
         let flags = flags_of.get(&args[0]).cloned().unwrap_or_default();
-        problems.extend(findings(&a.join(" "), &text, &flags));
+        problems.extend(user_findings(&a.join(" "), &text, &flags));
     }
     let mut docs = vec![
         format!("{ROOT}/README.md"),

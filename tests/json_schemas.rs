@@ -1,6 +1,8 @@
 //! Every `--json` output on the shipped scenes parses under a strict parser (a key repeated in
 //! one object is an error, as strict parsers make it) and validates against its command's
 //! schema under docs/schemas/v1/. The validator is the subset of JSON Schema the schemas use.
+//! The coupled commands and the benchmarks run at their smallest sizes (the L = 16 d layer, a
+//! few steps, `--quick`), which exercise every field of their output in seconds.
 
 mod cli_support;
 
@@ -287,5 +289,141 @@ fn every_json_output_on_the_shipped_scenes_is_strict_and_matches_its_schema() {
         &["bench", "plan", "--json", "--repeats", "2"],
         "bench-plan",
     ));
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+/// `args` with the tiny coupled layer's scene arguments and a packing cache in `dir`.
+fn coupled(args: &[&str], dir: &cli_support::TempDir) -> Vec<String> {
+    let mut v: Vec<String> = args.iter().map(|s| s.to_string()).collect();
+    v.extend(cli_support::tiny_coupled_scene());
+    v.extend(["--cache-dir".to_string(), dir.path("cache")]);
+    v
+}
+
+fn check_owned(args: &[String], schema_name: &str) -> Vec<String> {
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    check(&args, schema_name)
+}
+
+#[test]
+fn every_coupled_campaign_and_bench_json_output_is_strict_and_matches_its_schema() {
+    let dir = cli_support::TempDir::new("json-coupled");
+    let mut failures = Vec::new();
+    failures.extend(check_owned(
+        &coupled(&["simulate", "--json", "--rate", "200kPa/min"], &dir),
+        "coupled-run",
+    ));
+    failures.extend(check_owned(
+        &coupled(&["sweep", "--json", "--rates", "100,200kPa/min"], &dir),
+        "coupled-run",
+    ));
+    let campaign = dir.path("tiny.toml");
+    let sets: Vec<String> = cli_support::TINY_COUPLED_SETS
+        .iter()
+        .map(|s| format!("{s:?}"))
+        .collect();
+    std::fs::write(
+        &campaign,
+        format!(
+            "name = \"tiny\"\nscene = {:?}\nset = [{}]\nseeds = [1]\n[axes]\nrate = [\"200kPa/min\"]\n",
+            format!("{ROOT}/configs/paper_L72.toml"),
+            sets.join(", ")
+        ),
+    )
+    .unwrap();
+    let folder = dir.path("campaign");
+    let cache = dir.path("cache");
+    let ran = cli_support::run(&[
+        "campaign",
+        "run",
+        &campaign,
+        "--dir",
+        &folder,
+        "--cache-dir",
+        &cache,
+    ]);
+    assert!(
+        ran.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ran.stderr)
+    );
+    failures.extend(check(
+        &["campaign", "status", "--json", &folder],
+        "campaign-status",
+    ));
+    failures.extend(check(
+        &["campaign", "merge", &folder, "--out", "-"],
+        "campaign-record",
+    ));
+    failures.extend(check_owned(
+        &coupled(&["bench", "coupled", "--json", "--steps", "200"], &dir),
+        "bench-coupled",
+    ));
+    failures.extend(check_owned(
+        &coupled(
+            &[
+                "bench",
+                "dem",
+                "--json",
+                "--steps",
+                "50",
+                "--repeats",
+                "1",
+                "--lengths-d",
+                "16",
+                "--threads",
+                "1,2",
+                "--no-lammps",
+            ],
+            &dir,
+        ),
+        "bench-dem",
+    ));
+    failures.extend(check(
+        &[
+            "bench",
+            "audit",
+            "--json",
+            "--scale",
+            "0.00001",
+            "--dir",
+            &dir.path("audit"),
+        ],
+        "bench-audit",
+    ));
+    failures.extend(check(
+        &["bench", "speed-vs-error", "--json", "--quick"],
+        "bench-speed-vs-error",
+    ));
+    #[cfg(feature = "ros")]
+    {
+        failures.extend(check(
+            &[
+                "bench",
+                "long-run",
+                "--json",
+                "--samples",
+                "2000",
+                "--window",
+                "100",
+            ],
+            "bench-long-run",
+        ));
+        let domain = (1 + std::process::id() % 200).to_string();
+        failures.extend(check(
+            &[
+                "bench",
+                "node",
+                "--json",
+                "--rates-hz",
+                "500",
+                "--seconds",
+                "0.5",
+                "--domain",
+                &domain,
+            ],
+            "bench-node",
+        ));
+    }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }

@@ -1,7 +1,7 @@
 //! Every figure the CLI draws keeps its legend off the data: each SVG is parsed, the legend box
 //! (the first rectangle of the `legend` group, placed by its translation) is compared with every
 //! plotted point (polyline vertices and circle centres of the `chart` group), and none may lie
-//! inside it.
+//! inside it. The coupled runs' figures are drawn on the smallest layer the CLI runs.
 
 mod cli_support;
 
@@ -78,6 +78,35 @@ fn legend_and_points(svg: &str) -> (Frame, Vec<(f64, f64)>) {
         points.push((num(c, "cx"), num(c, "cy")));
     }
     (bbox, points)
+}
+
+/// The legend findings of every SVG in `folder`, which must hold at least `at_least`.
+fn every_figure_in(folder: &Path, at_least: usize) -> Vec<String> {
+    let drawn: Vec<PathBuf> = std::fs::read_dir(folder)
+        .unwrap_or_else(|e| panic!("{}: {e}", folder.display()))
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "svg"))
+        .collect();
+    assert!(
+        drawn.len() >= at_least,
+        "{}: {} figure(s), expected {at_least}",
+        folder.display(),
+        drawn.len()
+    );
+    drawn.iter().filter_map(|p| finding(p)).collect()
+}
+
+/// What is wrong with one figure's legend, if anything.
+fn finding(svg: &Path) -> Option<String> {
+    let hidden = covered(svg);
+    (!hidden.is_empty()).then(|| {
+        format!(
+            "{}: the legend covers {} plotted points, e.g. {:?}",
+            svg.display(),
+            hidden.len(),
+            &hidden[..hidden.len().min(3)]
+        )
+    })
 }
 
 fn run(args: &[&str]) {
@@ -159,14 +188,7 @@ fn no_figure_the_cli_draws_has_its_legend_over_plotted_points() {
     for (path, args) in &figures {
         let args: Vec<&str> = args.iter().map(String::as_str).collect();
         run(&args);
-        let hidden = covered(Path::new(path));
-        if !hidden.is_empty() {
-            failures.push(format!(
-                "{args:?}: the legend covers {} plotted points, e.g. {:?}",
-                hidden.len(),
-                &hidden[..hidden.len().min(3)]
-            ));
-        }
+        failures.extend(finding(Path::new(path)).map(|f| format!("{args:?}: {f}")));
     }
     // `calibrate --svg DIR` writes one figure per group of the rows it is given.
     let calibrated = file("calibrate");
@@ -179,22 +201,35 @@ fn no_figure_the_cli_draws_has_its_legend_over_plotted_points() {
         "--svg",
         calibrated.to_str().unwrap(),
     ]);
-    let drawn: Vec<PathBuf> = std::fs::read_dir(&calibrated)
-        .unwrap()
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "svg"))
-        .collect();
-    assert!(!drawn.is_empty(), "calibrate drew no figure");
-    for path in drawn {
-        let hidden = covered(&path);
-        if !hidden.is_empty() {
-            failures.push(format!(
-                "{}: the legend covers {} plotted points",
-                path.display(),
-                hidden.len()
-            ));
-        }
-    }
+    failures.extend(every_figure_in(&calibrated, 1));
     let _ = std::fs::remove_dir_all(&dir);
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+#[test]
+fn no_figure_of_the_coupled_runs_or_the_benchmarks_has_its_legend_over_plotted_points() {
+    let dir = cli_support::TempDir::new("svg-coupled");
+    let cache = dir.path("cache");
+    let mut failures = Vec::new();
+    // simulate and sweep write fig:dilation, fig:Kbeta A and B and fig:theory into a folder.
+    for (name, args) in [
+        ("simulate", vec!["simulate", "--rate", "200kPa/min"]),
+        ("sweep", vec!["sweep", "--rates", "100,200kPa/min"]),
+    ] {
+        let folder = dir.path(name);
+        let mut a: Vec<String> = args.into_iter().map(String::from).collect();
+        a.extend(cli_support::tiny_coupled_scene());
+        a.extend([
+            "--cache-dir".into(),
+            cache.clone(),
+            "--svg".into(),
+            folder.clone(),
+        ]);
+        run(&a.iter().map(String::as_str).collect::<Vec<_>>());
+        failures.extend(every_figure_in(Path::new(&folder), 4));
+    }
+    let pareto = dir.path("speed-vs-error.svg");
+    run(&["bench", "speed-vs-error", "--quick", "--svg", &pareto]);
+    failures.extend(finding(Path::new(&pareto)));
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }

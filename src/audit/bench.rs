@@ -214,7 +214,8 @@ pub fn run(dir: &Path, scale: f64) -> Result<AuditBench, crate::Error> {
         path: dir.display().to_string(),
         message: e.to_string(),
     })?;
-    let n = |base: f64| ((base * scale).round() as u64).max(10);
+    // At least two of each, so a quick run (`--scale 0.00001`) still has a rate to report.
+    let n = |base: f64| ((base * scale).round() as u64).max(2);
     let mut write = Vec::new();
     for compression in [Compression::Zstd, Compression::Lz4, Compression::None] {
         write.push(bench_write(

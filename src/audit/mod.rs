@@ -24,8 +24,9 @@
 //!   header. The MCAP `sequence` of a message counts from 0 per channel, with no gaps.
 //! - Log and publish times are the message's header stamp in ns (a negative stamp logs at 0), never
 //!   the wall clock, so a replay reproduces the file.
-//! - A metadata record [`METADATA_RUN`] (run id, program version, scene name and SHA-256, ...)
-//!   and the scene file as attachment [`SCENE_ATTACHMENT`], both before the first message.
+//! - A metadata record [`METADATA_RUN`] (run id, program version, scene name and SHA-256, the
+//!   reference pressure and the kind of each topic's pressures: [`PRESSURE_KINDS`], ...) and the
+//!   scene file as attachment [`SCENE_ATTACHMENT`], both before the first message.
 //! - [`crate::msgs::Decision::previous_sha256`] is the SHA-256 of the previous decision's payload
 //!   bytes (all zero for the first); `inputs_sha256` is the SHA-256 of the input payloads logged
 //!   since the previous decision, in log order: log each sample with `log_input` before its
@@ -132,6 +133,44 @@ pub struct RunInfo {
     pub scene_name: String,
     /// The scene file's text, attached to the log and hashed (SHA-256) into the metadata.
     pub scene_toml: String,
+}
+
+/// A live run's id: the UTC second it started, ISO 8601, and the process id
+/// (`2026-12-24T16:20:03Z-2600`), so that two runs started in the same second differ.
+pub fn run_id_now() -> String {
+    let now_s = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap_or_default()
+        .as_secs();
+    let iso = crate::units::iso8601_utc(now_s as f64);
+    let to_the_second = iso.split('.').next().unwrap_or(&iso);
+    format!("{to_the_second}Z-{}", std::process::id())
+}
+
+/// Run metadata key: the reference (hydrostatic) pressure excess pressures are measured from (Pa).
+pub const META_REFERENCE_PRESSURE: &str = "reference_pressure_pa";
+
+/// Run metadata keys naming the kind of every pressure the log's messages hold, with the
+/// value each is written with: the inputs are absolute (as `sensor_msgs/FluidPressure`
+/// defines them), forecasts and schedules excess over [`META_REFERENCE_PRESSURE`]. Margins
+/// and error bounds are differences of pressures and have no kind.
+pub const PRESSURE_KINDS: [(&str, &str); 3] = [
+    ("input_pressure_kind", "absolute"),
+    ("forecast_pressure_kind", "excess"),
+    ("schedule_pressure_kind", "excess"),
+];
+
+/// The reference pressure (Pa) of a scene file's text as a log attaches it: the file, then any
+/// `# --set KEY=VALUE` lines the CLI appends for its overrides; None where it is no scene.
+pub fn scene_reference_pressure_pa(scene_toml: &str) -> Option<f64> {
+    let overrides: Vec<crate::scene::Override> = scene_toml
+        .lines()
+        .filter_map(|l| l.strip_prefix("# --set "))
+        .filter_map(|s| s.trim().parse().ok())
+        .collect();
+    crate::scene::Scene::from_toml_str(scene_toml, "attached scene", &overrides)
+        .ok()
+        .map(|s| s.file.fluid.reference_pressure_pa)
 }
 
 /// A stamp as MCAP log/publish time (ns since the stamp's epoch); negative stamps log at 0.

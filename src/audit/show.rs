@@ -2,10 +2,14 @@
 //! topic, and a table of decisions with units — or the same as JSON. It reads a damaged file as
 //! far as it is intact (and says where it stops), so it also serves to look at a crashed log.
 //! Times are ISO 8601 UTC or seconds since the run's first logged message; margins keep one
-//! sign convention (P_c − min P: negative is beyond failure).
+//! sign convention (P_c − min P: negative is beyond failure); every pressure names its kind
+//! (absolute, or excess over the reference pressure it states).
 
 use super::reader::{Ending, Mode, read_file};
-use super::{AuditError, METADATA_END, METADATA_RUN, TOPIC_DECISION, hex, ns_as_secs};
+use super::{
+    AuditError, META_REFERENCE_PRESSURE, METADATA_END, METADATA_RUN, PRESSURE_KINDS,
+    SCENE_ATTACHMENT, TOPIC_DECISION, hex, ns_as_secs, scene_reference_pressure_pa,
+};
 use crate::msgs::{Decision, from_cdr, sha256};
 use crate::units::{epoch_stamps_as_iso, iso8601_utc};
 use serde::Serialize;
@@ -24,7 +28,8 @@ pub struct DecisionRow {
     /// before any pressure was measured records them as NaN).
     pub margin_pa: Option<f64>,
     pub min_margin_pa: Option<f64>,
-    pub threshold_pa: f64,
+    /// P_c, excess over the log's reference pressure (Pa).
+    pub threshold_excess_pa: f64,
     pub fails_within_horizon: bool,
     pub model: String,
     pub error_bound_pa: Option<f64>,
@@ -33,12 +38,27 @@ pub struct DecisionRow {
     pub sha256: String,
 }
 
+/// The kind of the log's pressures: the inputs absolute, forecasts and schedules excess over
+/// the reference pressure.
+#[derive(Debug, Clone, Serialize)]
+pub struct PressureKinds {
+    /// The reference pressure excess pressures are measured from (Pa); None where neither the
+    /// run metadata nor the attached scene states it.
+    pub reference_pressure_pa: Option<f64>,
+    /// Where the reference came from: `run metadata` or `attached scene`.
+    pub reference_from: Option<String>,
+    pub input: String,
+    pub forecast: String,
+    pub schedule: String,
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct LogSummary {
     pub path: String,
     pub profile: String,
     pub library: String,
     pub run: BTreeMap<String, String>,
+    pub pressures: PressureKinds,
     pub end: Option<BTreeMap<String, String>>,
     pub attachments: Vec<String>,
     pub messages_per_topic: BTreeMap<String, u64>,
@@ -88,7 +108,7 @@ pub fn summarize(path: &Path) -> Result<LogSummary, AuditError> {
                 action: d.action,
                 margin_pa: finite(d.forecast.margin_pa),
                 min_margin_pa: finite(d.forecast.min_margin_pa),
-                threshold_pa: d.forecast.threshold_pa,
+                threshold_excess_pa: d.forecast.threshold_pa,
                 fails_within_horizon: d.forecast.fails_within_horizon,
                 model: d.forecast.model,
                 error_bound_pa: finite(d.forecast.error_bound_pa),
@@ -103,11 +123,19 @@ pub fn summarize(path: &Path) -> Result<LogSummary, AuditError> {
             .find(|m| m.name == name)
             .map(|m| m.metadata.clone())
     };
+    let run = find(METADATA_RUN).unwrap_or_default();
+    let attached_scene = c
+        .attachments
+        .iter()
+        .find(|a| a.name == SCENE_ATTACHMENT)
+        .and_then(|a| std::str::from_utf8(&a.data).ok());
+    let pressures = pressure_kinds(&run, attached_scene);
     Ok(LogSummary {
         path: path.display().to_string(),
         profile: c.profile.clone(),
         library: c.library.clone(),
-        run: find(METADATA_RUN).unwrap_or_default(),
+        run,
+        pressures,
         end: find(METADATA_END),
         attachments: c
             .attachments
@@ -125,6 +153,33 @@ pub fn summarize(path: &Path) -> Result<LogSummary, AuditError> {
         },
         decisions,
     })
+}
+
+/// The kinds as the run metadata names them; a log written before it named them holds the
+/// kinds its message definitions fix (inputs absolute, the rest excess), over the attached
+/// scene's reference.
+fn pressure_kinds(run: &BTreeMap<String, String>, scene_toml: Option<&str>) -> PressureKinds {
+    let stated = run
+        .get(META_REFERENCE_PRESSURE)
+        .and_then(|v| v.parse::<f64>().ok());
+    let (reference_pressure_pa, reference_from) = match stated {
+        Some(p) => (Some(p), Some("run metadata")),
+        None => match scene_toml.and_then(scene_reference_pressure_pa) {
+            Some(p) => (Some(p), Some("attached scene")),
+            None => (None, None),
+        },
+    };
+    let kind = |k: usize| {
+        let (key, default) = PRESSURE_KINDS[k];
+        run.get(key).cloned().unwrap_or_else(|| default.to_string())
+    };
+    PressureKinds {
+        reference_pressure_pa,
+        reference_from: reference_from.map(str::to_string),
+        input: kind(0),
+        forecast: kind(1),
+        schedule: kind(2),
+    }
 }
 
 fn finite(x: f64) -> Option<f64> {
@@ -159,6 +214,21 @@ pub fn render(s: &LogSummary) -> String {
         "  scene {} (SHA-256 {})",
         get("scene_name"),
         get("scene_sha256")
+    );
+    let p = &s.pressures;
+    let reference = match (p.reference_pressure_pa, &p.reference_from) {
+        (Some(r), Some(from)) => format!("the reference {r} Pa (from the {from})"),
+        _ => "a reference pressure the log does not state".to_string(),
+    };
+    let derived = if p.forecast == p.schedule {
+        format!("forecasts and schedules {}", p.forecast)
+    } else {
+        format!("forecasts {}, schedules {}", p.forecast, p.schedule)
+    };
+    let _ = writeln!(
+        out,
+        "  pressures: inputs {}; {derived} over {reference}; margins are differences",
+        p.input
     );
     let _ = writeln!(out, "  profile {}, written by {}", s.profile, s.library);
     for a in &s.attachments {
@@ -195,26 +265,26 @@ pub fn render(s: &LogSummary) -> String {
     let _ = writeln!(out, "decisions ({}):", s.decisions.len());
     let _ = writeln!(
         out,
-        "  {:>5} {:>17} {:>8} {:>14} {:>14} {:>14} {:>5} {:>12}  reason",
+        "  {:>5} {:>17} {:>8} {:>14} {:>14} {:>15} {:>5} {:>12}  reason",
         "seq",
         "t since start (s)",
         "action",
         "margin (Pa)",
         "smallest (Pa)",
-        "P_c (Pa)",
+        "P_c excess (Pa)",
         "fails",
         "model"
     );
     for d in &s.decisions {
         let _ = writeln!(
             out,
-            "  {:>5} {:>17.3} {:>8} {:>14} {:>14} {:>14.1} {:>5} {:>12}  {}",
+            "  {:>5} {:>17.3} {:>8} {:>14} {:>14} {:>15.1} {:>5} {:>12}  {}",
             d.sequence,
             d.since_start_s,
             d.action,
             cell(d.margin_pa),
             cell(d.min_margin_pa),
-            d.threshold_pa,
+            d.threshold_excess_pa,
             if d.fails_within_horizon { "yes" } else { "no" },
             d.model,
             d.reason

@@ -197,6 +197,18 @@ impl AuditWriter {
         for (k, v) in extra_metadata {
             metadata.entry(k.clone()).or_insert_with(|| v.clone());
         }
+        // Every pressure in the log says its kind: a writer that knows its reference better
+        // than the attached scene does names it in `extra_metadata`.
+        if let Some(reference_pa) = super::scene_reference_pressure_pa(&run.scene_toml) {
+            metadata
+                .entry(super::META_REFERENCE_PRESSURE.to_string())
+                .or_insert_with(|| format!("{reference_pa}"));
+        }
+        for (key, kind) in super::PRESSURE_KINDS {
+            metadata
+                .entry(key.to_string())
+                .or_insert_with(|| kind.to_string());
+        }
         chain.metadata(METADATA_RUN, &metadata);
         mcap.write_metadata(METADATA_RUN, &metadata)
             .map_err(write_err)?;

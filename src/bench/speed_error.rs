@@ -52,9 +52,30 @@ pub struct HistoryTiming {
 
 #[derive(Debug, Clone, Serialize)]
 pub struct Report {
+    /// `full` (the published record) or `quick` (one case, the coarser fd settings, a shorter
+    /// history: a check that the benchmark runs, not a figure to quote).
+    pub size: &'static str,
     pub rows: Vec<Row>,
     pub long_history: HistoryTiming,
     pub wall_time_s: f64,
+}
+
+/// How much of the benchmark runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Size {
+    /// Every case, every setting, the 10⁵-sample history: the published record.
+    Full,
+    /// The first case, the two coarsest fd settings, a 10³-sample history.
+    Quick,
+}
+
+impl Size {
+    fn name(self) -> &'static str {
+        match self {
+            Size::Full => "full",
+            Size::Quick => "quick",
+        }
+    }
 }
 
 struct Case {
@@ -224,9 +245,18 @@ fn settings() -> Vec<Setting> {
 }
 
 /// Runs the benchmark; `progress` receives one line per rung setting.
-pub fn run(mut progress: impl FnMut(&str)) -> Result<Report, Error> {
+pub fn run(size: Size, mut progress: impl FnMut(&str)) -> Result<Report, Error> {
     let started = Instant::now();
-    let cases = cases()?;
+    let mut cases = cases()?;
+    let mut settings = settings();
+    if size == Size::Quick {
+        cases.truncate(1);
+        settings.retain(|(rung, setting, _, _)| {
+            *rung != "fd"
+                || setting.starts_with("16→32 cells, 25→")
+                || setting.starts_with("32→64 cells, 50→")
+        });
+    }
     let ramp_ref = SeriesRamp {
         tolerance_rel: 1e-15,
         ..SeriesRamp::default()
@@ -246,7 +276,7 @@ pub fn run(mut progress: impl FnMut(&str)) -> Result<Report, Error> {
         })
         .collect::<Result<_, _>>()?;
     let mut rows = Vec::new();
-    for (rung, setting, protocol, model) in settings() {
+    for (rung, setting, protocol, model) in settings {
         let mut times = Vec::new();
         let mut errors = Vec::new();
         let mut held = 0;
@@ -316,20 +346,23 @@ pub fn run(mut progress: impl FnMut(&str)) -> Result<Report, Error> {
         ));
         rows.push(row);
     }
-    let long_history = long_history_timing()?;
+    let long_history = long_history_timing(match size {
+        Size::Full => 100_000,
+        Size::Quick => 1_000,
+    })?;
     Ok(Report {
+        size: size.name(),
         rows,
         long_history,
         wall_time_s: started.elapsed().as_secs_f64(),
     })
 }
 
-/// A 10⁵-sample measured history at 100 Hz (1000 s): the paper's staircase at 20 kPa/min up to
-/// 0.27 σn, then held, with Gaussian sensor noise of σ = 30 Pa; forecast continuing the scene's
-/// protocol.
-fn long_history_timing() -> Result<HistoryTiming, Error> {
+/// A measured history of `samples` samples at 100 Hz (10⁵: 1000 s): the paper's staircase at
+/// 20 kPa/min up to 0.27 σn, then held, with Gaussian sensor noise of σ = 30 Pa; forecast
+/// continuing the scene's protocol.
+fn long_history_timing(samples: usize) -> Result<HistoryTiming, Error> {
     let scene = Scene::builtin_default();
-    let samples = 100_000;
     let (p0, step, hold) = (20_000.0, 1_000.0, 3.0);
     let mut rng = crate::dem::packing::Rng::new(0x9e37_79b9_7f4a_7c15);
     let mut noise = || 30.0 * rng.normal();

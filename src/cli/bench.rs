@@ -21,7 +21,7 @@ pub enum BenchCommand {
     Coupled {
         #[command(flatten)]
         scene: SceneArgs,
-        /// Timed DEM steps per figure (the fluid is solved every fluid_every_steps of them).
+        /// Timed DEM steps per figure (the fluid is solved every coupled.fluid_every_steps of them).
         #[arg(long, default_value_t = 20_000)]
         steps: u64,
         /// One JSON row per figure (dry, fluid on) instead of the table.
@@ -53,6 +53,10 @@ pub enum BenchCommand {
         /// Write the Pareto chart (log time against log error) as SVG.
         #[arg(long, value_name = "FILE")]
         svg: Option<PathBuf>,
+        /// One case, the two coarsest fd settings and a 10³-sample history: seconds instead of
+        /// minutes, to check the benchmark runs (its figures are not the published record's).
+        #[arg(long)]
+        quick: bool,
     },
     #[cfg(feature = "ros")]
     Node(super::node::BenchNodeArgs),
@@ -134,7 +138,14 @@ pub fn run(which: BenchCommand) -> Result<(), Error> {
                 dem(&scene, &opts, json)
             })
         }
-        BenchCommand::SpeedVsError { json, svg } => speed_vs_error(json, svg.as_deref()),
+        BenchCommand::SpeedVsError { json, svg, quick } => {
+            let size = if quick {
+                speed_error::Size::Quick
+            } else {
+                speed_error::Size::Full
+            };
+            speed_vs_error(size, json, svg.as_deref())
+        }
         #[cfg(feature = "ros")]
         BenchCommand::Node(a) => super::node::bench_node(&a),
         #[cfg(feature = "ros")]
@@ -142,9 +153,15 @@ pub fn run(which: BenchCommand) -> Result<(), Error> {
     }
 }
 
-fn speed_vs_error(json: bool, svg: Option<&Path>) -> Result<(), Error> {
-    eprintln!("speed against error: every rung and setting on 16 cases (progress on stderr)");
-    let report = speed_error::run(|line| eprintln!("{line}"))?;
+fn speed_vs_error(size: speed_error::Size, json: bool, svg: Option<&Path>) -> Result<(), Error> {
+    if size == speed_error::Size::Full {
+        eprintln!("speed against error: every rung and setting on 16 cases (progress on stderr)");
+    } else {
+        eprintln!(
+            "speed against error, quick: one case, the coarser settings (progress on stderr)"
+        );
+    }
+    let report = speed_error::run(size, |line| eprintln!("{line}"))?;
     if let Some(path) = svg {
         write_svg(path, &speed_error::chart(&report))?;
         eprintln!("wrote {}", path.display());

@@ -3,13 +3,13 @@
 //! The campaign file, its cases and the folder are `faultmargin::campaign`'s.
 
 use super::output::{Align, Table};
-use super::simulate::stop_flag;
+use super::simulate::{prepare_packing, stop_flag};
 use faultmargin::Error;
 use faultmargin::campaign::{
     self, Campaign, CaseOptions, Outcome, SlurmSettings, State, case_state, materialise,
     merged_records, read_index, run_case, run_jobs, write_slurm,
 };
-use faultmargin::coupled::{self, RunOptions};
+use faultmargin::coupled::RunOptions;
 use faultmargin::dem::DemParams;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -198,7 +198,7 @@ fn prepare_packings(c: &Campaign, which: &[usize], dir: &Path, cache: &Path) -> 
             cache_dir: cache.to_path_buf(),
             ..campaign::case_run_options()
         };
-        coupled::prepare_packing(&case.scene, &opts)?;
+        prepare_packing(&case.scene, &opts)?;
         seen.push(dem);
     }
     Ok(())

@@ -319,7 +319,8 @@ pub(crate) fn theory_svg(
 
 /// The coupled DEM–fluid surrogate: injection to failure on the scene's layer (needs
 /// [grains]; [coupled] optional). Progress on stderr; Ctrl-C or SIGTERM stops cleanly keeping
-/// what was written (and with --checkpoint writes a checkpoint that --resume continues). See src/coupled/mod.rs for the model, failure detector and compression.
+/// what was written (and with --checkpoint writes a checkpoint that --resume continues). The
+/// model, failure detector and compression: docs/guide/physics.md, "The coupled surrogate".
 #[derive(clap::Args, Clone)]
 pub struct SimulateArgs {
     #[command(flatten)]
@@ -365,9 +366,6 @@ pub struct SimulateArgs {
     /// drained and P^b at failure is the P_c of the layer as the wet steps left it.
     #[arg(long, requires = "drain_from")]
     pub drain_ramp: bool,
-    /// No progress line on stderr (for logs and CI).
-    #[arg(long)]
-    pub no_progress: bool,
     /// Where prepared packings are cached (shared with bench dem).
     #[arg(long, default_value = "target/faultmargin-bench")]
     pub cache_dir: PathBuf,
@@ -384,8 +382,8 @@ pub struct SimulateArgs {
     /// unless --checkpoint names another.
     #[arg(long, value_name = "FILE")]
     pub resume: Option<PathBuf>,
-    /// Threads of the run's pool (the same bits on any count; one is fastest on these layers,
-    /// see run_on_threads).
+    /// Threads of the run's pool (the same bits on any count; one is fastest on layers of a few
+    /// thousand grains, where a step is too short to share).
     #[arg(long, value_name = "N", default_value_t = 1)]
     pub threads: usize,
 }
@@ -394,7 +392,7 @@ pub fn run(a: &SimulateArgs) -> Result<(), Error> {
     let scene = &a.scene.load()?;
     let opts = RunOptions {
         out_csv: a.out.clone(),
-        progress: !a.no_progress,
+        progress: super::progress::enabled(),
         stop: Some(stop_flag()?),
         cache_dir: a.cache_dir.clone(),
         time_compression: a.compression,
@@ -413,7 +411,7 @@ pub fn run(a: &SimulateArgs) -> Result<(), Error> {
     // Compact (or load) the packing on every core first; only the run itself is serial. A
     // resumed run has its packing in the checkpoint.
     if opts.resume_from.is_none() {
-        coupled::prepare_packing(scene, &opts)?;
+        prepare_packing(scene, &opts)?;
     }
     let r = run_on_threads(scene, &opts, a.threads)?;
     if let (true, Some(ck)) = (r.interrupted, &opts.checkpoint) {
@@ -432,6 +430,24 @@ pub fn run(a: &SimulateArgs) -> Result<(), Error> {
     } else {
         print_result(&r);
     }
+    Ok(())
+}
+
+/// Compacts (or loads from the cache) the scene's packing under the progress line: the first
+/// run of a layer spends tens of seconds here before its first step.
+pub(crate) fn prepare_packing(scene: &Scene, opts: &RunOptions) -> Result<(), Error> {
+    let f = &scene.file.fault;
+    let d_m = scene
+        .file
+        .grains
+        .as_ref()
+        .map_or(f64::NAN, |g| g.diameter_m);
+    let label = format!(
+        "preparing the packing of the {:.0} d × {:.0} d layer (cached for the next run)",
+        f.length_m / d_m,
+        f.thickness_m / d_m
+    );
+    super::progress::run(&label, || coupled::prepare_packing(scene, opts))?;
     Ok(())
 }
 

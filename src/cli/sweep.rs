@@ -8,10 +8,10 @@
 
 use super::SceneArgs;
 use super::output::{self, Align, Table};
-use super::simulate::{dilation_svgs, run_on_one_thread, stop_flag, theory_svg};
+use super::simulate::{dilation_svgs, prepare_packing, run_on_one_thread, stop_flag, theory_svg};
 use faultmargin::Error;
 use faultmargin::campaign::run_jobs;
-use faultmargin::coupled::{self, RunOptions, RunResult, eq_pfail_pa};
+use faultmargin::coupled::{RunOptions, RunResult, eq_pfail_pa};
 use faultmargin::scene::Scene;
 use faultmargin::units::parse_rate_list_pa_s;
 use std::path::PathBuf;
@@ -80,7 +80,7 @@ pub fn run(a: &SweepArgs) -> Result<(), Error> {
             cache_dir: a.cache_dir.clone(),
             ..RunOptions::default()
         };
-        coupled::prepare_packing(&sc, &opts)?;
+        prepare_packing(&sc, &opts)?;
     }
     if let Some(d) = &a.out_dir {
         std::fs::create_dir_all(d).map_err(|e| Error::Output {

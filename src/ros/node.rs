@@ -353,14 +353,7 @@ pub fn run_node(
     let audit = match &audit_path {
         Some(path) => {
             let run = RunInfo {
-                run_id: format!(
-                    "{}-{}",
-                    SystemTime::now()
-                        .duration_since(UNIX_EPOCH)
-                        .unwrap_or_default()
-                        .as_secs(),
-                    std::process::id()
-                ),
+                run_id: crate::audit::run_id_now(),
                 scene_name: config.scene.file.name.clone(),
                 scene_toml: config.scene_text.clone(),
             };
