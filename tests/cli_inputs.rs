@@ -181,3 +181,30 @@ fn no_plan_candidate_is_listed_twice() {
     unique.dedup();
     assert_eq!(unique.len(), names.len(), "{names:?}");
 }
+
+#[test]
+fn the_audit_log_names_the_kind_of_its_pressures_and_its_reference() {
+    let recording = format!("{ROOT}/tests/data/sample-run.mcap");
+    let out = run(&["audit", "show", "--json", &recording]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let p = &s["pressures"];
+    assert_eq!(p["reference_from"], "run metadata", "{p}");
+    assert_eq!(p["reference_pressure_pa"], 101325.0, "{p}");
+    assert_eq!(
+        (&p["input"], &p["forecast"]),
+        (&"absolute".into(), &"excess".into())
+    );
+    // The run id reads as a time: the ISO 8601 second the node started.
+    let id = s["run"]["run_id"].as_str().unwrap_or_default();
+    assert!(
+        id.len() > 20 && id.as_bytes()[10] == b'T' && id.contains("Z-"),
+        "{id}"
+    );
+    let text = String::from_utf8_lossy(&run(&["audit", "show", &recording]).stdout).to_string();
+    assert!(
+        text.contains("pressures: inputs absolute; forecasts and schedules excess over the reference 101325 Pa"),
+        "{text}"
+    );
+    assert!(text.contains("P_c excess (Pa)"), "{text}");
+}

@@ -190,3 +190,17 @@ pub fn hex(bytes: &[u8]) -> String {
 pub fn ns_as_secs(ns: u64) -> String {
     format!("{}.{:09}", ns / 1_000_000_000, ns % 1_000_000_000)
 }
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn a_run_id_is_the_utc_second_in_iso_8601_and_the_process_id() {
+        let id = super::run_id_now();
+        let (stamp, pid) = id.split_once("Z-").expect("`…Z-pid`");
+        assert_eq!(pid, std::process::id().to_string());
+        let b = stamp.as_bytes();
+        assert_eq!(stamp.len(), 19, "{id}");
+        assert!(b[4] == b'-' && b[7] == b'-' && b[10] == b'T' && b[13] == b':' && b[16] == b':');
+        assert!(stamp.starts_with("20"), "{id}");
+    }
+}

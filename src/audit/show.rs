@@ -292,3 +292,38 @@ pub fn render(s: &LogSummary) -> String {
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_kinds_come_from_the_run_metadata_else_from_the_messages_and_the_attached_scene() {
+        let stated = BTreeMap::from([
+            (META_REFERENCE_PRESSURE.to_string(), "90000".to_string()),
+            ("input_pressure_kind".to_string(), "absolute".to_string()),
+        ]);
+        let k = pressure_kinds(&stated, Some(crate::scene::DEFAULT_SCENE_TOML));
+        assert_eq!(k.reference_pressure_pa, Some(90000.0));
+        assert_eq!(k.reference_from.as_deref(), Some("run metadata"));
+        // A log from before the kinds were recorded: its messages define them, and its
+        // attached scene (with the overrides the CLI appends) gives the reference.
+        let scene = format!(
+            "{}\n# --set fluid.reference_pressure_pa=95000",
+            crate::scene::DEFAULT_SCENE_TOML
+        );
+        let old = pressure_kinds(&BTreeMap::new(), Some(&scene));
+        assert_eq!(old.reference_pressure_pa, Some(95000.0));
+        assert_eq!(old.reference_from.as_deref(), Some("attached scene"));
+        assert_eq!(
+            (
+                old.input.as_str(),
+                old.forecast.as_str(),
+                old.schedule.as_str()
+            ),
+            ("absolute", "excess", "excess")
+        );
+        let unknown = pressure_kinds(&BTreeMap::new(), Some("not a scene"));
+        assert_eq!(unknown.reference_pressure_pa, None);
+    }
+}
