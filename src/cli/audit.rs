@@ -105,7 +105,7 @@ pub enum BenchCommand {
 pub fn run(command: AuditCommand) -> Result<(), Error> {
     match command {
         AuditCommand::Verify { file, json } => {
-            let r = audit::verify::verify_file(&file)?;
+            let r = super::progress::run("verifying", || audit::verify::verify_file(&file))?;
             if json {
                 output::json(&r)?;
             } else {
@@ -156,7 +156,9 @@ pub fn run(command: AuditCommand) -> Result<(), Error> {
             out,
             compression,
         } => {
-            let r = audit::recover::recover_file(&file, &out, compression.into())?;
+            let r = super::progress::run("recovering", || {
+                audit::recover::recover_file(&file, &out, compression.into())
+            })?;
             println!(
                 "recovered {} messages ({} decisions), {} metadata records, {} attachments into {}",
                 r.messages,
@@ -186,7 +188,7 @@ pub fn run(command: AuditCommand) -> Result<(), Error> {
             Ok(())
         }
         AuditCommand::Show { file, json, svg } => {
-            let s = audit::show::summarize(&file)?;
+            let s = super::progress::run("reading the log", || audit::show::summarize(&file))?;
             if let Some(path) = &svg {
                 write_svg(path, &decisions_chart(&s))?;
                 if !json {
