@@ -25,8 +25,9 @@
 //!   header. The MCAP `sequence` of a message counts from 0 per channel, with no gaps.
 //! - Log and publish times are the message's header stamp in ns (a negative stamp logs at 0), never
 //!   the wall clock, so a replay reproduces the file.
-//! - A metadata record [`METADATA_RUN`] (run id, program version, scene name and SHA-256, ...)
-//!   and the scene file as attachment [`SCENE_ATTACHMENT`], both before the first message.
+//! - A metadata record [`METADATA_RUN`] (run id, program version, scene name and SHA-256, the
+//!   reference pressure and the kind of each topic's pressures: [`PRESSURE_KINDS`], ...) and the
+//!   scene file as attachment [`SCENE_ATTACHMENT`], both before the first message.
 //! - [`crate::msgs::Decision::previous_sha256`] is the SHA-256 of the previous decision's payload
 //!   bytes (all zero for the first); `inputs_sha256` is the SHA-256 of the input payloads logged
 //!   since the previous decision, in log order: log each sample with `log_input` before its
@@ -137,6 +138,44 @@ pub struct RunInfo {
     pub scene_toml: String,
 }
 
+/// A live run's id: the UTC second it started, ISO 8601, and the process id
+/// (`2026-12-24T16:20:03Z-2600`), so that two runs started in the same second differ.
+pub fn run_id_now() -> String {
+    let now_s = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap_or_default()
+        .as_secs();
+    let iso = crate::units::iso8601_utc(now_s as f64);
+    let to_the_second = iso.split('.').next().unwrap_or(&iso);
+    format!("{to_the_second}Z-{}", std::process::id())
+}
+
+/// Run metadata key: the reference (hydrostatic) pressure excess pressures are measured from (Pa).
+pub const META_REFERENCE_PRESSURE: &str = "reference_pressure_pa";
+
+/// Run metadata keys naming the kind of every pressure the log's messages hold, with the
+/// value each is written with: the inputs are absolute (as `sensor_msgs/FluidPressure`
+/// defines them), forecasts and schedules excess over [`META_REFERENCE_PRESSURE`]. Margins
+/// and error bounds are differences of pressures and have no kind.
+pub const PRESSURE_KINDS: [(&str, &str); 3] = [
+    ("input_pressure_kind", "absolute"),
+    ("forecast_pressure_kind", "excess"),
+    ("schedule_pressure_kind", "excess"),
+];
+
+/// The reference pressure (Pa) of a scene file's text as a log attaches it: the file, then any
+/// `# --set KEY=VALUE` lines the CLI appends for its overrides; None where it is no scene.
+pub fn scene_reference_pressure_pa(scene_toml: &str) -> Option<f64> {
+    let overrides: Vec<crate::scene::Override> = scene_toml
+        .lines()
+        .filter_map(|l| l.strip_prefix("# --set "))
+        .filter_map(|s| s.trim().parse().ok())
+        .collect();
+    crate::scene::Scene::from_toml_str(scene_toml, "attached scene", &overrides)
+        .ok()
+        .map(|s| s.file.fluid.reference_pressure_pa)
+}
+
 /// A stamp as MCAP log/publish time (ns since the stamp's epoch); negative stamps log at 0.
 pub fn stamp_ns(stamp: Time) -> u64 {
     if stamp.sec < 0 {
@@ -153,4 +192,18 @@ pub fn hex(bytes: &[u8]) -> String {
 /// A log time in ns as seconds with 9 decimals, for messages.
 pub fn ns_as_secs(ns: u64) -> String {
     format!("{}.{:09}", ns / 1_000_000_000, ns % 1_000_000_000)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn a_run_id_is_the_utc_second_in_iso_8601_and_the_process_id() {
+        let id = super::run_id_now();
+        let (stamp, pid) = id.split_once("Z-").expect("`…Z-pid`");
+        assert_eq!(pid, std::process::id().to_string());
+        let b = stamp.as_bytes();
+        assert_eq!(stamp.len(), 19, "{id}");
+        assert!(b[4] == b'-' && b[7] == b'-' && b[10] == b'T' && b[13] == b':' && b[16] == b':');
+        assert!(stamp.starts_with("20"), "{id}");
+    }
 }

@@ -419,11 +419,7 @@ pub fn run_node(
     let audit = match settings.audit_target() {
         Some(target) => {
             let run = RunInfo {
-                run_id: format!(
-                    "{}-{}",
-                    crate::audit::folder::utc_basic(started),
-                    std::process::id()
-                ),
+                run_id: crate::audit::run_id_now(),
                 scene_name: config.scene.file.name.clone(),
                 scene_toml: config.scene_text.clone(),
             };
