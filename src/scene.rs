@@ -152,6 +152,17 @@ fn default_vapour_pressure_pa() -> f64 {
     2339.0
 }
 
+/// Where the DEM's normal contact stiffness comes from (`grains.normal_stiffness_source`).
+#[derive(Debug, Clone, Copy, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum StiffnessSource {
+    /// `grains.normal_stiffness_pa_m` as written (the paper's k_n = 1e8, read as N/m).
+    #[default]
+    Given,
+    /// k_n = E d (N/m), so that sqrt(m/k_n) = t0 for a mean grain.
+    Derived,
+}
+
 /// Where α comes from when a scene gives both forms.
 #[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
 #[serde(rename_all = "snake_case")]
@@ -287,6 +298,12 @@ pub struct GrainsSection {
     /// paper's θ_n = 1.35e5 1/s gives an under-damped collision (ζ ≈ 0.18, e ≈ 0.57) and
     /// k_n = 100 m/t0², θ_n = 5/t0 in the lineage code's reduced units.
     pub normal_stiffness_pa_m: f64,
+    /// Which k_n the DEM uses: `"given"` (`normal_stiffness_pa_m` as written) or `"derived"`
+    /// (k_n = E d: the stiffness whose collision time sqrt(m/k_n) is the paper's t0 =
+    /// d sqrt(π ρ_s/(6E)); see docs/guide/physics.md for why the paper's own numbers favour
+    /// it). Absent: `"given"`.
+    #[serde(default)]
+    pub normal_stiffness_source: StiffnessSource,
     /// k_t / k_n (–). Paper §2.1: 0.5.
     pub tangential_stiffness_ratio: f64,
     /// Normal damping θ_n (1/s). Paper §2.1: 1.35e5.
@@ -296,7 +313,8 @@ pub struct GrainsSection {
     /// time the time step is chosen in; the actual contact duration is set by k_n.
     #[serde(default)]
     pub collision_time_s: Option<f64>,
-    /// The DEM time step dt (s). Absent: dt = time_step_fraction × t0 × (d_min/d)^1.5.
+    /// The DEM time step dt (s). Absent: `time_step_of_limit` × the damped two-grain stability
+    /// limit where that is given, else dt = time_step_fraction × t0 × (d_min/d)^1.5.
     /// Either way it is checked against the stability limit (see `dem::stability_limit_s`).
     #[serde(default)]
     pub time_step_s: Option<f64>,
@@ -306,6 +324,12 @@ pub struct GrainsSection {
     /// `dem::packing_stability_limit_s`).
     #[serde(default = "default_time_step_fraction")]
     pub time_step_fraction: f64,
+    /// dt as a fraction of the two-grain stability limit of the smallest grains with the
+    /// scene's k_n, k_t and θ_n, damping included (`dem::stability_limit_s`) (–). A time step
+    /// that follows the stiffness: 0.47 of it is the step `time_step_fraction` = 0.05 gives at
+    /// k_n = 1e8 N/m, measured stable in a dense layer; 0.94 was measured unstable.
+    #[serde(default)]
+    pub time_step_of_limit: Option<f64>,
     /// Out-of-plane depth (m) that turns the applied stresses into wall forces,
     /// F = σ × L × depth. Absent: one mean diameter d (a monolayer of spheres).
     #[serde(default)]
@@ -956,6 +980,15 @@ impl Scene {
                 |v| v > 0.0 && v <= 1.0,
                 "0 < fraction ≤ 1 (dt in units of t0 (d_min/d)^1.5; paper ≈ 0.1)",
             )?;
+            if let Some(of_limit) = g.time_step_of_limit {
+                check(
+                    "grains.time_step_of_limit",
+                    of_limit,
+                    |v| v > 0.0 && v < 1.0,
+                    "0 < fraction < 1 of the two-grain stability limit (0.47 is measured stable \
+                     in a dense layer)",
+                )?;
+            }
             if let Some(depth) = g.out_of_plane_depth_m {
                 positive("grains.out_of_plane_depth_m", depth, "out-of-plane depth")?;
             }

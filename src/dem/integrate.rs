@@ -39,6 +39,10 @@ pub struct SimulationOptions {
     pub gravity_m_s2: [f64; 2],
     /// Quarantine: overlap limit as a fraction of the smaller radius.
     pub max_overlap_fraction: f64,
+    /// Overlaps above this fraction of the smaller radius before the first step are a
+    /// placement error (default [`PLACEMENT_OVERLAP_FRACTION`]; a packing loaded under stress
+    /// raises it to what its stiffness and σn make plausible).
+    pub placement_overlap_fraction: f64,
     /// Verlet skin (m).
     pub skin_m: f64,
     /// A viscous drag −γ m v on free grains, for packing preparation only (1/s). 0 in runs.
@@ -60,6 +64,7 @@ impl SimulationOptions {
             period_m: None,
             gravity_m_s2: [0.0; 2],
             max_overlap_fraction: 0.2,
+            placement_overlap_fraction: PLACEMENT_OVERLAP_FRACTION,
             skin_m,
             background_damping_1_s: 0.0,
             reorder_every_builds: 16,
@@ -485,14 +490,14 @@ impl Simulation {
             let dz = g.z_m[j] - g.z_m[i];
             let overlap = g.radius_m[i] + g.radius_m[j] - (dx * dx + dz * dz).sqrt();
             let rmin = g.radius_m[i].min(g.radius_m[j]);
-            if overlap > PLACEMENT_OVERLAP_FRACTION * rmin {
+            if overlap > self.opts.placement_overlap_fraction * rmin {
                 let (a, b) = (g.id[i].min(g.id[j]), g.id[i].max(g.id[j]));
                 return Err(DemError::OverlappingPlacement {
                     a,
                     b,
                     overlap_m: overlap,
                     fraction: overlap / rmin,
-                    limit: PLACEMENT_OVERLAP_FRACTION,
+                    limit: self.opts.placement_overlap_fraction,
                 });
             }
         }

@@ -80,12 +80,13 @@ pub use kernel::contact::{self, ContactLaw};
 pub use schedule::Schedule;
 pub use walls::{TopWall, XDrive};
 
-use crate::scene::Scene;
+use crate::scene::{Scene, StiffnessSource};
 use thiserror::Error;
 
 /// Overlaps above this fraction of the smaller radius at placement (before the first step) are
 /// reported as [`DemError::OverlappingPlacement`]. An equilibrated packing under σn = 0.1 MPa
-/// overlaps by ~1e-5 d, far below.
+/// overlaps by ~1e-5 d at k_n = 1e8 N/m, far below (see
+/// [`DemParams::placement_overlap_fraction`] for softer contacts).
 pub const PLACEMENT_OVERLAP_FRACTION: f64 = 0.01;
 
 /// What went wrong in the DEM: bad input (exit code 2) or a run that failed (exit code 1).
@@ -253,17 +254,26 @@ impl DemParams {
             collision_time_s(g.diameter_m, g.density_kg_m3, g.youngs_modulus_pa)
         });
         let d_min = g.diameter_m * (1.0 - g.size_spread);
-        let dt = g
-            .time_step_s
-            .unwrap_or(g.time_step_fraction * t0 * (d_min / g.diameter_m).powf(1.5));
+        let normal_stiffness_n_m = match g.normal_stiffness_source {
+            StiffnessSource::Given => g.normal_stiffness_pa_m,
+            StiffnessSource::Derived => g.youngs_modulus_pa * g.diameter_m,
+        };
+        let law = ContactLaw {
+            normal_stiffness_n_m,
+            tangential_stiffness_n_m: g.tangential_stiffness_ratio * normal_stiffness_n_m,
+            normal_damping_1_s: g.normal_damping_1_s,
+            friction: g.friction,
+        };
+        let dt = match (g.time_step_s, g.time_step_of_limit) {
+            (Some(dt), _) => dt,
+            (None, Some(of_limit)) => {
+                of_limit * stability_limit_s(&law, sphere_mass_kg(g.density_kg_m3, 0.5 * d_min))
+            }
+            (None, None) => g.time_step_fraction * t0 * (d_min / g.diameter_m).powf(1.5),
+        };
         let f = &scene.file.fault;
         Ok(DemParams {
-            law: ContactLaw {
-                normal_stiffness_n_m: g.normal_stiffness_pa_m,
-                tangential_stiffness_n_m: g.tangential_stiffness_ratio * g.normal_stiffness_pa_m,
-                normal_damping_1_s: g.normal_damping_1_s,
-                friction: g.friction,
-            },
+            law,
             density_kg_m3: g.density_kg_m3,
             mean_diameter_m: g.diameter_m,
             size_spread: g.size_spread,
@@ -287,6 +297,18 @@ impl DemParams {
             self.density_kg_m3,
             0.5 * self.mean_diameter_m * (1.0 - self.size_spread),
         )
+    }
+
+    /// The placement check's limit for a packing of these grains under σn (fraction of the
+    /// smaller radius): [`PLACEMENT_OVERLAP_FRACTION`], or 20 times the overlap of a contact
+    /// carrying one grain's share of σn (σn d depth / k_n) where the stiffness makes that
+    /// larger. A soft contact (k_n = E d) overlaps ~100 times as far under the same load as
+    /// the given 1e8 N/m, and its own compacted packing must load.
+    pub fn placement_overlap_fraction(&self) -> f64 {
+        let share_overlap_m = self.normal_stress_pa * self.mean_diameter_m * self.depth_m
+            / self.law.normal_stiffness_n_m;
+        let r_min = 0.5 * self.mean_diameter_m * (1.0 - self.size_spread);
+        PLACEMENT_OVERLAP_FRACTION.max(20.0 * share_overlap_m / r_min)
     }
 
     /// The stability limit for these grains (s), see [`stability_limit_s`].

@@ -225,6 +225,7 @@ impl Packing {
         let mut opts = SimulationOptions::new(p.dt_s, p.skin_m);
         opts.period_m = Some(self.length_m);
         opts.max_overlap_fraction = p.max_overlap_fraction;
+        opts.placement_overlap_fraction = p.placement_overlap_fraction();
         opts.background_damping_1_s = background_damping_1_s;
         top.v_m_s = self.top_wall_velocity_m_s;
         if let XDrive::Fixed = top.x_drive {
