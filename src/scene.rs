@@ -345,6 +345,11 @@ pub struct GrainsSection {
     /// is then relaxed with `friction`.
     #[serde(default)]
     pub compaction_friction: f64,
+    /// Step budget of each phase of packing preparation (compaction, relaxation with friction)
+    /// (–). A packing that has not settled within it is refused by the coupled runs. Absent:
+    /// 150000 (enough at L = 72 d; longer layers need more).
+    #[serde(default, deserialize_with = "whole_number_opt")]
+    pub compaction_max_steps: Option<u64>,
     /// Seed of the packing generator (diameters and placement). Default 1.
     #[serde(default = "default_seed")]
     pub seed: u64,
@@ -398,6 +403,19 @@ pub struct CoupledSection {
     /// dilatant hardening slowing it) the wall slides ~0.03 d per pressure step.
     #[serde(default = "default_failure_slip")]
     pub failure_slip_diameters: f64,
+    /// What marks failure: `"runaway"` (the paper's: the top wall leaves the quasi-static
+    /// creep band and is not arrested, see `coupled::detector`) or `"slip"` (the wall has slid
+    /// `failure_slip_diameters` since injection started). Default `"runaway"`.
+    #[serde(default)]
+    pub failure_detector: crate::coupled::detector::FailureDetector,
+    /// The creep band's upper edge as an inertial number I = (v_x/h) d / sqrt(σ'n/ρ_s) (–).
+    /// Default 1e-3, the quasi-static limit of dense granular flow.
+    #[serde(default = "default_runaway_inertial_number")]
+    pub runaway_inertial_number: f64,
+    /// How long the wall must stay out of the creep band to be a failure, not an arrested
+    /// slip event (s, simulated). Default 0.005 s.
+    #[serde(default = "default_runaway_arrest")]
+    pub runaway_arrest_s: f64,
     /// Stop a run that has not failed after this boundary pressure, as a fraction of σn (–).
     #[serde(default = "default_max_pressure_fraction")]
     pub max_pressure_fraction: f64,
@@ -409,6 +427,11 @@ pub struct CoupledSection {
     /// critical value P_c = σn − τ/μ, which calibrates the μ of the analytic rungs.
     #[serde(default)]
     pub drained: bool,
+}
+
+/// An optional [`whole_number`].
+fn whole_number_opt<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<u64>, D::Error> {
+    whole_number(d).map(Some)
 }
 
 /// A count that may arrive as a float (`--set` turns an integer for an absent key into one).
@@ -438,6 +461,12 @@ fn default_equilibration() -> f64 {
 fn default_failure_slip() -> f64 {
     0.05
 }
+fn default_runaway_inertial_number() -> f64 {
+    1e-3
+}
+fn default_runaway_arrest() -> f64 {
+    0.005
+}
 fn default_max_pressure_fraction() -> f64 {
     0.9
 }
@@ -455,6 +484,9 @@ impl Default for CoupledSection {
             compressed_hold_s: None,
             equilibration_s: default_equilibration(),
             failure_slip_diameters: default_failure_slip(),
+            failure_detector: Default::default(),
+            runaway_inertial_number: default_runaway_inertial_number(),
+            runaway_arrest_s: default_runaway_arrest(),
             max_pressure_fraction: default_max_pressure_fraction(),
             sample_every_steps: default_sample_every(),
             drained: false,
@@ -1040,6 +1072,14 @@ impl Scene {
                 |v| v >= 0.0,
                 "≥ 0",
             )?;
+            if let Some(n) = g.compaction_max_steps {
+                check(
+                    "grains.compaction_max_steps",
+                    n as f64,
+                    |v| v >= 2000.0,
+                    "at least 2000 steps per phase",
+                )?;
+            }
         }
 
         if let Some(c) = &file.coupled {
@@ -1081,6 +1121,17 @@ impl Scene {
                 "coupled.failure_slip_diameters",
                 c.failure_slip_diameters,
                 "the slip that marks failure",
+            )?;
+            positive(
+                "coupled.runaway_inertial_number",
+                c.runaway_inertial_number,
+                "the creep band's edge as an inertial number (1e-3: quasi-static)",
+            )?;
+            check(
+                "coupled.runaway_arrest_s",
+                c.runaway_arrest_s,
+                |v| v >= 0.0,
+                "≥ 0 s (how long the wall must keep sliding to be a failure)",
             )?;
             check(
                 "coupled.max_pressure_fraction",

@@ -201,7 +201,7 @@ fn a_restored_simulation_takes_the_same_steps() {
         compaction_steps: 40_000,
         ..RunOptions::default()
     };
-    let mut c = Coupled::new(&scene, &opts, 1.0, 2e4).unwrap();
+    let mut c = Coupled::new(&scene, &opts, 1.0, 2e4).unwrap().0;
     for _ in 0..300 {
         c.step(2.1e4).unwrap();
     }

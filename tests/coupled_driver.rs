@@ -3,9 +3,7 @@
 //! the compression is chosen as stated, a ramp rises at the mean rate, and a scene without
 //! grains is refused.
 
-use faultmargin::coupled::{
-    self, Coupled, RunOptions, compression_for, eq_pfail_pa, fit_exponential,
-};
+use faultmargin::coupled::{self, Coupled, RunOptions, compression_for, eq_pfail_pa};
 use faultmargin::model::{Problem, RungKind, rung};
 use faultmargin::scene::Scene;
 
@@ -45,7 +43,7 @@ fn pore_pressure_unloads_the_top_wall() {
     let scene = small(&[]);
     let o = opts("unload");
     let p0 = 20_000.0;
-    let c = Coupled::new(&scene, &o, 1.0, p0).unwrap();
+    let c = Coupled::new(&scene, &o, 1.0, p0).unwrap().0;
     let w = c.sim.top.as_ref().unwrap();
     let fl = c.fluid.as_ref().unwrap();
     let expected = c.applied_normal_force_n - p0 * fl.length_m * fl.params.depth_m;
@@ -93,12 +91,12 @@ fn a_run_is_identical_on_one_and_two_threads() {
 fn exponential_fit_recovers_the_time_scale() {
     let t: Vec<f64> = (0..200).map(|k| k as f64 * 1e-4).collect();
     let y: Vec<f64> = t.iter().map(|&t| 3.0 - 2.0 * (-t / 2.5e-3).exp()).collect();
-    let z = fit_exponential(&t, &y).unwrap();
+    let z = coupled::fit::fit_relaxation(&t, &y).unwrap().zeta_s;
     println!("ζ fitted {z:.4e} s (true 2.5e-3 s)");
-    assert!((z / 2.5e-3 - 1.0).abs() < 0.05);
+    assert!((z / 2.5e-3 - 1.0).abs() < 1e-6);
     // No decay in the window: no time scale.
     let flat: Vec<f64> = t.iter().map(|&t| 1.0 + t).collect();
-    assert!(fit_exponential(&t, &flat).is_none());
+    assert!(coupled::fit::fit_relaxation(&t, &flat).is_none());
 }
 
 #[test]
@@ -152,7 +150,7 @@ fn a_drained_step_holds_the_pressure_uniform_at_the_boundary_value() {
     let scene = small(&["coupled.fluid_every_steps=5"]);
     let mut o = opts("drained");
     o.drained = true;
-    let mut c = Coupled::new(&scene, &o, 1.0, 20_000.0).unwrap();
+    let mut c = Coupled::new(&scene, &o, 1.0, 20_000.0).unwrap().0;
     let pb = 27_000.0;
     for _ in 0..20 {
         c.step(pb).unwrap();

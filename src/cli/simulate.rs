@@ -41,16 +41,38 @@ pub(crate) fn print_result(r: &RunResult) {
         kpa(r.p_fail_ramp_pa),
         r.rate_pa_s * 60.0 / 1e3
     );
+    let detector = match r.failure_detector {
+        coupled::detector::FailureDetector::Runaway => format!(
+            "failure: the top wall runs away (leaves the quasi-static creep band and is not \
+             arrested; {} excursion{} out of the band in the run)",
+            r.slip_event_count,
+            if r.slip_event_count == 1 { "" } else { "s" }
+        ),
+        coupled::detector::FailureDetector::Slip => {
+            format!("failure: top-wall slip > {:.4e} m", r.failure_slip_m)
+        }
+    };
     println!(
-        "  failure threshold: top-wall slip > {:.4e} m; P_c = σn − τ/μ = {:.2} kPa; eq:pfail \
-         Kβ=0.05 {:.2} kPa, Kβ=1 {:.2} kPa, fitted {}",
-        r.failure_slip_m,
+        "  {detector}; P_c = σn − τ/μ = {:.2} kPa; eq:pfail Kβ=0.05 {:.2} kPa, Kβ=1 {:.2} kPa, \
+         fitted {}",
         kpa(r.p_c_pa),
         kpa(r.eq_pfail_kbeta_0_05_pa),
         kpa(r.eq_pfail_kbeta_1_pa),
         r.eq_pfail_fit_pa
             .map_or("–".to_string(), |p| format!("{:.2} kPa", kpa(p)))
     );
+    println!(
+        "  packing: settled after {} steps, porosity {:.4}, {:.2} contacts per grain; pore \
+         pressure ranged {:.2} … {:.2} kPa (excess)",
+        r.packing_compaction_steps,
+        r.packing_porosity,
+        r.packing_coordination,
+        kpa(r.lowest_pressure_pa),
+        kpa(r.highest_pressure_pa)
+    );
+    for flag in &r.validity {
+        println!("  WARNING {flag}");
+    }
     if let (Some([lo, hi]), Some([p_lo, p_hi])) = (r.friction_drained_range, r.p_c_drained_range_pa)
     {
         let whose = match r.drained_from_pa {

@@ -61,7 +61,9 @@ use std::time::Instant;
 use thiserror::Error;
 
 pub mod checkpoint;
+pub mod detector;
 pub mod effective;
+pub mod fit;
 
 pub use checkpoint::{CheckpointOptions, ENGINE_COMMIT, ENGINE_VERSION};
 
@@ -78,6 +80,18 @@ pub enum CoupledError {
     Output { path: String, message: String },
     #[error(transparent)]
     Checkpoint(#[from] checkpoint::CheckpointError),
+    #[error(
+        "the prepared packing of scene {scene} did not settle after {steps} steps, so it is not \
+         run: {}; give the preparation more steps (grains.compaction_max_steps, now {budget} per \
+         phase) or a smaller time step (grains.time_step_fraction)",
+        reasons.join("; ")
+    )]
+    UnsettledPacking {
+        scene: String,
+        steps: u64,
+        budget: u64,
+        reasons: Vec<String>,
+    },
 }
 
 impl CoupledError {
@@ -88,6 +102,7 @@ impl CoupledError {
             CoupledError::Fluid(e) => e.is_input_error(),
             CoupledError::Output { .. } => false,
             CoupledError::Checkpoint(e) => e.is_input_error(),
+            CoupledError::UnsettledPacking { .. } => true,
         }
     }
 }
@@ -163,10 +178,16 @@ pub struct StepSummary {
     pub h_eq_m: f64,
     /// Mean pressure over the last quarter of the hold (Pa).
     pub p_mean_eq_pa: f64,
-    /// Exponential time scales of h(t) and ⟨p⟩(t) within the hold (s, simulated); None when
-    /// the fit found no decay inside the hold.
+    /// Exponential time scales of h(t) and ⟨p⟩(t) within the hold (s, simulated), fitted by
+    /// Levenberg–Marquardt ([`fit::fit_relaxation`]); None when the fit resolved no decay
+    /// inside the hold.
     pub zeta_h_s: Option<f64>,
     pub zeta_p_s: Option<f64>,
+    /// Their 95 % confidence intervals (s).
+    #[serde(default)]
+    pub zeta_h_interval_s: Option<[f64; 2]>,
+    #[serde(default)]
+    pub zeta_p_interval_s: Option<[f64; 2]>,
     /// K = ΔP/(Δh/h0) from the previous step (Pa); None for step 0 or Δh ≤ 0.
     pub k_pa: Option<f64>,
     /// K β with β = β_f φ (–).
@@ -251,6 +272,23 @@ pub struct RunResult {
     pub final_state_hash: String,
     /// How many times the run was resumed from a checkpoint (0: run in one go).
     pub resumes: u32,
+    /// The prepared packing the run started from (settled, or the run is refused): its
+    /// compaction steps, porosity and contacts per free grain.
+    pub packing_compaction_steps: u64,
+    pub packing_porosity: f64,
+    pub packing_coordination: f64,
+    /// The lowest and highest pore pressure of any fluid cell during the run (Pa, excess).
+    pub lowest_pressure_pa: f64,
+    pub highest_pressure_pa: f64,
+    /// The limits of the model's validity the run crossed (`crate::validity`): suction below
+    /// the vapour pressure, negative effective stress, failure beyond σn. Empty: none.
+    pub validity: Vec<crate::validity::Validity>,
+    /// The criterion that marked failure (`coupled.failure_detector`).
+    pub failure_detector: detector::FailureDetector,
+    /// The wall's excursions out of the creep band (the latest `detector::MAX_EVENTS`), the
+    /// failure's last when it failed by runaway; and how many there were in all.
+    pub slip_events: Vec<detector::SlipEvent>,
+    pub slip_event_count: u64,
 }
 
 /// `eq:pfail`: σn − τ/μ + L² Ṗ (1 + 1/Kβ)/(8α).
@@ -262,42 +300,6 @@ pub fn eq_pfail_pa(
     k_beta: f64,
 ) -> f64 {
     p_c_pa + length_m * length_m * rate_pa_s * (1.0 + 1.0 / k_beta) / (8.0 * alpha_m2_s)
-}
-
-/// a + b exp(−t/ζ) by least squares over a log grid of ζ; returns ζ if the best ζ is inside
-/// the grid (a decay resolved within the window).
-pub fn fit_exponential(t: &[f64], y: &[f64]) -> Option<f64> {
-    let n = t.len();
-    if n < 6 {
-        return None;
-    }
-    let span = t[n - 1] - t[0];
-    if span <= 0.0 {
-        return None;
-    }
-    let dt = (t[1] - t[0]).max(span * 1e-3);
-    let (lo, hi) = (dt.ln(), (2.0 * span).ln());
-    let mut best = (f64::INFINITY, 0usize);
-    let m = 60;
-    for j in 0..=m {
-        let zeta = (lo + (hi - lo) * j as f64 / m as f64).exp();
-        let e: Vec<f64> = t.iter().map(|&ti| (-(ti - t[0]) / zeta).exp()).collect();
-        let (se, see, sy, sey) = (0..n).fold((0.0, 0.0, 0.0, 0.0), |a, i| {
-            (a.0 + e[i], a.1 + e[i] * e[i], a.2 + y[i], a.3 + e[i] * y[i])
-        });
-        let nf = n as f64;
-        let det = nf * see - se * se;
-        if det.abs() < 1e-300 {
-            continue;
-        }
-        let b = (nf * sey - se * sy) / det;
-        let a = (sy - b * se) / nf;
-        let r: f64 = (0..n).map(|i| (y[i] - a - b * e[i]).powi(2)).sum();
-        if r < best.0 {
-            best = (r, j);
-        }
-    }
-    (best.1 > 0 && best.1 < m).then(|| (lo + (hi - lo) * best.1 as f64 / m as f64).exp())
 }
 
 /// Least-squares slope and intercept.
@@ -339,15 +341,50 @@ pub struct Coupled {
     pub fluid_time_s: f64,
 }
 
-/// The scene's prepared packing, from `opts.cache_dir` or compacted there (with
-/// `opts.compaction_steps`): what [`Coupled::new`] loads. A caller that will run on one thread
-/// can call it first on a full pool, so that a fresh compaction uses every core.
+/// The range of pore pressure over a fluid's cells (Pa): (lowest, highest).
+fn pressure_range_pa(fluid: &Fluid) -> (f64, f64) {
+    fluid
+        .pressure_pa
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &p| {
+            (lo.min(p), hi.max(p))
+        })
+}
+
+/// The scene's prepared packing, from `opts.cache_dir` or compacted there (with the scene's
+/// `grains.compaction_max_steps`, else `opts.compaction_steps`), with its compaction report:
+/// what [`Coupled::new`] loads. A packing that fails a settling criterion
+/// ([`crate::dem::packing::CompactionReport::unsettled`]) is refused, never run. A caller that
+/// will run on one thread can call it first on a full pool, so that a fresh compaction uses
+/// every core.
 pub fn prepare_packing(
     scene: &Scene,
     opts: &RunOptions,
-) -> Result<crate::dem::packing::Packing, CoupledError> {
+) -> Result<
+    (
+        crate::dem::packing::Packing,
+        crate::dem::packing::CompactionReport,
+    ),
+    CoupledError,
+> {
     let dem = DemParams::from_scene(scene)?;
-    Ok(prepared(&dem, &opts.cache_dir, opts.compaction_steps)?.0)
+    let budget = scene
+        .file
+        .grains
+        .as_ref()
+        .and_then(|g| g.compaction_max_steps)
+        .unwrap_or(opts.compaction_steps);
+    let (packing, report, _) = prepared(&dem, &opts.cache_dir, budget)?;
+    let reasons = report.unsettled();
+    if !reasons.is_empty() {
+        return Err(CoupledError::UnsettledPacking {
+            scene: scene.file.name.clone(),
+            steps: report.steps,
+            budget,
+            reasons,
+        });
+    }
+    Ok((packing, report))
 }
 
 impl Coupled {
@@ -358,11 +395,11 @@ impl Coupled {
         opts: &RunOptions,
         compression: f64,
         p0_pa: f64,
-    ) -> Result<Coupled, CoupledError> {
+    ) -> Result<(Coupled, crate::dem::packing::CompactionReport), CoupledError> {
         let dem = DemParams::from_scene(scene)?;
         let mut cfg = scene.file.coupled.clone().unwrap_or_default();
         cfg.drained |= opts.drained;
-        let packing = prepare_packing(scene, opts)?;
+        let (packing, report) = prepare_packing(scene, opts)?;
         let top = TopWall::from_stresses(
             dem.normal_stress_pa,
             dem.shear_stress_pa,
@@ -441,7 +478,7 @@ impl Coupled {
             fluid_time_s: 0.0,
         };
         c.apply_fluid_forces();
-        Ok(c)
+        Ok((c, report))
     }
 
     /// Current layer thickness: wall centre lines (m).
@@ -584,13 +621,16 @@ fn summarise_hold(
     let t: Vec<f64> = samples.iter().map(|s| s.t).collect();
     let h: Vec<f64> = samples.iter().map(|s| s.h).collect();
     let p: Vec<f64> = samples.iter().map(|s| s.p).collect();
+    let (zh, zp) = (fit::fit_relaxation(&t, &h), fit::fit_relaxation(&t, &p));
     StepSummary {
         index,
         boundary_pa: pb,
         h_eq_m: mean(&|s| s.h),
         p_mean_eq_pa: mean(&|s| s.p),
-        zeta_h_s: fit_exponential(&t, &h),
-        zeta_p_s: fit_exponential(&t, &p),
+        zeta_h_s: zh.map(|f| f.zeta_s),
+        zeta_p_s: zp.map(|f| f.zeta_s),
+        zeta_h_interval_s: zh.map(|f| f.zeta_interval_s),
+        zeta_p_interval_s: zp.map(|f| f.zeta_interval_s),
         k_pa: None,
         k_beta: None,
         dilation: 0.0,
@@ -707,10 +747,19 @@ pub(crate) struct DriverState {
     cpu_s: Option<f64>,
     /// How many times the run was resumed from a checkpoint.
     resumes: u32,
+    /// The packing the run started from: its compaction steps, porosity and coordination.
+    packing_steps: u64,
+    packing_porosity: f64,
+    packing_coordination: f64,
+    /// The lowest and highest pore pressure of any fluid cell since the start (Pa, excess).
+    lowest_pressure_pa: f64,
+    highest_pressure_pa: f64,
+    /// The failure detector's record of the wall's excursions.
+    detector: detector::Detector,
 }
 
 impl DriverState {
-    fn fresh(h0_m: f64) -> DriverState {
+    fn fresh(h0_m: f64, packing: &crate::dem::packing::CompactionReport) -> DriverState {
         DriverState {
             summaries: Vec::new(),
             hold_samples: Vec::new(),
@@ -723,6 +772,12 @@ impl DriverState {
             wall_s: 0.0,
             cpu_s: Some(0.0),
             resumes: 0,
+            packing_steps: packing.steps,
+            packing_porosity: packing.porosity,
+            packing_coordination: packing.mean_coordination,
+            lowest_pressure_pa: f64::INFINITY,
+            highest_pressure_pa: f64::NEG_INFINITY,
+            detector: detector::Detector::default(),
         }
     }
 }
@@ -776,14 +831,21 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
             (cp, st)
         }
         None => {
-            let cp = Coupled::new(scene, opts, c, p0)?;
+            let (cp, packing) = Coupled::new(scene, opts, c, p0)?;
             let h0 = cp.thickness_m();
-            (cp, DriverState::fresh(h0))
+            (cp, DriverState::fresh(h0, &packing))
         }
     };
     let cfg = cp.cfg.clone();
     let d = cp.dem.mean_diameter_m;
     let slip_limit = cfg.failure_slip_diameters * d;
+    let detect = detector::DetectorSettings {
+        kind: cfg.failure_detector,
+        inertial_number: cfg.runaway_inertial_number,
+        arrest_s: cfg.runaway_arrest_s,
+        slip_m: slip_limit,
+    };
+    let wall_area_m2 = cp.sim.opts.period_m.unwrap_or(f.length_m) * cp.dem.depth_m;
     let t_eq = cfg.equilibration_s;
     let p_max = cfg.max_pressure_fraction * f.normal_stress_pa;
     let h0 = st.h0_m;
@@ -804,6 +866,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
     let mut failed = false;
     let mut interrupted = false;
     let mut t_fail: Option<f64> = None;
+    let mut failure: Option<detector::Failure> = None;
     let mut last_progress = Instant::now();
     let mut last_checkpoint = Instant::now();
     // A ramp (`injection.protocol = "ramp"`) raises P^b continuously at the mean rate; its
@@ -891,6 +954,13 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         }
         cp.step(pb)?;
         let step = cp.sim.step;
+        if let Some(fl) = &cp.fluid
+            && step.is_multiple_of(cfg.fluid_every_steps)
+        {
+            let (lo, hi) = pressure_range_pa(fl);
+            st.lowest_pressure_pa = st.lowest_pressure_pa.min(lo);
+            st.highest_pressure_pa = st.highest_pressure_pa.max(hi);
+        }
         if step.is_multiple_of(every) {
             let s = Sample {
                 t: cp.sim.time_s(),
@@ -916,16 +986,33 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
             }
             st.hold_samples.push(s);
         }
-        let slip = cp.slip_m()
-            - if st.level == 0 {
-                0.0
-            } else {
-                st.slip_at_injection_m
+        if step.is_multiple_of(every) {
+            let slip = cp.slip_m()
+                - if st.level == 0 {
+                    0.0
+                } else {
+                    st.slip_at_injection_m
+                };
+            let (vx, normal_force_n) = cp
+                .sim
+                .top
+                .as_ref()
+                .map_or((0.0, 0.0), |w| (w.v_m_s[0], w.normal_force_n));
+            let wall = detector::WallState {
+                t_s: cp.sim.time_s(),
+                vx_m_s: vx,
+                slip_m: slip,
+                thickness_m: cp.thickness_m(),
+                effective_stress_pa: normal_force_n / wall_area_m2,
+                level: st.level,
+                boundary_pa: pb,
             };
-        if slip > slip_limit {
-            failed = true;
-            t_fail = Some((cp.sim.time_s() - t_eq).max(0.0));
-            break;
+            if let Some(found) = st.detector.observe(&detect, &wall, d, cp.dem.density_kg_m3) {
+                failed = true;
+                t_fail = Some((found.t_s - t_eq).max(0.0));
+                failure = Some(found);
+                break;
+            }
         }
         if let Some(stop) = &opts.stop
             && stop.load(Ordering::Relaxed)
@@ -969,6 +1056,12 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         drained_from_pa: drained_from,
         hold_on_ramp,
         resumes,
+        packing_steps,
+        packing_porosity,
+        packing_coordination,
+        lowest_pressure_pa,
+        highest_pressure_pa,
+        detector: detector_record,
         ..
     } = st;
     if !hold_samples.is_empty() {
@@ -1030,15 +1123,31 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         p0 + scene.rate_pa_s * t_fail.map_or((cp.sim.time_s() - t_eq).max(0.0), |t| t) * c;
     // On a ramp the failure pressure is P^b at the moment of failure, not a level.
     let ended_on_ramp = on_ramp_after(drained_from);
-    let p_fail = if ended_on_ramp {
-        p_fail_ramp
-    } else {
-        p0 + level as f64 * dp
+    // The failure's pressure is the onset's: the level (or, on a ramp, P^b) in force when the
+    // wall left the creep band.
+    let p_fail = match (failure, ended_on_ramp) {
+        (Some(f), true) => f.boundary_pa,
+        (Some(f), false) => p0 + f.level as f64 * dp,
+        (None, true) => p_fail_ramp,
+        (None, false) => p0 + level as f64 * dp,
     };
     let k_beta_fit = k_fit.map(|k| k * beta);
     let friction_at = |p_pa: f64| f.shear_stress_pa / (f.normal_stress_pa - p_pa);
     // A drained ramp passed every pressure below P^b_fail: it measures P_c itself (to the
     // detector's delay), not a bracket of the staircase.
+    // Outside the model: the pore pressure the run reached, and its failure pressure.
+    let (lowest, highest) = if lowest_pressure_pa <= highest_pressure_pa {
+        (lowest_pressure_pa, highest_pressure_pa)
+    } else {
+        (p0, p0)
+    };
+    let validity = crate::validity::check(
+        &crate::model::Problem::from_scene(scene),
+        lowest,
+        false,
+        highest,
+        failed.then_some(p_fail),
+    );
     let bracket = drained_bracket(
         cp.cfg.drained && failed && !ended_on_ramp,
         drained_from,
@@ -1087,6 +1196,15 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         steps_summary: summaries,
         final_state_hash: cp.state_hash(),
         resumes,
+        packing_compaction_steps: packing_steps,
+        packing_porosity,
+        packing_coordination,
+        lowest_pressure_pa: lowest,
+        highest_pressure_pa: highest,
+        validity,
+        failure_detector: cfg.failure_detector,
+        slip_events: detector_record.events,
+        slip_event_count: detector_record.event_count,
     })
 }
 

@@ -214,8 +214,8 @@ fn fnv1a(text: &str) -> u64 {
 /// Part of every packing's cache key: raised whenever the engine's arithmetic changes (a
 /// different summation order is enough), so that a cached packing is always the one this
 /// engine compacts on a fresh machine, and figures measured here are reproducible there.
-/// 2: the block-coloured Newton-3 scatter.
-pub const PACKING_ENGINE_VERSION: u32 = 2;
+/// 2: the block-coloured Newton-3 scatter. 3: the settling criteria in the saved report.
+pub const PACKING_ENGINE_VERSION: u32 = 3;
 
 /// The prepared packing of one case, from the cache or freshly compacted (shared with the
 /// coupled surrogate, so `bench dem` and `simulate` compact a layer once).
@@ -232,23 +232,28 @@ pub fn prepared(
     let report_path = path.with_extension("report.json");
     if path.exists() {
         let packing = Packing::load(&path)?;
-        let sim = packing.under_stress(p)?;
-        // The compaction report saved with the packing, if any.
-        let saved: Option<serde_json::Value> = std::fs::read_to_string(&report_path)
+        // The packing loads under the scene's stresses (a placement check).
+        packing.under_stress(p)?;
+        // The compaction report saved with the packing; without it the packing is not known
+        // to be settled (its criteria say so).
+        let saved: Option<CompactionReport> = std::fs::read_to_string(&report_path)
             .ok()
             .and_then(|t| serde_json::from_str(&t).ok());
-        let flag = |k: &str| saved.as_ref().and_then(|v| v[k].as_bool()).unwrap_or(false);
         let report = CompactionReport {
-            steps: saved
-                .as_ref()
-                .and_then(|v| v["steps"].as_u64())
-                .unwrap_or(0),
-            compaction_settled: flag("compaction_settled"),
-            settled: flag("settled"),
             thickness_m: packing.thickness_m(),
             porosity: packing.porosity(),
-            mean_coordination: sim.mean_coordination(),
-            max_speed_m_s: sim.max_free_speed_m_s(),
+            ..saved.unwrap_or(CompactionReport {
+                steps: 0,
+                compaction_settled: false,
+                settled: false,
+                thickness_m: 0.0,
+                porosity: 0.0,
+                mean_coordination: 0.0,
+                max_speed_m_s: 0.0,
+                wall_speed_m_s: 0.0,
+                speed_limit_m_s: 0.0,
+                porosity_drift: None,
+            })
         };
         return Ok((packing, report, path));
     }

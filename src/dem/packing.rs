@@ -15,6 +15,13 @@
 //! ends when the fastest free grain and the wall move slower than [`SETTLE_SPEED_FRACTION`] of
 //! sqrt(σn/ρ_s), or after a step budget; the report says which.
 //!
+//! **Settled** ([`CompactionReport::unsettled`]) means every criterion holds at the end: the
+//! speeds above (which bound the kinetic energy), a porosity that drifts by less than
+//! [`SETTLE_POROSITY_DRIFT`] over the final rest without drag, and a mean coordination of at
+//! least [`SETTLE_MIN_COORDINATION`] (a frictional disc packing below 3 contacts per grain is
+//! hypostatic: it cannot carry σn and τ as a solid). The coupled runs refuse a packing that is not
+//! settled (`crate::coupled::prepare_packing`).
+//!
 //! **File format** (JSON, `format = "faultmargin-dem-packing"`, `version = 1`): the periodic
 //! length, out-of-plane depth and grain density; one array per grain quantity (`id`, `kind` =
 //! `free` | `bottom_wall` | `top_wall`, `x_m`, `z_m`, `radius_m`, `vx_m_s`, `vz_m_s`,
@@ -34,6 +41,10 @@ use std::path::Path;
 pub const TARGET_AREA_FRACTION: f64 = 0.82;
 /// A compaction phase ends when every speed is below this fraction of sqrt(σn/ρ_s).
 pub const SETTLE_SPEED_FRACTION: f64 = 1e-4;
+/// A settled packing's porosity changes by less than this (relative) over its final rest.
+pub const SETTLE_POROSITY_DRIFT: f64 = 1e-4;
+/// A settled packing has at least this many contacts per free grain, rattlers included.
+pub const SETTLE_MIN_COORDINATION: f64 = 3.0;
 
 /// SplitMix64: a small, fast, well-mixed generator, enough for placements and diameters.
 #[derive(Debug, Clone)]
@@ -112,7 +123,7 @@ struct PackingFile {
 const FORMAT: &str = "faultmargin-dem-packing";
 
 /// What compaction did.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CompactionReport {
     pub steps: u64,
     /// The frictionless (compaction) phase ended by the speed criterion, not its budget.
@@ -125,6 +136,49 @@ pub struct CompactionReport {
     pub porosity: f64,
     pub mean_coordination: f64,
     pub max_speed_m_s: f64,
+    /// The top wall's speed at the end (m/s).
+    #[serde(default)]
+    pub wall_speed_m_s: f64,
+    /// The speed limit of the criterion, SETTLE_SPEED_FRACTION sqrt(σn/ρ_s) (m/s).
+    #[serde(default)]
+    pub speed_limit_m_s: f64,
+    /// |Δφ|/φ over the final rest without drag (–); None for a packing whose report was not
+    /// saved.
+    #[serde(default)]
+    pub porosity_drift: Option<f64>,
+}
+
+impl CompactionReport {
+    /// Each settling criterion the packing fails, in words with its figures (empty: settled).
+    pub fn unsettled(&self) -> Vec<String> {
+        let mut why = Vec::new();
+        if !self.compaction_settled {
+            why.push("the frictionless compaction ran out of its step budget".to_string());
+        }
+        if !self.settled {
+            why.push(format!(
+                "the relaxation with friction ran out of its step budget (fastest grain {:.2e} \
+                 m/s, wall {:.2e} m/s, limit {:.2e} m/s)",
+                self.max_speed_m_s, self.wall_speed_m_s, self.speed_limit_m_s
+            ));
+        }
+        match self.porosity_drift {
+            Some(drift) if drift >= SETTLE_POROSITY_DRIFT => why.push(format!(
+                "the porosity still drifts ({drift:.1e} relative over the final rest, limit \
+                 {SETTLE_POROSITY_DRIFT:.0e})"
+            )),
+            Some(_) => {}
+            None => why.push("its compaction report is missing".to_string()),
+        }
+        if self.mean_coordination < SETTLE_MIN_COORDINATION {
+            why.push(format!(
+                "{:.2} contacts per grain, below the {SETTLE_MIN_COORDINATION:.1} a frictional \
+                 disc packing needs to stand",
+                self.mean_coordination
+            ));
+        }
+        why
+    }
 }
 
 impl Packing {
@@ -286,16 +340,24 @@ impl Packing {
         let relaxed = settle(&mut sim, max_steps, v_tol, &mut steps)?;
         // At rest the drag does nothing; check that the layer stays at rest without it.
         sim.opts.background_damping_1_s = 0.0;
+        let porosity_before = Packing::from_simulation(&sim, p.depth_m, p.density_kg_m3).porosity();
         let settled2 = relaxed && settle(&mut sim, 2000, v_tol, &mut steps)?;
         let packing = Packing::from_simulation(&sim, p.depth_m, p.density_kg_m3);
+        let porosity = packing.porosity();
         let report = CompactionReport {
             steps,
             compaction_settled: settled1,
             settled: settled2,
             thickness_m: packing.thickness_m(),
-            porosity: packing.porosity(),
+            porosity,
             mean_coordination: sim.mean_coordination(),
             max_speed_m_s: sim.max_free_speed_m_s(),
+            wall_speed_m_s: sim
+                .top
+                .as_ref()
+                .map_or(0.0, |w| w.v_m_s[0].hypot(w.v_m_s[1])),
+            speed_limit_m_s: v_tol,
+            porosity_drift: Some((porosity - porosity_before).abs() / porosity.max(1e-12)),
         };
         Ok((packing, report))
     }
