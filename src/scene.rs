@@ -416,6 +416,10 @@ pub struct CoupledSection {
     /// slip event (s, simulated). Default 0.005 s.
     #[serde(default = "default_runaway_arrest")]
     pub runaway_arrest_s: f64,
+    /// Keep running this long after failure (s, simulated), so that the detector sensitivity
+    /// table of the run sees the later-firing settings too. Default 0: stop at failure.
+    #[serde(default)]
+    pub run_on_after_failure_s: f64,
     /// Stop a run that has not failed after this boundary pressure, as a fraction of σn (–).
     #[serde(default = "default_max_pressure_fraction")]
     pub max_pressure_fraction: f64,
@@ -487,6 +491,7 @@ impl Default for CoupledSection {
             failure_detector: Default::default(),
             runaway_inertial_number: default_runaway_inertial_number(),
             runaway_arrest_s: default_runaway_arrest(),
+            run_on_after_failure_s: 0.0,
             max_pressure_fraction: default_max_pressure_fraction(),
             sample_every_steps: default_sample_every(),
             drained: false,
@@ -1132,6 +1137,12 @@ impl Scene {
                 c.runaway_arrest_s,
                 |v| v >= 0.0,
                 "≥ 0 s (how long the wall must keep sliding to be a failure)",
+            )?;
+            check(
+                "coupled.run_on_after_failure_s",
+                c.run_on_after_failure_s,
+                |v| (0.0..=10.0).contains(&v),
+                "0–10 s (simulated time to keep running after failure)",
             )?;
             check(
                 "coupled.max_pressure_fraction",

@@ -73,6 +73,7 @@ pub(crate) fn print_result(r: &RunResult) {
     for flag in &r.validity {
         println!("  WARNING {flag}");
     }
+    print_detector_sensitivity(r);
     if let (Some([lo, hi]), Some([p_lo, p_hi])) = (r.friction_drained_range, r.p_c_drained_range_pa)
     {
         let whose = match r.drained_from_pa {
@@ -162,6 +163,38 @@ pub(crate) fn print_result(r: &RunResult) {
             output::opt(s.k_beta, |x| format!("{x:.3}")),
             format!("{:.3e}", s.dilation),
             if s.complete { "" } else { "(incomplete)" }.to_string(),
+        ]);
+    }
+    table.print();
+}
+
+/// The P^b_fail other detector settings find in the run, beside the run's own.
+fn print_detector_sensitivity(r: &RunResult) {
+    use coupled::detector::FailureDetector;
+    println!("  P^b_fail by failure detector (the run's own marked *):");
+    let mut table = Table::new(&[
+        ("detector", Align::Left),
+        ("P^b_fail (kPa)", Align::Right),
+        ("t_fail (s)", Align::Right),
+        ("", Align::Left),
+    ])
+    .indent(4);
+    let d = r.failure_slip_m / r.failure_slip_diameters.max(f64::MIN_POSITIVE);
+    for row in &r.detector_sensitivity {
+        let s = row.settings;
+        let name = match s.kind {
+            FailureDetector::Runaway => format!(
+                "runaway: I > {:.0e} for {:.0} ms",
+                s.inertial_number,
+                s.arrest_s * 1e3
+            ),
+            FailureDetector::Slip => format!("slip > {:.2} d", s.slip_m / d),
+        };
+        table.row(vec![
+            name,
+            output::opt(row.p_fail_pa, |p| format!("{:.2}", p / 1e3)),
+            output::opt(row.t_fail_physical_s, |t| format!("{t:.3}")),
+            if r.is_own_detector(&s) { "*" } else { "" }.to_string(),
         ]);
     }
     table.print();

@@ -36,7 +36,7 @@ pub enum FailureDetector {
 }
 
 /// The detector's settings, from the scene's `[coupled]` section.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct DetectorSettings {
     pub kind: FailureDetector,
     /// The creep band's upper edge as an inertial number (–).
@@ -87,7 +87,7 @@ pub struct SlipEvent {
 }
 
 /// A confirmed failure: the onset's time, level and boundary pressure.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Failure {
     pub t_s: f64,
     pub level: u32,
@@ -159,6 +159,64 @@ impl Detector {
                     }
                     (None, false) => None,
                 }
+            }
+        }
+    }
+}
+
+/// The settings the sensitivity table of every run compares with the run's own: the runaway
+/// detector at three band edges (I = 3e-4, 1e-3, 3e-3) × three arrest times (2, 5, 20 ms), and
+/// the slip detector at 0.02, 0.05 and 0.1 d.
+pub fn sensitivity_grid(mean_diameter_m: f64) -> Vec<DetectorSettings> {
+    let mut grid = Vec::new();
+    for inertial_number in [3e-4, 1e-3, 3e-3] {
+        for arrest_s in [0.002, 0.005, 0.02] {
+            grid.push(DetectorSettings {
+                kind: FailureDetector::Runaway,
+                inertial_number,
+                arrest_s,
+                slip_m: 0.0,
+            });
+        }
+    }
+    for slip_d in [0.02, 0.05, 0.1] {
+        grid.push(DetectorSettings {
+            kind: FailureDetector::Slip,
+            inertial_number: 0.0,
+            arrest_s: 0.0,
+            slip_m: slip_d * mean_diameter_m,
+        });
+    }
+    grid
+}
+
+/// One row of a run's detector sensitivity table: a detector's settings and the failure it
+/// found during the run (None: not within the run).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SensitivityRow {
+    pub settings: DetectorSettings,
+    pub failure: Option<Failure>,
+    detector: Detector,
+}
+
+impl SensitivityRow {
+    pub fn new(settings: DetectorSettings) -> SensitivityRow {
+        SensitivityRow {
+            settings,
+            failure: None,
+            detector: Detector::default(),
+        }
+    }
+
+    /// Reads one wall state (nothing once this row's detector has fired).
+    pub fn observe(&mut self, w: &WallState, mean_diameter_m: f64, density_kg_m3: f64) {
+        if self.failure.is_none() {
+            self.failure = self
+                .detector
+                .observe(&self.settings, w, mean_diameter_m, density_kg_m3);
+            // The table needs only the open excursion of each row, not its history.
+            if self.detector.events.len() > 1 {
+                self.detector.events.drain(..self.detector.events.len() - 1);
             }
         }
     }

@@ -21,11 +21,20 @@
 //! staircase's sudden ΔP, see `simulate --help`).
 //!
 //! # Failure
-//! The top wall has slid more than `coupled.failure_slip_diameters` × d in x since injection
-//! started. `P^b_fail` is the staircase level at that moment (the paper's definition; on a ramp,
-//! and on a drained continuation on the ramp (`RunOptions::drain_ramp`), P^b at that moment);
+//! The top wall runs away: it leaves the quasi-static creep band and is not arrested
+//! ([`detector`], `coupled.failure_detector = "runaway"`, the paper's "starts sliding under the
+//! applied constant shear stress"); `coupled.failure_detector = "slip"` keeps the distance
+//! criterion (slip > `coupled.failure_slip_diameters` d since injection started). `P^b_fail` is
+//! the staircase level at the onset (the paper's definition; on a ramp, and on a drained
+//! continuation on the ramp (`RunOptions::drain_ramp`), P^b at the onset);
 //! `p_fail_ramp_pa` = P^b_0 + Ṗ^b t_fail is the equivalent on the mean ramp, the quantity
-//! `eq:pfail` predicts without the step quantisation.
+//! `eq:pfail` predicts without the step quantisation. Every run also reports the P^b_fail that
+//! twelve other detector settings find in it (`detector::sensitivity_grid`), and its validity
+//! flags (suction below the vapour pressure, negative effective stress; `crate::validity`).
+//!
+//! # Packings
+//! A run starts only from a packing that settled ([`prepare_packing`]); its porosity and
+//! coordination are in the run's record.
 //!
 //! # Compression (named, each measured against a less compressed run)
 //! - **time_compression c** (`coupled.time_compression` or `coupled.compressed_hold_s`,
@@ -283,12 +292,44 @@ pub struct RunResult {
     /// The limits of the model's validity the run crossed (`crate::validity`): suction below
     /// the vapour pressure, negative effective stress, failure beyond σn. Empty: none.
     pub validity: Vec<crate::validity::Validity>,
-    /// The criterion that marked failure (`coupled.failure_detector`).
+    /// The criterion that marked failure (`coupled.failure_detector`), and the runaway
+    /// detector's settings.
     pub failure_detector: detector::FailureDetector,
+    pub runaway_inertial_number: f64,
+    pub runaway_arrest_s: f64,
+    /// The slip criterion in mean diameters (`failure_slip_m` / d).
+    pub failure_slip_diameters: f64,
     /// The wall's excursions out of the creep band (the latest `detector::MAX_EVENTS`), the
     /// failure's last when it failed by runaway; and how many there were in all.
     pub slip_events: Vec<detector::SlipEvent>,
     pub slip_event_count: u64,
+    /// P^b_fail as other detector settings would have found it in this run (`None`: not
+    /// within the run; see `coupled.run_on_after_failure_s`).
+    pub detector_sensitivity: Vec<SensitivityResult>,
+}
+
+impl RunResult {
+    /// Whether `s` are the settings of the detector that marked this run's failure.
+    pub fn is_own_detector(&self, s: &detector::DetectorSettings) -> bool {
+        match (self.failure_detector, s.kind) {
+            (detector::FailureDetector::Runaway, detector::FailureDetector::Runaway) => {
+                s.inertial_number == self.runaway_inertial_number
+                    && s.arrest_s == self.runaway_arrest_s
+            }
+            (detector::FailureDetector::Slip, detector::FailureDetector::Slip) => {
+                (s.slip_m - self.failure_slip_m).abs() <= 1e-9 * self.failure_slip_m
+            }
+            _ => false,
+        }
+    }
+}
+
+/// One row of [`RunResult::detector_sensitivity`].
+#[derive(Debug, Clone, Serialize)]
+pub struct SensitivityResult {
+    pub settings: detector::DetectorSettings,
+    pub p_fail_pa: Option<f64>,
+    pub t_fail_physical_s: Option<f64>,
 }
 
 /// `eq:pfail`: σn − τ/μ + L² Ṗ (1 + 1/Kβ)/(8α).
@@ -756,10 +797,20 @@ pub(crate) struct DriverState {
     highest_pressure_pa: f64,
     /// The failure detector's record of the wall's excursions.
     detector: detector::Detector,
+    /// The detector sensitivity table's detectors (`detector::sensitivity_grid`).
+    sensitivity: Vec<detector::SensitivityRow>,
+    /// The run's failure once the detector confirmed it (the run may go on after it, see
+    /// `coupled.run_on_after_failure_s`), and when it was confirmed (s, simulated).
+    failure: Option<detector::Failure>,
+    confirmed_s: Option<f64>,
 }
 
 impl DriverState {
-    fn fresh(h0_m: f64, packing: &crate::dem::packing::CompactionReport) -> DriverState {
+    fn fresh(
+        h0_m: f64,
+        packing: &crate::dem::packing::CompactionReport,
+        mean_diameter_m: f64,
+    ) -> DriverState {
         DriverState {
             summaries: Vec::new(),
             hold_samples: Vec::new(),
@@ -778,6 +829,12 @@ impl DriverState {
             lowest_pressure_pa: f64::INFINITY,
             highest_pressure_pa: f64::NEG_INFINITY,
             detector: detector::Detector::default(),
+            sensitivity: detector::sensitivity_grid(mean_diameter_m)
+                .into_iter()
+                .map(detector::SensitivityRow::new)
+                .collect(),
+            failure: None,
+            confirmed_s: None,
         }
     }
 }
@@ -833,7 +890,8 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         None => {
             let (cp, packing) = Coupled::new(scene, opts, c, p0)?;
             let h0 = cp.thickness_m();
-            (cp, DriverState::fresh(h0, &packing))
+            let d = cp.dem.mean_diameter_m;
+            (cp, DriverState::fresh(h0, &packing, d))
         }
     };
     let cfg = cp.cfg.clone();
@@ -863,10 +921,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         }
         (None, _) => None,
     };
-    let mut failed = false;
     let mut interrupted = false;
-    let mut t_fail: Option<f64> = None;
-    let mut failure: Option<detector::Failure> = None;
     let mut last_progress = Instant::now();
     let mut last_checkpoint = Instant::now();
     // A ramp (`injection.protocol = "ramp"`) raises P^b continuously at the mean rate; its
@@ -1007,10 +1062,19 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
                 level: st.level,
                 boundary_pa: pb,
             };
-            if let Some(found) = st.detector.observe(&detect, &wall, d, cp.dem.density_kg_m3) {
-                failed = true;
-                t_fail = Some((found.t_s - t_eq).max(0.0));
-                failure = Some(found);
+            let rho = cp.dem.density_kg_m3;
+            for row in &mut st.sensitivity {
+                row.observe(&wall, d, rho);
+            }
+            if st.failure.is_none()
+                && let Some(found) = st.detector.observe(&detect, &wall, d, rho)
+            {
+                st.failure = Some(found);
+                st.confirmed_s = Some(wall.t_s);
+            }
+            if let Some(confirmed) = st.confirmed_s
+                && wall.t_s - confirmed >= cfg.run_on_after_failure_s
+            {
                 break;
             }
         }
@@ -1062,8 +1126,12 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         lowest_pressure_pa,
         highest_pressure_pa,
         detector: detector_record,
+        sensitivity,
+        failure,
         ..
     } = st;
+    let failed = failure.is_some();
+    let t_fail = failure.map(|f| (f.t_s - t_eq).max(0.0));
     if !hold_samples.is_empty() {
         summaries.push(summarise_hold(
             level,
@@ -1203,8 +1271,22 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         highest_pressure_pa: highest,
         validity,
         failure_detector: cfg.failure_detector,
+        runaway_inertial_number: cfg.runaway_inertial_number,
+        runaway_arrest_s: cfg.runaway_arrest_s,
+        failure_slip_diameters: cfg.failure_slip_diameters,
         slip_events: detector_record.events,
         slip_event_count: detector_record.event_count,
+        detector_sensitivity: sensitivity
+            .into_iter()
+            .map(|row| SensitivityResult {
+                settings: row.settings,
+                p_fail_pa: row.failure.map(|f| match ended_on_ramp {
+                    true => f.boundary_pa,
+                    false => p0 + f.level as f64 * dp,
+                }),
+                t_fail_physical_s: row.failure.map(|f| (f.t_s - t_eq).max(0.0) * c),
+            })
+            .collect(),
     })
 }
 
