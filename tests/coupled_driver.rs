@@ -289,3 +289,50 @@ fn a_drained_continuation_on_the_ramp_goes_on_from_the_last_wet_level_without_a_
     );
     assert!(r.p_c_drained_range_pa.is_none());
 }
+
+/// A packing that has not settled within its preparation budget is refused with the figures
+/// of the criteria it fails, as bad input naming the key that fixes it; never run.
+#[test]
+fn an_unsettled_packing_is_refused_with_its_figures() {
+    let (scene, o) = short_run("unsettled", &["grains.compaction_max_steps=2000"]);
+    let err = coupled::run(&scene, &o).expect_err("an unsettled packing must be refused");
+    let text = err.to_string();
+    println!("{text}");
+    assert!(err.is_input_error());
+    assert!(text.contains("did not settle"), "{text}");
+    assert!(text.contains("grains.compaction_max_steps"), "{text}");
+    assert!(text.contains("m/s"), "the figures are named: {text}");
+}
+
+/// A scene whose linear model pulls the pore pressure below the vapour pressure (impulsive
+/// steps of ΔP/Kβ = 1 MPa on the small layer) is flagged outside validity by `simulate` too, and a run's own
+/// pressure range is recorded with it.
+#[test]
+fn a_scene_whose_linear_model_predicts_suction_is_flagged_by_the_coupled_run() {
+    use faultmargin::validity::Validity;
+    let (scene, o) = short_run(
+        "suction",
+        &[
+            "packing.k_beta=0.001",
+            "injection.staircase_sink=\"impulsive\"",
+        ],
+    );
+    let r = coupled::run(&scene, &o).unwrap();
+    assert!(
+        r.linear_model_validity
+            .iter()
+            .any(|v| matches!(v, Validity::Suction { .. })),
+        "{:?}",
+        r.linear_model_validity
+    );
+    assert!(r.lowest_pressure_pa <= r.highest_pressure_pa);
+    assert!(r.lowest_pressure_pa.is_finite());
+    // The shipped L = 72 d scene's linear model stays inside validity.
+    let (plain, o) = short_run("suction", &[]);
+    assert!(
+        coupled::run(&plain, &o)
+            .unwrap()
+            .linear_model_validity
+            .is_empty()
+    );
+}

@@ -71,7 +71,10 @@ pub(crate) fn print_result(r: &RunResult) {
         kpa(r.highest_pressure_pa)
     );
     for flag in &r.validity {
-        println!("  WARNING {flag}");
+        println!("  WARNING this run: {flag}");
+    }
+    for flag in &r.linear_model_validity {
+        println!("  WARNING the linear model of this scene: {flag}");
     }
     print_detector_sensitivity(r);
     if let (Some([lo, hi]), Some([p_lo, p_hi])) = (r.friction_drained_range, r.p_c_drained_range_pa)

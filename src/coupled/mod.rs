@@ -292,6 +292,9 @@ pub struct RunResult {
     /// The limits of the model's validity the run crossed (`crate::validity`): suction below
     /// the vapour pressure, negative effective stress, failure beyond σn. Empty: none.
     pub validity: Vec<crate::validity::Validity>,
+    /// The same flags of the linear model's forecast of the scene's protocol (the analytic
+    /// rungs, up to the pressure cap).
+    pub linear_model_validity: Vec<crate::validity::Validity>,
     /// The criterion that marked failure (`coupled.failure_detector`), and the runaway
     /// detector's settings.
     pub failure_detector: detector::FailureDetector,
@@ -1216,6 +1219,20 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         highest,
         failed.then_some(p_fail),
     );
+    // What the linear model (the analytic forecast of the scene's own protocol up to the
+    // pressure cap) says about the same scene's validity: a scene it takes below the vapour
+    // pressure is flagged even where the run itself stays above it.
+    let linear_model_validity = crate::forecast::forecast(
+        scene,
+        &crate::forecast::ForecastRequest {
+            history: None,
+            schedule: None,
+            horizon_s: ((p_max - p0) / scene.rate_pa_s).max(0.0),
+            tolerance_pa: 10.0,
+        },
+    )
+    .map(|f| f.validity)
+    .unwrap_or_default();
     let bracket = drained_bracket(
         cp.cfg.drained && failed && !ended_on_ramp,
         drained_from,
@@ -1270,6 +1287,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         lowest_pressure_pa: lowest,
         highest_pressure_pa: highest,
         validity,
+        linear_model_validity,
         failure_detector: cfg.failure_detector,
         runaway_inertial_number: cfg.runaway_inertial_number,
         runaway_arrest_s: cfg.runaway_arrest_s,

@@ -151,10 +151,9 @@ pub struct CompactionReport {
 impl CompactionReport {
     /// Each settling criterion the packing fails, in words with its figures (empty: settled).
     pub fn unsettled(&self) -> Vec<String> {
+        // The frictionless phase may end on its budget (a frictionless layer under load
+        // creeps for long); what counts is the state the relaxation with friction leaves.
         let mut why = Vec::new();
-        if !self.compaction_settled {
-            why.push("the frictionless compaction ran out of its step budget".to_string());
-        }
         if !self.settled {
             why.push(format!(
                 "the relaxation with friction ran out of its step budget (fastest grain {:.2e} \
