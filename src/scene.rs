@@ -310,8 +310,8 @@ pub struct GrainsSection {
     /// time the time step is chosen in; the actual contact duration is set by k_n.
     #[serde(default)]
     pub collision_time_s: Option<f64>,
-    /// The DEM time step dt (s). Absent: `time_step_of_limit` × the damped two-grain stability
-    /// limit where that is given, else dt = time_step_fraction × t0 × (d_min/d)^1.5.
+    /// The DEM time step dt (s). Absent: `time_step_of_limit` × the damped packing stability
+    /// bound where that is given, else dt = time_step_fraction × t0 × (d_min/d)^1.5.
     /// Either way it is checked against the stability limit (see `dem::stability_limit_s`).
     #[serde(default)]
     pub time_step_s: Option<f64>,
@@ -321,10 +321,11 @@ pub struct GrainsSection {
     /// `dem::packing_stability_limit_s`).
     #[serde(default = "default_time_step_fraction")]
     pub time_step_fraction: f64,
-    /// dt as a fraction of the two-grain stability limit of the smallest grains with the
-    /// scene's k_n, k_t and θ_n, damping included (`dem::stability_limit_s`) (–). A time step
-    /// that follows the stiffness: 0.47 of it is the step `time_step_fraction` = 0.05 gives at
-    /// k_n = 1e8 N/m, measured stable in a dense layer; 0.94 was measured unstable.
+    /// dt as a fraction of the damped stability bound of a packing whose smallest grains have
+    /// 6 contacts, with the scene's k_n, k_t and θ_n (`dem::packing_stability_limit_s`) (–): a
+    /// time step that follows the stiffness and the damping. At k_n = E d, 0.9 of it (2.1e-6 s)
+    /// settles the paper's layers; at k_n = 1e8 N/m the bound is conservative (the 1.33e-6 s
+    /// of `time_step_fraction` = 0.05, 1.45 times the bound, is measured stable).
     #[serde(default)]
     pub time_step_of_limit: Option<f64>,
     /// Out-of-plane depth (m) that turns the applied stresses into wall forces,
@@ -409,7 +410,8 @@ pub struct CoupledSection {
     #[serde(default)]
     pub failure_detector: crate::coupled::detector::FailureDetector,
     /// The creep band's upper edge as an inertial number I = (v_x/h) d / sqrt(σ'n/ρ_s) (–).
-    /// Default 1e-3, the quasi-static limit of dense granular flow.
+    /// Default 3e-5: between the creep (I ≤ 1.5e-5) and the sliding (I ≈ 1e-4) measured on the
+    /// L = 72 d layer (see `coupled::detector`).
     #[serde(default = "default_runaway_inertial_number")]
     pub runaway_inertial_number: f64,
     /// How long the wall must stay out of the creep band to be a failure, not an arrested
@@ -466,7 +468,7 @@ fn default_failure_slip() -> f64 {
     0.05
 }
 fn default_runaway_inertial_number() -> f64 {
-    1e-3
+    3e-5
 }
 fn default_runaway_arrest() -> f64 {
     0.005
@@ -1051,9 +1053,9 @@ impl Scene {
                 check(
                     "grains.time_step_of_limit",
                     of_limit,
-                    |v| v > 0.0 && v < 1.0,
-                    "0 < fraction < 1 of the two-grain stability limit (0.47 is measured stable \
-                     in a dense layer)",
+                    |v| v > 0.0 && v <= 1.0,
+                    "0 < fraction ≤ 1 of the packing's damped stability bound (0.9 settles the \
+                     paper's layers at k_n = E d)",
                 )?;
             }
             if let Some(depth) = g.out_of_plane_depth_m {
@@ -1130,7 +1132,7 @@ impl Scene {
             positive(
                 "coupled.runaway_inertial_number",
                 c.runaway_inertial_number,
-                "the creep band's edge as an inertial number (1e-3: quasi-static)",
+                "the creep band's edge as an inertial number (default 3e-5)",
             )?;
             check(
                 "coupled.runaway_arrest_s",

@@ -9,13 +9,15 @@
 //!   I = (v_x / h) · d / sqrt(σ'n / ρ_s),
 //!
 //! with h the layer thickness, d the mean diameter and σ'n the effective normal stress the
-//! grains carry (the wall's normal force per area, pore pressure subtracted). I < 10⁻³ is the
-//! quasi-static regime of dense granular flow (GDR MiDi 2004; da Cruz et al. 2005), so the
-//! creep band is I below `coupled.runaway_inertial_number` (default 10⁻³). The onset is the
+//! grains carry (the wall's normal force per area, pore pressure subtracted). Creep and sliding
+//! are orders of magnitude apart in I: on the L = 72 d layer (200 kPa/min, c = 15) the wall creeps
+//! at I ≤ 1.5e-5 (the largest sample of every hold from 21 to 43 kPa) and, from the hold where it
+//! starts to slide, at I ≈ 1e-4 (the hold's median) and faster, never falling back. The creep band
+//! is I below `coupled.runaway_inertial_number` (default 3e-5, in that gap). The onset is the
 //! first moment I leaves the band; it is a failure when I stays above the band for
-//! `coupled.runaway_arrest_s` (not arrested), and the failure's time and pressure are the
-//! onset's. An excursion that falls back into the band sooner is an arrested slip event,
-//! recorded in the run's slip history, not a failure.
+//! `coupled.runaway_arrest_s` (not arrested), and the failure's time and pressure are the onset's.
+//! An excursion that falls back into the band sooner (the loading transient when τ is applied, a
+//! slip event the layer arrests) is recorded in the run's slip history, not a failure.
 //!
 //! [`FailureDetector::Slip`] keeps the distance criterion (top-wall slip since injection
 //! started beyond `coupled.failure_slip_diameters` d) for comparison; the sensitivity of
@@ -165,11 +167,11 @@ impl Detector {
 }
 
 /// The settings the sensitivity table of every run compares with the run's own: the runaway
-/// detector at three band edges (I = 3e-4, 1e-3, 3e-3) × three arrest times (2, 5, 20 ms), and
+/// detector at three band edges (I = 1e-5, 3e-5, 1e-4) × three arrest times (2, 5, 20 ms), and
 /// the slip detector at 0.02, 0.05 and 0.1 d.
 pub fn sensitivity_grid(mean_diameter_m: f64) -> Vec<DetectorSettings> {
     let mut grid = Vec::new();
-    for inertial_number in [3e-4, 1e-3, 3e-3] {
+    for inertial_number in [1e-5, 3e-5, 1e-4] {
         for arrest_s in [0.002, 0.005, 0.02] {
             grid.push(DetectorSettings {
                 kind: FailureDetector::Runaway,

@@ -209,16 +209,24 @@ pub fn stability_limit_s(law: &ContactLaw, mass_min_kg: f64) -> f64 {
 }
 
 /// A bound on the stable time step (s) of a dense packing in which a grain of the smallest mass
-/// has `coordination` contacts: Gershgorin's bound on the highest frequency,
+/// has `coordination` contacts: Gershgorin's bounds on the highest frequency,
 /// ω² ≤ z max(2 k_n, 7 k_t)/m (normal springs, and tangential springs acting on translation and
-/// sphere-inertia rotation of both grains), gives dt = (2/ω)(sqrt(1+ζ²) − ζ). Above it a packing
-/// may be unstable although every two-grain collision is not.
+/// sphere-inertia rotation of both grains), and on the highest damping rate, z θ_n (each
+/// contact's dashpot θ_n m_eff acts on both grains, m_eff ≤ m/2), give the damped limit
+/// dt = (2/ω)(sqrt(1+ξ²) − ξ) with ξ = z θ_n/(2ω). Above it a packing may be unstable although
+/// every two-grain collision is not. At k_n = E d the damping sets it (ξ ≈ 2.4 at z = 6: the
+/// packing's fastest mode is overdamped, and explicit damping limits the step to 2.4e-6 s for
+/// Table 1's grains, where the two-grain limit is 1.3e-5 s); at k_n = 1e8 N/m the stiffness does.
 pub fn packing_stability_limit_s(law: &ContactLaw, mass_min_kg: f64, coordination: f64) -> f64 {
     let k = (2.0 * law.normal_stiffness_n_m).max(7.0 * law.tangential_stiffness_n_m);
     let omega = (coordination * k / mass_min_kg).sqrt();
-    let zeta = law.normal_damping_1_s / (2.0 * omega);
-    2.0 / omega * ((1.0 + zeta * zeta).sqrt() - zeta)
+    let xi = coordination * law.normal_damping_1_s / (2.0 * omega);
+    2.0 / omega * ((1.0 + xi * xi).sqrt() - xi)
 }
+
+/// The coordination [`packing_stability_limit_s`] is taken at for a scene's time step: the
+/// densest contact count a disc has in a polydisperse packing under load.
+pub const PACKING_COORDINATION_FOR_TIME_STEP: f64 = 6.0;
 
 /// Everything the DEM takes from a scene, resolved to SI.
 #[derive(Debug, Clone, PartialEq)]
@@ -269,7 +277,12 @@ impl DemParams {
         let dt = match (g.time_step_s, g.time_step_of_limit) {
             (Some(dt), _) => dt,
             (None, Some(of_limit)) => {
-                of_limit * stability_limit_s(&law, sphere_mass_kg(g.density_kg_m3, 0.5 * d_min))
+                of_limit
+                    * packing_stability_limit_s(
+                        &law,
+                        sphere_mass_kg(g.density_kg_m3, 0.5 * d_min),
+                        PACKING_COORDINATION_FOR_TIME_STEP,
+                    )
             }
             (None, None) => g.time_step_fraction * t0 * (d_min / g.diameter_m).powf(1.5),
         };
