@@ -70,6 +70,13 @@ pub(crate) fn print_result(r: &RunResult) {
         kpa(r.lowest_pressure_pa),
         kpa(r.highest_pressure_pa)
     );
+    if !r.preshear_settled {
+        println!(
+            "  WARNING the layer was still moving under τ when injection started (inertial \
+             number {:.1e}, above the creep band): lengthen coupled.equilibration_s",
+            r.preshear_end_inertial_number
+        );
+    }
     for flag in &r.validity {
         println!("  WARNING this run: {flag}");
     }

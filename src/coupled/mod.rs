@@ -306,6 +306,11 @@ pub struct RunResult {
     /// failure's last when it failed by runaway; and how many there were in all.
     pub slip_events: Vec<detector::SlipEvent>,
     pub slip_event_count: u64,
+    /// The wall's inertial number at the end of the pre-shear, and whether it was back inside
+    /// the creep band then (false: the layer was still moving under τ when injection started,
+    /// and `coupled.equilibration_s` is too short for it).
+    pub preshear_end_inertial_number: f64,
+    pub preshear_settled: bool,
     /// P^b_fail as other detector settings would have found it in this run (`None`: not
     /// within the run; see `coupled.run_on_after_failure_s`).
     pub detector_sensitivity: Vec<SensitivityResult>,
@@ -806,6 +811,8 @@ pub(crate) struct DriverState {
     /// `coupled.run_on_after_failure_s`), and when it was confirmed (s, simulated).
     failure: Option<detector::Failure>,
     confirmed_s: Option<f64>,
+    /// The wall's inertial number at the last sample of the pre-shear (–).
+    preshear_end_inertial_number: f64,
 }
 
 impl DriverState {
@@ -838,6 +845,7 @@ impl DriverState {
                 .collect(),
             failure: None,
             confirmed_s: None,
+            preshear_end_inertial_number: 0.0,
         }
     }
 }
@@ -1066,10 +1074,17 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
                 boundary_pa: pb,
             };
             let rho = cp.dem.density_kg_m3;
-            for row in &mut st.sensitivity {
+            // The detectors are armed when injection starts: the pre-shear (σn and τ applied
+            // at P^b_0, `coupled.equilibration_s`) lets the loading transient decay first, as
+            // the paper's protocol does; how fast the wall still moved then is recorded.
+            if st.level == 0 {
+                st.preshear_end_inertial_number = detector::inertial_number(&wall, d, rho);
+            }
+            for row in st.sensitivity.iter_mut().filter(|_| st.level > 0) {
                 row.observe(&wall, d, rho);
             }
-            if st.failure.is_none()
+            if st.level > 0
+                && st.failure.is_none()
                 && let Some(found) = st.detector.observe(&detect, &wall, d, rho)
             {
                 st.failure = Some(found);
@@ -1131,6 +1146,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         detector: detector_record,
         sensitivity,
         failure,
+        preshear_end_inertial_number,
         ..
     } = st;
     let failed = failure.is_some();
@@ -1292,6 +1308,8 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         runaway_inertial_number: cfg.runaway_inertial_number,
         runaway_arrest_s: cfg.runaway_arrest_s,
         failure_slip_diameters: cfg.failure_slip_diameters,
+        preshear_end_inertial_number,
+        preshear_settled: preshear_end_inertial_number <= cfg.runaway_inertial_number,
         slip_events: detector_record.events,
         slip_event_count: detector_record.event_count,
         detector_sensitivity: sensitivity
