@@ -435,9 +435,15 @@ pub struct CoupledSection {
     pub drained: bool,
 }
 
-/// An optional [`whole_number`].
+/// An optional [`whole_number`] (absent or null: None).
 fn whole_number_opt<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<u64>, D::Error> {
-    whole_number(d).map(Some)
+    match Option::<f64>::deserialize(d)? {
+        None => Ok(None),
+        Some(v) if v.is_finite() && v >= 0.0 && v.fract() == 0.0 && v < 1e15 => Ok(Some(v as u64)),
+        Some(v) => Err(serde::de::Error::custom(format!(
+            "expected a whole number ≥ 0, got {v}"
+        ))),
+    }
 }
 
 /// A count that may arrive as a float (`--set` turns an integer for an absent key into one).

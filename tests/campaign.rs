@@ -189,14 +189,20 @@ fn a_campaign_stopped_by_sigterm_resumes_and_merges_to_the_records_of_one_run() 
     .stderr(Stdio::piped())
     .spawn()
     .unwrap();
-    // Stop it inside its first case, once that case's series has 500 rows.
+    // Stop it inside its first case, once that case's series has half the rows the
+    // uninterrupted case wrote.
     let index = whole.join("campaign.json");
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(index).unwrap()).unwrap();
     let first = v["cases"][0]["case"].as_str().unwrap().to_string();
+    let rows = |path: &std::path::Path| {
+        std::fs::read(path).map_or(0, |b| b.iter().filter(|&&c| c == b'\n').count())
+    };
+    let half = rows(&whole.join(&first).join("series.csv")) / 2;
+    assert!(half >= 20, "the uninterrupted case wrote {} rows", 2 * half);
     let series = folder.join(&first).join("series.csv");
     let started = Instant::now();
-    while std::fs::read(&series).map_or(0, |b| b.iter().filter(|&&c| c == b'\n').count()) < 500 {
+    while rows(&series) < half {
         assert!(started.elapsed() < Duration::from_secs(120), "no rows");
         std::thread::sleep(Duration::from_millis(5));
     }
