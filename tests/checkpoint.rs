@@ -139,10 +139,13 @@ fn a_run_stopped_by_sigterm_and_resumed_is_the_run_left_alone_on_1_and_2_threads
     );
     assert_eq!(results(two.clone()), results(reference.clone()));
 
+    // Stopped half way through the reference's time series.
+    let half = lines(Path::new(&reference_csv)) / 2;
+    assert!(half >= 50, "the reference wrote {} rows", 2 * half);
     for threads in ["1", "2"] {
         let csv = dir.path(&format!("run{threads}.csv"));
         let ckpt = dir.path(&format!("run{threads}.ckpt"));
-        let (out, stderr) = interrupted(&dir, &csv, &ckpt, threads, 500);
+        let (out, stderr) = interrupted(&dir, &csv, &ckpt, threads, half);
         let stopped = record(&out);
         assert_eq!(stopped["interrupted"], true, "{stderr}");
         let at = stopped["steps"].as_u64().unwrap();

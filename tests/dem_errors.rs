@@ -43,7 +43,9 @@ fn two_of(r: f64, x1: f64, v: f64) -> Grains {
 
 #[test]
 fn a_time_step_above_the_stability_limit_is_refused() {
-    let s = scene(&["grains.time_step_fraction=0.2"]).unwrap();
+    // The literal stiffness (k_n = 1e8 N/m) with an explicit step above its limit.
+    const GIVEN: &str = "grains.normal_stiffness_source=\"given\"";
+    let s = scene(&[GIVEN, "grains.time_step_s=5e-6"]).unwrap();
     let p = DemParams::from_scene(&s).unwrap();
     let packing = Packing::generate(&p, p.length_m, p.thickness_m).unwrap();
     let top = TopWall::from_stresses(1e5, 0.0, p.length_m, p.depth_m);
@@ -54,14 +56,16 @@ fn a_time_step_above_the_stability_limit_is_refused() {
         DemError::UnstableTimeStep { dt_s, limit_s, .. } => assert!(dt_s > limit_s),
         e => panic!("expected UnstableTimeStep, got {e:?}"),
     }
-    assert!(msg.contains("stability limit") && msg.contains("grains.time_step_fraction"));
+    assert!(msg.contains("stability limit") && msg.contains("grains.time_step_of_limit"));
     assert_eq!(Error::from(err).exit_code(), 2);
     // The default time step passes, with margin, and so does an explicit one below the limit.
     let p = DemParams::from_scene(&scene(&[]).unwrap()).unwrap();
     assert!(p.dt_s < 0.5 * p.stability_limit_s());
-    let p = DemParams::from_scene(&scene(&["grains.time_step_s=2.8e-6"]).unwrap()).unwrap();
+    let p = DemParams::from_scene(&scene(&[GIVEN]).unwrap()).unwrap();
+    assert!(p.dt_s < 0.5 * p.stability_limit_s());
+    let p = DemParams::from_scene(&scene(&[GIVEN, "grains.time_step_s=2.8e-6"]).unwrap()).unwrap();
     assert_eq!(p.dt_s, 2.8e-6);
-    // Two of the smallest grains (d_min = 0.8 d): the limit is 2.844e-6 s.
+    // Two of the smallest grains (d_min = 0.8 d) at k_n = 1e8 N/m: the limit is 2.844e-6 s.
     let g = two_of(0.8 * R, 0.02, 0.0);
     assert!(Simulation::new(g, p.law, None, SimulationOptions::new(2.8e-6, 1e-3)).is_ok());
     let g = two_of(0.8 * R, 0.02, 0.0);

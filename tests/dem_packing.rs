@@ -10,7 +10,12 @@ use faultmargin::dem::{DemParams, Simulation, TopWall, XDrive};
 use faultmargin::scene::{Override, Scene};
 
 fn params(length_d: f64, thickness_d: f64) -> DemParams {
-    let ov: Vec<Override> = vec![
+    params_with(length_d, thickness_d, &[])
+}
+
+/// As [`params`], with more scene overrides.
+fn params_with(length_d: f64, thickness_d: f64, extra: &[&str]) -> DemParams {
+    let mut ov: Vec<Override> = vec![
         format!("fault.length_m={}", length_d * 0.01)
             .parse()
             .unwrap(),
@@ -18,6 +23,7 @@ fn params(length_d: f64, thickness_d: f64) -> DemParams {
             .parse()
             .unwrap(),
     ];
+    ov.extend(extra.iter().map(|s| s.parse::<Override>().unwrap()));
     let scene =
         Scene::from_toml_str(include_str!("../configs/paper_L72.toml"), "paper_L72", &ov).unwrap();
     DemParams::from_scene(&scene).unwrap()
@@ -143,10 +149,18 @@ fn many_blocks_seam_and_leftover_pairs_are_bitwise_identical_over_every_schedule
 /// whichever stage of the lockstep run (`schedule/lockstep.rs`) stops it: a NaN velocity
 /// (found by the kick, which stops the lockstep after phase A) and a time step above the
 /// stability limit (a runaway overlap, found by the overlap alarm after phase B). Both on the
-/// 6-block partition, where two threads run in lockstep.
+/// 6-block partition, where two threads run in lockstep. On the literal stiffness
+/// (k_n = 1e8 N/m, under-damped contacts), where a step 3 × the layer's grows its overlaps.
 #[test]
 fn errors_are_the_same_on_every_schedule() {
-    let p = params(24.0, 10.0);
+    let p = params_with(
+        24.0,
+        10.0,
+        &[
+            "grains.normal_stiffness_source=\"given\"",
+            "grains.time_step_s=1.3301672761355137e-6",
+        ],
+    );
     let loose = Packing::generate(&p, p.length_m, p.thickness_m).unwrap();
     let mut start = sheared_loose_layer(&p, &loose);
     start.opts.pairs_per_block = 75;

@@ -125,8 +125,8 @@ pub enum DemError {
         "DEM input: time step dt = {dt_s:.4e} s is above the stability limit {limit_s:.4e} s \
          ({ratio:.3} of it; two of the smallest grains, m = {mass_min_kg:.4e} kg, with \
          k_n = {normal_stiffness_n_m:.3e} N/m, k_t = {tangential_stiffness_n_m:.3e} N/m, \
-         θ_n = {damping_1_s:.3e} 1/s): lower grains.time_step_s or grains.time_step_fraction, \
-         or the stiffness"
+         θ_n = {damping_1_s:.3e} 1/s): lower grains.time_step_s, grains.time_step_of_limit or \
+         grains.time_step_fraction, or the stiffness"
     )]
     UnstableTimeStep {
         dt_s: f64,
