@@ -152,6 +152,17 @@ fn default_vapour_pressure_pa() -> f64 {
     2339.0
 }
 
+/// Where the DEM's normal contact stiffness comes from (`grains.normal_stiffness_source`).
+#[derive(Debug, Clone, Copy, Default, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum StiffnessSource {
+    /// `grains.normal_stiffness_pa_m` as written (the paper's k_n = 1e8, read as N/m).
+    #[default]
+    Given,
+    /// k_n = E d (N/m), so that sqrt(m/k_n) = t0 for a mean grain.
+    Derived,
+}
+
 /// Where α comes from when a scene gives both forms.
 #[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq)]
 #[serde(rename_all = "snake_case")]
@@ -284,6 +295,12 @@ pub struct GrainsSection {
     /// paper's θ_n = 1.35e5 1/s gives an under-damped collision (ζ ≈ 0.18, e ≈ 0.57) and
     /// k_n = 100 m/t0², θ_n = 5/t0 in the lineage code's reduced units.
     pub normal_stiffness_pa_m: f64,
+    /// Which k_n the DEM uses: `"given"` (`normal_stiffness_pa_m` as written) or `"derived"`
+    /// (k_n = E d: the stiffness whose collision time sqrt(m/k_n) is the paper's t0 =
+    /// d sqrt(π ρ_s/(6E)); see docs/guide/physics.md for why the paper's own numbers favour
+    /// it). Absent: `"given"`.
+    #[serde(default)]
+    pub normal_stiffness_source: StiffnessSource,
     /// k_t / k_n (–). Paper §2.1: 0.5.
     pub tangential_stiffness_ratio: f64,
     /// Normal damping θ_n (1/s). Paper §2.1: 1.35e5.
@@ -293,7 +310,8 @@ pub struct GrainsSection {
     /// time the time step is chosen in; the actual contact duration is set by k_n.
     #[serde(default)]
     pub collision_time_s: Option<f64>,
-    /// The DEM time step dt (s). Absent: dt = time_step_fraction × t0 × (d_min/d)^1.5.
+    /// The DEM time step dt (s). Absent: `time_step_of_limit` × the damped packing stability
+    /// bound where that is given, else dt = time_step_fraction × t0 × (d_min/d)^1.5.
     /// Either way it is checked against the stability limit (see `dem::stability_limit_s`).
     #[serde(default)]
     pub time_step_s: Option<f64>,
@@ -303,6 +321,13 @@ pub struct GrainsSection {
     /// `dem::packing_stability_limit_s`).
     #[serde(default = "default_time_step_fraction")]
     pub time_step_fraction: f64,
+    /// dt as a fraction of the damped stability bound of a packing whose smallest grains have
+    /// 6 contacts, with the scene's k_n, k_t and θ_n (`dem::packing_stability_limit_s`) (–): a
+    /// time step that follows the stiffness and the damping. At k_n = E d, 0.9 of it (2.1e-6 s)
+    /// settles the paper's layers; at k_n = 1e8 N/m the bound is conservative (the 1.33e-6 s
+    /// of `time_step_fraction` = 0.05, 1.45 times the bound, is measured stable).
+    #[serde(default)]
+    pub time_step_of_limit: Option<f64>,
     /// Out-of-plane depth (m) that turns the applied stresses into wall forces,
     /// F = σ × L × depth. Absent: one mean diameter d (a monolayer of spheres).
     #[serde(default)]
@@ -321,6 +346,11 @@ pub struct GrainsSection {
     /// is then relaxed with `friction`.
     #[serde(default)]
     pub compaction_friction: f64,
+    /// Step budget of each phase of packing preparation (compaction, relaxation with friction)
+    /// (–). A packing that has not settled within it is refused by the coupled runs. Absent:
+    /// 150000 (enough at L = 72 d; longer layers need more).
+    #[serde(default, deserialize_with = "whole_number_opt")]
+    pub compaction_max_steps: Option<u64>,
     /// Seed of the packing generator (diameters and placement). Default 1.
     #[serde(default = "default_seed")]
     pub seed: u64,
@@ -374,6 +404,24 @@ pub struct CoupledSection {
     /// dilatant hardening slowing it) the wall slides ~0.03 d per pressure step.
     #[serde(default = "default_failure_slip")]
     pub failure_slip_diameters: f64,
+    /// What marks failure: `"runaway"` (the paper's: the top wall leaves the quasi-static
+    /// creep band and is not arrested, see `coupled::detector`) or `"slip"` (the wall has slid
+    /// `failure_slip_diameters` since injection started). Default `"runaway"`.
+    #[serde(default)]
+    pub failure_detector: crate::coupled::detector::FailureDetector,
+    /// The creep band's upper edge as an inertial number I = (v_x/h) d / sqrt(σ'n/ρ_s) (–).
+    /// Default 3e-5: between the creep (I ≤ 1.5e-5) and the sliding (I ≈ 1e-4) measured on the
+    /// L = 72 d layer (see `coupled::detector`).
+    #[serde(default = "default_runaway_inertial_number")]
+    pub runaway_inertial_number: f64,
+    /// How long the wall must stay out of the creep band to be a failure, not an arrested
+    /// slip event (s, simulated). Default 0.005 s.
+    #[serde(default = "default_runaway_arrest")]
+    pub runaway_arrest_s: f64,
+    /// Keep running this long after failure (s, simulated), so that the detector sensitivity
+    /// table of the run sees the later-firing settings too. Default 0: stop at failure.
+    #[serde(default)]
+    pub run_on_after_failure_s: f64,
     /// Stop a run that has not failed after this boundary pressure, as a fraction of σn (–).
     #[serde(default = "default_max_pressure_fraction")]
     pub max_pressure_fraction: f64,
@@ -385,6 +433,17 @@ pub struct CoupledSection {
     /// critical value P_c = σn − τ/μ, which calibrates the μ of the analytic rungs.
     #[serde(default)]
     pub drained: bool,
+}
+
+/// An optional [`whole_number`] (absent or null: None).
+fn whole_number_opt<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<u64>, D::Error> {
+    match Option::<f64>::deserialize(d)? {
+        None => Ok(None),
+        Some(v) if v.is_finite() && v >= 0.0 && v.fract() == 0.0 && v < 1e15 => Ok(Some(v as u64)),
+        Some(v) => Err(serde::de::Error::custom(format!(
+            "expected a whole number ≥ 0, got {v}"
+        ))),
+    }
 }
 
 /// A count that may arrive as a float (`--set` turns an integer for an absent key into one).
@@ -414,6 +473,12 @@ fn default_equilibration() -> f64 {
 fn default_failure_slip() -> f64 {
     0.05
 }
+fn default_runaway_inertial_number() -> f64 {
+    3e-5
+}
+fn default_runaway_arrest() -> f64 {
+    0.005
+}
 fn default_max_pressure_fraction() -> f64 {
     0.9
 }
@@ -431,6 +496,10 @@ impl Default for CoupledSection {
             compressed_hold_s: None,
             equilibration_s: default_equilibration(),
             failure_slip_diameters: default_failure_slip(),
+            failure_detector: Default::default(),
+            runaway_inertial_number: default_runaway_inertial_number(),
+            runaway_arrest_s: default_runaway_arrest(),
+            run_on_after_failure_s: 0.0,
             max_pressure_fraction: default_max_pressure_fraction(),
             sample_every_steps: default_sample_every(),
             drained: false,
@@ -986,6 +1055,15 @@ impl Scene {
                 |v| v > 0.0 && v <= 1.0,
                 "0 < fraction ≤ 1 (dt in units of t0 (d_min/d)^1.5; paper ≈ 0.1)",
             )?;
+            if let Some(of_limit) = g.time_step_of_limit {
+                check(
+                    "grains.time_step_of_limit",
+                    of_limit,
+                    |v| v > 0.0 && v <= 1.0,
+                    "0 < fraction ≤ 1 of the packing's damped stability bound (0.9 settles the \
+                     paper's layers at k_n = E d)",
+                )?;
+            }
             if let Some(depth) = g.out_of_plane_depth_m {
                 positive("grains.out_of_plane_depth_m", depth, "out-of-plane depth")?;
             }
@@ -1007,6 +1085,14 @@ impl Scene {
                 |v| v >= 0.0,
                 "≥ 0",
             )?;
+            if let Some(n) = g.compaction_max_steps {
+                check(
+                    "grains.compaction_max_steps",
+                    n as f64,
+                    |v| v >= 2000.0,
+                    "at least 2000 steps per phase",
+                )?;
+            }
         }
 
         if let Some(c) = &file.coupled {
@@ -1048,6 +1134,23 @@ impl Scene {
                 "coupled.failure_slip_diameters",
                 c.failure_slip_diameters,
                 "the slip that marks failure",
+            )?;
+            positive(
+                "coupled.runaway_inertial_number",
+                c.runaway_inertial_number,
+                "the creep band's edge as an inertial number (default 3e-5)",
+            )?;
+            check(
+                "coupled.runaway_arrest_s",
+                c.runaway_arrest_s,
+                |v| v >= 0.0,
+                "≥ 0 s (how long the wall must keep sliding to be a failure)",
+            )?;
+            check(
+                "coupled.run_on_after_failure_s",
+                c.run_on_after_failure_s,
+                |v| (0.0..=10.0).contains(&v),
+                "0–10 s (simulated time to keep running after failure)",
             )?;
             check(
                 "coupled.max_pressure_fraction",

@@ -139,10 +139,13 @@ fn a_run_stopped_by_sigterm_and_resumed_is_the_run_left_alone_on_1_and_2_threads
     );
     assert_eq!(results(two.clone()), results(reference.clone()));
 
+    // Stopped half way through the reference's time series.
+    let half = lines(Path::new(&reference_csv)) / 2;
+    assert!(half >= 50, "the reference wrote {} rows", 2 * half);
     for threads in ["1", "2"] {
         let csv = dir.path(&format!("run{threads}.csv"));
         let ckpt = dir.path(&format!("run{threads}.ckpt"));
-        let (out, stderr) = interrupted(&dir, &csv, &ckpt, threads, 500);
+        let (out, stderr) = interrupted(&dir, &csv, &ckpt, threads, half);
         let stopped = record(&out);
         assert_eq!(stopped["interrupted"], true, "{stderr}");
         let at = stopped["steps"].as_u64().unwrap();
@@ -201,7 +204,7 @@ fn a_restored_simulation_takes_the_same_steps() {
         compaction_steps: 40_000,
         ..RunOptions::default()
     };
-    let mut c = Coupled::new(&scene, &opts, 1.0, 2e4).unwrap();
+    let mut c = Coupled::new(&scene, &opts, 1.0, 2e4).unwrap().0;
     for _ in 0..300 {
         c.step(2.1e4).unwrap();
     }

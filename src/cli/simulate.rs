@@ -41,16 +41,49 @@ pub(crate) fn print_result(r: &RunResult) {
         kpa(r.p_fail_ramp_pa),
         r.rate_pa_s * 60.0 / 1e3
     );
+    let detector = match r.failure_detector {
+        coupled::detector::FailureDetector::Runaway => format!(
+            "failure: the top wall runs away (leaves the quasi-static creep band and is not \
+             arrested; {} excursion{} out of the band in the run)",
+            r.slip_event_count,
+            if r.slip_event_count == 1 { "" } else { "s" }
+        ),
+        coupled::detector::FailureDetector::Slip => {
+            format!("failure: top-wall slip > {:.4e} m", r.failure_slip_m)
+        }
+    };
     println!(
-        "  failure threshold: top-wall slip > {:.4e} m; P_c = σn − τ/μ = {:.2} kPa; eq:pfail \
-         Kβ=0.05 {:.2} kPa, Kβ=1 {:.2} kPa, fitted {}",
-        r.failure_slip_m,
+        "  {detector}; P_c = σn − τ/μ = {:.2} kPa; eq:pfail Kβ=0.05 {:.2} kPa, Kβ=1 {:.2} kPa, \
+         fitted {}",
         kpa(r.p_c_pa),
         kpa(r.eq_pfail_kbeta_0_05_pa),
         kpa(r.eq_pfail_kbeta_1_pa),
         r.eq_pfail_fit_pa
             .map_or("–".to_string(), |p| format!("{:.2} kPa", kpa(p)))
     );
+    println!(
+        "  packing: settled after {} steps, porosity {:.4}, {:.2} contacts per grain; pore \
+         pressure ranged {:.2} … {:.2} kPa (excess)",
+        r.packing_compaction_steps,
+        r.packing_porosity,
+        r.packing_coordination,
+        kpa(r.lowest_pressure_pa),
+        kpa(r.highest_pressure_pa)
+    );
+    if !r.preshear_settled {
+        println!(
+            "  WARNING the layer was still moving under τ when injection started (inertial \
+             number {:.1e}, above the creep band): lengthen coupled.equilibration_s",
+            r.preshear_end_inertial_number
+        );
+    }
+    for flag in &r.validity {
+        println!("  WARNING this run: {flag}");
+    }
+    for flag in &r.linear_model_validity {
+        println!("  WARNING the linear model of this scene: {flag}");
+    }
+    print_detector_sensitivity(r);
     if let (Some([lo, hi]), Some([p_lo, p_hi])) = (r.friction_drained_range, r.p_c_drained_range_pa)
     {
         let whose = match r.drained_from_pa {
@@ -140,6 +173,38 @@ pub(crate) fn print_result(r: &RunResult) {
             output::opt(s.k_beta, |x| format!("{x:.3}")),
             format!("{:.3e}", s.dilation),
             if s.complete { "" } else { "(incomplete)" }.to_string(),
+        ]);
+    }
+    table.print();
+}
+
+/// The P^b_fail other detector settings find in the run, beside the run's own.
+fn print_detector_sensitivity(r: &RunResult) {
+    use coupled::detector::FailureDetector;
+    println!("  P^b_fail by failure detector (the run's own marked *):");
+    let mut table = Table::new(&[
+        ("detector", Align::Left),
+        ("P^b_fail (kPa)", Align::Right),
+        ("t_fail (s)", Align::Right),
+        ("", Align::Left),
+    ])
+    .indent(4);
+    let d = r.failure_slip_m / r.failure_slip_diameters.max(f64::MIN_POSITIVE);
+    for row in &r.detector_sensitivity {
+        let s = row.settings;
+        let name = match s.kind {
+            FailureDetector::Runaway => format!(
+                "runaway: I > {:.0e} for {:.0} ms",
+                s.inertial_number,
+                s.arrest_s * 1e3
+            ),
+            FailureDetector::Slip => format!("slip > {:.2} d", s.slip_m / d),
+        };
+        table.row(vec![
+            name,
+            output::opt(row.p_fail_pa, |p| format!("{:.2}", p / 1e3)),
+            output::opt(row.t_fail_physical_s, |t| format!("{t:.3}")),
+            if r.is_own_detector(&s) { "*" } else { "" }.to_string(),
         ]);
     }
     table.print();

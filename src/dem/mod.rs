@@ -82,12 +82,13 @@ pub use kernel::contact::{self, ContactLaw};
 pub use schedule::Schedule;
 pub use walls::{TopWall, XDrive};
 
-use crate::scene::Scene;
+use crate::scene::{Scene, StiffnessSource};
 use thiserror::Error;
 
 /// Overlaps above this fraction of the smaller radius at placement (before the first step) are
 /// reported as [`DemError::OverlappingPlacement`]. An equilibrated packing under σn = 0.1 MPa
-/// overlaps by ~1e-5 d, far below.
+/// overlaps by ~1e-5 d at k_n = 1e8 N/m, far below (see
+/// [`DemParams::placement_overlap_fraction`] for softer contacts).
 pub const PLACEMENT_OVERLAP_FRACTION: f64 = 0.01;
 
 /// What went wrong in the DEM: bad input (exit code 2) or a run that failed (exit code 1).
@@ -124,8 +125,8 @@ pub enum DemError {
         "DEM input: time step dt = {dt_s:.4e} s is above the stability limit {limit_s:.4e} s \
          ({ratio:.3} of it; two of the smallest grains, m = {mass_min_kg:.4e} kg, with \
          k_n = {normal_stiffness_n_m:.3e} N/m, k_t = {tangential_stiffness_n_m:.3e} N/m, \
-         θ_n = {damping_1_s:.3e} 1/s): lower grains.time_step_s or grains.time_step_fraction, \
-         or the stiffness"
+         θ_n = {damping_1_s:.3e} 1/s): lower grains.time_step_s, grains.time_step_of_limit or \
+         grains.time_step_fraction, or the stiffness"
     )]
     UnstableTimeStep {
         dt_s: f64,
@@ -208,16 +209,24 @@ pub fn stability_limit_s(law: &ContactLaw, mass_min_kg: f64) -> f64 {
 }
 
 /// A bound on the stable time step (s) of a dense packing in which a grain of the smallest mass
-/// has `coordination` contacts: Gershgorin's bound on the highest frequency,
+/// has `coordination` contacts: Gershgorin's bounds on the highest frequency,
 /// ω² ≤ z max(2 k_n, 7 k_t)/m (normal springs, and tangential springs acting on translation and
-/// sphere-inertia rotation of both grains), gives dt = (2/ω)(sqrt(1+ζ²) − ζ). Above it a packing
-/// may be unstable although every two-grain collision is not.
+/// sphere-inertia rotation of both grains), and on the highest damping rate, z θ_n (each
+/// contact's dashpot θ_n m_eff acts on both grains, m_eff ≤ m/2), give the damped limit
+/// dt = (2/ω)(sqrt(1+ξ²) − ξ) with ξ = z θ_n/(2ω). Above it a packing may be unstable although
+/// every two-grain collision is not. At k_n = E d the damping sets it (ξ ≈ 2.4 at z = 6: the
+/// packing's fastest mode is overdamped, and explicit damping limits the step to 2.4e-6 s for
+/// Table 1's grains, where the two-grain limit is 1.3e-5 s); at k_n = 1e8 N/m the stiffness does.
 pub fn packing_stability_limit_s(law: &ContactLaw, mass_min_kg: f64, coordination: f64) -> f64 {
     let k = (2.0 * law.normal_stiffness_n_m).max(7.0 * law.tangential_stiffness_n_m);
     let omega = (coordination * k / mass_min_kg).sqrt();
-    let zeta = law.normal_damping_1_s / (2.0 * omega);
-    2.0 / omega * ((1.0 + zeta * zeta).sqrt() - zeta)
+    let xi = coordination * law.normal_damping_1_s / (2.0 * omega);
+    2.0 / omega * ((1.0 + xi * xi).sqrt() - xi)
 }
+
+/// The coordination [`packing_stability_limit_s`] is taken at for a scene's time step: the
+/// densest contact count a disc has in a polydisperse packing under load.
+pub const PACKING_COORDINATION_FOR_TIME_STEP: f64 = 6.0;
 
 /// Everything the DEM takes from a scene, resolved to SI.
 #[derive(Debug, Clone, PartialEq)]
@@ -255,17 +264,31 @@ impl DemParams {
             collision_time_s(g.diameter_m, g.density_kg_m3, g.youngs_modulus_pa)
         });
         let d_min = g.diameter_m * (1.0 - g.size_spread);
-        let dt = g
-            .time_step_s
-            .unwrap_or(g.time_step_fraction * t0 * (d_min / g.diameter_m).powf(1.5));
+        let normal_stiffness_n_m = match g.normal_stiffness_source {
+            StiffnessSource::Given => g.normal_stiffness_pa_m,
+            StiffnessSource::Derived => g.youngs_modulus_pa * g.diameter_m,
+        };
+        let law = ContactLaw {
+            normal_stiffness_n_m,
+            tangential_stiffness_n_m: g.tangential_stiffness_ratio * normal_stiffness_n_m,
+            normal_damping_1_s: g.normal_damping_1_s,
+            friction: g.friction,
+        };
+        let dt = match (g.time_step_s, g.time_step_of_limit) {
+            (Some(dt), _) => dt,
+            (None, Some(of_limit)) => {
+                of_limit
+                    * packing_stability_limit_s(
+                        &law,
+                        sphere_mass_kg(g.density_kg_m3, 0.5 * d_min),
+                        PACKING_COORDINATION_FOR_TIME_STEP,
+                    )
+            }
+            (None, None) => g.time_step_fraction * t0 * (d_min / g.diameter_m).powf(1.5),
+        };
         let f = &scene.file.fault;
         Ok(DemParams {
-            law: ContactLaw {
-                normal_stiffness_n_m: g.normal_stiffness_pa_m,
-                tangential_stiffness_n_m: g.tangential_stiffness_ratio * g.normal_stiffness_pa_m,
-                normal_damping_1_s: g.normal_damping_1_s,
-                friction: g.friction,
-            },
+            law,
             density_kg_m3: g.density_kg_m3,
             mean_diameter_m: g.diameter_m,
             size_spread: g.size_spread,
@@ -289,6 +312,18 @@ impl DemParams {
             self.density_kg_m3,
             0.5 * self.mean_diameter_m * (1.0 - self.size_spread),
         )
+    }
+
+    /// The placement check's limit for a packing of these grains under σn (fraction of the
+    /// smaller radius): [`PLACEMENT_OVERLAP_FRACTION`], or 20 times the overlap of a contact
+    /// carrying one grain's share of σn (σn d depth / k_n) where the stiffness makes that
+    /// larger. A soft contact (k_n = E d) overlaps ~100 times as far under the same load as
+    /// the given 1e8 N/m, and its own compacted packing must load.
+    pub fn placement_overlap_fraction(&self) -> f64 {
+        let share_overlap_m = self.normal_stress_pa * self.mean_diameter_m * self.depth_m
+            / self.law.normal_stiffness_n_m;
+        let r_min = 0.5 * self.mean_diameter_m * (1.0 - self.size_spread);
+        PLACEMENT_OVERLAP_FRACTION.max(20.0 * share_overlap_m / r_min)
     }
 
     /// The stability limit for these grains (s), see [`stability_limit_s`].
