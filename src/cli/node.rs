@@ -6,7 +6,9 @@
 use super::SceneArgs;
 use super::output::{self, Align, Table};
 use faultmargin::Error;
+use faultmargin::ros::args::RosArgs;
 use faultmargin::ros::bench::{self, Percentiles};
+use faultmargin::ros::logging;
 use faultmargin::ros::node::{NodeConfig, NodeError, domain_id, run_node};
 use faultmargin::ros::settings::{DEFAULT_NODE_TOML, NodeSettings};
 use faultmargin::ros::source::run_demo_source;
@@ -41,6 +43,16 @@ pub struct NodeCmdArgs {
     /// Log every decision on stderr.
     #[arg(long)]
     log_decisions: bool,
+    /// ROS 2 arguments, as rcl takes them, after the node's own flags: `--ros-args -r from:=to
+    /// -r __ns:=/NS -r __node:=NAME -p name:=value --params-file FILE --log-level LEVEL [--]`.
+    /// Parameters are the node settings' dotted names (`-p advisor.horizon_s:=300`).
+    #[arg(
+        long = "ros-args",
+        num_args = 0..,
+        allow_hyphen_values = true,
+        value_name = "ARG"
+    )]
+    ros_args: Option<Vec<String>>,
 }
 
 #[derive(clap::Args)]
@@ -136,7 +148,13 @@ fn stop_on_signals() -> Result<async_channel::Receiver<()>, Error> {
 }
 
 pub fn run(a: &NodeCmdArgs) -> Result<(), Error> {
-    let (scene_args, scene, mut settings) = load(&a.scene, &a.node)?;
+    let ros_argv: Vec<String> = std::iter::once("--ros-args".to_string())
+        .chain(a.ros_args.iter().flatten().cloned())
+        .collect();
+    let ros = RosArgs::parse(&ros_argv).map_err(NodeError::from)?;
+    logging::init(ros.log_level, &ros.logger_levels, ros.stdout_logs);
+    let (scene_args, scene, settings) = load(&a.scene, &a.node)?;
+    let mut settings = settings.with_ros_args(&ros)?;
     if let Some(path) = &a.audit {
         settings.audit.file = path.display().to_string();
     }
@@ -146,6 +164,7 @@ pub fn run(a: &NodeCmdArgs) -> Result<(), Error> {
         settings,
         domain_id: domain_id(a.node.domain)?,
         log_decisions: a.log_decisions,
+        rosout: ros.rosout_logs,
     };
     let stop = stop_on_signals()?;
     let summary = run_node(config, stop, None)?;

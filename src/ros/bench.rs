@@ -155,6 +155,7 @@ fn one_rate(
         settings: settings.clone(),
         domain_id,
         log_decisions: false,
+        rosout: false,
     };
     let (stop_tx, stop_rx) = async_channel::bounded::<()>(1);
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();

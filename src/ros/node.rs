@@ -52,13 +52,20 @@ pub enum NodeError {
          to advise without one)"
     )]
     Audit { path: String, source: AuditError },
+    #[error(transparent)]
+    RosArgs(#[from] super::args::RosArgsError),
+    #[error(transparent)]
+    Settings(#[from] super::settings::SettingsError),
 }
 
 impl NodeError {
     /// A bad domain id is bad input; DDS entities or an audit log that cannot be created are
     /// failures at run time.
     pub fn is_input_error(&self) -> bool {
-        matches!(self, NodeError::Domain(_))
+        matches!(
+            self,
+            NodeError::Domain(_) | NodeError::RosArgs(_) | NodeError::Settings(_)
+        )
     }
 }
 
@@ -73,6 +80,8 @@ pub struct NodeConfig {
     pub domain_id: u16,
     /// Log every decision on stderr (demos; off for benchmarks).
     pub log_decisions: bool,
+    /// Publish the node's log records on `/rosout` (`--disable-rosout-logs` turns it off).
+    pub rosout: bool,
 }
 
 /// The largest audit log the node verifies on exit by default (bytes;
@@ -166,6 +175,17 @@ fn qos_profile(q: &TopicQos) -> QosProfile {
         .history(History::KeepLast { depth: q.depth })
 }
 
+/// rclcpp's `/rosout` QoS: reliable, transient local, keep last 1000, lifespan 10 s.
+fn rosout_qos() -> QosProfile {
+    QosProfile::subscription_default()
+        .reliability(Reliability::Reliable {
+            when_full: WhenFull::Wait(Duration::from_millis(20)),
+        })
+        .durability(Durability::TransientLocal)
+        .history(History::KeepLast { depth: 1000 })
+        .lifespan(Some(Duration::from_secs(10)))
+}
+
 fn parse_name(full: &str) -> Result<Name, NodeError> {
     Name::parse(full).map_err(|e| NodeError::Name {
         name: full.to_string(),
@@ -178,11 +198,6 @@ fn create_err(what: &str) -> impl Fn(ros2_client::CreateError) -> NodeError + '_
         what: what.to_string(),
         message: format!("{e:?}"),
     }
-}
-
-/// The node's log line on stderr.
-fn log(message: &str) {
-    eprintln!("[faultmargin node] {message}");
 }
 
 /// The publishers and the state the main loop mutates.
@@ -217,7 +232,7 @@ impl Live {
                     "audit log {} failing ({what}): {e}; advising without a complete audit",
                     self.audit_path
                 );
-                log(&message);
+                log::error!("{message}");
                 self.core.report_error(message);
             }
         }
@@ -229,7 +244,7 @@ impl Live {
             if !self.publish_failed {
                 self.publish_failed = true;
                 let message = format!("cannot publish {what}: {e}");
-                log(&message);
+                log::error!("{message}");
                 self.core.report_error(message);
             }
         }
@@ -288,10 +303,14 @@ impl Live {
                         self.summary.decision_latency_s.push(w + self.taken_s);
                     }
                     if self.log_decisions {
-                        log(&format!(
+                        log::info!(
                             "decision {}: {} (margin {:.1} Pa, model {}; {})",
-                            d.sequence, d.action, d.forecast.margin_pa, d.forecast.model, d.reason
-                        ));
+                            d.sequence,
+                            d.action,
+                            d.forecast.margin_pa,
+                            d.forecast.model,
+                            d.reason
+                        );
                     }
                     // On disk before anything is published (log_step's order: forecast, decision).
                     if let Some(a) = self.audit.as_mut() {
@@ -331,7 +350,12 @@ impl Live {
                             3 => "STALE",
                             _ => "?",
                         };
-                        log(&format!("{level}: {}", s.message));
+                        match s.level {
+                            crate::msgs::DiagnosticStatus::LEVEL_ERROR => {
+                                log::error!("{level}: {}", s.message)
+                            }
+                            _ => log::warn!("{level}: {}", s.message),
+                        }
                     }
                     let r = self.diagnostics.publish(d);
                     self.published("diagnostics", r);
@@ -393,7 +417,14 @@ pub fn run_node(
         }
     })?;
     let mut node: Node = context
-        .new_node(node_name, NodeOptions::new().enable_rosout(true))
+        .new_node(
+            node_name,
+            // The node's own /rosout publisher (rclcpp's QoS) and parameter services (with
+            // descriptions, both service mappings) replace ros2-client's.
+            NodeOptions::new()
+                .enable_rosout(false)
+                .start_parameter_services(false),
+        )
         .map_err(|e| NodeError::Create {
             what: "the node".into(),
             message: format!("{e:?}"),
@@ -451,6 +482,24 @@ pub fn run_node(
         .create_publisher(&t_diag, Some(qos_profile(&settings.qos.diagnostics)))
         .map_err(create_err("the diagnostics publisher"))?;
 
+    let rosout = if config.rosout {
+        let t_rosout = node
+            .create_topic(
+                &parse_name("/rosout")?,
+                MessageTypeName::new("rcl_interfaces", "Log"),
+                &rosout_qos(),
+            )
+            .map_err(create_err("/rosout"))?;
+        let p = node
+            .create_publisher::<ros2_client::log::Log>(&t_rosout, Some(rosout_qos()))
+            .map_err(create_err("the /rosout publisher"))?;
+        let p = std::sync::Arc::new(p);
+        super::logging::attach_rosout(std::sync::Arc::clone(&p), &node.fully_qualified_name());
+        Some(p)
+    } else {
+        None
+    };
+
     let t = &settings.timing;
     let timing = CoreTiming::from_settings(t);
     let tick_s = (t.staleness_s / 4.0)
@@ -492,7 +541,7 @@ pub fn run_node(
         last_logged_level: None,
         taken_s: 0.0,
     };
-    log(&format!(
+    log::info!(
         "up on domain {}: {} <- {} ; -> {}, {}, {} (scene {})",
         config.domain_id,
         node.fully_qualified_name(),
@@ -501,7 +550,7 @@ pub fn run_node(
         settings.resolve_topic(&settings.topics.forecast),
         settings.resolve_topic(&settings.topics.diagnostics),
         config.scene.file.name,
-    ));
+    );
     if let Some(r) = ready {
         let _ = r.send(());
     }
@@ -528,7 +577,7 @@ pub fn run_node(
                         Some(Err(e)) => {
                             if !read_error_logged {
                                 read_error_logged = true;
-                                log(&format!("dropped an undecodable sample: {e:?}"));
+                                log::warn!("dropped an undecodable sample: {e:?}");
                             }
                         }
                         None => break,
@@ -549,7 +598,7 @@ pub fn run_node(
                             Err(e) => {
                                 if !read_error_logged {
                                     read_error_logged = true;
-                                    log(&format!("dropped an undecodable sample: {e:?}"));
+                                    log::warn!("dropped an undecodable sample: {e:?}");
                                 }
                             }
                         }
@@ -583,8 +632,8 @@ pub fn run_node(
     if let Some(a) = audit {
         let r = a.finish().map_err(|e| e.to_string());
         match &r {
-            Ok(()) => log("audit log finished"),
-            Err(e) => log(&format!("audit log could not be finished: {e}")),
+            Ok(()) => log::info!("audit log finished"),
+            Err(e) => log::error!("audit log could not be finished: {e}"),
         }
         let verify_max_bytes = settings.audit.verify_on_exit_max_bytes;
         let log_bytes = audit_path
@@ -595,13 +644,13 @@ pub fn run_node(
             && let Some(path) = &audit_path
             && log_bytes > verify_max_bytes
         {
-            log(&format!(
+            log::warn!(
                 "audit log not verified on exit: at {:.0} MB it would hold the exit for about {:.0} s; \
                  check it with `faultmargin audit verify {}`",
                 log_bytes as f64 / 1e6,
                 log_bytes as f64 / VERIFY_BYTES_PER_S,
                 path.display()
-            ));
+            );
         } else if r.is_ok()
             && let Some(path) = &audit_path
         {
@@ -620,13 +669,15 @@ pub fn run_node(
                 })
                 .map_err(|e| e.to_string());
             match &v {
-                Ok(line) => log(&format!("audit log verified: {line}")),
-                Err(e) => log(&format!("audit log FAILED verification: {e}")),
+                Ok(line) => log::info!("audit log verified: {line}"),
+                Err(e) => log::error!("audit log FAILED verification: {e}"),
             }
             summary.audit_verified = Some(v);
         }
         summary.audit_finished = Some(r);
     }
+    super::logging::detach_rosout();
+    drop(rosout);
     drop(sub);
     drop(schedule);
     drop(forecast);

@@ -173,6 +173,9 @@ pub struct NodeSettings {
     pub advisor: AdvisorSettings,
     #[serde(default)]
     pub audit: AuditSection,
+    /// Topic remaps from `--ros-args -r from:=to`, applied by [`NodeSettings::resolve_topic`].
+    #[serde(skip)]
+    pub remaps: Vec<super::args::Remap>,
 }
 
 impl Default for NodeSettings {
@@ -217,6 +220,62 @@ impl NodeSettings {
                 })?;
         settings.validate()?;
         Ok(settings)
+    }
+
+    /// These settings with `overrides` applied (keys relative to the root, e.g.
+    /// `advisor.horizon_s`) and validated: the one path `--set`, `--ros-args -p`, params files and
+    /// a parameter set at run time all take.
+    pub fn with_overrides(&self, overrides: &[Override]) -> Result<NodeSettings, SettingsError> {
+        let parse = |e: String| SettingsError::Parse {
+            origin: "current settings".into(),
+            message: e,
+        };
+        let mut table = match toml::Value::try_from(self).map_err(|e| parse(e.to_string()))? {
+            toml::Value::Table(t) => t,
+            _ => return Err(parse("not a table".into())),
+        };
+        for ov in overrides {
+            apply_override(&mut table, ov)?;
+        }
+        let mut settings: NodeSettings =
+            toml::Value::Table(table)
+                .try_into()
+                .map_err(|e: toml::de::Error| SettingsError::Parse {
+                    origin: "override".into(),
+                    message: e.to_string(),
+                })?;
+        settings.validate()?;
+        settings.remaps = self.remaps.clone();
+        Ok(settings)
+    }
+
+    /// Applies `--ros-args`: `__node`/`__ns` first (the node's name decides which params-file
+    /// entries apply), then the params files and `-p` in order, then the topic remaps.
+    pub fn with_ros_args(
+        &self,
+        ros: &super::args::RosArgs,
+    ) -> Result<NodeSettings, super::node::NodeError> {
+        let mut named = self.clone();
+        if let Some(n) = &ros.node_name {
+            named.node.name = n.clone();
+        }
+        if let Some(ns) = &ros.namespace {
+            named.node.namespace = ns.clone();
+        }
+        named.validate()?;
+        let fqn = named.fully_qualified_name();
+        let mut out = named.with_overrides(&ros.overrides_for(&fqn)?)?;
+        out.remaps = ros.remaps_for(&out.node.name).cloned().collect();
+        Ok(out)
+    }
+
+    /// The node's fully qualified name, e.g. `/faultmargin/faultmargin`.
+    pub fn fully_qualified_name(&self) -> String {
+        format!(
+            "{}/{}",
+            self.node.namespace.trim_end_matches('/'),
+            self.node.name
+        )
     }
 
     /// The audit file, if one is configured.
@@ -332,15 +391,16 @@ impl NodeSettings {
         Ok(())
     }
 
-    /// The fully qualified name of a topic: absolute as given, else under the namespace.
+    /// The fully qualified name of a topic: absolute as given, else under the namespace (`~/`
+    /// under the node), then the first remap rule whose expanded `from` is that name, as ROS
+    /// resolves names.
     pub fn resolve_topic(&self, topic: &str) -> String {
-        if topic.starts_with('/') {
-            topic.to_string()
-        } else if self.node.namespace == "/" {
-            format!("/{topic}")
-        } else {
-            format!("{}/{topic}", self.node.namespace)
-        }
+        let expand = |n: &str| super::args::expand_name(n, &self.node.namespace, &self.node.name);
+        let full = expand(topic);
+        self.remaps
+            .iter()
+            .find(|r| expand(&r.from) == full)
+            .map_or(full, |r| expand(&r.to))
     }
 }
 
