@@ -1,12 +1,14 @@
 //! The node's core driven directly (no DDS) with hostile stamps and values: a zero stamp
-//! first, a 1e300 Pa first sample, a stamp of 2³¹−1 s mid-run and one with nanosec = 2·10⁹.
+//! first (the receive time stands in), a 1e300 Pa sample next, a stamp of 2³¹−1 s mid-run and one with nanosec = 2·10⁹.
 //! It must keep deciding at its cadence, report each on `/diagnostics`, and no sample may cost
-//! more than a bound.
+//! more than a bound. A sensor that never stamps (every stamp zero) gets the receive time, with
+//! one WARN naming the topic, and keeps the node advising.
 #![cfg(feature = "ros")]
 
 use faultmargin::advisor::{Advisor, AdvisorSettings};
 use faultmargin::msgs::{DiagnosticStatus, FluidPressure, Header, Time};
 use faultmargin::ros::core::{CoreTiming, NodeCore, Output};
+use faultmargin::ros::stamps::ReceiveTimeFallback;
 use faultmargin::scene::Scene;
 use std::time::Instant;
 
@@ -94,12 +96,23 @@ impl Seen {
     }
 }
 
-/// Feeds one sample through the door and the core, as the node does, timing it.
-fn feed(c: &mut NodeCore, seen: &mut Seen, t_s: f64, sample: &FluidPressure) {
+/// Feeds one sample through the receive-time fallback, the door and the core, as the node
+/// does, timing it.
+fn feed(
+    c: &mut NodeCore,
+    stamps: &mut ReceiveTimeFallback,
+    seen: &mut Seen,
+    t_s: f64,
+    sample: &FluidPressure,
+) {
     let wall = stamp(t_s);
     let started = Instant::now();
-    let out = match c.admit(sample, t_s, wall) {
-        Ok(()) => c.on_sample(sample, t_s, wall),
+    let (sample, notice) = stamps.apply(sample.clone(), wall);
+    if let Some(n) = notice {
+        c.report_notice(n);
+    }
+    let out = match c.admit(&sample, t_s, wall) {
+        Ok(()) => c.on_sample(&sample, t_s, wall),
         Err(out) => out,
     };
     seen.slowest_s = seen.slowest_s.max(started.elapsed().as_secs_f64());
@@ -109,15 +122,23 @@ fn feed(c: &mut NodeCore, seen: &mut Seen, t_s: f64, sample: &FluidPressure) {
 /// 30 s at 10 Hz with the four hostile samples in it; ticks every 0.1 s.
 fn hostile_run(window_s: f64) -> (Seen, NodeCore) {
     let mut c = core(window_s);
+    let mut stamps = ReceiveTimeFallback::new("/faultmargin/boundary_pressure");
     let mut seen = Seen::default();
     // First: a zero stamp, then a 1e300 Pa sample at a good stamp.
     feed(
         &mut c,
+        &mut stamps,
         &mut seen,
         0.0,
         &sample_at(Time::default(), P_REF + 20_000.0),
     );
-    feed(&mut c, &mut seen, 0.05, &sample_at(stamp(0.05), 1e300));
+    feed(
+        &mut c,
+        &mut stamps,
+        &mut seen,
+        0.05,
+        &sample_at(stamp(0.05), 1e300),
+    );
     for i in 1..=300 {
         let t = i as f64 * 0.1;
         if i == 100 {
@@ -127,6 +148,7 @@ fn hostile_run(window_s: f64) -> (Seen, NodeCore) {
             };
             feed(
                 &mut c,
+                &mut stamps,
                 &mut seen,
                 t,
                 &sample_at(far, P_REF + staircase_pa(t)),
@@ -140,6 +162,7 @@ fn hostile_run(window_s: f64) -> (Seen, NodeCore) {
             };
             feed(
                 &mut c,
+                &mut stamps,
                 &mut seen,
                 t,
                 &sample_at(bad, P_REF + staircase_pa(t)),
@@ -147,6 +170,7 @@ fn hostile_run(window_s: f64) -> (Seen, NodeCore) {
         }
         feed(
             &mut c,
+            &mut stamps,
             &mut seen,
             t,
             &sample_at(stamp(t), P_REF + staircase_pa(t)),
@@ -170,15 +194,23 @@ fn hostile_stamps_and_values_are_reported_and_the_cadence_holds() {
     let (seen, c) = hostile_run(3600.0);
     let counters = c.counters();
     assert_eq!(counters.stamp_window, 1, "the 2³¹−1 stamp");
-    // The zero stamp first set the sensor clock's offset; the next sample re-learned it, and
-    // the advisor restarted its forecaster across the 1.7·10⁹ s gap instead of stepping it.
-    assert!(counters.restarts >= 1, "restarts {}", counters.restarts);
-    assert!(seen.reported(DiagnosticStatus::LEVEL_WARN, "forecast restarted"));
+    // The zero stamp first is a sensor that does not stamp: it took the receive time (one WARN
+    // naming the topic) instead of setting a sensor clock 1.7·10⁹ s off.
+    assert!(seen.reported(DiagnosticStatus::LEVEL_WARN, "does not stamp"));
+    assert_eq!(counters.accepted, 301, "{:?}", seen.diagnostics);
     assert_eq!(counters.bad_stamp, 1, "nanosec = 2·10⁹");
-    assert_eq!(counters.implausible, 1, "the 1e300 Pa sample");
+    // The 1e300 Pa sample follows an accepted one: refused as implausible or as a jump.
+    assert_eq!(
+        counters.implausible + counters.jump,
+        1,
+        "the 1e300 Pa sample"
+    );
     assert!(seen.reported(DiagnosticStatus::LEVEL_WARN, "StampWindow"));
     assert!(seen.reported(DiagnosticStatus::LEVEL_WARN, "BadStamp"));
-    assert!(seen.reported(DiagnosticStatus::LEVEL_WARN, "Implausible"));
+    assert!(
+        seen.reported(DiagnosticStatus::LEVEL_WARN, "Implausible")
+            || seen.reported(DiagnosticStatus::LEVEL_WARN, "Jump")
+    );
     // One decision per second of samples (decision_period_s = 1), never a stretch without.
     assert!(seen.decisions_s.len() >= 29, "{:?}", seen.decisions_s);
     let gap = longest_decision_gap_s(&seen.decisions_s);
@@ -239,14 +271,17 @@ fn without_the_window_a_far_stamp_restarts_and_is_replaced() {
 #[test]
 fn a_locked_out_sensor_is_an_error_with_the_reason() {
     let mut c = core(3600.0);
+    let mut stamps = ReceiveTimeFallback::new("/p");
     let mut seen = Seen::default();
     for i in 0..50 {
         let t = i as f64 * 0.1;
-        // A sensor clock on its own time base (from zero), which jumps by 10⁶ s after 1 s and
-        // stays there: every later stamp is far off the offset its first ten samples set.
-        let sensor_s = if i < 10 { t } else { t + 1e6 };
+        // A sensor clock on its own time base (from 1 s: a stamp of zero would mean "not
+        // stamped"), which jumps by 10⁶ s after 1 s and stays there: every later stamp is far
+        // off the offset its first ten samples set.
+        let sensor_s = if i < 10 { t + 1.0 } else { t + 1e6 };
         feed(
             &mut c,
+            &mut stamps,
             &mut seen,
             t,
             &sample_at(Time::from_secs_f64(sensor_s).unwrap(), P_REF + 20_000.0),
@@ -268,11 +303,13 @@ fn a_locked_out_sensor_is_an_error_with_the_reason() {
 #[test]
 fn samples_a_million_seconds_apart_answer_quickly() {
     let mut c = core(f64::INFINITY);
+    let mut stamps = ReceiveTimeFallback::new("/p");
     let mut seen = Seen::default();
     for i in 0..10 {
         let t = i as f64 * 1e6;
         feed(
             &mut c,
+            &mut stamps,
             &mut seen,
             t,
             &sample_at(stamp(t), P_REF + 20_000.0 + i as f64),
@@ -285,5 +322,43 @@ fn samples_a_million_seconds_apart_answer_quickly() {
         seen.slowest_s < SAMPLE_COST_BOUND_S,
         "slowest sample {} s",
         seen.slowest_s
+    );
+}
+
+/// A sensor that never stamps (every `header.stamp` zero, 10 Hz for 30 s): the receive time
+/// stands in, so the node accepts every sample, decides at its cadence, never goes STALE, and
+/// says so in exactly one WARN naming the topic.
+#[test]
+fn a_sensor_stamped_zero_keeps_the_node_advising_with_one_warn() {
+    let mut c = core(3600.0);
+    let mut stamps = ReceiveTimeFallback::new("/rig2/boundary_pressure");
+    let mut seen = Seen::default();
+    for i in 0..300 {
+        let t = i as f64 * 0.1;
+        feed(
+            &mut c,
+            &mut stamps,
+            &mut seen,
+            t,
+            &sample_at(Time::default(), P_REF + staircase_pa(t)),
+        );
+        let out = c.on_tick(t + 0.05, stamp(t + 0.05));
+        seen.take(t + 0.05, out);
+    }
+    assert_eq!(c.counters().accepted, 300, "{:?}", seen.diagnostics);
+    assert_eq!(c.counters().rejected(), 0);
+    assert_eq!(stamps.restamped, 300);
+    assert!(seen.decisions_s.len() >= 29, "{:?}", seen.decisions_s);
+    assert!(!seen.reported(DiagnosticStatus::LEVEL_STALE, ""));
+    let warns: Vec<_> = seen
+        .diagnostics
+        .iter()
+        .filter(|(l, m)| *l == DiagnosticStatus::LEVEL_WARN && m.contains("does not stamp"))
+        .collect();
+    assert_eq!(warns.len(), 1, "{:?}", seen.diagnostics);
+    assert!(
+        warns[0].1.contains("/rig2/boundary_pressure"),
+        "{}",
+        warns[0].1
     );
 }

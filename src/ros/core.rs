@@ -342,6 +342,11 @@ impl NodeCore {
         self.health
     }
 
+    /// A notice for the next `/diagnostics` WARN (the receive-time fallback engaging, say).
+    pub fn report_notice(&mut self, message: String) {
+        self.pending_notice = Some(message);
+    }
+
     /// Reports a failure outside the advisor (e.g. the audit log) as ERROR on the next status.
     pub fn report_error(&mut self, message: String) {
         self.counters.errors += 1;

@@ -6,6 +6,7 @@
 //! - [`logging`]: the `log` backend (stderr and `/rosout`);
 //! - [`node`]: the `ros2-client` glue (topics, QoS, the executor, signals, shutdown order);
 //! - [`bench`](mod@bench): latency, sustained rate and long-run benchmarks;
+//! - [`stamps`]: the receive-time fallback for a sensor that does not stamp;
 //! - [`worker`]: the forecast thread, so no forecast runs on the node's executor;
 //! - [`source`]: a simulated pressure source for demos and benchmarks.
 
@@ -16,4 +17,5 @@ pub mod logging;
 pub mod node;
 pub mod settings;
 pub mod source;
+pub mod stamps;
 pub mod worker;

@@ -23,6 +23,7 @@
 
 use super::core::{CoreTiming, NodeCore, Output};
 use super::settings::{DurabilityKind, NodeSettings, ReliabilityKind, TopicQos};
+use super::stamps::ReceiveTimeFallback;
 use super::worker::Answer;
 use crate::advisor::Advisor;
 use crate::audit::{AuditError, AuditOptions, AuditWriter, RunInfo};
@@ -216,6 +217,7 @@ struct Live {
     last_logged_level: Option<u8>,
     /// Reader to admission of the sample being handled (s), for the decision latency.
     taken_s: f64,
+    stamps: ReceiveTimeFallback,
 }
 
 impl Live {
@@ -251,6 +253,11 @@ impl Live {
     }
 
     fn on_sample(&mut self, sample: FluidPressure, arrived: Instant) {
+        let (sample, notice) = self.stamps.apply(sample, wall_now());
+        if let Some(n) = notice {
+            log::warn!("{n}");
+            self.core.report_notice(n);
+        }
         // Refused at the door (stamp far from the receive time): recorded as a rejection, kept
         // out of the input stream that a replay reads.
         if let Err(outputs) = self.core.admit(&sample, self.now_s(), wall_now()) {
@@ -540,6 +547,9 @@ pub fn run_node(
         log_decisions: config.log_decisions,
         last_logged_level: None,
         taken_s: 0.0,
+        stamps: ReceiveTimeFallback::new(
+            &settings.resolve_topic(&settings.topics.boundary_pressure),
+        ),
     };
     log::info!(
         "up on domain {}: {} <- {} ; -> {}, {}, {} (scene {})",
