@@ -4,6 +4,7 @@
 //! - [`settings`]: `configs/node.toml`, typed and validated;
 //! - [`core`]: the node's logic without the middleware (advisor, staleness, diagnostics);
 //! - [`logging`]: the `log` backend (stderr and `/rosout`);
+//! - [`params`]: the node settings as ROS 2 parameters, served in both service mappings;
 //! - [`node`]: the `ros2-client` glue (topics, QoS, the executor, signals, shutdown order);
 //! - [`bench`](mod@bench): latency, sustained rate and long-run benchmarks;
 //! - [`stamps`]: the receive-time fallback for a sensor that does not stamp;
@@ -15,6 +16,7 @@ pub mod bench;
 pub mod core;
 pub mod logging;
 pub mod node;
+pub mod params;
 pub mod settings;
 pub mod source;
 pub mod stamps;
