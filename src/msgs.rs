@@ -172,6 +172,17 @@ pub struct DiagnosticArray {
     pub status: Vec<DiagnosticStatus>,
 }
 
+/// The values of `action` in `PressureSchedule` and `Decision` (the `ACTION_*` constants of
+/// their `.msg` files).
+pub mod action {
+    pub const RAISE: &str = "raise";
+    pub const HOLD: &str = "hold";
+    pub const REDUCE: &str = "reduce";
+    pub const STOP: &str = "stop";
+    /// Every value, in the order the `.msg` files list them.
+    pub const ALL: [&str; 4] = [RAISE, HOLD, REDUCE, STOP];
+}
+
 /// A ROS 2 message type: its `pkg/msg/Type` name and its rosbag2 (`ros2msg`) schema text.
 pub trait RosMessage: Serialize + for<'de> Deserialize<'de> {
     /// `pkg/msg/Type`, as rosbag2 and MCAP name it.
@@ -350,6 +361,30 @@ pub fn decision_digest(decision: &Decision) -> Result<[u8; 32], MsgError> {
 /// SHA-256 of bytes.
 pub fn sha256(bytes: &[u8]) -> [u8; 32] {
     Sha256::digest(bytes).into()
+}
+
+#[cfg(test)]
+mod action_tests {
+    use super::*;
+
+    #[test]
+    fn msg_files_declare_the_action_constants() {
+        for t in [
+            "faultmargin_msgs/msg/PressureSchedule",
+            "faultmargin_msgs/msg/Decision",
+        ] {
+            let text = msg_definition(t).unwrap();
+            for v in action::ALL {
+                let line = format!("string ACTION_{}=\"{v}\"", v.to_uppercase());
+                assert!(text.contains(&line), "{t}: {line}");
+            }
+            assert!(
+                msg_fields(text)
+                    .iter()
+                    .all(|(_, n)| !n.starts_with("ACTION_"))
+            );
+        }
+    }
 }
 
 #[cfg(test)]

@@ -346,3 +346,81 @@ fn node_interoperates_with_cyclone_dds() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The node as a lab starts it from ROS 2 (`--ros-args -r __ns:=/rig2 -r
+/// boundary_pressure:=/sensors/p0 -p advisor.horizon_s:=300 --params-file F`), driven by the
+/// independent Cyclone DDS peer (tests/peers/ros_args_peer.py): it finds `/rig2/faultmargin` in
+/// the ROS graph, feeds `/sensors/p0` with samples stamped zero (the node advises on receive
+/// time, with one WARN), reads, describes and sets parameters through the parameter services in
+/// both service mappings (a read-only and an out-of-range set refused with their reasons), and
+/// reads the node's records on `/rosout`.
+#[test]
+fn ros_args_parameters_and_rosout_work_from_cyclone_dds() {
+    let python = common::interop_python();
+    let exe = ros_support::exe();
+    let peer_script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/peers/ros_args_peer.py");
+    let domain = 20 + (std::process::id() + 101) % 200;
+    let netns = if std::env::var_os("FAULTMARGIN_INTEROP_LOOPBACK").is_some() {
+        None
+    } else {
+        Netns::try_new("rosargs")
+    };
+    let dir = std::env::temp_dir().join(format!("faultmargin-ros-args-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let params = dir.join("params.yaml");
+    std::fs::write(
+        &params,
+        "/**:\n  ros__parameters:\n    advisor:\n      tolerance_pa: 25.0\n    timing.staleness_s: 2.0\n",
+    )
+    .unwrap();
+    let reference_pa = Scene::builtin_default().file.fluid.reference_pressure_pa;
+
+    let mut node_cmd = command(&netns, &exe);
+    node_cmd
+        .args(["node", "--domain", &domain.to_string()])
+        .args(["--set", "node.advisor.decision_period_s=0.5", "--ros-args"])
+        .args(["-r", "__ns:=/rig2", "-r", "boundary_pressure:=/sensors/p0"])
+        .args(["-p", "advisor.horizon_s:=300", "--params-file"])
+        .arg(&params);
+    let node = RunningNode::start(node_cmd);
+    let peer = command(&netns, &python)
+        .arg(peer_script)
+        .args(["--domain", &domain.to_string()])
+        .args(["--reference-pa", &reference_pa.to_string()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn the Cyclone DDS peer");
+    let mut peer = Reaper(Some(peer));
+    let started = Instant::now();
+    let status = loop {
+        if let Some(s) = peer.0.as_mut().unwrap().try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(60),
+            "the peer ran past 60 s; node log:\n{}",
+            node.log()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let out = peer.0.take().unwrap().wait_with_output().unwrap();
+    let (node_status, _, node_log) = node.stop("TERM", Duration::from_secs(10));
+    let report = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        status.success(),
+        "peer failed ({status}): {report}\n{}\nnode log:\n{node_log}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(node_status.success(), "{node_status}\n{node_log}");
+    assert!(
+        node_log.contains("/rig2/faultmargin <- /sensors/p0"),
+        "{node_log}"
+    );
+    assert_eq!(
+        node_log.matches("does not stamp").count(),
+        1,
+        "one WARN on stderr:\n{node_log}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

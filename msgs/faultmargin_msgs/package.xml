@@ -13,6 +13,8 @@
   <depend>builtin_interfaces</depend>
   <depend>std_msgs</depend>
   <exec_depend>rosidl_default_runtime</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <member_of_group>rosidl_interface_packages</member_of_group>
 
   <export>

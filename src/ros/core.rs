@@ -342,6 +342,11 @@ impl NodeCore {
         self.health
     }
 
+    /// New clock-driven settings (a parameter set), in force from the next event on.
+    pub fn set_timing(&mut self, timing: CoreTiming) {
+        self.timing = timing;
+    }
+
     /// A notice for the next `/diagnostics` WARN (the receive-time fallback engaging, say).
     pub fn report_notice(&mut self, message: String) {
         self.pending_notice = Some(message);
@@ -389,7 +394,7 @@ impl NodeCore {
         }
         if let Some(notice) = screened.notice {
             self.counters.restarts += 1;
-            self.pending_notice = Some(notice);
+            self.pending_notice = Some(format!("forecast restarted: {notice}"));
             out.push(self.status(now_s, wall));
         }
         for op in screened.ops {
@@ -749,10 +754,7 @@ impl NodeCore {
             self.last_reason = Some(latest);
             (DiagnosticStatus::LEVEL_ERROR, message)
         } else if let Some(notice) = self.pending_notice.take() {
-            (
-                DiagnosticStatus::LEVEL_WARN,
-                format!("forecast restarted: {notice}"),
-            )
+            (DiagnosticStatus::LEVEL_WARN, notice)
         } else if let Some(overdue) = self.pending_overdue.take() {
             (DiagnosticStatus::LEVEL_WARN, overdue)
         } else if self.health == Health::Stale {

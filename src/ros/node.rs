@@ -22,7 +22,8 @@
 //! for byte.
 
 use super::core::{CoreTiming, NodeCore, Output};
-use super::settings::{DurabilityKind, NodeSettings, ReliabilityKind, TopicQos};
+use super::params::ParamTable;
+use super::settings::{DEFAULT_NODE_TOML, DurabilityKind, NodeSettings, ReliabilityKind, TopicQos};
 use super::stamps::ReceiveTimeFallback;
 use super::worker::Answer;
 use crate::advisor::Advisor;
@@ -254,8 +255,8 @@ impl Live {
 
     fn on_sample(&mut self, sample: FluidPressure, arrived: Instant) {
         let (sample, notice) = self.stamps.apply(sample, wall_now());
+        // Logged (stderr, /rosout) with the /diagnostics WARN it becomes.
         if let Some(n) = notice {
-            log::warn!("{n}");
             self.core.report_notice(n);
         }
         // Refused at the door (stamp far from the receive time): recorded as a rejection, kept
@@ -439,6 +440,16 @@ pub fn run_node(
     let executor = smol::LocalExecutor::new();
     let spinner = node.spinner().map_err(create_err("the node's spinner"))?;
     executor.spawn(spinner.spin()).detach();
+    let (params_tx, params_rx) = async_channel::bounded::<NodeSettings>(16);
+    super::params::serve(
+        &executor,
+        &mut node,
+        std::rc::Rc::new(std::cell::RefCell::new(ParamTable::new(
+            settings,
+            DEFAULT_NODE_TOML,
+        ))),
+        params_tx,
+    )?;
 
     let topic = |node: &Node, name: &str, pkg: &str, ty: &str, q: &TopicQos| {
         node.create_topic(
@@ -576,9 +587,16 @@ pub fn run_node(
             .fuse();
         futures::pin_mut!(answers);
         let mut read_error_logged = false;
+        let params_changed = params_rx;
+        futures::pin_mut!(params_changed);
         loop {
             futures::select! {
                 _ = stop.next() => break,
+                changed = params_changed.next() => {
+                    if let Some(s) = changed {
+                        live.core.set_timing(CoreTiming::from_settings(&s.timing));
+                    }
+                }
                 first = samples.next() => {
                     let arrived = Instant::now();
                     let mut batch = 0usize;

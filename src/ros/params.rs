@@ -13,11 +13,16 @@
 //! loop and applied from its next event on. `advisor.*` is read-only: the audit log records the
 //! advisor's settings once, at start, and a replay must reproduce every decision from them.
 
+use super::node::NodeError;
 use super::settings::NodeSettings;
 use crate::scene::Override;
 use ros2_client::parameters::raw;
+use ros2_client::qos::History;
 use ros2_client::rcl_interfaces as rcl;
+use ros2_client::{Name, Node, QosProfile, ServiceMapping, ServiceTypeName};
+use std::cell::RefCell;
 use std::collections::BTreeMap;
+use std::rc::Rc;
 
 /// Settings a parameter set may change while the node runs (the node core's clock-driven ones).
 pub const RUNTIME_PARAMETERS: &[&str] = &[
@@ -396,6 +401,181 @@ fn refused(reason: String) -> raw::SetParametersResult {
     raw::SetParametersResult {
         successful: false,
         reason,
+    }
+}
+
+/// The service mappings the parameter services are served in: the default middleware's and
+/// rmw_cyclonedds'. Both listen on the same `rq/…Request` topics; a request in the other
+/// mapping does not decode (its first bytes are a header, or are not one) and is dropped by the
+/// server it is not meant for.
+pub const SERVICE_MAPPINGS: [ServiceMapping; 2] =
+    [ServiceMapping::Enhanced, ServiceMapping::Cyclone];
+
+/// A parameter request the node's loop must act on: the settings after an accepted set.
+pub type SettingsChanged = async_channel::Sender<NodeSettings>;
+
+/// Serves one parameter service in one mapping on `executor` until the node is dropped.
+#[allow(clippy::too_many_arguments)]
+fn spawn_server<'a, Req, Resp>(
+    executor: &smol::LocalExecutor<'a>,
+    node: &mut Node,
+    mapping: ServiceMapping,
+    service: &str,
+    type_name: &str,
+    mut handle: impl FnMut(Req) -> Resp + 'a,
+) -> Result<(), NodeError>
+where
+    Req: ros2_client::Message + Clone + 'static,
+    Resp: ros2_client::Message + 'static,
+{
+    let fqn = node.fully_qualified_name();
+    let name = Name::new(&fqn, service).map_err(|e| NodeError::Name {
+        name: format!("{fqn}/{service}"),
+        message: e.to_string(),
+    })?;
+    let qos = QosProfile::publisher_default().history(History::KeepLast { depth: 10 });
+    let server = node
+        .create_server::<Req, Resp>(
+            mapping,
+            &name,
+            &ServiceTypeName::new("rcl_interfaces", type_name),
+            qos.clone(),
+            qos,
+        )
+        .map_err(|e| NodeError::Create {
+            what: format!("the {service} service ({mapping:?} mapping)"),
+            message: format!("{e:?}"),
+        })?;
+    executor
+        .spawn(async move {
+            loop {
+                match server.async_receive_request().await {
+                    Ok((id, req)) => {
+                        let resp = handle(req);
+                        if let Err(e) = server.send_response(id, resp) {
+                            log::debug!("parameter service: cannot answer: {e:?}");
+                        }
+                    }
+                    // A request in the other mapping, or a broken one: not for this server.
+                    Err(e) => log::trace!("parameter service ({mapping:?}): {e:?}"),
+                }
+            }
+        })
+        .detach();
+    Ok(())
+}
+
+/// Serves the six parameter services of `node` in both mappings. Accepted sets are sent on
+/// `changed` for the node's loop to apply.
+pub fn serve<'a>(
+    executor: &smol::LocalExecutor<'a>,
+    node: &mut Node,
+    table: Rc<RefCell<ParamTable>>,
+    changed: SettingsChanged,
+) -> Result<(), NodeError> {
+    for mapping in SERVICE_MAPPINGS {
+        let t = Rc::clone(&table);
+        spawn_server(
+            executor,
+            node,
+            mapping,
+            "get_parameters",
+            "GetParameters",
+            move |r: rcl::GetParametersRequest| rcl::GetParametersResponse {
+                values: t.borrow().get_values(&r.names),
+            },
+        )?;
+        let t = Rc::clone(&table);
+        spawn_server(
+            executor,
+            node,
+            mapping,
+            "get_parameter_types",
+            "GetParameterTypes",
+            move |r: rcl::GetParameterTypesRequest| rcl::GetParameterTypesResponse {
+                values: t.borrow().get_types(&r.names),
+            },
+        )?;
+        let t = Rc::clone(&table);
+        spawn_server(
+            executor,
+            node,
+            mapping,
+            "list_parameters",
+            "ListParameters",
+            move |r: rcl::ListParametersRequest| rcl::ListParametersResponse {
+                result: t.borrow().list(&r.prefixes, r.depth),
+            },
+        )?;
+        let t = Rc::clone(&table);
+        spawn_server(
+            executor,
+            node,
+            mapping,
+            "describe_parameters",
+            "DescribeParameters",
+            move |r: rcl::DescribeParametersRequest| rcl::DescribeParametersResponse {
+                values: t.borrow().describe(&r.names),
+            },
+        )?;
+        let (t, tx) = (Rc::clone(&table), changed.clone());
+        spawn_server(
+            executor,
+            node,
+            mapping,
+            "set_parameters",
+            "SetParameters",
+            move |r: rcl::SetParametersRequest| {
+                let (results, settings) = t.borrow_mut().set_each(&r.parameter);
+                announce(&r.parameter, &results, settings, &tx);
+                rcl::SetParametersResponse { results }
+            },
+        )?;
+        let (t, tx) = (Rc::clone(&table), changed.clone());
+        spawn_server(
+            executor,
+            node,
+            mapping,
+            "set_parameters_atomically",
+            "SetParametersAtomically",
+            move |r: rcl::SetParametersRequest| {
+                let (result, settings) = t.borrow_mut().set_all(&r.parameter);
+                announce(&r.parameter, std::slice::from_ref(&result), settings, &tx);
+                rcl::SetParametersAtomicallyResponse { result }
+            },
+        )?;
+    }
+    log::info!(
+        "parameter services of {} up in the {:?} service mappings",
+        node.fully_qualified_name(),
+        SERVICE_MAPPINGS
+    );
+    Ok(())
+}
+
+/// Logs each set's outcome and hands accepted settings to the loop.
+fn announce(
+    params: &[raw::Parameter],
+    results: &[raw::SetParametersResult],
+    settings: Option<NodeSettings>,
+    tx: &SettingsChanged,
+) {
+    let all: Vec<&str> = params.iter().map(|p| p.name.as_str()).collect();
+    for (i, r) in results.iter().enumerate() {
+        // One result per parameter (set_parameters), or one for them all (atomically).
+        let names = if results.len() == params.len() {
+            all[i].to_string()
+        } else {
+            all.join(", ")
+        };
+        if r.successful {
+            log::info!("parameter set: {names}");
+        } else {
+            log::warn!("parameter set refused: {}", r.reason);
+        }
+    }
+    if let Some(s) = settings {
+        let _ = tx.try_send(s);
     }
 }
 

@@ -4,7 +4,12 @@
 # the forecast topic.
 std_msgs/Header header
 uint64 sequence
-string action                # "raise", "hold", "reduce" or "stop"
+# Values of `action`.
+string ACTION_RAISE="raise"
+string ACTION_HOLD="hold"
+string ACTION_REDUCE="reduce"
+string ACTION_STOP="stop"
+string action                # one of the ACTION_* values
 PressureSchedule schedule
 FailureForecast forecast
 uint8[32] inputs_sha256

@@ -3,7 +3,12 @@
 # Step times are seconds after start_time.
 std_msgs/Header header
 builtin_interfaces/Time start_time
-string action                # "raise", "hold", "reduce" or "stop"
+# Values of `action`.
+string ACTION_RAISE="raise"
+string ACTION_HOLD="hold"
+string ACTION_REDUCE="reduce"
+string ACTION_STOP="stop"
+string action                # one of the ACTION_* values
 float64[] step_times_s
 float64[] step_pressures_pa
 float64 equivalent_rate_pa_s
