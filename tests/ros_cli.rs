@@ -1,5 +1,5 @@
-//! `faultmargin node` front: bad settings or a bad domain exit 2 naming the field before any DDS
-//! entity exists; an audit log that cannot be opened exits 1 saying so (never advises silently
+//! `faultmargin node` front: bad settings, a bad domain or a bad ROS argument exit 2 naming the
+//! field before any DDS entity exists; an audit log that cannot be opened exits 1 saying so (never advises silently
 //! without it).
 #![cfg(feature = "ros")]
 
@@ -36,6 +36,42 @@ fn a_bad_domain_is_refused_as_bad_input() {
     let (code, err) = node(&["--domain", "500"]);
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("500"), "{err}");
+    let out = Command::new(env!("CARGO_BIN_EXE_faultmargin"))
+        .arg("node")
+        .env("ROS_DOMAIN_ID", "999")
+        .output()
+        .expect("run faultmargin node");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("999"), "{err}");
+}
+
+/// A ROS argument rcl would refuse exits 2 naming it, before any DDS entity exists; so does a
+/// parameter the settings refuse, with the settings' own reason.
+#[test]
+fn bad_ros_arguments_are_refused_as_bad_input() {
+    for (args, needle) in [
+        (&["--ros-args", "-r", "nonsense"][..], "nonsense"),
+        (&["--ros-args", "--frobnicate"][..], "--frobnicate"),
+        (
+            &["--ros-args", "-r", "__ns:=relative"][..],
+            "__ns:=relative",
+        ),
+        (
+            &["--ros-args", "-p", "advisor.horizon_s:=-1"][..],
+            "advisor.horizon_s",
+        ),
+        (&["--ros-args", "-p", "advisor.horizn_s:=1"][..], "horizn_s"),
+        (
+            &["--ros-args", "--params-file", "/nonexistent/p.yaml"][..],
+            "/nonexistent/p.yaml",
+        ),
+        (&["--ros-args", "--log-level", "chatty"][..], "chatty"),
+    ] {
+        let (code, err) = node(args);
+        assert_eq!(code, 2, "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
 }
 
 #[test]
