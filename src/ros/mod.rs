@@ -1,6 +1,7 @@
 //! The ROS 2 side of faultmargin: `faultmargin node`, the live advisor a lab integrates.
 //!
 //! - [`args`]: `--ros-args` as rcl parses them (remaps, parameters, params files, log level);
+//! - [`discovery`]: the discovery range and interface the participant announces on;
 //! - [`settings`]: `configs/node.toml`, typed and validated;
 //! - [`core`]: the node's logic without the middleware (advisor, staleness, diagnostics);
 //! - [`logging`]: the `log` backend (stderr and `/rosout`);
@@ -14,6 +15,7 @@
 pub mod args;
 pub mod bench;
 pub mod core;
+pub mod discovery;
 pub mod logging;
 pub mod node;
 pub mod params;

@@ -22,6 +22,7 @@
 //! for byte.
 
 use super::core::{CoreTiming, NodeCore, Output};
+use super::discovery::Discovery;
 use super::params::ParamTable;
 use super::settings::{DEFAULT_NODE_TOML, DurabilityKind, NodeSettings, ReliabilityKind, TopicQos};
 use super::stamps::ReceiveTimeFallback;
@@ -32,8 +33,8 @@ use crate::msgs::{DiagnosticArray, FailureForecast, FluidPressure, PressureSched
 use crate::scene::Scene;
 use futures::StreamExt;
 use ros2_client::{
-    Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher,
-    QosProfile, Subscription,
+    Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, QosProfile,
+    Subscription,
     qos::{Durability, History, Reliability, WhenFull},
 };
 use std::path::PathBuf;
@@ -58,6 +59,8 @@ pub enum NodeError {
     RosArgs(#[from] super::args::RosArgsError),
     #[error(transparent)]
     Settings(#[from] super::settings::SettingsError),
+    #[error(transparent)]
+    Discovery(#[from] super::discovery::DiscoveryError),
 }
 
 impl NodeError {
@@ -66,7 +69,10 @@ impl NodeError {
     pub fn is_input_error(&self) -> bool {
         matches!(
             self,
-            NodeError::Domain(_) | NodeError::RosArgs(_) | NodeError::Settings(_)
+            NodeError::Domain(_)
+                | NodeError::RosArgs(_)
+                | NodeError::Settings(_)
+                | NodeError::Discovery(_)
         )
     }
 }
@@ -416,8 +422,23 @@ pub fn run_node(
         None => None,
     };
 
-    let context = Context::with_options(ContextOptions::new().domain_id(config.domain_id))
-        .map_err(create_err("the DDS participant"))?;
+    let discovery = Discovery::choose(|k| std::env::var(k).ok(), &settings.discovery.interface)?;
+    log::info!("{}", discovery.describe());
+    let mut participant =
+        ros2_client::dds::rustdds::DomainParticipantBuilder::new(config.domain_id)
+            .same_host_loopback(discovery.same_host_loopback);
+    if let Some(nets) = &discovery.only_networks {
+        participant = participant.with_only_networks(nets.iter().copied());
+    }
+    let context = participant
+        .build()
+        .map_err(|e| NodeError::Create {
+            what: "the DDS participant".into(),
+            message: format!("{e:?}"),
+        })
+        .and_then(|dp| {
+            Context::from_domain_participant(dp).map_err(create_err("the ROS context"))
+        })?;
     let node_name = NodeName::new(&settings.node.namespace, &settings.node.name).map_err(|e| {
         NodeError::Name {
             name: format!("{}/{}", settings.node.namespace, settings.node.name),

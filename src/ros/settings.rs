@@ -161,6 +161,16 @@ fn default_verify_on_exit_max_bytes() -> u64 {
     super::node::EXIT_VERIFY_MAX_BYTES
 }
 
+/// Where the node's participant announces itself (with `ROS_AUTOMATIC_DISCOVERY_RANGE`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DiscoverySection {
+    /// One of this host's IP addresses to announce and join multicast on; empty: as the
+    /// discovery range says.
+    #[serde(default)]
+    pub interface: String,
+}
+
 /// Everything `faultmargin node` is configured with.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -171,6 +181,8 @@ pub struct NodeSettings {
     pub timing: TimingSection,
     /// Decision period, jump limit, horizon and tolerance: the advisor's settings.
     pub advisor: AdvisorSettings,
+    #[serde(default)]
+    pub discovery: DiscoverySection,
     #[serde(default)]
     pub audit: AuditSection,
     /// Topic remaps from `--ros-args -r from:=to`, applied by [`NodeSettings::resolve_topic`].
