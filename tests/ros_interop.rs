@@ -424,3 +424,48 @@ fn ros_args_parameters_and_rosout_work_from_cyclone_dds() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// `ROS_AUTOMATIC_DISCOVERY_RANGE`: with `LOCALHOST` a Cyclone DDS participant on loopback finds
+/// the node in the ROS graph; with `OFF` the same participant, looking as long, does not.
+#[test]
+fn the_discovery_range_decides_who_finds_the_node() {
+    let python = common::interop_python();
+    let exe = ros_support::exe();
+    let peer_script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/peers/ros_args_peer.py");
+    let netns = if std::env::var_os("FAULTMARGIN_INTEROP_LOOPBACK").is_some() {
+        None
+    } else {
+        Netns::try_new("range")
+    };
+    for (k, (range, found)) in [("LOCALHOST", true), ("OFF", false)]
+        .into_iter()
+        .enumerate()
+    {
+        let domain = 20 + (std::process::id() + 151 + k as u32) % 200;
+        let mut node_cmd = command(&netns, &exe);
+        node_cmd
+            .env("ROS_AUTOMATIC_DISCOVERY_RANGE", range)
+            .args(["node", "--domain", &domain.to_string()])
+            .args(["--ros-args", "-r", "__ns:=/rig2"]);
+        let node = RunningNode::start(node_cmd);
+        let out = command(&netns, &python)
+            .arg(peer_script)
+            .args(["--domain", &domain.to_string(), "--graph-only", "6"])
+            .env(
+                "CYCLONEDDS_URI",
+                "<General><Interfaces><NetworkInterface address=\"127.0.0.1\" \
+                 multicast=\"true\"/></Interfaces></General>",
+            )
+            .output()
+            .expect("run the Cyclone DDS peer");
+        let (_, _, log) = node.stop("TERM", Duration::from_secs(10));
+        assert!(log.contains(&format!("discovery range")), "{log}");
+        assert_eq!(
+            out.status.code(),
+            Some(if found { 0 } else { 3 }),
+            "{range}: {}\n{}\nnode log:\n{log}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+}

@@ -260,7 +260,9 @@ def main():
     ap.add_argument("--domain", type=int, required=True)
     ap.add_argument("--node", default="/rig2/faultmargin")
     ap.add_argument("--input", default="/sensors/p0")
-    ap.add_argument("--reference-pa", type=float, required=True)
+    ap.add_argument("--reference-pa", type=float, default=101325.0)
+    ap.add_argument("--graph-only", type=float, metavar="SECONDS",
+                    help="only look for the node in ros_discovery_info this long: exit 0 if found, 3 if not")
     args = ap.parse_args()
     seen = {"failed": []}
 
@@ -286,13 +288,15 @@ def main():
 
     # 1. The node in the graph under its remapped name.
     nodes = set()
-    end = time.monotonic() + 15
+    end = time.monotonic() + (args.graph_only or 15)
     while time.monotonic() < end and (ns, name) not in nodes:
         for info in discovery.take(N=100):
             for n in info.node_entities_info_seq:
                 nodes.add((n.node_namespace, n.node_name))
         time.sleep(0.05)
     check("graph_node", (ns, name) in nodes, sorted("/".join(n) for n in nodes))
+    if args.graph_only:
+        return 0 if (ns, name) in nodes else 3
 
     # 2. Zero-stamped samples on the remapped input: forecasts at the -p horizon, one WARN.
     end = time.monotonic() + 10
