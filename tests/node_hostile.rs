@@ -326,14 +326,14 @@ fn zero_saturated_and_unnormalised_stamps_do_not_wedge_the_node() {
         sample(s2.at_s + 0.005, s2.sec, 2_000_000_000, s2.pressure_pa),
     );
     let r = run("stamps", &[], &[], &script, 1.0);
-    // The zero stamp is a sensor that does not stamp: it takes the receive time (one WARN
-    // naming the topic), never a sensor clock 1.7·10⁹ s off.
+    // The zero stamp was the glitch: the forecaster restarts on the next sample, never
+    // integrating through 1.7·10⁹ s.
     assert!(
         r.reported(
             DiagnosticStatus::LEVEL_WARN,
-            &["does not stamp", "using the receive time"]
+            &["forecast restarted", "since the last accepted sample"]
         ),
-        "no receive-time WARN: {:?}",
+        "no restart WARN: {:?}",
         r.statuses()
     );
     assert!(

@@ -1,8 +1,8 @@
 //! The node's core driven directly (no DDS) with hostile stamps and values: a zero stamp
-//! first (the receive time stands in), a 1e300 Pa sample next, a stamp of 2³¹−1 s mid-run and one with nanosec = 2·10⁹.
+//! first, a 1e300 Pa first sample, a stamp of 2³¹−1 s mid-run and one with nanosec = 2·10⁹.
 //! It must keep deciding at its cadence, report each on `/diagnostics`, and no sample may cost
 //! more than a bound. A sensor that never stamps (every stamp zero) gets the receive time, with
-//! one WARN naming the topic, and keeps the node advising.
+//! one WARN naming the topic, and keeps the node advising; a single zero stamp does not.
 #![cfg(feature = "ros")]
 
 use faultmargin::advisor::{Advisor, AdvisorSettings};
@@ -194,23 +194,17 @@ fn hostile_stamps_and_values_are_reported_and_the_cadence_holds() {
     let (seen, c) = hostile_run(3600.0);
     let counters = c.counters();
     assert_eq!(counters.stamp_window, 1, "the 2³¹−1 stamp");
-    // The zero stamp first is a sensor that does not stamp: it took the receive time (one WARN
-    // naming the topic) instead of setting a sensor clock 1.7·10⁹ s off.
-    assert!(seen.reported(DiagnosticStatus::LEVEL_WARN, "does not stamp"));
-    assert_eq!(counters.accepted, 301, "{:?}", seen.diagnostics);
+    // The zero stamp first set the sensor clock's offset; the next sample re-learned it, and
+    // the advisor restarted its forecaster across the 1.7·10⁹ s gap instead of stepping it. One
+    // zero stamp is a glitch, not a sensor that does not stamp: no receive-time fallback.
+    assert!(counters.restarts >= 1, "restarts {}", counters.restarts);
+    assert!(seen.reported(DiagnosticStatus::LEVEL_WARN, "forecast restarted"));
+    assert!(!seen.reported(DiagnosticStatus::LEVEL_WARN, "does not stamp"));
     assert_eq!(counters.bad_stamp, 1, "nanosec = 2·10⁹");
-    // The 1e300 Pa sample follows an accepted one: refused as implausible or as a jump.
-    assert_eq!(
-        counters.implausible + counters.jump,
-        1,
-        "the 1e300 Pa sample"
-    );
+    assert_eq!(counters.implausible, 1, "the 1e300 Pa sample");
     assert!(seen.reported(DiagnosticStatus::LEVEL_WARN, "StampWindow"));
     assert!(seen.reported(DiagnosticStatus::LEVEL_WARN, "BadStamp"));
-    assert!(
-        seen.reported(DiagnosticStatus::LEVEL_WARN, "Implausible")
-            || seen.reported(DiagnosticStatus::LEVEL_WARN, "Jump")
-    );
+    assert!(seen.reported(DiagnosticStatus::LEVEL_WARN, "Implausible"));
     // One decision per second of samples (decision_period_s = 1), never a stretch without.
     assert!(seen.decisions_s.len() >= 29, "{:?}", seen.decisions_s);
     let gap = longest_decision_gap_s(&seen.decisions_s);
@@ -325,8 +319,8 @@ fn samples_a_million_seconds_apart_answer_quickly() {
     );
 }
 
-/// A sensor that never stamps (every `header.stamp` zero, 10 Hz for 30 s): the receive time
-/// stands in, so the node accepts every sample, decides at its cadence, never goes STALE, and
+/// A sensor that never stamps (every `header.stamp` zero, 10 Hz for 30 s): from the second
+/// zero stamp on the receive time stands in, so the node accepts every sample, decides at its cadence, never goes STALE, and
 /// says so in exactly one WARN naming the topic.
 #[test]
 fn a_sensor_stamped_zero_keeps_the_node_advising_with_one_warn() {
@@ -347,7 +341,10 @@ fn a_sensor_stamped_zero_keeps_the_node_advising_with_one_warn() {
     }
     assert_eq!(c.counters().accepted, 300, "{:?}", seen.diagnostics);
     assert_eq!(c.counters().rejected(), 0);
-    assert_eq!(stamps.restamped, 300);
+    assert_eq!(
+        stamps.restamped, 299,
+        "the first zero stamp alone is a glitch"
+    );
     assert!(seen.decisions_s.len() >= 29, "{:?}", seen.decisions_s);
     assert!(!seen.reported(DiagnosticStatus::LEVEL_STALE, ""));
     let warns: Vec<_> = seen

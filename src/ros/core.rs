@@ -348,8 +348,12 @@ impl NodeCore {
     }
 
     /// A notice for the next `/diagnostics` WARN (the receive-time fallback engaging, say).
+    /// Notices arriving before the next status share its WARN.
     pub fn report_notice(&mut self, message: String) {
-        self.pending_notice = Some(message);
+        self.pending_notice = Some(match self.pending_notice.take() {
+            Some(earlier) => format!("{earlier}; {message}"),
+            None => message,
+        });
     }
 
     /// Reports a failure outside the advisor (e.g. the audit log) as ERROR on the next status.
@@ -394,7 +398,7 @@ impl NodeCore {
         }
         if let Some(notice) = screened.notice {
             self.counters.restarts += 1;
-            self.pending_notice = Some(format!("forecast restarted: {notice}"));
+            self.report_notice(format!("forecast restarted: {notice}"));
             out.push(self.status(now_s, wall));
         }
         for op in screened.ops {

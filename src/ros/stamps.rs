@@ -1,5 +1,6 @@
 //! ROS stamp semantics at the node's door: a sensor that does not stamp its samples (a
-//! `header.stamp` of zero, or one frozen at the same value) gets the receive time instead, as
+//! `header.stamp` of zero twice in a row, or one value three times in a row) gets the receive
+//! time instead, as
 //! ROS drivers that lack a hardware clock do, with one WARN naming the topic. Without this every
 //! sample after the first is a duplicate to the advisor and the node goes STALE for good.
 //!
@@ -12,6 +13,11 @@ use crate::msgs::{FluidPressure, Time};
 /// Identical consecutive stamps that mark a sensor whose stamp is frozen (the first of them is
 /// a genuine sample; a single repeat is an ordinary duplicate).
 pub const FROZEN_STAMP_RUN: u32 = 3;
+
+/// Consecutive zero stamps that mark a sensor that does not stamp: one alone is a glitch before
+/// genuine stamps (left to the advisor, which restarts its forecaster past it), since a receive
+/// time given to it could be later than the sensor's next genuine stamps.
+pub const ZERO_STAMP_RUN: u32 = 2;
 
 /// The receive-time fallback for one input topic.
 #[derive(Debug, Clone)]
@@ -64,7 +70,8 @@ impl ReceiveTimeFallback {
             _ => 1,
         };
         self.last_raw = Some((raw, run));
-        if raw == Time::default() || run >= FROZEN_STAMP_RUN {
+        let zero = raw == Time::default();
+        if (zero && run >= ZERO_STAMP_RUN) || run >= FROZEN_STAMP_RUN {
             self.frozen = Some(raw);
         }
         if self.frozen != Some(raw) {
@@ -84,7 +91,7 @@ impl ReceiveTimeFallback {
                 self.topic,
                 raw.sec,
                 raw.nanosec,
-                if raw == Time::default() {
+                if zero && run <= ZERO_STAMP_RUN {
                     String::new()
                 } else {
                     format!(", {run} samples in a row")
@@ -115,6 +122,13 @@ mod tests {
     fn zero_and_frozen_stamps_take_the_receive_time_with_one_notice() {
         let mut f = ReceiveTimeFallback::new("/p");
         let wall = |k: i64| from_ns(1_700_000_000_000_000_000 + k);
+        let (s, n) = f.apply(at(Time::default()), wall(9));
+        assert_eq!(
+            s.header.stamp,
+            Time::default(),
+            "one zero stamp is a glitch"
+        );
+        assert!(n.is_none());
         let (s, n) = f.apply(at(Time::default()), wall(10));
         assert_eq!(s.header.stamp, wall(10));
         assert!(n.unwrap().contains("/p"));
