@@ -459,7 +459,12 @@ fn the_discovery_range_decides_who_finds_the_node() {
             .output()
             .expect("run the Cyclone DDS peer");
         let (_, _, log) = node.stop("TERM", Duration::from_secs(10));
-        assert!(log.contains(&format!("discovery range")), "{log}");
+        let said = if found {
+            "discovery range Localhost: announcing on 127.0.0.1"
+        } else {
+            "discovery range Off: announcing on no interface"
+        };
+        assert!(log.contains(said), "{log}");
         assert_eq!(
             out.status.code(),
             Some(if found { 0 } else { 3 }),
