@@ -38,9 +38,9 @@ use crate::msgs::{
     PressureSchedule, Time,
 };
 
-/// Name of the node's status in `/diagnostics`.
+/// Name of the node's status in `/diagnostics` until [`NodeCore::with_identity`] names it.
 pub const DIAGNOSTIC_NAME: &str = "faultmargin: advisor";
-/// `hardware_id` of the node's status.
+/// `hardware_id` of the node's status until [`NodeCore::with_identity`] names it.
 pub const HARDWARE_ID: &str = "faultmargin";
 
 /// One thing to do, in the order given: log a decision before publishing its schedule. The
@@ -203,6 +203,9 @@ pub struct NodeCore {
     /// An overdue forecast not yet reported as WARN.
     pending_overdue: Option<String>,
     counters: Counters,
+    /// `name` and `hardware_id` of the node's status.
+    diagnostic_name: String,
+    hardware_id: String,
 }
 
 impl NodeCore {
@@ -234,7 +237,18 @@ impl NodeCore {
             max_stamp_offset_s: f64::INFINITY,
             stamp_offset_s: None,
             counters: Counters::default(),
+            diagnostic_name: DIAGNOSTIC_NAME.to_string(),
+            hardware_id: HARDWARE_ID.to_string(),
         }
+    }
+
+    /// Names the node's `/diagnostics` status after the node and the scene, so two rigs on one
+    /// graph do not collide: `name` is `NS/NODE: advisor` (diagnostic_aggregator's form),
+    /// `hardware_id` the scene's name and the node's fully qualified name.
+    pub fn with_identity(mut self, node_fqn: &str, scene_name: &str) -> NodeCore {
+        self.diagnostic_name = format!("{}: advisor", node_fqn.trim_start_matches('/'));
+        self.hardware_id = format!("{scene_name}@{node_fqn}");
+        self
     }
 
     /// Refuse samples whose stamp strays more than `max_offset_s` from their receive time plus
@@ -866,9 +880,9 @@ impl NodeCore {
             },
             status: vec![DiagnosticStatus {
                 level,
-                name: DIAGNOSTIC_NAME.to_string(),
+                name: self.diagnostic_name.clone(),
                 message,
-                hardware_id: HARDWARE_ID.to_string(),
+                hardware_id: self.hardware_id.clone(),
                 values,
             }],
         })

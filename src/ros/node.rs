@@ -556,6 +556,7 @@ pub fn run_node(
         0.0,
     )
     .with_stamp_window(t.max_stamp_offset_s)
+    .with_identity(&node.fully_qualified_name(), &config.scene.file.name)
     .with_forecast_thread()
     .map_err(|e| NodeError::Create {
         what: "the forecast thread".into(),

@@ -302,13 +302,14 @@ def main():
     end = time.monotonic() + 10
     while time.monotonic() < end and sensor.get_publication_matched_status().current_count == 0:
         time.sleep(0.02)
-    forecasts, warns, stale = [], [], []
+    forecasts, warns, stale, names = [], [], [], set()
     for i in range(80):
         sensor.write(FluidPressure(Header(Time(0, 0), "unstamped"), args.reference_pa + 2.0e4 + 10.0 * i, 0.0))
         time.sleep(0.05)
         forecasts += forecast.take(N=100)
         for d in diagnostics.take(N=100):
             for s in d.status:
+                names.add((s.name, s.hardware_id))
                 if s.level == 1 and "does not stamp" in s.message:
                     warns.append(s.message)
                 if s.level == 3:
@@ -321,6 +322,7 @@ def main():
     check("horizon_s", bool(forecasts) and all(f.horizon_s == 300.0 for f in forecasts), [f.horizon_s for f in forecasts[:3]])
     check("unstamped_warn", len(warns) == 1 and args.input in warns[0], warns)
     check("no_stale_while_fed", not stale, stale)
+    check("diagnostics_identity", names == {("rig2/faultmargin: advisor", "paper_L384@/rig2/faultmargin")}, sorted(names))
 
     # 3. Parameters, in both service mappings.
     for mapping, cyclone in (("default", False), ("cyclone", True)):
