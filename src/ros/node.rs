@@ -23,7 +23,10 @@
 //! for byte.
 
 use super::core::{CoreTiming, NodeCore, Output};
-use super::settings::{DurabilityKind, NodeSettings, ReliabilityKind, TopicQos};
+use super::discovery::Discovery;
+use super::params::ParamTable;
+use super::settings::{DEFAULT_NODE_TOML, DurabilityKind, NodeSettings, ReliabilityKind, TopicQos};
+use super::stamps::ReceiveTimeFallback;
 use super::worker::Answer;
 use crate::advisor::Advisor;
 use crate::audit::folder::{AuditTarget, RunLog};
@@ -32,8 +35,8 @@ use crate::msgs::{DiagnosticArray, FailureForecast, FluidPressure, PressureSched
 use crate::scene::Scene;
 use futures::StreamExt;
 use ros2_client::{
-    Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher,
-    QosProfile, Subscription,
+    Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, QosProfile,
+    Subscription,
     qos::{Durability, History, Reliability, WhenFull},
 };
 use std::path::PathBuf;
@@ -54,13 +57,26 @@ pub enum NodeError {
          --audit DIR or audit.dir, or turn the log off with --no-audit)"
     )]
     Audit { path: String, source: AuditError },
+    #[error(transparent)]
+    RosArgs(#[from] super::args::RosArgsError),
+    #[error(transparent)]
+    Settings(#[from] super::settings::SettingsError),
+    #[error(transparent)]
+    Discovery(#[from] super::discovery::DiscoveryError),
 }
 
 impl NodeError {
     /// A bad domain id and an audit folder or file that cannot be written are bad input (the
     /// operator names them); DDS entities that cannot be created are failures at run time.
     pub fn is_input_error(&self) -> bool {
-        matches!(self, NodeError::Domain(_) | NodeError::Audit { .. })
+        matches!(
+            self,
+            NodeError::Domain(_)
+                | NodeError::Audit { .. }
+                | NodeError::RosArgs(_)
+                | NodeError::Settings(_)
+                | NodeError::Discovery(_)
+        )
     }
 }
 
@@ -75,6 +91,8 @@ pub struct NodeConfig {
     pub domain_id: u16,
     /// Log every decision on stderr (demos; off for benchmarks).
     pub log_decisions: bool,
+    /// Publish the node's log records on `/rosout` (`--disable-rosout-logs` turns it off).
+    pub rosout: bool,
 }
 
 /// The largest audit log the node verifies on exit by default (bytes;
@@ -168,6 +186,17 @@ fn qos_profile(q: &TopicQos) -> QosProfile {
         .history(History::KeepLast { depth: q.depth })
 }
 
+/// rclcpp's `/rosout` QoS: reliable, transient local, keep last 1000, lifespan 10 s.
+fn rosout_qos() -> QosProfile {
+    QosProfile::subscription_default()
+        .reliability(Reliability::Reliable {
+            when_full: WhenFull::Wait(Duration::from_millis(20)),
+        })
+        .durability(Durability::TransientLocal)
+        .history(History::KeepLast { depth: 1000 })
+        .lifespan(Some(Duration::from_secs(10)))
+}
+
 fn parse_name(full: &str) -> Result<Name, NodeError> {
     Name::parse(full).map_err(|e| NodeError::Name {
         name: full.to_string(),
@@ -217,11 +246,6 @@ fn verify_on_exit(folder: Option<&std::path::Path>, files: &[PathBuf]) -> Result
     }
 }
 
-/// The node's log line on stderr.
-fn log(message: &str) {
-    eprintln!("[faultmargin node] {message}");
-}
-
 /// The publishers and the state the main loop mutates.
 struct Live {
     core: NodeCore,
@@ -243,6 +267,7 @@ struct Live {
     last_logged_level: Option<u8>,
     /// Reader to admission of the sample being handled (s), for the decision latency.
     taken_s: f64,
+    stamps: ReceiveTimeFallback,
 }
 
 impl Live {
@@ -259,7 +284,7 @@ impl Live {
                     "audit log {} failing ({what}): {e}; advising without a complete audit",
                     self.audit_path
                 );
-                log(&message);
+                log::error!("{message}");
                 self.core.report_error(message);
             }
         }
@@ -284,13 +309,18 @@ impl Live {
             if !self.publish_failed {
                 self.publish_failed = true;
                 let message = format!("cannot publish {what}: {e}");
-                log(&message);
+                log::error!("{message}");
                 self.core.report_error(message);
             }
         }
     }
 
     fn on_sample(&mut self, sample: FluidPressure, arrived: Instant) {
+        let (sample, notice) = self.stamps.apply(sample, wall_now());
+        // Logged (stderr, /rosout) with the /diagnostics WARN it becomes.
+        if let Some(n) = notice {
+            self.core.report_notice(n);
+        }
         // Refused at the door (stamp far from the receive time): recorded as a rejection, kept
         // out of the input stream that a replay reads.
         if let Err(outputs) = self.core.admit(&sample, self.now_s(), wall_now()) {
@@ -345,10 +375,14 @@ impl Live {
                         self.summary.decision_latency_s.push(w + self.taken_s);
                     }
                     if self.log_decisions {
-                        log(&format!(
+                        log::info!(
                             "decision {}: {} (margin {:.1} Pa, model {}; {})",
-                            d.sequence, d.action, d.forecast.margin_pa, d.forecast.model, d.reason
-                        ));
+                            d.sequence,
+                            d.action,
+                            d.forecast.margin_pa,
+                            d.forecast.model,
+                            d.reason
+                        );
                     }
                     // On disk before anything is published (log_step's order: forecast, decision).
                     if let Some(a) = self.audit.as_mut() {
@@ -394,7 +428,12 @@ impl Live {
                             3 => "STALE",
                             _ => "?",
                         };
-                        log(&format!("{level}: {}", s.message));
+                        match s.level {
+                            crate::msgs::DiagnosticStatus::LEVEL_ERROR => {
+                                log::error!("{level}: {}", s.message)
+                            }
+                            _ => log::warn!("{level}: {}", s.message),
+                        }
                     }
                     let r = self.diagnostics.publish(d);
                     self.published("diagnostics", r);
@@ -461,20 +500,38 @@ pub fn run_node(
             } else {
                 String::new()
             };
-            log(&format!(
+            log::info!(
                 "audit log: {where_} (each decision fsynced, other records on file within {} s{rotating})",
                 settings.audit.flush_s
-            ));
+            );
             where_
         }
         None => {
-            log("audit log OFF (--no-audit): this run's decisions are not on record");
+            log::warn!("audit log OFF (--no-audit): this run's decisions are not on record");
             "off (--no-audit)".to_string()
         }
     };
 
-    let context = Context::with_options(ContextOptions::new().domain_id(config.domain_id))
-        .map_err(create_err("the DDS participant"))?;
+    let discovery = Discovery::choose(|k| std::env::var(k).ok(), &settings.discovery.interface)?;
+    log::info!("{}", discovery.describe());
+    if let Some(w) = super::distro::graph_warning(std::env::var("ROS_DISTRO").ok().as_deref()) {
+        log::warn!("{w}");
+    }
+    let mut participant =
+        ros2_client::dds::rustdds::DomainParticipantBuilder::new(config.domain_id)
+            .same_host_loopback(discovery.same_host_loopback);
+    if let Some(nets) = &discovery.only_networks {
+        participant = participant.with_only_networks(nets.iter().copied());
+    }
+    let context = participant
+        .build()
+        .map_err(|e| NodeError::Create {
+            what: "the DDS participant".into(),
+            message: format!("{e:?}"),
+        })
+        .and_then(|dp| {
+            Context::from_domain_participant(dp).map_err(create_err("the ROS context"))
+        })?;
     let node_name = NodeName::new(&settings.node.namespace, &settings.node.name).map_err(|e| {
         NodeError::Name {
             name: format!("{}/{}", settings.node.namespace, settings.node.name),
@@ -482,7 +539,14 @@ pub fn run_node(
         }
     })?;
     let mut node: Node = context
-        .new_node(node_name, NodeOptions::new().enable_rosout(true))
+        .new_node(
+            node_name,
+            // The node's own /rosout publisher (rclcpp's QoS) and parameter services (with
+            // descriptions, both service mappings) replace ros2-client's.
+            NodeOptions::new()
+                .enable_rosout(false)
+                .start_parameter_services(false),
+        )
         .map_err(|e| NodeError::Create {
             what: "the node".into(),
             message: format!("{e:?}"),
@@ -490,6 +554,16 @@ pub fn run_node(
     let executor = smol::LocalExecutor::new();
     let spinner = node.spinner().map_err(create_err("the node's spinner"))?;
     executor.spawn(spinner.spin()).detach();
+    let (params_tx, params_rx) = async_channel::bounded::<NodeSettings>(16);
+    super::params::serve(
+        &executor,
+        &mut node,
+        std::rc::Rc::new(std::cell::RefCell::new(ParamTable::new(
+            settings,
+            DEFAULT_NODE_TOML,
+        ))),
+        params_tx,
+    )?;
 
     let topic = |node: &Node, name: &str, pkg: &str, ty: &str, q: &TopicQos| {
         node.create_topic(
@@ -540,6 +614,24 @@ pub fn run_node(
         .create_publisher(&t_diag, Some(qos_profile(&settings.qos.diagnostics)))
         .map_err(create_err("the diagnostics publisher"))?;
 
+    let rosout = if config.rosout {
+        let t_rosout = node
+            .create_topic(
+                &parse_name("/rosout")?,
+                MessageTypeName::new("rcl_interfaces", "Log"),
+                &rosout_qos(),
+            )
+            .map_err(create_err("/rosout"))?;
+        let p = node
+            .create_publisher::<ros2_client::log::Log>(&t_rosout, Some(rosout_qos()))
+            .map_err(create_err("the /rosout publisher"))?;
+        let p = std::sync::Arc::new(p);
+        super::logging::attach_rosout(std::sync::Arc::clone(&p), &node.fully_qualified_name());
+        Some(p)
+    } else {
+        None
+    };
+
     let t = &settings.timing;
     let timing = CoreTiming::from_settings(t);
     let tick_s = (t.staleness_s / 4.0)
@@ -557,6 +649,7 @@ pub fn run_node(
         0.0,
     )
     .with_stamp_window(t.max_stamp_offset_s)
+    .with_identity(&node.fully_qualified_name(), &config.scene.file.name)
     .with_forecast_thread()
     .map_err(|e| NodeError::Create {
         what: "the forecast thread".into(),
@@ -583,8 +676,11 @@ pub fn run_node(
         log_decisions: config.log_decisions,
         last_logged_level: None,
         taken_s: 0.0,
+        stamps: ReceiveTimeFallback::new(
+            &settings.resolve_topic(&settings.topics.boundary_pressure),
+        ),
     };
-    log(&format!(
+    log::info!(
         "up on domain {}: {} <- {} ; -> {}, {}, {} (scene {})",
         config.domain_id,
         node.fully_qualified_name(),
@@ -593,7 +689,7 @@ pub fn run_node(
         settings.resolve_topic(&settings.topics.forecast),
         settings.resolve_topic(&settings.topics.diagnostics),
         config.scene.file.name,
-    ));
+    );
     if let Some(r) = ready {
         let _ = r.send(());
     }
@@ -609,9 +705,16 @@ pub fn run_node(
             .fuse();
         futures::pin_mut!(answers);
         let mut read_error_logged = false;
+        let params_changed = params_rx;
+        futures::pin_mut!(params_changed);
         loop {
             futures::select! {
                 _ = stop.next() => break,
+                changed = params_changed.next() => {
+                    if let Some(s) = changed {
+                        live.core.set_timing(CoreTiming::from_settings(&s.timing));
+                    }
+                }
                 first = samples.next() => {
                     let arrived = Instant::now();
                     let mut batch = 0usize;
@@ -620,7 +723,7 @@ pub fn run_node(
                         Some(Err(e)) => {
                             if !read_error_logged {
                                 read_error_logged = true;
-                                log(&format!("dropped an undecodable sample: {e:?}"));
+                                log::warn!("dropped an undecodable sample: {e:?}");
                             }
                         }
                         None => break,
@@ -641,7 +744,7 @@ pub fn run_node(
                             Err(e) => {
                                 if !read_error_logged {
                                     read_error_logged = true;
-                                    log(&format!("dropped an undecodable sample: {e:?}"));
+                                    log::warn!("dropped an undecodable sample: {e:?}");
                                 }
                             }
                         }
@@ -677,8 +780,8 @@ pub fn run_node(
         let files = a.files().to_vec();
         let r = a.finish().map(|_| ()).map_err(|e| e.to_string());
         match &r {
-            Ok(()) => log("audit log finished"),
-            Err(e) => log(&format!("audit log could not be finished: {e}")),
+            Ok(()) => log::info!("audit log finished"),
+            Err(e) => log::error!("audit log could not be finished: {e}"),
         }
         let verify_max_bytes = settings.audit.verify_on_exit_max_bytes;
         let log_bytes: u64 = files
@@ -692,22 +795,24 @@ pub fn run_node(
             .map(|p| p.display().to_string())
             .unwrap_or_default();
         if r.is_ok() && log_bytes > verify_max_bytes {
-            log(&format!(
+            log::warn!(
                 "audit log not verified on exit: at {:.0} MB it would hold the exit for about {:.0} s; \
                  check it with `faultmargin audit verify {shown}`",
                 log_bytes as f64 / 1e6,
                 log_bytes as f64 / VERIFY_BYTES_PER_S,
-            ));
+            );
         } else if r.is_ok() {
             let v = verify_on_exit(folder.as_deref(), &files);
             match &v {
-                Ok(line) => log(&format!("audit log verified: {line}")),
-                Err(e) => log(&format!("audit log FAILED verification: {e}")),
+                Ok(line) => log::info!("audit log verified: {line}"),
+                Err(e) => log::error!("audit log FAILED verification: {e}"),
             }
             summary.audit_verified = Some(v);
         }
         summary.audit_finished = Some(r);
     }
+    super::logging::detach_rosout();
+    drop(rosout);
     drop(sub);
     drop(schedule);
     drop(forecast);
