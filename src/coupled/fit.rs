@@ -56,7 +56,7 @@ fn linear_at(zeta: f64, tau: &[f64], y: &[f64]) -> Option<(f64, f64)> {
     })
 }
 
-/// Fits a + b exp(−(t − t[0])/ζ) to (t, y); None when there are fewer than 6 points, the
+/// Fits a + b exp(−(t − t₀)/ζ) to (t, y), t₀ the first time; None when there are fewer than 6 points, the
 /// window is empty, the decay is not resolved inside the window, or the fit does not converge.
 pub fn fit_relaxation(t: &[f64], y: &[f64]) -> Option<ZetaFit> {
     let n = t.len();

@@ -19,19 +19,19 @@
 //!   diameter (m = ρ_s π d³/6, I = 2/5 m r²), as the lineage code does.
 //! - Diameters: Gaussian with mean d and standard deviation `size_spread`·d/2, **truncated**
 //!   (redrawn) outside d (1 ± `size_spread`): ±20 % is two standard deviations.
-//! - `k_n = 1e8 Pa·m` is read as **N/m per contact**: the force per unit overlap between two
-//!   sphere-mass grains (Pa·m = N/m), not a stiffness per metre of disk thickness. With it the
-//!   paper's θ_n = 1.35e5 1/s gives ζ = θ_n / (2 sqrt(k_n/m_eff)) ≈ 0.18 for two mean grains,
-//!   i.e. restitution e ≈ 0.57, and in the units of t0 and the grain mass k_n ≈ 100 m/t0² and
-//!   θ_n ≈ 5/t0. (Per metre of thickness the same θ_n would over-damp every collision.)
-//! - `t0 = d sqrt(π ρ_s / (6E))` = sqrt(m/(E d)) (3.7e-5 s for Table 1) is the time unit the time
-//!   step is chosen in: dt = `time_step_fraction`·t0·(d_min/d)^1.5, or `time_step_s`;
-//!   `collision_time_s` overrides t0. The contact duration itself is set by k_n:
-//!   π/sqrt(k_n/m_eff − θ_n²/4) ≈ 0.23 t0 for two mean grains. The default fraction is **0.05**
-//!   (dt = 1.33e-6 s, ≈ 6 steps per collision), not the 0.1 often quoted: 0.1 passes the
-//!   two-grain limit (0.94 of it) but is above [`packing_stability_limit_s`] and was measured
-//!   unstable in a dense layer (contacts chatter, the layer never settles). Every dt is checked
-//!   against [`stability_limit_s`] (an error above it).
+//! - k_n is **N/m per contact** (the force per unit overlap between two sphere-mass grains).
+//!   `grains.normal_stiffness_source = "derived"` (the paper scenes) takes k_n = E d, whose
+//!   sqrt(m/k_n) for a mean grain is the paper's t0 and whose packings have the paper's Kβ
+//!   (docs/guide/physics.md); `"given"` takes `normal_stiffness_pa_m` as §2.1 writes it (1e8).
+//!   With θ_n = 1.35e5 1/s a contact is overdamped at k_n = E d (ζ ≈ 1.8) and under-damped at
+//!   1e8 N/m (ζ ≈ 0.18, restitution e ≈ 0.57).
+//! - The time step: `time_step_s`, else `time_step_of_limit` × [`packing_stability_limit_s`]
+//!   (the paper scenes: 0.9, 2.13e-6 s at k_n = E d, where the overdamped contacts' damping
+//!   rate z θ_n sets the bound), else `time_step_fraction`·t0·(d_min/d)^1.5 with
+//!   `t0 = d sqrt(π ρ_s / (6E))` (3.7e-5 s for Table 1; `collision_time_s` overrides it). At
+//!   1e8 N/m the fraction 0.05 (1.33e-6 s, ≈ 6 steps per collision) is measured stable in a dense
+//!   layer and 0.1 (0.94 of the two-grain limit) unstable (contacts chatter, the layer never
+//!   settles). Every dt is checked against [`stability_limit_s`] (an error above it).
 //! - Stresses become wall forces through an out-of-plane depth: F = σ L·depth, depth = d unless
 //!   `out_of_plane_depth_m` says otherwise (a monolayer of spheres).
 //! - Normal force on i from j: (−k_n δ + θ_n m_eff u_n) n̂ with n̂ from i to j, δ the overlap,
