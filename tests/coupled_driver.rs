@@ -76,9 +76,11 @@ fn a_run_is_identical_on_one_and_two_threads() {
     let pa: Vec<f64> = a.steps_summary.iter().map(|s| s.p_mean_eq_pa).collect();
     let pb: Vec<f64> = b.steps_summary.iter().map(|s| s.p_mean_eq_pa).collect();
     assert_eq!(pa, pb);
-    // The pressure follows the boundary: the mean at the end of each complete hold is within
-    // a few per cent of ΔP of P^b (a 16 d layer drains in ~1e-4 s).
-    for s in a.steps_summary.iter().filter(|s| s.complete) {
+    // The pressure follows the boundary: the mean at the end of each complete injection hold is
+    // within a few per cent of ΔP of P^b (a 16 d layer drains in ~1e-4 s). The pre-shear (step
+    // 0, 0.5 ms here) is left out: the layer still dilates under the fresh τ there, and the dip
+    // that sustains is the undrained response, not a lag of the drainage.
+    for s in a.steps_summary.iter().filter(|s| s.complete && s.index > 0) {
         println!(
             "step {} P^b {:.0} Pa ⟨p⟩ {:.1} Pa h {:.7} m",
             s.index, s.boundary_pa, s.p_mean_eq_pa, s.h_eq_m

@@ -92,7 +92,8 @@ pub enum CoupledError {
     #[error(
         "the prepared packing of scene {scene} did not settle after {steps} steps, so it is not \
          run: {}; give the preparation more steps (grains.compaction_max_steps, now {budget} per \
-         phase) or a smaller time step (grains.time_step_fraction)",
+         phase), a smaller time step (grains.time_step_of_limit, grains.time_step_s) or another \
+         preparation (grains.compaction_friction)",
         reasons.join("; ")
     )]
     UnsettledPacking {
