@@ -75,7 +75,7 @@ fn a_campaign_on_slurm_with_a_task_requeued_mid_run_merges_to_the_local_records(
             "name = \"slurm-test\"\nscene = {:?}\nset = [\"fault.length_m=0.16\", \
              \"fault.thickness_m=0.06\", \"coupled.equilibration_s=0.0005\", \
              \"coupled.sample_every_steps=20\", \"coupled.fluid_every_steps=5\", \
-             \"coupled.compressed_hold_s=0.004\"]\nseeds = [1]\n[axes]\n\
+             \"coupled.compressed_hold_s=0.012\"]\nseeds = [1]\n[axes]\n\
              rate = [\"20kPa/min\", \"40kPa/min\"]\n",
             concat!(env!("CARGO_MANIFEST_DIR"), "/configs/paper_L72.toml")
         ),
@@ -118,10 +118,12 @@ fn a_campaign_on_slurm_with_a_task_requeued_mid_run_merges_to_the_local_records(
         .next()
         .unwrap()
         .to_string();
-    // Requeue task 0 once its case is well into its run.
+    // Requeue task 0 once its case is a quarter into its run (the local run's rows of the case).
+    let quarter = rows(&local.join(&first).join("series.csv")) / 4;
+    assert!(quarter >= 20, "the local case wrote {} rows", 4 * quarter);
     let series = cluster.join(&first).join("series.csv");
     let started = Instant::now();
-    while rows(&series) < 500 {
+    while rows(&series) < quarter {
         assert!(
             started.elapsed() < Duration::from_secs(300),
             "task 0 did not start: {}",
