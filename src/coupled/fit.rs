@@ -144,6 +144,12 @@ pub fn fit_relaxation(t: &[f64], y: &[f64]) -> Option<ZetaFit> {
     let t_quantile = StudentsT::new(0.0, 1.0, dof)
         .ok()?
         .inverse_cdf(0.5 + 0.5 * CONFIDENCE);
+    // A relaxation only where its amplitude is resolved: on a series flat to rounding (a
+    // drained hold's pressure) the fit's ζ is arbitrary.
+    let amplitude_sd = cov[(1, 1)].max(0.0).sqrt();
+    if p[1].abs() <= t_quantile * amplitude_sd || p[1].is_nan() {
+        return None;
+    }
     let half = t_quantile * var.sqrt();
     Some(ZetaFit {
         zeta_s: zeta,
@@ -208,5 +214,8 @@ mod tests {
         assert!(fit_relaxation(&t[..4], &y[..4]).is_none());
         let flat = vec![1.0; 50];
         assert!(fit_relaxation(&t, &flat).is_none());
+        // Flat to rounding at a pore pressure's scale: still no ζ.
+        let level: Vec<f64> = (0..50).map(|k| 2.0e4 + 1e-11 * noise(k)).collect();
+        assert!(fit_relaxation(&t, &level).is_none());
     }
 }

@@ -29,7 +29,7 @@
 //! continuation on the ramp (`RunOptions::drain_ramp`), P^b at the onset);
 //! `p_fail_ramp_pa` = P^b_0 + Ṗ^b t_fail is the equivalent on the mean ramp, the quantity
 //! `eq:pfail` predicts without the step quantisation. Every run also reports the P^b_fail that
-//! twelve other detector settings find in it (`detector::sensitivity_grid`), and its validity
+//! twelve detector settings (the default among them) find in it (`detector::sensitivity_grid`), and its validity
 //! flags (suction below the vapour pressure, negative effective stress; `crate::validity`).
 //!
 //! # Packings
@@ -821,6 +821,7 @@ impl DriverState {
         h0_m: f64,
         packing: &crate::dem::packing::CompactionReport,
         mean_diameter_m: f64,
+        p0_pa: f64,
     ) -> DriverState {
         DriverState {
             summaries: Vec::new(),
@@ -837,8 +838,9 @@ impl DriverState {
             packing_steps: packing.steps,
             packing_porosity: packing.porosity,
             packing_coordination: packing.mean_coordination,
-            lowest_pressure_pa: f64::INFINITY,
-            highest_pressure_pa: f64::NEG_INFINITY,
+            // The fluid starts uniform at P^b_0 (and a checkpoint holds only finite numbers).
+            lowest_pressure_pa: p0_pa,
+            highest_pressure_pa: p0_pa,
             detector: detector::Detector::default(),
             sensitivity: detector::sensitivity_grid(mean_diameter_m)
                 .into_iter()
@@ -903,7 +905,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
             let (cp, packing) = Coupled::new(scene, opts, c, p0)?;
             let h0 = cp.thickness_m();
             let d = cp.dem.mean_diameter_m;
-            (cp, DriverState::fresh(h0, &packing, d))
+            (cp, DriverState::fresh(h0, &packing, d, p0))
         }
     };
     let cfg = cp.cfg.clone();
@@ -994,6 +996,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
         }
         let level_pa = p0 + st.level as f64 * dp;
         if let Some(from) = opts.drain_from_pa
+            && st.failure.is_none()
             && st.drained_from_pa.is_none()
             && !cp.cfg.drained
             && level_pa >= from
@@ -1161,7 +1164,13 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
             hold_on_ramp,
         ));
     }
-    // Observables.
+    // Observables, from the holds before the failure's: a run kept going after it
+    // (`coupled.run_on_after_failure_s`, the arrest window) completes holds that are sliding.
+    if let Some(f) = failure {
+        for s in summaries.iter_mut().filter(|s| s.index >= f.level) {
+            s.complete = false;
+        }
+    }
     let beta = cp
         .fluid
         .as_ref()
@@ -1224,11 +1233,7 @@ pub fn run(scene: &Scene, opts: &RunOptions) -> Result<RunResult, CoupledError> 
     // A drained ramp passed every pressure below P^b_fail: it measures P_c itself (to the
     // detector's delay), not a bracket of the staircase.
     // Outside the model: the pore pressure the run reached, and its failure pressure.
-    let (lowest, highest) = if lowest_pressure_pa <= highest_pressure_pa {
-        (lowest_pressure_pa, highest_pressure_pa)
-    } else {
-        (p0, p0)
-    };
+    let (lowest, highest) = (lowest_pressure_pa, highest_pressure_pa);
     let validity = crate::validity::check(
         &crate::model::Problem::from_scene(scene),
         lowest,

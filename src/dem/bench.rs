@@ -214,8 +214,8 @@ fn fnv1a(text: &str) -> u64 {
 /// Part of every packing's cache key: raised whenever the engine's arithmetic changes (a
 /// different summation order is enough), so that a cached packing is always the one this
 /// engine compacts on a fresh machine, and figures measured here are reproducible there.
-/// 2: the block-coloured Newton-3 scatter. 3: the settling criteria in the saved report.
-pub const PACKING_ENGINE_VERSION: u32 = 3;
+/// 2: the block-coloured Newton-3 scatter. 3, 4: the settling criteria in the saved report.
+pub const PACKING_ENGINE_VERSION: u32 = 4;
 
 /// The prepared packing of one case, from the cache or freshly compacted (shared with the
 /// coupled surrogate, so `bench dem` and `simulate` compact a layer once).
@@ -230,30 +230,19 @@ pub fn prepared(
         p.length_m / p.mean_diameter_m
     ));
     let report_path = path.with_extension("report.json");
-    if path.exists() {
+    // The compaction report saved with the packing: a packing without a readable one (a
+    // preparation stopped between the two writes) is prepared again, never trusted.
+    let saved: Option<CompactionReport> = std::fs::read_to_string(&report_path)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok());
+    if let (true, Some(saved)) = (path.exists(), saved) {
         let packing = Packing::load(&path)?;
         // The packing loads under the scene's stresses (a placement check).
         packing.under_stress(p)?;
-        // The compaction report saved with the packing; without it the packing is not known
-        // to be settled (its criteria say so).
-        let saved: Option<CompactionReport> = std::fs::read_to_string(&report_path)
-            .ok()
-            .and_then(|t| serde_json::from_str(&t).ok());
         let report = CompactionReport {
             thickness_m: packing.thickness_m(),
             porosity: packing.porosity(),
-            ..saved.unwrap_or(CompactionReport {
-                steps: 0,
-                compaction_settled: false,
-                settled: false,
-                thickness_m: 0.0,
-                porosity: 0.0,
-                mean_coordination: 0.0,
-                max_speed_m_s: 0.0,
-                wall_speed_m_s: 0.0,
-                speed_limit_m_s: 0.0,
-                porosity_drift: None,
-            })
+            ..saved
         };
         return Ok((packing, report, path));
     }
@@ -263,10 +252,28 @@ pub fn prepared(
         path: cache_dir.display().to_string(),
         message: format!("cannot create the cache folder: {e}"),
     })?;
-    packing.save(&path)?;
-    if let Ok(text) = serde_json::to_string(&report) {
-        std::fs::write(&report_path, text).ok();
-    }
+    // The report first, the packing last, each written whole (a temporary file renamed): a
+    // packing file in the cache always has its report.
+    let write = |to: &Path, text: &str| -> Result<(), DemError> {
+        let tmp = to.with_extension("tmp");
+        std::fs::write(&tmp, text)
+            .and_then(|_| std::fs::rename(&tmp, to))
+            .map_err(|e| DemError::Packing {
+                path: to.display().to_string(),
+                message: format!("cannot write the prepared packing's report: {e}"),
+            })
+    };
+    let text = serde_json::to_string(&report).map_err(|e| DemError::Packing {
+        path: report_path.display().to_string(),
+        message: e.to_string(),
+    })?;
+    write(&report_path, &text)?;
+    let tmp_packing = path.with_extension("packing.tmp");
+    packing.save(&tmp_packing)?;
+    std::fs::rename(&tmp_packing, &path).map_err(|e| DemError::Packing {
+        path: path.display().to_string(),
+        message: format!("cannot move the prepared packing into place: {e}"),
+    })?;
     Ok((packing, report, path))
 }
 

@@ -1420,6 +1420,21 @@ impl Simulation {
         }
     }
 
+    /// Mean contacts per free grain over the grains that carry load (two contacts or more:
+    /// rattlers left out), the coordination a packing's mechanical stability is judged by.
+    pub fn backbone_coordination(&self) -> f64 {
+        let g = &self.grains;
+        let mut count = vec![0u32; g.len()];
+        for p in self.list.pairs.iter().filter(|p| p.overlap_m > 0.0) {
+            count[p.i as usize] += 1;
+            count[p.j as usize] += 1;
+        }
+        let (n, total) = (0..g.len())
+            .filter(|&i| g.kind[i] == GrainKind::Free && count[i] >= 2)
+            .fold((0usize, 0u64), |(n, t), i| (n + 1, t + count[i] as u64));
+        if n == 0 { 0.0 } else { total as f64 / n as f64 }
+    }
+
     /// Number of touching contacts.
     pub fn contacts(&self) -> usize {
         self.list.pairs.iter().filter(|p| p.overlap_m > 0.0).count()

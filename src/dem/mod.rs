@@ -212,9 +212,12 @@ pub fn stability_limit_s(law: &ContactLaw, mass_min_kg: f64) -> f64 {
 /// has `coordination` contacts: Gershgorin's bounds on the highest frequency,
 /// ω² ≤ z max(2 k_n, 7 k_t)/m (normal springs, and tangential springs acting on translation and
 /// sphere-inertia rotation of both grains), and on the highest damping rate, z θ_n (each
-/// contact's dashpot θ_n m_eff acts on both grains, m_eff ≤ m/2), give the damped limit
-/// dt = (2/ω)(sqrt(1+ξ²) − ξ) with ξ = z θ_n/(2ω). Above it a packing may be unstable although
-/// every two-grain collision is not. At k_n = E d the damping sets it (ξ ≈ 2.4 at z = 6: the
+/// contact's dashpot θ_n m_eff acts on both grains, m_eff = m/2 for equal masses), give the
+/// damped limit dt = (2/ω)(sqrt(1+ξ²) − ξ) with ξ = z θ_n/(2ω). Both are the equal-mass forms:
+/// for the smallest grain against the largest (±20 % in diameter) m_eff is 0.77 m_min and the
+/// strict bound about 0.7 of this one, so the margin of a step near it is a measured one (the
+/// paper scenes settle and run at 0.9 of it). Above it a packing may be unstable although every
+/// two-grain collision is not. At k_n = E d the damping sets it (ξ ≈ 2.4 at z = 6: the
 /// packing's fastest mode is overdamped, and explicit damping limits the step to 2.4e-6 s for
 /// Table 1's grains, where the two-grain limit is 1.3e-5 s); at k_n = 1e8 N/m the stiffness does.
 pub fn packing_stability_limit_s(law: &ContactLaw, mass_min_kg: f64, coordination: f64) -> f64 {

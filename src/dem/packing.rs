@@ -17,9 +17,9 @@
 //!
 //! **Settled** ([`CompactionReport::unsettled`]) means every criterion holds at the end: the
 //! speeds above (which bound the kinetic energy), a porosity that drifts by less than
-//! [`SETTLE_POROSITY_DRIFT`] over the final rest without drag, and a mean coordination of at
-//! least [`SETTLE_MIN_COORDINATION`] (a frictional disc packing below 3 contacts per grain is
-//! hypostatic: it cannot carry σn and τ as a solid). The coupled runs refuse a packing that is not
+//! [`SETTLE_POROSITY_DRIFT`] over the final rest without drag, and at least
+//! [`SETTLE_MIN_COORDINATION`] contacts per load-bearing grain (rattlers left out; a frictional
+//! disc packing below 3 is hypostatic: it cannot carry σn and τ as a solid). The coupled runs refuse a packing that is not
 //! settled (`crate::coupled::prepare_packing`).
 //!
 //! **File format** (JSON, `format = "faultmargin-dem-packing"`, `version = 1`): the periodic
@@ -43,7 +43,8 @@ pub const TARGET_AREA_FRACTION: f64 = 0.82;
 pub const SETTLE_SPEED_FRACTION: f64 = 1e-4;
 /// A settled packing's porosity changes by less than this (relative) over its final rest.
 pub const SETTLE_POROSITY_DRIFT: f64 = 1e-4;
-/// A settled packing has at least this many contacts per free grain, rattlers included.
+/// A settled packing has at least this many contacts per load-bearing free grain (rattlers,
+/// grains with fewer than two contacts, left out).
 pub const SETTLE_MIN_COORDINATION: f64 = 3.0;
 
 /// SplitMix64: a small, fast, well-mixed generator, enough for placements and diameters.
@@ -146,6 +147,9 @@ pub struct CompactionReport {
     /// saved.
     #[serde(default)]
     pub porosity_drift: Option<f64>,
+    /// Contacts per load-bearing free grain (rattlers left out), the criterion's measure.
+    #[serde(default)]
+    pub backbone_coordination: f64,
 }
 
 impl CompactionReport {
@@ -169,11 +173,11 @@ impl CompactionReport {
             Some(_) => {}
             None => why.push("its compaction report is missing".to_string()),
         }
-        if self.mean_coordination < SETTLE_MIN_COORDINATION {
+        if self.backbone_coordination < SETTLE_MIN_COORDINATION {
             why.push(format!(
-                "{:.2} contacts per grain, below the {SETTLE_MIN_COORDINATION:.1} a frictional \
-                 disc packing needs to stand",
-                self.mean_coordination
+                "{:.2} contacts per load-bearing grain, below the {SETTLE_MIN_COORDINATION:.1} a \
+                 frictional disc packing needs to stand",
+                self.backbone_coordination
             ));
         }
         why
@@ -357,6 +361,7 @@ impl Packing {
                 .map_or(0.0, |w| w.v_m_s[0].hypot(w.v_m_s[1])),
             speed_limit_m_s: v_tol,
             porosity_drift: Some((porosity - porosity_before).abs() / porosity.max(1e-12)),
+            backbone_coordination: sim.backbone_coordination(),
         };
         Ok((packing, report))
     }
