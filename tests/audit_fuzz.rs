@@ -1,7 +1,9 @@
 //! Damage harnesses for `verify` and `recover`:
-//! - single-bit flips anywhere in a genuine log: `recover` keeps ≥ 95 % of the decisions the
-//!   flip did not touch, every decision it keeps is genuine, and its output verifies (or it
-//!   refuses with the reason); `FM_AUDIT_FLIPS=N` runs N flips instead of the CI sample;
+//! - single-bit flips anywhere in a genuine log: after a flip past the preamble `recover` keeps
+//!   ≥ 95 % of the decisions the flip did not touch; a flip in the preamble (header, channels,
+//!   run metadata, scene: what every later record is verified against) is refused with the
+//!   reason and leaves no output, or is recovered whole; every decision kept is genuine and
+//!   every output verifies. `FM_AUDIT_FLIPS=N` runs N flips instead of the CI sample;
 //! - corrupted logs (bit flips, overwritten runs, cuts, removed and copied stretches, absurd
 //!   record lengths): no panic, no changed log verifies, and every
 //!   verify/recover/show under 1 s; `FM_AUDIT_FUZZ=N` runs N instead;
@@ -26,6 +28,12 @@ fn recover_keeps_the_intact_decisions_around_single_bit_flips() {
     let bytes = std::fs::read(&genuine).unwrap();
     let chunks = chunk_map(&genuine);
     let all: BTreeSet<[u8; 32]> = chunks.iter().flat_map(|c| c.2.iter().copied()).collect();
+    // The preamble ends where the first chunk holding a decision starts.
+    let preamble_end = chunks
+        .iter()
+        .find(|c| !c.2.is_empty())
+        .map_or(bytes.len() as u64, |c| c.0);
+    let (mut preamble_flips, mut preamble_refused) = (0usize, 0usize);
     let flips = runs("FM_AUDIT_FLIPS", 60);
     let mut rng = Rng(0xf11b_5eed);
     let (mut intact_total, mut kept_total, mut refused) = (0usize, 0usize, 0usize);
@@ -67,9 +75,23 @@ fn recover_keeps_the_intact_decisions_around_single_bit_flips() {
                 refused += 1;
                 eprintln!("trial {trial}: flip at byte {at} refused: {e}");
                 assert!(!output.exists(), "a refused recovery leaves no output");
+                assert!(
+                    at < preamble_end,
+                    "trial {trial}: a flip past the preamble (byte {at} ≥ {preamble_end}) refused"
+                );
                 0
             }
         };
+        if at < preamble_end {
+            preamble_flips += 1;
+            preamble_refused += usize::from(kept == 0 && intact > 0);
+            if kept > 0 {
+                assert_eq!(kept, intact, "trial {trial}: a preamble flip recovered in part");
+            }
+            let _ = std::fs::remove_file(&input);
+            let _ = std::fs::remove_file(&output);
+            continue;
+        }
         intact_total += intact;
         kept_total += kept;
         let _ = std::fs::remove_file(&input);
@@ -77,8 +99,10 @@ fn recover_keeps_the_intact_decisions_around_single_bit_flips() {
     }
     let share = kept_total as f64 / intact_total as f64;
     eprintln!(
-        "{flips} single-bit flips over a {} byte log of {} decisions: kept {kept_total} of \
-         {intact_total} intact decisions ({:.2} %), {refused} refused, slowest recover {:.3} s",
+        "{flips} single-bit flips over a {} byte log of {} decisions ({preamble_end} bytes of \
+         preamble): {preamble_flips} in the preamble, {preamble_refused} of them refused; past \
+         it kept {kept_total} of {intact_total} intact decisions ({:.2} %); {refused} refused in \
+         all; slowest recover {:.3} s",
         bytes.len(),
         all.len(),
         share * 100.0,
