@@ -86,7 +86,10 @@ fn recover_keeps_the_intact_decisions_around_single_bit_flips() {
             preamble_flips += 1;
             preamble_refused += usize::from(kept == 0 && intact > 0);
             if kept > 0 {
-                assert_eq!(kept, intact, "trial {trial}: a preamble flip recovered in part");
+                assert_eq!(
+                    kept, intact,
+                    "trial {trial}: a preamble flip recovered in part"
+                );
             }
             let _ = std::fs::remove_file(&input);
             let _ = std::fs::remove_file(&output);
